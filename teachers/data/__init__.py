@@ -1,0 +1,1 @@
+"""Data layer: source adapters, scenario schema, shards and the model-facing view."""

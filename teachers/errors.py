@@ -1,0 +1,76 @@
+"""Named exceptions of the package.
+
+Every message names the file, scenario id or track id involved and states what was expected
+versus what was found. The CLI turns any :class:`TeachersError` into a one-line error and a
+non-zero exit code, without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class TeachersError(Exception):
+    """Base class of every error this package raises on bad input or bad state."""
+
+
+class InputFormatError(TeachersError):
+    """An input file is malformed, truncated, or not of the expected format."""
+
+
+class MissingColumnError(InputFormatError):
+    """A tabular input lacks a required column."""
+
+
+class InvalidValueError(InputFormatError):
+    """An input holds a NaN, an infinite or an out-of-range value."""
+
+
+class DuplicateIdError(InputFormatError):
+    """An id (track, scenario, lane, row key) that must be unique occurs twice."""
+
+
+class DanglingReferenceError(InputFormatError):
+    """A reference (lane successor, neighbour, focal track) points at an id that does not exist."""
+
+
+class TrackTooShortError(InputFormatError):
+    """A track has fewer valid steps than a forecasting window needs."""
+
+
+class EmptyInputError(InputFormatError):
+    """An input directory or file holds nothing to convert."""
+
+
+class UnsupportedVersionError(InputFormatError):
+    """An input declares a format version this package cannot read."""
+
+
+class SchemaError(TeachersError):
+    """A shard does not follow the documented Arrow schema (missing field, wrong type)."""
+
+
+class SchemaVersionError(SchemaError):
+    """A shard set was written with another schema version than this package reads."""
+
+
+class StaleShardsError(TeachersError):
+    """An output directory holds shards made from other inputs or another configuration."""
+
+
+class ConfigError(TeachersError):
+    """A configuration has an unknown key, a wrong type or an out-of-range value."""
+
+
+class SimulationError(TeachersError):
+    """The traffic simulator failed or produced unusable output."""
+
+
+class CheckpointError(TeachersError):
+    """A checkpoint is missing, truncated or belongs to another configuration."""
+
+
+class PredictionShardError(TeachersError):
+    """A prediction or teacher-target shard is inconsistent (NaN, missing member, duplicates)."""
+
+
+class MetricInputError(TeachersError):
+    """Inputs to a metric have inconsistent shapes or invalid probabilities."""

@@ -1,0 +1,1 @@
+"""Losses as pure tensor functions: WTA, consistency, teacher targets."""

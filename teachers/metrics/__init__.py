@@ -1,0 +1,1 @@
+"""Metrics as pure array functions: displacement errors and temporal inconsistency."""

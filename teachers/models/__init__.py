@@ -1,0 +1,1 @@
+"""Forecasting models: backbones and the MISC heads."""

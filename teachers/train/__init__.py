@@ -1,0 +1,1 @@
+"""The MISC trainer: loop, checkpoints, DDP."""

@@ -1,0 +1,33 @@
+"""Shared fixtures: paths of the real data in ../shared/data (never copied into the repo)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("TEACHERS_NO_PROGRESS", "1")
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = (REPO_ROOT / ".." / "shared" / "data").resolve()
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The ../shared/data directory beside the repository."""
+    if not SHARED_DATA.is_dir():
+        pytest.fail(f"{SHARED_DATA} is missing: the real-data fixtures live in ../shared/data")
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def av2_sample_dir(shared_data: Path) -> Path:
+    """The one-scenario Argoverse 2 sample (scenario parquet + log map JSON)."""
+    return shared_data / "av2-sample"
+
+
+@pytest.fixture(scope="session")
+def ngsim_dir(shared_data: Path) -> Path:
+    """The NGSIM recordings converted to CommonRoad XML 2018b."""
+    return shared_data / "ngsim-commonroad"
