@@ -1,0 +1,53 @@
+"""``teachers data inspect`` and ``teachers data plot``: shard sets for people."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from teachers.cli.main import data
+from teachers.data.shards import iter_scenarios, read_manifest
+from teachers.data.summary import find_scenario, plot_scenario, summarize_scenarios
+
+
+@data.command()
+@click.argument("shards", type=click.Path(exists=True, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def inspect(shards: Path, as_json: bool) -> None:
+    """Print counts and summary statistics of a shard set (directory) or one shard file."""
+    summary = summarize_scenarios(iter_scenarios(shards))
+    manifest = read_manifest(shards) if shards.is_dir() else None
+    if manifest:
+        summary["manifest"] = {k: manifest[k] for k in ("kind", "schema_version",
+                                                        "config_hash", "package_version")}
+        summary["manifest"]["num_shards"] = len(manifest["shards"])
+    if as_json:
+        click.echo(json.dumps(summary, indent=2, sort_keys=True))
+        return
+    click.echo(f"{shards}: {summary['num_scenarios']} scenarios")
+    for key, value in summary.items():
+        if key == "num_scenarios":
+            continue
+        if isinstance(value, dict) and {"mean", "min", "max"} <= set(value):
+            click.echo(f"  {key:24s} mean {value['mean']:8.2f}  min {value['min']:8.2f}  "
+                       f"max {value['max']:8.2f}")
+        elif isinstance(value, dict):
+            click.echo(f"  {key:24s} " + ", ".join(f"{k}: {v}" for k, v in value.items()))
+        else:
+            click.echo(f"  {key:24s} {value:.3f}" if isinstance(value, float)
+                       else f"  {key:24s} {value}")
+
+
+@data.command()
+@click.argument("scenario_id")
+@click.option("--shards", type=click.Path(exists=True, path_type=Path), required=True,
+              help="Shard set directory or shard file holding the scenario.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
+              required=True, help="PNG file to write.")
+def plot(scenario_id: str, shards: Path, out_path: Path) -> None:
+    """Draw a scenario's lanes, histories and future to a PNG."""
+    scenario = find_scenario(iter_scenarios(shards), scenario_id, str(shards))
+    plot_scenario(scenario, out_path)
+    click.echo(f"wrote {out_path}")
