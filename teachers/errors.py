@@ -74,3 +74,19 @@ class PredictionShardError(TeachersError):
 
 class MetricInputError(TeachersError):
     """Inputs to a metric have inconsistent shapes or invalid probabilities."""
+
+
+class LossInputError(TeachersError):
+    """Inputs to a loss have inconsistent shapes, an unknown option or an out-of-range value."""
+
+
+class ColumnTypeError(InputFormatError):
+    """A column or field of an input has another data type than the format prescribes."""
+
+
+class UnknownNetworkError(ConfigError):
+    """A simulator network name is neither a generated network nor a shipped OSM network."""
+
+
+class MissingElementError(InputFormatError):
+    """A structured input (XML, JSON) lacks a required element, attribute or child."""

@@ -1,0 +1,23 @@
+# Slim batch image: the entrypoint is the `teachers` CLI.
+#   docker build -t teachers .
+#   docker run --rm -v "$PWD/runs:/work/runs" teachers data simulate --seed 0 --out runs/sim
+FROM python:3.11-slim
+
+ENV PIP_NO_CACHE_DIR=1 \
+    PYTHONDONTWRITEBYTECODE=1 \
+    TEACHERS_NO_PROGRESS=1
+
+WORKDIR /opt/teachers
+COPY pyproject.toml README.md ./
+COPY teachers ./teachers
+COPY pipelines ./pipelines
+
+# torch is pinned exactly; the CPU wheel index keeps the image free of CUDA libraries.
+RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
+    && pip install .
+
+RUN useradd --create-home --uid 1000 teachers
+USER 1000
+WORKDIR /work
+ENTRYPOINT ["teachers"]
+CMD ["--help"]

@@ -1,0 +1,73 @@
+"""``teachers train`` and ``teachers evaluate``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from teachers.cli.main import cli
+
+
+@cli.command()
+@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False,
+              path_type=Path), help="YAML/TOML training config (defaults where absent).")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a config key, e.g. --set loss.temporal=true (repeatable).")
+@click.option("--train", "train_shards", help="Training shard set (sets data.train).")
+@click.option("--val", "val_shards", help="Validation shard set (sets data.val).")
+@click.option("--targets", "target_shards",
+              help="Teacher-target shards (sets data.targets and loss.teacher=true).")
+@click.option("--epochs", type=click.IntRange(min=1), help="Sets optim.epochs.")
+@click.option("--seed", type=int, help="Sets seed.")
+@click.option("--device", help="cpu, cuda or cuda:N (sets device).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              required=True, help="Run directory (config, checkpoints, metrics.csv).")
+@click.option("--resume", is_flag=True, help="Continue from the last finished epoch.")
+def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: str | None,
+          val_shards: str | None, target_shards: str | None, epochs: int | None,
+          seed: int | None, device: str | None, out_dir: Path, resume: bool) -> None:
+    """Train the MISC forecaster (goal -> completion -> refinement, DCC and TTC switches)."""
+    from teachers.train.config import load_train_config
+    from teachers.train.loop import train as run_train
+
+    extra = list(overrides)
+    for key, value in (("data.train", train_shards), ("data.val", val_shards),
+                       ("data.targets", target_shards), ("optim.epochs", epochs),
+                       ("seed", seed), ("device", device)):
+        if value is not None:
+            extra.append(f"{key}={value}")
+    if target_shards:
+        extra.append("loss.teacher=true")
+    cfg = load_train_config(config_path, extra)
+    result = run_train(cfg, out_dir, resume=resume)
+    last = result.history[-1] if result.history else {}
+    shown = {k: v for k, v in last.items() if k.startswith("val_") or k == "train_total"}
+    click.echo(f"best checkpoint: {result.best_checkpoint}")
+    click.echo("last epoch: " + ", ".join(f"{k}={v:.3f}" for k, v in shown.items()))
+
+
+@cli.command()
+@click.option("--checkpoint", "checkpoints", multiple=True, required=True,
+              type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Model checkpoint (repeatable: one table row each).")
+@click.option("--shards", type=click.Path(exists=True, path_type=Path), required=True,
+              help="Scenario shard set to evaluate on.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              required=True, help="Directory for metrics.json and metrics.md.")
+@click.option("--max-shift", type=click.IntRange(min=0), default=5, show_default=True,
+              help="Temporal inconsistency for s = 1..max-shift (0: skip).")
+@click.option("--limit", type=click.IntRange(min=0), default=0,
+              help="Evaluate only the first N scenarios (0: all).")
+@click.option("--av2-submission", type=click.Path(dir_okay=False, path_type=Path),
+              help="Also write an Argoverse 2 submission Parquet (first checkpoint).")
+@click.option("--device", default="cpu", show_default=True)
+def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shift: int,
+             limit: int, av2_submission: Path | None, device: str) -> None:
+    """Report minADE/minFDE/MR at K=1 and K=6, brier-minFDE6 and temporal inconsistency."""
+    from teachers.evaluate import evaluate_checkpoints
+
+    table = evaluate_checkpoints(list(checkpoints), shards, out_dir, max_shift=max_shift,
+                                 limit=limit, av2_submission=av2_submission, device=device)
+    click.echo(table)
+    click.echo(f"wrote {out_dir / 'metrics.json'} and {out_dir / 'metrics.md'}")

@@ -1,0 +1,182 @@
+"""Evaluation of a forecaster on a scenario shard set: displacement metrics and consistency.
+
+Thin plumbing: predictions come from the model in batches, the numbers from the pure metric
+functions of :mod:`teachers.metrics`. Reported (Argoverse conventions):
+
+* ``min_ade_1``, ``min_fde_1``, ``mr_1``: the most probable mode;
+* ``min_ade_6``, ``min_fde_6``, ``mr_6``: the best of the top six modes (miss: FDE > 2 m);
+* ``brier_min_fde_6``: the official rule (top six renormalised, lowest-FDE mode plus (1-p)^2);
+* ``inconsistency_s{S}``: average L2 (m) between overlapping waypoints of the predictions for
+  the reference window and the window shifted by s frames, per matched mode (paper Fig. 4).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from teachers.data.dataset import FeatureStore, build_feature_store, collate_indices
+from teachers.data.features import FeatureConfig, to_source
+from teachers.data.schema import Scenario
+from teachers.data.shards import atomic_write_bytes, atomic_write_json
+from teachers.metrics.consistency import temporal_inconsistency
+from teachers.metrics.displacement import summarize
+from teachers.models.misc import MISCModel
+
+METRIC_ORDER = ("min_ade_1", "min_fde_1", "mr_1", "min_ade_6", "min_fde_6", "mr_6",
+                "brier_min_fde_6")
+
+
+@torch.no_grad()
+def predict_store(model: MISCModel, store: FeatureStore, batch_size: int = 64,
+                  device: torch.device | str = "cpu", window: str = "ref",
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Predictions of ``model`` for every scenario of ``store``, in the focal agent frame.
+
+    Args:
+        model: The forecaster (put in eval mode here, restored after).
+        store: Scenario features.
+        batch_size: Scenarios per forward pass.
+        device: Where to run.
+        window: ``"ref"`` (reference window) or ``"shift"`` (window shifted by the store's s).
+
+    Returns:
+        ``pred_xy [N, K, T, 2]`` float32 metres and ``probs [N, K]`` float32 summing to 1.
+    """
+    was_training = model.training
+    model.eval()
+    preds, probs = [], []
+    for start in range(0, len(store), batch_size):
+        idx = np.arange(start, min(start + batch_size, len(store)))
+        batch = {k: v.to(device) for k, v in collate_indices(store, idx).items()}
+        out = model(batch, window=window)
+        preds.append(out["traj_xy"].float().cpu().numpy())
+        probs.append(torch.softmax(out["scores"].float(), dim=-1).cpu().numpy())
+    model.train(was_training)
+    if not preds:
+        k, t = model.config.num_modes, model.config.future_steps
+        return np.zeros((0, k, t, 2), np.float32), np.zeros((0, k), np.float32)
+    return np.concatenate(preds), np.concatenate(probs)
+
+
+def displacement_metrics(pred_xy: np.ndarray, probs: np.ndarray,
+                         store: FeatureStore) -> dict[str, float]:
+    """Displacement metrics of predictions against the store's ground truth."""
+    gt = store.arrays["future_xy_m"].astype(np.float64)
+    valid = store.arrays["future_valid"]
+    top_ks = tuple(k for k in (1, 6) if k <= pred_xy.shape[1])
+    metrics = summarize(pred_xy.astype(np.float64), gt, probs.astype(np.float64), valid,
+                        top_ks=top_ks)
+    return {k: float(v) for k, v in metrics.items()}
+
+
+def evaluate_store(model: MISCModel, store: FeatureStore, batch_size: int = 64,
+                   device: torch.device | str = "cpu") -> dict[str, float]:
+    """Displacement metrics of ``model`` on ``store``."""
+    pred, probs = predict_store(model, store, batch_size, device)
+    return displacement_metrics(pred, probs, store)
+
+
+def inconsistency_curve(model: MISCModel, scenarios: list[Scenario], features: FeatureConfig,
+                        max_shift: int, batch_size: int = 64,
+                        device: torch.device | str = "cpu") -> dict[int, float]:
+    """Temporal inconsistency (m) for shifts s = 1..max_shift (the paper's Fig. 4).
+
+    Scenarios whose shifted window is not observed at its last history step are skipped for
+    that s.
+    """
+    curve: dict[int, float] = {}
+    ref_pred: np.ndarray | None = None
+    for shift in range(1, max_shift + 1):
+        cfg = FeatureConfig(**{**features.to_dict(), "shift_steps": shift})
+        store = build_feature_store(scenarios, cfg, total=len(scenarios))
+        if ref_pred is None:
+            ref_pred, _ = predict_store(model, store, batch_size, device, window="ref")
+        shift_pred, _ = predict_store(model, store, batch_size, device, window="shift")
+        ok = store.arrays["shift_agent_valid"][:, 0, -1]
+        if ok.any():
+            curve[shift] = float(temporal_inconsistency(ref_pred[ok], shift_pred[ok], shift))
+    return curve
+
+
+def markdown_table(rows: dict[str, dict[str, float]], columns: Iterable[str]) -> str:
+    """A Markdown table with one row per entry of ``rows`` and the given metric columns."""
+    cols = [c for c in columns if any(c in r for r in rows.values())]
+    lines = ["| model | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for name, row in rows.items():
+        cells = [f"{row[c]:.3f}" if c in row else "" for c in cols]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out_dir: Path, rows: dict[str, dict[str, float]], extra: dict[str, Any]) -> str:
+    """Write ``metrics.json`` and ``metrics.md`` under ``out_dir``; return the Markdown."""
+    columns = list(METRIC_ORDER) + sorted({k for r in rows.values() for k in r
+                                           if k.startswith("inconsistency")})
+    table = markdown_table(rows, columns)
+    atomic_write_json(out_dir / "metrics.json", {"rows": rows, **extra})
+    atomic_write_bytes(out_dir / "metrics.md", table.encode())
+    return table
+
+
+def predictions_to_source(pred_xy: np.ndarray, store: FeatureStore) -> np.ndarray:
+    """Predictions ``[N, K, T, 2]`` from each scenario's focal frame to its source frame."""
+    out = np.empty(pred_xy.shape, np.float64)
+    for i in range(len(store)):
+        out[i] = to_source(pred_xy[i].astype(np.float64), store.arrays["origin_xy_m"][i],
+                           float(store.arrays["rotation_rad"][i]))
+    return out
+
+
+def report_json(path: Path) -> dict[str, Any]:
+    """Read a ``metrics.json`` written by :func:`write_report`."""
+    return dict(json.loads(path.read_text()))
+
+
+def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
+                         max_shift: int = 5, limit: int = 0,
+                         av2_submission: Path | None = None,
+                         device: str = "cpu") -> str:
+    """Evaluate checkpoints on a shard set; write the report; return its Markdown table.
+
+    Args:
+        checkpoints: Model checkpoints, one table row each (named by their run directory).
+        shards: Scenario shard set.
+        out_dir: Where ``metrics.json`` and ``metrics.md`` go.
+        max_shift: Temporal inconsistency for s = 1..max_shift (0: skip).
+        limit: Only the first N scenarios (0: all).
+        av2_submission: Also write an Argoverse 2 submission Parquet for the first checkpoint.
+        device: Where to run.
+    """
+    from teachers.data.shards import iter_scenarios
+    from teachers.metrics.submission import write_av2_submission
+    from teachers.train.loop import model_from_checkpoint
+
+    scenarios = []
+    for i, sc in enumerate(iter_scenarios(shards)):
+        if limit and i >= limit:
+            break
+        scenarios.append(sc)
+    rows: dict[str, dict[str, float]] = {}
+    for index, path in enumerate(checkpoints):
+        model, cfg = model_from_checkpoint(path, device)
+        store = build_feature_store(scenarios, cfg.features, total=len(scenarios))
+        pred, probs = predict_store(model, store, device=device)
+        row = displacement_metrics(pred, probs, store)
+        if max_shift:
+            for shift, value in inconsistency_curve(model, scenarios, cfg.features, max_shift,
+                                                    device=device).items():
+                row[f"inconsistency_s{shift}"] = value
+        name = path.parent.name if path.name == "best.pt" else path.stem
+        rows[name if name not in rows else f"{name}-{index}"] = row
+        if av2_submission is not None and index == 0:
+            write_av2_submission(av2_submission, [sc.scenario_id for sc in scenarios],
+                                 [sc.focal_track_id for sc in scenarios],
+                                 predictions_to_source(pred, store), probs.astype(np.float64))
+    return write_report(out_dir, rows, {"shards": str(shards), "num_scenarios": len(scenarios),
+                                        "checkpoints": [str(p) for p in checkpoints]})

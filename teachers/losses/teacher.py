@@ -1,0 +1,125 @@
+"""Teacher-Target Constraints: WTA regression and classification against ``J + 1`` targets.
+
+The targets are the ground truth (target 0, confidence ``c_0 = 1``) followed by ``J`` teacher
+trajectories from the self-ensemble, each with its confidence ``c_j``. For every target the
+usual WTA losses of :mod:`teachers.losses.wta` are computed (winner ``k*`` = the mode nearest
+to that target) and multiplied by the target's confidence; the paper then sums over targets:
+``L_reg = sum_j L_reg^j``, ``L_cls = sum_j L_cls^j``.
+
+Normalisation: per item, the confidence-weighted losses are **summed over the targets** (no
+renormalisation of the confidences, so the ground truth keeps weight 1 next to the teachers'
+``sum_j c_j``); the batch reduction divides by the number of items that have at least one
+target (a valid ground-truth step, or a present teacher with confidence > 0). With ``J = 0``
+the result equals :func:`~teachers.losses.wta.wta_regression_loss` and
+:func:`~teachers.losses.wta.softmin_classification_loss` on the ground truth.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from teachers.errors import LossInputError
+from teachers.losses.wta import (
+    Similarity,
+    check_shape,
+    goal_loss,
+    softmin_classification_loss,
+    wta_regression_loss,
+)
+
+__all__ = ["teacher_target_loss"]
+
+
+def teacher_target_loss(
+    pred_xy: Tensor,
+    scores: Tensor,
+    gt_xy: Tensor,
+    gt_valid: Tensor,
+    teacher_xy: Tensor,
+    teacher_conf: Tensor,
+    teacher_mask: Tensor,
+    *,
+    goals_xy: Tensor | None = None,
+    by: Similarity = "fde",
+    temperature_m: float = 1.0,
+    beta: float = 1.0,
+) -> dict[str, Tensor]:
+    """Confidence-weighted WTA losses summed over the ground truth and the teacher targets.
+
+    Call it once per stage (trajectory completion and refinement) to get the paper's
+    ``L_reg^j`` and ``L_Delta reg^j`` terms; the classification term belongs to the stage
+    that predicts ``scores``.
+
+    Args:
+        pred_xy: ``[B, K, T, 2]`` predicted trajectories, agent frame, metres.
+        scores: ``[B, K]`` raw mode scores (logits), see
+            :func:`~teachers.losses.wta.softmin_classification_loss`.
+        gt_xy: ``[B, T, 2]`` ground-truth future, same frame, metres.
+        gt_valid: ``[B, T]`` bool, valid ground-truth steps.
+        teacher_xy: ``[B, J, T, 2]`` teacher trajectories, same frame, metres (``J >= 0``);
+            every step of a present teacher is valid.
+        teacher_conf: ``[B, J]`` teacher confidences ``c_j >= 0`` (e.g. cluster weights).
+        teacher_mask: ``[B, J]`` bool, teachers that exist for the item.
+        goals_xy: ``[B, K, 2]`` predicted goals, metres; if given, a ``"goal"`` entry is added
+            (WTA on each target's final position, valid where the target's last step is),
+            with the same denominator as ``"reg"`` (items with any target).
+        by: Winner and soft-target criterion, ``"fde"`` or ``"ade"``.
+        temperature_m: Softmin temperature of the soft classification target, metres.
+        beta: Huber transition point, metres.
+
+    Returns:
+        ``{"reg": scalar, "cls": scalar}`` (plus ``"goal"`` with ``goals_xy``).
+
+    Raises:
+        LossInputError: On mismatched shapes or negative / non-finite confidences.
+    """
+    check_shape("pred_xy [B, K, T, 2]", pred_xy, (None, None, None, 2))
+    batch_size, num_modes, num_steps, _ = pred_xy.shape
+    check_shape("scores [B, K]", scores, (batch_size, num_modes))
+    check_shape("gt_xy [B, T, 2]", gt_xy, (batch_size, num_steps, 2))
+    check_shape("gt_valid [B, T]", gt_valid, (batch_size, num_steps))
+    check_shape("teacher_xy [B, J, T, 2]", teacher_xy, (batch_size, None, num_steps, 2))
+    num_teachers = teacher_xy.shape[1]
+    check_shape("teacher_conf [B, J]", teacher_conf, (batch_size, num_teachers))
+    check_shape("teacher_mask [B, J]", teacher_mask, (batch_size, num_teachers))
+    if goals_xy is not None:
+        check_shape("goals_xy [B, K, 2]", goals_xy, (batch_size, num_modes, 2))
+    if not bool(torch.isfinite(teacher_conf).all()) or bool((teacher_conf < 0).any()):
+        raise LossInputError(
+            f"teacher_conf [B, J]: expected finite values >= 0, got min "
+            f"{teacher_conf.min().item() if teacher_conf.numel() else 'n/a'}"
+        )
+
+    gt_weight = torch.ones(batch_size, dtype=pred_xy.dtype, device=pred_xy.device)
+    targets = [(gt_xy, gt_valid.bool(), gt_weight)]
+    for j in range(num_teachers):
+        present = teacher_mask[:, j].bool() & (teacher_conf[:, j] > 0)
+        valid = present[:, None].expand(batch_size, num_steps)
+        weight = teacher_conf[:, j].to(pred_xy.dtype) * present.to(pred_xy.dtype)
+        targets.append((teacher_xy[:, j], valid, weight))
+
+    reg = pred_xy.new_zeros(batch_size)
+    cls = pred_xy.new_zeros(batch_size)
+    goal = pred_xy.new_zeros(batch_size)
+    has_target = torch.zeros(batch_size, dtype=torch.bool, device=pred_xy.device)
+    for target_xy, valid, weight in targets:
+        has_target |= valid.any(dim=-1)
+        reg = reg + wta_regression_loss(
+            pred_xy, target_xy, valid, weight, by=by, beta=beta, reduction="none"
+        )
+        cls = cls + softmin_classification_loss(
+            scores, pred_xy, target_xy, valid, temperature_m, weight,
+            by=by, beta=beta, reduction="none",
+        )
+        if goals_xy is not None:
+            # the goal is the final position: unknown when the final step is invalid
+            goal = goal + goal_loss(
+                goals_xy, target_xy[:, -1], valid[:, -1], weight, beta=beta, reduction="none"
+            )
+
+    count = has_target.sum().clamp(min=1).to(pred_xy.dtype)
+    out = {"reg": reg.sum() / count, "cls": cls.sum() / count}
+    if goals_xy is not None:
+        out["goal"] = goal.sum() / count
+    return out

@@ -1,0 +1,69 @@
+"""Atomic checkpoints of a training run and the run directory layout.
+
+A run directory holds::
+
+    config.json              the TrainConfig (a resumed run must match it)
+    checkpoints/epoch-NNN.pt one per finished epoch (model, optimiser, scheduler, history)
+    best.pt                  the epoch with the lowest validation minFDE6
+    metrics.csv              one row per finished epoch, rewritten atomically from the history
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import re
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from teachers.data.shards import atomic_write_bytes
+from teachers.errors import CheckpointError
+
+_EPOCH_RE = re.compile(r"epoch-(\d{3,})\.pt$")
+
+
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """Serialise ``state`` with torch.save into a temporary file, then rename."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """Load a checkpoint on the CPU, naming the file in any error.
+
+    Raises:
+        CheckpointError: Missing, truncated or not a teachers checkpoint.
+    """
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # torch raises many types for a damaged file; re-raised named.
+        raise CheckpointError(f"{path}: not a readable checkpoint ({err})") from err
+    if not isinstance(state, dict) or "model" not in state or "config" not in state:
+        raise CheckpointError(f"{path}: not a teachers checkpoint (no model/config entries)")
+    return state
+
+
+def epoch_checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
+    """Finished epoch checkpoints of a run, in epoch order."""
+    found = []
+    for path in (run_dir / "checkpoints").glob("epoch-*.pt"):
+        match = _EPOCH_RE.search(path.name)
+        if match:
+            found.append((int(match.group(1)), path))
+    return sorted(found)
+
+
+def write_metrics_csv(path: Path, history: list[dict[str, Any]]) -> None:
+    """Write the per-epoch metric rows (union of their keys, sorted after ``epoch``)."""
+    keys = sorted({k for row in history for k in row} - {"epoch"})
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=["epoch", *keys], lineterminator="\n")
+    writer.writeheader()
+    for row in history:
+        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+    atomic_write_bytes(path, buffer.getvalue().encode())

@@ -1,0 +1,233 @@
+"""Configuration of the MISC trainer: one frozen dataclass per concern.
+
+Every loss term and head has a switch and a weight, so each row of the paper's Tables 3-5 is one
+config file (see ``pipelines/ablations/``). Load with :func:`load_train_config`, which reads a
+YAML/TOML file and applies ``key.sub=value`` overrides.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from teachers.config import apply_overrides, build_dataclass, dataclass_to_dict, load_config_file
+from teachers.data.features import FeatureConfig
+from teachers.errors import ConfigError
+from teachers.models.config import ModelConfig
+
+
+class Matching(enum.Enum):
+    """Trajectory matching strategy of the temporal consistency (paper Table 4)."""
+
+    FORWARD = "forward"
+    BACKWARD = "backward"
+    BIDIRECTIONAL = "bidirectional"
+    HUNGARIAN = "hungarian"
+
+
+class Similarity(enum.Enum):
+    """Similarity used to match trajectories of the two windows."""
+
+    FDE = "fde"
+    ADE = "ade"
+
+
+class Schedule(enum.Enum):
+    """Learning-rate schedule over epochs."""
+
+    CONSTANT = "constant"
+    COSINE = "cosine"
+    STEP = "step"
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Where the training data comes from.
+
+    Attributes:
+        train: Scenario shard set (directory) to train on.
+        val: Scenario shard set for validation and best-checkpoint selection ("" for none).
+        targets: Teacher-target shard set ("" for none); needed when ``loss.teacher`` is on.
+        max_train_scenarios: Use only the first N training scenarios (0: all).
+        max_val_scenarios: Use only the first N validation scenarios (0: all).
+    """
+
+    train: str = ""
+    val: str = ""
+    targets: str = ""
+    max_train_scenarios: int = 0
+    max_val_scenarios: int = 0
+
+    def __post_init__(self) -> None:
+        if self.max_train_scenarios < 0 or self.max_val_scenarios < 0:
+            raise ConfigError("data.max_*_scenarios must be >= 0")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Switches and weights of every loss term (paper section Learning).
+
+    Attributes:
+        reg_weight: Weight of the WTA Huber regression on stage-1 and refined trajectories.
+        goal_weight: Weight of the WTA Huber loss on goals (used when the goal head is on).
+        cls_weight: Weight of the softmin (soft-assignment) classification loss.
+        cls_temperature_m: Temperature of the softmin over displacements, metres.
+        temporal: Temporal consistency on the window shifted by ``features.shift_steps``.
+        temporal_weight: Its weight.
+        matching: Matching strategy of the temporal consistency.
+        similarity: Similarity of the matching.
+        spatial: Spatial consistency in the refinement stage (flip + noise).
+        spatial_weight: Its weight.
+        spatial_noise_sigma_m: Standard deviation of the Gaussian noise of the perturbation.
+        spatial_flip: Whether the perturbation mirrors the inputs (y -> -y).
+        teacher: Teacher-Target Constraints (needs ``data.targets``).
+        teacher_weight: Weight of the teacher terms (the ground truth always has weight 1).
+    """
+
+    reg_weight: float = 1.0
+    goal_weight: float = 1.0
+    cls_weight: float = 1.0
+    cls_temperature_m: float = 1.0
+    temporal: bool = False
+    temporal_weight: float = 1.0
+    matching: Matching = Matching.BIDIRECTIONAL
+    similarity: Similarity = Similarity.FDE
+    spatial: bool = False
+    spatial_weight: float = 1.0
+    spatial_noise_sigma_m: float = 0.1
+    spatial_flip: bool = True
+    teacher: bool = False
+    teacher_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("reg_weight", "goal_weight", "cls_weight", "temporal_weight",
+                     "spatial_weight", "teacher_weight", "spatial_noise_sigma_m"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"loss.{name}={getattr(self, name)} must be >= 0")
+        if self.cls_temperature_m <= 0:
+            raise ConfigError(f"loss.cls_temperature_m={self.cls_temperature_m} must be > 0")
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """AdamW, schedule and clipping.
+
+    Attributes:
+        epochs: Passes over the training set.
+        batch_size: Scenarios per optimiser step (per process under DDP).
+        lr: Peak learning rate.
+        weight_decay: AdamW weight decay.
+        schedule: Learning-rate schedule over epochs.
+        warmup_epochs: Linear warm-up epochs (fractional allowed).
+        step_epochs: Epochs between decays of the step schedule.
+        step_gamma: Decay factor of the step schedule.
+        grad_clip_norm: Global gradient-norm clip (0: off).
+    """
+
+    epochs: int = 10
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    schedule: Schedule = Schedule.COSINE
+    warmup_epochs: float = 0.0
+    step_epochs: int = 10
+    step_gamma: float = 0.3
+    grad_clip_norm: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ConfigError(f"optim.epochs={self.epochs}, optim.batch_size={self.batch_size}:"
+                              " both must be >= 1")
+        if not 0 < self.lr < 1:
+            raise ConfigError(f"optim.lr={self.lr} must be in (0, 1)")
+        if self.weight_decay < 0 or self.grad_clip_norm < 0 or self.warmup_epochs < 0:
+            raise ConfigError("optim.weight_decay, grad_clip_norm and warmup_epochs must be >= 0")
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Training-time augmentation of the paper (flip p=0.5, scaling in [0.8, 1.25]).
+
+    Attributes:
+        enabled: Whether to augment.
+        flip_prob: Probability of mirroring a scenario.
+        scale_min: Lower bound of the global scale factor.
+        scale_max: Upper bound of the global scale factor.
+    """
+
+    enabled: bool = True
+    flip_prob: float = 0.5
+    scale_min: float = 0.8
+    scale_max: float = 1.25
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.flip_prob <= 1 or not 0 < self.scale_min <= self.scale_max:
+            raise ConfigError("augment: need 0 <= flip_prob <= 1 and 0 < scale_min <= scale_max")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything one training run depends on.
+
+    Attributes:
+        seed: Seed of parameters, batch order and augmentation.
+        device: "cpu", "cuda" or "cuda:N".
+        num_threads: torch intra-op threads (0: torch's default).
+        log_tensorboard: Also write TensorBoard event files (needs the tensorboard package).
+        data: Inputs.
+        features: Model-facing view of the scenarios.
+        model: Architecture.
+        loss: Loss switches and weights.
+        optim: Optimiser.
+        augment: Augmentation.
+    """
+
+    seed: int = 0
+    device: str = "cpu"
+    num_threads: int = 0
+    log_tensorboard: bool = False
+    data: DataConfig = field(default_factory=DataConfig)
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def __post_init__(self) -> None:
+        if self.model.history_steps != self.features.history_steps or \
+                self.model.future_steps != self.features.future_steps:
+            raise ConfigError(f"model M/T ({self.model.history_steps}/{self.model.future_steps})"
+                              f" differ from features M/T ({self.features.history_steps}/"
+                              f"{self.features.future_steps})")
+        if self.loss.temporal and self.features.shift_steps < 1:
+            raise ConfigError("loss.temporal needs features.shift_steps >= 1")
+        if self.loss.temporal and self.features.shift_steps >= self.features.future_steps:
+            raise ConfigError("features.shift_steps must be < features.future_steps")
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ConfigError(f"device {self.device!r}: expected cpu, cuda or cuda:N")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (JSON-serialisable)."""
+        return dict(dataclass_to_dict(self))
+
+
+def train_config_from_dict(values: dict[str, Any]) -> TrainConfig:
+    """Build a :class:`TrainConfig`, syncing model M/T from the features when only one is set."""
+    values = dict(values)
+    feats = dict(values.get("features", {}))
+    model = dict(values.get("model", {}))
+    for key in ("history_steps", "future_steps"):
+        if key in feats and key not in model:
+            model[key] = feats[key]
+        elif key in model and key not in feats:
+            feats[key] = model[key]
+    values["features"], values["model"] = feats, model
+    return build_dataclass(TrainConfig, values)
+
+
+def load_train_config(path: Path | None, overrides: list[str]) -> TrainConfig:
+    """Read a config file (or defaults) and apply ``key.sub=value`` overrides."""
+    values = load_config_file(path) if path else {}
+    return train_config_from_dict(apply_overrides(values, overrides))

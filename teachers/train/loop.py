@@ -1,0 +1,277 @@
+"""The MISC training loop: data, optimiser, schedule, checkpoints, resume and DDP.
+
+Thin plumbing around :class:`teachers.train.objective.MISCObjective` (the losses) and
+:func:`teachers.evaluate.evaluate_store` (validation). Determinism: parameters come from
+``seed``; the batch order, augmentation and perturbation noise of epoch ``e`` come from
+generators seeded with ``(seed, e, rank)``, so a resumed run continues exactly as an
+uninterrupted one and the same seed on the CPU gives bit-identical checkpoints and metrics.
+
+Multi-process training: launch with ``torchrun --nproc-per-node N -m teachers.cli.main train ...``;
+each process takes every N-th scenario of the epoch's permutation, gradients are averaged by
+:class:`torch.nn.parallel.DistributedDataParallel` (gloo on the CPU, nccl on GPUs), and rank 0
+validates and writes checkpoints.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from teachers.cluster.targets import load_targets
+from teachers.data.dataset import FeatureStore, augment_batch, build_feature_store, collate_indices
+from teachers.data.shards import iter_scenarios, read_manifest
+from teachers.errors import CheckpointError, ConfigError
+from teachers.evaluate import evaluate_store
+from teachers.models.misc import MISCModel
+from teachers.progress import track
+from teachers.train.checkpoint import (
+    epoch_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+    write_metrics_csv,
+)
+from teachers.train.config import Schedule, TrainConfig
+from teachers.train.objective import MISCObjective
+
+#: Validation metric that picks ``best.pt``.
+BEST_METRIC = "val_min_fde_6"
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a finished run left behind.
+
+    Attributes:
+        run_dir: The run directory.
+        best_checkpoint: ``best.pt`` (or the last epoch's checkpoint without validation).
+        history: One dict of metrics per epoch.
+    """
+
+    run_dir: Path
+    best_checkpoint: Path
+    history: list[dict[str, Any]]
+
+
+def _dist_info() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    return rank, world
+
+
+def load_store(path: str, cfg: TrainConfig, limit: int) -> FeatureStore:
+    """Features of the first ``limit`` scenarios (all for 0) of a shard set."""
+    manifest = read_manifest(Path(path))
+    total = manifest["num_rows"] if manifest else None
+
+    def limited() -> Any:
+        for i, sc in enumerate(iter_scenarios(Path(path))):
+            if limit and i >= limit:
+                return
+            yield sc
+
+    return build_feature_store(limited(), cfg.features,
+                               total=min(total, limit) if (total and limit) else total)
+
+
+def attach_targets(store: FeatureStore, cfg: TrainConfig) -> FeatureStore:
+    """Store with teacher targets (``teacher_xy_m``, ``teacher_conf``, ``teacher_mask``)."""
+    if not cfg.loss.teacher:
+        return store
+    if not cfg.data.targets:
+        raise ConfigError("loss.teacher is on but data.targets names no teacher-target shards")
+    xy, conf, mask = load_targets(Path(cfg.data.targets), store.scenario_ids,
+                                  cfg.features.future_steps, cfg.model.num_modes)
+    arrays = {**store.arrays, "teacher_xy_m": xy, "teacher_conf": conf, "teacher_mask": mask}
+    return FeatureStore(store.scenario_ids, arrays, store.config)
+
+
+def lr_factor(epoch_progress: float, cfg: TrainConfig) -> float:
+    """Multiplier of the peak learning rate at a (fractional) epoch."""
+    opt = cfg.optim
+    if opt.warmup_epochs > 0 and epoch_progress < opt.warmup_epochs:
+        return (epoch_progress + 1e-3) / opt.warmup_epochs
+    if opt.schedule is Schedule.CONSTANT:
+        return 1.0
+    if opt.schedule is Schedule.STEP:
+        return float(opt.step_gamma ** int(epoch_progress // opt.step_epochs))
+    span = max(opt.epochs - opt.warmup_epochs, 1e-6)
+    done = min(max(epoch_progress - opt.warmup_epochs, 0.0) / span, 1.0)
+    return 0.5 * (1.0 + math.cos(math.pi * done)) * 0.99 + 0.01
+
+
+def _device(cfg: TrainConfig, rank: int) -> torch.device:
+    if cfg.device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ConfigError(f"device {cfg.device!r} requested but CUDA is not available")
+        if cfg.device == "cuda":
+            return torch.device("cuda", int(os.environ.get("LOCAL_RANK", rank)))
+    return torch.device(cfg.device)
+
+
+def _check_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool) -> None:
+    config_path = run_dir / "config.json"
+    if config_path.exists():
+        old = json.loads(config_path.read_text())
+        if old != cfg.to_dict():
+            raise CheckpointError(f"{run_dir}: holds a run with another config; choose another "
+                                  "--out or delete it")
+        if not resume and epoch_checkpoints(run_dir):
+            raise CheckpointError(f"{run_dir}: already holds checkpoints; pass --resume to "
+                                  "continue the run")
+
+
+def train(cfg: TrainConfig, run_dir: Path, resume: bool = False) -> TrainResult:
+    """Train one MISC model as configured, writing the run directory.
+
+    Args:
+        cfg: The training config (``data.train`` must name a shard set).
+        run_dir: Output directory (config, checkpoints, metrics).
+        resume: Continue from the last finished epoch in ``run_dir``.
+
+    Returns:
+        The run's best checkpoint and metric history.
+    """
+    from teachers.data.shards import atomic_write_json
+
+    if not cfg.data.train:
+        raise ConfigError("data.train names no scenario shard set")
+    rank, world = _dist_info()
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
+    device = _device(cfg, rank)
+    if cfg.num_threads:
+        torch.set_num_threads(cfg.num_threads)
+    torch.use_deterministic_algorithms(device.type == "cpu", warn_only=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if rank == 0:
+        _check_run_dir(run_dir, cfg, resume)
+        atomic_write_json(run_dir / "config.json", cfg.to_dict())
+
+    train_store = attach_targets(load_store(cfg.data.train, cfg, cfg.data.max_train_scenarios),
+                                 cfg)
+    val_store = load_store(cfg.data.val, cfg, cfg.data.max_val_scenarios) if cfg.data.val \
+        else None
+    if len(train_store) == 0:
+        raise ConfigError(f"{cfg.data.train}: no training scenarios")
+
+    torch.manual_seed(cfg.seed)
+    model = MISCModel(cfg.model).to(device)
+    objective: nn.Module = MISCObjective(model, cfg.loss, cfg.features.shift_steps)
+    if world > 1:
+        objective = nn.parallel.DistributedDataParallel(objective, find_unused_parameters=True)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr,
+                                  weight_decay=cfg.optim.weight_decay)
+    steps_per_epoch = max(1, (len(train_store) // world) // cfg.optim.batch_size)
+
+    history: list[dict[str, Any]] = []
+    start_epoch = 0
+    best = math.inf
+    if resume:
+        finished = epoch_checkpoints(run_dir)
+        if finished:
+            state = load_checkpoint(finished[-1][1])
+            model.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            history = list(state["history"])
+            start_epoch = int(state["epoch"]) + 1
+            best = float(state["best"])
+
+    for epoch in range(start_epoch, cfg.optim.epochs):
+        torch.manual_seed(cfg.seed * 100_003 + epoch)
+        gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch * 7919 + rank)
+        order = torch.randperm(len(train_store), generator=torch.Generator().manual_seed(
+            cfg.seed * 1_000_003 + epoch)).numpy()
+        order = order[: (len(order) // world) * world][rank::world]
+        objective.train()
+        sums: dict[str, float] = {}
+        started = time.perf_counter()
+        steps = range(steps_per_epoch)
+        for step in track(steps, f"epoch {epoch + 1}/{cfg.optim.epochs}") if rank == 0 \
+                else steps:
+            for group in optimizer.param_groups:
+                group["lr"] = cfg.optim.lr * lr_factor(epoch + step / steps_per_epoch, cfg)
+            idx = order[step * cfg.optim.batch_size:(step + 1) * cfg.optim.batch_size]
+            batch = collate_indices(train_store, idx)
+            if cfg.augment.enabled:
+                batch = augment_batch(batch, gen, cfg.augment.flip_prob,
+                                      (cfg.augment.scale_min, cfg.augment.scale_max))
+            batch = {k: v.to(device) for k, v in batch.items()}
+            losses = objective(batch, generator=gen)
+            optimizer.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            if cfg.optim.grad_clip_norm > 0:
+                nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
+            optimizer.step()
+            for key, value in losses.items():
+                sums[key] = sums.get(key, 0.0) + float(value.detach())
+        elapsed = time.perf_counter() - started
+        row: dict[str, Any] = {"epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
+                               "epoch_s": elapsed,
+                               "train_samples_per_s": steps_per_epoch * cfg.optim.batch_size
+                               * world / max(elapsed, 1e-9)}
+        row.update({f"train_{k}": v / steps_per_epoch for k, v in sums.items()})
+        if world > 1:
+            dist.barrier()
+        if rank == 0:
+            if val_store is not None and len(val_store):
+                metrics = evaluate_store(model, val_store, batch_size=64, device=device)
+                row.update({f"val_{k}": v for k, v in metrics.items()})
+            history.append(row)
+            score = row.get(BEST_METRIC, row.get("train_total", math.inf))
+            improved = score < best
+            best = min(best, score)
+            state = {"epoch": epoch, "model": model.state_dict(),
+                     "optimizer": optimizer.state_dict(), "history": history, "best": best,
+                     "config": cfg.to_dict()}
+            ckpt = run_dir / "checkpoints" / f"epoch-{epoch:03d}.pt"
+            save_checkpoint(ckpt, state)
+            if improved:
+                save_checkpoint(run_dir / "best.pt", state)
+            write_metrics_csv(run_dir / "metrics.csv", history)
+        if world > 1:
+            dist.barrier()
+            # Keep every rank's history in step so a resume on any rank sees the same.
+            history = list(load_checkpoint(run_dir / "checkpoints" /
+                                           f"epoch-{epoch:03d}.pt")["history"])
+    if world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    best_path = run_dir / "best.pt"
+    if not best_path.exists():
+        finished = epoch_checkpoints(run_dir)
+        if not finished:
+            raise CheckpointError(f"{run_dir}: training finished without a checkpoint")
+        best_path = finished[-1][1]
+    return TrainResult(run_dir, best_path, history)
+
+
+def model_from_checkpoint(path: Path, device: torch.device | str = "cpu",
+                          ) -> tuple[MISCModel, TrainConfig]:
+    """Rebuild the model and its training config from a checkpoint."""
+    from teachers.train.config import train_config_from_dict
+
+    state = load_checkpoint(path)
+    cfg = train_config_from_dict(state["config"])
+    model = MISCModel(cfg.model)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as err:
+        raise CheckpointError(f"{path}: weights do not fit the model of its config ({err})") \
+            from err
+    return model.to(device).eval(), cfg
+
+
+def seed_everything(seed: int) -> None:
+    """Seed torch and numpy (for scripts that build models outside :func:`train`)."""
+    torch.manual_seed(seed)
+    np.random.seed(seed)

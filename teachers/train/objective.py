@@ -1,0 +1,102 @@
+"""The MISC training objective: the paper's total loss as one module over a batch.
+
+``L = L_reg + L_cls + L_cons`` (section Learning), with
+
+* ``L_reg``: confidence-weighted WTA Huber against the ground truth and the ``J`` teacher
+  targets, for the trajectory-completion output and the refined output (and the goals);
+* ``L_cls``: the softmin soft-assignment classification of the refined scores;
+* ``L_cons = L_temp + L_spa``: temporal consistency between the reference window and the window
+  shifted by ``s`` (same network, the map encoded once for both), and spatial consistency of
+  the refinement head under a flip + noise perturbation ``Z``.
+
+Wrapping the whole objective in one module lets :class:`DistributedDataParallel` see a single
+forward per step although the model runs on two windows and the refinement head twice.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from teachers.losses.consistency import (
+    SpatialPerturbation,
+    spatial_consistency_loss,
+    temporal_consistency_loss,
+)
+from teachers.losses.teacher import teacher_target_loss
+from teachers.models.misc import MISCModel
+from teachers.train.config import LossConfig
+
+
+class MISCObjective(nn.Module):
+    """Computes every enabled loss term for a batch.
+
+    Args:
+        model: The forecaster.
+        loss: Switches and weights.
+        shift_steps: ``s`` of the temporal consistency (the batch's shifted window).
+    """
+
+    def __init__(self, model: MISCModel, loss: LossConfig, shift_steps: int) -> None:
+        super().__init__()
+        self.model = model
+        self.loss = loss
+        self.shift_steps = shift_steps
+
+    def _teachers(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        gt = batch["future_xy_m"]
+        if self.loss.teacher and "teacher_xy_m" in batch:
+            conf = batch["teacher_conf"] * self.loss.teacher_weight
+            return batch["teacher_xy_m"], conf, batch["teacher_mask"]
+        size, steps = gt.shape[0], gt.shape[1]
+        return (gt.new_zeros(size, 0, steps, 2), gt.new_zeros(size, 0),
+                torch.zeros(size, 0, dtype=torch.bool, device=gt.device))
+
+    def forward(self, batch: dict[str, Tensor],
+                generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        """Loss terms of one batch.
+
+        Args:
+            batch: A collated (and augmented) batch, see :mod:`teachers.data.features`.
+            generator: CPU generator of the spatial perturbation.
+
+        Returns:
+            ``total`` plus each enabled term (``reg``, ``goal``, ``cls``, ``temporal``,
+            ``spatial``), all scalars; ``total`` is their weighted sum.
+        """
+        cfg, model_cfg = self.loss, self.model.config
+        out = self.model(batch, window="ref")
+        gt, valid = batch["future_xy_m"], batch["future_valid"]
+        t_xy, t_conf, t_mask = self._teachers(batch)
+        stage1 = teacher_target_loss(out["traj_stage1_xy"], out["scores"], gt, valid, t_xy,
+                                     t_conf, t_mask,
+                                     goals_xy=out["goals_xy"] if model_cfg.use_goal else None,
+                                     temperature_m=cfg.cls_temperature_m)
+        terms: dict[str, Tensor] = {"reg": stage1["reg"], "cls": stage1["cls"]}
+        if model_cfg.use_refinement:
+            final = teacher_target_loss(out["traj_xy"], out["scores"], gt, valid, t_xy, t_conf,
+                                        t_mask, temperature_m=cfg.cls_temperature_m)
+            terms["reg"] = terms["reg"] + final["reg"]
+            terms["cls"] = final["cls"]
+        if model_cfg.use_goal:
+            terms["goal"] = stage1["goal"]
+        if cfg.temporal:
+            shifted = self.model(batch, window="shift", map_cache=out["map_cache"])
+            has_window = batch["shift_agent_valid"][:, 0, -1]
+            terms["temporal"] = temporal_consistency_loss(
+                out["traj_xy"], shifted["traj_xy"], self.shift_steps, cfg.matching.value,
+                cfg.similarity.value, has_window)
+        if cfg.spatial and model_cfg.use_refinement:
+            size = gt.shape[0]
+            perturbation = SpatialPerturbation.random(
+                size, 0.5 if cfg.spatial_flip else 0.0, cfg.spatial_noise_sigma_m, generator)
+            noise_gen = generator if gt.device.type == "cpu" else None
+            traj_z, hist_z = perturbation.apply(out["traj_stage1_xy"].detach(), out["hist_xy"],
+                                                noise_gen)
+            delta_z, _ = self.model.refine(out["phi"], traj_z, hist_z)
+            terms["spatial"] = spatial_consistency_loss(out["delta_xy"],
+                                                        perturbation.inverse_offsets(delta_z))
+        weights = {"reg": cfg.reg_weight, "cls": cfg.cls_weight, "goal": cfg.goal_weight,
+                   "temporal": cfg.temporal_weight, "spatial": cfg.spatial_weight}
+        total = sum((weights[k] * v for k, v in terms.items()), gt.new_zeros(()))
+        return {"total": total, **terms}

@@ -1,0 +1,276 @@
+from __future__ import annotations
+
+import pytest
+import torch
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from teachers.errors import LossInputError
+from teachers.losses.consistency import (
+    MATCHING_STRATEGIES,
+    SpatialPerturbation,
+    flip_y,
+    match_trajectories,
+    overlap_cost,
+    perturb_inputs,
+    spatial_consistency_loss,
+    temporal_consistency_loss,
+    unperturb_offsets,
+)
+from teachers.losses.wta import huber_xy
+
+
+def _windows(orig_end_x: list[float], shift_end_x: list[float]) -> tuple[torch.Tensor, ...]:
+    """T = 2, s = 1: the overlap is original step 1 versus shifted step 0 (x only).
+
+    Shifted step 1 (outside the overlap) is set far away to show it does not matter.
+    """
+    num_modes = len(orig_end_x)
+    pred = torch.zeros(1, num_modes, 2, 2, dtype=torch.float64)
+    shift = torch.zeros(1, num_modes, 2, 2, dtype=torch.float64)
+    pred[0, :, 1, 0] = torch.tensor(orig_end_x, dtype=torch.float64)
+    pred[0, :, 0, 0] = -7.0
+    shift[0, :, 0, 0] = torch.tensor(shift_end_x, dtype=torch.float64)
+    shift[0, :, 1, 0] = torch.arange(num_modes, dtype=torch.float64) * 100.0
+    return pred, shift
+
+
+# cost[m, n] = |A_m - B_n| with A = [0, 1, 10], B = [0.9, 1.2, 5]:
+#   forward  0->0, 1->0, 2->2;  backward 0<-1, 1<-1, 2<-1;  hungarian 0-0, 1-1, 2-2
+MATCH_CASES = [
+    ("forward", [0, 1, 2], [0, 0, 2], [True] * 3),
+    ("backward", [1, 1, 1], [0, 1, 2], [True] * 3),
+    ("bidirectional", [0, 1, 2, 1, 1, 1], [0, 0, 2, 0, 1, 2],
+     [True, True, True, False, True, True]),
+    ("hungarian", [0, 1, 2], [0, 1, 2], [True] * 3),
+]
+
+
+@pytest.mark.parametrize(
+    ("strategy", "idx_a", "idx_b", "mask"), MATCH_CASES, ids=[c[0] for c in MATCH_CASES]
+)
+def test_matching_strategies_hand_built(strategy, idx_a, idx_b, mask) -> None:
+    pred, shift = _windows([0.0, 1.0, 10.0], [0.9, 1.2, 5.0])
+    pairs = match_trajectories(pred, shift, 1, strategy, "fde")
+    assert pairs.idx_a.tolist() == [idx_a]
+    assert pairs.idx_b.tolist() == [idx_b]
+    assert pairs.pair_mask.tolist() == [mask]
+
+
+@pytest.mark.parametrize(
+    ("similarity", "expected"), [("fde", [0, 0]), ("ade", [1, 1])], ids=["fde", "ade"]
+)
+def test_matching_similarity_ade_vs_fde(similarity, expected) -> None:
+    # T = 3, s = 1: overlap is original steps 1, 2 versus shifted steps 0, 1
+    pred = torch.zeros(1, 2, 3, 2)
+    shift = torch.zeros(1, 2, 3, 2)
+    shift[0, 0, 0, 0], shift[0, 0, 1, 0] = 5.0, 0.4  # end close, start far: FDE 0.4, ADE 2.7
+    shift[0, 1, 0, 0], shift[0, 1, 1, 0] = 0.0, 0.5  # FDE 0.5, ADE 0.25
+    pairs = match_trajectories(pred, shift, 1, "forward", similarity)
+    assert pairs.idx_b.tolist() == [expected]
+
+
+def test_overlap_cost_values_and_no_grad() -> None:
+    pred, shift = _windows([0.0, 1.0], [0.9, 1.2])
+    pred.requires_grad_(True)
+    cost = overlap_cost(pred, shift, 1, "fde")
+    assert not cost.requires_grad
+    assert cost[0].flatten().tolist() == pytest.approx([0.9, 1.2, 0.1, 0.2])
+
+
+def test_no_gradient_through_matching() -> None:
+    # `probe` enters only the matching distances; a loss built on the pair indices
+    # must leave probe.grad empty
+    probe = torch.randn(2, 3, 4, 2, requires_grad=True)
+    other = torch.randn(2, 3, 4, 2, requires_grad=True)
+    pairs = match_trajectories(probe, other, 1, "bidirectional", "fde")
+    rows = torch.arange(2)[:, None]
+    loss = other[rows, pairs.idx_b].sum() + other[rows, pairs.idx_a].sum()
+    loss.backward()
+    assert probe.grad is None
+    assert other.grad is not None
+
+
+@pytest.mark.parametrize("strategy", MATCHING_STRATEGIES)
+def test_temporal_gradient_equals_gradient_with_frozen_matching(strategy) -> None:
+    gen = torch.Generator().manual_seed(0)
+    pred = torch.randn(2, 3, 5, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    shift = torch.randn(2, 3, 5, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    loss = temporal_consistency_loss(pred, shift, 2, strategy, "fde")
+    grad_pred, grad_shift = torch.autograd.grad(loss, (pred, shift))
+
+    pairs = match_trajectories(pred, shift, 2, strategy, "fde")
+    rows = torch.arange(2)[:, None]
+    per_pair = huber_xy(pred[:, :, 2:][rows, pairs.idx_a], shift[:, :, :3][rows, pairs.idx_b])
+    mask = pairs.pair_mask.double()
+    frozen = ((per_pair.mean(-1) * mask).sum(-1) / mask.sum(-1)).mean()
+    ref_pred, ref_shift = torch.autograd.grad(frozen, (pred, shift))
+    assert torch.allclose(loss, frozen)
+    assert torch.allclose(grad_pred, ref_pred) and torch.allclose(grad_shift, ref_shift)
+    assert grad_pred.abs().sum() > 0 and grad_shift.abs().sum() > 0  # both windows learn
+
+
+def test_temporal_loss_hand_value_and_stop_grad() -> None:
+    pred, shift = _windows([0.0], [0.5])
+    pred.requires_grad_(True)
+    shift.requires_grad_(True)
+    loss = temporal_consistency_loss(pred, shift, 1, "forward", "fde", stop_grad_shifted=True)
+    assert loss.item() == pytest.approx(0.125)
+    loss.backward()
+    assert shift.grad is None
+    assert pred.grad is not None
+    assert pred.grad[0, 0, 0].abs().sum() == 0  # step 0 is outside the overlap
+
+
+def test_temporal_bidirectional_duplicates_count_once() -> None:
+    # K = 2, A = [0, 10], B = [0.5, 9]: all pairs mutual -> 2 unique pairs
+    pred, shift = _windows([0.0, 10.0], [0.5, 9.0])
+    loss = temporal_consistency_loss(pred, shift, 1, "bidirectional", "fde")
+    assert loss.item() == pytest.approx((0.125 + 0.5) / 2)
+
+
+def test_temporal_sample_mask_excludes_items() -> None:
+    pred = torch.zeros(2, 1, 2, 2)
+    shift = torch.zeros(2, 1, 2, 2)
+    shift[0, 0, 0, 0] = 0.5
+    shift[1, 0, 0, 0] = 30.0
+    loss = temporal_consistency_loss(pred, shift, 1, sample_mask=torch.tensor([True, False]))
+    assert loss.item() == pytest.approx(0.125)
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda: match_trajectories(torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, 3, 2), 3),
+         "shift_steps"),
+        (lambda: match_trajectories(torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, 3, 2), -1),
+         "shift_steps"),
+        (lambda: match_trajectories(torch.zeros(1, 2, 3, 2), torch.zeros(1, 3, 3, 2), 1),
+         "shift_xy"),
+        (lambda: match_trajectories(torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, 3, 2), 1,
+                                    "sideways"), "strategy"),  # type: ignore[arg-type]
+        (lambda: match_trajectories(torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, 3, 2), 1,
+                                    "forward", "iou"), "similarity"),  # type: ignore[arg-type]
+        (lambda: match_trajectories(torch.full((1, 2, 3, 2), float("nan")),
+                                    torch.zeros(1, 2, 3, 2), 1, "hungarian"), "non-finite"),
+        (lambda: perturb_inputs(torch.zeros(1, 2, 3, 2), torch.zeros(1, 4, 2), True, -1.0),
+         "noise_sigma_m"),
+        (lambda: spatial_consistency_loss(torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, 4, 2)),
+         "delta_perturbed_back_xy"),
+    ],
+    ids=["shift-too-large", "shift-negative", "mode-mismatch", "unknown-strategy",
+         "unknown-similarity", "hungarian-nan", "negative-sigma", "spatial-shape"],
+)
+def test_bad_inputs_raise(call, match: str) -> None:
+    with pytest.raises(LossInputError, match=match):
+        call()
+
+
+# --- spatial consistency -----------------------------------------------------------------
+
+
+def test_flip_y_is_an_involution() -> None:
+    xy = torch.tensor([[1.0, 2.0], [-3.0, -4.0]])
+    assert flip_y(xy).tolist() == [[1.0, -2.0], [-3.0, 4.0]]
+    assert torch.equal(flip_y(flip_y(xy)), xy)
+
+
+@pytest.mark.parametrize(
+    "flip", [True, False, torch.tensor([True, False])], ids=["flip", "no-flip", "per-item"]
+)
+def test_perturbation_offsets_round_trip(flip) -> None:
+    gen = torch.Generator().manual_seed(3)
+    traj = torch.randn(2, 3, 4, 2, generator=gen)
+    hist = torch.randn(2, 5, 2, generator=gen)
+    delta = torch.randn(2, 3, 4, 2, generator=gen)
+    pert = SpatialPerturbation(flip=flip, noise_sigma_m=0.0)
+    traj_z, hist_z = pert.apply(traj, hist)
+    # without noise Z is its own inverse on positions, and Z^-1 undoes it on offsets
+    assert torch.allclose(unperturb_offsets(traj_z, flip), traj)
+    assert torch.allclose(unperturb_offsets(hist_z[:, None], flip)[:, 0], hist)
+    assert torch.allclose(pert.inverse_offsets(unperturb_offsets(delta, flip)), delta)
+    if flip is True:
+        assert torch.equal(traj_z, flip_y(traj))
+    if isinstance(flip, torch.Tensor):
+        assert torch.equal(traj_z[0], flip_y(traj[0])) and torch.equal(traj_z[1], traj[1])
+
+
+def test_noise_is_seeded_and_on_anchors_only() -> None:
+    traj = torch.zeros(2, 3, 4, 2)
+    hist = torch.ones(2, 5, 2)
+    a, hist_a = perturb_inputs(traj, hist, False, 0.3, torch.Generator().manual_seed(7))
+    b, _ = perturb_inputs(traj, hist, False, 0.3, torch.Generator().manual_seed(7))
+    c, _ = perturb_inputs(traj, hist, False, 0.3, torch.Generator().manual_seed(8))
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    assert torch.equal(hist_a, hist)
+    assert 0.1 < a.std().item() < 0.6
+
+
+def test_equivariant_head_gives_zero_spatial_loss() -> None:
+    # a head that commutes with the flip (a per-point linear map) is spatially consistent
+    def head(traj: torch.Tensor) -> torch.Tensor:
+        return 0.1 * traj
+
+    traj = torch.randn(2, 3, 4, 2, generator=torch.Generator().manual_seed(1))
+    pert = SpatialPerturbation.random(2, 0.5, 0.0, torch.Generator().manual_seed(2))
+    traj_z, _ = pert.apply(traj, torch.zeros(2, 1, 2))
+    back = pert.inverse_offsets(head(traj_z))
+    assert spatial_consistency_loss(head(traj), back).item() == pytest.approx(0.0, abs=1e-12)
+
+
+def test_spatial_loss_hand_value_mask_and_gradients() -> None:
+    delta = torch.zeros(1, 2, 2, 2, requires_grad=True)
+    back = torch.zeros(1, 2, 2, 2)
+    back[0, :, 0, 0] = 0.5  # step 0: Huber 0.125 on both modes
+    back[0, :, 1, 0] = 40.0  # step 1: masked out
+    back.requires_grad_(True)
+    valid = torch.tensor([[True, False]])
+    loss = spatial_consistency_loss(delta, back, valid)
+    assert loss.item() == pytest.approx(0.125)
+    loss.backward()
+    assert delta.grad is not None and back.grad is not None
+    assert delta.grad[0, :, 1].abs().sum() == 0
+    stopped = spatial_consistency_loss(delta, back, valid, stop_grad_clean=True)
+    assert not torch.autograd.grad(stopped, back)[0].eq(0).all()
+
+
+# --- properties ----------------------------------------------------------------------------
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    full=arrays(
+        "float64",
+        st.tuples(st.integers(1, 2), st.integers(1, 3), st.just(6), st.just(2)),
+        elements=st.floats(-50, 50, allow_nan=False, width=64),
+    ),
+    shift=st.integers(0, 2),
+    strategy=st.sampled_from(MATCHING_STRATEGIES),
+    similarity=st.sampled_from(["fde", "ade"]),
+)
+def test_temporal_loss_is_zero_for_identical_shifted_predictions(
+    full, shift, strategy, similarity
+) -> None:
+    num_steps = 6 - 3
+    full_t = torch.from_numpy(full)
+    pred = full_t[:, :, :num_steps]
+    shifted = full_t[:, :, shift : shift + num_steps]
+    if similarity == "fde":
+        # an endpoint shared by two different modes would make the FDE match ambiguous
+        ends = pred[:, :, -1]
+        assume(torch.cdist(ends, ends).add(torch.eye(ends.shape[1]) * 1e9).min() > 1e-9)
+    loss = temporal_consistency_loss(pred, shifted, shift, strategy, similarity)
+    assert loss.item() == pytest.approx(0.0, abs=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    traj=arrays("float64", (2, 2, 3, 2), elements=st.floats(-100, 100, width=64)),
+    flip=st.lists(st.booleans(), min_size=2, max_size=2),
+)
+def test_flip_round_trip_property(traj, flip) -> None:
+    traj_t = torch.from_numpy(traj)
+    flip_t = torch.tensor(flip)
+    traj_z, _ = perturb_inputs(traj_t, traj_t[:, 0, :, :], flip_t, 0.0)
+    assert torch.equal(unperturb_offsets(traj_z, flip_t), traj_t)

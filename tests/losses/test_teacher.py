@@ -1,0 +1,130 @@
+from __future__ import annotations
+
+import pytest
+import torch
+
+from teachers.errors import LossInputError
+from teachers.losses.teacher import teacher_target_loss
+from teachers.losses.wta import goal_loss, softmin_classification_loss, wta_regression_loss
+
+B, K, T = 3, 4, 5
+
+
+def _batch(seed: int = 0) -> dict[str, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    gt_valid = torch.ones(B, T, dtype=torch.bool)
+    gt_valid[1, 3:] = False  # item 1 has a masked tail
+    return {
+        "pred_xy": torch.randn(B, K, T, 2, generator=gen, dtype=torch.float64) * 3,
+        "scores": torch.randn(B, K, generator=gen, dtype=torch.float64),
+        "gt_xy": torch.randn(B, T, 2, generator=gen, dtype=torch.float64) * 3,
+        "gt_valid": gt_valid,
+    }
+
+
+def _no_teachers() -> dict[str, torch.Tensor]:
+    return {
+        "teacher_xy": torch.zeros(B, 0, T, 2, dtype=torch.float64),
+        "teacher_conf": torch.zeros(B, 0, dtype=torch.float64),
+        "teacher_mask": torch.zeros(B, 0, dtype=torch.bool),
+    }
+
+
+def test_zero_teachers_equals_plain_wta_losses() -> None:
+    batch = _batch()
+    goals = torch.randn(B, K, 2, dtype=torch.float64)
+    out = teacher_target_loss(**batch, **_no_teachers(), goals_xy=goals, temperature_m=2.0)
+    reg = wta_regression_loss(batch["pred_xy"], batch["gt_xy"], batch["gt_valid"])
+    cls = softmin_classification_loss(
+        batch["scores"], batch["pred_xy"], batch["gt_xy"], batch["gt_valid"], 2.0
+    )
+    goal = goal_loss(goals, batch["gt_xy"][:, -1], batch["gt_valid"][:, -1])
+    assert set(out) == {"reg", "cls", "goal"}
+    assert torch.allclose(out["reg"], reg)
+    assert torch.allclose(out["cls"], cls)
+    # the goal loss is averaged over the 3 items with a target, goal_loss over the 2 whose
+    # final step is valid
+    assert torch.allclose(out["goal"], goal * 2 / 3)
+
+
+@pytest.mark.parametrize(
+    ("conf", "mask"),
+    [(0.0, True), (1.0, False), (0.7, False)],
+    ids=["conf-zero", "masked-out", "masked-with-conf"],
+)
+def test_absent_teacher_contributes_nothing(conf: float, mask: bool) -> None:
+    batch = _batch(1)
+    far_teacher = torch.full((B, 1, T, 2), 80.0, dtype=torch.float64)
+    teachers = {
+        "teacher_xy": far_teacher,
+        "teacher_conf": torch.full((B, 1), conf, dtype=torch.float64),
+        "teacher_mask": torch.full((B, 1), mask),
+    }
+    with_teacher = teacher_target_loss(**batch, **teachers)
+    without = teacher_target_loss(**batch, **_no_teachers())
+    for key in ("reg", "cls"):
+        assert torch.allclose(with_teacher[key], without[key])
+
+
+def test_confidence_weighting_hand_values() -> None:
+    # K = 1, T = 1: item loss is Huber(pred, target); GT off by 0.5 m, teacher off by 3 m
+    pred = torch.zeros(1, 1, 1, 2, dtype=torch.float64, requires_grad=True)
+    gt = torch.tensor([[[0.5, 0.0]]], dtype=torch.float64)
+    teacher = torch.tensor([[[[3.0, 0.0]], [[0.0, 0.5]]]], dtype=torch.float64)
+    out = teacher_target_loss(
+        pred, torch.zeros(1, 1, dtype=torch.float64), gt, torch.ones(1, 1, dtype=torch.bool),
+        teacher, torch.tensor([[0.4, 0.6]], dtype=torch.float64), torch.tensor([[True, True]]),
+    )
+    assert out["reg"].item() == pytest.approx(0.125 + 0.4 * 2.5 + 0.6 * 0.125)
+    assert out["cls"].item() == pytest.approx(0.0)  # one mode: probability 1 = target
+    out["reg"].backward()
+    assert pred.grad is not None and pred.grad.abs().sum() > 0
+
+
+def test_teacher_identical_to_ground_truth_scales_by_one_plus_conf() -> None:
+    batch = _batch(2)
+    batch["gt_valid"] = torch.ones(B, T, dtype=torch.bool)
+    teachers = {
+        "teacher_xy": batch["gt_xy"][:, None].clone(),
+        "teacher_conf": torch.full((B, 1), 0.25, dtype=torch.float64),
+        "teacher_mask": torch.ones(B, 1, dtype=torch.bool),
+    }
+    out = teacher_target_loss(**batch, **teachers)
+    base = teacher_target_loss(**batch, **_no_teachers())
+    for key in ("reg", "cls"):
+        assert torch.allclose(out[key], 1.25 * base[key])
+
+
+def test_teacher_supervises_item_without_ground_truth() -> None:
+    pred = torch.zeros(2, 1, 2, 2, dtype=torch.float64)
+    gt = torch.zeros(2, 2, 2, dtype=torch.float64)
+    gt[0, :, 0] = 0.5
+    gt_valid = torch.tensor([[True, True], [False, False]])
+    teacher = torch.zeros(2, 1, 2, 2, dtype=torch.float64)
+    teacher[1, 0, :, 0] = 0.5
+    out = teacher_target_loss(
+        pred, torch.zeros(2, 1, dtype=torch.float64), gt, gt_valid, teacher,
+        torch.tensor([[0.0], [1.0]], dtype=torch.float64), torch.tensor([[False], [True]]),
+    )
+    assert out["reg"].item() == pytest.approx((0.125 + 0.125) / 2)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("teacher_conf", torch.tensor([[-0.1]] * B, dtype=torch.float64), "teacher_conf"),
+        ("teacher_conf", torch.tensor([[float("nan")]] * B, dtype=torch.float64), "teacher_conf"),
+        ("teacher_mask", torch.ones(B, 2, dtype=torch.bool), "teacher_mask"),
+        ("teacher_xy", torch.zeros(B, 1, T + 1, 2, dtype=torch.float64), "teacher_xy"),
+    ],
+    ids=["negative-conf", "nan-conf", "mask-shape", "teacher-steps"],
+)
+def test_bad_teacher_inputs_raise(field, value, match) -> None:
+    teachers = {
+        "teacher_xy": torch.zeros(B, 1, T, 2, dtype=torch.float64),
+        "teacher_conf": torch.full((B, 1), 0.5, dtype=torch.float64),
+        "teacher_mask": torch.ones(B, 1, dtype=torch.bool),
+    }
+    teachers[field] = value
+    with pytest.raises(LossInputError, match=match):
+        teacher_target_loss(**_batch(), **teachers)
