@@ -1,0 +1,59 @@
+from pathlib import Path
+
+import pytest
+
+from teachers.config import apply_overrides, load_config_file
+from teachers.errors import ConfigError
+from teachers.train.config import Matching, load_train_config, train_config_from_dict
+
+
+def test_defaults_and_overrides() -> None:
+    cfg = load_train_config(None, ["loss.temporal=true", "loss.matching=hungarian",
+                                   "features.history_steps=10", "optim.lr=0.01"])
+    assert cfg.loss.temporal and cfg.loss.matching is Matching.HUNGARIAN
+    assert cfg.model.history_steps == 10 and cfg.features.history_steps == 10
+    assert cfg.optim.lr == 0.01
+    assert train_config_from_dict(cfg.to_dict()) == cfg
+
+
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [
+        (["loss.bogus=1"], "loss.bogus"),
+        (["optim.lr=2.0"], "optim.lr"),
+        (["optim.epochs=0"], "epochs"),
+        (["loss.matching=sideways"], "sideways"),
+        (["loss.temporal=yes please"], "true/false"),
+        (["model.hidden_dim=4"], "hidden_dim"),
+        (["device=tpu"], "tpu"),
+        (["loss.temporal=true", "features.shift_steps=0"], "shift_steps"),
+        (["no-equals-sign"], "key.sub=value"),
+    ],
+    ids=["unknown-key", "lr-range", "epochs", "enum", "bool-type", "model-range", "device",
+         "temporal-without-shift", "bad-override"],
+)
+def test_bad_configs_are_named(overrides: list[str], needle: str) -> None:
+    with pytest.raises(ConfigError, match=needle):
+        load_train_config(None, overrides)
+
+
+@pytest.mark.parametrize("suffix", [".yaml", ".toml", ".json"])
+def test_config_files(tmp_path: Path, suffix: str) -> None:
+    text = {".yaml": "seed: 3\nloss:\n  spatial: true\n",
+            ".toml": "seed = 3\n[loss]\nspatial = true\n",
+            ".json": '{"seed": 3, "loss": {"spatial": true}}'}[suffix]
+    path = tmp_path / f"c{suffix}"
+    path.write_text(text)
+    cfg = load_train_config(path, [])
+    assert cfg.seed == 3 and cfg.loss.spatial
+
+
+def test_bad_config_file(tmp_path: Path) -> None:
+    path = tmp_path / "c.yaml"
+    path.write_text("- a list\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        load_config_file(path)
+    (tmp_path / "c.ini").write_text("x")
+    with pytest.raises(ConfigError, match="extension"):
+        load_config_file(tmp_path / "c.ini")
+    assert apply_overrides({"a": {"b": 1}}, ["a.b=2"]) == {"a": {"b": 2}}
