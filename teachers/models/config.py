@@ -1,0 +1,174 @@
+"""Configuration of the MISC forecaster: backbone choice, sizes and the Table 3 head switches."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+from teachers.config import build_dataclass, dataclass_to_dict
+from teachers.errors import ConfigError
+
+__all__ = ["BackboneKind", "ModelConfig"]
+
+# A dense BEV grid larger than this per side would dominate CPU time and memory.
+_MAX_GRID_CELLS_PER_SIDE = 256
+
+
+class BackboneKind(enum.StrEnum):
+    """Feature extractor of the forecaster.
+
+    Attributes:
+        TPCN: Point-cloud backbone (point branch + BEV voxel branch, multi-interval history).
+        VECTORNET: Polyline subgraphs followed by global self-attention over polylines.
+    """
+
+    TPCN = "tpcn"
+    VECTORNET = "vectornet"
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of :class:`teachers.models.misc.MISCModel`; validated on construction.
+
+    The defaults give a model of about 0.3M parameters that trains on a laptop CPU.
+
+    Attributes:
+        backbone: Which feature extractor produces the focal agent feature ``phi``.
+        hidden_dim: C, channels of point, polyline and agent features.
+        num_modes: K, trajectories predicted per focal agent.
+        history_steps: M, observed steps per agent in a window (must match the batch).
+        future_steps: T, predicted steps per trajectory.
+        lane_points: P, points per lane segment (must match the batch).
+        use_goal: Two-stage decoding (goal prediction, then goal-conditioned trajectory
+            completion). False: regress the K trajectories directly from ``phi``.
+        use_refinement: Refine the stage-1 trajectories with a residual block that also
+            predicts the mode scores. False: scores from a linear layer on stage-1 features.
+        num_heads: Attention heads; must divide ``hidden_dim``.
+        tpcn_blocks: Dual-representation (point + voxel) blocks of the TPCN backbone.
+        voxel_size_m: Side of one BEV cell of the TPCN voxel branch, metres.
+        grid_extent_m: Half side of the square BEV grid, centred on the focal agent's last
+            observed position, metres; points outside only take part in the point branch.
+        grid_channels: Channels of the BEV grid (points are projected down to these).
+        temporal_strides: Intervals, in steps, of the multi-interval temporal learning: the
+            history is also seen subsampled at each stride, ending at the last step.
+        vectornet_subgraph_layers: Node MLP + max-pool layers of each polyline subgraph.
+        vectornet_global_layers: Self-attention layers over all polylines.
+        position_scale_m: Input positions are divided by, and regressed positions multiplied
+            by, this length so activations stay of order one.
+        dropout: Dropout probability in MLPs and attention (0 keeps training deterministic
+            given the seed and is the paper-independent default).
+    """
+
+    backbone: BackboneKind = BackboneKind.TPCN
+    hidden_dim: int = 64
+    num_modes: int = 6
+    history_steps: int = 20
+    future_steps: int = 30
+    lane_points: int = 10
+    use_goal: bool = True
+    use_refinement: bool = True
+    num_heads: int = 4
+    tpcn_blocks: int = 2
+    voxel_size_m: float = 2.0
+    grid_extent_m: float = 32.0
+    grid_channels: int = 16
+    temporal_strides: tuple[int, ...] = (1, 2, 4)
+    vectornet_subgraph_layers: int = 2
+    vectornet_global_layers: int = 1
+    position_scale_m: float = 10.0
+    dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def grid_cells(self) -> int:
+        """Cells per side of the TPCN BEV grid."""
+        return math.ceil(2 * self.grid_extent_m / self.voxel_size_m - 1e-9)
+
+    def validate(self) -> None:
+        """Check types and ranges of every field.
+
+        Raises:
+            ConfigError: A field has a wrong type or an out-of-range value; the message names
+                the field, the value and the accepted range.
+        """
+        self._check_types()
+        checks: list[tuple[str, bool, str]] = [
+            ("hidden_dim", self.hidden_dim >= 8, ">= 8"),
+            ("num_modes", self.num_modes >= 1, ">= 1"),
+            ("history_steps", self.history_steps >= 2, ">= 2"),
+            ("future_steps", self.future_steps >= 1, ">= 1"),
+            ("lane_points", self.lane_points >= 2, ">= 2"),
+            ("num_heads", self.num_heads >= 1, ">= 1"),
+            ("num_heads", self.hidden_dim % max(self.num_heads, 1) == 0,
+             f"a divisor of hidden_dim={self.hidden_dim}"),
+            ("tpcn_blocks", self.tpcn_blocks >= 1, ">= 1"),
+            ("voxel_size_m", self.voxel_size_m > 0, "> 0"),
+            ("grid_extent_m", self.grid_extent_m >= self.voxel_size_m,
+             f">= voxel_size_m={self.voxel_size_m}"),
+            ("grid_extent_m", self.voxel_size_m <= 0 or self.grid_cells <= _MAX_GRID_CELLS_PER_SIDE,
+             f"at most {_MAX_GRID_CELLS_PER_SIDE // 2} voxels (<= "
+             f"{_MAX_GRID_CELLS_PER_SIDE // 2 * self.voxel_size_m} m at this voxel size)"),
+            ("grid_channels", self.grid_channels >= 1, ">= 1"),
+            ("temporal_strides", len(self.temporal_strides) >= 1, "non-empty"),
+            ("temporal_strides", all(1 <= s < self.history_steps for s in self.temporal_strides),
+             f"each in [1, history_steps={self.history_steps})"),
+            ("temporal_strides", len(set(self.temporal_strides)) == len(self.temporal_strides),
+             "without duplicates"),
+            ("vectornet_subgraph_layers", self.vectornet_subgraph_layers >= 1, ">= 1"),
+            ("vectornet_global_layers", self.vectornet_global_layers >= 1, ">= 1"),
+            ("position_scale_m", self.position_scale_m > 0, "> 0"),
+            ("dropout", 0.0 <= self.dropout < 1.0, "in [0, 1)"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ConfigError(
+                    f"ModelConfig.{name}={getattr(self, name)!r} is out of range: expected "
+                    f"{expected}"
+                )
+
+    def _check_types(self) -> None:
+        """Reject values of the wrong type (bool for int, str for an Enum, list for tuple)."""
+        if not isinstance(self.backbone, BackboneKind):
+            raise ConfigError(f"ModelConfig.backbone={self.backbone!r}: expected a BackboneKind "
+                              f"(one of {[b.value for b in BackboneKind]})")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.type == "int" and (isinstance(value, bool) or not isinstance(value, int)):
+                raise ConfigError(f"ModelConfig.{f.name}={value!r}: expected an integer")
+            if f.type == "float" and (isinstance(value, bool)
+                                      or not isinstance(value, int | float)):
+                raise ConfigError(f"ModelConfig.{f.name}={value!r}: expected a number")
+            if f.type == "bool" and not isinstance(value, bool):
+                raise ConfigError(f"ModelConfig.{f.name}={value!r}: expected true/false")
+        strides = self.temporal_strides
+        if not isinstance(strides, tuple) or not all(
+            isinstance(s, int) and not isinstance(s, bool) for s in strides
+        ):
+            raise ConfigError(f"ModelConfig.temporal_strides={strides!r}: expected a tuple of "
+                              "integers")
+
+    @staticmethod
+    def from_dict(values: dict[str, Any]) -> ModelConfig:
+        """Build from plain data (YAML/JSON), missing keys taking their defaults.
+
+        Args:
+            values: Field name to value; ``backbone`` as its string value, ``temporal_strides``
+                as a list.
+
+        Returns:
+            The validated config.
+
+        Raises:
+            ConfigError: An unknown key (named in the message), a wrong type or an
+                out-of-range value.
+        """
+        return build_dataclass(ModelConfig, values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON/YAML-serialisable data; ``from_dict(to_dict())`` gives an equal config."""
+        out: dict[str, Any] = dataclass_to_dict(self)
+        return out
