@@ -93,8 +93,8 @@ def _convert(value: Any, hint: Any, key: str) -> Any:
     if origin is tuple:
         if not isinstance(value, list | tuple):
             raise ConfigError(f"config key {key!r}: expected a list, got {value!r}")
-        args = typing.get_args(hint)
-        item = args[0] if args else Any
+        item_types = typing.get_args(hint)
+        item = item_types[0] if item_types else Any
         return tuple(_convert(v, item, key) for v in value)
     if hint is bool:
         if not isinstance(value, bool):

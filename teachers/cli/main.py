@@ -32,9 +32,13 @@ def data_import() -> None:
 
 def _register() -> None:
     # Imported here so that each command module can import this one for its group.
-    # One line per command module; keep sorted.
-    from teachers.cli import data_tools  # noqa: F401
-    # -- registered command modules (adapters add their line here) --
+    from teachers.cli import (  # noqa: F401
+        data_argoverse,
+        data_commonroad,
+        data_simulate,
+        data_tools,
+        train_eval,
+    )
 
 
 def main() -> None:
@@ -52,6 +56,3 @@ def main() -> None:
         click.echo(f"error: {type(err).__name__}: {err}", err=True)
         sys.exit(1)
 
-
-if __name__ == "__main__":
-    main()

@@ -96,6 +96,7 @@ class FeatureCollate:
         self.store = store
 
     def __call__(self, indices: list[int]) -> dict[str, torch.Tensor]:
+        """Collate the scenarios at ``indices``."""
         return collate_indices(self.store, np.asarray(indices, np.int64))
 
 

@@ -217,5 +217,5 @@ def scenario_features(scenario: Scenario, cfg: FeatureConfig) -> dict[str, np.nd
     out["shift_future_xy_m"] = np.where(sfut_valid[f][:, None], sfut_xy[f], 0.0).astype(np.float32)
     out["shift_future_valid"] = sfut_valid[f]
     out["origin_xy_m"] = origin
-    out["rotation_rad"] = np.float64(rotation)
+    out["rotation_rad"] = np.asarray(rotation, np.float64)
     return out

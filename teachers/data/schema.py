@@ -443,9 +443,9 @@ def table_to_scenarios(table: pa.Table, where: str = "<table>") -> list[Scenario
     """
     check_schema(table.schema, where)
     table = table.combine_chunks()
-    col = {name: table.column(name).chunk(0) if table.num_rows else None for name in table.column_names}
     if table.num_rows == 0:
         return []
+    col = {name: table.column(name).chunk(0) for name in table.column_names}
     tracks: pa.ListArray = col["tracks"]
     t_off = _offsets(tracks)
     t_struct = _values(tracks)

@@ -232,7 +232,8 @@ def shard_paths(path: Path) -> list[Path]:
         raise InputFormatError(f"{path}: no such shard file or directory")
     manifest = read_manifest(path)
     if manifest is None:
-        partial = " (an unfinished write: re-run the stage)" if (path / PARTIAL_NAME).exists() else ""
+        unfinished = (path / PARTIAL_NAME).exists()
+        partial = " (an unfinished write: re-run the stage)" if unfinished else ""
         raise InputFormatError(f"{path}: no {MANIFEST_NAME}, not a finished shard set{partial}")
     if manifest.get("schema_version") != SCHEMA_VERSION:
         raise SchemaVersionError(f"{path / MANIFEST_NAME}: schema version "

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +13,7 @@ from teachers.data.schema import Scenario
 from teachers.errors import InputFormatError
 
 
-def _stats(values: list[float]) -> dict[str, float]:
+def _stats(values: Sequence[float]) -> dict[str, float]:
     arr = np.asarray(values, np.float64)
     if arr.size == 0:
         return {"mean": float("nan"), "min": float("nan"), "max": float("nan")}

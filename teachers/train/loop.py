@@ -6,7 +6,7 @@ Thin plumbing around :class:`teachers.train.objective.MISCObjective` (the losses
 generators seeded with ``(seed, e, rank)``, so a resumed run continues exactly as an
 uninterrupted one and the same seed on the CPU gives bit-identical checkpoints and metrics.
 
-Multi-process training: launch with ``torchrun --nproc-per-node N -m teachers.cli.main train ...``;
+Multi-process training: launch with ``torchrun --nproc-per-node N -m teachers train ...``;
 each process takes every N-th scenario of the epoch's permutation, gradients are averaged by
 :class:`torch.nn.parallel.DistributedDataParallel` (gloo on the CPU, nccl on GPUs), and rank 0
 validates and writes checkpoints.
@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
@@ -271,7 +270,3 @@ def model_from_checkpoint(path: Path, device: torch.device | str = "cpu",
     return model.to(device).eval(), cfg
 
 
-def seed_everything(seed: int) -> None:
-    """Seed torch and numpy (for scripts that build models outside :func:`train`)."""
-    torch.manual_seed(seed)
-    np.random.seed(seed)

@@ -1,0 +1,101 @@
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from teachers.cli.main import _register, cli
+from teachers.errors import CheckpointError
+from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
+from teachers.train.config import load_train_config
+from teachers.train.loop import train
+
+from .conftest import TINY
+
+
+def _cfg(shards: tuple[Path, Path], *extra: str):
+    train_dir, val_dir = shards
+    return load_train_config(None, [*TINY, f"data.train={train_dir}", f"data.val={val_dir}",
+                                    *extra])
+
+
+def _same_weights(a: Path, b: Path) -> bool:
+    sa, sb = load_checkpoint(a)["model"], load_checkpoint(b)["model"]
+    return all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        [],
+        ["loss.temporal=true", "loss.spatial=true"],
+        ["model.backbone=vectornet", "loss.temporal=true", "loss.matching=hungarian"],
+        ["model.use_goal=false", "model.use_refinement=false", "loss.spatial=true"],
+    ],
+    ids=["baseline", "dual-consistency", "vectornet-hungarian", "no-heads"],
+)
+def test_train_writes_checkpoints_metrics_and_best(
+        tmp_path: Path, synthetic_shards: tuple[Path, Path], extra: list[str]) -> None:
+    result = train(_cfg(synthetic_shards, *extra), tmp_path / "run")
+    assert [e for e, _ in epoch_checkpoints(result.run_dir)] == [0, 1]
+    assert result.best_checkpoint.exists()
+    rows = list(csv.DictReader((result.run_dir / "metrics.csv").open()))
+    assert len(rows) == 2 and float(rows[-1]["val_min_fde_6"]) > 0
+    if "loss.temporal=true" in extra:
+        assert float(rows[0]["train_temporal"]) >= 0
+
+
+def test_same_seed_same_weights_and_resume_matches(
+        tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
+    cfg = _cfg(synthetic_shards, "loss.temporal=true", "loss.spatial=true")
+    full = train(cfg, tmp_path / "full")
+    again = train(cfg, tmp_path / "again")
+    assert _same_weights(full.run_dir / "checkpoints/epoch-001.pt",
+                         again.run_dir / "checkpoints/epoch-001.pt")
+    # Simulate a crash after epoch 0: drop epoch 1's outputs, then resume.
+    (again.run_dir / "checkpoints/epoch-001.pt").unlink()
+    with pytest.raises(CheckpointError, match="--resume"):
+        train(cfg, again.run_dir)
+    resumed = train(cfg, again.run_dir, resume=True)
+    assert _same_weights(full.run_dir / "checkpoints/epoch-001.pt",
+                         resumed.run_dir / "checkpoints/epoch-001.pt")
+    assert [r["val_min_fde_6"] for r in resumed.history] == \
+        [r["val_min_fde_6"] for r in full.history]
+
+
+def test_cli_train_then_evaluate(tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
+    _register()
+    train_dir, val_dir = synthetic_shards
+    runner = CliRunner()
+    args = ["train", "--train", str(train_dir), "--val", str(val_dir), "--out",
+            str(tmp_path / "run"), "--epochs", "1"]
+    for item in TINY:
+        args += ["--set", item]
+    result = runner.invoke(cli, args, catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "best checkpoint" in result.output
+    result = runner.invoke(cli, ["evaluate", "--checkpoint", str(tmp_path / "run/best.pt"),
+                                 "--shards", str(val_dir), "--out", str(tmp_path / "eval"),
+                                 "--max-shift", "2"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "min_fde_6" in result.output and "inconsistency_s2" in result.output
+    assert (tmp_path / "eval/metrics.json").exists()
+
+
+def test_ddp_two_processes(tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
+    train_dir, val_dir = synthetic_shards
+    torchrun = Path(sys.executable).parent / "torchrun"
+    cmd = [str(torchrun), "--nproc-per-node", "2", "--master-port", "29517", "-m",
+           "teachers", "train", "--train", str(train_dir), "--val", str(val_dir),
+           "--out", str(tmp_path / "ddp"), "--epochs", "1"]
+    for item in TINY:
+        cmd += ["--set", item]
+    env = {**os.environ, "TEACHERS_NO_PROGRESS": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    state = load_checkpoint(tmp_path / "ddp/checkpoints/epoch-000.pt")
+    assert state["history"][0]["val_min_fde_6"] > 0
