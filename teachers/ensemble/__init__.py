@@ -1,0 +1,1 @@
+"""Ensemble members: training N MISC models and dumping their predictions as shards."""

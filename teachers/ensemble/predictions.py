@@ -1,0 +1,239 @@
+"""Prediction shards: every member's K trajectories and scores per scenario.
+
+Layout: ``PRED/<member_id>/shard-NNNNN.parquet`` plus a ``manifest.json`` per member; prediction
+shard ``NNNNN`` holds the scenarios of scenario shard ``NNNNN`` in the same order, so the
+cluster stage stacks shard ``NNNNN`` of every member into one chunk.
+
+Schema, version 1 (one row per scenario, member and mode)::
+
+    scenario_id    string
+    member_id      string
+    mode           int32                       0 .. K-1
+    score          float32                     the member's probability of the mode; the K
+                                               scores of a (scenario, member) sum to 1
+    trajectory_xy  fixed_size_list<float32>    T*2 values (x0, y0, x1, y1, ...), metres, in the
+                                               focal agent frame of the scenario's reference
+                                               window: the frame the model predicts in and the
+                                               trainer reads teacher targets in, so clustering
+                                               and training need no transform, and k-means
+                                               distances do not depend on map coordinates
+    origin_x_m     float64                     frame origin in the scenario's source frame
+    origin_y_m     float64
+    rotation_rad   float64                     frame x axis in the source frame; source =
+                                               R(rotation) @ xy + origin
+
+Float columns are written with byte-stream-split encoding and zstd (see
+``bench/bench_prediction_shards.py`` for the sizes and speeds measured).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from teachers.data.shards import atomic_write_parquet, read_shard_table
+from teachers.errors import PredictionShardError, SchemaError, SchemaVersionError
+
+PREDICTIONS_VERSION = 1
+_VERSION_KEY = b"teachers.predictions_version"
+_STEPS_KEY = b"teachers.future_steps"
+#: Tolerance on the sum of a member's scores for one scenario.
+SCORE_SUM_ATOL = 1e-3
+FLOAT_COLUMNS = ["score", "trajectory_xy", "origin_x_m", "origin_y_m", "rotation_rad"]
+
+
+def predictions_schema(future_steps: int) -> pa.Schema:
+    """Arrow schema of a prediction shard for ``T = future_steps``."""
+    return pa.schema(
+        [("scenario_id", pa.string()), ("member_id", pa.string()), ("mode", pa.int32()),
+         ("score", pa.float32()), ("trajectory_xy", pa.list_(pa.float32(), 2 * future_steps)),
+         ("origin_x_m", pa.float64()), ("origin_y_m", pa.float64()),
+         ("rotation_rad", pa.float64())],
+        metadata={_VERSION_KEY: str(PREDICTIONS_VERSION).encode(),
+                  _STEPS_KEY: str(future_steps).encode()},
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class MemberPredictions:
+    """One member's predictions for ``S`` scenarios.
+
+    Attributes:
+        member_id: The member.
+        scenario_ids: ``S`` scenario ids.
+        pred_xy_m: ``[S, K, T, 2]`` float32, focal agent frame, metres.
+        probs: ``[S, K]`` float32, rows sum to 1.
+        origin_xy_m: ``[S, 2]`` float64 frame origins in the source frame.
+        rotation_rad: ``[S]`` float64 frame rotations.
+    """
+
+    member_id: str
+    scenario_ids: list[str]
+    pred_xy_m: np.ndarray
+    probs: np.ndarray
+    origin_xy_m: np.ndarray
+    rotation_rad: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class EnsembleChunk:
+    """All members' predictions for ``S`` scenarios, ``N`` members, ``K`` modes.
+
+    Attributes:
+        scenario_ids: ``S`` scenario ids.
+        member_ids: ``N`` member ids, sorted.
+        pred_xy_m: ``[S, N, K, T, 2]`` float32, focal agent frame, metres (0 where absent).
+        probs: ``[S, N, K]`` float32 (0 where absent).
+        present: ``[S, N]`` bool, whether member n predicted scenario s.
+        origin_xy_m: ``[S, 2]`` float64.
+        rotation_rad: ``[S]`` float64.
+    """
+
+    scenario_ids: list[str]
+    member_ids: list[str]
+    pred_xy_m: np.ndarray
+    probs: np.ndarray
+    present: np.ndarray
+    origin_xy_m: np.ndarray
+    rotation_rad: np.ndarray
+
+
+def predictions_to_table(pred: MemberPredictions) -> pa.Table:
+    """Encode one member's predictions as a prediction-shard table."""
+    s, k, t, _ = pred.pred_xy_m.shape
+    flat = np.ascontiguousarray(pred.pred_xy_m, np.float32).reshape(-1)
+    traj = pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), 2 * t)
+    return pa.Table.from_arrays(
+        [pa.array(np.repeat(np.asarray(pred.scenario_ids, dtype=object), k).tolist(),
+                  pa.string()),
+         pa.array([pred.member_id] * (s * k), pa.string()),
+         pa.array(np.tile(np.arange(k, dtype=np.int32), s), pa.int32()),
+         pa.array(np.asarray(pred.probs, np.float32).reshape(-1), pa.float32()),
+         traj,
+         pa.array(np.repeat(pred.origin_xy_m[:, 0], k).astype(np.float64), pa.float64()),
+         pa.array(np.repeat(pred.origin_xy_m[:, 1], k).astype(np.float64), pa.float64()),
+         pa.array(np.repeat(pred.rotation_rad, k).astype(np.float64), pa.float64())],
+        schema=predictions_schema(t))
+
+
+def write_prediction_shard(path: Path, pred: MemberPredictions) -> None:
+    """Write one member's prediction shard atomically (byte-stream-split + zstd floats)."""
+    atomic_write_parquet(path, predictions_to_table(pred), use_byte_stream_split=FLOAT_COLUMNS,
+                         use_dictionary=["scenario_id", "member_id"])
+
+
+def read_prediction_shard(path: Path, future_steps: int) -> MemberPredictions:
+    """Read and validate one member's prediction shard.
+
+    Raises:
+        SchemaVersionError: Another version or horizon.
+        SchemaError: Missing columns or other types (schema drift).
+        PredictionShardError: Several members in one shard, NaN/inf trajectories, negative
+            scores, scores of a scenario not summing to 1, duplicate (scenario, mode) rows,
+            or scenarios with differing mode counts.
+    """
+    table = read_shard_table(path)
+    meta = table.schema.metadata or {}
+    if meta.get(_VERSION_KEY) != str(PREDICTIONS_VERSION).encode():
+        raise SchemaVersionError(f"{path}: predictions version {meta.get(_VERSION_KEY)!r}, "
+                                 f"expected {PREDICTIONS_VERSION}")
+    if meta.get(_STEPS_KEY) != str(future_steps).encode():
+        raise SchemaVersionError(f"{path}: predictions of T={meta.get(_STEPS_KEY)!r} steps, "
+                                 f"expected T={future_steps}")
+    for expected in predictions_schema(future_steps):
+        if expected.name not in table.column_names:
+            raise SchemaError(f"{path}: missing column {expected.name!r}")
+        if table.schema.field(expected.name).type != expected.type:
+            raise SchemaError(f"{path}: column {expected.name!r} has type "
+                              f"{table.schema.field(expected.name).type}, expected "
+                              f"{expected.type}")
+    members = pc.unique(table.column("member_id")).to_pylist()
+    if len(members) != 1:
+        raise PredictionShardError(f"{path}: holds members {members[:5]}, expected exactly one")
+    ids = table.column("scenario_id").to_numpy(zero_copy_only=False)
+    mode = table.column("mode").to_numpy()
+    score = table.column("score").to_numpy().astype(np.float32)
+    traj = pc.list_flatten(table.column("trajectory_xy")).to_numpy().reshape(
+        -1, future_steps, 2)
+    # Rows of a scenario are contiguous and ordered by mode (as written); check, don't assume.
+    starts = np.flatnonzero(np.concatenate([[True], ids[1:] != ids[:-1]]))
+    counts = np.diff(np.append(starts, len(ids)))
+    scenario_ids = [str(x) for x in ids[starts]]
+    if len(set(scenario_ids)) != len(scenario_ids):
+        dup = next(x for x in scenario_ids if scenario_ids.count(x) > 1)
+        raise PredictionShardError(f"{path}: scenario {dup} rows are split or duplicated")
+    k = int(counts[0]) if len(counts) else 0
+    if np.any(counts != k):
+        bad = scenario_ids[int(np.flatnonzero(counts != k)[0])]
+        raise PredictionShardError(f"{path}: scenario {bad} has "
+                                   f"{int(counts[scenario_ids.index(bad)])} modes, expected {k}")
+    if not np.array_equal(mode, np.tile(np.arange(k), len(starts))):
+        bad_row = int(np.flatnonzero(mode != np.tile(np.arange(k), len(starts)))[0])
+        raise PredictionShardError(f"{path}: scenario {ids[bad_row]} modes are duplicated or "
+                                   f"out of order (row {bad_row} has mode {mode[bad_row]})")
+    if not np.isfinite(traj).all():
+        bad_row = int(np.flatnonzero(~np.isfinite(traj).all(axis=(1, 2)))[0])
+        raise PredictionShardError(f"{path}: scenario {ids[bad_row]} mode {mode[bad_row]} "
+                                   "trajectory holds NaN or inf")
+    probs = score.reshape(-1, k) if k else np.zeros((0, 0), np.float32)
+    if not np.isfinite(probs).all() or (probs < 0).any():
+        bad = scenario_ids[int(np.flatnonzero(~(np.isfinite(probs) & (probs >= 0)).all(1))[0])]
+        raise PredictionShardError(f"{path}: scenario {bad} has a negative or non-finite score")
+    sums = probs.sum(axis=1)
+    if np.any(np.abs(sums - 1) > SCORE_SUM_ATOL):
+        i = int(np.flatnonzero(np.abs(sums - 1) > SCORE_SUM_ATOL)[0])
+        raise PredictionShardError(f"{path}: scenario {scenario_ids[i]} scores sum to "
+                                   f"{sums[i]:.4f}, expected 1")
+    origin = np.stack([table.column("origin_x_m").to_numpy()[starts],
+                       table.column("origin_y_m").to_numpy()[starts]], axis=1)
+    return MemberPredictions(members[0] if members else "", scenario_ids,
+                             traj.reshape(len(starts), k, future_steps, 2), probs,
+                             origin, table.column("rotation_rad").to_numpy()[starts])
+
+
+def stack_members(preds: list[MemberPredictions], allow_missing: bool = False,
+                  where: str = "") -> EnsembleChunk:
+    """Stack members' predictions of the same scenarios into one chunk.
+
+    Args:
+        preds: One entry per member (any order; sorted by member id here).
+        allow_missing: Accept scenarios some members did not predict (marked absent in
+            ``present``); otherwise such a scenario is an error.
+        where: Text naming the shard, for messages.
+
+    Raises:
+        PredictionShardError: Duplicate member ids, differing K or T, or (without
+            ``allow_missing``) a scenario missing from some member.
+    """
+    if not preds:
+        raise PredictionShardError(f"{where}: no member predictions to stack")
+    preds = sorted(preds, key=lambda p: p.member_id)
+    member_ids = [p.member_id for p in preds]
+    if len(set(member_ids)) != len(member_ids):
+        raise PredictionShardError(f"{where}: member ids {member_ids} are not unique")
+    shapes = {p.pred_xy_m.shape[1:] for p in preds if len(p.scenario_ids)}
+    if len(shapes) > 1:
+        raise PredictionShardError(f"{where}: members predict different [K, T, 2]: {shapes}")
+    scenario_ids = list(dict.fromkeys(sid for p in preds for sid in p.scenario_ids))
+    position = {sid: i for i, sid in enumerate(scenario_ids)}
+    k, t, _ = shapes.pop() if shapes else (0, 0, 2)
+    s, n = len(scenario_ids), len(preds)
+    pred_xy = np.zeros((s, n, k, t, 2), np.float32)
+    probs = np.zeros((s, n, k), np.float32)
+    present = np.zeros((s, n), bool)
+    origin = np.zeros((s, 2), np.float64)
+    rotation = np.zeros(s, np.float64)
+    for j, p in enumerate(preds):
+        rows = np.asarray([position[sid] for sid in p.scenario_ids], np.int64)
+        pred_xy[rows, j], probs[rows, j], present[rows, j] = p.pred_xy_m, p.probs, True
+        origin[rows], rotation[rows] = p.origin_xy_m, p.rotation_rad
+    if not allow_missing and not present.all():
+        i, j = (int(v[0]) for v in np.nonzero(~present))
+        raise PredictionShardError(f"{where}: member {member_ids[j]} has no prediction for "
+                                   f"scenario {scenario_ids[i]} (pass allow_missing to cluster "
+                                   "the members that have one)")
+    return EnsembleChunk(scenario_ids, member_ids, pred_xy, probs, present, origin, rotation)
