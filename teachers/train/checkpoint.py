@@ -6,6 +6,8 @@ A run directory holds::
     checkpoints/epoch-NNN.pt one per finished epoch (model, optimiser, scheduler, history)
     best.pt                  the epoch with the lowest validation minFDE6
     metrics.csv              one row per finished epoch, rewritten atomically from the history
+                             (deterministic: same seed, same bytes)
+    timing.csv               wall time and throughput per epoch (appended; varies run to run)
 """
 
 from __future__ import annotations
@@ -67,3 +69,13 @@ def write_metrics_csv(path: Path, history: list[dict[str, Any]]) -> None:
     for row in history:
         writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
     atomic_write_bytes(path, buffer.getvalue().encode())
+
+
+def append_timing(path: Path, row: dict[str, Any]) -> None:
+    """Append one row of per-epoch timings (header on first write)."""
+    new = not path.exists()
+    with open(path, "a", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(row), lineterminator="\n")
+        if new:
+            writer.writeheader()
+        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})

@@ -36,6 +36,7 @@ from teachers.progress import track
 from teachers.train.checkpoint import (
     epoch_checkpoints,
     load_checkpoint,
+    append_timing,
     save_checkpoint,
     write_metrics_csv,
 )
@@ -214,10 +215,12 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False) -> TrainResult:
             for key, value in losses.items():
                 sums[key] = sums.get(key, 0.0) + float(value.detach())
         elapsed = time.perf_counter() - started
-        row: dict[str, Any] = {"epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
-                               "epoch_s": elapsed,
-                               "train_samples_per_s": steps_per_epoch * cfg.optim.batch_size
-                               * world / max(elapsed, 1e-9)}
+        # Timings go to timing.csv, not the history, so checkpoints and metrics.csv are
+        # bit-identical across runs of the same seed.
+        timing = {"epoch": epoch, "epoch_s": elapsed,
+                  "train_samples_per_s": steps_per_epoch * cfg.optim.batch_size * world
+                  / max(elapsed, 1e-9)}
+        row: dict[str, Any] = {"epoch": epoch, "lr": optimizer.param_groups[0]["lr"]}
         row.update({f"train_{k}": v / steps_per_epoch for k, v in sums.items()})
         if world > 1:
             dist.barrier()
@@ -237,6 +240,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False) -> TrainResult:
             if improved:
                 save_checkpoint(run_dir / "best.pt", state)
             write_metrics_csv(run_dir / "metrics.csv", history)
+            append_timing(run_dir / "timing.csv", timing)
         if world > 1:
             dist.barrier()
             # Keep every rank's history in step so a resume on any rank sees the same.

@@ -99,3 +99,12 @@ def test_ddp_two_processes(tmp_path: Path, synthetic_shards: tuple[Path, Path]) 
     assert proc.returncode == 0, proc.stderr[-3000:]
     state = load_checkpoint(tmp_path / "ddp/checkpoints/epoch-000.pt")
     assert state["history"][0]["val_min_fde_6"] > 0
+
+
+def test_same_seed_gives_identical_checkpoint_and_metrics_bytes(
+        tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
+    cfg = _cfg(synthetic_shards, "optim.epochs=1", "loss.temporal=true")
+    a, b = train(cfg, tmp_path / "a"), train(cfg, tmp_path / "b")
+    for name in ["checkpoints/epoch-000.pt", "metrics.csv", "best.pt"]:
+        assert (a.run_dir / name).read_bytes() == (b.run_dir / name).read_bytes(), name
+    assert (a.run_dir / "timing.csv").exists()
