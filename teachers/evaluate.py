@@ -138,10 +138,29 @@ def report_json(path: Path) -> dict[str, Any]:
     return dict(json.loads(path.read_text()))
 
 
+def targets_as_predictions(path: Path, store: FeatureStore, max_targets: int,
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Teacher targets of ``store``'s scenarios as predictions ``[N, J, T, 2]``, ``[N, J]``.
+
+    Empty target slots (fewer clusters than J) repeat the most confident target with
+    probability 0, so they neither help nor hurt min-over-modes metrics.
+    """
+    from teachers.cluster.targets import load_targets
+
+    steps = store.arrays["future_xy_m"].shape[1]
+    xy, conf, mask = load_targets(path, store.scenario_ids, steps, max_targets)
+    best = np.argmax(np.where(mask, conf, -1.0), axis=1)
+    filler = xy[np.arange(len(xy)), best]
+    xy = np.where(mask[:, :, None, None], xy, filler[:, None])
+    conf = np.where(mask, conf, 0.0)
+    return xy, conf / conf.sum(axis=1, keepdims=True)
+
+
 def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
                          max_shift: int = 5, limit: int = 0,
                          av2_submission: Path | None = None,
-                         device: str = "cpu") -> str:
+                         device: str = "cpu", targets: list[Path] | None = None,
+                         names: list[str] | None = None) -> str:
     """Evaluate checkpoints on a shard set; write the report; return its Markdown table.
 
     Args:
@@ -152,6 +171,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         limit: Only the first N scenarios (0: all).
         av2_submission: Also write an Argoverse 2 submission Parquet for the first checkpoint.
         device: Where to run.
+        targets: Teacher-target shard sets evaluated as predictions (one row each).
+        names: Row names for ``checkpoints`` then ``targets`` (default: derived from paths).
     """
     from teachers.data.shards import iter_scenarios
     from teachers.metrics.submission import write_av2_submission
@@ -172,11 +193,20 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
             for shift, value in inconsistency_curve(model, scenarios, cfg.features, max_shift,
                                                     device=device).items():
                 row[f"inconsistency_s{shift}"] = value
-        name = path.parent.name if path.name == "best.pt" else path.stem
+        name = names[index] if names else (path.parent.name if path.name == "best.pt"
+                                           else path.stem)
         rows[name if name not in rows else f"{name}-{index}"] = row
         if av2_submission is not None and index == 0:
             write_av2_submission(av2_submission, [sc.scenario_id for sc in scenarios],
                                  [sc.focal_track_id for sc in scenarios],
                                  predictions_to_source(pred, store), probs.astype(np.float64))
+    for offset, path in enumerate(targets or []):
+        features = cfg.features if checkpoints else FeatureConfig()
+        store = build_feature_store(scenarios, features, total=len(scenarios))
+        xy, conf = targets_as_predictions(path, store, max_targets=6)
+        index = len(checkpoints) + offset
+        name = names[index] if names and index < len(names) else f"ensemble ({path.name})"
+        rows[name] = displacement_metrics(xy, conf, store)
     return write_report(out_dir, rows, {"shards": str(shards), "num_scenarios": len(scenarios),
-                                        "checkpoints": [str(p) for p in checkpoints]})
+                                        "checkpoints": [str(p) for p in checkpoints],
+                                        "targets": [str(p) for p in targets or []]})

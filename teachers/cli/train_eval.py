@@ -48,7 +48,7 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
 
 
 @cli.command()
-@click.option("--checkpoint", "checkpoints", multiple=True, required=True,
+@click.option("--checkpoint", "checkpoints", multiple=True,
               type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Model checkpoint (repeatable: one table row each).")
 @click.option("--shards", type=click.Path(exists=True, path_type=Path), required=True,
@@ -61,13 +61,35 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
               help="Evaluate only the first N scenarios (0: all).")
 @click.option("--av2-submission", type=click.Path(dir_okay=False, path_type=Path),
               help="Also write an Argoverse 2 submission Parquet (first checkpoint).")
+@click.option("--targets", "targets", multiple=True,
+              type=click.Path(exists=True, path_type=Path),
+              help="Teacher-target shards to evaluate as predictions (repeatable).")
+@click.option("--ensemble", "ensemble_dir", type=click.Path(exists=True, file_okay=False,
+              path_type=Path), help="Add a row per member of this ensemble directory.")
+@click.option("--name", "names", multiple=True,
+              help="Row names, in order: ensemble members, checkpoints, then targets.")
 @click.option("--device", default="cpu", show_default=True)
 def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shift: int,
-             limit: int, av2_submission: Path | None, device: str) -> None:
-    """Report minADE/minFDE/MR at K=1 and K=6, brier-minFDE6 and temporal inconsistency."""
+             limit: int, av2_submission: Path | None, targets: tuple[Path, ...],
+             ensemble_dir: Path | None, names: tuple[str, ...], device: str) -> None:
+    """Report minADE/minFDE/MR at K=1 and K=6, brier-minFDE6 and temporal inconsistency.
+
+    Rows: each member of --ensemble, each --checkpoint, each --targets set (the clustered
+    ensemble used directly as predictions): the teacher-quality report in one table.
+    """
     from teachers.evaluate import evaluate_checkpoints
 
-    table = evaluate_checkpoints(list(checkpoints), shards, out_dir, max_shift=max_shift,
-                                 limit=limit, av2_submission=av2_submission, device=device)
+    paths = list(checkpoints)
+    if ensemble_dir is not None:
+        members = sorted(p for p in ensemble_dir.glob("*/best.pt"))
+        paths = members + paths
+    if not paths and not targets:
+        raise click.UsageError("give --checkpoint, --ensemble or --targets")
+    if names and len(names) != len(paths) + len(targets):
+        raise click.BadParameter(f"{len(names)} names for {len(paths) + len(targets)} rows",
+                                 param_hint="--name")
+    table = evaluate_checkpoints(paths, shards, out_dir, max_shift=max_shift,
+                                 limit=limit, av2_submission=av2_submission, device=device,
+                                 targets=list(targets), names=list(names) or None)
     click.echo(table)
     click.echo(f"wrote {out_dir / 'metrics.json'} and {out_dir / 'metrics.md'}")

@@ -34,9 +34,9 @@ from teachers.evaluate import evaluate_store
 from teachers.models.misc import MISCModel
 from teachers.progress import track
 from teachers.train.checkpoint import (
+    append_timing,
     epoch_checkpoints,
     load_checkpoint,
-    append_timing,
     save_checkpoint,
     write_metrics_csv,
 )

@@ -1,0 +1,42 @@
+"""``teachers pipeline run FILE``: a whole run from a YAML stage list."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from teachers.cli.main import cli
+
+
+@cli.group()
+def pipeline() -> None:
+    """Run pipelines (data -> members -> predict -> cluster -> student -> evaluate)."""
+
+
+@pipeline.command(name="run")
+@click.argument("path", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--workdir", type=click.Path(file_okay=False, path_type=Path),
+              help="Override the pipeline's workdir.")
+@click.option("--var", "variables", multiple=True, metavar="KEY=VALUE",
+              help="Override one of the pipeline's vars (repeatable).")
+@click.option("--force", is_flag=True, help="Run every stage, even those up to date.")
+def run(path: Path, workdir: Path | None, variables: tuple[str, ...], force: bool) -> None:
+    """Run the stages of PATH that are not up to date, then print its summary files."""
+    from teachers.pipeline.runner import load_pipeline, run_pipeline
+
+    overrides = {}
+    for item in variables:
+        if "=" not in item:
+            raise click.BadParameter(f"{item!r} is not KEY=VALUE", param_hint="--var")
+        key, value = item.split("=", 1)
+        overrides[key] = value
+    spec = load_pipeline(path, workdir, overrides)
+    run_pipeline(spec, force=force, echo=click.echo)
+    for item in spec.summary:
+        target = Path(item)
+        if target.suffix in (".md", ".txt") and target.exists():
+            click.echo(f"\n{target}:\n")
+            click.echo(target.read_text())
+        else:
+            click.echo(f"{'written' if target.exists() else 'missing'}: {target}")

@@ -1,0 +1,1 @@
+"""Pipelines: whole runs as YAML stage lists, skipped when up to date, resumable."""
