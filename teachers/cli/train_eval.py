@@ -24,9 +24,12 @@ from teachers.cli.main import cli
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               required=True, help="Run directory (config, checkpoints, metrics.csv).")
 @click.option("--resume", is_flag=True, help="Continue from the last finished epoch.")
+@click.option("--overwrite", is_flag=True,
+              help="Replace a run directory made with another config.")
 def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: str | None,
           val_shards: str | None, target_shards: str | None, epochs: int | None,
-          seed: int | None, device: str | None, out_dir: Path, resume: bool) -> None:
+          seed: int | None, device: str | None, out_dir: Path, resume: bool,
+          overwrite: bool) -> None:
     """Train the MISC forecaster (goal -> completion -> refinement, DCC and TTC switches)."""
     from teachers.train.config import load_train_config
     from teachers.train.loop import train as run_train
@@ -40,7 +43,7 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
     if target_shards:
         extra.append("loss.teacher=true")
     cfg = load_train_config(config_path, extra)
-    result = run_train(cfg, out_dir, resume=resume)
+    result = run_train(cfg, out_dir, resume=resume, overwrite=overwrite)
     last = result.history[-1] if result.history else {}
     shown = {k: v for k, v in last.items() if k.startswith("val_") or k == "train_total"}
     click.echo(f"best checkpoint: {result.best_checkpoint}")

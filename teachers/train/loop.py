@@ -118,25 +118,33 @@ def _device(cfg: TrainConfig, rank: int) -> torch.device:
     return torch.device(cfg.device)
 
 
-def _check_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool) -> None:
+def _check_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool) -> None:
     config_path = run_dir / "config.json"
     if config_path.exists():
         old = json.loads(config_path.read_text())
         if old != cfg.to_dict():
-            raise CheckpointError(f"{run_dir}: holds a run with another config; choose another "
-                                  "--out or delete it")
+            if not overwrite:
+                raise CheckpointError(f"{run_dir}: holds a run with another config; pass "
+                                      "--overwrite to replace it or choose another --out")
+            for _, path in epoch_checkpoints(run_dir):
+                path.unlink()
+            for name in ("best.pt", "metrics.csv", "timing.csv"):
+                (run_dir / name).unlink(missing_ok=True)
+            return
         if not resume and epoch_checkpoints(run_dir):
             raise CheckpointError(f"{run_dir}: already holds checkpoints; pass --resume to "
                                   "continue the run")
 
 
-def train(cfg: TrainConfig, run_dir: Path, resume: bool = False) -> TrainResult:
+def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
+          overwrite: bool = False) -> TrainResult:
     """Train one MISC model as configured, writing the run directory.
 
     Args:
         cfg: The training config (``data.train`` must name a shard set).
         run_dir: Output directory (config, checkpoints, metrics).
         resume: Continue from the last finished epoch in ``run_dir``.
+        overwrite: Replace a run made with another config (otherwise an error).
 
     Returns:
         The run's best checkpoint and metric history.
@@ -148,13 +156,15 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False) -> TrainResult:
     rank, world = _dist_info()
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
+    if world > 1 and overwrite:
+        raise ConfigError("--overwrite is not supported under torchrun; clear the run first")
     device = _device(cfg, rank)
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
     torch.use_deterministic_algorithms(device.type == "cpu", warn_only=True)
     run_dir.mkdir(parents=True, exist_ok=True)
     if rank == 0:
-        _check_run_dir(run_dir, cfg, resume)
+        _check_run_dir(run_dir, cfg, resume, overwrite)
         atomic_write_json(run_dir / "config.json", cfg.to_dict())
 
     train_store = attach_targets(load_store(cfg.data.train, cfg, cfg.data.max_train_scenarios),
