@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from teachers.cli.main import data
+from teachers.cli.main import cli, data
 from teachers.data.shards import iter_scenarios, read_manifest
 from teachers.data.summary import find_scenario, plot_scenario, summarize_scenarios
 
@@ -50,4 +50,27 @@ def plot(scenario_id: str, shards: Path, out_path: Path) -> None:
     """Draw a scenario's lanes, histories and future to a PNG."""
     scenario = find_scenario(iter_scenarios(shards), scenario_id, str(shards))
     plot_scenario(scenario, out_path)
+    click.echo(f"wrote {out_path}")
+
+
+@cli.command(name="plot")
+@click.argument("scenario_id")
+@click.option("--shards", type=click.Path(exists=True, path_type=Path), required=True,
+              help="Scenario shard set holding the scenario.")
+@click.option("--predictions", type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="Prediction directory (PRED/<member>/shard-*.parquet): members' modes.")
+@click.option("--targets", type=click.Path(exists=True, path_type=Path),
+              help="Teacher-target shard set: teacher targets with confidences.")
+@click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Student checkpoint: its prediction.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
+              required=True, help="PNG file to write.")
+def plot_teachers(scenario_id: str, shards: Path, predictions: Path | None,
+                  targets: Path | None, checkpoint: Path | None, out_path: Path) -> None:
+    """Draw a scenario with members' modes, teacher targets and a student's prediction."""
+    from teachers.plotting import teacher_overlays
+
+    scenario = find_scenario(iter_scenarios(shards), scenario_id, str(shards))
+    extra = teacher_overlays(scenario, predictions, targets, checkpoint)
+    plot_scenario(scenario, out_path, extra)
     click.echo(f"wrote {out_path}")

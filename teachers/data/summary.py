@@ -66,8 +66,10 @@ def plot_scenario(scenario: Scenario, out_path: Path, extra: dict[str, Any] | No
     Args:
         scenario: The scenario.
         out_path: PNG path (written atomically).
-        extra: Optional overlays: ``pred_xy`` ``[K, T, 2]`` and ``pred_prob`` ``[K]`` in the
-            scenario's source frame, drawn as dashed lines with their probabilities.
+        extra: Optional overlays, all in the scenario's source frame, metres:
+            ``members_xy`` ``[N, K, T, 2]`` every ensemble member's modes (faint);
+            ``teacher_xy`` ``[J, T, 2]`` with ``teacher_conf`` ``[J]`` (bold, labelled);
+            ``pred_xy`` ``[K, T, 2]`` with ``pred_prob`` ``[K]`` the student (dashed).
     """
     import matplotlib
 
@@ -98,7 +100,22 @@ def plot_scenario(scenario: Scenario, out_path: Path, extra: dict[str, Any] | No
     fut = scenario.xy_m[f, e:fut_end][scenario.valid[f, e:fut_end]]
     ax.plot(hist[:, 0], hist[:, 1], color="#e6a100", lw=2.5, label="focal history", zorder=4)
     ax.plot(fut[:, 0], fut[:, 1], color="#d62728", lw=2.5, label="ground truth", zorder=4)
-    if extra and "pred_xy" in extra:
+    extra = extra or {}
+    if "members_xy" in extra:
+        members = np.asarray(extra["members_xy"])
+        colors = plt.get_cmap("tab10")
+        for n, modes in enumerate(members):
+            for k, traj in enumerate(modes):
+                ax.plot(traj[:, 0], traj[:, 1], color=colors(n % 10), lw=0.8, alpha=0.35,
+                        label=f"member {n}" if k == 0 and n < 3 else None, zorder=3)
+    if "teacher_xy" in extra:
+        conf = np.asarray(extra.get("teacher_conf", np.ones(len(extra["teacher_xy"]))))
+        for j, traj in enumerate(np.asarray(extra["teacher_xy"])):
+            ax.plot(traj[:, 0], traj[:, 1], color="#6a0dad", lw=1.0 + 4.0 * float(conf[j]),
+                    label="teacher targets" if j == 0 else None, zorder=6)
+            ax.annotate(f"{float(conf[j]):.2f}", traj[-1], fontsize=9, color="#6a0dad",
+                        fontweight="bold")
+    if "pred_xy" in extra:
         probs = extra.get("pred_prob")
         for k, traj in enumerate(np.asarray(extra["pred_xy"])):
             label = "prediction" if k == 0 else None
