@@ -1,0 +1,98 @@
+"""Training throughput (samples/s) on the CPU: baseline vs temporal consistency and friends.
+
+The paper says temporal consistency nearly doubles training cost (two forward passes); we aim
+for at most 1.5x by encoding the map once for both windows. This runs the same batches through
+each configuration in one process and prints samples/s and the cost relative to the baseline,
+including the naive temporal consistency that re-encodes the map for the shifted window.
+
+    .venv/bin/python bench/bench_train.py [--shards DIR] [--steps 20] [--threads 2]
+
+Without --shards it simulates 120 s of SUMO grid traffic first (about 10 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from teachers.data.base import convert
+from teachers.data.dataset import augment_batch, build_feature_store, collate_indices
+from teachers.data.features import FeatureConfig
+from teachers.data.shards import load_scenarios
+from teachers.data.sumo import SumoAdapter, SumoConfig
+from teachers.models.config import BackboneKind, ModelConfig
+from teachers.models.misc import MISCModel
+from teachers.train.config import LossConfig
+from teachers.train.objective import MISCObjective
+
+
+class NaiveTemporal(MISCObjective):
+    """Temporal consistency without sharing: the map is encoded again for the shifted window."""
+
+    def forward(self, batch, generator=None):  # type: ignore[no-untyped-def]
+        out = super().forward(batch, generator)
+        shifted = self.model(batch, window="shift")  # no map cache: a second full pass
+        return {**out, "total": out["total"] + 0.0 * shifted["traj_xy"].sum()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--shards", type=Path)
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--backbone", default="tpcn", choices=["tpcn", "vectornet"])
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    if args.shards is None:
+        tmp = Path(tempfile.mkdtemp())
+        convert(SumoAdapter(SumoConfig(seed=0, duration_s=120.0)), tmp / "sim")
+        args.shards = tmp / "sim"
+    scenarios = load_scenarios(args.shards)[: args.steps * args.batch_size]
+    store = build_feature_store(scenarios, FeatureConfig(shift_steps=1), total=len(scenarios))
+    batches = [collate_indices(store, np.arange(i, min(i + args.batch_size, len(store))))
+               for i in range(0, len(store), args.batch_size)][: args.steps]
+    model_cfg = ModelConfig(backbone=BackboneKind(args.backbone))
+    rows = [
+        ("baseline (WTA, goal, refinement)", MISCObjective, LossConfig()),
+        ("+ temporal, map encoded once", MISCObjective, LossConfig(temporal=True)),
+        ("+ temporal, map re-encoded (naive)", NaiveTemporal, LossConfig(temporal=True)),
+        ("+ spatial", MISCObjective, LossConfig(spatial=True)),
+        ("+ temporal + spatial (MISC)", MISCObjective, LossConfig(temporal=True, spatial=True)),
+    ]
+    print(f"{len(batches)} batches of {args.batch_size} real SUMO scenarios, backbone "
+          f"{args.backbone}, {args.threads} threads")
+    print(f"{'configuration':40s} {'samples/s':>10s} {'cost vs baseline':>17s}")
+    setups = []
+    for name, cls, loss in rows:
+        torch.manual_seed(0)
+        model = MISCModel(model_cfg)
+        objective = cls(model, loss, 1)
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+        setups.append((name, objective, opt, torch.Generator().manual_seed(0)))
+    best: dict[str, float] = {}
+    # Round-robin over configurations, best of --rounds, so load changes hit all alike.
+    for _ in range(args.rounds):
+        for name, objective, opt, gen in setups:
+            started = time.perf_counter()
+            samples = 0
+            for batch in batches:
+                losses = objective(augment_batch(batch, gen), generator=gen)
+                opt.zero_grad()
+                losses["total"].backward()
+                opt.step()
+                samples += batch["agent_xy_m"].shape[0]
+            rate = samples / (time.perf_counter() - started)
+            best[name] = max(best.get(name, 0.0), rate)
+    base = best[rows[0][0]]
+    for name, _, _ in rows:
+        print(f"{name:40s} {best[name]:10.1f} {base / best[name]:16.2f}x")
+
+if __name__ == "__main__":
+    main()
