@@ -31,15 +31,6 @@ from teachers.train.config import LossConfig
 from teachers.train.objective import MISCObjective
 
 
-class NaiveTemporal(MISCObjective):
-    """Temporal consistency without sharing: the map is encoded again for the shifted window."""
-
-    def forward(self, batch, generator=None):  # type: ignore[no-untyped-def]
-        out = super().forward(batch, generator)
-        shifted = self.model(batch, window="shift")  # no map cache: a second full pass
-        return {**out, "total": out["total"] + 0.0 * shifted["traj_xy"].sum()}
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--shards", type=Path)
@@ -60,20 +51,20 @@ def main() -> None:
                for i in range(0, len(store), args.batch_size)][: args.steps]
     model_cfg = ModelConfig(backbone=BackboneKind(args.backbone))
     rows = [
-        ("baseline (WTA, goal, refinement)", MISCObjective, LossConfig()),
-        ("+ temporal, map encoded once", MISCObjective, LossConfig(temporal=True)),
-        ("+ temporal, map re-encoded (naive)", NaiveTemporal, LossConfig(temporal=True)),
-        ("+ spatial", MISCObjective, LossConfig(spatial=True)),
-        ("+ temporal + spatial (MISC)", MISCObjective, LossConfig(temporal=True, spatial=True)),
+        ("baseline (WTA, goal, refinement)", True, LossConfig()),
+        ("+ temporal, map encoded once", True, LossConfig(temporal=True)),
+        ("+ temporal, map re-encoded (naive)", False, LossConfig(temporal=True)),
+        ("+ spatial", True, LossConfig(spatial=True)),
+        ("+ temporal + spatial (MISC)", True, LossConfig(temporal=True, spatial=True)),
     ]
     print(f"{len(batches)} batches of {args.batch_size} real SUMO scenarios, backbone "
           f"{args.backbone}, {args.threads} threads")
     print(f"{'configuration':40s} {'samples/s':>10s} {'cost vs baseline':>17s}")
     setups = []
-    for name, cls, loss in rows:
+    for name, share, loss in rows:
         torch.manual_seed(0)
         model = MISCModel(model_cfg)
-        objective = cls(model, loss, 1)
+        objective = MISCObjective(model, loss, 1, share_map=share)
         opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
         setups.append((name, objective, opt, torch.Generator().manual_seed(0)))
     best: dict[str, float] = {}

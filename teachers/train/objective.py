@@ -35,13 +35,16 @@ class MISCObjective(nn.Module):
         model: The forecaster.
         loss: Switches and weights.
         shift_steps: ``s`` of the temporal consistency (the batch's shifted window).
+        share_map: Encode the map once for both windows (False re-encodes it, for benchmarks).
     """
 
-    def __init__(self, model: MISCModel, loss: LossConfig, shift_steps: int) -> None:
+    def __init__(self, model: MISCModel, loss: LossConfig, shift_steps: int,
+                 share_map: bool = True) -> None:
         super().__init__()
         self.model = model
         self.loss = loss
         self.shift_steps = shift_steps
+        self.share_map = share_map
 
     def _teachers(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
         gt = batch["future_xy_m"]
@@ -81,7 +84,8 @@ class MISCObjective(nn.Module):
         if model_cfg.use_goal:
             terms["goal"] = stage1["goal"]
         if cfg.temporal:
-            shifted = self.model(batch, window="shift", map_cache=out["map_cache"])
+            cache = out["map_cache"] if self.share_map else None
+            shifted = self.model(batch, window="shift", map_cache=cache)
             has_window = batch["shift_agent_valid"][:, 0, -1]
             terms["temporal"] = temporal_consistency_loss(
                 out["traj_xy"], shifted["traj_xy"], self.shift_steps, cfg.matching.value,
