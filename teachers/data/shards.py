@@ -210,7 +210,9 @@ def write_scenario_shards(
             seen.add(sc.scenario_id)
         path = out_dir / SHARD_PATTERN.format(index)
         if not path.exists():
-            atomic_write_parquet(path, scenarios_to_table(chunk))
+            # Dictionary encoding of the float lists costs time and saves nothing.
+            atomic_write_parquet(path, scenarios_to_table(chunk),
+                                 use_dictionary=["dataset", "source_file"])
         shards.append({"name": path.name, "num_rows": len(chunk), "sha256": file_sha256(path)})
     # Shards left from an earlier, longer run of the same spec cannot exist (same bytes), but a
     # set truncated by a changed input would have been refused above.

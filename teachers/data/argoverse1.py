@@ -1,0 +1,593 @@
+"""Argoverse 1 forecasting adapter: one CSV per scenario, optional city vector maps.
+
+CSV columns ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME``, 50 steps at 10 Hz (history 20,
+future 30). Timestamps become step indices ``round((t - t0) * 10)`` with ``t0`` the scenario's
+first timestamp; a track without a row at a step is invalid there. ``OBJECT_TYPE`` ``AGENT``
+marks the focal track (exactly one); ``AGENT``, ``AV`` and ``OTHERS`` are all vehicles.
+
+AV1 gives positions only, so velocity and heading are derived by
+:func:`kinematics_from_positions` (finite differences over valid neighbours, a masked moving
+average, heading held where the agent is nearly still).
+
+Lanes come from the Argoverse 1 vector maps, ``pruned_argoverse_<CITY>_<id>_vector_map.xml``
+(OSM-like ``node`` elements with ``x``/``y`` and ``way`` elements with a ``lane_id``
+attribute, ``nd`` refs and ``tag`` k/v pairs), one per city, loaded once per city and cropped to
+``lane_radius_m`` around the focal agent's last observed position. References follow the
+Argoverse 2 policy (see :mod:`teachers.data.argoverse2`): successors/predecessors outside the
+file are dropped and counted, an unknown neighbour id or node ref is an error. No real AV1 map
+was available to check that policy against. Without a map directory every scenario is
+lane-free and a warning says so.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pacsv
+
+from teachers.data.argoverse2 import LaneArchive, build_lane_archive
+from teachers.data.base import SourceAdapter
+from teachers.data.schema import LaneMap, Scenario
+from teachers.data.shards import file_sha256
+from teachers.errors import (
+    ColumnTypeError,
+    DanglingReferenceError,
+    DuplicateIdError,
+    EmptyInputError,
+    InputFormatError,
+    InvalidValueError,
+    MissingColumnError,
+    TrackTooShortError,
+)
+
+logger = logging.getLogger(__name__)
+
+AV1_SAMPLE_RATE_HZ = 10.0
+AV1_HISTORY_STEPS = 20
+AV1_FUTURE_STEPS = 30
+AV1_FOCAL_TYPE = "AGENT"
+
+#: AV1 OBJECT_TYPE -> :data:`teachers.data.schema.OBJECT_TYPES`.
+AV1_OBJECT_TYPES: dict[str, str] = {"AGENT": "vehicle", "AV": "vehicle", "OTHERS": "vehicle"}
+
+#: Column -> Arrow type the CSV reader converts it to.
+AV1_COLUMNS: dict[str, pa.DataType] = {
+    "TIMESTAMP": pa.float64(),
+    "TRACK_ID": pa.string(),
+    "OBJECT_TYPE": pa.string(),
+    "X": pa.float64(),
+    "Y": pa.float64(),
+    "CITY_NAME": pa.string(),
+}
+
+MAP_FILE_PATTERN = re.compile(r"pruned_argoverse_(?P<city>[A-Za-z]+)_(?P<map_id>\d+)"
+                              r"_vector_map\.xml")
+
+
+# ----------------------------------------------------------------------------- kinematics
+
+
+def kinematics_from_positions(
+    xy_m: np.ndarray,
+    valid: np.ndarray,
+    dt_s: float,
+    smooth_steps: int = 5,
+    min_speed_mps: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and heading of ``A`` tracks from their positions alone.
+
+    Velocity at a step is the central difference where both neighbours are valid, the one-sided
+    difference where one is, and 0 for an isolated step; it is then averaged over a centred
+    window of ``smooth_steps`` steps, counting only steps that have a velocity. Heading is the
+    direction of the smoothed velocity where the speed reaches ``min_speed_mps``; elsewhere the
+    heading of the nearest earlier such step is held (the first such step's heading before it,
+    0 for a track that never moves).
+
+    Args:
+        xy_m: ``[A, S, 2]`` positions, metres; values at invalid steps are ignored.
+        valid: ``[A, S]`` bool.
+        dt_s: Time between steps, seconds.
+        smooth_steps: Odd window length, steps (1: no smoothing).
+        min_speed_mps: Speed below which heading is held, metres per second.
+
+    Returns:
+        ``velocity_mps`` ``[A, S, 2]`` float64 and ``heading_rad`` ``[A, S]`` float64, both 0
+        at invalid steps.
+    """
+    num_tracks, num_steps = valid.shape
+    xy = np.where(valid[..., None], xy_m, 0.0)
+    step_ok = valid[:, 1:] & valid[:, :-1]                       # [A, S-1] pair (t, t+1)
+    diff = (xy[:, 1:] - xy[:, :-1]) / dt_s * step_ok[..., None]
+    total = np.zeros((num_tracks, num_steps, 2))
+    count = np.zeros((num_tracks, num_steps))
+    total[:, 1:] += diff                                          # backward difference at t
+    count[:, 1:] += step_ok
+    total[:, :-1] += diff                                         # forward difference at t
+    count[:, :-1] += step_ok
+    has = count > 0
+    raw = total / np.maximum(count, 1)[..., None]
+
+    half = max(smooth_steps, 1) // 2
+    weights = np.pad(has.astype(np.float64), ((0, 0), (half + 1, half)))
+    values = np.pad(raw * has[..., None], ((0, 0), (half + 1, half), (0, 0)))
+    cum_w, cum_v = np.cumsum(weights, axis=1), np.cumsum(values, axis=1)
+    width = 2 * half + 1
+    win_w = cum_w[:, width:] - cum_w[:, :-width]
+    win_v = cum_v[:, width:] - cum_v[:, :-width]
+    velocity = np.where(has[..., None], win_v / np.maximum(win_w, 1e-12)[..., None], 0.0)
+
+    moving = has & (np.hypot(velocity[..., 0], velocity[..., 1]) >= min_speed_mps)
+    steps = np.broadcast_to(np.arange(num_steps), (num_tracks, num_steps))
+    last = np.maximum.accumulate(np.where(moving, steps, -1), axis=1)
+    first = np.argmax(moving, axis=1)
+    source = np.where(last >= 0, last, first[:, None])
+    direction = np.arctan2(velocity[..., 1], velocity[..., 0])
+    heading = np.take_along_axis(direction, source, axis=1)
+    heading = np.where(valid & moving.any(axis=1, keepdims=True), heading, 0.0)
+    return velocity, heading
+
+
+# ----------------------------------------------------------------------------- vector maps
+
+
+def _bool_tag(value: str, key: str, where: str) -> bool:
+    if value not in ("True", "False"):
+        raise InvalidValueError(f"{where}: tag {key}={value!r}, expected 'True' or 'False'")
+    return value == "True"
+
+
+def read_av1_vector_map(path: Path) -> LaneArchive:
+    """Parse one Argoverse 1 vector-map XML into a lane archive.
+
+    Args:
+        path: ``pruned_argoverse_<CITY>_<id>_vector_map.xml``.
+
+    Returns:
+        The checked archive (lane ids are the ``lane_id`` attributes).
+
+    Raises:
+        InputFormatError: The XML is malformed or an element lacks a field.
+        DanglingReferenceError: A way refers to an unknown node or neighbour lane.
+    """
+    where = str(path)
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as err:
+        raise InputFormatError(f"{where}: not a readable vector-map XML ({err})") from err
+    node_index: dict[int, int] = {}
+    node_xy: list[tuple[float, float]] = []
+    lane_ids: list[int] = []
+    node_refs: list[int] = []
+    n_points, succ, n_succ, pred, n_pred = [], [], [], [], []
+    left, right, inter = [], [], []
+    for child in root:
+        try:
+            if child.tag == "node":
+                node_index[int(child.attrib["id"])] = len(node_xy)
+                node_xy.append((float(child.attrib["x"]), float(child.attrib["y"])))
+                continue
+            if child.tag != "way":
+                raise InputFormatError(f"{where}: unknown element <{child.tag}>, expected only "
+                                       "<node> and <way>")
+            lane = int(child.attrib["lane_id"])
+        except KeyError as err:
+            raise InputFormatError(f"{where}: <{child.tag}> lacks attribute {err.args[0]!r}, "
+                                   "expected node id/x/y and way lane_id") from err
+        except ValueError as err:
+            raise ColumnTypeError(f"{where}: <{child.tag} {child.attrib}> has a non-numeric "
+                                  f"attribute ({err})") from err
+        lane_where = f"{where}: lane {lane}"
+        tags: dict[str, str] = {}
+        lane_succ, lane_pred, refs = [], [], []
+        try:
+            for element in child:
+                if element.tag == "nd":
+                    refs.append(int(element.attrib["ref"]))
+                elif element.tag == "tag":
+                    key, value = element.attrib["k"], element.attrib["v"]
+                    if key == "successor":
+                        lane_succ.append(int(value))
+                    elif key == "predecessor":
+                        lane_pred.append(int(value))
+                    else:
+                        tags[key] = value
+        except KeyError as err:
+            raise InputFormatError(f"{lane_where}: a child lacks attribute {err.args[0]!r}, "
+                                   "expected <nd ref=...> and <tag k=... v=...>") from err
+        except ValueError as err:
+            raise ColumnTypeError(f"{lane_where}: a node ref or successor/predecessor is not an "
+                                  f"integer ({err})") from err
+        for key in ("is_intersection", "l_neighbor_id", "r_neighbor_id"):
+            if key not in tags:
+                raise InputFormatError(f"{lane_where}: lacks tag {key!r}")
+        neighbors = []
+        for key in ("l_neighbor_id", "r_neighbor_id"):
+            value = tags[key]
+            if value == "None":
+                neighbors.append(-1)
+                continue
+            try:
+                neighbors.append(int(value))
+            except ValueError as err:
+                raise ColumnTypeError(f"{lane_where}: tag {key}={value!r}, expected a lane id "
+                                      "or 'None'") from err
+        lane_ids.append(lane)
+        node_refs.extend(refs)
+        n_points.append(len(refs))
+        succ.extend(lane_succ)
+        n_succ.append(len(lane_succ))
+        pred.extend(lane_pred)
+        n_pred.append(len(lane_pred))
+        left.append(neighbors[0])
+        right.append(neighbors[1])
+        inter.append(_bool_tag(tags["is_intersection"], "is_intersection", lane_where))
+    try:
+        point_rows = [node_index[ref] for ref in node_refs]
+    except KeyError as err:
+        owner = lane_ids[int(np.searchsorted(np.cumsum(n_points), node_refs.index(err.args[0]),
+                                             side="right"))]
+        raise DanglingReferenceError(f"{where}: lane {owner} refers to node {err.args[0]}, "
+                                     "which is not a <node> of the file") from err
+    nodes = np.array(node_xy, np.float64).reshape(-1, 2)
+    return build_lane_archive(
+        where,
+        np.array(lane_ids, np.int64),
+        nodes[np.array(point_rows, np.int64)] if point_rows else np.zeros((0, 2)),
+        np.array(n_points, np.int64),
+        np.array(succ, np.int64),
+        np.array(n_succ, np.int64),
+        np.array(pred, np.int64),
+        np.array(n_pred, np.int64),
+        np.array(left, np.int64),
+        np.array(right, np.int64),
+        np.array(inter, np.bool_),
+    )
+
+
+# ----------------------------------------------------------------------------- scenarios
+
+
+@dataclass(frozen=True)
+class Argoverse1Config:
+    """Settings of the Argoverse 1 import.
+
+    Attributes:
+        root: Directory searched (recursively) for ``*.csv`` scenario files.
+        map_dir: Directory of ``pruned_argoverse_<CITY>_<id>_vector_map.xml``; None for
+            lane-free scenarios.
+        lane_radius_m: Keep lanes with a centerline point within this distance of the focal
+            agent's last observed position, metres.
+        history_steps: M, observed steps (20 in AV1).
+        future_steps: T, steps to predict (30 in AV1).
+        smooth_steps: Odd window of the velocity moving average, steps.
+        min_speed_mps: Below this speed heading is held, metres per second.
+    """
+
+    root: Path
+    map_dir: Path | None = None
+    lane_radius_m: float = 100.0
+    history_steps: int = AV1_HISTORY_STEPS
+    future_steps: int = AV1_FUTURE_STEPS
+    smooth_steps: int = 5
+    min_speed_mps: float = 0.5
+
+
+def find_vector_maps(map_dir: Path) -> dict[str, Path]:
+    """City code -> vector-map XML in ``map_dir``.
+
+    Raises:
+        EmptyInputError: The directory holds no vector-map XML.
+        DuplicateIdError: Two files claim the same city.
+    """
+    maps: dict[str, Path] = {}
+    for path in sorted(map_dir.glob("pruned_argoverse_*_vector_map.xml")):
+        match = MAP_FILE_PATTERN.fullmatch(path.name)
+        if match is None:
+            raise InputFormatError(f"{path}: expected the name pruned_argoverse_<CITY>_<id>"
+                                   "_vector_map.xml")
+        city = match["city"]
+        if city in maps:
+            raise DuplicateIdError(f"{map_dir}: two vector maps for city {city}: "
+                                   f"{maps[city].name} and {path.name}, expected one per city")
+        maps[city] = path
+    if not maps:
+        raise EmptyInputError(f"{map_dir}: no pruned_argoverse_<CITY>_<id>_vector_map.xml "
+                              "files, expected the Argoverse 1 map_files directory")
+    return maps
+
+
+def _name_csv_column(path: Path, arrow_message: str) -> str:
+    # pyarrow names a bad column by number only ("In CSV column #3: ..."): add its name.
+    match = re.search(r"column #(\d+)", arrow_message)
+    with open(path, encoding="utf-8", errors="replace") as handle:
+        header = handle.readline().strip().split(",")
+    if match is None or int(match[1]) >= len(header):
+        return ""
+    return f"column {header[int(match[1])]!r}: "
+
+
+def read_av1_table(path: Path) -> pa.Table:
+    """Read an AV1 scenario CSV, checking columns, types and missing values.
+
+    Args:
+        path: The CSV file.
+
+    Returns:
+        The table with the :data:`AV1_COLUMNS` columns.
+
+    Raises:
+        EmptyInputError: The file holds no rows.
+        InputFormatError: The CSV is malformed or truncated.
+        MissingColumnError: A required column is absent.
+        ColumnTypeError: A value does not convert to its column's type.
+        InvalidValueError: A value is missing or NaN.
+    """
+    where = f"{path}: scenario {path.stem}"
+    try:
+        table = pacsv.read_csv(
+            path,
+            read_options=pacsv.ReadOptions(use_threads=False),
+            convert_options=pacsv.ConvertOptions(column_types=AV1_COLUMNS,
+                                                  strings_can_be_null=True),
+        )
+    except pa.ArrowInvalid as err:
+        text = str(err)
+        if "Empty CSV file" in text:
+            raise EmptyInputError(f"{where}: empty file, expected a header and rows") from err
+        if "conversion error" in text:
+            raise ColumnTypeError(f"{where}: {_name_csv_column(path, text)}{text}, expected "
+                                  "numbers in TIMESTAMP, X and Y") from err
+        raise InputFormatError(f"{where}: malformed or truncated CSV ({text})") from err
+    except OSError as err:
+        raise InputFormatError(f"{where}: cannot read ({err})") from err
+    for name in AV1_COLUMNS:
+        if name not in table.column_names:
+            raise MissingColumnError(f"{where}: missing column {name!r}; the header has "
+                                     f"{table.column_names}, expected {list(AV1_COLUMNS)}")
+    table = table.select(list(AV1_COLUMNS))
+    if table.num_rows == 0:
+        raise EmptyInputError(f"{where}: header only, expected one row per track and timestep")
+    for name in AV1_COLUMNS:
+        col = table.column(name)
+        if col.null_count:
+            row = int(np.argmax(col.is_null().to_numpy(zero_copy_only=False)))
+            track = table.column("TRACK_ID")[row].as_py()
+            who = f"track {track} " if track is not None and name != "TRACK_ID" else ""
+            raise InvalidValueError(f"{where}: {who}column {name!r} is empty or NaN in data "
+                                    f"row {row + 1}, expected a value in every row")
+    return table
+
+
+class Argoverse1Adapter(SourceAdapter):
+    """Argoverse 1 forecasting: one scenario per CSV, lanes from the city vector maps.
+
+    Attributes:
+        external_refs_pruned: Successor/predecessor references to lanes outside their vector
+            map dropped (counted once per city map).
+    """
+
+    name = "av1"
+
+    def __init__(self, config: Argoverse1Config) -> None:
+        """Set up the adapter.
+
+        Args:
+            config: Root directory, optional map directory and settings; checked here.
+
+        Raises:
+            InvalidValueError: A setting is out of range.
+        """
+        if not math.isfinite(config.lane_radius_m) or config.lane_radius_m <= 0:
+            raise InvalidValueError(f"lane_radius_m={config.lane_radius_m}, expected a finite "
+                                    "number > 0")
+        if config.history_steps < 1 or config.future_steps < 1:
+            raise InvalidValueError(f"history_steps={config.history_steps}, future_steps="
+                                    f"{config.future_steps}, expected both >= 1")
+        if config.smooth_steps < 1 or config.smooth_steps % 2 == 0:
+            raise InvalidValueError(f"smooth_steps={config.smooth_steps}, expected an odd "
+                                    "number >= 1")
+        self.cfg = config
+        self.external_refs_pruned = 0
+        self._files: list[Path] | None = None
+        self._map_files: dict[str, Path] | None = None
+        self._archives: dict[str, LaneArchive] = {}
+
+    def csv_files(self) -> list[Path]:
+        """Scenario CSVs under the root, sorted.
+
+        Raises:
+            EmptyInputError: There is none.
+        """
+        if self._files is None:
+            if not self.cfg.root.is_dir():
+                raise InputFormatError(f"{self.cfg.root}: not a directory, expected the AV1 "
+                                       "forecasting data directory")
+            files = sorted(self.cfg.root.rglob("*.csv"))
+            if not files:
+                raise EmptyInputError(f"{self.cfg.root}: no *.csv files found (searched "
+                                      "recursively), expected one AV1 CSV per scenario")
+            self._files = files
+        return self._files
+
+    def map_files(self) -> dict[str, Path]:
+        """City -> vector map; empty without a map directory."""
+        if self._map_files is None:
+            self._map_files = {} if self.cfg.map_dir is None else \
+                find_vector_maps(self.cfg.map_dir)
+        return self._map_files
+
+    def input_files(self) -> list[Path]:
+        """Every scenario CSV, then the vector maps."""
+        return [*self.csv_files(), *self.map_files().values()]
+
+    def input_fingerprints(self) -> dict[str, str]:
+        """Relative path -> sha256 (CSVs under their root, maps under ``map/``)."""
+        out = {p.relative_to(self.cfg.root).as_posix(): file_sha256(p) for p in self.csv_files()}
+        out.update({f"map/{p.name}": file_sha256(p) for p in self.map_files().values()})
+        return out
+
+    def config(self) -> dict[str, Any]:
+        """Settings that change the output (paths do not; map contents are inputs)."""
+        return {"lane_radius_m": self.cfg.lane_radius_m,
+                "history_steps": self.cfg.history_steps,
+                "future_steps": self.cfg.future_steps,
+                "smooth_steps": self.cfg.smooth_steps,
+                "min_speed_mps": self.cfg.min_speed_mps,
+                "with_map": self.cfg.map_dir is not None}
+
+    def expected_count(self) -> int:
+        """Number of CSV files."""
+        return len(self.csv_files())
+
+    def _lanes(self, city: str, center_xy_m: np.ndarray, where: str) -> LaneMap:
+        if self.cfg.map_dir is None:
+            return LaneMap.empty()
+        if city not in self._archives:
+            if city not in self.map_files():
+                raise InputFormatError(f"{where}: CITY_NAME {city} has no vector map in "
+                                       f"{self.cfg.map_dir}, expected one of "
+                                       f"{sorted(self.map_files())}")
+            try:
+                archive = read_av1_vector_map(self.map_files()[city])
+            except InputFormatError as err:
+                # Same class, with the scenario that needed the map named in front.
+                raise type(err)(f"{where}: its city map is unusable: {err}") from err
+            self._archives[city] = archive
+            self.external_refs_pruned += archive.external_refs_pruned
+            logger.info("av1: %s: %d lanes; dropped %d successor/predecessor reference(s) to "
+                        "lanes outside the file", archive.where, archive.num_lanes,
+                        archive.external_refs_pruned)
+        return self._archives[city].crop(center_xy_m, self.cfg.lane_radius_m)
+
+    def load(self, path: Path) -> Scenario:
+        """Read one scenario CSV.
+
+        Args:
+            path: The CSV file.
+
+        Returns:
+            The validated scenario (id: the file stem).
+
+        Raises:
+            InputFormatError: Any of its subclasses, naming the file, scenario and track.
+        """
+        scenario_id = path.stem
+        where = f"{path}: scenario {scenario_id}"
+        table = read_av1_table(path)
+        hist, fut = self.cfg.history_steps, self.cfg.future_steps
+        cities = pc.unique(table.column("CITY_NAME")).to_pylist()
+        if len(cities) != 1:
+            raise InvalidValueError(f"{where}: CITY_NAME holds {sorted(cities)}, expected one "
+                                    "city per scenario")
+        tracks = pc.dictionary_encode(table.column("TRACK_ID").combine_chunks())
+        track_ids: list[str] = tracks.dictionary.to_pylist()
+        track_of_row = tracks.indices.to_numpy().astype(np.int64)
+        num_tracks = len(track_ids)
+        xs = table.column("X").to_numpy()
+        ys = table.column("Y").to_numpy()
+        times = table.column("TIMESTAMP").to_numpy()
+        for name, vals in (("TIMESTAMP", times), ("X", xs), ("Y", ys)):
+            bad = ~np.isfinite(vals)
+            if bad.any():
+                row = int(np.argmax(bad))
+                raise InvalidValueError(f"{where}: track {track_ids[track_of_row[row]]} has "
+                                        f"{name}={vals[row]} in data row {row + 1}, expected a "
+                                        "finite number")
+        step_of_row = np.rint((times - times.min()) * AV1_SAMPLE_RATE_HZ).astype(np.int64)
+        num_steps = int(step_of_row.max()) + 1
+        if num_steps < hist + fut:
+            raise TrackTooShortError(f"{where}: timestamps span {num_steps} steps at 10 Hz, "
+                                     f"expected at least M + T = {hist + fut}")
+        cell = track_of_row * num_steps + step_of_row
+        counts = np.bincount(cell, minlength=num_tracks * num_steps)
+        if counts.max() > 1:
+            dup = int(np.argmax(counts > 1))
+            raise DuplicateIdError(f"{where}: track {track_ids[dup // num_steps]} has "
+                                   f"{int(counts[dup])} rows at step {dup % num_steps}, "
+                                   "expected one row per (track, 10 Hz step)")
+
+        types = pc.dictionary_encode(table.column("OBJECT_TYPE").combine_chunks())
+        type_of_row = types.indices.to_numpy().astype(np.int64)
+        type_names = types.dictionary.to_pylist()
+        first_row = np.zeros(num_tracks, np.int64)
+        first_row[track_of_row[::-1]] = np.arange(len(track_of_row) - 1, -1, -1)
+        type_of_track = type_of_row[first_row]
+        mixed = type_of_row != type_of_track[track_of_row]
+        if mixed.any():
+            row = int(np.argmax(mixed))
+            raise InvalidValueError(
+                f"{where}: track {track_ids[track_of_row[row]]} has OBJECT_TYPE "
+                f"{type_names[type_of_track[track_of_row[row]]]!r} and "
+                f"{type_names[type_of_row[row]]!r}, expected one per track")
+        for code, name in enumerate(type_names):
+            if name not in AV1_OBJECT_TYPES:
+                track = track_ids[int(np.argmax(type_of_track == code))]
+                raise InvalidValueError(f"{where}: track {track} has OBJECT_TYPE {name!r}, "
+                                        f"expected one of {sorted(AV1_OBJECT_TYPES)}")
+        focal_code = type_names.index(AV1_FOCAL_TYPE) if AV1_FOCAL_TYPE in type_names else -1
+        focal_tracks = np.flatnonzero(type_of_track == focal_code)
+        if len(focal_tracks) == 0:
+            raise DanglingReferenceError(f"{where}: no track has OBJECT_TYPE AGENT, expected "
+                                         "exactly one focal track")
+        if len(focal_tracks) > 1:
+            raise DuplicateIdError(f"{where}: tracks {[track_ids[i] for i in focal_tracks]} all "
+                                   "have OBJECT_TYPE AGENT, expected exactly one")
+        focal = int(focal_tracks[0])
+
+        valid_flat = np.zeros(num_tracks * num_steps, np.bool_)
+        valid_flat[cell] = True
+        valid = valid_flat.reshape(num_tracks, num_steps)
+        xy_flat = np.zeros((num_tracks * num_steps, 2), np.float64)
+        xy_flat[cell, 0] = xs
+        xy_flat[cell, 1] = ys
+        xy = xy_flat.reshape(num_tracks, num_steps, 2)
+        if not valid[focal, hist - 1]:
+            raise TrackTooShortError(f"{where}: focal (AGENT) track {track_ids[focal]} has no "
+                                     f"row at the last history step {hist - 1}, expected one")
+        missing = np.flatnonzero(~valid[focal, hist:hist + fut])
+        if len(missing):
+            raise TrackTooShortError(f"{where}: focal (AGENT) track {track_ids[focal]} lacks "
+                                     f"{len(missing)} of its {fut} future steps (first: step "
+                                     f"{hist + int(missing[0])}), expected every future step")
+        velocity, heading = kinematics_from_positions(
+            xy, valid, 1.0 / AV1_SAMPLE_RATE_HZ, self.cfg.smooth_steps, self.cfg.min_speed_mps)
+        city = str(cities[0])
+        return Scenario(
+            scenario_id=scenario_id,
+            dataset="av1",
+            source_file=str(path),
+            source_ids={"scenario_id": scenario_id, "city": city},
+            sample_rate_hz=AV1_SAMPLE_RATE_HZ,
+            history_steps=hist,
+            future_steps=fut,
+            track_ids=track_ids,
+            object_types=[AV1_OBJECT_TYPES[type_names[c]] for c in type_of_track.tolist()],
+            xy_m=xy,
+            heading_rad=heading.astype(np.float32),
+            velocity_mps=velocity.astype(np.float32),
+            valid=valid,
+            focal_index=focal,
+            lanes=self._lanes(city, xy[focal, hist - 1], where),
+        )
+
+    def scenarios(self) -> Iterator[Scenario]:
+        """Yield one scenario per CSV, in path order.
+
+        Raises:
+            InputFormatError: Any of its subclasses on the first bad file.
+        """
+        if self.cfg.map_dir is None:
+            logger.warning("av1: no map directory given: every scenario will have no lanes "
+                           "(pass --map-dir with the pruned_argoverse_*_vector_map.xml files)")
+        for path in self.csv_files():
+            yield self.load(path)

@@ -1,0 +1,820 @@
+"""Argoverse 2 motion-forecasting adapter: scenario Parquet + log map JSON -> scenarios.
+
+Input layout (the official one; ``DIR`` may be a split directory or any folder above it)::
+
+    DIR/<id>/scenario_<id>.parquet        one row per (track, timestep), 110 steps at 10 Hz
+    DIR/<id>/log_map_archive_<id>.json    lane_segments keyed by lane id, plus areas we ignore
+
+The parquet is read with pyarrow and pivoted to ``[A, S]`` arrays with numpy index arithmetic
+(no per-row Python). Steps without a row are invalid; ``observed`` must agree with AV2's
+history split (True exactly for timesteps < 50). The focal track must be observed at the last
+history step and at every future step. AV2 object types map onto
+:data:`~teachers.data.schema.OBJECT_TYPES`; the four static kinds (static, background,
+construction, riderless_bicycle) become ``static``.
+
+Lane references. A log map archive is a crop of the city map, and the real sample shows what
+that means: 8 of its 87 successor and 9 of its 88 predecessor references point at lanes outside
+the archive, while all 42 left/right neighbour references resolve. So successor and predecessor
+references that leave the archive are dropped and counted (logged at DEBUG per scenario and as
+a total at INFO when the import ends; see :attr:`Argoverse2Adapter.external_refs_pruned`),
+whereas a neighbour id that is not in the archive is a :class:`DanglingReferenceError`.
+Lanes farther than ``lane_radius_m`` from the focal agent's last observed position are then
+dropped, and every reference to a dropped lane is removed with it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from teachers.data.base import SourceAdapter
+from teachers.data.schema import LaneMap, Scenario
+from teachers.data.shards import file_sha256
+from teachers.errors import (
+    ColumnTypeError,
+    DanglingReferenceError,
+    DuplicateIdError,
+    EmptyInputError,
+    InputFormatError,
+    InvalidValueError,
+    MissingColumnError,
+    TrackTooShortError,
+)
+
+logger = logging.getLogger(__name__)
+
+AV2_SAMPLE_RATE_HZ = 10.0
+AV2_HISTORY_STEPS = 50
+AV2_FUTURE_STEPS = 60
+
+#: AV2 object type -> :data:`teachers.data.schema.OBJECT_TYPES`.
+AV2_OBJECT_TYPES: dict[str, str] = {
+    "vehicle": "vehicle",
+    "bus": "bus",
+    "pedestrian": "pedestrian",
+    "motorcyclist": "motorcyclist",
+    "cyclist": "cyclist",
+    "static": "static",
+    "background": "static",
+    "construction": "static",
+    "riderless_bicycle": "static",
+    "unknown": "unknown",
+}
+
+
+def _is_string_type(dtype: pa.DataType) -> bool:
+    return bool(pa.types.is_string(dtype) or pa.types.is_large_string(dtype))
+
+
+def _is_float_type(dtype: pa.DataType) -> bool:
+    return bool(pa.types.is_floating(dtype))
+
+
+def _is_int_type(dtype: pa.DataType) -> bool:
+    return bool(pa.types.is_integer(dtype))
+
+
+def _is_bool_type(dtype: pa.DataType) -> bool:
+    return bool(pa.types.is_boolean(dtype))
+
+
+#: Column -> (what the format prescribes, type test); the parquet may hold more columns.
+AV2_COLUMNS: dict[str, tuple[str, Callable[[pa.DataType], bool]]] = {
+    "observed": ("bool", _is_bool_type),
+    "track_id": ("string", _is_string_type),
+    "object_type": ("string", _is_string_type),
+    "timestep": ("integer", _is_int_type),
+    "position_x": ("floating point", _is_float_type),
+    "position_y": ("floating point", _is_float_type),
+    "heading": ("floating point", _is_float_type),
+    "velocity_x": ("floating point", _is_float_type),
+    "velocity_y": ("floating point", _is_float_type),
+    "scenario_id": ("string", _is_string_type),
+    "focal_track_id": ("string", _is_string_type),
+    "city": ("string", _is_string_type),
+}
+
+
+# ----------------------------------------------------------------------------- lane archives
+
+
+def polyline_distances_m(points_m: np.ndarray, offsets: np.ndarray,
+                         center_xy_m: np.ndarray) -> np.ndarray:
+    """Distance from one point to each of ``L`` polylines stored back to back.
+
+    Args:
+        points_m: ``[P, 2]`` float64 vertices of all polylines, metres.
+        offsets: ``[L + 1]`` int64; polyline ``l`` is ``points_m[offsets[l]:offsets[l + 1]]``
+            and has at least 2 vertices.
+        center_xy_m: ``[2]`` query point, metres.
+
+    Returns:
+        ``[L]`` float64, the smallest point-to-segment distance per polyline, metres.
+    """
+    num_lines = len(offsets) - 1
+    if num_lines == 0:
+        return np.zeros(0, np.float64)
+    start, end = points_m[:-1], points_m[1:]
+    seg = end - start
+    rel = center_xy_m[None, :] - start
+    seg_len2 = np.einsum("ij,ij->i", seg, seg)
+    frac = np.clip(np.einsum("ij,ij->i", rel, seg) / np.maximum(seg_len2, 1e-12), 0.0, 1.0)
+    dist = np.hypot(*(rel - frac[:, None] * seg).T)
+    # Pairs that join the last vertex of one polyline to the first of the next are no segment.
+    dist[offsets[1:-1] - 1] = np.inf
+    return np.minimum.reduceat(dist, offsets[:-1])
+
+
+def _split(flat: np.ndarray, offsets: np.ndarray) -> list[np.ndarray]:
+    # Views flat[o[i]:o[i + 1]]; np.split costs several times more per piece.
+    bounds = offsets.tolist()
+    return [flat[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+def _segment_ranges(offsets: np.ndarray, chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # Flat indices of the elements of the chosen ranges, and the new offsets.
+    lengths = offsets[chosen + 1] - offsets[chosen]
+    new_offsets = np.zeros(len(chosen) + 1, np.int64)
+    np.cumsum(lengths, out=new_offsets[1:])
+    flat = np.arange(new_offsets[-1], dtype=np.int64)
+    flat += np.repeat(offsets[chosen] - new_offsets[:-1], lengths)
+    return flat, new_offsets
+
+
+#: Above this many lanes (city-wide AV1 maps) :meth:`LaneArchive.crop` first drops lanes whose
+#: bounding box is out of reach; for a per-scenario AV2 archive that costs more than it saves.
+_BBOX_PREFILTER_LANES = 256
+
+
+@dataclass(frozen=True, eq=False)
+class LaneArchive:
+    """Every lane of one map file as flat arrays: ``N`` lanes, ``P`` centerline points.
+
+    Built (and checked) by :func:`build_lane_archive`; :meth:`crop` cuts the
+    :class:`~teachers.data.schema.LaneMap` of one scenario out of it.
+
+    Attributes:
+        where: The map file (and scenario), for messages.
+        lane_ids: ``[N]`` int64, unique.
+        points_m: ``[P, 2]`` float64 centerline vertices, metres, lanes back to back.
+        point_offsets: ``[N + 1]`` int64; lane ``l`` owns ``points_m[o[l]:o[l + 1]]``, >= 2.
+        succ_owner: ``[E_s]`` int64 archive index of the lane holding each successor reference.
+        succ_target: ``[E_s]`` int64 archive index of the successor; sorted by owner.
+        pred_owner: ``[E_p]`` int64, as ``succ_owner`` for predecessors.
+        pred_target: ``[E_p]`` int64, as ``succ_target`` for predecessors.
+        left_index: ``[N]`` int64 archive index of the left neighbour, -1 where none.
+        right_index: ``[N]`` int64 archive index of the right neighbour, -1 where none.
+        is_intersection: ``[N]`` bool.
+        external_refs_pruned: Successor/predecessor references to lanes outside the file
+            that were dropped.
+    """
+
+    where: str
+    lane_ids: np.ndarray
+    points_m: np.ndarray
+    point_offsets: np.ndarray
+    succ_owner: np.ndarray
+    succ_target: np.ndarray
+    pred_owner: np.ndarray
+    pred_target: np.ndarray
+    left_index: np.ndarray
+    right_index: np.ndarray
+    is_intersection: np.ndarray
+    external_refs_pruned: int
+
+    @property
+    def num_lanes(self) -> int:
+        """Number of lanes N."""
+        return int(self.lane_ids.shape[0])
+
+    @cached_property
+    def _bbox_m(self) -> np.ndarray:
+        # [N, 4] min_x, min_y, max_x, max_y: a cheap prefilter for city-wide maps.
+        starts = self.point_offsets[:-1]
+        lo = np.minimum.reduceat(self.points_m, starts, axis=0)
+        hi = np.maximum.reduceat(self.points_m, starts, axis=0)
+        return np.concatenate([lo, hi], axis=1)
+
+    def crop(self, center_xy_m: np.ndarray, radius_m: float) -> LaneMap:
+        """The lanes within ``radius_m`` of a point, with references to dropped lanes removed.
+
+        Args:
+            center_xy_m: ``[2]`` float64, metres (the focal agent's last observed position).
+            radius_m: Keep a lane when some point of its centerline is this close, metres.
+
+        Returns:
+            The cropped lane map; lanes keep the archive's order.
+        """
+        if self.num_lanes == 0:
+            return LaneMap.empty()
+        if self.num_lanes > _BBOX_PREFILTER_LANES:
+            box = self._bbox_m
+            gap = np.maximum(np.maximum(box[:, :2] - center_xy_m, center_xy_m - box[:, 2:]), 0.0)
+            candidates = np.flatnonzero(np.hypot(gap[:, 0], gap[:, 1]) <= radius_m)
+        else:
+            candidates = np.arange(self.num_lanes)
+        keep = np.zeros(self.num_lanes, np.bool_)
+        if len(candidates):
+            flat, offsets = _segment_ranges(self.point_offsets, candidates)
+            dist = polyline_distances_m(self.points_m[flat], offsets, center_xy_m)
+            keep[candidates[dist <= radius_m]] = True
+        kept = np.flatnonzero(keep)
+        if len(kept) == 0:
+            return LaneMap.empty()
+        new_pos = np.cumsum(keep) - 1
+
+        def refs(owner: np.ndarray, target: np.ndarray) -> list[np.ndarray]:
+            both = keep[owner] & keep[target]
+            offsets = np.zeros(len(kept) + 1, np.int64)
+            np.cumsum(np.bincount(new_pos[owner[both]], minlength=len(kept)), out=offsets[1:])
+            return _split(self.lane_ids[target[both]], offsets)
+
+        def neighbor(index: np.ndarray) -> np.ndarray:
+            index = index[kept]
+            ok = index >= 0
+            ok[ok] = keep[index[ok]]
+            return np.where(ok, self.lane_ids[np.where(ok, index, 0)], -1).astype(np.int64)
+
+        flat, offsets = _segment_ranges(self.point_offsets, kept)
+        lane_ids = self.lane_ids[kept]
+        return LaneMap(
+            lane_ids=lane_ids,
+            source_lane_ids=[str(i) for i in lane_ids.tolist()],
+            centerlines_m=_split(self.points_m[flat], offsets),
+            successors=refs(self.succ_owner, self.succ_target),
+            predecessors=refs(self.pred_owner, self.pred_target),
+            left_neighbor=neighbor(self.left_index),
+            right_neighbor=neighbor(self.right_index),
+            is_intersection=self.is_intersection[kept],
+        )
+
+
+def build_lane_archive(
+    where: str,
+    lane_ids: np.ndarray,
+    points_m: np.ndarray,
+    point_counts: np.ndarray,
+    successors: np.ndarray,
+    successor_counts: np.ndarray,
+    predecessors: np.ndarray,
+    predecessor_counts: np.ndarray,
+    left_neighbor: np.ndarray,
+    right_neighbor: np.ndarray,
+    is_intersection: np.ndarray,
+) -> LaneArchive:
+    """Check a map file's lanes and index their references (shared by AV1 and AV2).
+
+    Args:
+        where: The map file and scenario, for messages.
+        lane_ids: ``[N]`` int64.
+        points_m: ``[P, 2]`` float64 centerline vertices, lanes back to back.
+        point_counts: ``[N]`` int64 vertices per lane.
+        successors: ``[E_s]`` int64 lane ids, lanes back to back.
+        successor_counts: ``[N]`` int64 successors per lane.
+        predecessors: ``[E_p]`` int64 lane ids, lanes back to back.
+        predecessor_counts: ``[N]`` int64 predecessors per lane.
+        left_neighbor: ``[N]`` int64 lane id, -1 where none.
+        right_neighbor: ``[N]`` int64 lane id, -1 where none.
+        is_intersection: ``[N]`` bool.
+
+    Returns:
+        The archive; successor/predecessor references to lanes outside it are dropped and
+        counted in ``external_refs_pruned``.
+
+    Raises:
+        DuplicateIdError: Two lanes share an id.
+        InvalidValueError: A centerline has fewer than 2 points or a NaN/inf coordinate.
+        DanglingReferenceError: A left/right neighbour id is not a lane of the file.
+    """
+    num = len(lane_ids)
+    order = np.argsort(lane_ids, kind="stable")
+    sorted_ids = lane_ids[order]
+    if num > 1 and np.any(sorted_ids[1:] == sorted_ids[:-1]):
+        dup = int(sorted_ids[1:][sorted_ids[1:] == sorted_ids[:-1]][0])
+        raise DuplicateIdError(f"{where}: lane id {dup} occurs more than once, expected unique "
+                               "lane ids")
+    if np.any(point_counts < 2):
+        lane = int(lane_ids[np.argmax(point_counts < 2)])
+        raise InvalidValueError(f"{where}: lane {lane} centerline has "
+                                f"{int(point_counts[point_counts < 2][0])} point(s), "
+                                "expected at least 2")
+    finite = np.isfinite(points_m).all(axis=1)
+    if not finite.all():
+        lane = int(np.repeat(lane_ids, point_counts)[np.argmin(finite)])
+        raise InvalidValueError(f"{where}: lane {lane} centerline holds NaN or inf, expected "
+                                "finite coordinates")
+
+    def index_of(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos = np.minimum(np.searchsorted(sorted_ids, ids), max(num - 1, 0))
+        found = sorted_ids[pos] == ids if num else np.zeros(len(ids), np.bool_)
+        return order[pos] if num else pos, found
+
+    pruned = 0
+    edges = []
+    for refs, counts in ((successors, successor_counts), (predecessors, predecessor_counts)):
+        owner = np.repeat(np.arange(num, dtype=np.int64), counts)
+        target, found = index_of(refs)
+        pruned += int(np.count_nonzero(~found))
+        edges.append((owner[found], target[found].astype(np.int64)))
+    sides = []
+    for side, neighbor in (("left", left_neighbor), ("right", right_neighbor)):
+        target, found = index_of(neighbor)
+        missing = (neighbor >= 0) & ~found
+        if missing.any():
+            lane = int(lane_ids[np.argmax(missing)])
+            raise DanglingReferenceError(
+                f"{where}: lane {lane} has {side} neighbour {int(neighbor[np.argmax(missing)])}, "
+                "which is not a lane of the map file (expected a lane id of the file or null)")
+        sides.append(np.where(neighbor >= 0, target, -1).astype(np.int64))
+    offsets = np.zeros(num + 1, np.int64)
+    np.cumsum(point_counts, out=offsets[1:])
+    return LaneArchive(
+        where=where,
+        lane_ids=lane_ids.astype(np.int64, copy=False),
+        points_m=points_m,
+        point_offsets=offsets,
+        succ_owner=edges[0][0],
+        succ_target=edges[0][1],
+        pred_owner=edges[1][0],
+        pred_target=edges[1][1],
+        left_index=sides[0],
+        right_index=sides[1],
+        is_intersection=is_intersection.astype(np.bool_, copy=False),
+        external_refs_pruned=pruned,
+    )
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+#: Lane field -> (what the format prescribes, test of one value, the values of one segment).
+_LANE_FIELD_TYPES: dict[str, tuple[str, Callable[[Any], bool], Callable[[Any], list[Any]]]] = {
+    "id": ("an integer lane id", _is_int, lambda seg: [seg["id"]]),
+    "centerline": ("numbers x and y", _is_number,
+                   lambda seg: [c for p in seg["centerline"] for c in (p["x"], p["y"])]),
+    "successors": ("integer lane ids", _is_int, lambda seg: list(seg["successors"])),
+    "predecessors": ("integer lane ids", _is_int, lambda seg: list(seg["predecessors"])),
+    "left_neighbor_id": ("an integer lane id or null", lambda v: v is None or _is_int(v),
+                         lambda seg: [seg["left_neighbor_id"]]),
+    "right_neighbor_id": ("an integer lane id or null", lambda v: v is None or _is_int(v),
+                          lambda seg: [seg["right_neighbor_id"]]),
+    "is_intersection": ("true or false", lambda v: isinstance(v, bool),
+                        lambda seg: [seg["is_intersection"]]),
+}
+
+
+def _lane_type_error(segments: dict[str, Any], field: str, where: str) -> ColumnTypeError:
+    # Slow path, only once a vectorised check failed: find the lane that holds the bad value.
+    what, is_ok, values_of = _LANE_FIELD_TYPES[field]
+    for key, seg in segments.items():
+        for value in values_of(seg):
+            if not is_ok(value):
+                return ColumnTypeError(f"{where}: lane {key} field {field!r} holds {value!r} "
+                                       f"({type(value).__name__}), expected {what}")
+    return ColumnTypeError(f"{where}: field {field!r} has values of the wrong type, expected "
+                           f"{what}")
+
+
+def _lane_format_error(segments: dict[str, Any], where: str) -> InputFormatError:
+    # Slow path, only once the fast extraction failed: find the lane and the field at fault.
+    for key, seg in segments.items():
+        if not isinstance(seg, dict):
+            return ColumnTypeError(f"{where}: lane {key} is a {type(seg).__name__}, expected "
+                                   "a JSON object")
+        for field in _LANE_FIELD_TYPES:
+            if field not in seg:
+                return InputFormatError(f"{where}: lane {key} lacks field {field!r}, expected "
+                                        f"{', '.join(_LANE_FIELD_TYPES)}")
+        for field in ("centerline", "successors", "predecessors"):
+            if not isinstance(seg[field], list):
+                return ColumnTypeError(f"{where}: lane {key} field {field!r} is a "
+                                       f"{type(seg[field]).__name__}, expected a list")
+        for point in seg["centerline"]:
+            if not isinstance(point, dict) or "x" not in point or "y" not in point:
+                return InputFormatError(f"{where}: lane {key} centerline point {point!r} lacks "
+                                        "'x' or 'y', expected objects with x, y (and z)")
+    return InputFormatError(f"{where}: lane_segments do not follow the AV2 format")
+
+
+def _int_array(values: list[Any], field: str, segments: dict[str, Any], where: str
+               ) -> np.ndarray:
+    if not values:
+        return np.zeros(0, np.int64)
+    arr = np.array(values)
+    # np.array turns [1, True] into ints and ["1", 2] into strings: both are format errors.
+    if arr.dtype.kind not in "iu" or any(isinstance(v, bool) for v in values):
+        raise _lane_type_error(segments, field, where)
+    return arr.astype(np.int64)
+
+
+def av2_lane_archive(map_obj: Any, where: str) -> LaneArchive:
+    """Lane archive of a parsed AV2 ``log_map_archive_*.json``.
+
+    Args:
+        map_obj: The parsed JSON document.
+        where: The map file and scenario, for messages.
+
+    Returns:
+        The checked archive.
+
+    Raises:
+        InputFormatError: The document lacks ``lane_segments`` or a lane lacks a field.
+        ColumnTypeError: A lane field has the wrong JSON type.
+    """
+    if not isinstance(map_obj, dict) or not isinstance(map_obj.get("lane_segments"), dict):
+        found = type(map_obj.get("lane_segments")).__name__ if isinstance(map_obj, dict) else \
+            type(map_obj).__name__
+        raise InputFormatError(f"{where}: expected a JSON object with a 'lane_segments' object "
+                               f"keyed by lane id, found {found}")
+    segments: dict[str, Any] = map_obj["lane_segments"]
+    segs = list(segments.values())
+    try:
+        # One comprehension per field: several times faster than one loop over lanes.
+        keys = [seg["id"] for seg in segs]
+        lines = [seg["centerline"] for seg in segs]
+        n_points = [len(line) for line in lines]
+        coords = [c for line in lines for p in line for c in (p["x"], p["y"])]
+        succ_lists = [seg["successors"] for seg in segs]
+        pred_lists = [seg["predecessors"] for seg in segs]
+        succ = [r for refs in succ_lists for r in refs]
+        pred = [r for refs in pred_lists for r in refs]
+        n_succ = [len(refs) for refs in succ_lists]
+        n_pred = [len(refs) for refs in pred_lists]
+        left = [seg["left_neighbor_id"] for seg in segs]
+        right = [seg["right_neighbor_id"] for seg in segs]
+        inter = [seg["is_intersection"] for seg in segs]
+    except (KeyError, TypeError) as err:
+        raise _lane_format_error(segments, where) from err
+    # JSON numbers only (bool is an int subclass and strings would convert silently).
+    if not set(map(type, coords)) <= {float, int}:
+        raise _lane_type_error(segments, "centerline", where)
+    if keys != [int(k) if k.lstrip("-").isdigit() else k for k in segments]:
+        key, lane_id = next((k, v) for k, v in zip(segments, keys, strict=True)
+                            if str(v) != k or not _is_int(v))
+        raise InputFormatError(f"{where}: lane segment keyed {key} has id {lane_id!r}, "
+                               "expected the key and the integer id to agree")
+    lane_ids = _int_array(keys, "id", segments, where)
+    for field, values in (("left_neighbor_id", left), ("right_neighbor_id", right)):
+        if not all(v is None or _is_int(v) for v in values):
+            raise _lane_type_error(segments, field, where)
+    if not all(isinstance(v, bool) for v in inter):
+        raise _lane_type_error(segments, "is_intersection", where)
+    return build_lane_archive(
+        where,
+        lane_ids,
+        np.array(coords, np.float64).reshape(-1, 2),
+        np.array(n_points, np.int64),
+        _int_array(succ, "successors", segments, where),
+        np.array(n_succ, np.int64),
+        _int_array(pred, "predecessors", segments, where),
+        np.array(n_pred, np.int64),
+        np.array([-1 if v is None else v for v in left], np.int64),
+        np.array([-1 if v is None else v for v in right], np.int64),
+        np.array(inter, np.bool_),
+    )
+
+
+# ----------------------------------------------------------------------------- scenarios
+
+
+@dataclass(frozen=True)
+class Argoverse2Config:
+    """Settings of the Argoverse 2 import.
+
+    Attributes:
+        root: Directory searched (recursively) for ``scenario_<id>.parquet`` files.
+        lane_radius_m: Keep lanes with a centerline point within this distance of the focal
+            agent's last observed position, metres.
+        history_steps: M, observed steps (50 in AV2).
+        future_steps: T, steps to predict (60 in AV2).
+    """
+
+    root: Path
+    lane_radius_m: float = 100.0
+    history_steps: int = AV2_HISTORY_STEPS
+    future_steps: int = AV2_FUTURE_STEPS
+
+
+def _first_rows(group: np.ndarray, num_groups: int) -> np.ndarray:
+    # Index of each group's first row: assigning in reverse leaves the earliest write.
+    first = np.zeros(num_groups, np.int64)
+    first[group[::-1]] = np.arange(len(group) - 1, -1, -1)
+    return first
+
+
+def read_av2_columns(path: Path, scenario_id: str) -> dict[str, pa.Array]:
+    """Read the AV2 columns of a scenario parquet, checking names, types and nulls.
+
+    Args:
+        path: ``scenario_<id>.parquet``.
+        scenario_id: The id in the file name, for messages.
+
+    Returns:
+        Column name -> one contiguous array (dictionary columns decoded), for exactly the
+        columns of :data:`AV2_COLUMNS`.
+
+    Raises:
+        InputFormatError: The file is not readable Parquet.
+        MissingColumnError: A required column is absent.
+        ColumnTypeError: A column has another type.
+        InvalidValueError: A required column holds nulls.
+    """
+    where = f"{path}: scenario {scenario_id}"
+    try:
+        parquet = pq.ParquetFile(path, pre_buffer=False)
+        schema = parquet.schema_arrow
+    except (pa.ArrowException, OSError) as err:
+        raise InputFormatError(f"{where}: not a readable Parquet file ({err})") from err
+    names = set(schema.names)
+    for name, (expected, is_type) in AV2_COLUMNS.items():
+        if name not in names:
+            raise MissingColumnError(f"{where}: missing column {name!r} ({expected}); the file "
+                                     f"has {schema.names}")
+        dtype = schema.field(name).type
+        value_type = dtype.value_type if pa.types.is_dictionary(dtype) else dtype
+        if not is_type(value_type):
+            raise ColumnTypeError(f"{where}: column {name!r} has type {dtype}, expected "
+                                  f"{expected}")
+    try:
+        table = parquet.read(columns=list(AV2_COLUMNS), use_threads=False)
+    except (pa.ArrowException, OSError) as err:
+        raise InputFormatError(f"{where}: truncated or corrupt Parquet data ({err})") from err
+    cols = {}
+    for name, chunked in zip(table.column_names, table.columns, strict=True):
+        col = chunked.chunk(0) if chunked.num_chunks == 1 else chunked.combine_chunks()
+        cols[name] = col.dictionary_decode() if pa.types.is_dictionary(col.type) else col
+    for name, col in cols.items():
+        if col.null_count:
+            row = int(np.argmax(col.is_null().to_numpy(zero_copy_only=False)))
+            track, step = cols["track_id"][row].as_py(), cols["timestep"][row].as_py()
+            raise InvalidValueError(f"{where}: column {name!r} holds {col.null_count} null "
+                                    f"value(s), the first at row {row} (track {track}, timestep "
+                                    f"{step}), expected none")
+    return cols
+
+
+def _constant(col: pa.Array, name: str, where: str) -> str:
+    value = col[0].as_py()
+    # Equal to itself shifted by one row <=> one value throughout; 10x cheaper than pc.equal.
+    if not col.slice(1).equals(col.slice(0, len(col) - 1)):
+        other = pc.filter(col, pc.not_equal(col, value))[0].as_py()
+        raise InvalidValueError(f"{where}: column {name!r} holds {value!r} and {other!r}, "
+                                "expected one value per scenario")
+    return str(value)
+
+
+def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Config,
+                      source_file: str | None = None) -> tuple[Scenario, int]:
+    """Read one AV2 scenario and its log map archive.
+
+    Args:
+        parquet_path: ``scenario_<id>.parquet``.
+        map_path: ``log_map_archive_<id>.json``.
+        config: The import settings (M, T, lane radius).
+        source_file: Name stored as the scenario's source file; ``parquet_path`` by default.
+
+    Returns:
+        The validated scenario and the number of successor/predecessor references to lanes
+        outside the map archive that were dropped.
+
+    Raises:
+        InputFormatError: Any of its subclasses, naming the file, scenario and track or lane.
+    """
+    scenario_id = parquet_path.name.removeprefix("scenario_").removesuffix(".parquet")
+    where = f"{parquet_path}: scenario {scenario_id}"
+    cols = read_av2_columns(parquet_path, scenario_id)
+    if len(cols["track_id"]) == 0:
+        raise EmptyInputError(f"{where}: the parquet holds no rows, expected one per track and "
+                              "timestep")
+    file_id = _constant(cols["scenario_id"], "scenario_id", where)
+    if file_id != scenario_id:
+        raise InputFormatError(f"{where}: column scenario_id holds {file_id!r}, expected the id "
+                               f"in the file name, {scenario_id!r}")
+    focal_id = _constant(cols["focal_track_id"], "focal_track_id", where)
+    city = _constant(cols["city"], "city", where)
+
+    tracks = pc.dictionary_encode(cols["track_id"])
+    track_ids: list[str] = tracks.dictionary.to_pylist()
+    track_of_row = tracks.indices.to_numpy().astype(np.int64)
+    step_of_row = cols["timestep"].to_numpy().astype(np.int64)
+    num_tracks = len(track_ids)
+    hist, fut = config.history_steps, config.future_steps
+
+    if step_of_row.min() < 0:
+        row = int(np.argmin(step_of_row))
+        raise InvalidValueError(f"{where}: track {track_ids[track_of_row[row]]} has timestep "
+                                f"{int(step_of_row[row])}, expected timesteps >= 0")
+    num_steps = int(step_of_row.max()) + 1
+    if num_steps < hist + fut:
+        raise TrackTooShortError(f"{where}: timesteps span {num_steps} steps, expected at least "
+                                 f"M + T = {hist + fut} (history {hist} + future {fut})")
+    # ``observed`` marks AV2's own history split, whatever M this import uses.
+    observed = cols["observed"].to_numpy(zero_copy_only=False)
+    wrong = observed != (step_of_row < AV2_HISTORY_STEPS)
+    if wrong.any():
+        row = int(np.argmax(wrong))
+        raise InvalidValueError(f"{where}: track {track_ids[track_of_row[row]]} timestep "
+                                f"{int(step_of_row[row])} has observed={bool(observed[row])}, "
+                                "expected observed exactly for the AV2 history timesteps "
+                                f"< {AV2_HISTORY_STEPS}")
+
+    cell = track_of_row * num_steps + step_of_row
+    counts = np.bincount(cell, minlength=num_tracks * num_steps)
+    if counts.max() > 1:
+        dup = int(np.argmax(counts > 1))
+        raise DuplicateIdError(f"{where}: track {track_ids[dup // num_steps]} has "
+                               f"{int(counts[dup])} rows at timestep {dup % num_steps}, expected "
+                               "one row per (track, timestep)")
+
+    values = {name: cols[name].to_numpy().astype(np.float64, copy=False) for name in
+              ("position_x", "position_y", "heading", "velocity_x", "velocity_y")}
+    for name, vals in values.items():
+        bad = ~np.isfinite(vals)
+        if bad.any():
+            row = int(np.argmax(bad))
+            raise InvalidValueError(f"{where}: track {track_ids[track_of_row[row]]} has "
+                                    f"{name}={vals[row]} at timestep {int(step_of_row[row])}, "
+                                    "expected a finite number")
+
+    type_codes = pc.dictionary_encode(cols["object_type"])
+    type_of_row = type_codes.indices.to_numpy().astype(np.int64)
+    type_names = type_codes.dictionary.to_pylist()
+    type_of_track = type_of_row[_first_rows(track_of_row, num_tracks)]
+    mixed = type_of_row != type_of_track[track_of_row]
+    if mixed.any():
+        row = int(np.argmax(mixed))
+        raise InvalidValueError(f"{where}: track {track_ids[track_of_row[row]]} has object types "
+                                f"{type_names[type_of_track[track_of_row[row]]]!r} and "
+                                f"{type_names[type_of_row[row]]!r}, expected one per track")
+    for code, name in enumerate(type_names):
+        if name not in AV2_OBJECT_TYPES:
+            track = track_ids[int(np.argmax(type_of_track == code))]
+            raise InvalidValueError(f"{where}: track {track} has object_type {name!r}, expected "
+                                    f"one of {sorted(AV2_OBJECT_TYPES)}")
+    object_types = [AV2_OBJECT_TYPES[type_names[c]] for c in type_of_track.tolist()]
+
+    valid_flat = np.zeros(num_tracks * num_steps, np.bool_)
+    valid_flat[cell] = True
+    xy_flat = np.zeros((num_tracks * num_steps, 2), np.float64)
+    xy_flat[cell, 0] = values["position_x"]
+    xy_flat[cell, 1] = values["position_y"]
+    velocity = np.zeros((num_tracks * num_steps, 2), np.float32)
+    velocity[cell, 0] = values["velocity_x"]
+    velocity[cell, 1] = values["velocity_y"]
+    heading = np.zeros(num_tracks * num_steps, np.float32)
+    heading[cell] = values["heading"]
+    valid = valid_flat.reshape(num_tracks, num_steps)
+    xy = xy_flat.reshape(num_tracks, num_steps, 2)
+
+    if focal_id not in track_ids:
+        raise DanglingReferenceError(f"{where}: focal_track_id {focal_id} has no rows, expected "
+                                     "the focal track among the tracks")
+    focal = track_ids.index(focal_id)
+    if not valid[focal, hist - 1]:
+        raise TrackTooShortError(f"{where}: focal track {focal_id} is not observed at the last "
+                                 f"history step {hist - 1}, expected a row there")
+    missing = np.flatnonzero(~valid[focal, hist:hist + fut])
+    if len(missing):
+        raise TrackTooShortError(f"{where}: focal track {focal_id} lacks {len(missing)} of its "
+                                 f"{fut} future steps (first: timestep {hist + int(missing[0])}), "
+                                 "expected every future step")
+
+    map_where = f"{map_path}: scenario {scenario_id}"
+    try:
+        map_obj = json.loads(map_path.read_bytes())
+    except FileNotFoundError as err:
+        raise InputFormatError(f"{where}: no log map archive {map_path.name} beside it, "
+                               "expected one per scenario") from err
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputFormatError(f"{map_where}: not valid JSON ({err})") from err
+    archive = av2_lane_archive(map_obj, map_where)
+    lanes = archive.crop(xy[focal, hist - 1], config.lane_radius_m)
+    if archive.external_refs_pruned:
+        logger.debug("%s: dropped %d successor/predecessor reference(s) to lanes outside the "
+                     "archive", map_where, archive.external_refs_pruned)
+    scenario = Scenario(
+        scenario_id=scenario_id,
+        dataset="av2",
+        source_file=source_file if source_file is not None else str(parquet_path),
+        source_ids={"scenario_id": scenario_id, "city": city},
+        sample_rate_hz=AV2_SAMPLE_RATE_HZ,
+        history_steps=hist,
+        future_steps=fut,
+        track_ids=track_ids,
+        object_types=object_types,
+        xy_m=xy,
+        heading_rad=heading.reshape(num_tracks, num_steps),
+        velocity_mps=velocity.reshape(num_tracks, num_steps, 2),
+        valid=valid,
+        focal_index=focal,
+        lanes=lanes,
+    )
+    return scenario, archive.external_refs_pruned
+
+
+class Argoverse2Adapter(SourceAdapter):
+    """Argoverse 2 motion forecasting: one scenario per ``scenario_<id>.parquet``.
+
+    Attributes:
+        external_refs_pruned: Successor/predecessor references to lanes outside their map
+            archive dropped so far (see the module docstring).
+    """
+
+    name = "av2"
+
+    def __init__(self, config: Argoverse2Config) -> None:
+        """Set up the adapter.
+
+        Args:
+            config: Root directory and settings; checked here.
+
+        Raises:
+            InvalidValueError: A setting is out of range.
+        """
+        if not math.isfinite(config.lane_radius_m) or config.lane_radius_m <= 0:
+            raise InvalidValueError(f"lane_radius_m={config.lane_radius_m}, expected a finite "
+                                    "number > 0")
+        if config.history_steps < 1 or config.future_steps < 1:
+            raise InvalidValueError(f"history_steps={config.history_steps}, future_steps="
+                                    f"{config.future_steps}, expected both >= 1")
+        self.cfg = config
+        self.external_refs_pruned = 0
+        self._pairs: list[tuple[Path, Path]] | None = None
+
+    def scenario_files(self) -> list[tuple[Path, Path]]:
+        """(parquet, map JSON) per scenario, sorted by path.
+
+        Raises:
+            EmptyInputError: The root holds no ``scenario_*.parquet`` file.
+            InputFormatError: The root is not a directory or a map file is missing.
+        """
+        if self._pairs is None:
+            root = self.cfg.root
+            if not root.is_dir():
+                raise InputFormatError(f"{root}: not a directory, expected the AV2 scenario "
+                                       "directory")
+            pairs = []
+            for parquet in sorted(root.rglob("scenario_*.parquet")):
+                sid = parquet.name.removeprefix("scenario_").removesuffix(".parquet")
+                map_path = parquet.with_name(f"log_map_archive_{sid}.json")
+                if not map_path.is_file():
+                    raise InputFormatError(f"{parquet}: scenario {sid} has no {map_path.name} "
+                                           "beside it, expected one log map archive per scenario")
+                pairs.append((parquet, map_path))
+            if not pairs:
+                raise EmptyInputError(f"{root}: no scenario_<id>.parquet files found (searched "
+                                      "recursively), expected the AV2 layout <id>/scenario_<id>"
+                                      ".parquet + <id>/log_map_archive_<id>.json")
+            self._pairs = pairs
+        return self._pairs
+
+    def input_files(self) -> list[Path]:
+        """Every scenario parquet and map JSON, sorted."""
+        return [p for pair in self.scenario_files() for p in pair]
+
+    def input_fingerprints(self) -> dict[str, str]:
+        """Path relative to the root -> sha256 (names alone may repeat across splits)."""
+        return {p.relative_to(self.cfg.root).as_posix(): file_sha256(p)
+                for p in self.input_files()}
+
+    def config(self) -> dict[str, Any]:
+        """Settings that change the output (the root path does not)."""
+        return {"lane_radius_m": self.cfg.lane_radius_m,
+                "history_steps": self.cfg.history_steps,
+                "future_steps": self.cfg.future_steps}
+
+    def expected_count(self) -> int:
+        """Number of scenario files."""
+        return len(self.scenario_files())
+
+    def scenarios(self) -> Iterator[Scenario]:
+        """Yield one scenario per parquet, in path order.
+
+        Raises:
+            InputFormatError: Any of its subclasses on the first bad file.
+        """
+        affected = 0
+        for parquet, map_path in self.scenario_files():
+            scenario, pruned = load_av2_scenario(parquet, map_path, self.cfg)
+            self.external_refs_pruned += pruned
+            affected += pruned > 0
+            yield scenario
+        logger.info("av2: dropped %d successor/predecessor reference(s) to lanes outside their "
+                    "log map archive in %d of %d scenario(s)", self.external_refs_pruned,
+                    affected, len(self.scenario_files()))
