@@ -1,0 +1,66 @@
+"""``teachers data import commonroad``: CommonRoad XML (2018b, 2020a) -> scenario shards."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from teachers.cli.main import data_import
+from teachers.data.base import convert
+from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split
+
+
+@data_import.command(name="commonroad")
+@click.argument("inputs", nargs=-1, required=True,
+                type=click.Path(exists=True, path_type=Path))
+@click.option("--out", "out_dir", required=True,
+              type=click.Path(file_okay=False, path_type=Path),
+              help="Output directory of the shard set.")
+@click.option("--split", type=click.Choice([s.value for s in Split]), default=Split.ALL.value,
+              show_default=True, help="Which file groups (site + map number) to convert.")
+@click.option("--val-fraction", type=click.FloatRange(0.0, 1.0), default=0.2,
+              show_default=True, help="Fraction of groups that form the validation split.")
+@click.option("--split-seed", type=int, default=0, show_default=True,
+              help="Seed of the group permutation.")
+@click.option("--history-steps", type=click.IntRange(min=1), default=20, show_default=True,
+              help="M, observed steps per window.")
+@click.option("--future-steps", type=click.IntRange(min=1), default=30, show_default=True,
+              help="T, steps to predict.")
+@click.option("--extra-steps", type=click.IntRange(min=0), default=5, show_default=True,
+              help="Steps after M + T (ground truth for windows shifted by s <= this).")
+@click.option("--stride", "stride_steps", type=click.IntRange(min=1), default=10,
+              show_default=True, help="Steps between window starts of one vehicle.")
+@click.option("--lane-radius-m", type=click.FloatRange(min=0.0, min_open=True), default=80.0,
+              show_default=True, help="Keep lanes this close to the focal's last observed "
+              "position, metres.")
+@click.option("--shard-size", type=click.IntRange(min=1), default=1000, show_default=True,
+              help="Scenarios per shard.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Processes reading files in parallel; the output does not depend on it.")
+@click.option("--overwrite", is_flag=True, help="Replace a shard set made from other inputs "
+              "or settings.")
+def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction: float,
+               split_seed: int, history_steps: int, future_steps: int, extra_steps: int,
+               stride_steps: int, lane_radius_m: float, shard_size: int, workers: int,
+               overwrite: bool) -> None:
+    """Cut forecasting windows out of CommonRoad XML files or directories of them."""
+    config = CommonRoadConfig(
+        history_steps=history_steps, future_steps=future_steps, extra_steps=extra_steps,
+        stride_steps=stride_steps, lane_radius_m=lane_radius_m, split=Split(split),
+        val_fraction=val_fraction, split_seed=split_seed)
+    adapter = CommonRoadAdapter(list(inputs), config, workers=workers)
+    manifest = convert(adapter, out_dir, shard_size=shard_size, overwrite=overwrite)
+    stats = adapter.stats
+    if stats.files == 0:
+        click.echo(f"{out_dir}: up to date ({manifest['num_rows']} scenarios)")
+        return
+    groups = {s: sum(1 for g in adapter.groups.values() if g is s) for s in (Split.TRAIN,
+                                                                             Split.VAL)}
+    click.echo(f"wrote {manifest['num_rows']} scenarios in {len(manifest['shards'])} shard(s) "
+               f"to {out_dir}: split {split} ({groups[Split.TRAIN]} train / "
+               f"{groups[Split.VAL]} val groups), {stats.files} file(s), "
+               f"{stats.focal_vehicles} focal vehicle(s)")
+    if stats.files_without_windows:
+        click.echo(f"note: {len(stats.files_without_windows)} file(s) gave no window (tracks "
+                   f"shorter than {config.window_steps} steps)")
