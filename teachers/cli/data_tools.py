@@ -47,7 +47,7 @@ def inspect(shards: Path, as_json: bool) -> None:
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
               required=True, help="PNG file to write.")
 def plot(scenario_id: str, shards: Path, out_path: Path) -> None:
-    """Draw a scenario's lanes, histories and future to a PNG."""
+    """Draw a scenario's lanes, histories and future to a PNG ("auto": a turning one)."""
     scenario = find_scenario(iter_scenarios(shards), scenario_id, str(shards))
     plot_scenario(scenario, out_path)
     click.echo(f"wrote {out_path}")
@@ -67,7 +67,10 @@ def plot(scenario_id: str, shards: Path, out_path: Path) -> None:
               required=True, help="PNG file to write.")
 def plot_teachers(scenario_id: str, shards: Path, predictions: Path | None,
                   targets: Path | None, checkpoint: Path | None, out_path: Path) -> None:
-    """Draw a scenario with members' modes, teacher targets and a student's prediction."""
+    """Draw a scenario with members' modes, teacher targets and a student's prediction.
+
+    SCENARIO_ID "auto" picks the first scenario whose future turns left or right.
+    """
     from teachers.plotting import teacher_overlays
 
     scenario = find_scenario(iter_scenarios(shards), scenario_id, str(shards))

@@ -141,8 +141,18 @@ def plot_scenario(scenario: Scenario, out_path: Path, extra: dict[str, Any] | No
 
 
 def find_scenario(scenarios: Iterable[Scenario], scenario_id: str, where: str) -> Scenario:
-    """The scenario with ``scenario_id``, or an error naming the shard set."""
+    """The scenario with ``scenario_id``, or an error naming the shard set.
+
+    ``scenario_id="auto"`` picks the first scenario whose future turns left or right (per its
+    source ids, as simulated scenarios record), else the first scenario.
+    """
+    first = None
     for sc in scenarios:
+        first = first or sc
+        if scenario_id == "auto" and sc.source_ids.get("turn") in ("left", "right"):
+            return sc
         if sc.scenario_id == scenario_id:
             return sc
+    if scenario_id == "auto" and first is not None:
+        return first
     raise InputFormatError(f"{where}: no scenario with id {scenario_id!r}")

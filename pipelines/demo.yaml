@@ -1,0 +1,68 @@
+# The README's main job (`make demo`): SUMO-simulated junction traffic, a handful of small
+# members, weighted k-means teacher targets, a MISC student, and one table of
+# baseline (members) vs ensemble (teacher targets as predictions) vs student.
+# Sized to finish in under 15 minutes on 2 CPU cores.
+name: demo
+workdir: runs/demo
+vars:
+  train_seconds: 100      # simulated seconds of training traffic (~2,700 windows)
+  val_seconds: 40         # simulated seconds of validation traffic, another seed
+  members: 3
+  J: 6
+stages:
+  - name: simulate-train
+    run: [data, simulate, --seed, "0", --duration, "{train_seconds}", --network, grid,
+          --out, "{workdir}/data/train"]
+    outputs: ["{workdir}/data/train"]
+  - name: simulate-val
+    run: [data, simulate, --seed, "1", --duration, "{val_seconds}", --network, grid,
+          --out, "{workdir}/data/val"]
+    outputs: ["{workdir}/data/val"]
+  - name: ensemble-train
+    run: [ensemble-train, --config, pipelines/train/member.yaml, --members, "{members}",
+          --seeds, "0,1,2,3,4", --lrs, "0.002", --train, "{workdir}/data/train",
+          --val, "{workdir}/data/val", --out, "{workdir}/ensemble", --jobs, "2"]
+    inputs: [pipelines/train/member.yaml, "{workdir}/data/train", "{workdir}/data/val"]
+    outputs: ["{workdir}/ensemble"]
+  - name: predict-train
+    run: [predict, --ensemble, "{workdir}/ensemble", --shards, "{workdir}/data/train",
+          --out, "{workdir}/predictions/train", --jobs, "2", --overwrite]
+    inputs: ["{workdir}/ensemble", "{workdir}/data/train"]
+    outputs: ["{workdir}/predictions/train"]
+  - name: predict-val
+    run: [predict, --ensemble, "{workdir}/ensemble", --shards, "{workdir}/data/val",
+          --out, "{workdir}/predictions/val", --jobs, "2", --overwrite]
+    inputs: ["{workdir}/ensemble", "{workdir}/data/val"]
+    outputs: ["{workdir}/predictions/val"]
+  - name: cluster-train
+    run: [cluster, --predictions, "{workdir}/predictions/train", --J, "{J}",
+          --out, "{workdir}/targets/train", --overwrite]
+    inputs: ["{workdir}/predictions/train"]
+    outputs: ["{workdir}/targets/train"]
+  - name: cluster-val
+    run: [cluster, --predictions, "{workdir}/predictions/val", --J, "{J}",
+          --out, "{workdir}/targets/val", --overwrite]
+    inputs: ["{workdir}/predictions/val"]
+    outputs: ["{workdir}/targets/val"]
+  - name: student
+    run: [train, --config, pipelines/train/student.yaml, --train, "{workdir}/data/train",
+          --val, "{workdir}/data/val", --targets, "{workdir}/targets/train",
+          --out, "{workdir}/student", --resume, --overwrite]
+    inputs: [pipelines/train/student.yaml, "{workdir}/data/train", "{workdir}/data/val",
+             "{workdir}/targets/train"]
+    outputs: ["{workdir}/student"]
+  - name: evaluate
+    run: [evaluate, --ensemble, "{workdir}/ensemble", --checkpoint, "{workdir}/student/best.pt",
+          --targets, "{workdir}/targets/val", --shards, "{workdir}/data/val",
+          --max-shift, "3", --out, "{workdir}/report"]
+    inputs: ["{workdir}/ensemble", "{workdir}/student", "{workdir}/targets/val",
+             "{workdir}/data/val"]
+    outputs: ["{workdir}/report/metrics.json"]
+  - name: plot
+    run: [plot, auto, --shards, "{workdir}/data/val",
+          --predictions, "{workdir}/predictions/val", --targets, "{workdir}/targets/val",
+          --checkpoint, "{workdir}/student/best.pt", --out, "{workdir}/report/scenario.png"]
+    inputs: ["{workdir}/predictions/val", "{workdir}/targets/val", "{workdir}/student"]
+    outputs: ["{workdir}/report/scenario.png"]
+summary: ["{workdir}/report/metrics.md", "{workdir}/report/scenario.png",
+          "{workdir}/report/metrics.json"]
