@@ -37,6 +37,7 @@ def _register() -> None:
         data_commonroad,
         data_simulate,
         data_tools,
+        ensemble,
         pipeline,
         train_eval,
     )

@@ -28,6 +28,7 @@ Float columns are written with byte-stream-split encoding and zstd (see
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,10 +108,11 @@ def predictions_to_table(pred: MemberPredictions) -> pa.Table:
     s, k, t, _ = pred.pred_xy_m.shape
     flat = np.ascontiguousarray(pred.pred_xy_m, np.float32).reshape(-1)
     traj = pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), 2 * t)
+    # Repeat the S ids (and the one member id) K times in Arrow, not as S*K Python strings.
+    row_scenario = pa.array(np.repeat(np.arange(s, dtype=np.int64), k))
     return pa.Table.from_arrays(
-        [pa.array(np.repeat(np.asarray(pred.scenario_ids, dtype=object), k).tolist(),
-                  pa.string()),
-         pa.array([pred.member_id] * (s * k), pa.string()),
+        [pa.array(pred.scenario_ids, pa.string()).take(row_scenario),
+         pa.array([pred.member_id], pa.string()).take(pa.array(np.zeros(s * k, np.int64))),
          pa.array(np.tile(np.arange(k, dtype=np.int32), s), pa.int32()),
          pa.array(np.asarray(pred.probs, np.float32).reshape(-1), pa.float32()),
          traj,
@@ -124,6 +126,20 @@ def write_prediction_shard(path: Path, pred: MemberPredictions) -> None:
     """Write one member's prediction shard atomically (byte-stream-split + zstd floats)."""
     atomic_write_parquet(path, predictions_to_table(pred), use_byte_stream_split=FLOAT_COLUMNS,
                          use_dictionary=["scenario_id", "member_id"])
+
+
+def _run_starts(ids: pa.ChunkedArray) -> np.ndarray:
+    """Row indices where a run of equal scenario ids starts (compared in Arrow, vectorised)."""
+    n = len(ids)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    if ids.null_count:
+        # Object comparison treats null == null, as Arrow's not_equal (null result) does not.
+        values = ids.to_numpy(zero_copy_only=False)
+        change = values[1:] != values[:-1]
+    else:
+        change = pc.not_equal(ids.slice(1), ids.slice(0, n - 1)).to_numpy(zero_copy_only=False)
+    return np.flatnonzero(np.concatenate([[True], change]))
 
 
 def read_prediction_shard(path: Path, future_steps: int) -> MemberPredictions:
@@ -154,31 +170,34 @@ def read_prediction_shard(path: Path, future_steps: int) -> MemberPredictions:
     members = pc.unique(table.column("member_id")).to_pylist()
     if len(members) != 1:
         raise PredictionShardError(f"{path}: holds members {members[:5]}, expected exactly one")
-    ids = table.column("scenario_id").to_numpy(zero_copy_only=False)
+    id_column = table.column("scenario_id")
     mode = table.column("mode").to_numpy()
     score = table.column("score").to_numpy().astype(np.float32)
     traj = pc.list_flatten(table.column("trajectory_xy")).to_numpy().reshape(
         -1, future_steps, 2)
     # Rows of a scenario are contiguous and ordered by mode (as written); check, don't assume.
-    starts = np.flatnonzero(np.concatenate([[True], ids[1:] != ids[:-1]]))
-    counts = np.diff(np.append(starts, len(ids)))
-    scenario_ids = [str(x) for x in ids[starts]]
+    starts = _run_starts(id_column)
+    counts = np.diff(np.append(starts, table.num_rows))
+    scenario_ids = [str(x) for x in id_column.take(pa.array(starts)).to_pylist()]
     if len(set(scenario_ids)) != len(scenario_ids):
-        dup = next(x for x in scenario_ids if scenario_ids.count(x) > 1)
+        seen = Counter(scenario_ids)
+        dup = next(x for x in scenario_ids if seen[x] > 1)
         raise PredictionShardError(f"{path}: scenario {dup} rows are split or duplicated")
     k = int(counts[0]) if len(counts) else 0
     if np.any(counts != k):
-        bad = scenario_ids[int(np.flatnonzero(counts != k)[0])]
-        raise PredictionShardError(f"{path}: scenario {bad} has "
-                                   f"{int(counts[scenario_ids.index(bad)])} modes, expected {k}")
-    if not np.array_equal(mode, np.tile(np.arange(k), len(starts))):
-        bad_row = int(np.flatnonzero(mode != np.tile(np.arange(k), len(starts)))[0])
-        raise PredictionShardError(f"{path}: scenario {ids[bad_row]} modes are duplicated or "
-                                   f"out of order (row {bad_row} has mode {mode[bad_row]})")
+        i = int(np.flatnonzero(counts != k)[0])
+        raise PredictionShardError(f"{path}: scenario {scenario_ids[i]} has {int(counts[i])} "
+                                   f"modes, expected {k}")
+    expected_mode = np.tile(np.arange(k), len(starts))
+    if not np.array_equal(mode, expected_mode):
+        bad_row = int(np.flatnonzero(mode != expected_mode)[0])
+        raise PredictionShardError(f"{path}: scenario {id_column[bad_row].as_py()} modes are "
+                                   f"duplicated or out of order (row {bad_row} has mode "
+                                   f"{mode[bad_row]})")
     if not np.isfinite(traj).all():
         bad_row = int(np.flatnonzero(~np.isfinite(traj).all(axis=(1, 2)))[0])
-        raise PredictionShardError(f"{path}: scenario {ids[bad_row]} mode {mode[bad_row]} "
-                                   "trajectory holds NaN or inf")
+        raise PredictionShardError(f"{path}: scenario {id_column[bad_row].as_py()} mode "
+                                   f"{mode[bad_row]} trajectory holds NaN or inf")
     probs = score.reshape(-1, k) if k else np.zeros((0, 0), np.float32)
     if not np.isfinite(probs).all() or (probs < 0).any():
         bad = scenario_ids[int(np.flatnonzero(~(np.isfinite(probs) & (probs >= 0)).all(1))[0])]

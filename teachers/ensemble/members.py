@@ -1,0 +1,489 @@
+"""Ensemble members: N MISC models trained without teacher targets, differing by seed and lr.
+
+The paper (Teacher-Target Generation) ensembles models "launched with different seeds of random
+number generators, optimized with different learning rates, etc." of MISC *without*
+Teacher-Target Constraints; its experiments use 10 of them. Members come from a grid (the
+product of seeds and learning rates, seeds outer) or from an explicit list of per-member
+override dicts, each applied over one base config. An ensemble directory holds::
+
+    ENS/
+      ensemble.json               every member ever recorded here: id, overrides, full config
+      m00-seed0-lr1e-03/          one ``teachers train`` run directory per member:
+        config.json               config.json, checkpoints/epoch-NNN.pt, best.pt, metrics.csv
+        train.log                 and the member's training output (appended on every run)
+      m01-seed0-lr5e-04/
+
+Re-running is cheap and safe: a finished member (``best.pt`` plus the checkpoint of its last
+epoch) is skipped, an interrupted one resumes from its last finished epoch (CPU training is
+bit-identical, so the result is the same as an uninterrupted run), and a member id that exists
+with another config is refused rather than silently mixed.
+
+Members run as independent jobs through :func:`teachers.parallel.run_parallel` (serial, loky,
+Dask or Ray); each job trains one member with ``torch.set_num_threads(num_threads or 1)``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import csv
+import itertools
+import json
+import logging
+import math
+import os
+import re
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+
+from teachers import __version__
+from teachers.config import apply_overrides, load_config_file
+from teachers.data.shards import atomic_write_json, config_hash
+from teachers.errors import ConfigError, StaleShardsError, TeachersError
+from teachers.parallel import ParallelConfig, run_parallel
+from teachers.train.checkpoint import epoch_checkpoints
+from teachers.train.config import TrainConfig, train_config_from_dict
+
+logger = logging.getLogger(__name__)
+
+ENSEMBLE_FILE = "ensemble.json"
+LOG_NAME = "train.log"
+ENSEMBLE_VERSION = 1
+#: Config keys whose relative paths are made absolute (jobs may run in another directory).
+_PATH_KEYS = ("train", "val", "targets")
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+
+@dataclass(frozen=True)
+class MemberSpec:
+    """One ensemble member.
+
+    Attributes:
+        member_id: Readable, deterministic id, e.g. ``m00-seed0-lr1e-03``; its run directory.
+        overrides: Dotted key -> value: what this member changes in the base config.
+        config: The member's full training config.
+    """
+
+    member_id: str
+    overrides: dict[str, Any]
+    config: TrainConfig
+
+
+@dataclass(frozen=True)
+class MemberSummary:
+    """What one member job reports back (small, so cheap to return from a worker).
+
+    Attributes:
+        member_id: The member.
+        status: ``trained`` (from scratch), ``resumed`` (from an interrupted run) or
+            ``skipped`` (already finished).
+        epochs: Epochs finished.
+        best_val_min_fde_6: Lowest validation minFDE6 over its epochs, metres (NaN without
+            validation).
+        seconds: Wall time of this job (0 when skipped).
+    """
+
+    member_id: str
+    status: str
+    epochs: int
+    best_val_min_fde_6: float
+    seconds: float
+
+
+def format_lr(lr: float) -> str:
+    """A learning rate as a short, exact token for member ids: ``1e-03``, ``2.5e-04``."""
+    mantissa, exponent = f"{lr:.12e}".split("e")
+    return f"{mantissa.rstrip('0').rstrip('.')}e{exponent}"
+
+
+def member_id(index: int, config: TrainConfig, name: str = "", width: int = 2) -> str:
+    """The id of member ``index``: ``m{index}-seed{seed}-lr{lr}`` plus ``-{name}`` if given."""
+    ident = f"m{index:0{width}d}-seed{config.seed}-lr{format_lr(config.optim.lr)}"
+    return f"{ident}-{name}" if name else ident
+
+
+def load_base_values(config_path: Path | None, overrides: Sequence[str]) -> dict[str, Any]:
+    """The base config as a nested dict: a config file (or defaults) plus ``key=value`` overrides.
+
+    Relative data paths are made absolute, so that members running on other workers (another
+    working directory) read the same shard sets.
+
+    Raises:
+        ConfigError: Unreadable file, malformed override or an invalid base config.
+    """
+    values = _absolute_data_paths(apply_overrides(
+        load_config_file(config_path) if config_path else {}, list(overrides)))
+    train_config_from_dict(values)  # fail early on a bad base, before naming any member
+    return values
+
+
+def _absolute_data_paths(values: dict[str, Any]) -> dict[str, Any]:
+    data = values.get("data")
+    if isinstance(data, dict):
+        for key in _PATH_KEYS:
+            if isinstance(data.get(key), str) and data[key]:
+                data[key] = str(Path(data[key]).expanduser().resolve())
+    return values
+
+
+def flatten_overrides(entry: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested and/or dotted override mappings as one flat ``{"a.b": value}`` dict."""
+    flat: dict[str, Any] = {}
+    for key, value in entry.items():
+        if not isinstance(key, str) or not key:
+            raise ConfigError(f"member override key {key!r}: expected a non-empty string")
+        dotted = prefix + key
+        if isinstance(value, Mapping):
+            flat.update(flatten_overrides(value, dotted + "."))
+        else:
+            flat[dotted] = value
+    return flat
+
+
+def member_config(base_values: Mapping[str, Any], overrides: Mapping[str, Any]) -> TrainConfig:
+    """The base config with a member's dotted overrides applied (data paths made absolute).
+
+    Raises:
+        ConfigError: Unknown key, wrong type or invalid value.
+    """
+    values = copy.deepcopy(dict(base_values))
+    for key, value in overrides.items():
+        node = values
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"member override {key!r}: {part} is not a section")
+        node[parts[-1]] = value
+    return train_config_from_dict(_absolute_data_paths(values))
+
+
+def _check_members(members: list[MemberSpec]) -> list[MemberSpec]:
+    ids = [m.member_id for m in members]
+    for mid in ids:
+        if ids.count(mid) > 1:
+            raise ConfigError(f"member id {mid} occurs twice; give list entries distinct names")
+    seen: dict[str, str] = {}
+    for m in members:
+        if m.config.loss.teacher:
+            raise ConfigError(f"member {m.member_id}: loss.teacher is on; ensemble members "
+                              "train without teacher targets (paper, Teacher-Target Generation)")
+        key = config_hash(m.config.to_dict())
+        if key in seen:
+            raise ConfigError(f"members {seen[key]} and {m.member_id} have the same config and "
+                              "would train identical models; vary seed, lr or another key")
+        seen[key] = m.member_id
+    return members
+
+
+def grid_members(base_values: Mapping[str, Any], seeds: Sequence[int] | None = None,
+                 lrs: Sequence[float] | None = None, count: int | None = None,
+                 ) -> list[MemberSpec]:
+    """Members from the seed x learning-rate grid (seeds outer), the first ``count`` of it.
+
+    Args:
+        base_values: The base config as a nested dict (see :func:`load_base_values`).
+        seeds: Seeds; ``None`` means the base seed, or ``count`` consecutive seeds from it
+            when ``count`` is given.
+        lrs: Peak learning rates; ``None`` means the base ``optim.lr``.
+        count: Number of members (``None``: the whole grid).
+
+    Raises:
+        ConfigError: ``count`` larger than the grid, an empty list or an invalid value.
+    """
+    base = train_config_from_dict(copy.deepcopy(dict(base_values)))
+    if seeds is None:
+        seeds = [base.seed + i for i in range(count)] if count else [base.seed]
+    if lrs is None:
+        lrs = [base.optim.lr]
+    if not seeds or not lrs:
+        raise ConfigError("the member grid needs at least one seed and one learning rate")
+    grid = list(itertools.product(seeds, lrs))
+    if count is not None and not 1 <= count <= len(grid):
+        raise ConfigError(f"--members {count}: the grid of {len(seeds)} seeds x {len(lrs)} "
+                          f"learning rates has {len(grid)} members")
+    grid = grid[:count] if count else grid
+    width = max(2, len(str(len(grid) - 1)))
+    members = []
+    for index, (seed, lr) in enumerate(grid):
+        overrides = {"seed": int(seed), "optim.lr": float(lr)}
+        cfg = member_config(base_values, overrides)
+        members.append(MemberSpec(member_id(index, cfg, width=width), overrides, cfg))
+    return _check_members(members)
+
+
+class _ListLoader(yaml.SafeLoader):
+    """SafeLoader that reads ``1e-3`` as a float (YAML 1.2), as learning rates are written."""
+
+
+_ListLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
+
+
+def load_member_list(path: Path) -> list[dict[str, Any]]:
+    """Read a YAML list of per-member override dicts.
+
+    Each entry maps config keys (nested sections or dotted keys) to values, plus an optional
+    ``name`` appended to the member id::
+
+        - {seed: 0, optim.lr: 1e-3}
+        - seed: 1
+          optim: {lr: 5e-4}
+          model: {backbone: vectornet}
+          name: vectornet
+
+    Raises:
+        ConfigError: Unreadable file, not a non-empty list of mappings.
+    """
+    try:
+        entries = yaml.load(path.read_text(), Loader=_ListLoader)
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(f"{path}: cannot read the member list ({err})") from err
+    if not isinstance(entries, list) or not entries:
+        raise ConfigError(f"{path}: expected a non-empty YAML list of member override dicts, "
+                          f"got {type(entries).__name__}")
+    for i, entry in enumerate(entries):
+        if not isinstance(entry, dict):
+            raise ConfigError(f"{path}: entry {i} is {type(entry).__name__}, expected a mapping")
+    return [dict(e) for e in entries]
+
+
+def list_members(base_values: Mapping[str, Any], entries: Sequence[Mapping[str, Any]],
+                 count: int | None = None, where: str = "member list") -> list[MemberSpec]:
+    """Members from explicit override dicts (the first ``count`` of them).
+
+    Args:
+        base_values: The base config as a nested dict.
+        entries: One override mapping per member (see :func:`load_member_list`).
+        count: Number of members (``None``: all entries).
+        where: Name of the list, for messages.
+
+    Raises:
+        ConfigError: An invalid entry or name, duplicate ids or identical configs.
+    """
+    if count is not None and not 1 <= count <= len(entries):
+        raise ConfigError(f"--members {count}: {where} has {len(entries)} entries")
+    entries = list(entries)[:count] if count else list(entries)
+    width = max(2, len(str(len(entries) - 1)))
+    members = []
+    for index, entry in enumerate(entries):
+        entry = dict(entry)
+        name = entry.pop("name", "")
+        if name and (not isinstance(name, str) or not _NAME_RE.match(name)):
+            raise ConfigError(f"{where}: entry {index} name {name!r}: use letters, digits, "
+                              "'_', '.' and '-'")
+        overrides = flatten_overrides(entry)
+        try:
+            cfg = member_config(base_values, overrides)
+        except ConfigError as err:
+            raise ConfigError(f"{where}: entry {index}: {err}") from err
+        members.append(MemberSpec(member_id(index, cfg, name, width), overrides, cfg))
+    return _check_members(members)
+
+
+def is_finished(run_dir: Path, config: TrainConfig) -> bool:
+    """Whether a member's run has ``best.pt`` and the checkpoint of its last epoch."""
+    finished = epoch_checkpoints(run_dir)
+    return (run_dir / "best.pt").is_file() and bool(finished) and \
+        finished[-1][0] >= config.optim.epochs - 1
+
+
+def _metrics_summary(run_dir: Path) -> tuple[int, float]:
+    path = run_dir / "metrics.csv"
+    if not path.exists():
+        return 0, math.nan
+    with path.open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    values = [float(r["val_min_fde_6"]) for r in rows if r.get("val_min_fde_6")]
+    return len(rows), min(values) if values else math.nan
+
+
+def member_error(err: TeachersError, member_id: str) -> TeachersError:
+    """The same named error with the member id in front of its message (raise it ``from err``)."""
+    return type(err)(f"member {member_id}: {err}")
+
+
+@contextlib.contextmanager
+def _member_log(path: Path) -> Iterator[logging.Logger]:
+    """Send the package's logging, stdout and stderr into ``path`` (appending), bars off."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    package_logger = logging.getLogger("teachers")
+    saved_level, saved_env = package_logger.level, os.environ.get("TEACHERS_NO_PROGRESS")
+    with path.open("a", buffering=1) as stream:
+        handler = logging.StreamHandler(stream)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: "
+                                               "%(message)s"))
+        package_logger.addHandler(handler)
+        if package_logger.getEffectiveLevel() > logging.INFO:
+            package_logger.setLevel(logging.INFO)
+        os.environ["TEACHERS_NO_PROGRESS"] = "1"
+        try:
+            with contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
+                yield logger
+        finally:
+            package_logger.removeHandler(handler)
+            package_logger.setLevel(saved_level)
+            if saved_env is None:
+                os.environ.pop("TEACHERS_NO_PROGRESS", None)
+            else:
+                os.environ["TEACHERS_NO_PROGRESS"] = saved_env
+
+
+def train_member(spec: MemberSpec, ens_dir: Path) -> MemberSummary:
+    """Train (or resume, or skip) one member in ``ens_dir / spec.member_id``: one parallel job.
+
+    Args:
+        spec: The member.
+        ens_dir: The ensemble directory (absolute when jobs run on other workers).
+
+    Returns:
+        The member's summary.
+
+    Raises:
+        TeachersError: The trainer's own error type, with the member id in the message.
+    """
+    from teachers.train.loop import train
+
+    run_dir = ens_dir / spec.member_id
+    if is_finished(run_dir, spec.config):
+        epochs, best = _metrics_summary(run_dir)
+        return MemberSummary(spec.member_id, "skipped", epochs, best, 0.0)
+    done = epoch_checkpoints(run_dir)
+    status = "resumed" if done else "trained"
+    saved_threads = torch.get_num_threads()
+    torch.set_num_threads(spec.config.num_threads or 1)
+    started = time.perf_counter()
+    try:
+        with _member_log(run_dir / LOG_NAME) as log:
+            log.info("member %s: %s in %s (from epoch %d of %d), config hash %s",
+                     spec.member_id, "resuming" if done else "training", run_dir,
+                     done[-1][0] + 1 if done else 0, spec.config.optim.epochs,
+                     config_hash(spec.config.to_dict())[:12])
+            try:
+                result = train(spec.config, run_dir, resume=True)
+            except BaseException:
+                log.exception("member %s failed", spec.member_id)
+                raise
+            for row in result.history:
+                log.info("epoch %d: %s", row["epoch"], ", ".join(
+                    f"{k}={v:.4g}" for k, v in row.items()
+                    if k != "epoch" and isinstance(v, float)))
+            log.info("member %s: finished in %.1f s, best checkpoint %s", spec.member_id,
+                     time.perf_counter() - started, result.best_checkpoint)
+    except TeachersError as err:
+        raise member_error(err, spec.member_id) from err
+    except Exception as err:
+        err.add_note(f"while training ensemble member {spec.member_id} in {run_dir}")
+        raise
+    finally:
+        torch.set_num_threads(saved_threads)
+    epochs, best = _metrics_summary(run_dir)
+    return MemberSummary(spec.member_id, status, epochs, best, time.perf_counter() - started)
+
+
+def _flat(values: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(values, dict):
+        return {prefix.rstrip("."): values}
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        out.update(_flat(value, f"{prefix}{key}."))
+    return out
+
+
+def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    a, b = _flat(old), _flat(new)
+    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+
+
+def read_ensemble(ens_dir: Path) -> list[dict[str, Any]]:
+    """The member entries of ``ens_dir/ensemble.json`` (empty where there is none).
+
+    Each entry holds ``member_id``, ``overrides``, ``config`` (full) and ``config_hash``.
+
+    Raises:
+        ConfigError: The file is not valid JSON or of another version.
+    """
+    path = ens_dir / ENSEMBLE_FILE
+    if not path.exists():
+        return []
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"{path}: not valid JSON ({err})") from err
+    if data.get("ensemble_version") != ENSEMBLE_VERSION:
+        raise ConfigError(f"{path}: ensemble version {data.get('ensemble_version')!r}, "
+                          f"expected {ENSEMBLE_VERSION}")
+    return list(data["members"])
+
+
+def record_members(ens_dir: Path, members: Sequence[MemberSpec]) -> list[dict[str, Any]]:
+    """Add ``members`` to ``ens_dir/ensemble.json`` (atomically); return all its entries.
+
+    Members recorded by earlier runs stay listed; a member id that is already recorded, or
+    whose run directory holds a run, with another config is refused.
+
+    Raises:
+        StaleShardsError: A member id exists with another config.
+    """
+    entries = {e["member_id"]: e for e in read_ensemble(ens_dir)}
+    for m in members:
+        new = m.config.to_dict()
+        old = entries.get(m.member_id, {}).get("config")
+        config_path = ens_dir / m.member_id / "config.json"
+        if old is None and config_path.exists():
+            old = json.loads(config_path.read_text())
+        if old is not None and old != new:
+            raise StaleShardsError(
+                f"{ens_dir / m.member_id}: member {m.member_id} was trained with another config "
+                f"(differs in {', '.join(_differences(old, new)[:6])}); choose another --out or "
+                "delete that member's directory")
+        entries[m.member_id] = {"member_id": m.member_id, "overrides": m.overrides,
+                                "config": new, "config_hash": config_hash(new)}
+    ordered = [entries[k] for k in sorted(entries)]
+    atomic_write_json(ens_dir / ENSEMBLE_FILE, {"ensemble_version": ENSEMBLE_VERSION,
+                                                "package_version": __version__,
+                                                "members": ordered})
+    return ordered
+
+
+def train_ensemble(members: Sequence[MemberSpec], ens_dir: Path,
+                   parallel: ParallelConfig | None = None) -> list[MemberSummary]:
+    """Train every member not yet finished, in parallel; record them in ``ensemble.json``.
+
+    Args:
+        members: The members (see :func:`grid_members`, :func:`list_members`).
+        ens_dir: The ensemble directory.
+        parallel: Where the member jobs run (default: loky, one job at a time).
+
+    Returns:
+        One summary per member, in the order of ``members``.
+
+    Raises:
+        StaleShardsError: A member id exists in ``ens_dir`` with another config.
+        TeachersError: A member failed (its own error type, member id in the message).
+    """
+    members = _check_members(list(members))
+    ens_dir = ens_dir.expanduser().resolve()
+    ens_dir.mkdir(parents=True, exist_ok=True)
+    record_members(ens_dir, members)
+    summaries: dict[str, MemberSummary] = {}
+    pending = []
+    for m in members:
+        if is_finished(ens_dir / m.member_id, m.config):
+            epochs, best = _metrics_summary(ens_dir / m.member_id)
+            summaries[m.member_id] = MemberSummary(m.member_id, "skipped", epochs, best, 0.0)
+        else:
+            pending.append(m)
+    logger.info("%d members to train, %d already finished", len(pending), len(summaries))
+    for summary in run_parallel(train_member, [(m, ens_dir) for m in pending],
+                                parallel or ParallelConfig()):
+        summaries[summary.member_id] = summary
+    return [summaries[m.member_id] for m in members]

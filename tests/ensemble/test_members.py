@@ -1,0 +1,240 @@
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from teachers.cli.main import _register, cli
+from teachers.ensemble.members import (
+    ENSEMBLE_FILE,
+    LOG_NAME,
+    format_lr,
+    grid_members,
+    list_members,
+    load_base_values,
+    load_member_list,
+    read_ensemble,
+    train_ensemble,
+)
+from teachers.errors import ConfigError, InputFormatError, StaleShardsError
+from teachers.parallel import Backend, ParallelConfig
+from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
+from tests.train.conftest import TINY, write_synthetic
+
+SERIAL = ParallelConfig(Backend.SERIAL)
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("ens-data")
+    return write_synthetic(root / "train", 24, 0), write_synthetic(root / "val", 8, 1)
+
+
+@pytest.fixture(scope="module")
+def base(shards: tuple[Path, Path]) -> dict:
+    return load_base_values(None, [*TINY, f"data.train={shards[0]}", f"data.val={shards[1]}"])
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory, base: dict) -> Path:
+    ens = tmp_path_factory.mktemp("ens") / "ENS"
+    train_ensemble(grid_members(base, [0, 1], [1e-3]), ens, SERIAL)
+    return ens
+
+
+def _same_weights(a: Path, b: Path) -> bool:
+    sa, sb = load_checkpoint(a)["model"], load_checkpoint(b)["model"]
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def _mtimes(root: Path) -> dict[str, int]:
+    return {str(p.relative_to(root)): p.stat().st_mtime_ns for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != LOG_NAME}
+
+
+@pytest.mark.parametrize(("lr", "token"), [(1e-3, "1e-03"), (5e-4, "5e-04"), (2.5e-4, "2.5e-04"),
+                                           (0.01, "1e-02"), (1.5e-5, "1.5e-05"), (0.3, "3e-01")],
+                         ids=["1e-3", "5e-4", "2.5e-4", "0.01", "1.5e-5", "0.3"])
+def test_format_lr(lr: float, token: str) -> None:
+    assert format_lr(lr) == token
+
+
+@pytest.mark.parametrize(
+    ("seeds", "lrs", "count", "expected"),
+    [
+        ([0, 1, 2], [1e-3, 5e-4], None,
+         [(0, 1e-3), (0, 5e-4), (1, 1e-3), (1, 5e-4), (2, 1e-3), (2, 5e-4)]),
+        ([0, 1, 2], [1e-3, 5e-4], 3, [(0, 1e-3), (0, 5e-4), (1, 1e-3)]),
+        (None, None, 3, [(0, 1e-3), (1, 1e-3), (2, 1e-3)]),
+        (None, [2e-3], None, [(0, 2e-3)]),
+        ([7], None, None, [(7, 1e-3)]),
+    ],
+    ids=["full-grid", "first-3", "n-seeds-from-base", "one-lr", "one-seed"],
+)
+def test_grid_members_ids_and_configs(base: dict, seeds, lrs, count, expected) -> None:
+    members = grid_members(base, seeds, lrs, count)
+    assert [(m.config.seed, m.config.optim.lr) for m in members] == expected
+    assert [m.member_id for m in members] == [
+        f"m{i:02d}-seed{s}-lr{format_lr(lr)}" for i, (s, lr) in enumerate(expected)]
+    assert all(m.overrides == {"seed": s, "optim.lr": lr}
+               for m, (s, lr) in zip(members, expected, strict=True))
+    # Everything else comes from the base config.
+    assert {m.config.model.hidden_dim for m in members} == {16}
+    assert grid_members(base, seeds, lrs, count) == members  # deterministic
+
+
+def test_list_file_members(tmp_path: Path, base: dict) -> None:
+    path = tmp_path / "members.yaml"
+    path.write_text("- {seed: 0, optim.lr: 1e-3}\n"
+                    "- seed: 1\n  optim: {lr: 5e-4, epochs: 1}\n  model: {backbone: vectornet}\n"
+                    "  name: vectornet\n")
+    members = list_members(base, load_member_list(path), where=str(path))
+    assert [m.member_id for m in members] == ["m00-seed0-lr1e-03", "m01-seed1-lr5e-04-vectornet"]
+    second = members[1]
+    assert second.overrides == {"seed": 1, "optim.lr": 5e-4, "optim.epochs": 1,
+                                "model.backbone": "vectornet"}
+    assert second.config.model.backbone == "vectornet" and second.config.optim.epochs == 1
+    assert [m.member_id for m in list_members(base, load_member_list(path), count=1)] == \
+        ["m00-seed0-lr1e-03"]
+
+
+@pytest.mark.parametrize(
+    ("build", "match"),
+    [
+        (lambda b: grid_members(b, [0, 1], [1e-3], 3), "grid of 2 seeds x 1"),
+        (lambda b: grid_members({**b, "loss": {"teacher": True}}, [0], [1e-3]), "loss.teacher"),
+        (lambda b: list_members(b, [{"seed": 3}, {"seed": 3}]), "same config"),
+        (lambda b: list_members(b, [{"seed": 0}, {"optim": {"lrr": 1.0}}]), "entry 1.*lrr"),
+        (lambda b: list_members(b, [{"seed": 0, "name": "a b"}]), "name 'a b'"),
+        (lambda b: list_members(b, [{"seed": 0}], count=2), "has 1 entries"),
+    ],
+    ids=["count-too-large", "teacher-on", "identical", "unknown-key", "bad-name",
+         "list-too-short"],
+)
+def test_invalid_members_raise(base: dict, build, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        build(base)
+
+
+@pytest.mark.parametrize("text", ["{seed: 0}\n", "[]\n", "- 3\n"], ids=["mapping", "empty",
+                                                                        "not-a-dict"])
+def test_bad_list_file(tmp_path: Path, text: str) -> None:
+    path = tmp_path / "m.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="m.yaml"):
+        load_member_list(path)
+
+
+def test_run_dirs_and_ensemble_json(trained: Path) -> None:
+    entries = read_ensemble(trained)
+    assert [e["member_id"] for e in entries] == ["m00-seed0-lr1e-03", "m01-seed1-lr1e-03"]
+    for entry in entries:
+        run = trained / entry["member_id"]
+        assert json.loads((run / "config.json").read_text()) == entry["config"]
+        assert entry["config"]["seed"] == entry["overrides"]["seed"]
+        assert [e for e, _ in epoch_checkpoints(run)] == [0, 1]
+        assert (run / "best.pt").exists() and (run / "metrics.csv").exists()
+        log = (run / LOG_NAME).read_text()
+        assert "epoch 1:" in log and "finished" in log
+    assert not _same_weights(trained / "m00-seed0-lr1e-03/best.pt",
+                             trained / "m01-seed1-lr1e-03/best.pt")
+
+
+def test_rerun_skips_finished_and_resumes_killed(tmp_path: Path, trained: Path,
+                                                 base: dict) -> None:
+    ens = tmp_path / "ENS"
+    shutil.copytree(trained, ens)
+    members = grid_members(base, [0, 1], [1e-3])
+    before = _mtimes(ens)
+    summaries = train_ensemble(members, ens, SERIAL)
+    assert [s.status for s in summaries] == ["skipped", "skipped"]
+    assert all(s.epochs == 2 and s.best_val_min_fde_6 > 0 for s in summaries)
+    assert {k: v for k, v in _mtimes(ens).items() if k != ENSEMBLE_FILE} == \
+        {k: v for k, v in before.items() if k != ENSEMBLE_FILE}
+
+    # Kill m00 during its last epoch: its checkpoint never got written.
+    killed = ens / "m00-seed0-lr1e-03"
+    (killed / "checkpoints/epoch-001.pt").unlink()
+    summaries = train_ensemble(members, ens, SERIAL)
+    assert [s.status for s in summaries] == ["resumed", "skipped"]
+    after = _mtimes(ens)
+    assert after["m00-seed0-lr1e-03/checkpoints/epoch-000.pt"] == \
+        before["m00-seed0-lr1e-03/checkpoints/epoch-000.pt"]
+    assert all(after[k] == v for k, v in before.items() if k.startswith("m01"))
+    assert _same_weights(killed / "checkpoints/epoch-001.pt",
+                         trained / "m00-seed0-lr1e-03/checkpoints/epoch-001.pt")
+    assert (killed / LOG_NAME).read_text().count("resuming") == 1
+
+
+def test_member_with_other_config_is_refused(tmp_path: Path, trained: Path,
+                                             base: dict) -> None:
+    ens = tmp_path / "ENS"
+    shutil.copytree(trained, ens)
+    longer = load_base_values(None, [*TINY, "optim.epochs=3",
+                                     f"data.train={base['data']['train']}"])
+    with pytest.raises(StaleShardsError, match=r"m00-seed0-lr1e-03.*optim.epochs"):
+        train_ensemble(grid_members(longer, [0], [1e-3]), ens, SERIAL)
+
+
+@pytest.mark.parametrize("backend", [Backend.SERIAL, Backend.LOKY], ids=["serial", "loky"])
+def test_failing_member_raises_named_error(tmp_path: Path, base: dict, backend: Backend) -> None:
+    missing = load_base_values(None, [*TINY, f"data.train={tmp_path / 'nowhere'}"])
+    members = grid_members(missing, [0, 1], [1e-3])
+    with pytest.raises(InputFormatError, match=r"member m0[01]-seed[01]-lr1e-03: .*nowhere"):
+        train_ensemble(members, tmp_path / "ENS", ParallelConfig(backend, n_jobs=2))
+
+
+def test_cli_ensemble_train_loky(tmp_path: Path, shards: tuple[Path, Path],
+                                 trained: Path) -> None:
+    _register()
+    args = ["ensemble-train", "--train", str(shards[0]), "--val", str(shards[1]),
+            "--seeds", "0,1", "--lrs", "1e-3", "--members", "2", "--jobs", "2",
+            "--out", str(tmp_path / "ENS")]
+    for item in TINY:
+        args += ["--set", item]
+    result = CliRunner().invoke(cli, args, catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert lines[0].split() == ["member", "status", "epochs", "best_val_minFDE6_m", "seconds"]
+    assert [line.split()[:3] for line in lines[1:3]] == [
+        ["m00-seed0-lr1e-03", "trained", "2"], ["m01-seed1-lr1e-03", "trained", "2"]]
+    assert "2 trained, 0 resumed, 0 skipped" in lines[-1]
+    # Loky workers train bit-identically to the serial fixture run.
+    for mid in ("m00-seed0-lr1e-03", "m01-seed1-lr1e-03"):
+        assert _same_weights(tmp_path / "ENS" / mid / "best.pt", trained / mid / "best.pt")
+    again = CliRunner().invoke(cli, args, catch_exceptions=False)
+    assert "0 trained, 0 resumed, 2 skipped" in again.output
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--jobs", "0"], "expected -1"),
+        (["--backend", "spark"], "'spark' is not one of"),
+        (["--scheduler", "tcp://127.0.0.1:1"], "--scheduler needs --backend dask"),
+        (["--backend", "dask", "--scheduler", "localhost"], "expected a scheduler address"),
+        (["--lrs", "2"], "outside (0.0, 1.0)"),
+        (["--seeds", "0,x"], "'x' is not a valid int"),
+        (["--seeds", "0,0"], "repeats a value"),
+        (["--members", "0"], "x>=1"),
+    ],
+    ids=["jobs-0", "bad-backend", "scheduler-without-dask", "bad-scheduler", "lr-range",
+         "bad-seed", "repeated-seed", "members-0"],
+)
+def test_cli_rejects_bad_options(tmp_path: Path, extra: list[str], message: str) -> None:
+    _register()
+    result = CliRunner().invoke(cli, ["ensemble-train", "--out", str(tmp_path / "E"), *extra])
+    assert result.exit_code == 2, result.output
+    assert message in result.output
+    assert not (tmp_path / "E").exists()
+
+
+def test_cli_list_and_grid_are_exclusive(tmp_path: Path) -> None:
+    _register()
+    path = tmp_path / "m.yaml"
+    path.write_text("- {seed: 0}\n")
+    result = CliRunner().invoke(cli, ["ensemble-train", "--out", str(tmp_path / "E"),
+                                      "--list", str(path), "--seeds", "0,1"])
+    assert result.exit_code == 2 and "exclusive" in result.output
