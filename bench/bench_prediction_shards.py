@@ -3,7 +3,7 @@
 One member's predictions of realistic size (default 20,000 scenarios x 6 modes x 30 steps:
 120,000 rows, ~33 MB in memory) are written and read back by
 
-* ``ours``: :func:`write_prediction_shard` (numpy -> table, byte-stream-split + zstd floats,
+* ``ours``: :func:`write_prediction_shard` (numpy -> table, byte-stream-split + lz4 floats,
   dictionary ids, fsync, atomic rename) and :func:`read_prediction_shard` (read, schema and
   content validation, numpy arrays out);
 * ``pyarrow default``: ``pq.write_table`` / ``pq.read_table`` of the same, prebuilt table with
@@ -95,7 +95,7 @@ def main() -> None:
     rows = table.num_rows
     work = Path(tempfile.mkdtemp(prefix="bench-pred-", dir=args.dir))
     ours, raw, zstd = work / "ours.parquet", work / "raw.parquet", work / "zstd.parquet"
-    bss = work / "bss.parquet"
+    bss, bsz = work / "bss.parquet", work / "bsz.parquet"
     try:
         dictionary = ["scenario_id", "member_id"]
         writes = time_round_robin({
@@ -104,8 +104,11 @@ def main() -> None:
             "plain zstd write": lambda: pq.write_table(table, zstd, compression="zstd",
                                                        use_dictionary=dictionary),
             "  of which numpy -> table": lambda: predictions_to_table(pred),
-            "  of which table -> file (bss+zstd)": lambda: pq.write_table(
-                table, bss, compression="zstd", use_dictionary=dictionary,
+            "  of which table -> file (bss+lz4)": lambda: pq.write_table(
+                table, bss, compression="lz4", use_dictionary=dictionary,
+                use_byte_stream_split=FLOAT_COLUMNS),
+            "bss+zstd write (alternative)": lambda: pq.write_table(
+                table, bsz, compression="zstd", use_dictionary=dictionary,
                 use_byte_stream_split=FLOAT_COLUMNS),
         }, args.repeat)
         reads = time_round_robin({
@@ -113,11 +116,12 @@ def main() -> None:
                                                                                  args.steps),
             "pyarrow default read": lambda: pq.read_table(raw),
             "plain zstd read": lambda: pq.read_table(zstd),
+            "bss+zstd read (alternative)": lambda: pq.read_table(bsz),
             "  of which read_table (no validation)": lambda: pq.read_table(ours),
         }, args.repeat)
         results = {**writes, **reads}
         sizes = {"ours": ours.stat().st_size, "pyarrow": raw.stat().st_size,
-                 "plain zstd": zstd.stat().st_size}
+                 "plain zstd": zstd.stat().st_size, "bss+zstd": bsz.stat().st_size}
         got = read_prediction_shard(ours, args.steps)
         assert np.array_equal(got.pred_xy_m, pred.pred_xy_m)
         assert got.scenario_ids == pred.scenario_ids

@@ -22,7 +22,9 @@ Schema, version 1 (one row per scenario, member and mode)::
     rotation_rad   float64                     frame x axis in the source frame; source =
                                                R(rotation) @ xy + origin
 
-Float columns are written with byte-stream-split encoding and zstd (see
+Float columns are written with byte-stream-split encoding and lz4: measured here, zstd made
+files barely smaller than lz4 (random-walk trajectories leave little to compress) but read at
+about 60 % of pyarrow's default speed, lz4 faster than the default (see
 ``bench/bench_prediction_shards.py`` for the sizes and speeds measured).
 """
 
@@ -123,8 +125,9 @@ def predictions_to_table(pred: MemberPredictions) -> pa.Table:
 
 
 def write_prediction_shard(path: Path, pred: MemberPredictions) -> None:
-    """Write one member's prediction shard atomically (byte-stream-split + zstd floats)."""
-    atomic_write_parquet(path, predictions_to_table(pred), use_byte_stream_split=FLOAT_COLUMNS,
+    """Write one member's prediction shard atomically (byte-stream-split + lz4 floats)."""
+    atomic_write_parquet(path, predictions_to_table(pred), compression="lz4",
+                         use_byte_stream_split=FLOAT_COLUMNS,
                          use_dictionary=["scenario_id", "member_id"])
 
 
