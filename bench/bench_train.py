@@ -1,9 +1,11 @@
 """Training throughput (samples/s) on the CPU: baseline vs temporal consistency and friends.
 
-The paper says temporal consistency nearly doubles training cost (two forward passes); we aim
-for at most 1.5x by encoding the map once for both windows. This runs the same batches through
-each configuration in one process and prints samples/s and the cost relative to the baseline,
-including the naive temporal consistency that re-encodes the map for the shifted window.
+The paper says temporal consistency nearly doubles training cost (two passes); we aim for at
+most 1.5x. Two kinds of sharing: the map is encoded once for both windows, and by default the
+shifted window's prediction is the target (no gradient), so it costs a forward pass only. This
+runs the same batches through each configuration in one process (round-robin, best of
+--rounds) and prints samples/s and the cost relative to the baseline, including both-windows-
+learn with and without the shared map encoding.
 
     .venv/bin/python bench/bench_train.py [--shards DIR] [--steps 20] [--threads 2]
 
@@ -52,8 +54,11 @@ def main() -> None:
     model_cfg = ModelConfig(backbone=BackboneKind(args.backbone))
     rows = [
         ("baseline (WTA, goal, refinement)", True, LossConfig()),
-        ("+ temporal, map encoded once", True, LossConfig(temporal=True)),
-        ("+ temporal, map re-encoded (naive)", False, LossConfig(temporal=True)),
+        ("+ temporal (shifted = target, default)", True, LossConfig(temporal=True)),
+        ("+ temporal, both windows learn", True,
+         LossConfig(temporal=True, temporal_stop_grad=False)),
+        ("+ temporal, both learn, map re-encoded", False,
+         LossConfig(temporal=True, temporal_stop_grad=False)),
         ("+ spatial", True, LossConfig(spatial=True)),
         ("+ temporal + spatial (MISC)", True, LossConfig(temporal=True, spatial=True)),
     ]

@@ -76,6 +76,10 @@ class LossConfig:
         cls_temperature_m: Temperature of the softmin over displacements, metres.
         temporal: Temporal consistency on the window shifted by ``features.shift_steps``.
         temporal_weight: Its weight.
+        temporal_stop_grad: Treat the shifted window's prediction as the target (no gradient,
+            forward only): the shifted window has seen s more frames, the closer view of the
+            future, as the paper's discussion of it as a teacher suggests; it also saves the
+            second backward pass (see ``bench/bench_train.py``). False: both windows learn.
         matching: Matching strategy of the temporal consistency.
         similarity: Similarity of the matching.
         spatial: Spatial consistency in the refinement stage (flip + noise).
@@ -92,6 +96,7 @@ class LossConfig:
     cls_temperature_m: float = 1.0
     temporal: bool = False
     temporal_weight: float = 1.0
+    temporal_stop_grad: bool = True
     matching: Matching = Matching.BIDIRECTIONAL
     similarity: Similarity = Similarity.FDE
     spatial: bool = False

@@ -85,7 +85,8 @@ class MISCObjective(nn.Module):
             terms["goal"] = stage1["goal"]
         if cfg.temporal:
             cache = out["map_cache"] if self.share_map else None
-            shifted = self.model(batch, window="shift", map_cache=cache)
+            with torch.set_grad_enabled(not cfg.temporal_stop_grad and torch.is_grad_enabled()):
+                shifted = self.model(batch, window="shift", map_cache=cache)
             has_window = batch["shift_agent_valid"][:, 0, -1]
             terms["temporal"] = temporal_consistency_loss(
                 out["traj_xy"], shifted["traj_xy"], self.shift_steps, cfg.matching.value,

@@ -33,7 +33,8 @@ def _same_weights(a: Path, b: Path) -> bool:
     [
         [],
         ["loss.temporal=true", "loss.spatial=true"],
-        ["model.backbone=vectornet", "loss.temporal=true", "loss.matching=hungarian"],
+        ["model.backbone=vectornet", "loss.temporal=true", "loss.matching=hungarian",
+         "loss.temporal_stop_grad=false"],
         ["model.use_goal=false", "model.use_refinement=false", "loss.spatial=true"],
     ],
     ids=["baseline", "dual-consistency", "vectornet-hungarian", "no-heads"],
