@@ -1,5 +1,5 @@
 # Two commands do all set-up on a fresh machine:
-#   make demo   -> creates .venv, simulates traffic, runs the pipeline on the embedded default
+#   make demo   -> creates .venv, runs pipelines/demo.yaml (SUMO data -> members -> teachers -> student -> table)
 #   make test   -> creates .venv, runs lint, type checks and the test suite
 PY ?= python3.11
 VENV := .venv
@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/teachers demo --out runs/demo
+	$(BIN)/teachers pipeline run pipelines/demo.yaml
 
 lint: $(STAMP)
 	$(BIN)/ruff check teachers tests bench
