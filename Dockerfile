@@ -1,6 +1,8 @@
 # Slim batch image: the entrypoint is the `teachers` CLI.
 #   docker build -t teachers .
 #   docker run --rm -v "$PWD/runs:/work/runs" teachers data simulate --seed 0 --out runs/sim
+#   docker run --rm -w /opt/teachers -v "$PWD/runs:/work/runs" teachers \
+#       pipeline run pipelines/demo.yaml --workdir /work/runs/demo
 FROM python:3.11-slim
 
 ENV PIP_NO_CACHE_DIR=1 \

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import os
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -62,11 +63,12 @@ def _backend(cfg: ParallelConfig) -> Iterator[None]:
             raise ConfigError("backend dask needs dask.distributed: pip install "
                               "'teachers[cluster]'") from err
         cluster = None if cfg.scheduler else LocalCluster(
-            n_workers=max(cfg.n_jobs, 1), threads_per_worker=1, processes=True,
-            dashboard_address=None)
+            n_workers=cfg.n_jobs if cfg.n_jobs > 0 else os.cpu_count() or 1,
+            threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cfg.scheduler or cluster)
         try:
-            with joblib.parallel_backend("dask"):
+            # parallel_config, not the older parallel_backend that joblib advises against.
+            with joblib.parallel_config(backend="dask"):
                 yield
         finally:
             client.close()
@@ -83,7 +85,7 @@ def _backend(cfg: ParallelConfig) -> Iterator[None]:
         if started:
             ray.init(include_dashboard=False)
         try:
-            with joblib.parallel_backend("ray"):
+            with joblib.parallel_config(backend="ray"):
                 yield
         finally:
             if started:
