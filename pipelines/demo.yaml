@@ -5,7 +5,7 @@
 name: demo
 workdir: runs/demo
 vars:
-  train_seconds: 100      # simulated seconds of training traffic (~2,700 windows)
+  train_seconds: 60       # simulated seconds of training traffic (~1,300 windows)
   val_seconds: 40         # simulated seconds of validation traffic, another seed
   members: 3
   J: 6

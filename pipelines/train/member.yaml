@@ -10,7 +10,7 @@ model:
   backbone: tpcn
   hidden_dim: 64
 optim:
-  epochs: 4
+  epochs: 3
   batch_size: 32
   lr: 0.002
   warmup_epochs: 0.2

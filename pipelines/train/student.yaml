@@ -15,7 +15,7 @@ loss:
   spatial: true
   teacher: true
 optim:
-  epochs: 4
+  epochs: 3
   batch_size: 32
   lr: 0.002
   warmup_epochs: 0.2
