@@ -1,0 +1,396 @@
+"""The cluster stage: every member's prediction shards in, teacher-target shards out.
+
+Input (see :mod:`teachers.ensemble.predictions`)::
+
+    PRED/<member_id>/manifest.json          one finished prediction shard set per member
+    PRED/<member_id>/shard-NNNNN.parquet    shard NNNNN of every member: the same scenarios
+
+Output (see :mod:`teachers.cluster.targets`)::
+
+    TARGETS/shard-NNNNN.parquet             J targets per scenario of prediction shard NNNNN
+    TARGETS/manifest.json                   kind "targets": config (J, method, seed, ...),
+                                            inputs = sha256 of every member's manifest
+
+For every shard index the members' shards are read and validated
+(:func:`~teachers.ensemble.predictions.read_prediction_shard`: NaN, negative scores, scores
+not summing to 1, duplicate rows and schema drift raise its named errors), stacked, and each
+trajectory gets the weight ``score / number of members that predicted the scenario``, so a
+scenario's weights sum to 1. The scenarios are clustered ``chunk_size`` at a time (bounded
+memory) by :func:`~teachers.cluster.kmeans.weighted_kmeans` or
+:func:`~teachers.cluster.aggregate.endpoint_nms`, and the targets written atomically.
+
+Missing members: a member directory without a finished manifest, a member without shard
+NNNNN, or a member shard without some of the shard's scenarios is a
+:class:`~teachers.errors.PredictionShardError` (or the shard-set reader's
+:class:`~teachers.errors.InputFormatError`); with ``allow_missing_members`` the stage logs a
+warning and clusters the members present (their weights renormalised as above).
+
+A scenario with fewer distinct trajectories than ``J`` gets fewer targets (the rest of its
+slots are empty, see :mod:`teachers.cluster.kmeans`); the count is logged and kept in the
+manifest. A target set of another ``J`` than the trainer wants is the trainer's business
+(:func:`~teachers.cluster.targets.load_targets` takes ``max_targets``).
+
+Resumable: a shard already under its final name (same spec) is kept, since its bytes are
+what a fresh run writes; shards missing from a finished set are rebuilt. A directory holding
+a set made from other inputs or another config is refused unless ``overwrite``.
+
+Shards are independent jobs for :func:`~teachers.parallel.run_parallel` (loky, Dask, Ray);
+each job reads its inputs and writes its output itself, so with a remote Dask cluster
+``PRED`` and ``TARGETS`` must be on a filesystem the workers see under the same paths.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from teachers.cluster.aggregate import DEFAULT_NMS_THRESHOLD_M, endpoint_nms
+from teachers.cluster.kmeans import ClusterResult, weighted_kmeans
+from teachers.cluster.targets import write_targets
+from teachers.data.shards import (
+    MANIFEST_NAME,
+    PARTIAL_NAME,
+    ShardSetSpec,
+    atomic_write_json,
+    file_sha256,
+    prepare_output,
+    read_manifest,
+    shard_paths,
+)
+from teachers.ensemble.predictions import read_prediction_shard, stack_members
+from teachers.errors import (
+    ConfigError,
+    EmptyInputError,
+    InputFormatError,
+    PredictionShardError,
+    SchemaError,
+    StaleShardsError,
+)
+from teachers.parallel import Backend, ParallelConfig, run_parallel
+from teachers.progress import track
+
+__all__ = ["ClusterConfig", "ClusterSummary", "Method", "cluster_chunk", "cluster_targets"]
+
+log = logging.getLogger(__name__)
+
+
+class Method(enum.Enum):
+    """How an ensemble's trajectories become targets."""
+
+    KMEANS = "kmeans"
+    NMS = "nms"
+
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    """Configuration of the cluster stage.
+
+    Attributes:
+        num_targets: ``J``, targets per scenario (at most).
+        method: kmeans (weighted k-means, the paper's) or nms (MTR's endpoint NMS).
+        seed: Seed of the k-means seeding draws.
+        restarts: k-means restarts per scenario (sklearn's ``n_init``).
+        max_iter: k-means Lloyd iterations at most.
+        tol: k-means convergence threshold (relative inertia decrease).
+        nms_threshold_m: NMS suppression radius around an endpoint, metres.
+        chunk_size: Scenarios clustered at once (memory grows linearly with it).
+        allow_missing_members: Cluster the members present where some are missing (logged)
+            instead of failing.
+    """
+
+    num_targets: int = 6
+    method: Method = Method.KMEANS
+    seed: int = 0
+    restarts: int = 10
+    max_iter: int = 100
+    tol: float = 1e-4
+    nms_threshold_m: float = DEFAULT_NMS_THRESHOLD_M
+    chunk_size: int = 4096
+    allow_missing_members: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("num_targets", "restarts", "max_iter", "chunk_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}={getattr(self, name)}: expected at least 1")
+        if not self.tol >= 0 or not self.nms_threshold_m >= 0:
+            raise ConfigError(f"tol={self.tol}, nms_threshold_m={self.nms_threshold_m}: "
+                              "expected values >= 0")
+        if not isinstance(self.method, Method):
+            raise ConfigError(f"method={self.method!r}: expected one of "
+                              f"{[m.value for m in Method]}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as JSON-serialisable values (the method by name)."""
+        return {**asdict(self), "method": self.method.value}
+
+
+@dataclass(frozen=True)
+class ClusterSummary:
+    """What a run of the cluster stage produced.
+
+    Attributes:
+        out_dir: The target shard set.
+        members: Member ids found (sorted).
+        num_shards: Target shards in the set.
+        num_written: Shards written by this run (the others were already there).
+        num_scenarios: Scenarios with targets.
+        num_short: Scenarios with fewer than ``J`` targets.
+        manifest: The manifest written.
+    """
+
+    out_dir: Path
+    members: tuple[str, ...]
+    num_shards: int
+    num_written: int
+    num_scenarios: int
+    num_short: int
+    manifest: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class _ShardJob:
+    """One output shard: its members' input shards and where it goes."""
+
+    name: str
+    inputs: tuple[tuple[str, Path], ...]
+    out_path: Path
+    future_steps: int
+    config: ClusterConfig
+
+
+def cluster_chunk(traj_xy_m: np.ndarray, weights: np.ndarray, config: ClusterConfig
+                  ) -> ClusterResult:
+    """Targets of ``[S, P, T, 2]`` trajectories with ``[S, P]`` weights by ``config.method``."""
+    if config.method is Method.NMS:
+        return endpoint_nms(traj_xy_m, weights, config.num_targets,
+                            threshold_m=config.nms_threshold_m)
+    return weighted_kmeans(traj_xy_m, weights, config.num_targets, restarts=config.restarts,
+                           max_iter=config.max_iter, tol=config.tol, seed=config.seed)
+
+
+def _cluster_shard(job: _ShardJob) -> dict[str, Any]:
+    """Read, stack, weight, cluster and write one shard; returns its row counts."""
+    where = f"{job.out_path.name} from {', '.join(str(p) for _, p in job.inputs)}"
+    preds = []
+    for member_id, path in job.inputs:
+        pred = read_prediction_shard(path, job.future_steps)
+        if pred.scenario_ids and pred.member_id != member_id:
+            raise PredictionShardError(f"{path}: holds member {pred.member_id!r}, expected "
+                                       f"{member_id!r} (its directory)")
+        preds.append(pred)
+    chunk = stack_members(preds, allow_missing=job.config.allow_missing_members, where=where)
+    if not chunk.present.all():
+        log.warning("%s: %d of %d scenarios lack some members; clustering the members present",
+                    job.out_path.name, int((~chunk.present.all(axis=1)).sum()),
+                    len(chunk.scenario_ids))
+    s, n, k, t, _ = chunk.pred_xy_m.shape
+    present = chunk.present.sum(axis=1)
+    weights = chunk.probs.astype(np.float64) / np.maximum(present, 1)[:, None, None]
+    traj = chunk.pred_xy_m.reshape(s, n * k, t, 2)
+    weights = weights.reshape(s, n * k)
+    j = job.config.num_targets
+    xy = np.zeros((s, j, t, 2), np.float32)
+    conf = np.zeros((s, j), np.float32)
+    mask = np.zeros((s, j), bool)
+    for start in range(0, s, job.config.chunk_size):
+        part = slice(start, start + job.config.chunk_size)
+        result = cluster_chunk(traj[part], weights[part], job.config)
+        xy[part], conf[part], mask[part] = result.centroids_xy_m, result.conf, result.mask
+    if s and not mask[:, 0].all():
+        bad = chunk.scenario_ids[int(np.flatnonzero(~mask[:, 0])[0])]
+        raise PredictionShardError(f"{where}: scenario {bad} got no target (no trajectory "
+                                   "with positive weight)")
+    write_targets(job.out_path, chunk.scenario_ids, xy, conf, mask)
+    return {"name": job.name, "num_rows": int(mask.sum()), "num_scenarios": s,
+            "num_short": int((mask.sum(axis=1) < j).sum())}
+
+
+def _future_steps(path: Path) -> int:
+    """``T`` of a prediction shard, from the width of its ``trajectory_xy`` column."""
+    try:
+        field = pq.read_schema(path).field("trajectory_xy")
+    except KeyError as err:
+        raise SchemaError(f"{path}: missing column 'trajectory_xy'") from err
+    except (pa.ArrowInvalid, OSError) as err:
+        raise InputFormatError(f"{path}: not a readable Parquet file ({err})") from err
+    if not pa.types.is_fixed_size_list(field.type) or field.type.list_size % 2:
+        raise SchemaError(f"{path}: column 'trajectory_xy' has type {field.type}, expected "
+                          "fixed_size_list<float32>[2T]")
+    return int(field.type.list_size // 2)
+
+
+def _members(pred_dir: Path, allow_missing: bool
+             ) -> tuple[dict[str, list[Path]], dict[str, dict[str, Any]]]:
+    """Member id -> its prediction shard paths, and -> its manifest, for every finished set."""
+    if not pred_dir.is_dir():
+        raise InputFormatError(f"{pred_dir}: no such predictions directory")
+    if (pred_dir / MANIFEST_NAME).exists():
+        raise InputFormatError(f"{pred_dir}: holds one shard set; pass the directory that "
+                               "holds one folder per member (PRED/<member_id>/)")
+    members: dict[str, list[Path]] = {}
+    manifests: dict[str, dict[str, Any]] = {}
+    for member_dir in sorted(p for p in pred_dir.iterdir()
+                             if p.is_dir() and not p.name.startswith(".")):
+        manifest = read_manifest(member_dir)
+        if manifest is None and allow_missing:
+            log.warning("%s: no %s (unfinished member); skipping it", member_dir, MANIFEST_NAME)
+            continue
+        paths = shard_paths(member_dir)
+        assert manifest is not None
+        if manifest.get("kind", "predictions") != "predictions":
+            raise InputFormatError(f"{member_dir / MANIFEST_NAME}: a {manifest.get('kind')} "
+                                   "shard set, expected predictions")
+        members[member_dir.name], manifests[member_dir.name] = paths, manifest
+    if not members:
+        raise EmptyInputError(f"{pred_dir}: no member prediction sets "
+                              "(PRED/<member_id>/manifest.json)")
+    return members, manifests
+
+
+def _jobs(pred_dir: Path, out_dir: Path, members: dict[str, list[Path]], future_steps: int,
+          config: ClusterConfig) -> list[_ShardJob]:
+    """One job per shard name, with the members that have that shard."""
+    by_name: dict[str, dict[str, Path]] = {}
+    for member_id, paths in members.items():
+        for path in paths:
+            by_name.setdefault(path.name, {})[member_id] = path
+    jobs = []
+    for name in sorted(by_name):
+        have = by_name[name]
+        missing = sorted(set(members) - set(have))
+        if missing and not config.allow_missing_members:
+            raise PredictionShardError(f"{pred_dir}: members {missing} have no {name} (members "
+                                       f"{sorted(have)} do); pass --allow-missing-members to "
+                                       "cluster the members present")
+        if missing:
+            log.warning("%s: members %s have no %s; clustering the %d present", pred_dir,
+                        missing, name, len(have))
+        jobs.append(_ShardJob(name, tuple(sorted(have.items())), out_dir / name,
+                              future_steps, config))
+    return jobs
+
+
+def _refuse_foreign(out_dir: Path, overwrite: bool) -> None:
+    """Refuse shards with neither a finished nor a partial manifest beside them.
+
+    A partial manifest with no shard beside it (a run that failed before writing any) holds
+    nothing to protect and is removed, so that a run with another config can start.
+    """
+    if not out_dir.is_dir() or (out_dir / MANIFEST_NAME).exists():
+        return
+    foreign = sorted(out_dir.glob("shard-*.parquet"))
+    if (out_dir / PARTIAL_NAME).exists():
+        if not foreign:
+            (out_dir / PARTIAL_NAME).unlink()
+        return
+    if foreign and not overwrite:
+        raise StaleShardsError(f"{out_dir}: holds {len(foreign)} shards without a manifest "
+                               "(made by what?); pass --overwrite to replace them")
+    for path in foreign:
+        path.unlink()
+
+
+def _verified(out_dir: Path, manifest: dict[str, Any]) -> bool:
+    """Whether every shard a finished manifest lists is there with its recorded sha256."""
+    ok = True
+    for entry in manifest.get("shards", []):
+        path = out_dir / entry["name"]
+        if not path.exists():
+            ok = False
+        elif file_sha256(path) != entry.get("sha256"):
+            log.warning("%s: sha256 differs from %s; rebuilding it", path, MANIFEST_NAME)
+            path.unlink()
+            ok = False
+    return ok
+
+
+def cluster_targets(pred_dir: Path, out_dir: Path, config: ClusterConfig,
+                    parallel: ParallelConfig | None = None, overwrite: bool = False,
+                    ) -> ClusterSummary:
+    """Run the cluster stage: teacher-target shards from every member's prediction shards.
+
+    Args:
+        pred_dir: ``PRED``, one sub-directory (a prediction shard set) per member.
+        out_dir: ``TARGETS``, the target shard set to write.
+        config: Method and parameters.
+        parallel: Where shard jobs run (default: serially, with a progress bar).
+        overwrite: Replace a target set made from other inputs or another config.
+
+    Returns:
+        Counts and the manifest.
+
+    Raises:
+        EmptyInputError: No member sets under ``pred_dir``.
+        InputFormatError: A member set is unfinished or unreadable (without
+            ``allow_missing_members``).
+        PredictionShardError: Missing members or scenarios (without
+            ``allow_missing_members``), NaN trajectories, bad scores or duplicate rows.
+        SchemaError: Schema drift (another version, horizon or column types).
+        StaleShardsError: ``out_dir`` holds another set and ``overwrite`` is False.
+    """
+    parallel = parallel or ParallelConfig(backend=Backend.SERIAL)
+    members, manifests = _members(pred_dir, config.allow_missing_members)
+    first = [paths[0] for paths in members.values() if paths]
+    future_steps = _future_steps(first[0]) if first else 0
+    jobs = _jobs(pred_dir, out_dir, members, future_steps, config)
+    # Target shards mirror prediction shards, so the set's shard size is theirs.
+    sizes = {m.get("shard_size") for m in manifests.values()}
+    spec = ShardSetSpec(
+        kind="targets", config={**config.to_dict(), "future_steps": future_steps},
+        inputs={m: file_sha256(pred_dir / m / MANIFEST_NAME) for m in members},
+        shard_size=int(sizes.pop() or 0) if len(sizes) == 1 else 0)
+    _refuse_foreign(out_dir, overwrite)
+    if prepare_output(out_dir, spec, overwrite):
+        manifest = read_manifest(out_dir)
+        assert manifest is not None
+        if _verified(out_dir, manifest):
+            return _summary(out_dir, members, manifest, written=0)
+    atomic_write_json(out_dir / PARTIAL_NAME, spec.header())
+    todo = [job for job in jobs if not job.out_path.exists()]
+    if parallel.backend is Backend.SERIAL:
+        done = [_cluster_shard(job) for job in track(todo, "cluster")]
+    else:
+        done = run_parallel(_cluster_shard, [(job,) for job in todo], parallel)
+    counts = {entry["name"]: entry for entry in done}
+    shards = []
+    for job in jobs:
+        entry = counts.get(job.name) or _shard_counts(job.out_path, config.num_targets)
+        shards.append({**entry, "sha256": file_sha256(job.out_path)})
+    manifest = {**spec.header(), "shards": shards,
+                "num_rows": sum(e["num_rows"] for e in shards),
+                "num_scenarios": sum(e["num_scenarios"] for e in shards),
+                "num_short": sum(e["num_short"] for e in shards),
+                "members": sorted(members)}
+    atomic_write_json(out_dir / MANIFEST_NAME, manifest)
+    (out_dir / PARTIAL_NAME).unlink(missing_ok=True)
+    summary = _summary(out_dir, members, manifest, written=len(done))
+    if summary.num_short:
+        log.warning("%s: %d of %d scenarios have fewer than J=%d distinct trajectories and so "
+                    "fewer targets", out_dir, summary.num_short, summary.num_scenarios,
+                    config.num_targets)
+    return summary
+
+
+def _shard_counts(path: Path, num_targets: int) -> dict[str, Any]:
+    """Row counts of a target shard written by an earlier run."""
+    ids = pq.read_table(path, columns=["scenario_id"]).column("scenario_id").to_numpy(
+        zero_copy_only=False)
+    _, per_scenario = np.unique(ids, return_counts=True)
+    return {"name": path.name, "num_rows": len(ids), "num_scenarios": len(per_scenario),
+            "num_short": int((per_scenario < num_targets).sum())}
+
+
+def _summary(out_dir: Path, members: Iterable[str], manifest: dict[str, Any],
+             written: int) -> ClusterSummary:
+    return ClusterSummary(out_dir=out_dir, members=tuple(sorted(members)),
+                          num_shards=len(manifest.get("shards", [])), num_written=written,
+                          num_scenarios=int(manifest.get("num_scenarios", 0)),
+                          num_short=int(manifest.get("num_short", 0)), manifest=manifest)

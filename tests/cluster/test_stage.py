@@ -1,0 +1,337 @@
+"""The cluster stage end to end: shards in, targets out, resume, refusals, CLI, Dask."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from teachers.cli.main import _register, cli
+from teachers.cluster import stage
+from teachers.cluster.kmeans import weighted_kmeans
+from teachers.cluster.stage import ClusterConfig, Method, cluster_targets
+from teachers.cluster.targets import load_targets
+from teachers.data.shards import (
+    MANIFEST_NAME,
+    PARTIAL_NAME,
+    ShardSetSpec,
+    atomic_write_json,
+    file_sha256,
+    read_manifest,
+)
+from teachers.ensemble.predictions import MemberPredictions, write_prediction_shard
+from teachers.errors import (
+    ConfigError,
+    EmptyInputError,
+    InputFormatError,
+    PredictionShardError,
+    SchemaVersionError,
+    StaleShardsError,
+)
+from teachers.parallel import Backend, ParallelConfig
+
+STEPS, MODES, PER_SHARD, SHARDS = 8, 3, 12, 2
+MEMBERS = ("m0", "m1", "m2")
+CONFIG = ClusterConfig(num_targets=4, chunk_size=5)
+
+
+def _ids(shard: int) -> list[str]:
+    return [f"sc{shard}-{i:02d}" for i in range(PER_SHARD)]
+
+
+def _member_predictions(member: int, shard: int, steps: int = STEPS) -> MemberPredictions:
+    rng = np.random.default_rng(100 * member + shard)
+    t = np.arange(1, steps + 1, dtype=np.float32)[None, None, :] / steps
+    end = rng.normal(0, 10, (PER_SHARD, MODES, 2)).astype(np.float32)
+    # Members agree on the modes up to noise, so the clusters are shared ones.
+    common = np.random.default_rng(shard).normal(0, 10, (PER_SHARD, MODES, 2))
+    end = (common + 0.3 * end / 10).astype(np.float32)
+    xy = end[:, :, None, :] * t[..., None]
+    logits = rng.normal(0, 1, (PER_SHARD, MODES))
+    probs = (np.exp(logits) / np.exp(logits).sum(1, keepdims=True)).astype(np.float32)
+    return MemberPredictions(f"m{member}", _ids(shard), xy.astype(np.float32), probs,
+                             np.zeros((PER_SHARD, 2)), np.zeros(PER_SHARD))
+
+
+def _write_member(pred_dir: Path, member: str, preds: dict[int, MemberPredictions]) -> None:
+    out = pred_dir / member
+    shards = []
+    for shard, pred in sorted(preds.items()):
+        path = out / f"shard-{shard:05d}.parquet"
+        write_prediction_shard(path, pred)
+        shards.append({"name": path.name, "num_scenarios": len(pred.scenario_ids),
+                       "num_rows": len(pred.scenario_ids) * MODES, "sha256": file_sha256(path)})
+    spec = ShardSetSpec("predictions", {"member_id": member}, {"checkpoint": member}, PER_SHARD)
+    atomic_write_json(out / MANIFEST_NAME, {**spec.header(), "shards": shards})
+
+
+@pytest.fixture()
+def pred_dir(tmp_path: Path) -> Path:
+    root = tmp_path / "pred"
+    for m, member in enumerate(MEMBERS):
+        _write_member(root, member, {s: _member_predictions(m, s) for s in range(SHARDS)})
+    return root
+
+
+def _bytes(out: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(out.glob("shard-*.parquet"))}
+
+
+def test_end_to_end_targets(pred_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "targets"
+    summary = cluster_targets(pred_dir, out, CONFIG)
+    assert (summary.num_shards, summary.num_written) == (SHARDS, SHARDS)
+    assert summary.num_scenarios == SHARDS * PER_SHARD and summary.members == MEMBERS
+    manifest = read_manifest(out)
+    assert manifest is not None and manifest["kind"] == "targets"
+    assert manifest["config"]["num_targets"] == 4 and manifest["config"]["method"] == "kmeans"
+    assert manifest["inputs"] == {m: file_sha256(pred_dir / m / MANIFEST_NAME) for m in MEMBERS}
+    assert [s["sha256"] for s in manifest["shards"]] == [
+        file_sha256(out / f"shard-{i:05d}.parquet") for i in range(SHARDS)]
+    ids = _ids(0) + _ids(1)
+    xy, conf, mask = load_targets(out, ids, STEPS, 4)
+    np.testing.assert_allclose(conf.sum(axis=1), 1, atol=1e-5)
+    # Same numbers as clustering the stacked members directly (weights = score / members).
+    preds = [_member_predictions(m, 0) for m in range(len(MEMBERS))]
+    traj = np.stack([p.pred_xy_m for p in preds], 1).reshape(PER_SHARD, -1, STEPS, 2)
+    weights = np.stack([p.probs for p in preds], 1).reshape(PER_SHARD, -1).astype(
+        np.float64) / len(MEMBERS)
+    direct = [weighted_kmeans(traj[i:i + 5], weights[i:i + 5], 4) for i in range(0, 12, 5)]
+    np.testing.assert_array_equal(xy[:PER_SHARD], np.concatenate(
+        [np.where(d.mask[..., None, None], d.centroids_xy_m, 0) for d in direct]))
+    np.testing.assert_allclose(conf[:PER_SHARD], np.concatenate([d.conf for d in direct]),
+                               atol=1e-7)
+
+
+def test_nms_method(pred_dir: Path, tmp_path: Path) -> None:
+    cluster_targets(pred_dir, tmp_path / "t", ClusterConfig(num_targets=3, method=Method.NMS))
+    _, conf, mask = load_targets(tmp_path / "t", _ids(0), STEPS, 3)
+    np.testing.assert_allclose(conf.sum(axis=1), 1, atol=1e-5)
+    assert mask[:, 0].all()
+
+
+def test_resume_gives_the_bytes_of_an_uninterrupted_run(pred_dir: Path, tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    whole = tmp_path / "whole"
+    cluster_targets(pred_dir, whole, CONFIG)
+    expected = _bytes(whole)
+    # A deleted shard of a finished set is rebuilt, the other kept.
+    (whole / "shard-00001.parquet").unlink()
+    assert cluster_targets(pred_dir, whole, CONFIG).num_written == 1
+    assert _bytes(whole) == expected
+    # A run killed after its first shard resumes from the partial manifest.
+    broken = tmp_path / "broken"
+    real = stage._cluster_shard
+
+    def die_on_second(job: stage._ShardJob) -> dict:
+        if job.name.endswith("00001.parquet"):
+            raise KeyboardInterrupt
+        return real(job)
+
+    monkeypatch.setattr(stage, "_cluster_shard", die_on_second)
+    with pytest.raises(KeyboardInterrupt):
+        cluster_targets(pred_dir, broken, CONFIG)
+    assert (broken / PARTIAL_NAME).exists() and not (broken / MANIFEST_NAME).exists()
+    monkeypatch.setattr(stage, "_cluster_shard", real)
+    assert cluster_targets(pred_dir, broken, CONFIG).num_written == 1
+    assert _bytes(broken) == expected
+    assert not (broken / PARTIAL_NAME).exists()
+    assert read_manifest(broken) == read_manifest(whole)
+
+
+def test_stale_and_foreign_sets_are_refused(pred_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "t"
+    cluster_targets(pred_dir, out, CONFIG)
+    other = ClusterConfig(num_targets=2, chunk_size=5)
+    with pytest.raises(StaleShardsError, match="config"):
+        cluster_targets(pred_dir, out, other)
+    assert cluster_targets(pred_dir, out, other, overwrite=True).num_written == SHARDS
+    # Changed inputs: a member's manifest differs.
+    _write_member(pred_dir, "m0", {s: _member_predictions(9, s) for s in range(SHARDS)})
+    with pytest.raises(StaleShardsError, match="inputs"):
+        cluster_targets(pred_dir, out, other)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "shard-00000.parquet").write_bytes(b"not ours")
+    with pytest.raises(StaleShardsError, match="without a manifest"):
+        cluster_targets(pred_dir, foreign, CONFIG)
+
+
+def test_missing_member_shard(pred_dir: Path, tmp_path: Path) -> None:
+    _write_member(pred_dir, "m2", {0: _member_predictions(2, 0)})  # no shard 1
+    with pytest.raises(PredictionShardError, match=r"\['m2'\] have no shard-00001"):
+        cluster_targets(pred_dir, tmp_path / "t", CONFIG)
+    loose = ClusterConfig(num_targets=4, chunk_size=5, allow_missing_members=True)
+    summary = cluster_targets(pred_dir, tmp_path / "t", loose)
+    assert summary.num_scenarios == SHARDS * PER_SHARD
+    _, conf, _ = load_targets(tmp_path / "t", _ids(1), STEPS, 4)
+    np.testing.assert_allclose(conf.sum(axis=1), 1, atol=1e-5)
+
+
+def test_missing_scenarios_and_unfinished_members(pred_dir: Path, tmp_path: Path) -> None:
+    part = _member_predictions(1, 0)
+    keep = slice(0, PER_SHARD - 2)
+    short = MemberPredictions("m1", part.scenario_ids[keep], part.pred_xy_m[keep],
+                              part.probs[keep], part.origin_xy_m[keep], part.rotation_rad[keep])
+    _write_member(pred_dir, "m1", {0: short, 1: _member_predictions(1, 1)})
+    with pytest.raises(PredictionShardError, match="no prediction for scenario"):
+        cluster_targets(pred_dir, tmp_path / "a", CONFIG)
+    loose = ClusterConfig(num_targets=4, chunk_size=5, allow_missing_members=True)
+    cluster_targets(pred_dir, tmp_path / "a", loose)
+    _, conf, _ = load_targets(tmp_path / "a", _ids(0), STEPS, 4)
+    np.testing.assert_allclose(conf.sum(axis=1), 1, atol=1e-5)
+    (pred_dir / "m2" / MANIFEST_NAME).unlink()
+    with pytest.raises(InputFormatError, match="not a finished shard set"):
+        cluster_targets(pred_dir, tmp_path / "b", CONFIG)
+    assert cluster_targets(pred_dir, tmp_path / "b", loose).members == ("m0", "m1")
+
+
+@pytest.mark.parametrize("kwargs", [{"num_targets": 0}, {"restarts": 0}, {"chunk_size": 0},
+                                    {"tol": -1.0}, {"nms_threshold_m": -2.0},
+                                    {"method": "kmeans"}],
+                         ids=["J", "restarts", "chunk", "tol", "nms-threshold", "method-str"])
+def test_config_validates(kwargs: dict) -> None:
+    with pytest.raises(ConfigError):
+        ClusterConfig(**kwargs)
+
+
+def test_empty_predictions_directory(tmp_path: Path) -> None:
+    (tmp_path / "pred").mkdir()
+    with pytest.raises(EmptyInputError):
+        cluster_targets(tmp_path / "pred", tmp_path / "t", CONFIG)
+
+
+def _nan(pred: MemberPredictions) -> MemberPredictions:
+    pred.pred_xy_m[3, 1, 2, 0] = np.nan
+    return pred
+
+
+def _unnormalised(pred: MemberPredictions) -> MemberPredictions:
+    pred.probs[2] *= 0.5
+    return pred
+
+
+def _negative(pred: MemberPredictions) -> MemberPredictions:
+    pred.probs[1, 0] = -0.1
+    return pred
+
+
+def _duplicate(pred: MemberPredictions) -> MemberPredictions:
+    ids = list(pred.scenario_ids)
+    ids[5] = ids[3]  # not adjacent: the reader sees a split scenario
+    return MemberPredictions(pred.member_id, ids, pred.pred_xy_m, pred.probs,
+                             pred.origin_xy_m, pred.rotation_rad)
+
+
+BAD_SHARDS = [
+    pytest.param(_nan, PredictionShardError, "NaN", id="nan-trajectory"),
+    pytest.param(_unnormalised, PredictionShardError, "sum to", id="scores-not-summing"),
+    pytest.param(_negative, PredictionShardError, "negative", id="negative-score"),
+    pytest.param(_duplicate, PredictionShardError, "duplicated", id="duplicate-rows"),
+]
+
+
+@pytest.mark.parametrize("spoil, error, match", BAD_SHARDS)
+def test_bad_prediction_shards_raise(pred_dir: Path, tmp_path: Path, spoil, error, match) -> None:
+    _write_member(pred_dir, "m1", {0: spoil(_member_predictions(1, 0)),
+                                   1: _member_predictions(1, 1)})
+    with pytest.raises(error, match=match):
+        cluster_targets(pred_dir, tmp_path / "t", CONFIG)
+
+
+def test_schema_drift_between_members(pred_dir: Path, tmp_path: Path) -> None:
+    _write_member(pred_dir, "m1", {s: _member_predictions(1, s, steps=STEPS + 2)
+                                   for s in range(SHARDS)})
+    with pytest.raises(SchemaVersionError, match="steps"):
+        cluster_targets(pred_dir, tmp_path / "t", CONFIG)
+
+
+CLI_ERRORS = [
+    pytest.param(["--J", "0"], "--J", id="J-zero"),
+    pytest.param(["--method", "mean"], "--method", id="unknown-method"),
+    pytest.param(["--n-jobs", "0"], "--n-jobs", id="n-jobs-zero"),
+    pytest.param(["--scheduler", "tcp://h:1"], "needs --backend dask", id="scheduler-no-dask"),
+    pytest.param(["--backend", "dask", "--scheduler", "h:1"], "scheduler", id="bad-address"),
+]
+
+
+def test_cli_runs_and_reports(pred_dir: Path, tmp_path: Path) -> None:
+    _register()
+    out = tmp_path / "t"
+    args = ["cluster", "--predictions", str(pred_dir), "--out", str(out), "--J", "4",
+            "--chunk-size", "5"]
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    assert f"{SHARDS} target shards ({SHARDS} written now)" in result.output
+    again = CliRunner().invoke(cli, args)
+    assert "(0 written now)" in again.output
+    stale = CliRunner().invoke(cli, [*args[:-3], "3"])
+    assert stale.exit_code != 0 and isinstance(stale.exception, StaleShardsError)
+
+
+@pytest.mark.parametrize("extra, message", CLI_ERRORS)
+def test_cli_rejects_bad_options(pred_dir: Path, tmp_path: Path, extra: list[str],
+                                 message: str) -> None:
+    _register()
+    result = CliRunner().invoke(cli, ["cluster", "--predictions", str(pred_dir), "--out",
+                                      str(tmp_path / "t"), *extra])
+    assert result.exit_code == 2 and message in result.output
+    assert not (tmp_path / "t").exists()
+
+
+def _dask_command() -> list[str]:
+    exe = Path(sys.executable).with_name("dask")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("dask")
+    if found is None:
+        pytest.skip("no dask command-line tool")
+    return [found]
+
+
+def test_real_dask_cluster_matches_serial(pred_dir: Path, tmp_path: Path) -> None:
+    """A scheduler and two workers on loopback, started and torn down by this test."""
+    distributed = pytest.importorskip("distributed")
+    dask = _dask_command()
+    scheduler_file = tmp_path / "scheduler.json"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--scheduler-file", str(scheduler_file), "--no-dashboard"],
+                              **quiet)]
+    try:
+        deadline = time.monotonic() + 30
+        while not scheduler_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert scheduler_file.exists(), "the Dask scheduler did not start"
+        for _ in range(2):
+            procs.append(subprocess.Popen(
+                [*dask, "worker", "--scheduler-file", str(scheduler_file), "--nthreads", "1",
+                 "--host", "127.0.0.1", "--no-nanny", "--no-dashboard"], **quiet))
+        with distributed.Client(scheduler_file=str(scheduler_file), timeout=30) as client:
+            client.wait_for_workers(2, timeout=30)
+            address = client.scheduler.address
+        summary = cluster_targets(pred_dir, tmp_path / "dask", CONFIG,
+                                  ParallelConfig(Backend.DASK, scheduler=address))
+        assert summary.num_written == SHARDS
+    finally:
+        if scheduler_file.exists():
+            try:
+                with distributed.Client(scheduler_file=str(scheduler_file), timeout=10) as c:
+                    c.shutdown()
+            except OSError:
+                pass  # already gone: the processes are stopped below either way
+        for proc in procs:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    cluster_targets(pred_dir, tmp_path / "serial", CONFIG)
+    assert _bytes(tmp_path / "dask") == _bytes(tmp_path / "serial")
+    assert read_manifest(tmp_path / "dask") == read_manifest(tmp_path / "serial")
