@@ -33,6 +33,8 @@ def data_import() -> None:
 def _register() -> None:
     # Imported here so that each command module can import this one for its group.
     from teachers.cli import (  # noqa: F401
+        ablate,
+        cluster,
         data_argoverse,
         data_commonroad,
         data_simulate,
@@ -55,6 +57,8 @@ def main() -> None:
         err.show()
         sys.exit(err.exit_code)
     except TeachersError as err:
-        click.echo(f"error: {type(err).__name__}: {err}", err=True)
+        # One line, whatever a wrapped foreign error (YAML, Arrow, torch) put in its text.
+        message = " ".join(str(err).split())
+        click.echo(f"error: {type(err).__name__}: {message}", err=True)
         sys.exit(1)
 

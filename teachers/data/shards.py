@@ -257,9 +257,19 @@ def read_shard_table(path: Path) -> pa.Table:
 
 
 def iter_scenarios(path: Path) -> Iterator[Scenario]:
-    """Yield every scenario of a shard set directory or a shard file, in order."""
+    """Yield every scenario of a shard set directory or a shard file, in order.
+
+    Raises:
+        DuplicateIdError: A scenario id occurs twice (the writer never writes such a set).
+    """
+    seen: set[str] = set()
     for shard in shard_paths(path):
-        yield from table_to_scenarios(read_shard_table(shard), where=str(shard))
+        for sc in table_to_scenarios(read_shard_table(shard), where=str(shard)):
+            if sc.scenario_id in seen:
+                raise DuplicateIdError(f"{shard}: scenario id {sc.scenario_id} occurs twice in "
+                                       f"the shard set {path}, expected unique ids")
+            seen.add(sc.scenario_id)
+            yield sc
 
 
 def load_scenarios(path: Path) -> list[Scenario]:

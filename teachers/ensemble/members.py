@@ -117,9 +117,15 @@ def load_base_values(config_path: Path | None, overrides: Sequence[str]) -> dict
     Raises:
         ConfigError: Unreadable file, malformed override or an invalid base config.
     """
-    values = _absolute_data_paths(apply_overrides(
-        load_config_file(config_path) if config_path else {}, list(overrides)))
-    train_config_from_dict(values)  # fail early on a bad base, before naming any member
+    try:
+        values = _absolute_data_paths(apply_overrides(
+            load_config_file(config_path) if config_path else {}, list(overrides)))
+        train_config_from_dict(values)  # fail early on a bad base, before naming any member
+    except ConfigError as err:
+        if config_path is None or str(err).startswith(str(config_path)):
+            raise
+        where = f"{config_path} (plus command-line overrides)" if overrides else str(config_path)
+        raise ConfigError(f"{where}: {err}") from err
     return values
 
 

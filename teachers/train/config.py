@@ -233,6 +233,16 @@ def train_config_from_dict(values: dict[str, Any]) -> TrainConfig:
 
 
 def load_train_config(path: Path | None, overrides: list[str]) -> TrainConfig:
-    """Read a config file (or defaults) and apply ``key.sub=value`` overrides."""
+    """Read a config file (or defaults) and apply ``key.sub=value`` overrides.
+
+    Raises:
+        ConfigError: Unreadable file, malformed override or invalid config (naming the file).
+    """
     values = load_config_file(path) if path else {}
-    return train_config_from_dict(apply_overrides(values, overrides))
+    try:
+        return train_config_from_dict(apply_overrides(values, overrides))
+    except ConfigError as err:
+        if path is None:
+            raise
+        where = f"{path} (plus command-line overrides)" if overrides else str(path)
+        raise ConfigError(f"{where}: {err}") from err

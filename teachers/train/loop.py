@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,6 +94,23 @@ def attach_targets(store: FeatureStore, cfg: TrainConfig) -> FeatureStore:
                                   cfg.features.future_steps, cfg.model.num_modes)
     arrays = {**store.arrays, "teacher_xy_m": xy, "teacher_conf": conf, "teacher_mask": mask}
     return FeatureStore(store.scenario_ids, arrays, store.config)
+
+
+def _interned(obj: Any) -> Any:
+    """``obj`` (dicts and lists of plain values) with every string interned.
+
+    pickle writes a string once per object and refers back to it after, so equal strings held
+    by distinct objects give other bytes; a resumed run holds unpickled copies (history,
+    optimizer groups) where an uninterrupted one holds literals. Interning makes checkpoint
+    bytes depend on values only.
+    """
+    if isinstance(obj, str):
+        return sys.intern(obj)
+    if isinstance(obj, dict):
+        return {_interned(k): _interned(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_interned(v) for v in obj]
+    return obj
 
 
 def lr_factor(epoch_progress: float, cfg: TrainConfig) -> float:
@@ -243,14 +261,17 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
             improved = score < best
             best = min(best, score)
             state = {"epoch": epoch, "model": model.state_dict(),
-                     "optimizer": optimizer.state_dict(), "history": history, "best": best,
-                     "config": cfg.to_dict()}
-            ckpt = run_dir / "checkpoints" / f"epoch-{epoch:03d}.pt"
-            save_checkpoint(ckpt, state)
+                     "optimizer": _interned(optimizer.state_dict()),
+                     "history": _interned(history), "best": best,
+                     "config": _interned(cfg.to_dict())}
+            # The epoch checkpoint is written last: it marks the epoch finished, so a run
+            # killed before it redoes the epoch (same bytes) and never skips best.pt or the
+            # epoch's metrics row.
             if improved:
                 save_checkpoint(run_dir / "best.pt", state)
             write_metrics_csv(run_dir / "metrics.csv", history)
             append_timing(run_dir / "timing.csv", timing)
+            save_checkpoint(run_dir / "checkpoints" / f"epoch-{epoch:03d}.pt", state)
         if world > 1:
             dist.barrier()
             # Keep every rank's history in step so a resume on any rank sees the same.

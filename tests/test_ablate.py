@@ -1,0 +1,123 @@
+import json
+import math
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from teachers.ablate import (
+    AblationConfig,
+    DataSpec,
+    EnsembleSpec,
+    Outcome,
+    load_ablation_config,
+    plan_runs,
+    render_report,
+    tables,
+)
+from teachers.cli.main import _register, cli
+from teachers.errors import ConfigError
+
+from .train.conftest import write_synthetic
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_CONFIG = ROOT / "pipelines" / "ablations" / "tiny.yaml"
+SECTIONS = ("## Setup", "## Table 3: components", "## Table 4: matching strategy",
+            "## Teacher number J", "## Ensemble size N", "## Table 5: plug-ins",
+            "## Ensemble vs its best member vs the student", "## Fig. 4: temporal inconsistency",
+            "## Where the paper's effects reproduce")
+
+
+def _small() -> AblationConfig:
+    return AblationConfig(data=DataSpec(train="t", val="v"), seeds=(0, 1, 2),
+                          ensemble=EnsembleSpec(seeds=(0, 1), lrs=(1e-3,), members=2),
+                          member_numbers=(1, 2), base={"model": {"backbone": "vectornet"}})
+
+
+def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
+    train = write_synthetic(tmp_path / "train", 32, 0)
+    val = write_synthetic(tmp_path / "val", 12, 1)
+    report, figure = tmp_path / "RESULTS.md", tmp_path / "fig4.png"
+    args = ["ablate", str(TINY_CONFIG), "--workdir", str(tmp_path / "work"), "--jobs", "2",
+            "--train", str(train), "--val", str(val), "--report", str(report),
+            "--figure", str(figure)]
+    _register()
+    result = CliRunner().invoke(cli, args, catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    text = report.read_text()
+    for section in SECTIONS:
+        assert section in text, section
+    assert "| not finished" not in text
+    assert "| full MISC |" in text and "| bidirectional | FDE |" in text and "| forward |" in text
+    assert "| J=6 |" in text and "| 3 |" in text and "| tpcn + TTC |" in text
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # Headline rows are repeated over both seeds of the tiny config.
+    assert "| baseline |" in text and "2/2" in text
+    # A second invocation trains nothing and rewrites the same report.
+    results = sorted((tmp_path / "work" / "runs").glob("*/result.json"))
+    before = [p.stat().st_mtime_ns for p in results]
+    again = CliRunner().invoke(cli, [*args, "--report-only"], catch_exceptions=False)
+    assert again.exit_code == 0, again.output
+    assert [p.stat().st_mtime_ns for p in results] == before
+    for path in results:
+        assert math.isfinite(json.loads(path.read_text())["metrics"]["min_fde_6"])
+
+
+def test_plan_shares_runs_with_equal_configs() -> None:
+    cfg = _small()
+    runs, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    # Table 4's bidirectional/FDE is Table 3's "+ spatial"; J=max is Table 3's TTC alone.
+    assert index[("t4-bidirectional-fde", 0)] == index[("t3-spatial", 0)]
+    assert index[("j6-ttc", 0)] == index[("t3-ttc", 0)]
+    assert len({r.run_id for r in runs}) == len(runs)
+    headline = {r.recipe for r in runs if r.seed == 2}
+    assert headline == {"t3-baseline", "t3-goal-ref", "t3-temporal", "t3-ttc", "t3-misc"}
+
+
+def test_report_marks_missing_rows() -> None:
+    cfg = _small()
+    _, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    text = render_report(cfg, Outcome({}, index, {}, {}, {}), None, Path("RESULTS.md"))
+    for section in SECTIONS:
+        assert section in text
+    rows = sum(len(rows) for rows in tables(cfg).values())
+    assert text.count("| not finished") >= rows
+    assert "**not measured** (runs missing)" in text
+
+
+@pytest.mark.parametrize(("yaml_text", "message"), [
+    ("data: {}", "give commonroad"),
+    ("data: {train: a, val: b}\nseeds: []", "seeds"),
+    ("data: {train: a, val: b}\nmember_numbers: [20]", "member_numbers"),
+    ("data: {train: a, val: b}\nmatchings: [sideways]", "sideways"),
+    ("data: {train: a, val: b}\nbase: {model: {hidden_dim: 3}}", "hidden_dim"),
+    ("data: {train: a, val: b}\nbogus: 1", "bogus"),
+], ids=["no-data", "no-seeds", "too-many-members", "bad-matching", "bad-base", "unknown-key"])
+def test_config_errors(tmp_path: Path, yaml_text: str, message: str) -> None:
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml_text)
+    with pytest.raises(ConfigError, match=message):
+        load_ablation_config(path)
+
+
+def test_shipped_configs_load() -> None:
+    for path in sorted((ROOT / "pipelines" / "ablations").glob("*.yaml")):
+        load_ablation_config(path, data={"train": "t", "val": "v"})
+
+
+def test_teacher_targets_are_augmented_with_the_scene(monkeypatch: pytest.MonkeyPatch) -> None:
+    import torch
+
+    from teachers.ablate import _augment_teacher_targets
+    from teachers.data import dataset
+
+    monkeypatch.setattr(dataset, "XY_KEYS", dataset.XY_KEYS)  # restored after the test
+    _augment_teacher_targets()
+    assert not _augment_teacher_targets()  # idempotent
+    future = torch.randn(8, 30, 2)
+    batch = {"agent_xy_m": torch.randn(8, 4, 20, 2), "future_xy_m": future,
+             "teacher_xy_m": future[:, None].repeat(1, 6, 1, 1)}
+    out = dataset.augment_batch(batch, torch.Generator().manual_seed(0), 1.0, (0.8, 1.25))
+    # A teacher equal to the ground truth stays equal to it after the flip and scaling.
+    assert torch.allclose(out["teacher_xy_m"], out["future_xy_m"][:, None].expand(-1, 6, -1, -1))
+    assert not torch.allclose(out["future_xy_m"], future)
