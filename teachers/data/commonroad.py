@@ -58,6 +58,7 @@ from xml.etree import ElementTree
 import numpy as np
 
 from teachers.data.base import SourceAdapter
+from teachers.data.lanes import polyline_distances_m
 from teachers.data.schema import OBJECT_TYPES, LaneMap, Scenario
 from teachers.errors import (
     ConfigError,
@@ -237,31 +238,6 @@ def resample_polyline(points_m: np.ndarray, num_points: int) -> np.ndarray:
     target = np.linspace(0.0, arc[-1], num_points)
     return np.stack([np.interp(target, arc, points_m[:, 0]),
                      np.interp(target, arc, points_m[:, 1])], axis=1)
-
-
-def polyline_distances_m(points_m: np.ndarray, offsets: np.ndarray,
-                         center_xy_m: np.ndarray) -> np.ndarray:
-    """Distance from one point to each of ``L`` polylines stored back to back.
-
-    Args:
-        points_m: ``[P, 2]`` float64 vertices of all polylines, metres.
-        offsets: ``[L + 1]`` int64; polyline ``l`` is ``points_m[offsets[l]:offsets[l + 1]]``
-            with at least 2 vertices.
-        center_xy_m: ``[2]`` query point, metres.
-
-    Returns:
-        ``[L]`` float64 smallest point-to-segment distance per polyline, metres.
-    """
-    if len(offsets) <= 1:
-        return np.zeros(0, np.float64)
-    start, seg = points_m[:-1], np.diff(points_m, axis=0)
-    rel = center_xy_m[None, :] - start
-    seg_len2 = np.einsum("ij,ij->i", seg, seg)
-    frac = np.clip(np.einsum("ij,ij->i", rel, seg) / np.maximum(seg_len2, 1e-12), 0.0, 1.0)
-    dist = np.hypot(*(rel - frac[:, None] * seg).T)
-    # The pair joining the last vertex of one polyline to the first of the next is no segment.
-    dist[offsets[1:-1] - 1] = np.inf
-    return np.minimum.reduceat(dist, offsets[:-1])
 
 
 def _wrap_angle_rad(angle: np.ndarray) -> np.ndarray:
