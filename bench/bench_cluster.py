@@ -109,6 +109,18 @@ class Workload:
         return traj, weights
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident set in MB (VmHWM).
+
+    Unlike ``ru_maxrss``, VmHWM is not inherited across fork + exec from the parent.
+    """
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def _run_part(workload: Workload, start: int, stop: int, args: argparse.Namespace,
               method: str, keep: int) -> dict:
     """Cluster scenarios ``start:stop`` in a fresh process.
@@ -140,7 +152,7 @@ def _run_part(workload: Workload, start: int, stop: int, args: argparse.Namespac
     return {"seconds": seconds, "inertia": total, "count": stop - start,
             "centroids": np.concatenate(kept_c) if kept_c else None,
             "masks": np.concatenate(kept_m) if kept_m else None,
-            "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            "rss_mb": peak_rss_mb()}
 
 
 def run_ours(workload: Workload, args: argparse.Namespace, method: str
@@ -166,8 +178,9 @@ def run_ours(workload: Workload, args: argparse.Namespace, method: str
             masks[:args.sample], max(p["rss_mb"] for p in parts))
 
 
-def run_sklearn(workload: Workload, args: argparse.Namespace) -> tuple[float, np.ndarray]:
-    """Per-scenario sklearn KMeans on the sample; returns seconds and sample centroids."""
+def run_sklearn(workload: Workload, args: argparse.Namespace
+                ) -> tuple[float, np.ndarray, float]:
+    """Per-scenario sklearn KMeans on the sample; returns seconds, centroids, peak RSS MB."""
     from sklearn.cluster import KMeans
 
     traj, weights = workload.read(0, args.sample)
@@ -177,7 +190,7 @@ def run_sklearn(workload: Workload, args: argparse.Namespace) -> tuple[float, np
         km = KMeans(n_clusters=args.J, n_init=10, random_state=s).fit(
             traj[s].reshape(len(traj[s]), -1).astype(np.float64), sample_weight=weights[s])
         centroids[s] = km.cluster_centers_.reshape(args.J, args.steps, 2)
-    return time.perf_counter() - started, centroids
+    return time.perf_counter() - started, centroids, peak_rss_mb()
 
 
 def main() -> None:
@@ -207,7 +220,8 @@ def main() -> None:
 
     print(f"load average at start: {os.getloadavg()}; {os.cpu_count()} cores; "
           f"{args.workers} worker(s) x {args.threads} torch thread(s)")
-    workload = Workload(args.data_dir, args)
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        workload = pool.submit(Workload, args.data_dir, args).result()  # keeps this process small
     traj, weights = workload.read(0, args.sample)
     rows = []
     for method in ["kmeans"] + ([] if args.skip_nms else ["nms"]):
@@ -218,11 +232,11 @@ def main() -> None:
         rows.append([name, args.scenarios, seconds, mean_inertia, rss, ours_inertia])
         print(f"{name}: {seconds:.1f} s in the loop, {with_startup:.1f} s with process "
               f"start-up; load average {os.getloadavg()}")
-    sk_seconds, sk_centroids = run_sklearn(workload, args)
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        sk_seconds, sk_centroids, sk_rss = pool.submit(run_sklearn, workload, args).result()
     sk_inertia = weighted_inertia(traj, weights, sk_centroids)
     for row in rows:
         row[5] = float((row[5] / sk_inertia).mean())
-    sk_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     rows.append(["sklearn KMeans n_init=10 (sample)", args.sample, sk_seconds,
                  float(sk_inertia.mean()), sk_rss, 1.0])
     full = sk_seconds / args.sample * args.scenarios
@@ -234,7 +248,7 @@ def main() -> None:
               f"{'peak RSS MB':>11s} {'mean inertia m2':>15s} {'ratio vs sklearn':>16s}")
     print(header)
     print("-" * len(header))
-    # The sklearn rows' RSS is this (parent) process's; ours are each method's own process.
+    # Each row's RSS is the peak of the process(es) that ran it, libraries included.
     for name, count, seconds, inertia, rss, ratio in rows:
         print(f"{name:42s} {count:9d} {seconds:9.1f} {count / seconds:9.0f} {rss:11.0f} "
               f"{inertia:15.4f} {ratio:16.4f}")

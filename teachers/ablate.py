@@ -896,7 +896,7 @@ def plot_inconsistency(outcome: Outcome, cfg: AblationConfig, path: Path) -> boo
         ax.errorbar(shifts, means, yerr=stds, fmt=style, capsize=3, label=label)
     ax.set_xlabel("time shift s (frames)")
     ax.set_ylabel("temporal inconsistency, L2 (m)")
-    ax.set_title(f"{cfg.name}: inconsistency vs shift (mean ± std over seeds)", fontsize=9)
+    ax.set_title(f"{cfg.name}\ninconsistency vs shift, mean ± std over seeds", fontsize=9)
     ax.set_xticks(range(1, cfg.max_shift + 1))
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
@@ -967,8 +967,11 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
                 "with the key added by the driver (`teachers.ablate._augment_teacher_targets`)."]
                if any(r.get("augment_patched") for r in outcome.runs.values()) else []),
              f"- Wall time: {total_s / 60:.1f} min from the first start to the last result "
-             "written (steps: " + (", ".join(f"{k} {v / 60:.1f} min" for k, v in steps.items())
-                                   or "none recorded") + f"); {done}/{len(planned)} training "
+             f"written, over {len(st.get('sessions', []))} session(s) of the driver (a re-run "
+             "keeps finished runs and resumes interrupted ones; step times are summed over "
+             "sessions, the runs step of an interrupted session excluded; steps: "
+             + (", ".join(f"{k} {v / 60:.1f} min" for k, v in steps.items()) or "none")
+             + f"); {done}/{len(planned)} training "
              "runs finished. Per-row wall time (train + evaluate, per run, one core each, "
              f"{st.get('jobs', '?')} runs at a time) is in the tables.",
              "- Metrics on the val windows: minADE/minFDE (m) of the most probable mode (K=1) "

@@ -20,7 +20,8 @@ from teachers.data.schema import Scenario
 from teachers.progress import track
 
 #: Keys holding xy coordinates in metres, which flips and scaling act on.
-XY_KEYS = ("agent_xy_m", "shift_agent_xy_m", "lane_xy_m", "future_xy_m", "shift_future_xy_m")
+XY_KEYS = ("agent_xy_m", "shift_agent_xy_m", "lane_xy_m", "future_xy_m", "shift_future_xy_m",
+           "teacher_xy_m")
 _AGENT_KEYS = ("agent_xy_m", "agent_valid", "agent_type", "shift_agent_xy_m", "shift_agent_valid")
 _LANE_KEYS = ("lane_xy_m", "lane_valid", "lane_is_intersection")
 

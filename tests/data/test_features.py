@@ -88,3 +88,12 @@ def test_collate_trims_and_augment_flips() -> None:
     torch.testing.assert_close(aug["future_xy_m"][..., 0], 2 * batch["future_xy_m"][..., 0])
     torch.testing.assert_close(aug["future_xy_m"][..., 1], -2 * batch["future_xy_m"][..., 1])
     torch.testing.assert_close(aug["agent_valid"], batch["agent_valid"])
+
+
+def test_augment_moves_teacher_targets_with_the_scene() -> None:
+    scs = [straight_road_scenario("s0")]
+    batch = collate_indices(build_feature_store(scs, FeatureConfig()), np.array([0]))
+    batch["teacher_xy_m"] = batch["future_xy_m"][:, None].repeat(1, 3, 1, 1)
+    aug = augment_batch(batch, torch.Generator().manual_seed(0), flip_prob=1.0,
+                        scale_range=(1.5, 1.5))
+    torch.testing.assert_close(aug["teacher_xy_m"][:, 0], aug["future_xy_m"])
