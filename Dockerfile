@@ -1,8 +1,8 @@
 # Slim batch image: the entrypoint is the `teachers` CLI.
 #   docker build -t teachers .
-#   docker run --rm -v "$PWD/runs:/work/runs" teachers data simulate --seed 0 --out runs/sim
-#   docker run --rm -w /opt/teachers -v "$PWD/runs:/work/runs" teachers \
-#       pipeline run pipelines/demo.yaml --workdir /work/runs/demo
+#   docker run --rm -v "$PWD/runs:/data/runs" teachers data simulate --seed 0 --out runs/sim
+#   docker run --rm -w /opt/teachers -v "$PWD/runs:/data/runs" teachers \
+#       pipeline run pipelines/demo.yaml --workdir /data/runs/demo
 FROM python:3.11-slim
 
 ENV PIP_NO_CACHE_DIR=1 \
@@ -20,6 +20,6 @@ RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
 
 RUN useradd --create-home --uid 1000 teachers
 USER 1000
-WORKDIR /work
+WORKDIR /data
 ENTRYPOINT ["teachers"]
 CMD ["--help"]
