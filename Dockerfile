@@ -18,7 +18,8 @@ COPY pipelines ./pipelines
 RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
     && pip install .
 
-RUN useradd --create-home --uid 1000 teachers
+RUN useradd --create-home --uid 1000 teachers \
+    && mkdir -p /data && chown 1000:1000 /data
 USER 1000
 WORKDIR /data
 ENTRYPOINT ["teachers"]
