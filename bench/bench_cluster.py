@@ -211,6 +211,8 @@ def main() -> None:
     parser.add_argument("--sample", type=int, default=1000,
                         help="scenarios for the sklearn baseline and the inertia ratio")
     parser.add_argument("--skip-nms", action="store_true")
+    parser.add_argument("--rerun-sklearn", action="store_true",
+                        help="time sklearn again instead of reusing the saved baseline")
     parser.add_argument("--data-dir", type=Path, default=Path(os.environ.get(
         "TMPDIR", "/tmp")) / "teachers-bench")
     args = parser.parse_args()
@@ -232,8 +234,17 @@ def main() -> None:
         rows.append([name, args.scenarios, seconds, mean_inertia, rss, ours_inertia])
         print(f"{name}: {seconds:.1f} s in the loop, {with_startup:.1f} s with process "
               f"start-up; load average {os.getloadavg()}")
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        sk_seconds, sk_centroids, sk_rss = pool.submit(run_sklearn, workload, args).result()
+    cache = workload.traj_path.with_name(workload.traj_path.stem + f".sklearn{args.sample}.npz")
+    if cache.exists() and not args.rerun_sklearn:
+        saved = np.load(cache)
+        sk_seconds, sk_centroids, sk_rss = (float(saved["seconds"]), saved["centroids"],
+                                            float(saved["rss_mb"]))
+        print(f"sklearn baseline from {cache} (measured at load {saved['load']})")
+    else:
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            sk_seconds, sk_centroids, sk_rss = pool.submit(run_sklearn, workload, args).result()
+        np.savez(cache, seconds=sk_seconds, centroids=sk_centroids, rss_mb=sk_rss,
+                 load=np.asarray(os.getloadavg()))
     sk_inertia = weighted_inertia(traj, weights, sk_centroids)
     for row in rows:
         row[5] = float((row[5] / sk_inertia).mean())

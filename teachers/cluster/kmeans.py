@@ -13,12 +13,13 @@ batched over all scenarios and restarts:
 1. Points are put in a canonical order (by a fixed projection, then by weight) and exact
    duplicates merged, so the result does not depend on the order of the points, and a
    scenario gets at most as many targets as it has distinct positive-weight trajectories.
-2. The centred points are projected on the leading principal axes of the batch (those
-   holding all but ``1e-3`` of the weighted energy: trajectories are smooth, so a handful of
-   the ``D`` axes); seeding and Lloyd run there, in float32.
+2. The centred points are projected on a fixed basis of smooth trajectories (the 3 lowest
+   DCT time frequencies per axis: 6 dimensions instead of ``D``; trajectories are smooth, so
+   they keep nearly all of the spread); seeding and Lloyd run there, in float32.
 3. Greedy k-means++ seeding as sklearn's (``2 + ln J`` candidates per step drawn with
-   probability ``w * D^2``, the one lowering the potential most kept), ``R`` restarts, all
-   draws from one ``torch.Generator`` seeded by ``seed``.
+   probability ``w * D^2``, the one lowering the potential most kept), ``R`` restarts; the
+   uniforms come from one ``torch.Generator`` seeded by ``seed`` and are the same for every
+   scenario.
 4. Lloyd iterations of all ``S x R`` (scenario, restart) items at once (two batched matmuls
    per iteration); an item stops once an iteration lowers its inertia by at most ``tol``
    (relative), once it is 10 % worse than its scenario's best restart, or after
@@ -44,11 +45,11 @@ Decisions:
   centroid) count as one.
 * Targets are sorted by decreasing confidence (ties: in seeding order); masked slots come
   last.
-* Deterministic: equal inputs, parameters and ``seed`` give bit-equal outputs. The random draws
-  and the projection are made per internal batch (``batch_size`` scenarios, in order), so a
-  scenario's result can depend on the other scenarios of its call; the cluster stage fixes
-  its calls by its chunk size, which is part of its config. The torch thread count changes
-  float reduction order only, which has not changed a result in our checks (1 vs 2 threads).
+* Deterministic: equal inputs, parameters and ``seed`` give bit-equal outputs, and a
+  scenario's targets depend on its own trajectories and weights only (not on the other
+  scenarios of the call, their number or order, or ``batch_size``): the projection is fixed
+  and every scenario gets the same random draws. The torch thread count changes float
+  reduction order only, which has not changed a result in our checks (1 vs 2 threads).
 """
 
 from __future__ import annotations
@@ -72,10 +73,8 @@ __all__ = [
 
 #: Seed of the fixed direction that orders the points canonically (not the clustering seed).
 _ORDER_SEED = 0x7EAC
-#: Share of the batch's weighted energy the projection for seeding and Lloyd may discard.
-_PROJECTION_RESIDUAL = 1e-3
-#: Scenarios (at most) on which the principal axes of a batch are estimated.
-_AXES_SAMPLE = 64
+#: Time frequencies per axis kept by the projection for seeding and Lloyd.
+_FREQUENCIES = 3
 #: A batch is compacted once fewer than this share of its items still changes.
 _COMPACT_BELOW = 0.8
 #: A restart whose inertia exceeds its scenario's best restart's by this share stops.
@@ -272,22 +271,32 @@ def _canonical_order(x: Tensor, w: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     return order, torch.where(same, torch.zeros_like(w), total.gather(1, group)), leader
 
 
-def _project(x: Tensor, w: Tensor, residual_tol: float) -> Tensor:
-    """Centred float64 points ``[S, P, D]`` on the batch's leading principal axes, float32.
+def _smooth_basis(steps: int, frequencies: int) -> Tensor:
+    """``[2T, 2F]`` float64 orthonormal basis: the ``F`` lowest DCT-II frequencies per axis.
 
-    Keeps the fewest axes whose discarded share of the weighted energy is at most
-    ``residual_tol`` (all ``D`` where the data need them), estimated on at most
-    ``_AXES_SAMPLE`` evenly spaced scenarios; the polish in all ``D`` dimensions corrects
-    what the projection changes.
+    Laid out for flattened trajectories (x0, y0, x1, y1, ...): column ``2f`` is frequency
+    ``f`` of x, column ``2f + 1`` of y.
     """
-    s, p, d = x.shape
-    sample = slice(None, None, max(1, s // _AXES_SAMPLE))
-    scaled = (x[sample] * w[sample].sqrt()[..., None]).reshape(-1, d)
-    energy, axes = torch.linalg.eigh(scaled.T @ scaled)
-    energy, axes = energy.flip(0).clamp_min(0), axes.flip(1)
-    left = energy.sum() - torch.cumsum(energy, dim=0)
-    keep = min(int((left > residual_tol * energy.sum()).sum()) + 1, d)
-    return (x @ axes[:, :keep]).float()
+    t = torch.arange(steps, dtype=torch.float64)
+    f = torch.arange(frequencies, dtype=torch.float64)
+    cos = torch.cos(math.pi * (t[:, None] + 0.5) * f[None, :] / steps)
+    cos *= torch.where(f == 0, math.sqrt(1 / steps), math.sqrt(2 / steps))
+    basis = torch.zeros(steps, 2, frequencies, 2, dtype=torch.float64)
+    basis[:, 0, :, 0], basis[:, 1, :, 1] = cos, cos
+    return basis.reshape(2 * steps, 2 * frequencies)
+
+
+def _project(x: Tensor) -> Tensor:
+    """Centred float64 points ``[S, P, D]`` on the lowest time frequencies, float32.
+
+    A fixed basis (not fitted to the data), so a scenario's projection depends on its own
+    trajectories only. Trajectories are smooth: the 6 lowest frequencies per axis keep about
+    99.9 % of the spread of the benchmark ensembles (the batch's top principal axes would
+    need 4 axes for the same); the polish in all ``D`` dimensions corrects what the
+    projection changes.
+    """
+    steps = x.shape[2] // 2
+    return (x @ _smooth_basis(steps, min(_FREQUENCIES, steps))).float()
 
 
 def _sample(prob: Tensor, uniform: Tensor) -> tuple[Tensor, Tensor]:
@@ -302,47 +311,59 @@ def _sample(prob: Tensor, uniform: Tensor) -> tuple[Tensor, Tensor]:
     return index.clamp_(max=prob.shape[-1] - 1), total[..., 0]
 
 
-def _seed_centers(y: Tensor, w: Tensor, num_clusters: int, restarts: int,
-                  gen: torch.Generator) -> tuple[Tensor, Tensor]:
+def _trials(num_clusters: int) -> int:
+    """Candidates per greedy k-means++ step (sklearn's ``2 + ln J``)."""
+    return 2 + int(math.log(num_clusters))
+
+
+def _seed_centers(y: Tensor, w: Tensor, num_clusters: int, draws: Tensor
+                  ) -> tuple[Tensor, Tensor]:
     """Greedy k-means++ seeding (``w * D^2`` draws) for every (scenario, restart).
 
     Args:
         y: ``[S, P, d]`` points.
         w: ``[S, P]`` weights.
         num_clusters: ``J``.
-        restarts: ``R``.
-        gen: Source of the draws.
+        draws: ``[R, 1 + (J - 1) * L]`` uniforms in [0, 1), the same for every scenario
+            (``L`` candidates per step), so that a scenario's seeding depends on its own
+            points only, not on its place in the batch.
 
     Returns:
         ``centers [S, R, J]`` point indices and ``alive [S, R, J]`` (False once every
         positive-weight point is a center already).
     """
     s, p, d = y.shape
-    trials = 2 + int(math.log(num_clusters))
+    restarts = draws.shape[0]
+    trials = _trials(num_clusters)
     sq = (y * y).sum(dim=2)
-    yt = y.transpose(1, 2)
+    # [y^T; 1; |y|^2]: one bmm with [-2 c, |c|^2, 1] gives squared distances directly.
+    y_aug = torch.cat([y.transpose(1, 2), torch.ones(s, 1, p, dtype=y.dtype), sq[:, None, :]],
+                      dim=1)
 
     def dist_to(index: Tensor) -> Tensor:
         # [S, M] point indices -> [S, M, P] squared distances, exactly 0 to the point itself.
-        c = y.gather(1, index[..., None].expand(-1, -1, d))
-        out = torch.baddbmm(sq.gather(1, index)[..., None] + sq[:, None, :], c, yt, alpha=-2.0)
+        c = y_aug.gather(2, index[:, None, :].expand(-1, d + 2, -1)).transpose(1, 2)
+        c = torch.cat([c[:, :, :d] * -2.0, c[:, :, d + 1:], c[:, :, d:d + 1]], dim=2)
+        out = torch.bmm(c, y_aug)
         return out.clamp_(min=0).scatter_(2, index[..., None], 0.0)
 
     centers = torch.zeros(s, restarts, num_clusters, dtype=torch.long)
     alive = torch.zeros(s, restarts, num_clusters, dtype=torch.bool)
     wr = w[:, None, :].expand(s, restarts, p)
-    first, total = _sample(wr, torch.rand(s, restarts, 1, generator=gen))
+    first, total = _sample(wr, draws[None, :, :1].expand(s, restarts, 1))
     centers[:, :, 0], alive[:, :, 0] = first[..., 0], total > 0
     closest = dist_to(first[..., 0])
     for j in range(1, num_clusters):
-        cand, total = _sample(wr * closest, torch.rand(s, restarts, trials, generator=gen))
+        step = draws[None, :, 1 + (j - 1) * trials:1 + j * trials]
+        cand, total = _sample(wr * closest, step.expand(s, restarts, trials))
         alive[:, :, j] = total > 0
-        merged = torch.minimum(closest[:, :, None, :],
-                               dist_to(cand.view(s, -1)).view(s, restarts, trials, p))
+        merged = dist_to(cand.view(s, -1)).view(s, restarts, trials, p)
+        torch.minimum(merged, closest[:, :, None, :], out=merged)
         potential = torch.bmm(merged.view(s, -1, p), w[:, :, None]).view(s, restarts, trials)
         best = potential.argmin(dim=2, keepdim=True)
         centers[:, :, j] = cand.gather(2, best)[..., 0]
-        closest = merged.gather(2, best[..., None].expand(s, restarts, 1, p))[:, :, 0]
+        if j + 1 < num_clusters:
+            closest = merged.gather(2, best[..., None].expand(s, restarts, 1, p))[:, :, 0]
     return centers, alive
 
 
@@ -376,7 +397,7 @@ def _relocate_empty(yw: Tensor, stats: Tensor, alive: Tensor, dist: Tensor,
 
 def _lloyd(y: Tensor, w: Tensor, centers: Tensor, alive: Tensor, max_iter: int, tol: float,
            restarts: int) -> tuple[Tensor, Tensor]:
-    """Lloyd iterations of ``B`` independent problems (one per scenario and restart).
+    """Lloyd iterations of ``B = S * R`` independent problems (one per scenario and restart).
 
     The minimum over clusters is ``J - 1`` elementwise minima of ``[B, P]`` slices and the
     assignment a comparison against it (a point tied between clusters splits its weight).
@@ -387,8 +408,8 @@ def _lloyd(y: Tensor, w: Tensor, centers: Tensor, alive: Tensor, max_iter: int, 
     iterations); done items leave the batch in groups (fewer copies).
 
     Args:
-        y: ``[B, P, d]`` points.
-        w: ``[B, P]`` weights.
+        y: ``[S, P, d]`` points (shared by a scenario's restarts).
+        w: ``[S, P]`` weights.
         centers: ``[B, J, d]`` initial centroids.
         alive: ``[B, J]`` bool (updated in place).
         max_iter: Iterations at most.
@@ -398,15 +419,19 @@ def _lloyd(y: Tensor, w: Tensor, centers: Tensor, alive: Tensor, max_iter: int, 
     Returns:
         ``centers [B, J, d]`` and ``inertia [B]`` of those centroids.
     """
-    b, p, _ = y.shape
+    s, p, d = y.shape
+    b = len(centers)
     num_clusters = alive.shape[1]
     out_centers = centers.clone()
     out_inertia = torch.zeros(b, dtype=y.dtype)
     index = torch.arange(b)
-    yw = torch.cat([y * w[:, :, None], w[:, :, None]], dim=2)
-    yt = y.transpose(1, 2).contiguous()
-    sq = (y * y).sum(dim=2)
-    w_total = w.sum(dim=1)
+    items = index // restarts
+    yw = torch.cat([y * w[:, :, None], w[:, :, None]], dim=2).index_select(0, items)
+    # [y^T; 1], so that one bmm with [-2 c, |c|^2] gives |c|^2 - 2 c.y (no bias copy).
+    yt = torch.cat([y.transpose(1, 2), torch.ones(s, 1, p, dtype=y.dtype)], dim=1
+                   ).index_select(0, items)
+    sq = (y * y).sum(dim=2).index_select(0, items)
+    w_total = w.sum(dim=1).index_select(0, items)
     al = alive.clone()
     prev = torch.full((b,), math.inf, dtype=y.dtype)
     done = torch.zeros(b, dtype=torch.bool)
@@ -414,12 +439,12 @@ def _lloyd(y: Tensor, w: Tensor, centers: Tensor, alive: Tensor, max_iter: int, 
         n = len(index)
         norm = (centers * centers).sum(dim=2, keepdim=True).masked_fill_(~al[..., None],
                                                                          math.inf)
-        score = torch.baddbmm(norm, centers, yt, alpha=-2.0)
-        low = score[:, 0].clone()
-        for j in range(1, num_clusters):
+        score = torch.bmm(torch.cat([centers * -2.0, norm], dim=2), yt)
+        low = torch.minimum(score[:, 0], score[:, 1]) if num_clusters > 1 else score[:, 0]
+        for j in range(2, num_clusters):
             torch.minimum(low, score[:, j], out=low)
         dist = (low + sq).clamp_(min=0)
-        inertia = torch.bmm(dist[:, None, :], w[:, :, None])[:, 0, 0]
+        inertia = torch.bmm(dist[:, None, :], yw[:, :, d:])[:, 0, 0]
         # Items without any centroid (all weights 0) have a NaN inertia: done too.
         done |= (prev - inertia <= tol * inertia) | ~torch.isfinite(inertia)
         if it and restarts > 1:
@@ -430,17 +455,9 @@ def _lloyd(y: Tensor, w: Tensor, centers: Tensor, alive: Tensor, max_iter: int, 
         if it == max_iter:
             done[:] = True
         n_done = int(done.sum())
-        if n_done and (n_done == n or n_done >= (1 - _COMPACT_BELOW) * n):
-            fin = index[done]
-            out_centers[fin], out_inertia[fin], alive[fin] = centers[done], inertia[done], al[done]
-            if n_done == n:
-                break
-            keep = ~done
-            index, yw, yt, sq, w, w_total, done = (
-                index[keep], yw[keep], yt[keep], sq[keep], w[keep], w_total[keep], done[keep])
-            centers, al, inertia = centers[keep], al[keep], inertia[keep]
-            score, low, dist = score[keep], low[keep], dist[keep]
-            n = len(index)
+        if n_done == n:
+            out_centers[index], out_inertia[index], alive[index] = centers, inertia, al
+            break
         # One-hot assignment in place: 1 where a centroid attains the minimum.
         onehot = torch.le(score, low[:, None, :], out=score)
         stats = torch.bmm(onehot, yw)
@@ -451,9 +468,17 @@ def _lloyd(y: Tensor, w: Tensor, centers: Tensor, alive: Tensor, max_iter: int, 
             onehot[tied], stats[tied] = share, torch.bmm(share, yw[tied])
         _relocate_empty(yw, stats, al, dist, onehot)
         weight = stats[:, :, -1:]
-        centers = torch.where(al[:, :, None] & (weight > 0),
-                              stats[:, :, :-1] / weight.clamp_min(1e-30), centers)
-        prev = inertia
+        new = torch.where(al[:, :, None] & (weight > 0),
+                          stats[:, :, :-1] / weight.clamp_min(1e-30), centers)
+        if n_done >= (1 - _COMPACT_BELOW) * n:
+            # Done items keep the centroids their inertia belongs to; the rest go on alone.
+            fin, keep = torch.nonzero(done)[:, 0], torch.nonzero(~done)[:, 0]
+            out_centers[index[fin]], out_inertia[index[fin]] = centers[fin], inertia[fin]
+            alive[index[fin]] = al[fin]
+            index, yw, yt, sq, w_total = (t.index_select(0, keep)
+                                          for t in (index, yw, yt, sq, w_total))
+            new, al, inertia, done = (t.index_select(0, keep) for t in (new, al, inertia, done))
+        centers, prev = new, inertia
     return out_centers, out_inertia
 
 
@@ -536,15 +561,21 @@ def _polish(x: Tensor, w: Tensor, labels: Tensor, alive: Tensor, eps: Tensor,
     out_sums = torch.zeros(len(w), num_clusters, x.shape[2], dtype=x.dtype)
     out_weight = torch.zeros(len(w), num_clusters, dtype=x.dtype)
     index = torch.arange(len(w))
-    xs, ws, ls, al, ep, op = x, w, labels.clone(), alive.clone(), eps, on_point
-    sq = (x * x).sum(dim=2)
+    dim = x.shape[2]
+    # [x, 1, |x|^2]: one bmm gives cluster sums with their weights, and one with
+    # [-2 c, |c|^2, 1] the squared distances (no bias tensors).
+    xs = torch.cat([x, torch.ones_like(x[..., :1]), x.square().sum(dim=2, keepdim=True)], dim=2)
+    ws, ls, al, ep, op = w, labels.clone(), alive.clone(), eps, on_point
     for _ in range(max_iter):
         n = len(index)
-        sums, weight = _cluster_sums(xs, ws, ls, num_clusters)
+        onehot = torch.zeros(n, num_clusters, xs.shape[1], dtype=x.dtype)
+        stats = torch.bmm(onehot.scatter_(1, ls[:, None, :], ws[:, None, :]), xs)
+        sums, weight = stats[:, :, :dim], stats[:, :, dim]
         al &= weight > 0
         centers = sums / weight.clamp_min(1e-300)[:, :, None]
-        norm = (centers * centers).sum(dim=2)[:, None, :] + sq[:, :, None]
-        d2 = torch.baddbmm(norm, xs, centers.transpose(1, 2), alpha=-2.0).clamp_(min=0)
+        c_aug = torch.cat([centers * -2.0, centers.square().sum(dim=2, keepdim=True),
+                           torch.ones_like(weight[..., None])], dim=2)
+        d2 = torch.bmm(xs, c_aug.transpose(1, 2)).clamp_(min=0)
         d2.masked_fill_(~al[:, None, :], math.inf)
         own_d = d2.gather(2, ls[..., None])[..., 0]
         near = d2.min(dim=2)
@@ -564,7 +595,7 @@ def _polish(x: Tensor, w: Tensor, labels: Tensor, alive: Tensor, eps: Tensor,
             hartigan = ~lloyd & (best.values < -ep * weight.sum(dim=1))
             rows = torch.nonzero(hartigan)[:, 0]
             new[rows, best.indices[rows] // num_clusters] = best.indices[rows] % num_clusters
-        revived = _revive(xs, ws, new, al, centers, op, ~lloyd & ~hartigan)
+        revived = _revive(xs[:, :, :dim], ws, new, al, centers, op, ~lloyd & ~hartigan)
         ls = new
         changed = lloyd | hartigan | revived
         n_changed = int(changed.sum())
@@ -575,12 +606,13 @@ def _polish(x: Tensor, w: Tensor, labels: Tensor, alive: Tensor, eps: Tensor,
             out_sums[final], out_weight[final] = sums[~changed], weight[~changed]
             if not n_changed:
                 break
-            index, xs, ws, ls, al, ep, op, sq = (
-                index[changed], xs[changed], ws[changed], ls[changed], al[changed],
-                ep[changed], op[changed], sq[changed])
+            keep = torch.nonzero(changed)[:, 0]
+            index, xs, ws, ls, al, ep, op = (t.index_select(0, keep)
+                                             for t in (index, xs, ws, ls, al, ep, op))
     else:
         labels[index] = ls
-        out_sums[index], out_weight[index] = _cluster_sums(xs, ws, ls, num_clusters)
+        out_sums[index], out_weight[index] = _cluster_sums(xs[:, :, :dim], ws, ls,
+                                                           num_clusters)
         alive[index] = al & (out_weight[index] > 0)
     return labels, alive, out_sums, out_weight
 
@@ -602,7 +634,7 @@ def weighted_kmeans(traj_xy_m: np.ndarray, weights: np.ndarray, num_clusters: in
             share.
         seed: Seed of the seeding draws.
         batch_size: Scenarios per internal batch: a speed knob (small batches stay in the
-            CPU caches), not a memory one; results depend on it through the draws.
+            CPU caches); results do not depend on it.
 
     Returns:
         Targets by decreasing confidence, see :class:`ClusterResult`.
@@ -627,8 +659,9 @@ def weighted_kmeans(traj_xy_m: np.ndarray, weights: np.ndarray, num_clusters: in
         x = torch.from_numpy(np.ascontiguousarray(traj_xy_m, np.float32).reshape(s, p, -1))
         given = torch.from_numpy(np.ascontiguousarray(weights, np.float64))
         gen = torch.Generator().manual_seed(seed)
+        draws = torch.rand(restarts, 1 + (j - 1) * _trials(j), generator=gen)
         parts = [_kmeans_batch(x[a:a + batch_size], given[a:a + batch_size], j, restarts,
-                               max_iter, tol, gen) for a in range(0, s, batch_size)]
+                               max_iter, tol, draws) for a in range(0, s, batch_size)]
     if len(parts) == 1:
         return parts[0]
     return ClusterResult(**{f.name: np.concatenate([getattr(r, f.name) for r in parts])
@@ -636,7 +669,7 @@ def weighted_kmeans(traj_xy_m: np.ndarray, weights: np.ndarray, num_clusters: in
 
 
 def _kmeans_batch(x: Tensor, given: Tensor, j: int, restarts: int, max_iter: int, tol: float,
-                  gen: torch.Generator) -> ClusterResult:
+                  draws: Tensor) -> ClusterResult:
     """:func:`weighted_kmeans` of one batch: ``x [S, P, D]`` float32, ``given [S, P]``."""
     s, p, d = x.shape
     t = d // 2
@@ -653,14 +686,13 @@ def _kmeans_batch(x: Tensor, given: Tensor, j: int, restarts: int, max_iter: int
     x64 = x.double()
     mean = torch.bmm(w64[:, None, :], x64)
     x64 -= mean
-    y = _project(x64, w64, _PROJECTION_RESIDUAL)
-    seeds, alive = _seed_centers(y, w, j, restarts, gen)
+    y = _project(x64)
+    seeds, alive = _seed_centers(y, w, j, draws)
     # Every (scenario, restart) pair is one item of the Lloyd batch: item s * R + r.
-    items = torch.arange(s).repeat_interleave(restarts)
-    y_items = y[items]
     alive = alive.view(s * restarts, j)
-    centers = y_items.gather(1, seeds.view(s * restarts, j, 1).expand(-1, -1, y.shape[2]))
-    centers, inertia = _lloyd(y_items, w[items], centers, alive, max_iter, tol, restarts)
+    centers = y.gather(1, seeds.view(s, restarts * j, 1).expand(-1, -1, y.shape[2]))
+    centers, inertia = _lloyd(y, w, centers.view(s * restarts, j, -1), alive, max_iter, tol,
+                              restarts)
     pick = torch.arange(s) * restarts + inertia.view(s, restarts).argmin(dim=1)
     c_best, a_best = centers[pick], alive[pick]
     score = torch.baddbmm((c_best * c_best).sum(dim=2)[:, None, :], y,

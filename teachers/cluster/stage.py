@@ -101,7 +101,8 @@ class ClusterConfig:
         max_iter: k-means Lloyd iterations at most.
         tol: k-means convergence threshold (relative inertia decrease).
         nms_threshold_m: NMS suppression radius around an endpoint, metres.
-        chunk_size: Scenarios clustered at once (memory grows linearly with it).
+        chunk_size: Scenarios clustered at once: memory grows linearly with it; the targets
+            do not depend on it (it still keys the set, conservatively).
         allow_missing_members: Cluster the members present where some are missing (logged)
             instead of failing.
     """

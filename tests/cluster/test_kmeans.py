@@ -165,6 +165,26 @@ def test_laws_permutation_sums_and_hull(case: tuple) -> None:
     np.testing.assert_array_equal(again.labels, res.labels[:, perm])
 
 
+@settings(max_examples=25, deadline=None)
+@given(st.integers(2, 7), st.integers(3, 10), st.integers(1, 4), st.integers(1, 6),
+       st.integers(0, 2**16))
+def test_scenarios_do_not_depend_on_their_batch(scenarios: int, points: int, j: int,
+                                                cut: int, seed: int) -> None:
+    """A scenario's targets are the same alone, in any batch, at any place, any batch size."""
+    rng = np.random.default_rng(seed)
+    traj = rng.normal(0, 15, (scenarios, points, 4, 2)).astype(np.float32)
+    weights = rng.uniform(0, 1, (scenarios, points))
+    whole = weighted_kmeans(traj, weights, j, seed=5)
+    cut = min(cut, scenarios - 1)
+    parts = [weighted_kmeans(traj[s], weights[s], j, seed=5, batch_size=2)
+             for s in (slice(cut, None), slice(0, cut))]
+    flipped = weighted_kmeans(traj[::-1].copy(), weights[::-1].copy(), j, seed=5)
+    for name in ("centroids_xy_m", "conf", "mask", "labels"):
+        joined = np.concatenate([getattr(parts[1], name), getattr(parts[0], name)])
+        np.testing.assert_array_equal(getattr(whole, name), joined, name)
+        np.testing.assert_array_equal(getattr(whole, name), getattr(flipped, name)[::-1], name)
+
+
 def test_deterministic_by_seed() -> None:
     traj, weights = _ensemble(np.random.default_rng(7), 64)
     first = weighted_kmeans(traj, weights, 6, seed=11)

@@ -73,10 +73,6 @@ def test_kmeans_more_targets_than_distinct_trajectories(distinct: int, copies: i
         assert res.conf[0, slot] == pytest.approx(share[match[0]], abs=1e-5)
 
 
-@pytest.mark.xfail(strict=True, reason="finding: weighted_kmeans draws its k-means++ seeding "
-                   "for the whole [S, R] batch from one generator, so a scenario's targets "
-                   "depend on its index in the chunk and the chunk's size (--chunk-size, shard "
-                   "size); reported, not fixed here (teachers/cluster/kmeans.py)")
 @settings(max_examples=30, deadline=None)
 @given(scenarios=st.integers(2, 6), points=st.integers(3, 10), j=st.integers(1, 4),
        split=st.integers(1, 5), seed=st.integers(0, 2**16))
