@@ -79,7 +79,7 @@ def _backend(cfg: ParallelConfig) -> Iterator[None]:
             import ray
             from ray.util.joblib import register_ray
         except ImportError as err:
-            raise ConfigError("backend ray needs ray: pip install 'ray[default]'") from err
+            raise ConfigError("backend ray needs ray: pip install 'teachers[cluster]'") from err
         register_ray()
         started = not ray.is_initialized()
         if started:

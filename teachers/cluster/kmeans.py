@@ -1,4 +1,4 @@
-"""Batched weighted k-means over trajectories: many scenarios per tensor operation.
+"""Batched weighted k-means over trajectories: many scenarios per call.
 
 Shapes: ``S`` scenarios, ``P`` trajectories per scenario (``N`` members x ``K`` modes,
 flattened), ``T`` future steps, ``J`` clusters, ``R`` restarts. A trajectory is one point in
@@ -20,15 +20,20 @@ batched over all scenarios and restarts:
    probability ``w * D^2``, the one lowering the potential most kept), ``R`` restarts; the
    uniforms come from one ``torch.Generator`` seeded by ``seed`` and are the same for every
    scenario.
-4. Lloyd iterations of all ``S x R`` (scenario, restart) items at once (two batched matmuls
-   per iteration); an item stops once an iteration lowers its inertia by at most ``tol``
-   (relative), once it is 10 % worse than its scenario's best restart, or after
-   ``max_iter``; stopped items leave the batch.
+4. Lloyd iterations of a scenario's ``R`` restarts in lockstep; a restart stops once an
+   iteration lowers its inertia by at most ``tol`` (relative), once it is 10 % worse than
+   its scenario's best restart, or after ``max_iter``.
 5. Per scenario the restart of lowest inertia is polished in float64: in the projection,
    Lloyd steps plus Hartigan single-point moves where Lloyd is at a fixed point (they lower
    the inertia further) until neither applies; then Lloyd steps in all ``D`` dimensions until
    the assignment is stable there. Centroids, confidences and inertia come from that final
    assignment, in float64.
+
+Steps 1, 2 and the packaging are batched tensor operations; steps 3 to 5 are per-scenario
+loops compiled with numba (:mod:`teachers.cluster.kernels`): the restarts make them the
+bulk of the work, and as tensor operations over many small matrices they were bound by
+memory traffic and per-operation overhead (on the benchmark workload the compiled loops
+made the whole call 1.85x faster, at the same inertia).
 
 Decisions:
 
@@ -48,8 +53,10 @@ Decisions:
 * Deterministic: equal inputs, parameters and ``seed`` give bit-equal outputs, and a
   scenario's targets depend on its own trajectories and weights only (not on the other
   scenarios of the call, their number or order, or ``batch_size``): the projection is fixed
-  and every scenario gets the same random draws. The torch thread count changes float
-  reduction order only, which has not changed a result in our checks (1 vs 2 threads).
+  and every scenario gets the same random draws. The compiled loops are serial and run
+  without fast-math, so their float operations have a fixed order; the torch thread count
+  changes the order of the batched reductions only, which has not changed a result in our
+  checks (1 vs 2 threads).
 """
 
 from __future__ import annotations
@@ -61,6 +68,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from teachers.cluster.kernels import polish, seed_and_lloyd
 from teachers.errors import ConfigError, InvalidValueError
 
 __all__ = [
@@ -75,8 +83,6 @@ __all__ = [
 _ORDER_SEED = 0x7EAC
 #: Time frequencies per axis kept by the projection for seeding and Lloyd.
 _FREQUENCIES = 3
-#: A batch is compacted once fewer than this share of its items still changes.
-_COMPACT_BELOW = 0.8
 #: A restart whose inertia exceeds its scenario's best restart's by this share stops.
 _PRUNE_MARGIN = 0.1
 #: Weights at most this share of their scenario's total weight count as 0 (absent).
@@ -299,322 +305,9 @@ def _project(x: Tensor) -> Tensor:
     return (x @ _smooth_basis(steps, min(_FREQUENCIES, steps))).float()
 
 
-def _sample(prob: Tensor, uniform: Tensor) -> tuple[Tensor, Tensor]:
-    """Indices ``[..., L]`` drawn with probability ``prob [..., P]``, and ``prob``'s sums.
-
-    Inverse CDF: the first index whose cumulative sum exceeds ``uniform * total`` (it has
-    positive probability, but where rounding pushes the target past the total).
-    """
-    cdf = torch.cumsum(prob, dim=-1)
-    total = cdf[..., -1:]
-    index = torch.searchsorted(cdf, (uniform * total).contiguous(), right=True)
-    return index.clamp_(max=prob.shape[-1] - 1), total[..., 0]
-
-
 def _trials(num_clusters: int) -> int:
     """Candidates per greedy k-means++ step (sklearn's ``2 + ln J``)."""
     return 2 + int(math.log(num_clusters))
-
-
-def _seed_centers(y: Tensor, w: Tensor, num_clusters: int, draws: Tensor
-                  ) -> tuple[Tensor, Tensor]:
-    """Greedy k-means++ seeding (``w * D^2`` draws) for every (scenario, restart).
-
-    Args:
-        y: ``[S, P, d]`` points.
-        w: ``[S, P]`` weights.
-        num_clusters: ``J``.
-        draws: ``[R, 1 + (J - 1) * L]`` uniforms in [0, 1), the same for every scenario
-            (``L`` candidates per step), so that a scenario's seeding depends on its own
-            points only, not on its place in the batch.
-
-    Returns:
-        ``centers [S, R, J]`` point indices and ``alive [S, R, J]`` (False once every
-        positive-weight point is a center already).
-    """
-    s, p, d = y.shape
-    restarts = draws.shape[0]
-    trials = _trials(num_clusters)
-    sq = (y * y).sum(dim=2)
-    # [y^T; 1; |y|^2]: one bmm with [-2 c, |c|^2, 1] gives squared distances directly.
-    y_aug = torch.cat([y.transpose(1, 2), torch.ones(s, 1, p, dtype=y.dtype), sq[:, None, :]],
-                      dim=1)
-
-    def dist_to(index: Tensor) -> Tensor:
-        # [S, M] point indices -> [S, M, P] squared distances, exactly 0 to the point itself.
-        c = y_aug.gather(2, index[:, None, :].expand(-1, d + 2, -1)).transpose(1, 2)
-        c = torch.cat([c[:, :, :d] * -2.0, c[:, :, d + 1:], c[:, :, d:d + 1]], dim=2)
-        out = torch.bmm(c, y_aug)
-        return out.clamp_(min=0).scatter_(2, index[..., None], 0.0)
-
-    centers = torch.zeros(s, restarts, num_clusters, dtype=torch.long)
-    alive = torch.zeros(s, restarts, num_clusters, dtype=torch.bool)
-    wr = w[:, None, :].expand(s, restarts, p)
-    first, total = _sample(wr, draws[None, :, :1].expand(s, restarts, 1))
-    centers[:, :, 0], alive[:, :, 0] = first[..., 0], total > 0
-    closest = dist_to(first[..., 0])
-    for j in range(1, num_clusters):
-        step = draws[None, :, 1 + (j - 1) * trials:1 + j * trials]
-        cand, total = _sample(wr * closest, step.expand(s, restarts, trials))
-        alive[:, :, j] = total > 0
-        merged = dist_to(cand.view(s, -1)).view(s, restarts, trials, p)
-        torch.minimum(merged, closest[:, :, None, :], out=merged)
-        potential = torch.bmm(merged.view(s, -1, p), w[:, :, None]).view(s, restarts, trials)
-        best = potential.argmin(dim=2, keepdim=True)
-        centers[:, :, j] = cand.gather(2, best)[..., 0]
-        if j + 1 < num_clusters:
-            closest = merged.gather(2, best[..., None].expand(s, restarts, 1, p))[:, :, 0]
-    return centers, alive
-
-
-def _relocate_empty(yw: Tensor, stats: Tensor, alive: Tensor, dist: Tensor,
-                    onehot: Tensor) -> None:
-    """Move every emptied alive cluster onto the farthest positive-weight point, in place.
-
-    Args:
-        yw: ``[B, P, d + 1]`` weighted points and, last, weights.
-        stats: ``[B, J, d + 1]`` weighted cluster sums and, last, weights (updated).
-        alive: ``[B, J]`` bool (updated: False where no point is left to take).
-        dist: ``[B, P]`` squared distance of each point to its centroid.
-        onehot: ``[B, J, P]`` assignment of each point (updated).
-    """
-    empty = alive & (stats[:, :, -1] <= 0)
-    if not bool(empty.any()):
-        return
-    # Emptied clusters are rare: handle the few (item, cluster) pairs one at a time.
-    free = dist.masked_fill(yw[:, :, -1] <= 0, -1.0)
-    for row, slot in torch.nonzero(empty).tolist():
-        far = int(free[row].argmax())
-        if float(free[row, far]) <= 0:
-            alive[row, slot] = False
-            continue
-        stats[row] -= onehot[row, :, far, None] * yw[row, far]
-        stats[row, slot] = yw[row, far]
-        onehot[row, :, far] = 0.0
-        onehot[row, slot, far] = 1.0
-        free[row, far] = -1.0
-
-
-def _lloyd(y: Tensor, w: Tensor, centers: Tensor, alive: Tensor, max_iter: int, tol: float,
-           restarts: int) -> tuple[Tensor, Tensor]:
-    """Lloyd iterations of ``B = S * R`` independent problems (one per scenario and restart).
-
-    The minimum over clusters is ``J - 1`` elementwise minima of ``[B, P]`` slices and the
-    assignment a comparison against it (a point tied between clusters splits its weight).
-    An item is done once an iteration lowers its inertia by at most ``tol`` (relative), or,
-    from the first update on, once its inertia exceeds the best of its scenario's restarts by
-    more than ``_PRUNE_MARGIN`` (such a restart practically never wins: on the benchmark
-    workload the pruning changes the mean inertia by 0.04 % and saves a third of the
-    iterations); done items leave the batch in groups (fewer copies).
-
-    Args:
-        y: ``[S, P, d]`` points (shared by a scenario's restarts).
-        w: ``[S, P]`` weights.
-        centers: ``[B, J, d]`` initial centroids.
-        alive: ``[B, J]`` bool (updated in place).
-        max_iter: Iterations at most.
-        tol: Relative inertia decrease below which an item has converged.
-        restarts: Consecutive items per scenario (item ``s * R + r``).
-
-    Returns:
-        ``centers [B, J, d]`` and ``inertia [B]`` of those centroids.
-    """
-    s, p, d = y.shape
-    b = len(centers)
-    num_clusters = alive.shape[1]
-    out_centers = centers.clone()
-    out_inertia = torch.zeros(b, dtype=y.dtype)
-    index = torch.arange(b)
-    items = index // restarts
-    yw = torch.cat([y * w[:, :, None], w[:, :, None]], dim=2).index_select(0, items)
-    # [y^T; 1], so that one bmm with [-2 c, |c|^2] gives |c|^2 - 2 c.y (no bias copy).
-    yt = torch.cat([y.transpose(1, 2), torch.ones(s, 1, p, dtype=y.dtype)], dim=1
-                   ).index_select(0, items)
-    sq = (y * y).sum(dim=2).index_select(0, items)
-    w_total = w.sum(dim=1).index_select(0, items)
-    al = alive.clone()
-    prev = torch.full((b,), math.inf, dtype=y.dtype)
-    done = torch.zeros(b, dtype=torch.bool)
-    for it in range(max_iter + 1):
-        n = len(index)
-        norm = (centers * centers).sum(dim=2, keepdim=True).masked_fill_(~al[..., None],
-                                                                         math.inf)
-        score = torch.bmm(torch.cat([centers * -2.0, norm], dim=2), yt)
-        low = torch.minimum(score[:, 0], score[:, 1]) if num_clusters > 1 else score[:, 0]
-        for j in range(2, num_clusters):
-            torch.minimum(low, score[:, j], out=low)
-        dist = (low + sq).clamp_(min=0)
-        inertia = torch.bmm(dist[:, None, :], yw[:, :, d:])[:, 0, 0]
-        # Items without any centroid (all weights 0) have a NaN inertia: done too.
-        done |= (prev - inertia <= tol * inertia) | ~torch.isfinite(inertia)
-        if it and restarts > 1:
-            group = index // restarts
-            best = torch.full((b // restarts,), math.inf, dtype=y.dtype).scatter_reduce_(
-                0, group, inertia, "amin")
-            done |= inertia > best[group] * (1 + _PRUNE_MARGIN)
-        if it == max_iter:
-            done[:] = True
-        n_done = int(done.sum())
-        if n_done == n:
-            out_centers[index], out_inertia[index], alive[index] = centers, inertia, al
-            break
-        # One-hot assignment in place: 1 where a centroid attains the minimum.
-        onehot = torch.le(score, low[:, None, :], out=score)
-        stats = torch.bmm(onehot, yw)
-        tied = torch.nonzero(stats[:, :, -1].sum(dim=1) > w_total * (1 + 1e-5))[:, 0]
-        if len(tied):
-            # A point at equal distance from two centroids counts half in each.
-            share = onehot[tied] / onehot[tied].sum(dim=1, keepdim=True).clamp_min(1)
-            onehot[tied], stats[tied] = share, torch.bmm(share, yw[tied])
-        _relocate_empty(yw, stats, al, dist, onehot)
-        weight = stats[:, :, -1:]
-        new = torch.where(al[:, :, None] & (weight > 0),
-                          stats[:, :, :-1] / weight.clamp_min(1e-30), centers)
-        if n_done >= (1 - _COMPACT_BELOW) * n:
-            # Done items keep the centroids their inertia belongs to; the rest go on alone.
-            fin, keep = torch.nonzero(done)[:, 0], torch.nonzero(~done)[:, 0]
-            out_centers[index[fin]], out_inertia[index[fin]] = centers[fin], inertia[fin]
-            alive[index[fin]] = al[fin]
-            index, yw, yt, sq, w_total = (t.index_select(0, keep)
-                                          for t in (index, yw, yt, sq, w_total))
-            new, al, inertia, done = (t.index_select(0, keep) for t in (new, al, inertia, done))
-        centers, prev = new, inertia
-    return out_centers, out_inertia
-
-
-def _cluster_sums(x: Tensor, w: Tensor, labels: Tensor, num_clusters: int
-                  ) -> tuple[Tensor, Tensor]:
-    """Weighted sums ``[S, J, D]`` and weights ``[S, J]`` of the clusters of ``labels``."""
-    onehot = torch.zeros(labels.shape[0], num_clusters, labels.shape[1], dtype=x.dtype)
-    onehot.scatter_(1, labels[:, None, :], w[:, None, :])
-    return torch.bmm(onehot, x), onehot.sum(dim=2)
-
-
-def _revive(x: Tensor, w: Tensor, labels: Tensor, alive: Tensor, centers: Tensor,
-            eps: Tensor, rows: Tensor) -> Tensor:
-    """Give each dead slot of ``rows`` the point farthest from its centroid, if one is off it.
-
-    Args:
-        x: ``[S, P, D]`` points.
-        w: ``[S, P]`` weights.
-        labels: ``[S, P]`` clusters (updated).
-        alive: ``[S, J]`` bool (updated).
-        centers: ``[S, J, D]`` centroids of ``labels``.
-        eps: ``[S]`` squared distance (m^2) up to which a point sits on its centroid.
-        rows: ``[S]`` bool, the scenarios to consider.
-
-    Returns:
-        ``[S]`` bool, the scenarios changed.
-    """
-    changed = torch.zeros(len(w), dtype=torch.bool)
-    todo = torch.nonzero(rows & (~alive).any(dim=1) & (w > 0).any(dim=1))[:, 0]
-    if not len(todo):
-        return changed
-    # Exact differences: a point alone in its cluster is at distance ~0, not ~1e-13.
-    own = centers[todo].gather(1, labels[todo][..., None].expand(-1, -1, x.shape[2]))
-    off = (x[todo] - own).square().sum(dim=2)
-    off = off.masked_fill_((w[todo] <= 0) | (off <= eps[todo, None]), -1.0)
-    dead = ~alive[todo]
-    for _ in range(alive.shape[1]):
-        far = off.max(dim=1)
-        take = dead.any(dim=1) & (far.values > 0)
-        if not bool(take.any()):
-            break
-        sel = torch.nonzero(take)[:, 0]
-        slot = dead[sel].float().argmax(dim=1)
-        labels[todo[sel], far.indices[sel]] = slot
-        alive[todo[sel], slot] = True
-        dead[sel, slot] = False
-        off[sel, far.indices[sel]] = -1.0
-        changed[todo[sel]] = True
-    return changed
-
-
-def _polish(x: Tensor, w: Tensor, labels: Tensor, alive: Tensor, eps: Tensor,
-            on_point: Tensor, max_iter: int, hartigan_moves: bool = True
-            ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Lloyd and Hartigan steps on one solution per scenario, until neither helps.
-
-    Each step either reassigns the points that have a strictly nearer centroid (Lloyd), or,
-    at a Lloyd fixed point, makes the single-point move that lowers the inertia most
-    (Hartigan: moving point ``i`` of weight ``v`` from cluster ``a`` to ``b`` changes it by
-    ``v W_b / (W_b + v) |x_i - c_b|^2 - v W_a / (W_a - v) |x_i - c_a|^2``, which can be
-    negative at a Lloyd fixed point), or fills a dead slot with the farthest point.
-
-    Args:
-        x: ``[S, P, D]`` centred points, metres.
-        w: ``[S, P]`` weights.
-        labels: ``[S, P]`` initial clusters (weight-0 points: any).
-        alive: ``[S, J]`` bool.
-        eps: ``[S]`` round-off allowance, m^2: smaller changes do not count.
-        on_point: ``[S]`` squared distance, m^2, up to which a point sits on its centroid
-            (a dead slot is filled only with a point farther off its centroid).
-        max_iter: Steps at most.
-        hartigan_moves: Whether to make Hartigan moves (else Lloyd steps and revivals only).
-
-    Returns:
-        The final ``labels [S, P]``, ``alive [S, J]``, and the clusters' weighted sums
-        ``[S, J, D]`` and weights ``[S, J]``.
-    """
-    labels, alive = labels.clone(), alive.clone()
-    num_clusters = alive.shape[1]
-    out_sums = torch.zeros(len(w), num_clusters, x.shape[2], dtype=x.dtype)
-    out_weight = torch.zeros(len(w), num_clusters, dtype=x.dtype)
-    index = torch.arange(len(w))
-    dim = x.shape[2]
-    # [x, 1, |x|^2]: one bmm gives cluster sums with their weights, and one with
-    # [-2 c, |c|^2, 1] the squared distances (no bias tensors).
-    xs = torch.cat([x, torch.ones_like(x[..., :1]), x.square().sum(dim=2, keepdim=True)], dim=2)
-    ws, ls, al, ep, op = w, labels.clone(), alive.clone(), eps, on_point
-    for _ in range(max_iter):
-        n = len(index)
-        onehot = torch.zeros(n, num_clusters, xs.shape[1], dtype=x.dtype)
-        stats = torch.bmm(onehot.scatter_(1, ls[:, None, :], ws[:, None, :]), xs)
-        sums, weight = stats[:, :, :dim], stats[:, :, dim]
-        al &= weight > 0
-        centers = sums / weight.clamp_min(1e-300)[:, :, None]
-        c_aug = torch.cat([centers * -2.0, centers.square().sum(dim=2, keepdim=True),
-                           torch.ones_like(weight[..., None])], dim=2)
-        d2 = torch.bmm(xs, c_aug.transpose(1, 2)).clamp_(min=0)
-        d2.masked_fill_(~al[:, None, :], math.inf)
-        own_d = d2.gather(2, ls[..., None])[..., 0]
-        near = d2.min(dim=2)
-        step = (near.values < own_d - ep[:, None]) & (ws > 0)
-        lloyd = step.any(dim=1)
-        new = torch.where(step, near.indices, ls)
-        hartigan = torch.zeros_like(lloyd)
-        if hartigan_moves:
-            own_w = weight.gather(1, ls)
-            alone = own_w - ws <= 1e-12 * own_w
-            leave = ws * own_w / (own_w - ws).clamp_min(1e-300) * own_d
-            gain = ws[:, :, None] * weight[:, None, :] / (weight[:, None, :] + ws[:, :, None])
-            gain.mul_(d2).sub_(leave[:, :, None])
-            gain.masked_fill_((alone | (ws <= 0))[:, :, None], math.inf)
-            gain.scatter_(2, ls[..., None], math.inf)
-            best = gain.view(n, -1).min(dim=1)
-            hartigan = ~lloyd & (best.values < -ep * weight.sum(dim=1))
-            rows = torch.nonzero(hartigan)[:, 0]
-            new[rows, best.indices[rows] // num_clusters] = best.indices[rows] % num_clusters
-        revived = _revive(xs[:, :, :dim], ws, new, al, centers, op, ~lloyd & ~hartigan)
-        ls = new
-        changed = lloyd | hartigan | revived
-        n_changed = int(changed.sum())
-        if n_changed < _COMPACT_BELOW * n:
-            # Unchanged rows are final, with the sums just computed from their labels.
-            labels[index], alive[index] = ls, al
-            final = index[~changed]
-            out_sums[final], out_weight[final] = sums[~changed], weight[~changed]
-            if not n_changed:
-                break
-            keep = torch.nonzero(changed)[:, 0]
-            index, xs, ws, ls, al, ep, op = (t.index_select(0, keep)
-                                             for t in (index, xs, ws, ls, al, ep, op))
-    else:
-        labels[index] = ls
-        out_sums[index], out_weight[index] = _cluster_sums(xs[:, :, :dim], ws, ls,
-                                                           num_clusters)
-        alive[index] = al & (out_weight[index] > 0)
-    return labels, alive, out_sums, out_weight
 
 
 def weighted_kmeans(traj_xy_m: np.ndarray, weights: np.ndarray, num_clusters: int, *,
@@ -659,7 +352,7 @@ def weighted_kmeans(traj_xy_m: np.ndarray, weights: np.ndarray, num_clusters: in
         x = torch.from_numpy(np.ascontiguousarray(traj_xy_m, np.float32).reshape(s, p, -1))
         given = torch.from_numpy(np.ascontiguousarray(weights, np.float64))
         gen = torch.Generator().manual_seed(seed)
-        draws = torch.rand(restarts, 1 + (j - 1) * _trials(j), generator=gen)
+        draws = torch.rand(restarts, 1 + (j - 1) * _trials(j), generator=gen).double().numpy()
         parts = [_kmeans_batch(x[a:a + batch_size], given[a:a + batch_size], j, restarts,
                                max_iter, tol, draws) for a in range(0, s, batch_size)]
     if len(parts) == 1:
@@ -669,7 +362,7 @@ def weighted_kmeans(traj_xy_m: np.ndarray, weights: np.ndarray, num_clusters: in
 
 
 def _kmeans_batch(x: Tensor, given: Tensor, j: int, restarts: int, max_iter: int, tol: float,
-                  draws: Tensor) -> ClusterResult:
+                  draws: np.ndarray) -> ClusterResult:
     """:func:`weighted_kmeans` of one batch: ``x [S, P, D]`` float32, ``given [S, P]``."""
     s, p, d = x.shape
     t = d // 2
@@ -687,14 +380,11 @@ def _kmeans_batch(x: Tensor, given: Tensor, j: int, restarts: int, max_iter: int
     mean = torch.bmm(w64[:, None, :], x64)
     x64 -= mean
     y = _project(x64)
-    seeds, alive = _seed_centers(y, w, j, draws)
-    # Every (scenario, restart) pair is one item of the Lloyd batch: item s * R + r.
-    alive = alive.view(s * restarts, j)
-    centers = y.gather(1, seeds.view(s, restarts * j, 1).expand(-1, -1, y.shape[2]))
-    centers, inertia = _lloyd(y, w, centers.view(s * restarts, j, -1), alive, max_iter, tol,
-                              restarts)
-    pick = torch.arange(s) * restarts + inertia.view(s, restarts).argmin(dim=1)
-    c_best, a_best = centers[pick], alive[pick]
+    best_c = np.zeros((s, j, y.shape[2]), np.float32)
+    best_a = np.zeros((s, j), np.bool_)
+    seed_and_lloyd(y.transpose(1, 2).contiguous().numpy(), w.numpy(), draws, j, _trials(j),
+                   max_iter, tol, _PRUNE_MARGIN, best_c, best_a)
+    c_best, a_best = torch.from_numpy(best_c), torch.from_numpy(best_a)
     score = torch.baddbmm((c_best * c_best).sum(dim=2)[:, None, :], y,
                           c_best.transpose(1, 2), alpha=-2.0)
     labels = score.masked_fill_(~a_best[:, None, :], math.inf).argmin(dim=2)
@@ -703,9 +393,16 @@ def _kmeans_batch(x: Tensor, given: Tensor, j: int, restarts: int, max_iter: int
     eps = _POLISH_EPS * (w64 * sq64).sum(dim=1) + 1e-20
     # Exact float64 differences: a point is on its centroid up to float64 round-off.
     on_point = 1e-24 * (1 + sq64.amax(dim=1))
-    labels, a_best, _, _ = _polish(y.double(), w64, labels, a_best, eps, on_point, max_iter)
-    labels, a_best, sums, weight = _polish(x64, w64, labels, a_best, eps, on_point, max_iter,
-                                           hartigan_moves=False)
+    labels_np, alive_np = labels.numpy().copy(), a_best.numpy().copy()
+    w_np, eps_np, on_np = w64.numpy(), eps.numpy(), on_point.numpy()
+    weight_np = np.zeros((s, j))
+    polish(y.double().transpose(1, 2).contiguous().numpy(), w_np, labels_np, alive_np, eps_np,
+           on_np, max_iter, True, np.zeros((s, j, y.shape[2])), weight_np)
+    sums_np = np.zeros((s, j, d))
+    polish(x64.transpose(1, 2).contiguous().numpy(), w_np, labels_np, alive_np, eps_np, on_np,
+           max_iter, False, sums_np, weight_np)
+    labels, a_best = torch.from_numpy(labels_np), torch.from_numpy(alive_np)
+    sums, weight = torch.from_numpy(sums_np), torch.from_numpy(weight_np)
     c_final = sums / weight.clamp_min(1e-300)[:, :, None]
     # sum_i w_i |x_i - c|^2 = sum_i w_i |x_i|^2 - W |c|^2 per cluster (float64, centred).
     spread = (w64 * sq64).sum(dim=1) - (weight * c_final.square().sum(dim=2)).sum(dim=1)

@@ -1,7 +1,7 @@
 """Cluster backends for real: a Dask scheduler and two workers on loopback, and Ray if installed.
 
-CI installs dask[distributed] (the ``cluster`` extra) but not ray, so the Ray test is skipped
-there.
+Both come with the ``cluster`` extra that ``make test`` (and so CI) installs; the Ray test
+still skips itself where ray is missing (an environment installed without the extra).
 """
 
 import json
@@ -106,7 +106,7 @@ def test_ensemble_train_on_a_dask_cluster(tmp_path: Path, dask_scheduler: str,
 
 
 def test_ensemble_train_on_ray(tmp_path: Path, reference: tuple[Path, list[str]]) -> None:
-    pytest.importorskip("ray", reason="ray is not installed (CI does not install it)")
+    pytest.importorskip("ray", reason="ray is not installed (the cluster extra was left out)")
     serial, overrides = reference
     base = load_base_values(None, overrides)
     summaries = train_ensemble(grid_members(base, [0], [1e-3, 5e-4]), tmp_path / "ENS",
