@@ -8,6 +8,8 @@ vars:
   train_seconds: 60       # simulated seconds of training traffic (~1,300 windows)
   val_seconds: 40         # simulated seconds of validation traffic, another seed
   members: 3
+  member_epochs: 3
+  student_epochs: 3
   J: 6
 stages:
   - name: simulate-train
@@ -21,7 +23,8 @@ stages:
   - name: ensemble-train
     run: [ensemble-train, --config, pipelines/train/member.yaml, --members, "{members}",
           --seeds, "0,1,2,3,4", --lrs, "0.002", --train, "{workdir}/data/train",
-          --val, "{workdir}/data/val", --out, "{workdir}/ensemble", --jobs, "2"]
+          --val, "{workdir}/data/val", --out, "{workdir}/ensemble", --jobs, "2",
+          --set, "optim.epochs={member_epochs}"]
     inputs: [pipelines/train/member.yaml, "{workdir}/data/train", "{workdir}/data/val"]
     outputs: ["{workdir}/ensemble"]
   - name: predict-train
@@ -47,7 +50,8 @@ stages:
   - name: student
     run: [train, --config, pipelines/train/student.yaml, --train, "{workdir}/data/train",
           --val, "{workdir}/data/val", --targets, "{workdir}/targets/train",
-          --out, "{workdir}/student", --resume, --overwrite]
+          --out, "{workdir}/student", --resume, --overwrite,
+          --set, "optim.epochs={student_epochs}"]
     inputs: [pipelines/train/student.yaml, "{workdir}/data/train", "{workdir}/data/val",
              "{workdir}/targets/train"]
     outputs: ["{workdir}/student"]
