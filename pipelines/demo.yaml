@@ -5,11 +5,11 @@
 name: demo
 workdir: runs/demo
 vars:
-  train_seconds: 60       # simulated seconds of training traffic (~1,300 windows)
+  train_seconds: 120      # simulated seconds of training traffic (3,268 windows)
   val_seconds: 40         # simulated seconds of validation traffic, another seed
   members: 3
-  member_epochs: 3
-  student_epochs: 3
+  member_epochs: 4
+  student_epochs: 4
   J: 6
 stages:
   - name: simulate-train

@@ -31,28 +31,36 @@ def _search(cdf: np.ndarray, uniform: float) -> int:  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True)
-def _pairwise(y: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
-    """``out [P, P]`` = squared distances between the points ``y [d, P]`` (0 on the diagonal)."""
-    d, p = y.shape
-    for c in range(p):
-        row = out[c]
-        row[:] = 0.0
-        for k in range(d):
-            v = y[k, c]
-            for i in range(p):
-                diff = y[k, i] - v
-                row[i] += diff * diff
-        row[c] = 0.0
+def _sq_dist(y: np.ndarray, center: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
+    """``out [P]`` = squared distances of the points ``y [d, P]`` to ``center [d]``."""
+    out[:] = 0.0
+    for k in range(y.shape[0]):
+        v = center[k]
+        for i in range(y.shape[1]):
+            diff = y[k, i] - v
+            out[i] += diff * diff
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairwise(y: np.ndarray, out: np.ndarray, point: np.ndarray) -> None:  # pragma: no cover
+    """``out [P, P]`` = squared distances between the points ``y [d, P]`` (0 on the diagonal).
+
+    ``point [d]`` is scratch space.
+    """
+    for c in range(y.shape[1]):
+        point[:] = y[:, c]
+        _sq_dist(y, point, out[c])
+        out[c, c] = 0.0
 
 
 @numba.njit(cache=True, nogil=True)
 def _seed(y: np.ndarray, w: np.ndarray, draws: np.ndarray, trials: int,
           centers: np.ndarray, alive: np.ndarray, pair: np.ndarray, closest: np.ndarray,
-          cdf: np.ndarray, cdf_w: np.ndarray) -> None:  # pragma: no cover
+          cdf: np.ndarray, cdf_w: np.ndarray, point: np.ndarray) -> None:  # pragma: no cover
     """Greedy k-means++ seeding of every restart of one scenario (see ``seed_and_lloyd``)."""
     restarts, num_clusters, d = centers.shape
     p = y.shape[1]
-    _pairwise(y, pair)
+    _pairwise(y, pair, point)
     total = 0.0
     for i in range(p):
         total += w[i]
@@ -103,12 +111,7 @@ def _assign(y: np.ndarray, w: np.ndarray, centers: np.ndarray, alive: np.ndarray
     for j in range(num_clusters):
         if not alive[j]:
             continue
-        acc[:] = 0.0
-        for k in range(d):
-            v = centers[j, k]
-            for i in range(p):
-                diff = y[k, i] - v
-                acc[i] += diff * diff
+        _sq_dist(y, centers[j], acc)
         for i in range(p):
             a = acc[i]
             nearer = a < low[i]
@@ -250,12 +253,13 @@ def seed_and_lloyd(y: np.ndarray, w: np.ndarray, draws: np.ndarray, num_clusters
     closest = np.zeros(p, np.float32)
     cdf = np.zeros(p)
     cdf_w = np.zeros(p)
+    point = np.zeros(d, np.float32)
     sums = np.zeros((num_clusters, d))
     weight = np.zeros(num_clusters)
     free = np.zeros(p, np.float32)
     for s in range(s_count):
         ys, ws = y[s], w[s]
-        _seed(ys, ws, draws, trials, centers, alive, pair, closest, cdf, cdf_w)
+        _seed(ys, ws, draws, trials, centers, alive, pair, closest, cdf, cdf_w, point)
         prev[:] = np.inf
         done[:] = False
         for it in range(max_iter + 1):
@@ -329,13 +333,9 @@ def _polish_one(x: np.ndarray, w: np.ndarray, labels: np.ndarray, alive: np.ndar
             d2[j, :] = np.inf
             if not alive[j]:
                 continue
-            d2[j, :] = 0.0
             for k in range(dim):
                 centers[j, k] = sums[j, k] / weight[j]
-                v = centers[j, k]
-                for i in range(p):
-                    diff = x[k, i] - v
-                    d2[j, i] += diff * diff
+            _sq_dist(x, centers[j], d2[j])
         # Lloyd: every point with a strictly nearer centroid moves.
         moved = False
         for i in range(p):
