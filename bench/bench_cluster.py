@@ -23,6 +23,7 @@ Usage::
 
     .venv/bin/python bench/bench_cluster.py                      # full workload
     .venv/bin/python bench/bench_cluster.py --scenarios 20000 --sample 300
+    .venv/bin/python bench/bench_cluster.py --predictions runs/ng/pred   # real predictions
 """
 
 from __future__ import annotations
@@ -98,6 +99,38 @@ class Workload:
                     weight.write(w.tobytes())
             print(f"synthesised the workload in {time.perf_counter() - started:.1f} s -> "
                   f"{self.traj_path}")
+
+    @classmethod
+    def from_predictions(cls, root: Path, pred_dir: Path) -> Workload:
+        """A real workload: what ``teachers cluster`` would cluster from ``pred_dir``.
+
+        Stacked by :func:`teachers.cluster.stage.read_cluster_inputs` (the stage's reader and
+        weighting) and written to raw files keyed by the directory and its manifests.
+        """
+        import hashlib
+
+        from teachers.cluster.stage import read_cluster_inputs
+
+        digest = hashlib.sha256(str(pred_dir.resolve()).encode())
+        for manifest in sorted(pred_dir.glob("*/manifest.json")):
+            digest.update(manifest.read_bytes())
+        self = cls.__new__(cls)
+        key = f"pred-{digest.hexdigest()[:16]}"
+        self.traj_path = root / f"bench-cluster-{key}.traj.f32"
+        self.weight_path = root / f"bench-cluster-{key}.weights.f64"
+        shape_path = root / f"bench-cluster-{key}.shape.npy"
+        if not (self.traj_path.exists() and self.weight_path.exists() and shape_path.exists()):
+            root.mkdir(parents=True, exist_ok=True)
+            count, shape = 0, (0, 0)
+            with open(self.traj_path, "wb") as traj, open(self.weight_path, "wb") as weight:
+                for _, xy, w in read_cluster_inputs(pred_dir):
+                    traj.write(np.ascontiguousarray(xy, np.float32).tobytes())
+                    weight.write(np.ascontiguousarray(w, np.float64).tobytes())
+                    count, shape = count + len(xy), xy.shape[1:3]
+            np.save(shape_path, np.asarray([count, *shape]))
+            print(f"stacked {count} scenarios from {pred_dir} -> {self.traj_path}")
+        self.scenarios, self.points, self.steps = (int(v) for v in np.load(shape_path))
+        return self
 
     def read(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
         """Scenarios ``start:stop``: ``[n, P, T, 2]`` float32 and ``[n, P]`` float64."""
@@ -213,17 +246,26 @@ def main() -> None:
     parser.add_argument("--skip-nms", action="store_true")
     parser.add_argument("--rerun-sklearn", action="store_true",
                         help="time sklearn again instead of reusing the saved baseline")
+    parser.add_argument("--predictions", type=Path, default=None,
+                        help="cluster real prediction shards (PRED/<member>/) instead of the "
+                        "synthetic workload; --scenarios/--members/--modes/--steps then come "
+                        "from the data")
     parser.add_argument("--data-dir", type=Path, default=Path(os.environ.get(
         "TMPDIR", "/tmp")) / "teachers-bench")
     args = parser.parse_args()
-    args.sample = min(args.sample, args.scenarios)
 
     from teachers.cluster.kmeans import weighted_inertia
 
     print(f"load average at start: {os.getloadavg()}; {os.cpu_count()} cores; "
           f"{args.workers} worker(s) x {args.threads} torch thread(s)")
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        workload = pool.submit(Workload, args.data_dir, args).result()  # keeps this process small
+        if args.predictions is None:  # built in a child process: keeps this one small
+            workload = pool.submit(Workload, args.data_dir, args).result()
+        else:
+            workload = pool.submit(Workload.from_predictions, args.data_dir,
+                                   args.predictions).result()
+    args.scenarios, args.steps = workload.scenarios, workload.steps
+    args.sample = min(args.sample, args.scenarios)
     traj, weights = workload.read(0, args.sample)
     rows = []
     for method in ["kmeans"] + ([] if args.skip_nms else ["nms"]):

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import enum
 import logging
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -77,7 +77,8 @@ from teachers.errors import (
 from teachers.parallel import Backend, ParallelConfig, run_parallel
 from teachers.progress import track
 
-__all__ = ["ClusterConfig", "ClusterSummary", "Method", "cluster_chunk", "cluster_targets"]
+__all__ = ["ClusterConfig", "ClusterSummary", "Method", "cluster_chunk", "cluster_targets",
+           "read_cluster_inputs"]
 
 log = logging.getLogger(__name__)
 
@@ -177,9 +178,19 @@ def cluster_chunk(traj_xy_m: np.ndarray, weights: np.ndarray, config: ClusterCon
                            max_iter=config.max_iter, tol=config.tol, seed=config.seed)
 
 
-def _cluster_shard(job: _ShardJob) -> dict[str, Any]:
-    """Read, stack, weight, cluster and write one shard; returns its row counts."""
-    where = f"{job.out_path.name} from {', '.join(str(p) for _, p in job.inputs)}"
+def _where(job: _ShardJob) -> str:
+    """The output shard and its inputs, for messages."""
+    return f"{job.out_path.name} from {', '.join(str(p) for _, p in job.inputs)}"
+
+
+def _shard_inputs(job: _ShardJob) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """One shard's stacked members.
+
+    Returns:
+        Its ``S`` scenario ids, ``[S, N*K, T, 2]`` trajectories (metres, agent frame) and
+        ``[S, N*K]`` weights (scores / members present).
+    """
+    where = _where(job)
     preds = []
     for member_id, path in job.inputs:
         pred = read_prediction_shard(path, job.future_steps)
@@ -195,8 +206,32 @@ def _cluster_shard(job: _ShardJob) -> dict[str, Any]:
     s, n, k, t, _ = chunk.pred_xy_m.shape
     present = chunk.present.sum(axis=1)
     weights = chunk.probs.astype(np.float64) / np.maximum(present, 1)[:, None, None]
-    traj = chunk.pred_xy_m.reshape(s, n * k, t, 2)
-    weights = weights.reshape(s, n * k)
+    return (list(chunk.scenario_ids), chunk.pred_xy_m.reshape(s, n * k, t, 2),
+            weights.reshape(s, n * k))
+
+
+def read_cluster_inputs(pred_dir: Path, allow_missing_members: bool = False
+                        ) -> Iterator[tuple[list[str], np.ndarray, np.ndarray]]:
+    """What the stage clusters, shard by shard, for benchmarks and checks.
+
+    Yields:
+        Per shard: its ``S`` scenario ids, trajectories ``[S, N*K, T, 2]`` (metres, agent frame)
+        and weights ``[S, N*K]`` (each member's scores divided by the members present).
+
+    Raises:
+        The errors of :func:`cluster_targets` for bad or inconsistent prediction shards.
+    """
+    members, _ = _members(pred_dir, allow_missing_members)
+    future_steps = _future_steps(next(iter(members.values()))[0])
+    config = ClusterConfig(allow_missing_members=allow_missing_members)
+    for job in _jobs(pred_dir, pred_dir, members, future_steps, config):
+        yield _shard_inputs(job)
+
+
+def _cluster_shard(job: _ShardJob) -> dict[str, Any]:
+    """Read, stack, weight, cluster and write one shard; returns its row counts."""
+    scenario_ids, traj, weights = _shard_inputs(job)
+    s, _, t, _ = traj.shape
     j = job.config.num_targets
     xy = np.zeros((s, j, t, 2), np.float32)
     conf = np.zeros((s, j), np.float32)
@@ -206,10 +241,10 @@ def _cluster_shard(job: _ShardJob) -> dict[str, Any]:
         result = cluster_chunk(traj[part], weights[part], job.config)
         xy[part], conf[part], mask[part] = result.centroids_xy_m, result.conf, result.mask
     if s and not mask[:, 0].all():
-        bad = chunk.scenario_ids[int(np.flatnonzero(~mask[:, 0])[0])]
-        raise PredictionShardError(f"{where}: scenario {bad} got no target (no trajectory "
-                                   "with positive weight)")
-    write_targets(job.out_path, chunk.scenario_ids, xy, conf, mask)
+        bad = scenario_ids[int(np.flatnonzero(~mask[:, 0])[0])]
+        raise PredictionShardError(f"{_where(job)}: scenario {bad} got no target (no "
+                                   "trajectory with positive weight)")
+    write_targets(job.out_path, scenario_ids, xy, conf, mask)
     return {"name": job.name, "num_rows": int(mask.sum()), "num_scenarios": s,
             "num_short": int((mask.sum(axis=1) < j).sum())}
 

@@ -21,6 +21,7 @@ from torch import Tensor
 
 from teachers.errors import LossInputError
 from teachers.losses.wta import (
+    ClsForm,
     Similarity,
     check_shape,
     goal_loss,
@@ -44,6 +45,7 @@ def teacher_target_loss(
     by: Similarity = "fde",
     temperature_m: float = 1.0,
     beta: float = 1.0,
+    cls_form: ClsForm = "huber",
 ) -> dict[str, Tensor]:
     """Confidence-weighted WTA losses summed over the ground truth and the teacher targets.
 
@@ -67,6 +69,8 @@ def teacher_target_loss(
         by: Winner and soft-target criterion, ``"fde"`` or ``"ade"``.
         temperature_m: Softmin temperature of the soft classification target, metres.
         beta: Huber transition point, metres.
+        cls_form: Form of the classification term, see
+            :func:`~teachers.losses.wta.softmin_classification_loss`.
 
     Returns:
         ``{"reg": scalar, "cls": scalar}`` (plus ``"goal"`` with ``goals_xy``).
@@ -110,7 +114,7 @@ def teacher_target_loss(
         )
         cls = cls + softmin_classification_loss(
             scores, pred_xy, target_xy, valid, temperature_m, weight,
-            by=by, beta=beta, reduction="none",
+            by=by, beta=beta, reduction="none", form=cls_form,
         )
         if goals_xy is not None:
             # the goal is the final position: unknown when the final step is invalid

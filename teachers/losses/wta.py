@@ -27,8 +27,10 @@ from teachers.errors import LossInputError
 
 Similarity = Literal["fde", "ade"]
 Reduction = Literal["mean", "sum", "none"]
+ClsForm = Literal["huber", "cross_entropy"]
 
 __all__ = [
+    "ClsForm",
     "Reduction",
     "Similarity",
     "average_displacement",
@@ -327,6 +329,7 @@ def softmin_classification_loss(
     by: Similarity = "fde",
     beta: float = 1.0,
     reduction: Reduction = "mean",
+    form: ClsForm = "huber",
 ) -> Tensor:
     """TPCN-style soft-assignment classification loss (the paper's ``L_cls^j``).
 
@@ -342,6 +345,11 @@ def softmin_classification_loss(
     live on the same [0, 1] scale. (With ``beta=1`` and differences below 1 the Huber is
     ``0.5 * diff**2``.) The target distribution carries no gradient.
 
+    ``form="cross_entropy"`` replaces the Huber on probabilities by the cross-entropy
+    ``-sum_k q_k log softmax(scores)_k`` to the same soft target ``q`` (its gradient on the
+    logits is ``p - q``, not ``(p - q) p (1 - p) / K``-like, so the scores learn at the pace
+    of the regression; the paper's form is kept as the default).
+
     Args:
         scores: ``[B, K]`` raw mode scores (logits).
         pred_xy: ``[B, K, T, 2]`` predicted trajectories, metres (only for the target).
@@ -352,12 +360,21 @@ def softmin_classification_loss(
         by: Displacement used for the soft target, ``"fde"`` or ``"ade"``.
         beta: Huber transition point (in probability units).
         reduction: See the module docstring.
+        form: ``"huber"`` (the paper's) or ``"cross_entropy"`` (see above).
 
     Returns:
         Scalar loss (``[B]`` for ``reduction="none"``).
+
+    Raises:
+        LossInputError: On mismatched shapes or an unknown ``form``.
     """
     check_shape("scores [B, K]", scores, tuple(pred_xy.shape[:2]))
     target_prob = softmin_targets(pred_xy, target_xy, valid, temperature_m, by)
-    prob = torch.softmax(scores, dim=-1)
-    item_loss = F.smooth_l1_loss(prob, target_prob, reduction="none", beta=beta).mean(-1)
+    if form == "huber":
+        prob = torch.softmax(scores, dim=-1)
+        item_loss = F.smooth_l1_loss(prob, target_prob, reduction="none", beta=beta).mean(-1)
+    elif form == "cross_entropy":
+        item_loss = -(target_prob * torch.log_softmax(scores, dim=-1)).sum(-1)
+    else:
+        raise LossInputError(f"form: expected 'huber' or 'cross_entropy', got {form!r}")
     return reduce_items(item_loss, valid.any(dim=-1), weight, reduction)

@@ -34,6 +34,13 @@ class Similarity(enum.Enum):
     ADE = "ade"
 
 
+class ClsLoss(enum.Enum):
+    """Form of the soft-assignment classification loss on the mode scores."""
+
+    HUBER = "huber"
+    CROSS_ENTROPY = "cross_entropy"
+
+
 class Schedule(enum.Enum):
     """Learning-rate schedule over epochs."""
 
@@ -74,6 +81,8 @@ class LossConfig:
         goal_weight: Weight of the WTA Huber loss on goals (used when the goal head is on).
         cls_weight: Weight of the softmin (soft-assignment) classification loss.
         cls_temperature_m: Temperature of the softmin over displacements, metres.
+        cls_loss: ``huber`` (the paper's Huber between softmax probabilities and the softmin
+            targets) or ``cross_entropy`` (to the same targets; scores learn much faster).
         temporal: Temporal consistency on the window shifted by ``features.shift_steps``.
         temporal_weight: Its weight.
         temporal_stop_grad: Treat the shifted window's prediction as the target (no gradient,
@@ -94,6 +103,7 @@ class LossConfig:
     goal_weight: float = 1.0
     cls_weight: float = 1.0
     cls_temperature_m: float = 1.0
+    cls_loss: ClsLoss = ClsLoss.HUBER
     temporal: bool = False
     temporal_weight: float = 1.0
     temporal_stop_grad: bool = True

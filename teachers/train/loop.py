@@ -15,6 +15,7 @@ validates and writes checkpoints.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import sys
@@ -46,6 +47,8 @@ from teachers.train.objective import MISCObjective
 
 #: Validation metric that picks ``best.pt``.
 BEST_METRIC = "val_min_fde_6"
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -270,6 +273,9 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
             if improved:
                 save_checkpoint(run_dir / "best.pt", state)
             write_metrics_csv(run_dir / "metrics.csv", history)
+            log.info("%s: epoch %d/%d in %.1f s, train_total %.4f, %s %s", run_dir.name,
+                     epoch + 1, cfg.optim.epochs, elapsed, row.get("train_total", math.nan),
+                     BEST_METRIC, f"{row[BEST_METRIC]:.4f}" if BEST_METRIC in row else "n/a")
             append_timing(run_dir / "timing.csv", timing)
             save_checkpoint(run_dir / "checkpoints" / f"epoch-{epoch:03d}.pt", state)
         if world > 1:

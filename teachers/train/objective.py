@@ -74,11 +74,13 @@ class MISCObjective(nn.Module):
         stage1 = teacher_target_loss(out["traj_stage1_xy"], out["scores"], gt, valid, t_xy,
                                      t_conf, t_mask,
                                      goals_xy=out["goals_xy"] if model_cfg.use_goal else None,
-                                     temperature_m=cfg.cls_temperature_m)
+                                     temperature_m=cfg.cls_temperature_m,
+                                     cls_form=cfg.cls_loss.value)
         terms: dict[str, Tensor] = {"reg": stage1["reg"], "cls": stage1["cls"]}
         if model_cfg.use_refinement:
             final = teacher_target_loss(out["traj_xy"], out["scores"], gt, valid, t_xy, t_conf,
-                                        t_mask, temperature_m=cfg.cls_temperature_m)
+                                        t_mask, temperature_m=cfg.cls_temperature_m,
+                                        cls_form=cfg.cls_loss.value)
             terms["reg"] = terms["reg"] + final["reg"]
             terms["cls"] = final["cls"]
         if model_cfg.use_goal:

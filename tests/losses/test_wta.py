@@ -216,6 +216,27 @@ def test_softmin_classification_hand_values(scores, expected) -> None:
     assert logits.grad is not None
 
 
+# Target q = softmin([0, log 3]) = [0.75, 0.25]; cross-entropy -sum q log p, gradient p - q.
+@pytest.mark.parametrize(
+    ("scores", "expected", "grad"),
+    [([0.0, 0.0], math.log(2.0), [-0.25, 0.25]),
+     ([math.log(3.0), 0.0], -(0.75 * math.log(0.75) + 0.25 * math.log(0.25)), [0.0, 0.0])],
+    ids=["uniform-scores", "scores-match-target"],
+)
+def test_softmin_cross_entropy_hand_values(scores, expected, grad) -> None:
+    pred = torch.zeros(1, 2, 2, 2, dtype=torch.float64)
+    pred[0, 1, -1, 0] = math.log(3.0)
+    logits = torch.tensor([scores], dtype=torch.float64, requires_grad=True)
+    loss = softmin_classification_loss(
+        logits, pred, torch.zeros(1, 2, 2, dtype=torch.float64),
+        torch.ones(1, 2, dtype=torch.bool), form="cross_entropy",
+    )
+    assert loss.item() == pytest.approx(expected)
+    loss.backward()
+    assert logits.grad is not None
+    assert logits.grad[0].tolist() == pytest.approx(grad, abs=1e-12)
+
+
 def test_softmin_classification_no_gradient_to_trajectories() -> None:
     pred = torch.randn(2, 3, 4, 2, requires_grad=True)
     loss = softmin_classification_loss(
@@ -238,6 +259,9 @@ BAD_CALLS = [
     (lambda: softmin_classification_loss(torch.zeros(1, 3), torch.zeros(1, 2, 3, 2),
                                          torch.zeros(1, 3, 2),
                                          torch.ones(1, 3, dtype=torch.bool)), "scores"),
+    (lambda: softmin_classification_loss(torch.zeros(1, 2), torch.zeros(1, 2, 3, 2),
+                                         torch.zeros(1, 3, 2), torch.ones(1, 3, dtype=torch.bool),
+                                         form="ce"), "form"),  # type: ignore[arg-type]
     (lambda: wta_regression_loss(torch.zeros(1, 2, 3, 2), torch.zeros(1, 3, 2),
                                  torch.ones(1, 3, dtype=torch.bool), torch.ones(2)), "weight"),
     (lambda: wta_regression_loss(torch.zeros(1, 2, 3, 2), torch.zeros(1, 3, 2),
@@ -250,7 +274,7 @@ BAD_CALLS = [
     ("call", "match"),
     BAD_CALLS,
     ids=["pred-rank", "target-steps", "valid-dtype", "unknown-by", "temperature-zero",
-         "scores-shape", "weight-shape", "unknown-reduction"],
+         "scores-shape", "unknown-cls-form", "weight-shape", "unknown-reduction"],
 )
 def test_bad_inputs_raise(call, match: str) -> None:
     with pytest.raises(LossInputError, match=match):
