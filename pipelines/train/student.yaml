@@ -18,6 +18,10 @@ loss:
   similarity: fde
   spatial: true
   teacher: true
+  # The teachers act on trajectories and goals only, scores learn from the ground truth
+  # (the paper loops the classification over all J+1 targets too): on the demo's data,
+  # seed 0, 4 epochs: val minFDE1 6.33 vs 7.50 m, minFDE6 2.72 vs 2.74 m.
+  teacher_cls: false
 optim:
   epochs: 3
   batch_size: 32

@@ -46,6 +46,7 @@ def teacher_target_loss(
     temperature_m: float = 1.0,
     beta: float = 1.0,
     cls_form: ClsForm = "huber",
+    teacher_cls: bool = True,
 ) -> dict[str, Tensor]:
     """Confidence-weighted WTA losses summed over the ground truth and the teacher targets.
 
@@ -71,6 +72,9 @@ def teacher_target_loss(
         beta: Huber transition point, metres.
         cls_form: Form of the classification term, see
             :func:`~teachers.losses.wta.softmin_classification_loss`.
+        teacher_cls: Classification against every target (the paper's loop over ``J + 1``);
+            False scores against the ground truth only, the teachers acting on the
+            trajectories (regression, goals) alone.
 
     Returns:
         ``{"reg": scalar, "cls": scalar}`` (plus ``"goal"`` with ``goals_xy``).
@@ -107,15 +111,16 @@ def teacher_target_loss(
     cls = pred_xy.new_zeros(batch_size)
     goal = pred_xy.new_zeros(batch_size)
     has_target = torch.zeros(batch_size, dtype=torch.bool, device=pred_xy.device)
-    for target_xy, valid, weight in targets:
+    for index, (target_xy, valid, weight) in enumerate(targets):
         has_target |= valid.any(dim=-1)
         reg = reg + wta_regression_loss(
             pred_xy, target_xy, valid, weight, by=by, beta=beta, reduction="none"
         )
-        cls = cls + softmin_classification_loss(
-            scores, pred_xy, target_xy, valid, temperature_m, weight,
-            by=by, beta=beta, reduction="none", form=cls_form,
-        )
+        if teacher_cls or index == 0:
+            cls = cls + softmin_classification_loss(
+                scores, pred_xy, target_xy, valid, temperature_m, weight,
+                by=by, beta=beta, reduction="none", form=cls_form,
+            )
         if goals_xy is not None:
             # the goal is the final position: unknown when the final step is invalid
             goal = goal + goal_loss(

@@ -97,6 +97,9 @@ class LossConfig:
         spatial_flip: Whether the perturbation mirrors the inputs (y -> -y).
         teacher: Teacher-Target Constraints (needs ``data.targets``).
         teacher_weight: Weight of the teacher terms (the ground truth always has weight 1).
+        teacher_cls: The teachers enter the classification loss too (the paper's loop over
+            all ``J + 1`` targets); False keeps them to regression and goals, so the scores
+            learn from the ground truth alone.
     """
 
     reg_weight: float = 1.0
@@ -115,6 +118,7 @@ class LossConfig:
     spatial_flip: bool = True
     teacher: bool = False
     teacher_weight: float = 1.0
+    teacher_cls: bool = True
 
     def __post_init__(self) -> None:
         for name in ("reg_weight", "goal_weight", "cls_weight", "temporal_weight",

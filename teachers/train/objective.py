@@ -75,12 +75,14 @@ class MISCObjective(nn.Module):
                                      t_conf, t_mask,
                                      goals_xy=out["goals_xy"] if model_cfg.use_goal else None,
                                      temperature_m=cfg.cls_temperature_m,
-                                     cls_form=cfg.cls_loss.value)
+                                     cls_form=cfg.cls_loss.value,
+                                     teacher_cls=cfg.teacher_cls)
         terms: dict[str, Tensor] = {"reg": stage1["reg"], "cls": stage1["cls"]}
         if model_cfg.use_refinement:
             final = teacher_target_loss(out["traj_xy"], out["scores"], gt, valid, t_xy, t_conf,
                                         t_mask, temperature_m=cfg.cls_temperature_m,
-                                        cls_form=cfg.cls_loss.value)
+                                        cls_form=cfg.cls_loss.value,
+                                     teacher_cls=cfg.teacher_cls)
             terms["reg"] = terms["reg"] + final["reg"]
             terms["cls"] = final["cls"]
         if model_cfg.use_goal:

@@ -128,3 +128,20 @@ def test_bad_teacher_inputs_raise(field, value, match) -> None:
     teachers[field] = value
     with pytest.raises(LossInputError, match=match):
         teacher_target_loss(**_batch(), **teachers)
+
+
+@pytest.mark.parametrize("form", ["huber", "cross_entropy"])
+def test_teacher_cls_off_scores_against_ground_truth_only(form: str) -> None:
+    batch = _batch(2)
+    gen = torch.Generator().manual_seed(3)
+    teachers = {
+        "teacher_xy": torch.randn(B, 2, T, 2, generator=gen, dtype=torch.float64) * 3,
+        "teacher_conf": torch.tensor([[0.6, 0.4]] * B, dtype=torch.float64),
+        "teacher_mask": torch.ones(B, 2, dtype=torch.bool),
+    }
+    off = teacher_target_loss(**batch, **teachers, cls_form=form, teacher_cls=False)
+    on = teacher_target_loss(**batch, **teachers, cls_form=form)
+    gt_only = teacher_target_loss(**batch, **_no_teachers(), cls_form=form)
+    assert torch.allclose(off["cls"], gt_only["cls"])
+    assert torch.allclose(off["reg"], on["reg"])  # the teachers still act on the trajectories
+    assert not torch.allclose(on["cls"], gt_only["cls"])
