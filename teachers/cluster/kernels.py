@@ -31,6 +31,16 @@ def _search(cdf: np.ndarray, uniform: float) -> int:  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True)
+def _argmax(values: np.ndarray) -> int:  # pragma: no cover
+    """Index of the first largest of ``values [P]``."""
+    best = 0
+    for i in range(1, values.shape[0]):
+        if values[i] > values[best]:
+            best = i
+    return best
+
+
+@numba.njit(cache=True, nogil=True)
 def _sq_dist(y: np.ndarray, center: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
     """``out [P]`` = squared distances of the points ``y [d, P]`` to ``center [d]``."""
     out[:] = 0.0
@@ -178,10 +188,7 @@ def _update(y: np.ndarray, w: np.ndarray, centers: np.ndarray, alive: np.ndarray
     for j in range(num_clusters):
         if not alive[j] or weight[j] > 0:
             continue
-        far = 0
-        for i in range(1, p):
-            if free[i] > free[far]:
-                far = i
+        far = _argmax(free)
         if free[far] <= 0:
             alive[j] = False
             continue
@@ -379,10 +386,7 @@ def _polish_one(x: np.ndarray, w: np.ndarray, labels: np.ndarray, alive: np.ndar
         for j in range(num_clusters):
             if alive[j]:
                 continue
-            far = 0
-            for i in range(1, p):
-                if off[i] > off[far]:
-                    far = i
+            far = _argmax(off)
             if off[far] <= 0:
                 break
             labels[far] = j
