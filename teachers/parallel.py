@@ -12,13 +12,14 @@ from __future__ import annotations
 import contextlib
 import enum
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import joblib
 
 from teachers.errors import ConfigError
+from teachers.progress import track
 
 R = TypeVar("R")
 
@@ -95,15 +96,24 @@ def _backend(cfg: ParallelConfig) -> Iterator[None]:
 
 
 def run_parallel(fn: Callable[..., R], jobs: Sequence[tuple[Any, ...]],
-                 cfg: ParallelConfig) -> list[R]:
+                 cfg: ParallelConfig, description: str | None = None) -> list[R]:
     """Run ``fn(*job)`` for every job and return the results in job order.
+
+    With ``description``, a progress bar counts finished jobs (serial and loky backends; on
+    Dask and Ray their dashboards show progress).
 
     Errors raised by a job propagate (the first one, with its original type).
     """
+    def shown(results: Iterable[R]) -> list[R]:
+        if description is None:
+            return list(results)
+        return list(track(results, description, total=len(jobs)))
+
     if cfg.backend is Backend.SERIAL or len(jobs) <= 1 and cfg.backend is Backend.LOKY:
-        return [fn(*job) for job in jobs]
+        return shown(fn(*job) for job in jobs)
     with _backend(cfg):
-        n_jobs = cfg.n_jobs if cfg.backend is Backend.LOKY else -1
-        parallel = joblib.Parallel(n_jobs=n_jobs, backend=None if cfg.backend is not
-                                   Backend.LOKY else "loky")
+        if cfg.backend is Backend.LOKY:
+            ordered = joblib.Parallel(n_jobs=cfg.n_jobs, backend="loky", return_as="generator")
+            return shown(ordered(joblib.delayed(fn)(*job) for job in jobs))
+        parallel = joblib.Parallel(n_jobs=-1)
         return list(parallel(joblib.delayed(fn)(*job) for job in jobs))

@@ -75,7 +75,6 @@ from teachers.errors import (
     StaleShardsError,
 )
 from teachers.parallel import Backend, ParallelConfig, run_parallel
-from teachers.progress import track
 
 __all__ = ["ClusterConfig", "ClusterSummary", "Method", "cluster_chunk", "cluster_targets",
            "read_cluster_inputs"]
@@ -391,10 +390,7 @@ def cluster_targets(pred_dir: Path, out_dir: Path, config: ClusterConfig,
             return _summary(out_dir, members, manifest, written=0)
     atomic_write_json(out_dir / PARTIAL_NAME, spec.header())
     todo = [job for job in jobs if not job.out_path.exists()]
-    if parallel.backend is Backend.SERIAL:
-        done = [_cluster_shard(job) for job in track(todo, "cluster")]
-    else:
-        done = run_parallel(_cluster_shard, [(job,) for job in todo], parallel)
+    done = run_parallel(_cluster_shard, [(job,) for job in todo], parallel, description="cluster")
     counts = {entry["name"]: entry for entry in done}
     shards = []
     for job in jobs:

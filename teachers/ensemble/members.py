@@ -490,6 +490,6 @@ def train_ensemble(members: Sequence[MemberSpec], ens_dir: Path,
             pending.append(m)
     logger.info("%d members to train, %d already finished", len(pending), len(summaries))
     for summary in run_parallel(train_member, [(m, ens_dir) for m in pending],
-                                parallel or ParallelConfig()):
+                                parallel or ParallelConfig(), description="members trained"):
         summaries[summary.member_id] = summary
     return [summaries[m.member_id] for m in members]

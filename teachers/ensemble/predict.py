@@ -260,4 +260,5 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
                                   "(re-run ensemble-train to resume it)")
         jobs.append((PredictJob(mid, ens_dir / mid / "best.pt", shards, out_dir / mid,
                                 batch_size, device, num_threads, overwrite),))
-    return run_parallel(predict_member, jobs, parallel or ParallelConfig())
+    return run_parallel(predict_member, jobs, parallel or ParallelConfig(),
+                        description="members predicted")

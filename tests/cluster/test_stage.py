@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from teachers.cli.main import _register, cli
 from teachers.cluster import stage
 from teachers.cluster.kmeans import weighted_kmeans
-from teachers.cluster.stage import ClusterConfig, Method, cluster_targets
+from teachers.cluster.stage import ClusterConfig, Method, cluster_targets, read_cluster_inputs
 from teachers.cluster.targets import load_targets
 from teachers.data.shards import (
     MANIFEST_NAME,
@@ -107,6 +107,17 @@ def test_end_to_end_targets(pred_dir: Path, tmp_path: Path) -> None:
         [np.where(d.mask[..., None, None], d.centroids_xy_m, 0) for d in direct]))
     np.testing.assert_allclose(conf[:PER_SHARD], np.concatenate([d.conf for d in direct]),
                                atol=1e-7)
+
+
+def test_read_cluster_inputs_is_what_the_stage_clusters(pred_dir: Path) -> None:
+    shards = list(read_cluster_inputs(pred_dir))
+    assert [ids for ids, _, _ in shards] == [_ids(0), _ids(1)]
+    preds = [_member_predictions(m, 1) for m in range(len(MEMBERS))]
+    _, traj, weights = shards[1]
+    np.testing.assert_array_equal(
+        traj, np.stack([p.pred_xy_m for p in preds], 1).reshape(PER_SHARD, -1, STEPS, 2))
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0, atol=1e-6)
+    assert weights.shape == (PER_SHARD, len(MEMBERS) * MODES)
 
 
 def test_nms_method(pred_dir: Path, tmp_path: Path) -> None:
