@@ -39,7 +39,12 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from teachers.data.base import SourceAdapter
-from teachers.data.lanes import polyline_distances_m
+from teachers.data.lanes import (
+    kept_neighbors,
+    kept_references,
+    polyline_distances_m,
+    split_ranges,
+)
 from teachers.data.schema import LaneMap, Scenario
 from teachers.data.shards import file_sha256
 from teachers.errors import (
@@ -108,12 +113,6 @@ AV2_COLUMNS: dict[str, tuple[str, Callable[[pa.DataType], bool]]] = {
 
 
 # ----------------------------------------------------------------------------- lane archives
-
-
-def _split(flat: np.ndarray, offsets: np.ndarray) -> list[np.ndarray]:
-    # Views flat[o[i]:o[i + 1]]; np.split costs several times more per piece.
-    bounds = offsets.tolist()
-    return [flat[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
 def _segment_ranges(offsets: np.ndarray, chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -206,30 +205,16 @@ class LaneArchive:
         kept = np.flatnonzero(keep)
         if len(kept) == 0:
             return LaneMap.empty()
-        new_pos = np.cumsum(keep) - 1
-
-        def refs(owner: np.ndarray, target: np.ndarray) -> list[np.ndarray]:
-            both = keep[owner] & keep[target]
-            offsets = np.zeros(len(kept) + 1, np.int64)
-            np.cumsum(np.bincount(new_pos[owner[both]], minlength=len(kept)), out=offsets[1:])
-            return _split(self.lane_ids[target[both]], offsets)
-
-        def neighbor(index: np.ndarray) -> np.ndarray:
-            index = index[kept]
-            ok = index >= 0
-            ok[ok] = keep[index[ok]]
-            return np.where(ok, self.lane_ids[np.where(ok, index, 0)], -1).astype(np.int64)
-
         flat, offsets = _segment_ranges(self.point_offsets, kept)
         lane_ids = self.lane_ids[kept]
         return LaneMap(
             lane_ids=lane_ids,
             source_lane_ids=[str(i) for i in lane_ids.tolist()],
-            centerlines_m=_split(self.points_m[flat], offsets),
-            successors=refs(self.succ_owner, self.succ_target),
-            predecessors=refs(self.pred_owner, self.pred_target),
-            left_neighbor=neighbor(self.left_index),
-            right_neighbor=neighbor(self.right_index),
+            centerlines_m=split_ranges(self.points_m[flat], offsets),
+            successors=kept_references(keep, self.succ_owner, self.succ_target, self.lane_ids),
+            predecessors=kept_references(keep, self.pred_owner, self.pred_target, self.lane_ids),
+            left_neighbor=kept_neighbors(keep, self.left_index, self.lane_ids),
+            right_neighbor=kept_neighbors(keep, self.right_index, self.lane_ids),
             is_intersection=self.is_intersection[kept],
         )
 

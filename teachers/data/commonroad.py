@@ -58,7 +58,11 @@ from xml.etree import ElementTree
 import numpy as np
 
 from teachers.data.base import SourceAdapter
-from teachers.data.lanes import polyline_distances_m
+from teachers.data.lanes import (
+    kept_neighbors,
+    kept_references,
+    polyline_distances_m,
+)
 from teachers.data.schema import OBJECT_TYPES, LaneMap, Scenario
 from teachers.errors import (
     ConfigError,
@@ -247,11 +251,6 @@ def _wrap_angle_rad(angle: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- one file
 
 
-def _split(flat: np.ndarray, offsets: np.ndarray) -> list[np.ndarray]:
-    bounds = offsets.tolist()
-    return [flat[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
-
-
 @dataclass(frozen=True, eq=False)
 class LaneGraph:
     """Every lanelet of one file, ``L`` lanes, with references as index arrays for fast crops.
@@ -319,29 +318,15 @@ class LaneGraph:
             return LaneMap.empty()
         keep = polyline_distances_m(self.points_m, self.offsets, center_xy_m) <= radius_m
         kept = np.flatnonzero(keep)
-        new_pos = np.cumsum(keep) - 1
-
-        def refs(owner: np.ndarray, target: np.ndarray) -> list[np.ndarray]:
-            both = keep[owner] & keep[target]
-            offsets = np.zeros(len(kept) + 1, np.int64)
-            np.cumsum(np.bincount(new_pos[owner[both]], minlength=len(kept)), out=offsets[1:])
-            return _split(full.lane_ids[target[both]], offsets)
-
-        def neighbor(index: np.ndarray) -> np.ndarray:
-            index = index[kept]
-            ok = index >= 0
-            ok[ok] = keep[index[ok]]
-            return np.where(ok, full.lane_ids[np.where(ok, index, 0)], -1).astype(np.int64)
-
         kept_list = kept.tolist()
         return LaneMap(
             lane_ids=full.lane_ids[kept],
             source_lane_ids=[full.source_lane_ids[i] for i in kept_list],
             centerlines_m=[full.centerlines_m[i] for i in kept_list],
-            successors=refs(self.succ_owner, self.succ_target),
-            predecessors=refs(self.pred_owner, self.pred_target),
-            left_neighbor=neighbor(self.left_index),
-            right_neighbor=neighbor(self.right_index),
+            successors=kept_references(keep, self.succ_owner, self.succ_target, full.lane_ids),
+            predecessors=kept_references(keep, self.pred_owner, self.pred_target, full.lane_ids),
+            left_neighbor=kept_neighbors(keep, self.left_index, full.lane_ids),
+            right_neighbor=kept_neighbors(keep, self.right_index, full.lane_ids),
             is_intersection=full.is_intersection[kept],
         )
 

@@ -30,3 +30,56 @@ def polyline_distances_m(points_m: np.ndarray, offsets: np.ndarray,
     # Pairs that join the last vertex of one polyline to the first of the next are no segment.
     dist[offsets[1:-1] - 1] = np.inf
     return np.minimum.reduceat(dist, offsets[:-1])
+
+
+def split_ranges(flat: np.ndarray, offsets: np.ndarray) -> list[np.ndarray]:
+    """Views ``flat[offsets[i]:offsets[i + 1]]`` for every range (cheaper than ``np.split``).
+
+    Args:
+        flat: ``[N, ...]`` array.
+        offsets: ``[R + 1]`` int64, non-decreasing.
+
+    Returns:
+        ``R`` views into ``flat``.
+    """
+    bounds = offsets.tolist()
+    return [flat[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+def kept_references(keep: np.ndarray, owner: np.ndarray, target: np.ndarray,
+                    lane_ids: np.ndarray) -> list[np.ndarray]:
+    """Per kept lane, the ids of the lanes it references that are kept too.
+
+    Args:
+        keep: ``[L]`` bool, the lanes a crop keeps.
+        owner: ``[E]`` int64 lane index of each reference (successor or predecessor edge),
+            sorted so each owner's references are contiguous.
+        target: ``[E]`` int64 lane index each reference points to.
+        lane_ids: ``[L]`` int64 lane ids.
+
+    Returns:
+        One int64 array of referenced lane ids per kept lane, in lane order.
+    """
+    kept = int(keep.sum())
+    new_pos = np.cumsum(keep) - 1
+    both = keep[owner] & keep[target]
+    offsets = np.zeros(kept + 1, np.int64)
+    np.cumsum(np.bincount(new_pos[owner[both]], minlength=kept), out=offsets[1:])
+    return split_ranges(lane_ids[target[both]], offsets)
+
+
+def kept_neighbors(keep: np.ndarray, index: np.ndarray, lane_ids: np.ndarray) -> np.ndarray:
+    """Per kept lane, the id of its (left or right) neighbour if the crop keeps it, else -1.
+
+    Args:
+        keep: ``[L]`` bool, the lanes a crop keeps.
+        index: ``[L]`` int64 neighbour lane index per lane, -1 for none.
+        lane_ids: ``[L]`` int64 lane ids.
+
+    Returns:
+        ``[kept]`` int64 neighbour ids, -1 where there is none or it was cropped away.
+    """
+    index = index[keep]
+    ok = index >= 0
+    ok[ok] = keep[index[ok]]
+    return np.where(ok, lane_ids[np.where(ok, index, 0)], -1).astype(np.int64)
