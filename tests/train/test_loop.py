@@ -36,8 +36,9 @@ def _same_weights(a: Path, b: Path) -> bool:
         ["model.backbone=vectornet", "loss.temporal=true", "loss.matching=hungarian",
          "loss.temporal_stop_grad=false"],
         ["model.use_goal=false", "model.use_refinement=false", "loss.spatial=true"],
+        ["loss.cls_loss=cross_entropy"],
     ],
-    ids=["baseline", "dual-consistency", "vectornet-hungarian", "no-heads"],
+    ids=["baseline", "dual-consistency", "vectornet-hungarian", "no-heads", "cross-entropy-cls"],
 )
 def test_train_writes_checkpoints_metrics_and_best(
         tmp_path: Path, synthetic_shards: tuple[Path, Path], extra: list[str]) -> None:
@@ -48,6 +49,8 @@ def test_train_writes_checkpoints_metrics_and_best(
     assert len(rows) == 2 and float(rows[-1]["val_min_fde_6"]) > 0
     if "loss.temporal=true" in extra:
         assert float(rows[0]["train_temporal"]) >= 0
+    if "loss.cls_loss=cross_entropy" in extra:  # at least the entropy of the soft target
+        assert float(rows[0]["train_cls"]) > 0
 
 
 def test_same_seed_same_weights_and_resume_matches(
