@@ -8,8 +8,8 @@ vars:
   train_seconds: 120      # simulated seconds of training traffic (3,268 windows)
   val_seconds: 40         # simulated seconds of validation traffic, another seed
   members: 3
-  member_epochs: 4
-  student_epochs: 4
+  member_epochs: 6
+  student_epochs: 6
   J: 6
 stages:
   - name: simulate-train
