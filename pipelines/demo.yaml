@@ -1,7 +1,7 @@
 # The README's main job (`make demo`): SUMO-simulated junction traffic, a handful of small
 # members, weighted k-means teacher targets, a MISC student, and one table of
 # baseline (members) vs ensemble (teacher targets as predictions) vs student.
-# Sized to finish in under 15 minutes on 2 CPU cores.
+# Sized to finish in under 15 minutes on 2 CPU cores (579 s here from a clean clone, venv included).
 name: demo
 workdir: runs/demo
 vars:
