@@ -184,7 +184,7 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
 @click.option("--device", default="cpu", show_default=True, callback=_check_device,
               help="cpu, cuda or cuda:N.")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
-              help="torch threads per member job.")
+              help="torch threads per job (a job: one scenario shard, its members).")
 @click.option("--overwrite", is_flag=True,
               help="Replace prediction sets made from another checkpoint or shard set.")
 @parallel_options
