@@ -378,10 +378,6 @@ def train_member(spec: MemberSpec, ens_dir: Path) -> MemberSummary:
             except BaseException:
                 log.exception("member %s failed", spec.member_id)
                 raise
-            for row in result.history:
-                log.info("epoch %d: %s", row["epoch"], ", ".join(
-                    f"{k}={v:.4g}" for k, v in row.items()
-                    if k != "epoch" and isinstance(v, float)))
             log.info("member %s: finished in %.1f s, best checkpoint %s", spec.member_id,
                      time.perf_counter() - started, result.best_checkpoint)
     except TeachersError as err:

@@ -32,7 +32,7 @@ import torch
 
 from teachers.data.dataset import FeatureStore, build_feature_store
 from teachers.data.features import FeatureConfig
-from teachers.data.schema import Scenario, table_to_scenarios
+from teachers.data.schema import table_to_scenarios
 from teachers.data.shards import (
     MANIFEST_NAME,
     PARTIAL_NAME,
@@ -112,7 +112,8 @@ class PredictSummary:
         shards_written: Prediction shards written by this run.
         shards_kept: Prediction shards already there from an earlier run (same spec).
         num_scenarios: Scenarios predicted in the whole set.
-        seconds: Wall time of its forward passes plus its share of reading and features.
+        seconds: Wall time of its forward passes (plus the features where it built them) and
+            its share of reading the shards.
     """
 
     member_id: str
@@ -137,23 +138,26 @@ def prediction_spec(member_id: str, checkpoint_sha256: str, scenario_manifest: d
                         inputs, int(scenario_manifest["shard_size"]))
 
 
-def predict_scenarios(model: MISCModel, config: TrainConfig, scenarios: Sequence[Scenario],
-                      member_id: str, batch_size: int = 64,
-                      device: torch.device | str = "cpu") -> MemberPredictions:
-    """A member's predictions of the reference window of ``scenarios``, in their order.
+def predict_features(model: MISCModel, config: TrainConfig, store: FeatureStore,
+                     member_id: str, batch_size: int = 64,
+                     device: torch.device | str = "cpu") -> MemberPredictions:
+    """A member's predictions of the reference window of the scenarios in ``store``.
+
+    Args:
+        model: The member's forecaster.
+        config: Its training config (features, modes, future steps).
+        store: Features built with ``config.features``, in scenario order.
+        member_id: The member, for the result and messages.
+        batch_size: Scenarios per forward pass.
+        device: Where the forward passes run.
 
     Returns:
         ``pred_xy_m [S, K, T, 2]`` in each scenario's focal agent frame, softmax ``probs
         [S, K]``, and the frames' origins and rotations.
+
+    Raises:
+        ConfigError: ``store`` was built with another feature config.
     """
-    store = build_feature_store(scenarios, config.features, total=len(scenarios))
-    return predict_features(model, config, store, member_id, batch_size, device)
-
-
-def predict_features(model: MISCModel, config: TrainConfig, store: FeatureStore,
-                     member_id: str, batch_size: int = 64,
-                     device: torch.device | str = "cpu") -> MemberPredictions:
-    """:func:`predict_scenarios` from features already built with ``config.features``."""
     from teachers.evaluate import predict_store
 
     if store.config != config.features:
@@ -201,7 +205,7 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
         raise StaleShardsError(f"{source}: content differs from the sha256 in "
                                f"{job.scenarios / MANIFEST_NAME}; rebuild the scenario shard set")
     scenarios = table_to_scenarios(read_shard_table(source), where=str(source))
-    shared = time.perf_counter() - started
+    read_s = time.perf_counter() - started
     saved_threads = torch.get_num_threads()
     torch.set_num_threads(job.num_threads)
     stores: dict[FeatureConfig, FeatureStore] = {}
@@ -211,11 +215,9 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
             begun = time.perf_counter()
             try:
                 model, config = model_from_checkpoint(member.checkpoint, job.device)
-                if config.features not in stores:
+                if config.features not in stores:  # the first member of a config pays
                     stores[config.features] = build_feature_store(
                         scenarios, config.features, total=len(scenarios))
-                    shared += time.perf_counter() - begun
-                    begun = time.perf_counter()
                 write_prediction_shard(member.out_dir / job.shard, predict_features(
                     model, config, stores[config.features], member.member_id, job.batch_size,
                     job.device))
@@ -224,7 +226,7 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
             seconds[member.member_id] = time.perf_counter() - begun
     finally:
         torch.set_num_threads(saved_threads)
-    return {m: t + shared / len(seconds) for m, t in seconds.items()}
+    return {m: t + read_s / len(seconds) for m, t in seconds.items()}
 
 
 def _member_groups(members: list[MemberTarget], num_shards: int, parallel: ParallelConfig

@@ -273,9 +273,9 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
             if improved:
                 save_checkpoint(run_dir / "best.pt", state)
             write_metrics_csv(run_dir / "metrics.csv", history)
-            log.info("%s: epoch %d/%d in %.1f s, train_total %.4f, %s %s", run_dir.name,
-                     epoch + 1, cfg.optim.epochs, elapsed, row.get("train_total", math.nan),
-                     BEST_METRIC, f"{row[BEST_METRIC]:.4f}" if BEST_METRIC in row else "n/a")
+            log.info("%s: epoch %d: %s (%.1f s)", run_dir.name, epoch, ", ".join(
+                f"{k}={v:.4g}" for k, v in row.items() if k != "epoch" and isinstance(v, float)),
+                elapsed)
             append_timing(run_dir / "timing.csv", timing)
             save_checkpoint(run_dir / "checkpoints" / f"epoch-{epoch:03d}.pt", state)
         if world > 1:
