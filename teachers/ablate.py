@@ -6,14 +6,20 @@ similarity of the temporal consistency), the teacher-number study (J), the ensem
 Fig. 4 (temporal inconsistency against the shift s) and the ensemble against its best member
 and the student trained with it. Steps, each resumable and skipped when done::
 
-    data       import the NGSIM CommonRoad recordings (train/val split by recording group) and
-               cut evenly spaced subsets of ``train_scenarios`` / ``val_scenarios`` windows
+    data       import the NGSIM CommonRoad recordings (train/val/test split by recording
+               group) and cut evenly spaced subsets of ``train_scenarios`` / ``val_scenarios``
+               / ``test_scenarios`` windows
     members    the ensemble: seed x lr grid of MISC models without TTC (ensemble-train)
-    predict    every member's predictions of the train and val subsets
-    cluster    teacher targets of all members at every J (train), and of the first N members
-               at J=6 (val), evaluated as predictions (``targets_as_predictions``)
+    predict    every member's predictions of the train and report subsets
+    cluster    teacher targets of all members at every J (train), and of N members at J=6
+               (report split; several draws of N members), evaluated as predictions
+               (``targets_as_predictions``)
     runs       every table row: one TrainConfig (base + overrides), trained with
-               ``train(..., resume=True)`` and evaluated on the val subset, in parallel
+               ``train(..., resume=True)`` and evaluated on val and test, in parallel
+
+The protocol: every choice (best epoch, by the trainer's ``select_metric``; the best member)
+is made on the val split; every table is on the *report split*, the test split when there is
+one (``data.test_fraction`` or ``data.test``), val otherwise (and the report says so).
     report     Markdown (``report``) and the Fig. 4 plot (``figure``)
 
 A row is a *recipe* (overrides of the base config); rows of different tables with the same
@@ -47,6 +53,10 @@ from teachers.errors import ConfigError
 logger = logging.getLogger(__name__)
 
 RESULT_NAME = "result.json"
+#: Issue targets of the verdict: relative improvements, except ``brier_margin_max`` (metres).
+DEFAULT_TARGETS: dict[str, float] = {
+    "misc_min_fde_6": 0.15, "misc_min_fde_1": 0.10, "inconsistency_s1": 0.30,
+    "ensemble_min_fde_6": 0.05, "student_vs_best_member": 0.03, "brier_margin_max": 0.25}
 STATE_NAME = "ablate-state.json"
 #: Matching strategies and similarities of Table 4, in the paper's order.
 MATCHINGS = ("forward", "backward", "bidirectional", "hungarian")
@@ -62,22 +72,43 @@ class DataSpec:
             ignored when ``train`` and ``val`` are given.
         train: Ready training shard set (instead of importing).
         val: Ready validation shard set (instead of importing).
+        test: Ready held-out test shard set ("" for none, unless imported).
         workers: Processes of the CommonRoad import.
+        val_fraction: Fraction of recording groups imported as the val split.
+        test_fraction: Fraction of recording groups imported as the held-out test split
+            (0: no test split; the tables are then on val, where the choices were made).
+        split_seed: Seed of the group permutation of the import.
         train_scenarios: Evenly spaced subset of the training windows (0: all).
         val_scenarios: Evenly spaced subset of the validation windows (0: all).
+        test_scenarios: Evenly spaced subset of the test windows (0: all).
     """
 
     commonroad: str = ""
     train: str = ""
     val: str = ""
+    test: str = ""
     workers: int = 2
+    val_fraction: float = 0.2
+    test_fraction: float = 0.0
+    split_seed: int = 0
     train_scenarios: int = 0
     val_scenarios: int = 0
+    test_scenarios: int = 0
 
     def __post_init__(self) -> None:
-        if self.train_scenarios < 0 or self.val_scenarios < 0 or self.workers < 1:
-            raise ConfigError("data: train_scenarios and val_scenarios must be >= 0, "
-                              "workers >= 1")
+        if min(self.train_scenarios, self.val_scenarios, self.test_scenarios) < 0 or \
+                self.workers < 1:
+            raise ConfigError("data: train_scenarios, val_scenarios and test_scenarios must "
+                              "be >= 0, workers >= 1")
+        if not 0 < self.val_fraction < 1 or not 0 <= self.test_fraction < 1 - self.val_fraction:
+            raise ConfigError(f"data: val_fraction={self.val_fraction}, test_fraction="
+                              f"{self.test_fraction}: expected 0 < val, 0 <= test, val + test "
+                              "< 1")
+
+    @property
+    def has_test(self) -> bool:
+        """Whether the study has a held-out test split."""
+        return bool(self.test) if (self.train and self.val) else self.test_fraction > 0
 
 
 @dataclass(frozen=True)
@@ -113,12 +144,14 @@ class AblationConfig:
         figure: Fig. 4 PNG path.
         data: Scenario shards.
         base: Nested TrainConfig values shared by every run (paths are filled in here).
-        seeds: Seeds of the headline rows (Table 3 baseline, + refinement, + temporal,
-            TTC alone, full MISC); other rows use the first seed only.
-        other_backbone: Backbone of Table 5 (the base's backbone is the main one).
+        seeds: Seeds of every row of Tables 3, 4 and the J study (Table 5 uses the first).
+        other_backbone: Backbone of Table 5 (the base's backbone is the main one); "" leaves
+            Table 5 out.
         ensemble: The teacher ensemble.
         teacher_numbers: J of the teacher-number study; its largest is the J of every TTC row.
         member_numbers: N of the ensemble-size study (each <= ``ensemble.members``).
+        member_draws: Draws of N members per N < ``ensemble.members`` (members rotated by
+            ``members // draws`` per draw), for the spread of the N study.
         matchings: Matching strategies of Table 4.
         similarities: Similarities of Table 4.
         max_shift: Fig. 4 shifts s = 1 .. max_shift (each <= the data's extra steps).
@@ -138,14 +171,13 @@ class AblationConfig:
     ensemble: EnsembleSpec = field(default_factory=EnsembleSpec)
     teacher_numbers: tuple[int, ...] = (1, 3, 6)
     member_numbers: tuple[int, ...] = (1, 3, 5, 10)
+    member_draws: int = 3
     matchings: tuple[str, ...] = MATCHINGS
     similarities: tuple[str, ...] = SIMILARITIES
     max_shift: int = 5
     inconsistency_scenarios: int = 0
     cluster_restarts: int = 10
-    targets: dict[str, float] = field(default_factory=lambda: {
-        "misc_min_fde_6": 0.15, "misc_min_fde_1": 0.10, "inconsistency_s1": 0.30,
-        "ensemble_min_fde_6": 0.05})
+    targets: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_TARGETS))
 
     def __post_init__(self) -> None:
         if not self.data.commonroad and not (self.data.train and self.data.val):
@@ -165,6 +197,21 @@ class AblationConfig:
             raise ConfigError(f"matchings/similarities: unknown {bad}")
         if self.max_shift < 1:
             raise ConfigError("max_shift must be >= 1")
+        if self.member_draws < 1:
+            raise ConfigError("member_draws must be >= 1")
+
+    @property
+    def report_split(self) -> str:
+        """The split every table is on: ``test`` when there is one, else ``val``."""
+        return "test" if self.data.has_test else "val"
+
+    def member_offsets(self, num: int) -> list[int]:
+        """Start indices of the draws of ``num`` members (one draw when all are taken)."""
+        total = self.ensemble.members
+        if num >= total:
+            return [0]
+        step = max(1, total // self.member_draws)
+        return sorted({(k * step) % total for k in range(self.member_draws)})
 
     @property
     def ttc_j(self) -> int:
@@ -190,6 +237,7 @@ def load_ablation_config(path: Path, workdir: Path | None = None,
     if data:
         values["data"] = {**values.get("data", {}), **data}
     cfg = build_dataclass(AblationConfig, values)
+    cfg = AblationConfig(**{**cfg.__dict__, "targets": {**DEFAULT_TARGETS, **cfg.targets}})
     from teachers.train.config import train_config_from_dict
 
     train_config_from_dict(copy.deepcopy(cfg.base))  # fail early on a bad base
@@ -265,19 +313,22 @@ def recipes(cfg: AblationConfig) -> dict[str, Recipe]:
     j = cfg.ttc_j
     out = [
         Recipe("t3-baseline", _NO_ARCH, headline=True),
-        Recipe("t3-goal", _GOAL),
+        Recipe("t3-goal", _GOAL, headline=True),
         Recipe("t3-goal-ref", _GOAL_REF, headline=True),
         Recipe("t3-temporal", _GOAL_REF + _TEMPORAL, headline=True),
-        Recipe("t3-spatial", _GOAL_REF + _TEMPORAL + _SPATIAL),
+        Recipe("t3-spatial", _GOAL_REF + _TEMPORAL + _SPATIAL, headline=True),
         Recipe("t3-ttc", _GOAL_REF + _TTC, targets_j=j, headline=True),
         Recipe("t3-misc", _GOAL_REF + _TEMPORAL + _SPATIAL + _TTC, targets_j=j, headline=True),
     ]
     for matching in cfg.matchings:
         for similarity in cfg.similarities:
             out.append(Recipe(f"t4-{matching}-{similarity}", _GOAL_REF + _TEMPORAL + _SPATIAL
-                              + (("loss.matching", matching), ("loss.similarity", similarity))))
+                              + (("loss.matching", matching), ("loss.similarity", similarity)),
+                              headline=True))
     for num in cfg.teacher_numbers:
-        out.append(Recipe(f"j{num}-ttc", _GOAL_REF + _TTC, targets_j=num))
+        out.append(Recipe(f"j{num}-ttc", _GOAL_REF + _TTC, targets_j=num, headline=True))
+    if not cfg.other_backbone:
+        return {r.key: r for r in out}
     other = (("model.backbone", cfg.other_backbone),)
     out += [
         Recipe(f"t5-{cfg.other_backbone}-base", other + _GOAL_REF),
@@ -304,7 +355,7 @@ def tables(cfg: AblationConfig) -> dict[str, list[Row]]:
     t5 = [Row(f"{bb}", f"t5-{bb}-base", (bb, "×", "×")),
           Row(f"{bb} + consistency", f"t5-{bb}-consistency", (bb, c, "×")),
           Row(f"{bb} + TTC", f"t5-{bb}-ttc", (bb, "×", c))]
-    return {"table3": t3, "table4": t4, "tableJ": tj, "table5": t5}
+    return {"table3": t3, "table4": t4, "tableJ": tj, "table5": t5 if bb else []}
 
 
 def _set(values: dict[str, Any], dotted: str, value: Any) -> None:
@@ -315,9 +366,11 @@ def _set(values: dict[str, Any], dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def targets_dir(workdir: Path, split: str, members: int, num_targets: int) -> Path:
-    """Teacher-target shard set of the first ``members`` members at J = ``num_targets``."""
-    return workdir / "targets" / f"{split}-N{members}-J{num_targets}"
+def targets_dir(workdir: Path, split: str, members: int, num_targets: int,
+                offset: int = 0) -> Path:
+    """Teacher-target shard set of ``members`` members from index ``offset`` at J."""
+    draw = f"-o{offset}" if offset else ""
+    return workdir / "targets" / f"{split}-N{members}-J{num_targets}{draw}"
 
 
 def plan_runs(cfg: AblationConfig, workdir: Path, train: Path, val: Path,
@@ -355,29 +408,100 @@ def plan_runs(cfg: AblationConfig, workdir: Path, train: Path, val: Path,
 # Jobs (each runs in a worker process; arguments and results are plain data)
 
 
-def _evaluate_model(checkpoint: Path, val: Path, val_limit: int, max_shift: int,
-                    incons_limit: int) -> dict[str, Any]:
-    """Metrics of a checkpoint on the val set and its inconsistency curve (0: no curve)."""
-    from teachers.data.dataset import build_feature_store
+def _load(path: Path, limit: int) -> list[Any]:
     from teachers.data.shards import iter_scenarios
-    from teachers.evaluate import displacement_metrics, inconsistency_curve, predict_store
-    from teachers.train.loop import model_from_checkpoint
 
     scenarios = []
-    for i, sc in enumerate(iter_scenarios(val)):
-        if val_limit and i >= val_limit:
+    for i, sc in enumerate(iter_scenarios(path)):
+        if limit and i >= limit:
             break
         scenarios.append(sc)
+    return scenarios
+
+
+def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, Any]:
+    """Metrics of predictions on one split, overall and on its intersection windows.
+
+    Adds ``brier_margin_6`` (brier-minFDE6 - minFDE6 = mean ``(1 - p_best)^2``: 0.69 for
+    uniform scores over 6 modes). Intersection windows: the focal agent's last observed
+    position or ground-truth future within
+    :data:`~teachers.metrics.subsets.DEFAULT_INTERSECTION_RADIUS_M` of a junction lane.
+    """
+    from teachers.metrics.displacement import summarize
+    from teachers.metrics.subsets import near_intersection
+
+    arrays = store.arrays
+    gt = arrays["future_xy_m"].astype(np.float64)
+    valid = arrays["future_valid"]
+
+    def metrics(keep: np.ndarray) -> dict[str, float]:
+        top_ks = tuple(k for k in (1, 6) if k <= pred.shape[1])
+        out = {k: float(v) for k, v in summarize(
+            pred[keep].astype(np.float64), gt[keep], probs[keep].astype(np.float64),
+            valid[keep], top_ks=top_ks).items()}
+        if "brier_min_fde_6" in out:
+            out["brier_margin_6"] = out["brier_min_fde_6"] - out["min_fde_6"]
+        return out
+
+    path = np.concatenate([arrays["agent_xy_m"][:, 0, -1:], arrays["future_xy_m"]], axis=1)
+    path_valid = np.concatenate([arrays["agent_valid"][:, 0, -1:], valid], axis=1)
+    inter = near_intersection(arrays["lane_xy_m"], arrays["lane_valid"],
+                              arrays["lane_is_intersection"], path, path_valid) & valid[:, -1]
+    result: dict[str, Any] = {"metrics": metrics(np.ones(len(gt), bool)),
+                              "num_scenarios": len(gt), "num_intersection": int(inter.sum())}
+    if inter.any():
+        result["intersection"] = metrics(inter)
+    return result
+
+
+def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], max_shift: int,
+                    incons_limit: int) -> dict[str, Any]:
+    """Metrics of a checkpoint on every split, and its inconsistency curve on the last.
+
+    Args:
+        checkpoint: The checkpoint.
+        splits: ``(name, shard set, scenario limit or 0)``; the last is the report split.
+        max_shift: Curve s = 1..max_shift (0: no curve).
+        incons_limit: Scenarios of the curve (0: all).
+
+    Returns:
+        ``{"splits": {name: split_metrics(...)}, "inconsistency": {s: m}, ...}``.
+    """
+    from teachers.data.dataset import build_feature_store
+    from teachers.evaluate import inconsistency_curve, predict_store
+    from teachers.train.loop import model_from_checkpoint
+
     model, train_cfg = model_from_checkpoint(checkpoint)
-    store = build_feature_store(scenarios, train_cfg.features, total=len(scenarios))
-    pred, probs = predict_store(model, store)
+    out: dict[str, Any] = {"splits": {}}
+    scenarios: list[Any] = []
+    for name, path, limit in splits:
+        scenarios = _load(Path(path), limit)
+        store = build_feature_store(scenarios, train_cfg.features, total=len(scenarios))
+        pred, probs = predict_store(model, store)
+        out["splits"][name] = split_metrics(pred, probs, store)
     curve: dict[int, float] = {}
     if max_shift:
         subset = scenarios[:incons_limit] if incons_limit else scenarios
         curve = inconsistency_curve(model, subset, train_cfg.features, max_shift)
-    return {"metrics": displacement_metrics(pred, probs, store),
-            "inconsistency": {str(k): v for k, v in curve.items()},
-            "num_val_scenarios": len(store)}
+    out["inconsistency"] = {str(k): v for k, v in curve.items()}
+    out["inconsistency_split"] = splits[-1][0]
+    return out
+
+
+def _has_splits(result: Mapping[str, Any], splits: Sequence[tuple[str, str, int]]) -> bool:
+    return all(name in result.get("splits", {}) for name, _, _ in splits)
+
+
+def _curves(run_dir: Path) -> dict[str, list[float]]:
+    """Per-epoch val metrics of a run, from its ``metrics.csv`` (the training curve)."""
+    import csv
+
+    path = run_dir / "metrics.csv"
+    if not path.exists():
+        return {}
+    rows = list(csv.DictReader(path.open()))
+    keys = ("val_brier_min_fde_6", "val_min_fde_6", "val_min_fde_1", "train_total")
+    return {k: [float(r[k]) for r in rows if r.get(k)] for k in keys if rows and k in rows[0]}
 
 
 def _augment_teacher_targets() -> bool:
@@ -400,14 +524,15 @@ def _augment_teacher_targets() -> bool:
 
 
 def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: int,
-            ) -> dict[str, Any]:
+            splits: Sequence[tuple[str, str, int]]) -> dict[str, Any]:
     """Train (resume, or skip) one run and evaluate it; write and return its result.
 
     Args:
         run_dir: The run directory.
         values: Full nested TrainConfig values.
         max_shift: Inconsistency curve s = 1..max_shift.
-        incons_limit: Val scenarios of the curve (0: all).
+        incons_limit: Scenarios of the curve (0: all), from the report split.
+        splits: ``(name, shard set, limit)`` to evaluate on; the last is the report split.
 
     Returns:
         The content of ``run_dir/result.json``.
@@ -415,6 +540,7 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
     import torch
 
     from teachers.ensemble.members import is_finished
+    from teachers.train.checkpoint import load_checkpoint
     from teachers.train.config import train_config_from_dict
     from teachers.train.loop import train
 
@@ -427,7 +553,8 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
     hash_ = config_hash(cfg.to_dict())
     if result_path.exists():
         old = json.loads(result_path.read_text())
-        if old.get("config_hash") == hash_ and is_finished(path, cfg):
+        if old.get("config_hash") == hash_ and is_finished(path, cfg) and \
+                _has_splits(old, splits):
             return dict(old)
     timing_path = path / "ablate-timing.json"
     timing = json.loads(timing_path.read_text()) if timing_path.exists() else {"train_s": 0.0}
@@ -437,17 +564,20 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
         timing["train_s"] = float(timing.get("train_s", 0.0)) + time.perf_counter() - started
         atomic_write_json(timing_path, timing)
     started = time.perf_counter()
-    result = _evaluate_model(path / "best.pt", Path(cfg.data.val), cfg.data.max_val_scenarios,
-                             max_shift, incons_limit)
+    result = _evaluate_model(path / "best.pt", splits, max_shift, incons_limit)
+    best_epoch = int(load_checkpoint(path / "best.pt")["epoch"])
     result.update({"config_hash": hash_, "seed": cfg.seed, "epochs": cfg.optim.epochs,
+                   "best_epoch": best_epoch, "select_metric": cfg.select_metric.value,
+                   "curves": _curves(path),
                    "teacher_xy_augmented": True, "augment_patched": patched,
                    "train_s": timing["train_s"], "eval_s": time.perf_counter() - started})
     atomic_write_json(result_path, result)
     return result
 
 
-def member_eval_job(member_dir: str, val: str, val_limit: int) -> dict[str, Any]:
-    """Evaluate one finished ensemble member on the val set (cached in ``result.json``)."""
+def member_eval_job(member_dir: str, splits: Sequence[tuple[str, str, int]],
+                    ) -> dict[str, Any]:
+    """Evaluate one finished ensemble member on every split (cached in ``result.json``)."""
     import torch
 
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
@@ -458,10 +588,10 @@ def member_eval_job(member_dir: str, val: str, val_limit: int) -> dict[str, Any]
     stamp = checkpoint.stat().st_mtime
     if result_path.exists():
         old = json.loads(result_path.read_text())
-        if old.get("checkpoint_mtime") == stamp:
+        if old.get("checkpoint_mtime") == stamp and _has_splits(old, splits):
             return dict(old)
     started = time.perf_counter()
-    result = _evaluate_model(checkpoint, Path(val), val_limit, 0, 0)
+    result = _evaluate_model(checkpoint, splits, 0, 0)
     train_s = 0.0
     timing = path / "timing.csv"
     if timing.exists():
@@ -476,11 +606,11 @@ def member_eval_job(member_dir: str, val: str, val_limit: int) -> dict[str, Any]
 
 def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str, Any],
                      ) -> dict[str, Any]:
-    """Evaluate a val teacher-target set as predictions (cached next to it)."""
+    """Evaluate a teacher-target set of the report split as predictions (cached beside it)."""
     from teachers.data.dataset import build_feature_store
     from teachers.data.features import FeatureConfig
-    from teachers.data.shards import iter_scenarios, read_manifest
-    from teachers.evaluate import displacement_metrics, targets_as_predictions
+    from teachers.data.shards import read_manifest
+    from teachers.evaluate import targets_as_predictions
 
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
     path = Path(targets)
@@ -492,16 +622,12 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
         if old.get("manifest_hash") == stamp:
             return dict(old)
     started = time.perf_counter()
-    scenarios = []
-    for i, sc in enumerate(iter_scenarios(Path(val))):
-        if val_limit and i >= val_limit:
-            break
-        scenarios.append(sc)
+    scenarios = _load(Path(val), val_limit)
     store = build_feature_store(scenarios, build_dataclass(FeatureConfig, features),
                                 total=len(scenarios))
     xy, conf = targets_as_predictions(path, store, max_targets=6)
-    result = {"metrics": displacement_metrics(xy, conf, store), "manifest_hash": stamp,
-              "num_val_scenarios": len(store), "eval_s": time.perf_counter() - started}
+    result = {**split_metrics(xy, conf, store), "manifest_hash": stamp,
+              "eval_s": time.perf_counter() - started}
     atomic_write_json(result_path, result)
     return result
 
@@ -534,39 +660,53 @@ def _subset(source: Path, out: Path, count: int) -> Path:
     return out
 
 
-def prepare_data(cfg: AblationConfig, workdir: Path) -> tuple[Path, Path, dict[str, int]]:
-    """The train and val shard sets the runs use (importing and subsetting when needed).
+def prepare_data(cfg: AblationConfig, workdir: Path) -> dict[str, Any]:
+    """The train, val (and test) shard sets the runs use (importing and subsetting).
 
     Returns:
-        Train set, val set, and counts ``{train_full, val_full, train, val}``.
+        ``{"train": path, "val": path, "test": path or None, "counts": {...}}`` with counts
+        ``{train_full, val_full, test_full, train, val, test}``.
     """
     from teachers.data.shards import read_manifest
 
     data = cfg.data
+    names = ("train", "val", "test") if data.has_test else ("train", "val")
     if data.train and data.val:
         full = {"train": Path(data.train), "val": Path(data.val)}
+        if data.test:
+            full["test"] = Path(data.test)
     else:
         from teachers.data.base import convert
         from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split
 
         full = {}
-        for split in ("train", "val"):
+        for split in names:
             out = workdir / "data" / f"{split}-full"
-            adapter = CommonRoadAdapter([Path(data.commonroad)],
-                                        CommonRoadConfig(split=Split(split)),
-                                        workers=data.workers)
+            adapter = CommonRoadAdapter([Path(data.commonroad)], CommonRoadConfig(
+                split=Split(split), val_fraction=data.val_fraction,
+                test_fraction=data.test_fraction, split_seed=data.split_seed),
+                workers=data.workers)
             convert(adapter, out)
             full[split] = out
-    train = _subset(full["train"], workdir / "data" / f"train-{data.train_scenarios}",
-                    data.train_scenarios)
-    val = _subset(full["val"], workdir / "data" / f"val-{data.val_scenarios}",
-                  data.val_scenarios)
+    limits = {"train": data.train_scenarios, "val": data.val_scenarios,
+              "test": data.test_scenarios}
+    used = {split: _subset(full[split], workdir / "data" / f"{split}-{limits[split]}",
+                           limits[split]) for split in names}
     counts = {}
-    for name, path in (("train_full", full["train"]), ("val_full", full["val"]),
-                       ("train", train), ("val", val)):
-        manifest = read_manifest(path)
-        counts[name] = int(manifest["num_rows"]) if manifest else 0
-    return train.resolve(), val.resolve(), counts
+    for split in names:
+        for name, path in ((f"{split}_full", full[split]), (split, used[split])):
+            manifest = read_manifest(path)
+            counts[name] = int(manifest["num_rows"]) if manifest else 0
+    return {"train": used["train"].resolve(), "val": used["val"].resolve(),
+            "test": used["test"].resolve() if "test" in used else None, "counts": counts}
+
+
+def eval_splits(cfg: AblationConfig, data: Mapping[str, Any]) -> list[tuple[str, str, int]]:
+    """``(name, shard set, limit)`` every model is evaluated on; the report split last."""
+    out = [("val", str(data["val"]), 0)]
+    if data.get("test"):
+        out.append(("test", str(data["test"]), 0))
+    return out
 
 
 def _parallel(jobs: int) -> Any:
@@ -576,8 +716,11 @@ def _parallel(jobs: int) -> Any:
 
 
 def build_ensemble(cfg: AblationConfig, workdir: Path, train: Path, val: Path, jobs: int,
-                   ) -> list[str]:
-    """Train the members, predict train and val, and cluster every target set needed.
+                   report: Path | None = None) -> list[str]:
+    """Train the members, predict train and the report split, and cluster every target set.
+
+    Members are selected (best epoch) on ``val``; the N study's teachers are built on
+    ``report`` (the test split when there is one, else ``val``).
 
     Returns:
         Member ids, in grid order.
@@ -596,22 +739,27 @@ def build_ensemble(cfg: AblationConfig, workdir: Path, train: Path, val: Path, j
     ens_dir = workdir / "ensemble"
     train_ensemble(members, ens_dir, _parallel(jobs))
     ids = [m.member_id for m in members]
-    for split, shards in (("train", train), ("val", val)):
+    report_split = cfg.report_split
+    report = report or val
+    for split, shards in (("train", train), (report_split, report)):
         predict_ensemble(ens_dir, shards, workdir / "predictions" / split, ids,
                          num_threads=1, overwrite=True, parallel=_parallel(jobs))
-    wanted = [("train", cfg.ensemble.members, j) for j in sorted(set(cfg.teacher_numbers))]
-    wanted += [("val", n, 6) for n in sorted(set(cfg.member_numbers))]
-    for split, count, num_targets in wanted:
+    wanted = [("train", cfg.ensemble.members, j, 0) for j in sorted(set(cfg.teacher_numbers))]
+    wanted += [(report_split, n, 6, off) for n in sorted(set(cfg.member_numbers))
+               for off in cfg.member_offsets(n)]
+    for split, count, num_targets, offset in wanted:
         pred_dir = workdir / "predictions" / split
         if count < len(ids):
-            # The cluster stage takes every member folder of PRED: give it the first N.
-            pred_dir = workdir / "predictions" / f"{split}-first{count}"
+            # The cluster stage takes every member folder of PRED: give it the N of the draw.
+            draw = f"-o{offset}" if offset else ""
+            pred_dir = workdir / "predictions" / f"{split}-first{count}{draw}"
             pred_dir.mkdir(parents=True, exist_ok=True)
-            for mid in ids[:count]:
+            for k in range(count):
+                mid = ids[(offset + k) % len(ids)]
                 link = pred_dir / mid
                 if not link.exists():
                     link.symlink_to((workdir / "predictions" / split / mid).resolve())
-        cluster_targets(pred_dir, targets_dir(workdir, split, count, num_targets),
+        cluster_targets(pred_dir, targets_dir(workdir, split, count, num_targets, offset),
                         ClusterConfig(num_targets=num_targets,
                                       restarts=cfg.cluster_restarts),
                         parallel=_parallel(jobs), overwrite=True)
@@ -650,14 +798,15 @@ class Outcome:
         runs: Run id -> result (only finished runs).
         index: (recipe, seed) -> run id.
         members: Member id -> result (only evaluated members).
-        teachers: N -> result of the val teacher targets of the first N members (J=6).
+        teachers: N -> results of the report split's teacher targets (J=6), one per draw
+            of N members.
         state: The driver's state file (command, counts, wall times).
     """
 
     runs: dict[str, dict[str, Any]]
     index: dict[tuple[str, int], str]
     members: dict[str, dict[str, Any]]
-    teachers: dict[int, dict[str, Any]]
+    teachers: dict[int, list[dict[str, Any]]]
     state: dict[str, Any]
 
 
@@ -674,25 +823,41 @@ def collect(cfg: AblationConfig, workdir: Path) -> Outcome:
     state = _read_json(workdir / STATE_NAME) or {}
     train = Path(state.get("train", workdir / "data" / "train"))
     val = Path(state.get("val", workdir / "data" / "val"))
+    split = cfg.report_split
     runs_plan, index = plan_runs(cfg, workdir, train, val)
     runs = {}
     for run in runs_plan:
-        result = _read_json(workdir / "runs" / run.run_id / RESULT_NAME)
+        result = _on_split(_read_json(workdir / "runs" / run.run_id / RESULT_NAME), split)
         # A TTC run trained before its teacher targets were augmented with the scene is void.
         if result is not None and (result.get("teacher_xy_augmented") or not run.targets_j):
             runs[run.run_id] = result
     members = {}
     for mid in state.get("members", []):
-        result = _read_json(workdir / "ensemble" / mid / RESULT_NAME)
+        result = _on_split(_read_json(workdir / "ensemble" / mid / RESULT_NAME), split)
         if result is not None:
             members[mid] = result
-    teachers = {}
+    teachers: dict[int, list[dict[str, Any]]] = {}
     for num in cfg.member_numbers:
-        path = targets_dir(workdir, "val", num, 6)
-        result = _read_json(path.parent / f"{path.name}.result.json")
-        if result is not None:
-            teachers[num] = result
+        for offset in cfg.member_offsets(num):
+            path = targets_dir(workdir, split, num, 6, offset)
+            result = _read_json(path.parent / f"{path.name}.result.json")
+            if result is not None and "num_intersection" in result:
+                teachers.setdefault(num, []).append(result)
     return Outcome(runs, index, members, teachers, state)
+
+
+def _on_split(result: dict[str, Any] | None, split: str) -> dict[str, Any] | None:
+    """A result with ``metrics`` (and ``intersection``) of ``split``, ``val_metrics`` of val.
+
+    Results evaluated before the split protocol (no ``splits``) count as not finished.
+    """
+    if result is None or split not in result.get("splits", {}):
+        return None
+    chosen = result["splits"][split]
+    return {**result, "metrics": chosen["metrics"],
+            "intersection": chosen.get("intersection", {}),
+            "num_intersection": chosen.get("num_intersection", 0),
+            "val_metrics": result["splits"]["val"]["metrics"]}
 
 
 def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
@@ -726,25 +891,30 @@ def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
 
     t0 = time.perf_counter()
     echo("data: preparing shard sets")
-    train, val, counts = prepare_data(cfg, workdir)
-    state.update({"train": str(train), "val": str(val), "counts": counts})
+    data = prepare_data(cfg, workdir)
+    train, val, test, counts = data["train"], data["val"], data["test"], data["counts"]
+    splits = eval_splits(cfg, data)
+    report = Path(splits[-1][1])
+    state.update({"train": str(train), "val": str(val), "test": str(test) if test else "",
+                  "counts": counts, "report_split": cfg.report_split})
     step_done("data", t0)
-    echo(f"data: {counts['train']} train / {counts['val']} val windows "
-         f"(of {counts['train_full']} / {counts['val_full']})")
+    echo("data: " + " / ".join(f"{counts[s]} {s}" for s in ("train", "val", "test")
+                               if s in counts) + " windows")
 
     t0 = time.perf_counter()
     echo(f"ensemble: {cfg.ensemble.members} members, predictions, teacher targets")
-    ids = build_ensemble(cfg, workdir, train, val, jobs)
+    ids = build_ensemble(cfg, workdir, train, val, jobs, report)
     state["members"] = ids
     step_done("ensemble", t0)
 
     t0 = time.perf_counter()
-    member_jobs = [(str(workdir / "ensemble" / mid), str(val), 0) for mid in ids]
+    member_jobs = [(str(workdir / "ensemble" / mid), splits) for mid in ids]
     from teachers.parallel import run_parallel
 
     features = copy.deepcopy(cfg.base.get("features", {}))
-    teacher_jobs = [(str(targets_dir(workdir, "val", n, 6)), str(val), 0, features)
-                    for n in sorted(set(cfg.member_numbers))]
+    teacher_jobs = [(str(targets_dir(workdir, cfg.report_split, n, 6, off)), str(report), 0,
+                     features)
+                    for n in sorted(set(cfg.member_numbers)) for off in cfg.member_offsets(n)]
     run_parallel(member_eval_job, member_jobs, _parallel(jobs))
     run_parallel(teacher_eval_job, teacher_jobs, _parallel(jobs))
     step_done("ensemble-eval", t0)
@@ -754,7 +924,8 @@ def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
     ordered = _run_order(runs, cfg)
     echo(f"runs: {len(ordered)} training runs on {jobs} jobs")
     run_parallel(run_job, [(str(workdir / "runs" / r.run_id), r.values, cfg.max_shift,
-                            cfg.inconsistency_scenarios) for r in ordered], _parallel(jobs))
+                            cfg.inconsistency_scenarios, splits) for r in ordered],
+                 _parallel(jobs))
     step_done("runs", t0)
     return write_outputs(cfg, workdir)
 
@@ -766,6 +937,7 @@ def write_outputs(cfg: AblationConfig, workdir: Path, report: Path | None = None
     report = report or Path(cfg.report)
     figure = figure or Path(cfg.figure)
     plotted = plot_inconsistency(outcome, cfg, figure)
+    plot_curves(outcome, cfg, figure.with_name(figure.stem + "_curves.png"))
     text = render_report(cfg, outcome, figure if plotted else None, report)
     report.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(report, text.encode())
@@ -777,7 +949,7 @@ def write_outputs(cfg: AblationConfig, workdir: Path, report: Path | None = None
 
 _METRICS_34 = (("min_ade_1", "minADE1"), ("min_fde_1", "minFDE1"), ("mr_1", "MR1"),
                ("min_ade_6", "minADE6"), ("min_fde_6", "minFDE6"), ("mr_6", "MR6"),
-               ("brier_min_fde_6", "brier-minFDE6"))
+               ("brier_min_fde_6", "brier-minFDE6"), ("brier_margin_6", "brier−minFDE6"))
 
 
 def _values(outcome: Outcome, recipe: str, seeds: Sequence[int]) -> list[dict[str, Any]]:
@@ -789,8 +961,10 @@ def _values(outcome: Outcome, recipe: str, seeds: Sequence[int]) -> list[dict[st
     return out
 
 
-def _stats(results: Sequence[Mapping[str, Any]], metric: str) -> tuple[float, float, int]:
-    vals = [float(r["metrics"][metric]) for r in results if metric in r.get("metrics", {})]
+def _stats(results: Sequence[Mapping[str, Any]], metric: str,
+           key: str = "metrics") -> tuple[float, float, int]:
+    """Mean, sample std and count of ``metric`` over results (``key``: which metrics)."""
+    vals = [float(r[key][metric]) for r in results if metric in r.get(key, {})]
     if not vals:
         return math.nan, math.nan, 0
     return float(np.mean(vals)), float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0, \
@@ -815,22 +989,23 @@ def _row_seeds(cfg: AblationConfig, recipe: str) -> Sequence[int]:
 
 def _metric_table(cfg: AblationConfig, outcome: Outcome, rows: list[Row],
                   flag_names: Sequence[str], reference: str | None,
-                  metrics: Sequence[tuple[str, str]] = _METRICS_34) -> list[str]:
+                  metrics: Sequence[tuple[str, str]] = _METRICS_34,
+                  key: str = "metrics") -> list[str]:
     first = "matching" if list(flag_names) == ["similarity"] else "row"
     head = [first, *flag_names, *(m[1] for m in metrics), "ΔminFDE1", "ΔminFDE6", "seeds",
             "wall s/run"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     ref = _values(outcome, reference, _row_seeds(cfg, reference)) if reference else []
-    ref1, ref6 = _stats(ref, "min_fde_1")[0], _stats(ref, "min_fde_6")[0]
+    ref1, ref6 = _stats(ref, "min_fde_1", key)[0], _stats(ref, "min_fde_6", key)[0]
     for row in rows:
         seeds = _row_seeds(cfg, row.recipe)
         results = _values(outcome, row.recipe, seeds)
         if not results:
             cells = ["not finished"] + ["—"] * (len(metrics) + 1) + [f"0/{len(seeds)}", "—"]
         else:
-            cells = [_fmt(*_stats(results, m)) for m, _ in metrics]
-            cells += [_rel(_stats(results, "min_fde_1")[0], ref1),
-                      _rel(_stats(results, "min_fde_6")[0], ref6)]
+            cells = [_fmt(*_stats(results, m, key)) for m, _ in metrics]
+            cells += [_rel(_stats(results, "min_fde_1", key)[0], ref1),
+                      _rel(_stats(results, "min_fde_6", key)[0], ref6)]
             wall = np.mean([r.get("train_s", 0.0) + r.get("eval_s", 0.0) for r in results])
             cells += [f"{len(results)}/{len(seeds)}", f"{wall:.0f}"]
         lines.append("| " + " | ".join([row.label, *row.flags, *cells]) + " |")
@@ -847,11 +1022,22 @@ def _improvement(value: float, ref: float) -> float:
         else math.nan
 
 
+#: Metric that picks the best member, on the val split (the official ranking metric).
+MEMBER_SELECT_METRIC = "brier_min_fde_6"
+
+
 def _best_member(outcome: Outcome) -> tuple[str, dict[str, Any]] | None:
+    """The member with the lowest val brier-minFDE6 (chosen on val, reported on test)."""
     if not outcome.members:
         return None
-    mid = min(outcome.members, key=lambda m: outcome.members[m]["metrics"]["min_fde_6"])
+    mid = min(outcome.members,
+              key=lambda m: outcome.members[m]["val_metrics"][MEMBER_SELECT_METRIC])
     return mid, outcome.members[mid]
+
+
+def _teacher_stats(outcome: Outcome, num: int, metric: str,
+                   key: str = "metrics") -> tuple[float, float, int]:
+    return _stats(outcome.teachers.get(num, []), metric, key)
 
 
 def _curve(outcome: Outcome, cfg: AblationConfig, recipe: str,
@@ -908,6 +1094,69 @@ def plot_inconsistency(outcome: Outcome, cfg: AblationConfig, path: Path) -> boo
     return True
 
 
+def plot_curves(outcome: Outcome, cfg: AblationConfig, path: Path) -> bool:
+    """Val brier-minFDE6 per epoch of the Table 3 rows (mean over seeds), best epochs marked.
+
+    Returns:
+        Whether a curve was drawn (False: no finished run has one; no file written).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    drawn = False
+    fig, ax = plt.subplots(figsize=(6.0, 3.8), dpi=120)
+    for row in tables(cfg)["table3"]:
+        results = _values(outcome, row.recipe, _row_seeds(cfg, row.recipe))
+        series = [r["curves"]["val_brier_min_fde_6"] for r in results
+                  if r.get("curves", {}).get("val_brier_min_fde_6")]
+        if not series:
+            continue
+        length = min(len(x) for x in series)
+        mean = np.mean([x[:length] for x in series], axis=0)
+        epochs = np.arange(1, length + 1)
+        (line,) = ax.plot(epochs, mean, "-", label=f"{row.label} ({len(series)} seeds)")
+        best = [int(r["best_epoch"]) for r in results if "best_epoch" in r]
+        ax.plot([b + 1 for b in best if b < length], [mean[b] for b in best if b < length],
+                "o", color=line.get_color(), ms=4)
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return False
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("val brier-minFDE6")
+    ax.set_title(f"{cfg.name}: training curves (dots: best epochs)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return True
+
+
+def _intersection_count(outcome: Outcome) -> str:
+    counts = {(int(r.get("num_intersection", 0)), int(r["metrics"].get("num_scenarios", 0)))
+              for r in outcome.runs.values()}
+    if not counts:
+        return "? (no run finished)"
+    inter, total = max(counts)
+    return f"{inter} ({100.0 * inter / max(total, 1):.0f}%)"
+
+
+def _best_epochs(cfg: AblationConfig, outcome: Outcome) -> str:
+    parts = []
+    for row in tables(cfg)["table3"]:
+        results = _values(outcome, row.recipe, _row_seeds(cfg, row.recipe))
+        best = [str(int(r["best_epoch"]) + 1) for r in results if "best_epoch" in r]
+        if best:
+            parts.append(f"{row.label}: {', '.join(best)}")
+    epochs = cfg.base.get("optim", {}).get("epochs", 10)
+    return (f"Best epochs (1-based, of {epochs}) per seed: " + "; ".join(parts) + "."
+            if parts else "")
+
+
 def _hardware(state: Mapping[str, Any]) -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -934,6 +1183,7 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
     optim = base.get("optim", {})
     feats = base.get("features", {})
     tb = tables(cfg)
+    split = cfg.report_split
     planned, _ = plan_runs(cfg, Path(cfg.workdir), Path("train"), Path("val"))
     done = len(outcome.runs)
     steps = st.get("steps_s", {})
@@ -944,22 +1194,34 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
              "Rows marked *not finished* did not complete in the time given.", "",
              "## Setup", "",
              f"- Command: `{st.get('command', '?')}`",
-             f"- Data: {_source(cfg)}; "
-             f"{counts.get('train', '?')} train windows (evenly spaced subset of "
-             f"{counts.get('train_full', '?')}), {counts.get('val', '?')} val windows (of "
-             f"{counts.get('val_full', '?')}); {feats.get('history_steps', 20)} observed / "
+             f"- Data: {_source(cfg)}; " + ", ".join(
+                 f"{counts.get(s, '?')} {s} windows (of {counts.get(s + '_full', '?')})"
+                 for s in ("train", "val", "test") if s in counts or s != "test")
+             + f"; {feats.get('history_steps', 20)} observed / "
              f"{feats.get('future_steps', 30)} predicted steps at 10 Hz.",
-             f"- Model: backbone `{model.get('backbone', 'tpcn')}` (Table 5: "
-             f"`{cfg.other_backbone}`), hidden_dim {model.get('hidden_dim', 64)}, K=6 modes; "
+             f"- **Protocol: every table is on the {split} split.** "
+             + ("The test recording groups are never used for a choice: the best epoch of "
+                "every run is picked by the trainer's `select_metric` on val, the best member "
+                "by val brier-minFDE6, J, N and every hyper-parameter are fixed in the config "
+                "before any run." if split == "test" else
+                "There is no test split: the best epochs were chosen on these same windows, "
+                "which flatters every row."),
+             f"- Model: backbone `{model.get('backbone', 'tpcn')}`"
+             + (f" (Table 5: `{cfg.other_backbone}`)" if cfg.other_backbone else "")
+             + f", hidden_dim {model.get('hidden_dim', 64)}, K=6 modes, mode scorer "
+             f"`{model.get('scorer', 'joint')}`, classification loss "
+             f"`{base.get('loss', {}).get('cls_loss', 'cross_entropy')}`; "
              f"{optim.get('epochs', 10)} epochs, batch {optim.get('batch_size', 32)}, "
-             f"lr {optim.get('lr', 1e-3)}; best epoch by val minFDE6.",
-             f"- Seeds: headline rows (Table 3 baseline, + refinement, + temporal, TTC alone, "
-             f"full MISC) over seeds {list(cfg.seeds)}, shown as mean ± sample std; every "
-             f"other row is one run at seed {cfg.seeds[0]}.",
-             f"- Teachers: {cfg.ensemble.members} members (MISC without TTC; seeds "
-             f"{list(cfg.ensemble.seeds)} x lrs {list(cfg.ensemble.lrs)}, first "
-             f"{cfg.ensemble.members}), weighted k-means (J as stated; TTC rows use "
-             f"J={cfg.ttc_j} from all members).",
+             f"lr {optim.get('lr', 1e-3)}; best epoch by val "
+             f"`{base.get('select_metric', 'brier_min_fde_6')}`.",
+             f"- Seeds: every row of Tables 3, 4 and the J study over seeds {list(cfg.seeds)}, "
+             "shown as mean ± sample std"
+             + (f"; Table 5 is one run at seed {cfg.seeds[0]}." if cfg.other_backbone else "."),
+             f"- Teachers: {cfg.ensemble.members} members (seeds {list(cfg.ensemble.seeds)} x "
+             f"lrs {list(cfg.ensemble.lrs)}, first {cfg.ensemble.members}; overrides "
+             f"{dict(cfg.ensemble.overrides) or 'none'}), weighted k-means (J as stated; TTC "
+             f"rows use J={cfg.ttc_j} from all members); the N study takes "
+             f"{cfg.member_draws} draws of N members (rotated) per N.",
              f"- Hardware: {_hardware(st)}.",
              *(["- Augmentation and TTC: the trainer's flip/scale augmentation did not act on "
                 "the teacher targets (`teachers.data.dataset.XY_KEYS` lacks `teacher_xy_m`), "
@@ -974,35 +1236,59 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
              + f"); {done}/{len(planned)} training "
              "runs finished. Per-row wall time (train + evaluate, per run, one core each, "
              f"{st.get('jobs', '?')} runs at a time) is in the tables.",
-             "- Metrics on the val windows: minADE/minFDE (m) of the most probable mode (K=1) "
-             "and the best of six (K=6), miss rate (FDE > 2 m), brier-minFDE6; Δ = relative "
-             "change of minFDE against the table's reference row (negative is better).",
+             f"- Metrics on the {split} windows: minADE/minFDE (m) of the most probable mode "
+             "(K=1) and the best of six (K=6), miss rate (FDE > 2 m), brier-minFDE6, and "
+             "brier−minFDE6 = mean (1 − p_best)² (0.69 when the scores are uniform over six "
+             "modes, 0.25 at p_best = 0.5); Δ = relative change of minFDE against the table's "
+             "reference row (negative is better).",
+             f"- Intersection windows: the focal agent's last observed position or ground-truth "
+             f"future within 5 m of a junction lane (2018b maps carry no lanelet types: "
+             f"junction lanes are derived from the lane graph, forks, merges and crossing "
+             f"centerlines); {_intersection_count(outcome)} of the {split} windows.",
              ""]
     lines += ["## Table 3: components", "",
               "Reference row: baseline (no goal, no refinement).", ""]
     lines += _metric_table(cfg, outcome, tb["table3"],
                            ["Goal", "Ref.", "Temp.", "Spatial", "TTC"], "t3-baseline")
+    lines += ["", "### Table 3 on the intersection windows alone", ""]
+    lines += _metric_table(cfg, outcome, tb["table3"],
+                           ["Goal", "Ref.", "Temp.", "Spatial", "TTC"], "t3-baseline",
+                           key="intersection")
     lines += ["", "## Table 4: matching strategy x similarity of the temporal consistency", "",
-              "Goal + refinement + temporal + spatial, no TTC; one seed. Reference row: "
+              "Goal + refinement + temporal + spatial, no TTC. Reference row: "
               "Table 3 \"+ refinement\" (no consistency).", ""]
     lines += _metric_table(cfg, outcome, tb["table4"], ["similarity"], "t3-goal-ref")
     lines += ["", "## Teacher number J", "",
               f"TTC alone (goal + refinement + TTC), targets of all {cfg.ensemble.members} "
-              "members clustered at J; one seed. Reference row: Table 3 \"+ refinement\" "
+              "members clustered at J. Reference row: Table 3 \"+ refinement\" "
               "(no TTC).", ""]
     lines += _metric_table(cfg, outcome, tb["tableJ"], ["J"], "t3-goal-ref")
+    lines += ["", "### Teacher number J on the intersection windows alone", ""]
+    lines += _metric_table(cfg, outcome, tb["tableJ"], ["J"], "t3-goal-ref",
+                           key="intersection")
     lines += ["", "## Ensemble size N (teachers used directly as predictions)", "",
-              "The first N members clustered at J=6 on the val windows, evaluated with "
-              "`targets_as_predictions`. Reference row: N=1.", ""]
+              f"N members clustered at J=6 on the {split} windows, evaluated with "
+              "`targets_as_predictions`; mean ± std over the draws of N members. Reference "
+              "row: the smallest N.", ""]
     lines += _teacher_table(cfg, outcome)
-    lines += ["", f"## Table 5: plug-ins on the second backbone ({cfg.other_backbone})", "",
-              "The goal + refinement head on the other backbone, without constraints, with "
-              "Dual Consistency Constraints (temporal + spatial), and with TTC alone; one seed. "
-              "Reference row: that backbone without constraints.", ""]
-    lines += _metric_table(cfg, outcome, tb["table5"], ["backbone", "consistency", "TTC"],
-                           f"t5-{cfg.other_backbone}-base")
+    lines += ["", "### Ensemble size N on the intersection windows alone", ""]
+    lines += _teacher_table(cfg, outcome, key="intersection")
+    if cfg.other_backbone:
+        lines += ["", f"## Table 5: plug-ins on the second backbone ({cfg.other_backbone})",
+                  "", "The goal + refinement head on the other backbone, without constraints, "
+                  "with Dual Consistency Constraints (temporal + spatial), and with TTC alone; "
+                  "one seed. Reference row: that backbone without constraints.", ""]
+        lines += _metric_table(cfg, outcome, tb["table5"], ["backbone", "consistency", "TTC"],
+                               f"t5-{cfg.other_backbone}-base")
     lines += ["", "## Ensemble vs its best member vs the student", ""]
     lines += _ensemble_table(cfg, outcome)
+    curves = figure.with_name(figure.stem + "_curves.png") if figure is not None else None
+    lines += ["", "## Training curves", "",
+              "Val brier-minFDE6 per epoch (mean over seeds) of the Table 3 rows; the marked "
+              "epoch of each run is its best.pt. " + _best_epochs(cfg, outcome), ""]
+    if curves is not None and curves.exists():
+        rel = os.path.relpath(curves.resolve(), report_path.resolve().parent)
+        lines += [f"![training curves]({rel})", ""]
     lines += ["", "## Fig. 4: temporal inconsistency against the shift s", ""]
     if figure is not None:
         rel = os.path.relpath(figure.resolve(), report_path.resolve().parent)
@@ -1042,26 +1328,32 @@ def _elapsed_s(state: Mapping[str, Any], outcome: Outcome) -> float:
 
 def _source(cfg: AblationConfig) -> str:
     if cfg.data.train and cfg.data.val:
-        return f"ready shard sets `{cfg.data.train}` / `{cfg.data.val}`"
-    return (f"CommonRoad recordings `{cfg.data.commonroad}` (NGSIM), train/val split by "
-            "recording group")
+        sets = [cfg.data.train, cfg.data.val] + ([cfg.data.test] if cfg.data.test else [])
+        return "ready shard sets " + " / ".join(f"`{x}`" for x in sets)
+    d = cfg.data
+    test = f", {d.test_fraction:g} test" if d.test_fraction else ""
+    return (f"CommonRoad recordings `{d.commonroad}` (NGSIM), split by recording group "
+            f"({d.val_fraction:g} of the groups val{test}, the rest train; split seed "
+            f"{d.split_seed})")
 
 
-def _teacher_table(cfg: AblationConfig, outcome: Outcome) -> list[str]:
+def _teacher_table(cfg: AblationConfig, outcome: Outcome, key: str = "metrics") -> list[str]:
     metrics = _METRICS_34
-    head = ["N", *(m[1] for m in metrics), "ΔminFDE1", "ΔminFDE6"]
+    head = ["N", *(m[1] for m in metrics), "ΔminFDE1", "ΔminFDE6", "draws"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     first = min(cfg.member_numbers)
-    ref = outcome.teachers.get(first, {}).get("metrics", {})
+    ref1 = _teacher_stats(outcome, first, "min_fde_1", key)[0]
+    ref6 = _teacher_stats(outcome, first, "min_fde_6", key)[0]
     for num in sorted(set(cfg.member_numbers)):
-        res = outcome.teachers.get(num)
-        if res is None:
-            lines.append(f"| {num} | not finished |" + " — |" * (len(metrics) + 1))
+        planned = len(cfg.member_offsets(num))
+        if not outcome.teachers.get(num):
+            lines.append(f"| {num} | not finished |" + " — |" * (len(metrics) + 1)
+                         + f" 0/{planned} |")
             continue
-        m = res["metrics"]
-        cells = [f"{m[k]:.3f}" for k, _ in metrics]
-        cells += [_rel(m["min_fde_1"], ref.get("min_fde_1", math.nan)),
-                  _rel(m["min_fde_6"], ref.get("min_fde_6", math.nan))]
+        cells = [_fmt(*_teacher_stats(outcome, num, k, key)) for k, _ in metrics]
+        cells += [_rel(_teacher_stats(outcome, num, "min_fde_1", key)[0], ref1),
+                  _rel(_teacher_stats(outcome, num, "min_fde_6", key)[0], ref6),
+                  f"{len(outcome.teachers[num])}/{planned}"]
         lines.append(f"| {num} | " + " | ".join(cells) + " |")
     return lines
 
@@ -1072,35 +1364,28 @@ def _ensemble_table(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     best = _best_member(outcome)
     ref6 = best[1]["metrics"]["min_fde_6"] if best else math.nan
-    rows: list[tuple[str, dict[str, Any] | None]] = []
-    if outcome.members:
-        m6 = [r["metrics"]["min_fde_6"] for r in outcome.members.values()]
-        rows.append((f"best member ({best[0]})" if best else "best member",
-                     best[1]["metrics"] if best else None))
-        lines_mean = {k: float(np.mean([r["metrics"][k] for r in outcome.members.values()]))
-                      for k, _ in metrics}
-        rows.append((f"mean of {len(m6)} members", lines_mean))
-    else:
-        rows.append(("best member", None))
+    rows: list[tuple[str, list[dict[str, Any]]]] = []
+    rows.append((f"best member ({best[0]}, chosen on val)" if best else "best member",
+                 [best[1]] if best else []))
+    rows.append((f"all {len(outcome.members)} members (mean ± std)",
+                 list(outcome.members.values())))
     top = max(cfg.member_numbers)
-    teach = outcome.teachers.get(top)
     rows.append((f"ensemble (N={top} teachers, J=6, as predictions)",
-                 teach["metrics"] if teach else None))
+                 outcome.teachers.get(top, [])))
     student = _values(outcome, "t3-misc", cfg.seeds)
-    rows.append((f"student: full MISC (mean of {len(student)} seeds)" if student else
-                 "student: full MISC",
-                 {k: _stats(student, k)[0] for k, _ in metrics} if student else None))
-    for name, m in rows:
-        if m is None:
+    rows.append((f"student: full MISC ({len(student)} seeds)", student))
+    for name, results in rows:
+        if not results:
             lines.append(f"| {name} | not finished |" + " — |" * len(metrics))
             continue
-        cells = [f"{m[k]:.3f}" for k, _ in metrics]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {_rel(m['min_fde_6'], ref6)} |")
-    lines += ["", "Members (val, K=6): " + (", ".join(
-        f"{mid} {r['metrics']['min_fde_6']:.3f}" for mid, r in sorted(outcome.members.items()))
-        or "none finished") + ".",
-        "The best member is picked on the same val windows it is scored on, which flatters "
-        "it; every member's best epoch was chosen on them too, as for every run here."]
+        cells = [_fmt(*_stats(results, k)) for k, _ in metrics]
+        lines.append(f"| {name} | " + " | ".join(cells)
+                     + f" | {_rel(_stats(results, 'min_fde_6')[0], ref6)} |")
+    lines += ["", f"Members ({cfg.report_split}, minFDE6; val brier-minFDE6 in brackets, the "
+              "metric that picks the best member): " + (", ".join(
+                  f"{mid} {r['metrics']['min_fde_6']:.3f} "
+                  f"[{r['val_metrics'][MEMBER_SELECT_METRIC]:.3f}]"
+                  for mid, r in sorted(outcome.members.items())) or "none finished") + "."]
     return lines
 
 
@@ -1119,48 +1404,103 @@ def _fig4_table(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     return lines
 
 
+def _significant(new: Sequence[Mapping[str, Any]], ref: Sequence[Mapping[str, Any]],
+                 metric: str, ref_std: float | None = None) -> tuple[float, float]:
+    """``(ref mean - new mean, its standard error)``; lower metric values are better.
+
+    The standard error is ``sqrt(s_new^2 / n_new + s_ref^2 / n_ref)``; a single run takes
+    ``ref_std`` (the seed spread of its kind, e.g. over the members) as its std when given,
+    else counts as 0 (and the verdict says how many runs it rests on).
+    """
+    m_new, s_new, n_new = _stats(new, metric)
+    m_ref, s_ref, n_ref = _stats(ref, metric)
+    if n_ref == 1 and ref_std is not None:
+        s_ref = ref_std
+    se = math.sqrt((s_new ** 2 / n_new if n_new else 0.0) + (s_ref ** 2 / n_ref if n_ref else 0.0))
+    return m_ref - m_new, se
+
+
+def _judge(gain: float, goal: float, diff: float, se: float) -> str:
+    """The verdict of one comparison: the target met beyond twice the standard error."""
+    if math.isnan(gain):
+        return _check(None)
+    if se > 0 and abs(diff) <= 2 * se:
+        return "**within noise** (|difference| <= 2 SE)"
+    if gain >= goal:
+        return "**reproduces**" if se > 0 else "**reproduces** (single runs, no error bar)"
+    return "**does not reproduce**"
+
+
 def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     t = cfg.targets
     seeds = cfg.seeds
+    split = cfg.report_split
     base = _values(outcome, "t3-baseline", seeds)
     misc = _values(outcome, "t3-misc", seeds)
-    lines = ["Issue targets (relative improvements, means over seeds):", ""]
+    lines = [f"Issue targets on the {split} split (relative improvements, means over seeds; a "
+             "target reproduces only where it is met and the difference exceeds twice its "
+             "standard error):", ""]
+    member_std = {m: _stats(list(outcome.members.values()), m)[1]
+                  for m in ("min_fde_6", "min_fde_1", "brier_min_fde_6")}
 
     def target(label: str, new: list[dict[str, Any]], ref: list[dict[str, Any]],
-               metric: str, goal: float, extra: str = "") -> None:
+               metric: str, goal: float, ref_std: float | None = None) -> None:
         if not new or not ref:
             lines.append(f"- {label}: {_check(None)}.")
             return
-        gain = _improvement(_stats(new, metric)[0], _stats(ref, metric)[0])
-        std_new, std_ref = _stats(new, metric)[1], _stats(ref, metric)[1]
+        m_new, s_new, n_new = _stats(new, metric)
+        m_ref, s_ref, n_ref = _stats(ref, metric)
+        gain = _improvement(m_new, m_ref)
+        diff, se = _significant(new, ref, metric, ref_std)
         lines.append(f"- {label}: measured {100 * gain:.1f}% (target >= {100 * goal:.0f}%; "
-                     f"{metric} {_stats(ref, metric)[0]:.3f} ± {std_ref:.3f} -> "
-                     f"{_stats(new, metric)[0]:.3f} ± {std_new:.3f}){extra}: "
-                     f"{_check(gain >= goal)}.")
+                     f"{metric} {m_ref:.3f} ± {s_ref:.3f} (n={n_ref}) -> {m_new:.3f} ± "
+                     f"{s_new:.3f} (n={n_new}); difference {diff:.3f} ± {se:.3f} SE): "
+                     f"{_judge(gain, goal, diff, se)}.")
 
+    margin_rows = [r for r in (*tables(cfg)["table3"][1:], *tables(cfg)["tableJ"])]
+    worst = []
+    for row in margin_rows:
+        results = _values(outcome, row.recipe, _row_seeds(cfg, row.recipe))
+        mean = _stats(results, "brier_margin_6")[0]
+        if not math.isnan(mean):
+            worst.append((mean, row.label))
+    if worst:
+        top = max(worst)
+        ok = top[0] <= t["brier_margin_max"]
+        lines.append(f"- brier−minFDE6 <= {t['brier_margin_max']:.2f} for every goal/refinement "
+                     f"row: the largest is {top[0]:.3f} ({top[1]}), the smallest "
+                     f"{min(worst)[0]:.3f} ({min(worst)[1]}): "
+                     + ("**met**" if ok else "**not met**") + ".")
+    else:
+        lines.append(f"- brier−minFDE6 of the goal/refinement rows: {_check(None)}.")
     target("Full MISC vs baseline, minFDE6", misc, base, "min_fde_6", t["misc_min_fde_6"])
     target("Full MISC vs baseline, minFDE1", misc, base, "min_fde_1", t["misc_min_fde_1"])
     no_t = _curve(outcome, cfg, "t3-goal-ref")
     with_t = _curve(outcome, cfg, "t3-temporal")
     if no_t[0] and with_t[0] and no_t[0][0] == 1 and with_t[0][0] == 1:
         gain = _improvement(with_t[1][0], no_t[1][0])
+        n_no = len(_values(outcome, "t3-goal-ref", seeds))
+        n_with = len(_values(outcome, "t3-temporal", seeds))
+        se = math.sqrt(no_t[2][0] ** 2 / max(n_no, 1) + with_t[2][0] ** 2 / max(n_with, 1))
+        diff = no_t[1][0] - with_t[1][0]
         lines.append(f"- Temporal inconsistency at s=1, + temporal vs + refinement: measured "
                      f"{100 * gain:.1f}% lower (target >= {100 * t['inconsistency_s1']:.0f}%; "
-                     f"{no_t[1][0]:.3f} m -> {with_t[1][0]:.3f} m): "
-                     f"{_check(gain >= t['inconsistency_s1'])}.")
+                     f"{no_t[1][0]:.3f} ± {no_t[2][0]:.3f} m -> {with_t[1][0]:.3f} ± "
+                     f"{with_t[2][0]:.3f} m): "
+                     f"{_judge(gain, t['inconsistency_s1'], diff, se)}.")
     else:
         lines.append(f"- Temporal inconsistency at s=1: {_check(None)}.")
     best = _best_member(outcome)
-    top = outcome.teachers.get(max(cfg.member_numbers))
-    if best and top:
-        gain = _improvement(top["metrics"]["min_fde_6"], best[1]["metrics"]["min_fde_6"])
-        lines.append(f"- {max(cfg.member_numbers)}-member ensemble vs its best member, "
-                     f"minFDE6: measured {100 * gain:.1f}% (target >= "
-                     f"{100 * t['ensemble_min_fde_6']:.0f}%; {best[1]['metrics']['min_fde_6']:.3f}"
-                     f" -> {top['metrics']['min_fde_6']:.3f}): "
-                     f"{_check(gain >= t['ensemble_min_fde_6'])}.")
-    else:
-        lines.append(f"- Ensemble vs best member: {_check(None)}.")
+    top_n = max(cfg.member_numbers)
+    teachers = outcome.teachers.get(top_n, [])
+    best_list = [best[1]] if best else []
+    for metric in ("min_fde_6", "brier_min_fde_6"):
+        target(f"{top_n}-member teachers vs the best member (chosen on val), {metric}",
+               teachers, best_list, metric,
+               t["ensemble_min_fde_6"] if metric == "min_fde_6" else 0.0, member_std[metric])
+    for metric in ("min_fde_6", "min_fde_1", "brier_min_fde_6"):
+        target(f"Student (full MISC) vs the best member (chosen on val), {metric}", misc,
+               best_list, metric, t["student_vs_best_member"], member_std[metric])
     lines += ["", "The paper's other qualitative claims, checked on minFDE6 (K=6) and minFDE1:",
               ""]
     lines += _qualitative(cfg, outcome)
@@ -1196,8 +1536,9 @@ def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     claim("TTC alone helps (+ refinement -> TTC alone)", "t3-ttc", "t3-goal-ref")
     claim("TTC on top of consistency helps (+ spatial -> full MISC)", "t3-misc", "t3-spatial")
     bb = cfg.other_backbone
-    claim(f"Consistency as a plug-in on {bb}", f"t5-{bb}-consistency", f"t5-{bb}-base")
-    claim(f"TTC as a plug-in on {bb}", f"t5-{bb}-ttc", f"t5-{bb}-base")
+    if bb:
+        claim(f"Consistency as a plug-in on {bb}", f"t5-{bb}-consistency", f"t5-{bb}-base")
+        claim(f"TTC as a plug-in on {bb}", f"t5-{bb}-ttc", f"t5-{bb}-base")
     t4 = {f"{m}/{s}": _mean(outcome, cfg, f"t4-{m}-{s}", "min_fde_6")
           for m in cfg.matchings for s in cfg.similarities}
     planned = len(cfg.matchings) * len(cfg.similarities)
@@ -1209,7 +1550,7 @@ def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         spread = max(t4.values()) - min(t4.values())
         lines.append(f"- Table 4, paper's best is bidirectional/FDE: the best here is {best} "
                      f"(minFDE6 {t4[best]:.3f}; spread over the {len(t4)} of {planned} "
-                     f"variants measured {spread:.3f} m, one seed each): " + (
+                     f"variants measured {spread:.3f} m, means over seeds): " + (
                          "**reproduces**" if best == "bidirectional/fde" else
                          "**does not reproduce**") + ".")
     js = [(j, _mean(outcome, cfg, f"j{j}-ttc", "min_fde_6")) for j in sorted(cfg.teacher_numbers)]
@@ -1219,15 +1560,15 @@ def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         lines.append("- More teacher targets are better (minFDE6 " + ", ".join(
             f"J={j}: {v:.3f}" for j, v in js) + "): " + ("**reproduces**" if mono else
                                                          "**does not reproduce**") + ".")
-    ns = [(n, outcome.teachers[n]["metrics"]["min_fde_6"]) for n in sorted(cfg.member_numbers)
-          if n in outcome.teachers]
+    ns = [(n, _teacher_stats(outcome, n, "min_fde_6")[0]) for n in sorted(cfg.member_numbers)
+          if outcome.teachers.get(n)]
     if len(ns) > 1:
         mono = all(b[1] <= a[1] for a, b in zip(ns, ns[1:], strict=False))
         lines.append("- Larger ensembles give better teachers (minFDE6 " + ", ".join(
             f"N={n}: {v:.3f}" for n, v in ns) + "): " + ("**reproduces**" if mono else
                                                          "**does not reproduce**") + ".")
-    lines += ["", "Differences smaller than the seed std of the headline rows are within noise "
-              "at this scale; single-seed rows carry no error bar."]
+    lines += ["", "These qualitative checks compare means only; a difference within twice its "
+              "standard error (see the seed spreads in the tables) is within noise."]
     return lines
 
 

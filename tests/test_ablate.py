@@ -37,10 +37,11 @@ def _small() -> AblationConfig:
 def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     train = write_synthetic(tmp_path / "train", 32, 0)
     val = write_synthetic(tmp_path / "val", 12, 1)
+    test = write_synthetic(tmp_path / "test", 10, 2)
     report, figure = tmp_path / "RESULTS.md", tmp_path / "fig4.png"
     args = ["ablate", str(TINY_CONFIG), "--workdir", str(tmp_path / "work"), "--jobs", "2",
-            "--train", str(train), "--val", str(val), "--report", str(report),
-            "--figure", str(figure)]
+            "--train", str(train), "--val", str(val), "--test", str(test),
+            "--report", str(report), "--figure", str(figure)]
     _register()
     result = CliRunner().invoke(cli, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
@@ -51,8 +52,23 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     assert "| full MISC |" in text and "| bidirectional | FDE |" in text and "| forward |" in text
     assert "| J=6 |" in text and "| 3 |" in text and "| tpcn + TTC |" in text
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    # Headline rows are repeated over both seeds of the tiny config.
-    assert "| baseline |" in text and "2/2" in text
+    assert (tmp_path / "fig4_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # Every row of Tables 3, 4 and J is repeated over both seeds of the tiny config.
+    assert "| baseline |" in text and "2/2" in text and "| forward | FDE |" in text
+    # Tables are on the test split; the choices were made on val.
+    assert "every table is on the test split" in text
+    for path in (tmp_path / "work" / "runs").glob("*/result.json"):
+        result = json.loads(path.read_text())
+        assert set(result["splits"]) == {"val", "test"}
+        assert result["splits"]["test"]["num_scenarios"] == 10
+        assert result["inconsistency_split"] == "test"
+        assert 0 <= result["best_epoch"] < 1 and result["select_metric"] == "brier_min_fde_6"
+    members = sorted((tmp_path / "work" / "ensemble").glob("m*/result.json"))
+    assert members and all(set(json.loads(p.read_text())["splits"]) == {"val", "test"}
+                           for p in members)
+    # the N study: N=1 in its draws (rotated members), N=3 (all members) once
+    assert len(list((tmp_path / "work" / "targets").glob("test-N1-J6*.result.json"))) == 3
+    assert len(list((tmp_path / "work" / "targets").glob("test-N3-J6*.result.json"))) == 1
     # A second invocation trains nothing and rewrites the same report.
     results = sorted((tmp_path / "work" / "runs").glob("*/result.json"))
     before = [p.stat().st_mtime_ns for p in results]
@@ -60,7 +76,8 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     assert again.exit_code == 0, again.output
     assert [p.stat().st_mtime_ns for p in results] == before
     for path in results:
-        assert math.isfinite(json.loads(path.read_text())["metrics"]["min_fde_6"])
+        assert math.isfinite(json.loads(path.read_text())["splits"]["test"]["metrics"]
+                             ["min_fde_6"])
 
 
 def test_plan_shares_runs_with_equal_configs() -> None:
@@ -70,8 +87,17 @@ def test_plan_shares_runs_with_equal_configs() -> None:
     assert index[("t4-bidirectional-fde", 0)] == index[("t3-spatial", 0)]
     assert index[("j6-ttc", 0)] == index[("t3-ttc", 0)]
     assert len({r.run_id for r in runs}) == len(runs)
-    headline = {r.recipe for r in runs if r.seed == 2}
-    assert headline == {"t3-baseline", "t3-goal-ref", "t3-temporal", "t3-ttc", "t3-misc"}
+    seeded = {r.recipe for r in runs if r.seed == 2}
+    # every row of Tables 3, 4 and J over every seed; Table 5 at the first seed only
+    assert {"t3-baseline", "t3-goal", "t3-goal-ref", "t3-temporal", "t3-spatial", "t3-ttc",
+            "t3-misc", "t4-forward-ade", "j1-ttc"} <= seeded
+    assert not any(r.startswith("t5-") for r in seeded)
+    assert any(r.recipe.startswith("t5-") for r in runs)
+    no_t5 = AblationConfig(**{**cfg.__dict__, "other_backbone": ""})
+    assert not any(r.recipe.startswith("t5-") for r in plan_runs(no_t5, Path("w"), Path("t"),
+                                                                  Path("v"))[0])
+    assert "## Table 5" not in render_report(no_t5, Outcome({}, {}, {}, {}, {}), None,
+                                             Path("RESULTS.md"))
 
 
 def test_report_marks_missing_rows() -> None:
@@ -121,3 +147,40 @@ def test_teacher_targets_are_augmented_with_the_scene(monkeypatch: pytest.Monkey
     # A teacher equal to the ground truth stays equal to it after the flip and scaling.
     assert torch.allclose(out["teacher_xy_m"], out["future_xy_m"][:, None].expand(-1, 6, -1, -1))
     assert not torch.allclose(out["future_xy_m"], future)
+
+
+@pytest.mark.parametrize(("gain", "goal", "diff", "se", "word"), [
+    (0.10, 0.05, 0.2, 0.05, "**reproduces**"),
+    (0.10, 0.05, 0.2, 0.15, "**within noise**"),   # 0.2 <= 2 x 0.15
+    (0.02, 0.05, 0.04, 0.01, "**does not reproduce**"),
+    (0.10, 0.05, 0.2, 0.0, "(single runs, no error bar)"),
+])
+def test_judge_needs_twice_the_standard_error(gain: float, goal: float, diff: float, se: float,
+                                              word: str) -> None:
+    from teachers.ablate import _judge
+
+    assert word in _judge(gain, goal, diff, se)
+
+
+def test_significance_hand_worked() -> None:
+    from teachers.ablate import _significant
+
+    new = [{"metrics": {"m": v}} for v in (1.0, 2.0, 3.0)]   # mean 2, std 1
+    ref = [{"metrics": {"m": v}} for v in (3.0, 5.0)]        # mean 4, std sqrt(2)
+    diff, se = _significant(new, ref, "m")
+    assert diff == pytest.approx(2.0)
+    assert se == pytest.approx(math.sqrt(1 / 3 + 2 / 2))
+    one = [{"metrics": {"m": 4.0}}]
+    assert _significant(new, one, "m", ref_std=0.6)[1] == pytest.approx(math.sqrt(1 / 3 + 0.36))
+
+
+def test_member_offsets() -> None:
+    cfg = AblationConfig(data=DataSpec(train="t", val="v"),
+                         ensemble=EnsembleSpec(members=10), member_numbers=(1, 3, 5, 10))
+    assert cfg.member_offsets(10) == [0]
+    assert cfg.member_offsets(3) == [0, 3, 6]
+    assert cfg.report_split == "val"
+    with_test = AblationConfig(data=DataSpec(train="t", val="v", test="x"))
+    assert with_test.report_split == "test"
+    assert AblationConfig(data=DataSpec(commonroad="c", test_fraction=0.2)).report_split == \
+        "test"

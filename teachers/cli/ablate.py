@@ -20,6 +20,8 @@ from teachers.cli.main import cli
               help="Ready training shard set instead of the config's data import.")
 @click.option("--val", "val_shards", type=click.Path(exists=True, file_okay=False),
               help="Ready validation shard set instead of the config's data import.")
+@click.option("--test", "test_shards", type=click.Path(exists=True, file_okay=False),
+              help="Ready held-out test shard set (with --train/--val): the tables are on it.")
 @click.option("--report", type=click.Path(dir_okay=False, path_type=Path),
               help="Markdown report path (default: the config's report).")
 @click.option("--figure", type=click.Path(dir_okay=False, path_type=Path),
@@ -27,8 +29,8 @@ from teachers.cli.main import cli
 @click.option("--report-only", is_flag=True,
               help="Train nothing: write the report from the runs finished so far.")
 def ablate(config_path: Path, workdir: Path | None, jobs: int, train_shards: str | None,
-           val_shards: str | None, report: Path | None, figure: Path | None,
-           report_only: bool) -> None:
+           val_shards: str | None, test_shards: str | None, report: Path | None,
+           figure: Path | None, report_only: bool) -> None:
     """Run every row of the paper's ablations (resumable), then write the report.
 
     Prepares the data, trains the teacher ensemble and clusters its targets, trains and
@@ -39,7 +41,10 @@ def ablate(config_path: Path, workdir: Path | None, jobs: int, train_shards: str
 
     if (train_shards is None) != (val_shards is None):
         raise click.UsageError("--train and --val go together")
-    data = {"train": train_shards, "val": val_shards} if train_shards and val_shards else None
+    if test_shards and not train_shards:
+        raise click.UsageError("--test goes with --train and --val")
+    data = {"train": train_shards, "val": val_shards, "test": test_shards or ""} \
+        if train_shards and val_shards else None
     cfg = load_ablation_config(config_path, workdir, data)
     work = Path(cfg.workdir)
     if not report_only:

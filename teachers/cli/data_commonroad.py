@@ -21,6 +21,9 @@ from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split
               show_default=True, help="Which file groups (site + map number) to convert.")
 @click.option("--val-fraction", type=click.FloatRange(0.0, 1.0), default=0.2,
               show_default=True, help="Fraction of groups that form the validation split.")
+@click.option("--test-fraction", type=click.FloatRange(0.0, 1.0), default=0.0,
+              show_default=True, help="Fraction of groups held out as the test split (never "
+              "used for a choice); 0: train/val only.")
 @click.option("--split-seed", type=int, default=0, show_default=True,
               help="Seed of the group permutation.")
 @click.option("--history-steps", type=click.IntRange(min=1), default=20, show_default=True,
@@ -41,25 +44,26 @@ from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split
 @click.option("--overwrite", is_flag=True, help="Replace a shard set made from other inputs "
               "or settings.")
 def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction: float,
-               split_seed: int, history_steps: int, future_steps: int, extra_steps: int,
-               stride_steps: int, lane_radius_m: float, shard_size: int, workers: int,
-               overwrite: bool) -> None:
+               test_fraction: float, split_seed: int, history_steps: int, future_steps: int,
+               extra_steps: int, stride_steps: int, lane_radius_m: float, shard_size: int,
+               workers: int, overwrite: bool) -> None:
     """Cut forecasting windows out of CommonRoad XML files or directories of them."""
     config = CommonRoadConfig(
         history_steps=history_steps, future_steps=future_steps, extra_steps=extra_steps,
         stride_steps=stride_steps, lane_radius_m=lane_radius_m, split=Split(split),
-        val_fraction=val_fraction, split_seed=split_seed)
+        val_fraction=val_fraction, test_fraction=test_fraction, split_seed=split_seed)
     adapter = CommonRoadAdapter(list(inputs), config, workers=workers)
     manifest = convert(adapter, out_dir, shard_size=shard_size, overwrite=overwrite)
     stats = adapter.stats
     if stats.files == 0:
         click.echo(f"{out_dir}: up to date ({manifest['num_rows']} scenarios)")
         return
-    groups = {s: sum(1 for g in adapter.groups.values() if g is s) for s in (Split.TRAIN,
-                                                                             Split.VAL)}
+    groups = {s: sum(1 for g in adapter.groups.values() if g is s)
+              for s in (Split.TRAIN, Split.VAL, Split.TEST)}
+    test = f" / {groups[Split.TEST]} test" if test_fraction > 0 else ""
     click.echo(f"wrote {manifest['num_rows']} scenarios in {len(manifest['shards'])} shard(s) "
                f"to {out_dir}: split {split} ({groups[Split.TRAIN]} train / "
-               f"{groups[Split.VAL]} val groups), {stats.files} file(s), "
+               f"{groups[Split.VAL]} val{test} groups), {stats.files} file(s), "
                f"{stats.focal_vehicles} focal vehicle(s)")
     if stats.files_without_windows:
         click.echo(f"note: {len(stats.files_without_windows)} file(s) gave no window (tracks "

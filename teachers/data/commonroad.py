@@ -18,7 +18,9 @@ library is lenient where this package must not be:
 Per file, ``L`` lanelets become a :class:`~teachers.data.schema.LaneMap` (centerline = mean of
 left and right bound; successors, predecessors; a left/right neighbour only where it drives in
 the same direction; ``is_intersection`` from the 2020a lanelet type ``intersection`` or an
-``intersection`` element, always False in 2018b, which has neither). Dynamic obstacles become
+``intersection`` element; in files with neither, such as every 2018b file, derived from the
+geometry by :func:`~teachers.data.lanes.junction_lanes`: forks, merges and crossing
+centerlines). Dynamic obstacles become
 tracks over the file's steps: position, orientation as heading, ``velocity`` (a speed in the
 state types recorded data uses) times the heading's unit vector as ``vx, vy``; static
 obstacles carry no track and are skipped.
@@ -33,10 +35,12 @@ position; references to lanes cropped away are dropped, while a reference that d
 resolve within the whole file is a :class:`DanglingReferenceError`.
 
 Splits. Files that share site and map number (``USA_US101-22`` of ``USA_US101-22_1_T-1.xml``)
-cut overlapping time windows of one recording, so train/val is split by that *group*: the sorted
-groups of all inputs are permuted with ``split_seed`` and the first
-``round(val_fraction * groups)`` are validation (at least one of each where there are two or
-more groups). The assignment depends on the set of input groups and is stored in the config.
+cut overlapping time windows of one recording, so train/val/test is split by that *group*: the
+sorted groups of all inputs are permuted with ``split_seed``, the first
+``round(val_fraction * groups)`` are validation, the next ``round(test_fraction * groups)`` are
+test (held out from every choice) and the rest train (at least one group in each split whose
+fraction is in (0, 1), where there are enough groups). The assignment depends on the set of
+input groups and is stored in the config.
 
 A file without any dynamic obstacle of a focal type is an :class:`EmptyInputError`. A file
 whose vehicles are all shorter than a window gives no windows, which is common in real data
@@ -59,6 +63,7 @@ import numpy as np
 
 from teachers.data.base import SourceAdapter
 from teachers.data.lanes import (
+    junction_lanes,
     kept_neighbors,
     kept_references,
     polyline_distances_m,
@@ -116,6 +121,7 @@ class Split(enum.Enum):
     ALL = "all"
     TRAIN = "train"
     VAL = "val"
+    TEST = "test"
 
 
 @dataclass(frozen=True)
@@ -131,6 +137,8 @@ class CommonRoadConfig:
             observed position, metres.
         split: Which group split to convert.
         val_fraction: Fraction of groups that form the validation split, in [0, 1].
+        test_fraction: Fraction of groups that form the held-out test split, in [0, 1]
+            (0: no test split, the assignment made before test splits existed).
         split_seed: Seed of the group permutation.
         focal_types: Object types that can be focal (entries of ``OBJECT_TYPES``).
     """
@@ -142,6 +150,7 @@ class CommonRoadConfig:
     lane_radius_m: float = 80.0
     split: Split = Split.ALL
     val_fraction: float = 0.2
+    test_fraction: float = 0.0
     split_seed: int = 0
     focal_types: tuple[str, ...] = FOCAL_OBJECT_TYPES
 
@@ -157,6 +166,9 @@ class CommonRoadConfig:
         if not 0.0 <= self.val_fraction <= 1.0:
             raise ConfigError(f"commonroad config: val_fraction={self.val_fraction}, expected a "
                               "number in [0, 1]")
+        if not 0.0 <= self.test_fraction <= 1.0 - self.val_fraction:
+            raise ConfigError(f"commonroad config: test_fraction={self.test_fraction}, expected "
+                              f"a number in [0, 1 - val_fraction={1.0 - self.val_fraction:g}]")
         if not isinstance(self.split, Split):
             raise ConfigError(f"commonroad config: split={self.split!r}, expected one of "
                               f"{[s.value for s in Split]}")
@@ -183,25 +195,38 @@ def file_group(path: Path) -> str:
     return "_".join(path.stem.split("_")[:2])
 
 
-def assign_groups(groups: Iterable[str], val_fraction: float, seed: int) -> dict[str, Split]:
-    """Deterministic train/val assignment of groups.
+def assign_groups(groups: Iterable[str], val_fraction: float, seed: int,
+                  test_fraction: float = 0.0) -> dict[str, Split]:
+    """Deterministic train/val/test assignment of groups.
+
+    The sorted groups are permuted with ``seed``; the first ``round(val_fraction * G)`` are
+    validation, the next ``round(test_fraction * G)`` test, the rest train. The validation
+    groups do not depend on ``test_fraction``.
 
     Args:
         groups: Group names (repeats are ignored; the order does not matter).
         val_fraction: Fraction of groups that go to validation, in [0, 1].
         seed: Seed of the permutation of the sorted groups.
+        test_fraction: Fraction of groups that go to test, in [0, 1 - val_fraction].
 
     Returns:
-        Group -> ``Split.TRAIN`` or ``Split.VAL``. With two or more groups and
-        ``0 < val_fraction < 1`` both splits get at least one group.
+        Group -> ``Split.TRAIN``, ``Split.VAL`` or ``Split.TEST``. Each split whose fraction is
+        in (0, 1) gets at least one group, and train keeps one, where there are enough groups.
     """
     ordered = sorted(set(groups))
-    num_val = int(round(val_fraction * len(ordered)))
-    if 0.0 < val_fraction < 1.0 and len(ordered) >= 2:
-        num_val = min(max(num_val, 1), len(ordered) - 1)
-    order = np.random.default_rng(seed).permutation(len(ordered))
-    val = {ordered[i] for i in order[:num_val].tolist()}
-    return {g: Split.VAL if g in val else Split.TRAIN for g in ordered}
+    count = len(ordered)
+    num_val = int(round(val_fraction * count))
+    if 0.0 < val_fraction < 1.0 and count >= 2:
+        num_val = min(max(num_val, 1), count - 1)
+    num_test = int(round(test_fraction * count))
+    if 0.0 < test_fraction < 1.0 and count - num_val >= 2:
+        num_test = min(max(num_test, 1), count - num_val - 1)
+    num_test = min(num_test, count - num_val)
+    order = np.random.default_rng(seed).permutation(count).tolist()
+    val = {ordered[i] for i in order[:num_val]}
+    test = {ordered[i] for i in order[num_val:num_val + num_test]}
+    return {g: Split.VAL if g in val else Split.TEST if g in test else Split.TRAIN
+            for g in ordered}
 
 
 def window_starts(valid: np.ndarray, window_steps: int, stride_steps: int) -> np.ndarray:
@@ -624,20 +649,29 @@ def _lane_map(lanelet_network: Any, path: Path) -> LaneMap:
             raise InvalidValueError(f"{path}: lanelet {la.lanelet_id} has a NaN or infinite "
                                     "bound coordinate, expected finite metres")
         centerlines.append(line)
+    lane_ids = np.array([la.lanelet_id for la in lanelets], np.int64)
+    successors = [np.array(sorted(la.successor), np.int64) for la in lanelets]
+    predecessors = [np.array(sorted(la.predecessor), np.int64) for la in lanelets]
+    typed = np.array([LaneletType.INTERSECTION in (la.lanelet_type or ())
+                      or la.lanelet_id in in_intersection for la in lanelets], bool)
+    if not typed.any() and not lanelet_network.intersections:
+        # 2018b (and 2020a maps without intersection data): derive it from the geometry
+        typed = junction_lanes(lane_ids, centerlines, successors, predecessors, [
+            np.array([r for r in (la.adj_left, la.adj_right) if r is not None], np.int64)
+            for la in lanelets])
     lanes = LaneMap(
-        lane_ids=np.array([la.lanelet_id for la in lanelets], np.int64),
+        lane_ids=lane_ids,
         source_lane_ids=[str(la.lanelet_id) for la in lanelets],
         centerlines_m=centerlines,
-        successors=[np.array(sorted(la.successor), np.int64) for la in lanelets],
-        predecessors=[np.array(sorted(la.predecessor), np.int64) for la in lanelets],
+        successors=successors,
+        predecessors=predecessors,
         left_neighbor=np.array([la.adj_left if la.adj_left is not None
                                 and la.adj_left_same_direction else -1 for la in lanelets],
                                np.int64),
         right_neighbor=np.array([la.adj_right if la.adj_right is not None
                                  and la.adj_right_same_direction else -1 for la in lanelets],
                                 np.int64),
-        is_intersection=np.array([LaneletType.INTERSECTION in (la.lanelet_type or ())
-                                  or la.lanelet_id in in_intersection for la in lanelets], bool),
+        is_intersection=typed,
     )
     lanes.validate(str(path))
     return lanes
@@ -928,14 +962,16 @@ class CommonRoadAdapter(SourceAdapter):
         self.stats = ImportStats()
         self.all_files = discover_files(inputs)
         self.groups = assign_groups((file_group(p) for p in self.all_files),
-                                    self.cfg.val_fraction, self.cfg.split_seed)
+                                    self.cfg.val_fraction, self.cfg.split_seed,
+                                    self.cfg.test_fraction)
         self._files = [p for p in self.all_files if self.cfg.split is Split.ALL
                        or self.groups[file_group(p)] is self.cfg.split]
         if not self._files:
             raise EmptyInputError(f"{len(self.all_files)} CommonRoad file(s) in "
                                   f"{len(self.groups)} group(s), none in split "
                                   f"{self.cfg.split.value} (val_fraction="
-                                  f"{self.cfg.val_fraction}), expected at least one")
+                                  f"{self.cfg.val_fraction}, test_fraction="
+                                  f"{self.cfg.test_fraction}), expected at least one")
 
     def input_files(self) -> list[Path]:
         """The files of the chosen split, sorted by name."""
@@ -956,6 +992,10 @@ class CommonRoadAdapter(SourceAdapter):
             "split_seed": cfg.split_seed,
             "val_groups": sorted(g for g, s in self.groups.items() if s is Split.VAL),
             "train_groups": sorted(g for g, s in self.groups.items() if s is Split.TRAIN),
+            # only with a test split, so sets made before it existed stay up to date
+            **({"test_fraction": cfg.test_fraction,
+                "test_groups": sorted(g for g, s in self.groups.items() if s is Split.TEST)}
+               if cfg.test_fraction > 0 else {}),
         }
 
     def _records(self) -> Iterator[CommonRoadFile]:

@@ -83,3 +83,58 @@ def kept_neighbors(keep: np.ndarray, index: np.ndarray, lane_ids: np.ndarray) ->
     ok = index >= 0
     ok[ok] = keep[index[ok]]
     return np.where(ok, lane_ids[np.where(ok, index, 0)], -1).astype(np.int64)
+
+
+def junction_lanes(lane_ids: np.ndarray, centerlines_m: list[np.ndarray],
+                   successors: list[np.ndarray], predecessors: list[np.ndarray],
+                   neighbors: list[np.ndarray]) -> np.ndarray:
+    """Lanes that are part of a junction, from the lane graph's geometry alone.
+
+    For maps that carry no intersection attribute (CommonRoad 2018b): a lane is in a junction
+    when
+
+    * three or more lanes meet at one of its ends: it is one of two or more successors of a
+      lane (a fork: straight / turn) or one of two or more predecessors of a lane (a merge), or
+    * its centerline crosses the centerline of another lane that is neither its successor,
+      predecessor, neighbour, nor a branch of the same fork or merge (crossing paths inside an
+      intersection). Touching at an end point is not crossing.
+
+    Args:
+        lane_ids: ``[L]`` int64 lane ids.
+        centerlines_m: ``L`` arrays ``[P_l, 2]``, metres.
+        successors: ``L`` int64 arrays of lane ids.
+        predecessors: ``L`` int64 arrays of lane ids.
+        neighbors: ``L`` int64 arrays of lane ids adjacent to each lane (left/right, any
+            direction).
+
+    Returns:
+        ``[L]`` bool.
+    """
+    from shapely import LineString, STRtree
+
+    count = len(lane_ids)
+    if count == 0:
+        return np.zeros(0, bool)
+    index = {int(lane): i for i, lane in enumerate(lane_ids.tolist())}
+    flagged = np.zeros(count, bool)
+    related: list[set[int]] = [set() for _ in range(count)]
+    for i in range(count):
+        for refs in (successors[i], predecessors[i], neighbors[i]):
+            for ref in refs.tolist():
+                j = index.get(int(ref))
+                if j is not None:
+                    related[i].add(j)
+                    related[j].add(i)
+        for branches in (successors[i], predecessors[i]):
+            members = [index[int(r)] for r in branches.tolist() if int(r) in index]
+            if len(members) >= 2:
+                flagged[members] = True
+                for a in members:
+                    related[a].update(members)
+    lines = [LineString(np.asarray(c, np.float64)) for c in centerlines_m]
+    tree = STRtree(lines)
+    left, right = tree.query(lines, predicate="crosses")
+    for a, b in zip(left.tolist(), right.tolist(), strict=True):
+        if a != b and b not in related[a]:
+            flagged[a] = flagged[b] = True
+    return flagged

@@ -9,6 +9,7 @@ from typing import Any
 
 from teachers.config import build_dataclass, dataclass_to_dict
 from teachers.errors import ConfigError
+from teachers.models.scorer import ScorerKind
 
 __all__ = ["BackboneKind", "ModelConfig"]
 
@@ -44,7 +45,12 @@ class ModelConfig:
         use_goal: Two-stage decoding (goal prediction, then goal-conditioned trajectory
             completion). False: regress the K trajectories directly from ``phi``.
         use_refinement: Refine the stage-1 trajectories with a residual block that also
-            predicts the mode scores. False: scores from a linear layer on stage-1 features.
+            predicts the mode scores. False: the stage-1 modes are scored instead.
+        scorer: How the goal/refinement modes are scored (the goal-free baseline scores with
+            one linear layer on ``phi``): ``joint`` (default) attends over the scene and every
+            candidate trajectory; ``linear`` is one shared linear layer per mode feature (the
+            paper's ``Cls``; it scored at chance on NGSIM, see docs/RESULTS.md).
+        scorer_layers: Self-attention blocks of the joint scorer.
         num_heads: Attention heads; must divide ``hidden_dim``.
         tpcn_blocks: Dual-representation (point + voxel) blocks of the TPCN backbone.
         voxel_size_m: Side of one BEV cell of the TPCN voxel branch, metres.
@@ -69,6 +75,8 @@ class ModelConfig:
     lane_points: int = 10
     use_goal: bool = True
     use_refinement: bool = True
+    scorer: ScorerKind = ScorerKind.JOINT
+    scorer_layers: int = 1
     num_heads: int = 4
     tpcn_blocks: int = 2
     voxel_size_m: float = 2.0
@@ -103,6 +111,7 @@ class ModelConfig:
             ("future_steps", self.future_steps >= 1, ">= 1"),
             ("lane_points", self.lane_points >= 2, ">= 2"),
             ("num_heads", self.num_heads >= 1, ">= 1"),
+            ("scorer_layers", self.scorer_layers >= 1, ">= 1"),
             ("num_heads", self.hidden_dim % max(self.num_heads, 1) == 0,
              f"a divisor of hidden_dim={self.hidden_dim}"),
             ("tpcn_blocks", self.tpcn_blocks >= 1, ">= 1"),
@@ -135,6 +144,9 @@ class ModelConfig:
         if not isinstance(self.backbone, BackboneKind):
             raise ConfigError(f"ModelConfig.backbone={self.backbone!r}: expected a BackboneKind "
                               f"(one of {[b.value for b in BackboneKind]})")
+        if not isinstance(self.scorer, ScorerKind):
+            raise ConfigError(f"ModelConfig.scorer={self.scorer!r}: expected a ScorerKind "
+                              f"(one of {[s.value for s in ScorerKind]})")
         for f in fields(self):
             value = getattr(self, f.name)
             if f.type == "int" and (isinstance(value, bool) or not isinstance(value, int)):

@@ -12,6 +12,7 @@ import torch
 from torch import Tensor, nn
 
 from teachers.models.layers import MLP
+from teachers.models.scorer import JointModeScorer, ScorerKind
 
 __all__ = ["CompletionHead", "DirectRegressionHead", "GoalHead", "RefinementHead"]
 
@@ -57,19 +58,28 @@ class CompletionHead(nn.Module):
         in_dim: C, channels of ``phi``.
         future_steps: T.
         position_scale_m: Goals are divided by, trajectories regressed in units of, this length.
-        with_scores: Also score each mode with a linear layer on its hidden feature (used when
-            there is no refinement stage to score the modes).
+        with_scores: Also score the modes (used when there is no refinement stage to score
+            them), with the scorer named by ``scorer``.
         dropout: Dropout probability.
+        scorer: ``linear`` (a linear layer on each mode's hidden feature) or ``joint`` (see
+            :class:`~teachers.models.scorer.JointModeScorer`).
+        num_heads: Attention heads of the joint scorer.
+        scorer_layers: Self-attention blocks of the joint scorer.
     """
 
     def __init__(self, in_dim: int, future_steps: int, position_scale_m: float,
-                 with_scores: bool, dropout: float = 0.0) -> None:
+                 with_scores: bool, dropout: float = 0.0,
+                 scorer: ScorerKind = ScorerKind.LINEAR, num_heads: int = 4,
+                 scorer_layers: int = 1) -> None:
         super().__init__()
         self.future_steps = future_steps
         self.position_scale_m = position_scale_m
         self.body = _hidden_stack(in_dim + 2, in_dim, dropout)
         self.reg = nn.Linear(in_dim, future_steps * 2)
-        self.cls = nn.Linear(in_dim, 1) if with_scores else None
+        self.cls = nn.Linear(in_dim, 1) if with_scores and scorer is ScorerKind.LINEAR else None
+        self.scorer = JointModeScorer(in_dim, in_dim, future_steps, num_heads, scorer_layers,
+                                      dropout) \
+            if with_scores and scorer is ScorerKind.JOINT else None
 
     def forward(self, phi: Tensor, goals_rel_m: Tensor) -> tuple[Tensor, Tensor | None]:
         """Complete one trajectory per goal.
@@ -86,9 +96,13 @@ class CompletionHead(nn.Module):
         x = torch.cat([phi.unsqueeze(1).expand(b, k, phi.shape[-1]),
                        goals_rel_m / self.position_scale_m], dim=-1)
         hidden = self.body(x)
-        traj = self.reg(hidden).view(b, k, self.future_steps, 2) * self.position_scale_m
-        scores = None if self.cls is None else self.cls(hidden).squeeze(-1)
-        return traj, scores
+        traj_units = self.reg(hidden).view(b, k, self.future_steps, 2)
+        scores: Tensor | None = None
+        if self.cls is not None:
+            scores = self.cls(hidden).squeeze(-1)
+        elif self.scorer is not None:
+            scores = self.scorer(hidden, traj_units, phi)
+        return traj_units * self.position_scale_m, scores
 
 
 class DirectRegressionHead(nn.Module):
@@ -132,10 +146,17 @@ class RefinementHead(nn.Module):
         future_steps: T.
         position_scale_m: Positions are divided by, offsets regressed in units of, this length.
         dropout: Dropout probability.
+        scorer: ``linear`` (the paper's ``Cls``: a linear layer on each mode's residual
+            feature) or ``joint`` (:class:`~teachers.models.scorer.JointModeScorer` on the
+            residual features and the refined trajectories).
+        num_heads: Attention heads of the joint scorer.
+        scorer_layers: Self-attention blocks of the joint scorer.
     """
 
     def __init__(self, in_dim: int, history_steps: int, future_steps: int,
-                 position_scale_m: float, dropout: float = 0.0) -> None:
+                 position_scale_m: float, dropout: float = 0.0,
+                 scorer: ScorerKind = ScorerKind.LINEAR, num_heads: int = 4,
+                 scorer_layers: int = 1) -> None:
         super().__init__()
         dim = 2 * in_dim
         self.history_steps = history_steps
@@ -149,7 +170,9 @@ class RefinementHead(nn.Module):
         self.reg = nn.Linear(dim, 2 * future_steps)
         nn.init.zeros_(self.reg.weight)
         nn.init.zeros_(self.reg.bias)
-        self.cls = nn.Linear(dim, 1)
+        self.cls = nn.Linear(dim, 1) if scorer is ScorerKind.LINEAR else None
+        self.scorer = JointModeScorer(dim, in_dim, future_steps, num_heads, scorer_layers,
+                                      dropout) if scorer is ScorerKind.JOINT else None
 
     def forward(self, phi: Tensor, traj_xy_m: Tensor, hist_xy_m: Tensor) -> tuple[Tensor, Tensor]:
         """Offsets and scores of K anchor trajectories.
@@ -173,5 +196,10 @@ class RefinementHead(nn.Module):
                        phi.unsqueeze(1).expand(b, k, phi.shape[-1])], dim=-1)
         hidden = self.inp(x)
         hidden = torch.relu(hidden + self.residual(hidden))
-        delta = self.reg(hidden).view(b, k, self.future_steps, 2) * self.position_scale_m
-        return delta, self.cls(hidden).squeeze(-1)
+        delta_units = self.reg(hidden).view(b, k, self.future_steps, 2)
+        if self.cls is not None:
+            scores = self.cls(hidden).squeeze(-1)
+        else:
+            assert self.scorer is not None
+            scores = self.scorer(hidden, traj.view(b, k, self.future_steps, 2) + delta_units, phi)
+        return delta_units * self.position_scale_m, scores

@@ -108,14 +108,17 @@ class MISCModel(nn.Module):
         self.direct: DirectRegressionHead | None = None
         if config.use_goal:
             self.goal_head = GoalHead(dim, config.num_modes, scale, drop)
-            self.completion = CompletionHead(dim, config.future_steps, scale, stage1_scores, drop)
+            self.completion = CompletionHead(dim, config.future_steps, scale, stage1_scores, drop,
+                                             config.scorer, config.num_heads,
+                                             config.scorer_layers)
         else:
             self.direct = DirectRegressionHead(dim, config.num_modes, config.future_steps, scale,
                                                stage1_scores, drop)
         self.refinement: RefinementHead | None = None
         if config.use_refinement:
             self.refinement = RefinementHead(dim, config.history_steps, config.future_steps,
-                                             scale, drop)
+                                             scale, drop, config.scorer, config.num_heads,
+                                             config.scorer_layers)
 
     def encode_map(self, batch: Mapping[str, Tensor]) -> MapCache:
         """Encode the batch's lanes once, for both windows.

@@ -41,6 +41,28 @@ class ClsLoss(enum.Enum):
     CROSS_ENTROPY = "cross_entropy"
 
 
+class SelectMetric(enum.Enum):
+    """Validation metric (lower is better) whose best epoch becomes ``best.pt``.
+
+    ``brier_min_fde_6`` (the default) is the official Argoverse ranking metric: minFDE6 plus
+    ``(1 - p)^2`` of the best mode, so it rewards both the trajectories and the scores;
+    ``min_fde_6`` alone never looks at the scores.
+    """
+
+    BRIER_MIN_FDE_6 = "brier_min_fde_6"
+    MIN_FDE_6 = "min_fde_6"
+    MIN_ADE_6 = "min_ade_6"
+    MR_6 = "mr_6"
+    MIN_FDE_1 = "min_fde_1"
+    MIN_ADE_1 = "min_ade_1"
+    MR_1 = "mr_1"
+
+    @property
+    def top_k(self) -> int:
+        """The K the metric needs (its suffix)."""
+        return int(self.value.rsplit("_", 1)[1])
+
+
 class Schedule(enum.Enum):
     """Learning-rate schedule over epochs."""
 
@@ -81,8 +103,9 @@ class LossConfig:
         goal_weight: Weight of the WTA Huber loss on goals (used when the goal head is on).
         cls_weight: Weight of the softmin (soft-assignment) classification loss.
         cls_temperature_m: Temperature of the softmin over displacements, metres.
-        cls_loss: ``huber`` (the paper's Huber between softmax probabilities and the softmin
-            targets) or ``cross_entropy`` (to the same targets; scores learn much faster).
+        cls_loss: ``cross_entropy`` (default: to the softmin targets; its gradient on the
+            logits is ``p - q``) or ``huber`` (the paper's Huber between softmax probabilities
+            and the same targets, whose gradient is too small to move the scores off uniform).
         temporal: Temporal consistency on the window shifted by ``features.shift_steps``.
         temporal_weight: Its weight.
         temporal_stop_grad: Treat the shifted window's prediction as the target (no gradient,
@@ -106,7 +129,7 @@ class LossConfig:
     goal_weight: float = 1.0
     cls_weight: float = 1.0
     cls_temperature_m: float = 1.0
-    cls_loss: ClsLoss = ClsLoss.HUBER
+    cls_loss: ClsLoss = ClsLoss.CROSS_ENTROPY
     temporal: bool = False
     temporal_weight: float = 1.0
     temporal_stop_grad: bool = True
@@ -195,6 +218,8 @@ class TrainConfig:
         device: "cpu", "cuda" or "cuda:N".
         num_threads: torch intra-op threads (0: torch's default).
         log_tensorboard: Also write TensorBoard event files (needs the tensorboard package).
+        select_metric: Validation metric whose lowest epoch is saved as ``best.pt`` (without a
+            validation set: the training loss).
         data: Inputs.
         features: Model-facing view of the scenarios.
         model: Architecture.
@@ -207,6 +232,7 @@ class TrainConfig:
     device: str = "cpu"
     num_threads: int = 0
     log_tensorboard: bool = False
+    select_metric: SelectMetric = SelectMetric.BRIER_MIN_FDE_6
     data: DataConfig = field(default_factory=DataConfig)
     features: FeatureConfig = field(default_factory=FeatureConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -224,6 +250,10 @@ class TrainConfig:
             raise ConfigError("loss.temporal needs features.shift_steps >= 1")
         if self.loss.temporal and self.features.shift_steps >= self.features.future_steps:
             raise ConfigError("features.shift_steps must be < features.future_steps")
+        if self.select_metric.top_k > self.model.num_modes:
+            raise ConfigError(f"select_metric={self.select_metric.value} needs K >= "
+                              f"{self.select_metric.top_k} modes, but model.num_modes="
+                              f"{self.model.num_modes}")
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ConfigError(f"device {self.device!r}: expected cpu, cuda or cuda:N")
 

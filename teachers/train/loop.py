@@ -45,9 +45,6 @@ from teachers.train.checkpoint import (
 from teachers.train.config import Schedule, TrainConfig
 from teachers.train.objective import MISCObjective
 
-#: Validation metric that picks ``best.pt``.
-BEST_METRIC = "val_min_fde_6"
-
 log = logging.getLogger(__name__)
 
 
@@ -260,7 +257,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
                 metrics = evaluate_store(model, val_store, batch_size=64, device=device)
                 row.update({f"val_{k}": v for k, v in metrics.items()})
             history.append(row)
-            score = row.get(BEST_METRIC, row.get("train_total", math.inf))
+            score = row.get(f"val_{cfg.select_metric.value}", row.get("train_total", math.inf))
             improved = score < best
             best = min(best, score)
             state = {"epoch": epoch, "model": model.state_dict(),
@@ -295,13 +292,26 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
     return TrainResult(run_dir, best_path, history)
 
 
+def legacy_config(values: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint's config dict with the defaults of the version that wrote it filled in.
+
+    Checkpoints written before ``model.scorer`` existed scored modes with the linear layer;
+    their configs lack the key, and today's default (``joint``) would not fit their weights.
+    """
+    model = dict(values.get("model", {}))
+    if "scorer" in model:
+        return values
+    model["scorer"] = "linear"
+    return {**values, "model": model}
+
+
 def model_from_checkpoint(path: Path, device: torch.device | str = "cpu",
                           ) -> tuple[MISCModel, TrainConfig]:
     """Rebuild the model and its training config from a checkpoint."""
     from teachers.train.config import train_config_from_dict
 
     state = load_checkpoint(path)
-    cfg = train_config_from_dict(state["config"])
+    cfg = train_config_from_dict(legacy_config(state["config"]))
     model = MISCModel(cfg.model)
     try:
         model.load_state_dict(state["model"])

@@ -194,7 +194,10 @@ def test_group_split_of_real_files_never_shares_a_group(ngsim_dir: Path) -> None
     # Deterministic, and independent of the order the groups arrive in.
     assert assign_groups(reversed([file_group(p) for p in files]), 0.2, 0) == groups
     assert assign_groups(groups, 0.2, 1) != groups
-    adapters = {s: CommonRoadAdapter([ngsim_dir], CommonRoadConfig(split=s)) for s in Split}
+    adapters = {s: CommonRoadAdapter([ngsim_dir], CommonRoadConfig(split=s)) for s in Split
+                if s is not Split.TEST}
+    with pytest.raises(EmptyInputError, match="none in split test"):
+        CommonRoadAdapter([ngsim_dir], CommonRoadConfig(split=Split.TEST))
     train_files = set(adapters[Split.TRAIN].input_files())
     val_files = set(adapters[Split.VAL].input_files())
     assert not train_files & val_files
@@ -202,6 +205,50 @@ def test_group_split_of_real_files_never_shares_a_group(ngsim_dir: Path) -> None
     assert {file_group(p) for p in train_files}.isdisjoint({file_group(p) for p in val_files})
     assert adapters[Split.TRAIN].config() != adapters[Split.VAL].config()
     assert adapters[Split.TRAIN].config()["val_groups"] == sorted(val)
+
+
+def test_three_way_split_of_real_files(ngsim_dir: Path) -> None:
+    files = sorted(ngsim_dir.glob("*.xml"))
+    two = assign_groups((file_group(p) for p in files), 0.2, seed=0)
+    three = assign_groups((file_group(p) for p in files), 0.2, seed=0, test_fraction=0.2)
+    counts = {s: sum(v is s for v in three.values()) for s in Split}
+    assert counts == {Split.ALL: 0, Split.TRAIN: 23, Split.VAL: 8, Split.TEST: 8}  # 39 groups
+    # the validation groups do not move when a test split is carved out of train
+    assert {g for g, s in three.items() if s is Split.VAL} == \
+        {g for g, s in two.items() if s is Split.VAL}
+    adapters = {s: CommonRoadAdapter([ngsim_dir], CommonRoadConfig(split=s, test_fraction=0.2))
+                for s in (Split.TRAIN, Split.VAL, Split.TEST)}
+    file_sets = [set(a.input_files()) for a in adapters.values()]
+    groups_of = [{file_group(p) for p in f} for f in file_sets]
+    for i in range(3):
+        for j in range(i + 1, 3):
+            assert not file_sets[i] & file_sets[j] and not groups_of[i] & groups_of[j]
+    assert set().union(*file_sets) == set(files)
+    cfg = adapters[Split.TEST].config()
+    assert cfg["test_groups"] == sorted(groups_of[2]) and cfg["test_fraction"] == 0.2
+    # without a test split the config (and so the manifest) is what it was before
+    assert "test_groups" not in CommonRoadAdapter([ngsim_dir], CommonRoadConfig(
+        split=Split.VAL)).config()
+
+
+@pytest.mark.parametrize(("groups", "val", "test", "expected"), [
+    (10, 0.2, 0.2, (6, 2, 2)),
+    (10, 0.2, 0.0, (8, 2, 0)),
+    (3, 0.2, 0.2, (1, 1, 1)),    # each non-empty fraction gets a group, train keeps one
+    (2, 0.2, 0.2, (1, 1, 0)),    # too few groups for a test split
+    (5, 0.0, 0.4, (3, 0, 2)),
+    (4, 0.5, 0.5, (1, 2, 1)),    # train keeps a group
+])
+def test_assign_groups_counts(groups: int, val: float, test: float,
+                              expected: tuple[int, int, int]) -> None:
+    split = assign_groups([f"g{i}" for i in range(groups)], val, 0, test_fraction=test)
+    assert tuple(sum(s is want for s in split.values())
+                 for want in (Split.TRAIN, Split.VAL, Split.TEST)) == expected
+
+
+def test_test_fraction_is_checked() -> None:
+    with pytest.raises(ConfigError, match="test_fraction"):
+        CommonRoadConfig(val_fraction=0.5, test_fraction=0.6)
 
 
 @given(st.sets(st.text("ab_-1", min_size=1, max_size=6), max_size=12), st.floats(0, 1),

@@ -259,3 +259,30 @@ def test_brier_is_at_least_min_fde(scene, top_k) -> None:
     brier = brier_min_fde(pred, gt, probs, top_k)
     assert (brier >= min_fde).all()
     assert (brier <= min_fde + 1.0).all()
+
+
+def test_near_intersection_hand_worked() -> None:
+    from teachers.metrics.subsets import near_intersection
+
+    # scenario 0: junction lane at x=10, path reaches x=6 -> 4 m away: in at radius 5
+    # scenario 1: the near lane is no junction, the junction lane is 20 m away: out
+    # scenario 2: junction lane points are padding only: out
+    lane_xy = np.zeros((3, 2, 2, 2))
+    lane_xy[:, 0] = [[10.0, 0.0], [12.0, 0.0]]
+    lane_xy[:, 1] = [[0.0, 1.0], [5.0, 1.0]]
+    lane_valid = np.ones((3, 2, 2), bool)
+    lane_valid[2, 0] = False
+    inter = np.array([[True, False], [False, False], [True, False]])
+    inter[1, 0] = False
+    lane_xy[1, 1] = [[26.0, 0.0], [30.0, 0.0]]
+    inter[1, 1] = True
+    path = np.array([[[0.0, 0.0], [3.0, 0.0], [6.0, 0.0]]] * 3)
+    valid = np.ones((3, 3), bool)
+    got = near_intersection(lane_xy, lane_valid, inter, path, valid, radius_m=5.0)
+    assert got.tolist() == [True, False, False]
+    assert near_intersection(lane_xy, lane_valid, inter, path, valid, 3.9).tolist() == \
+        [False, False, False]
+    valid[0, 2] = False  # the path point that came close is not observed
+    assert not near_intersection(lane_xy, lane_valid, inter, path, valid, 5.0)[0]
+    with pytest.raises(ValueError, match="radius_m"):
+        near_intersection(lane_xy, lane_valid, inter, path, valid, 0.0)

@@ -112,3 +112,42 @@ def test_same_seed_gives_identical_checkpoint_and_metrics_bytes(
     for name in ["checkpoints/epoch-000.pt", "metrics.csv", "best.pt"]:
         assert (a.run_dir / name).read_bytes() == (b.run_dir / name).read_bytes(), name
     assert (a.run_dir / "timing.csv").exists()
+
+
+@pytest.mark.parametrize("metric", ["brier_min_fde_6", "min_fde_1", "min_fde_6"])
+def test_best_checkpoint_is_the_epoch_with_the_lowest_select_metric(
+        tmp_path: Path, synthetic_shards: tuple[Path, Path], metric: str) -> None:
+    cfg = _cfg(synthetic_shards, f"select_metric={metric}", "optim.epochs=3")
+    result = train(cfg, tmp_path / "run")
+    rows = list(csv.DictReader((result.run_dir / "metrics.csv").open()))
+    values = [float(r[f"val_{metric}"]) for r in rows]
+    first_lowest = values.index(min(values))
+    assert load_checkpoint(result.best_checkpoint)["epoch"] == first_lowest
+
+
+def test_select_metric_is_checked() -> None:
+    from teachers.errors import ConfigError
+
+    assert load_train_config(None, []).select_metric.value == "brier_min_fde_6"
+    with pytest.raises(ConfigError, match="select_metric"):
+        load_train_config(None, ["select_metric=val_loss"])
+    with pytest.raises(ConfigError, match="needs K >= 6"):
+        load_train_config(None, ["model.num_modes=3"])
+    assert load_train_config(None, ["model.num_modes=3", "select_metric=min_fde_1"])
+
+
+def test_checkpoint_without_scorer_key_loads_as_linear(
+        tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
+    from teachers.models.scorer import ScorerKind
+    from teachers.train.checkpoint import save_checkpoint
+    from teachers.train.loop import model_from_checkpoint
+
+    result = train(_cfg(synthetic_shards, "model.scorer=linear", "optim.epochs=1"),
+                   tmp_path / "run")
+    state = load_checkpoint(result.best_checkpoint)
+    del state["config"]["model"]["scorer"]  # as written before the key existed
+    old = tmp_path / "old.pt"
+    save_checkpoint(old, state)
+    model, cfg = model_from_checkpoint(old)
+    assert cfg.model.scorer is ScorerKind.LINEAR
+    assert all(torch.equal(v, state["model"][k]) for k, v in model.state_dict().items())

@@ -1,0 +1,108 @@
+"""Mode scoring: which of the K candidate trajectories is the right one.
+
+Two scorers, chosen by :attr:`teachers.models.config.ModelConfig.scorer`:
+
+* ``"linear"``: one shared ``Linear(D, 1)`` on each mode's own hidden feature (built by the
+  heads themselves, as before this module existed, so older checkpoints still load). Each
+  mode is scored alone; the softmax over modes is the only place where the modes meet.
+* :class:`JointModeScorer` (``"joint"``, the default): every mode becomes a token built from its
+  hidden feature and its (gradient-free) trajectory; the K mode tokens and one scene token
+  (``phi``) pass through self-attention blocks, so each mode's score is computed with a view of
+  the scene and of every other candidate (a mode that duplicates a better one can give its
+  mass away), then one linear layer gives the logit.
+
+Both return raw logits ``[B, K]``; probabilities are their softmax over K. Trajectories enter
+relative to the anchor (the focal agent's last observed position), divided by
+``position_scale_m``, and detached: the classification loss trains the scorer and the trunk
+(``phi`` and the mode features), never moves the trajectories.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["JointModeScorer", "ScorerKind"]
+
+
+class ScorerKind(enum.StrEnum):
+    """How mode scores are computed.
+
+    Attributes:
+        LINEAR: A shared linear layer on each mode's hidden feature, modes scored alone.
+        JOINT: Self-attention over the K mode tokens and the scene token, then a linear layer.
+    """
+
+    LINEAR = "linear"
+    JOINT = "joint"
+
+
+class _Block(nn.Module):
+    """Pre-norm transformer block over tokens ``[B, S, C]``: self-attention, then an MLP."""
+
+    def __init__(self, dim: int, num_heads: int, dropout: float) -> None:
+        super().__init__()
+        self.norm1 = nn.LayerNorm(dim)
+        self.attn = nn.MultiheadAttention(dim, num_heads, dropout=dropout, batch_first=True)
+        self.norm2 = nn.LayerNorm(dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(inplace=True),
+                                 nn.Dropout(dropout), nn.Linear(2 * dim, dim))
+
+    def forward(self, tokens: Tensor) -> Tensor:
+        x = self.norm1(tokens)
+        tokens = tokens + self.attn(x, x, x, need_weights=False)[0]
+        out: Tensor = tokens + self.mlp(self.norm2(tokens))
+        return out
+
+
+class JointModeScorer(nn.Module):
+    """Scores the K modes jointly: attention of every mode over the scene and the other modes.
+
+    Tokens: ``mode_k = W_f hidden_k + MLP(traj_k) + W_p phi`` for k = 1..K, and a scene token
+    ``W_s phi``. ``num_layers`` pre-norm self-attention blocks mix all K + 1 tokens; the logit
+    of mode k is ``Linear(LayerNorm(mode_k))``.
+
+    Args:
+        mode_dim: D, channels of a mode's hidden feature.
+        phi_dim: C, channels of the scene feature ``phi``.
+        future_steps: T, steps per trajectory.
+        num_heads: Attention heads; must divide ``phi_dim``.
+        num_layers: Self-attention blocks.
+        dropout: Dropout probability in the blocks.
+    """
+
+    def __init__(self, mode_dim: int, phi_dim: int, future_steps: int, num_heads: int,
+                 num_layers: int = 1, dropout: float = 0.0) -> None:
+        super().__init__()
+        dim = phi_dim
+        self.feat = nn.Linear(mode_dim, dim)
+        self.traj = nn.Sequential(nn.Linear(2 * future_steps, dim), nn.LayerNorm(dim),
+                                  nn.ReLU(inplace=True), nn.Linear(dim, dim))
+        self.phi_mode = nn.Linear(phi_dim, dim)
+        self.phi_scene = nn.Linear(phi_dim, dim)
+        self.blocks = nn.ModuleList(_Block(dim, num_heads, dropout) for _ in range(num_layers))
+        self.norm = nn.LayerNorm(dim)
+        self.cls = nn.Linear(dim, 1)
+
+    def forward(self, mode_feat: Tensor, traj_rel: Tensor, phi: Tensor) -> Tensor:
+        """Logits of the K modes.
+
+        Args:
+            mode_feat: ``[B, K, D]`` hidden feature of each mode.
+            traj_rel: ``[B, K, T, 2]`` candidate trajectories relative to the anchor, in units
+                of ``position_scale_m`` (detached here).
+            phi: ``[B, C]`` scene feature of the focal agent.
+
+        Returns:
+            ``[B, K]`` logits.
+        """
+        b, k = traj_rel.shape[:2]
+        modes = (self.feat(mode_feat) + self.traj(traj_rel.detach().reshape(b, k, -1))
+                 + self.phi_mode(phi).unsqueeze(1))
+        tokens = torch.cat([self.phi_scene(phi).unsqueeze(1), modes], dim=1)
+        for block in self.blocks:
+            tokens = block(tokens)
+        scores: Tensor = self.cls(self.norm(tokens[:, 1:])).squeeze(-1)
+        return scores

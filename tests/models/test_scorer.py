@@ -1,0 +1,111 @@
+"""The joint mode scorer: shapes, equivariance, joint view, and that it learns what a
+per-mode linear scorer cannot."""
+
+import pytest
+import torch
+from torch import nn
+
+from teachers.errors import ConfigError
+from teachers.models.config import ModelConfig
+from teachers.models.heads import CompletionHead, RefinementHead
+from teachers.models.scorer import JointModeScorer, ScorerKind
+
+B, K, T, C, D = 5, 6, 4, 8, 12
+
+
+def _inputs(seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    return (torch.randn(B, K, D, generator=gen), torch.randn(B, K, T, 2, generator=gen),
+            torch.randn(B, C, generator=gen))
+
+
+def test_shape_and_mode_permutation_equivariance() -> None:
+    torch.manual_seed(0)
+    scorer = JointModeScorer(D, C, T, num_heads=2).eval()
+    feat, traj, phi = _inputs()
+    scores = scorer(feat, traj, phi)
+    assert scores.shape == (B, K)
+    perm = torch.tensor([3, 0, 5, 1, 4, 2])
+    torch.testing.assert_close(scorer(feat[:, perm], traj[:, perm], phi), scores[:, perm])
+
+
+def test_each_score_sees_the_other_modes_and_the_scene() -> None:
+    torch.manual_seed(0)
+    scorer = JointModeScorer(D, C, T, num_heads=2).eval()
+    feat, traj, phi = _inputs()
+    base = scorer(feat, traj, phi)
+    moved = traj.clone()
+    moved[:, 5] += 3.0  # only mode 5's trajectory changes
+    assert not torch.allclose(scorer(feat, moved, phi)[:, 0], base[:, 0])
+    assert not torch.allclose(scorer(feat, traj, phi + 1.0), base)
+
+
+def test_no_gradient_reaches_the_trajectories() -> None:
+    scorer = JointModeScorer(D, C, T, num_heads=2)
+    feat, traj, phi = _inputs()
+    traj.requires_grad_(True)
+    phi.requires_grad_(True)
+    scorer(feat, traj, phi).sum().backward()
+    assert traj.grad is None
+    assert phi.grad is not None and phi.grad.abs().sum() > 0
+
+
+def _task(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The scene (phi) names a direction; the right mode is the candidate that goes there.
+
+    Candidates are K random unit directions; mode features carry no information, so the
+    answer needs the scene and the trajectory together.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    angles = torch.rand(n, K, generator=gen) * 6.283
+    ends = torch.stack([angles.cos(), angles.sin()], -1)  # [n, K, 2]
+    traj = ends[:, :, None, :] * torch.linspace(0.25, 1.0, T)[None, None, :, None]
+    best = torch.randint(0, K, (n,), generator=gen)
+    goal = ends[torch.arange(n), best]
+    phi = torch.cat([goal, torch.zeros(n, C - 2)], -1)
+    return torch.zeros(n, K, D), traj, phi, best
+
+
+def test_joint_scorer_learns_the_scene_dependent_mode_a_linear_scorer_cannot() -> None:
+    torch.manual_seed(0)
+    feat, traj, phi, best = _task(512, 0)
+    scorer = JointModeScorer(D, C, T, num_heads=2)
+    linear = nn.Linear(D, 1)
+    for model in (scorer, linear):
+        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+        for _ in range(300):
+            logits = scorer(feat, traj, phi) if model is scorer else linear(feat).squeeze(-1)
+            loss = nn.functional.cross_entropy(logits, best)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    feat_t, traj_t, phi_t, best_t = _task(256, 1)
+    with torch.no_grad():
+        p_joint = scorer(feat_t, traj_t, phi_t).softmax(-1)[torch.arange(256), best_t]
+        p_linear = linear(feat_t).squeeze(-1).softmax(-1)[torch.arange(256), best_t]
+    assert float(p_joint.mean()) > 0.6
+    assert float(p_linear.mean()) == pytest.approx(1 / K, abs=0.02)
+
+
+@pytest.mark.parametrize("kind", list(ScorerKind))
+def test_heads_score_with_the_chosen_scorer(kind: ScorerKind) -> None:
+    torch.manual_seed(0)
+    ref = RefinementHead(C, 3, T, 10.0, scorer=kind, num_heads=2)
+    comp = CompletionHead(C, T, 10.0, with_scores=True, scorer=kind, num_heads=2)
+    phi = torch.randn(B, C)
+    delta, scores = ref(phi, torch.randn(B, K, T, 2), torch.randn(B, 3, 2))
+    assert delta.shape == (B, K, T, 2) and scores.shape == (B, K)
+    traj, scores1 = comp(phi, torch.randn(B, K, 2))
+    assert traj.shape == (B, K, T, 2) and scores1 is not None and scores1.shape == (B, K)
+    names = {n.split(".")[0] for n, _ in ref.named_parameters()}
+    assert ("scorer" in names) is (kind is ScorerKind.JOINT)
+    assert ("cls" in names) is (kind is ScorerKind.LINEAR)
+
+
+def test_scorer_config() -> None:
+    assert ModelConfig().scorer is ScorerKind.JOINT
+    assert ModelConfig.from_dict({"scorer": "linear"}).scorer is ScorerKind.LINEAR
+    with pytest.raises(ConfigError, match="scorer"):
+        ModelConfig.from_dict({"scorer": "attention"})
+    with pytest.raises(ConfigError, match="scorer_layers"):
+        ModelConfig(scorer_layers=0)
