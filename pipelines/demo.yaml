@@ -1,12 +1,15 @@
 # The README's main job (`make demo`): SUMO-simulated junction traffic, a handful of small
 # members, weighted k-means teacher targets, a MISC student, and one table of
 # baseline (members) vs ensemble (teacher targets as predictions) vs student.
+# Choices (every best epoch) are made on the val traffic; the table is on test traffic, a
+# third simulation seed that no stage looks at before `evaluate`.
 # Sized to finish in under 15 minutes on 2 CPU cores (579 s here from a clean clone, venv included).
 name: demo
 workdir: runs/demo
 vars:
   train_seconds: 120      # simulated seconds of training traffic (3,268 windows)
   val_seconds: 40         # simulated seconds of validation traffic, another seed
+  test_seconds: 40        # simulated seconds of held-out test traffic, a third seed
   members: 3
   member_epochs: 6
   student_epochs: 6
@@ -20,6 +23,10 @@ stages:
     run: [data, simulate, --seed, "1", --duration, "{val_seconds}", --network, grid,
           --out, "{workdir}/data/val"]
     outputs: ["{workdir}/data/val"]
+  - name: simulate-test
+    run: [data, simulate, --seed, "2", --duration, "{test_seconds}", --network, grid,
+          --out, "{workdir}/data/test"]
+    outputs: ["{workdir}/data/test"]
   - name: ensemble-train
     run: [ensemble-train, --config, pipelines/train/member.yaml, --members, "{members}",
           --seeds, "0,1,2,3,4", --lrs, "0.002", --train, "{workdir}/data/train",
@@ -32,21 +39,21 @@ stages:
           --out, "{workdir}/predictions/train", --jobs, "2", --overwrite]
     inputs: ["{workdir}/ensemble", "{workdir}/data/train"]
     outputs: ["{workdir}/predictions/train"]
-  - name: predict-val
-    run: [predict, --ensemble, "{workdir}/ensemble", --shards, "{workdir}/data/val",
-          --out, "{workdir}/predictions/val", --jobs, "2", --overwrite]
-    inputs: ["{workdir}/ensemble", "{workdir}/data/val"]
-    outputs: ["{workdir}/predictions/val"]
+  - name: predict-test
+    run: [predict, --ensemble, "{workdir}/ensemble", --shards, "{workdir}/data/test",
+          --out, "{workdir}/predictions/test", --jobs, "2", --overwrite]
+    inputs: ["{workdir}/ensemble", "{workdir}/data/test"]
+    outputs: ["{workdir}/predictions/test"]
   - name: cluster-train
     run: [cluster, --predictions, "{workdir}/predictions/train", --J, "{J}",
           --out, "{workdir}/targets/train", --overwrite]
     inputs: ["{workdir}/predictions/train"]
     outputs: ["{workdir}/targets/train"]
-  - name: cluster-val
-    run: [cluster, --predictions, "{workdir}/predictions/val", --J, "{J}",
-          --out, "{workdir}/targets/val", --overwrite]
-    inputs: ["{workdir}/predictions/val"]
-    outputs: ["{workdir}/targets/val"]
+  - name: cluster-test
+    run: [cluster, --predictions, "{workdir}/predictions/test", --J, "{J}",
+          --out, "{workdir}/targets/test", --overwrite]
+    inputs: ["{workdir}/predictions/test"]
+    outputs: ["{workdir}/targets/test"]
   - name: student
     run: [train, --config, pipelines/train/student.yaml, --train, "{workdir}/data/train",
           --val, "{workdir}/data/val", --targets, "{workdir}/targets/train",
@@ -57,16 +64,16 @@ stages:
     outputs: ["{workdir}/student"]
   - name: evaluate
     run: [evaluate, --ensemble, "{workdir}/ensemble", --checkpoint, "{workdir}/student/best.pt",
-          --targets, "{workdir}/targets/val", --shards, "{workdir}/data/val",
+          --targets, "{workdir}/targets/test", --shards, "{workdir}/data/test",
           --max-shift, "3", --out, "{workdir}/report"]
-    inputs: ["{workdir}/ensemble", "{workdir}/student", "{workdir}/targets/val",
-             "{workdir}/data/val"]
+    inputs: ["{workdir}/ensemble", "{workdir}/student", "{workdir}/targets/test",
+             "{workdir}/data/test"]
     outputs: ["{workdir}/report/metrics.json"]
   - name: plot
-    run: [plot, auto, --shards, "{workdir}/data/val",
-          --predictions, "{workdir}/predictions/val", --targets, "{workdir}/targets/val",
+    run: [plot, auto, --shards, "{workdir}/data/test",
+          --predictions, "{workdir}/predictions/test", --targets, "{workdir}/targets/test",
           --checkpoint, "{workdir}/student/best.pt", --out, "{workdir}/report/scenario.png"]
-    inputs: ["{workdir}/predictions/val", "{workdir}/targets/val", "{workdir}/student"]
+    inputs: ["{workdir}/predictions/test", "{workdir}/targets/test", "{workdir}/student"]
     outputs: ["{workdir}/report/scenario.png"]
 summary: ["{workdir}/report/metrics.md", "{workdir}/report/scenario.png",
           "{workdir}/report/metrics.json"]

@@ -1061,6 +1061,18 @@ _FIG4 = (("t3-goal-ref", "goal + ref., no temporal consistency"),
          ("t3-misc", "full MISC (temporal + spatial + TTC)"))
 
 
+def _save_figure(fig: Any, ax: Any, path: Path) -> None:
+    """Grid, legend, tight layout; write ``path`` (creating its folder) and close."""
+    import matplotlib.pyplot as plt
+
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def plot_inconsistency(outcome: Outcome, cfg: AblationConfig, path: Path) -> bool:
     """Fig. 4: inconsistency (m) against s, with and without temporal consistency.
 
@@ -1085,12 +1097,7 @@ def plot_inconsistency(outcome: Outcome, cfg: AblationConfig, path: Path) -> boo
     ax.set_title(f"{cfg.name}\ninconsistency vs shift, mean ± std over seeds", fontsize=9)
     ax.set_xticks(range(1, cfg.max_shift + 1))
     ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    _save_figure(fig, ax, path)
     return True
 
 
@@ -1127,12 +1134,7 @@ def plot_curves(outcome: Outcome, cfg: AblationConfig, path: Path) -> bool:
     ax.set_xlabel("epoch")
     ax.set_ylabel("val brier-minFDE6")
     ax.set_title(f"{cfg.name}: training curves (dots: best epochs)", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    _save_figure(fig, ax, path)
     return True
 
 

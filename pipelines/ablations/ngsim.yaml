@@ -50,6 +50,8 @@ base:                       # every run: this TrainConfig plus the row's overrid
   features: {history_steps: 20, future_steps: 30, shift_steps: 1, max_agents: 16,
              max_lanes: 48}
   model: {backbone: vectornet, hidden_dim: 32, num_heads: 4, scorer: joint}
-  loss: {cls_loss: cross_entropy}
+  # softmin temperature 5 m, not 1 m: on val (seed 0, 6 epochs, goal + refinement) minFDE1
+  # 2.78-2.95 m over the last three epochs against 3.15-3.68 m, minFDE6 0.97-1.01 vs 1.05-1.28
+  loss: {cls_loss: cross_entropy, cls_temperature_m: 5.0}
   optim: {epochs: 10, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
   augment: {enabled: true}

@@ -13,6 +13,9 @@ model:
 # 2.72 vs 2.75 m; see loss.cls_loss in teachers/train/config.py.
 loss:
   cls_loss: cross_entropy
+  # softmin temperature 5 m: on NGSIM val (seed 0, 6 epochs) minFDE1 2.78-2.95 m over the
+  # last three epochs against 3.15-3.68 m at 1 m (see pipelines/ablations/ngsim.yaml)
+  cls_temperature_m: 5.0
   temporal: true
   matching: bidirectional
   similarity: fde
