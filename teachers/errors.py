@@ -52,6 +52,10 @@ class SchemaVersionError(SchemaError):
     """A shard set was written with another schema version than this package reads."""
 
 
+class OutputPathError(TeachersError):
+    """An output path cannot be created or written (below a regular file, no permission)."""
+
+
 class StaleShardsError(TeachersError):
     """An output directory holds shards made from other inputs or another configuration."""
 

@@ -13,6 +13,13 @@ crash never leaves a partial file under a final name. While a set is being writt
 ``manifest.partial.json`` holds the config and input hashes; a re-run with the same inputs keeps
 the shards already finished (their bytes are deterministic) and writes only the rest. A re-run
 with other inputs or another config raises :class:`StaleShardsError` unless ``overwrite``.
+
+Files get the mode the process umask gives new files (``0666 & ~umask``, as ``open`` would),
+not the ``0600`` of a bare temporary file, so a shared data directory stays readable. Hidden
+``.*.tmp`` files that a killed writer left behind are removed when the next writer of the same
+set starts. A manifest is checked when read: a ``shards`` list of plain file names inside the
+set (no ``..``, no separators) with integer row counts; :func:`shard_paths` also checks each
+shard's row count against its Parquet footer.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from teachers.data.schema import SCHEMA_VERSION, Scenario, scenarios_to_table, t
 from teachers.errors import (
     DuplicateIdError,
     InputFormatError,
+    OutputPathError,
     SchemaVersionError,
     StaleShardsError,
 )
@@ -43,15 +51,62 @@ PARTIAL_NAME = "manifest.partial.json"
 SHARD_PATTERN = "shard-{:05d}.parquet"
 
 
+def _new_file_mode() -> int:
+    """``0o666 & ~umask``: the mode ``open`` gives a new file under the current umask."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def make_output_dir(path: Path) -> None:
+    """``mkdir -p`` naming the path in a named error (below a file, no permission, ...).
+
+    Raises:
+        OutputPathError: The directory cannot be created.
+    """
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError as err:
+        raise OutputPathError(f"{path}: cannot create the output directory: {err.filename} "
+                              "exists and is not a directory") from err
+    except NotADirectoryError as err:
+        raise OutputPathError(f"{path}: cannot create the output directory: a part of the "
+                              "path is a regular file, expected directories") from err
+    except OSError as err:
+        raise OutputPathError(f"{path}: cannot create the output directory "
+                              f"({err.strerror or err})") from err
+
+
+def _temp_file(path: Path) -> tuple[int, str]:
+    """A hidden temporary file beside ``path`` (``.NAME.XXXX.tmp``), as ``(fd, name)``."""
+    make_output_dir(path.parent)
+    try:
+        return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as err:
+        raise OutputPathError(f"{path}: cannot write in {path.parent} "
+                              f"({err.strerror or err})") from err
+
+
+def remove_stale_temp_files(out_dir: Path) -> list[Path]:
+    """Delete the hidden ``.*.tmp`` files a killed writer left in ``out_dir``; return them."""
+    removed = []
+    if out_dir.is_dir():
+        for tmp in sorted(out_dir.glob(".*.tmp")):
+            if tmp.is_file():
+                tmp.unlink(missing_ok=True)
+                removed.append(tmp)
+    return removed
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same directory and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _temp_file(path)
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(tmp, _new_file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -65,14 +120,14 @@ def atomic_write_json(path: Path, obj: Any) -> None:
 
 def atomic_write_parquet(path: Path, table: pa.Table, **kwargs: Any) -> None:
     """Write a Parquet file atomically (temporary name in the same directory, then rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _temp_file(path)
     os.close(fd)
     try:
         kwargs.setdefault("compression", "zstd")
         pq.write_table(table, tmp, **kwargs)
         with open(tmp, "rb") as handle:
             os.fsync(handle.fileno())
+        os.chmod(tmp, _new_file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -134,14 +189,54 @@ def _chunks(items: Iterable[Scenario], size: int) -> Iterator[list[Scenario]]:
 
 
 def read_manifest(out_dir: Path) -> dict[str, Any] | None:
-    """The finished manifest of a shard set, or None where the set is not complete."""
+    """The finished manifest of a shard set, or None where the set is not complete.
+
+    Raises:
+        InputFormatError: The manifest is not valid JSON, lacks its ``shards`` list, or names
+            a shard outside the set or without an integer row count.
+    """
     path = out_dir / MANIFEST_NAME
     if not path.exists():
         return None
+    manifest = _read_json_file(path)
+    check_manifest(manifest, path)
+    return manifest
+
+
+def _read_json_file(path: Path) -> dict[str, Any]:
     try:
-        return dict(json.loads(path.read_text()))
+        data = json.loads(path.read_text())
     except json.JSONDecodeError as err:
-        raise InputFormatError(f"{path}: manifest is not valid JSON ({err})") from err
+        raise InputFormatError(f"{path}: manifest is not valid JSON ({err}); a truncated "
+                               "write? re-run the stage with --overwrite") from err
+    except UnicodeDecodeError as err:
+        raise InputFormatError(f"{path}: manifest is not UTF-8 text ({err})") from err
+    if not isinstance(data, dict):
+        raise InputFormatError(f"{path}: manifest is a JSON {type(data).__name__}, expected "
+                               "an object")
+    return data
+
+
+def check_manifest(manifest: dict[str, Any], path: Path) -> None:
+    """Check the shard list of a finished manifest (see the module docstring).
+
+    Raises:
+        InputFormatError: Naming the manifest and the offending entry.
+    """
+    shards = manifest.get("shards")
+    if not isinstance(shards, list):
+        raise InputFormatError(f"{path}: manifest has no 'shards' list (got "
+                               f"{type(shards).__name__}), expected one entry per shard file")
+    for i, entry in enumerate(shards):
+        name = entry.get("name") if isinstance(entry, dict) else None
+        if not isinstance(name, str) or not name or name in (".", "..") or \
+                Path(name).name != name or "\\" in name:
+            raise InputFormatError(f"{path}: shards[{i}] names {name!r}, expected a plain file "
+                                   "name inside the shard set (no directories, no '..')")
+        rows = entry.get("num_rows")
+        if isinstance(rows, bool) or not isinstance(rows, int) or rows < 0:
+            raise InputFormatError(f"{path}: shards[{i}] ({name}) has num_rows={rows!r}, "
+                                   "expected an integer >= 0")
 
 
 def prepare_output(out_dir: Path, spec: ShardSetSpec, overwrite: bool) -> bool:
@@ -153,13 +248,24 @@ def prepare_output(out_dir: Path, spec: ShardSetSpec, overwrite: bool) -> bool:
     Raises:
         StaleShardsError: The directory holds a set made from other inputs or config.
     """
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputPathError(f"{out_dir}: is a regular file, expected an output directory")
+    make_output_dir(out_dir)
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise OutputPathError(f"{out_dir}: the output directory is not writable")
+    remove_stale_temp_files(out_dir)
     header = spec.header()
     for name in (MANIFEST_NAME, PARTIAL_NAME):
         path = out_dir / name
         if not path.exists():
             continue
-        old = json.loads(path.read_text())
+        try:
+            old = _read_json_file(path)
+        except InputFormatError:
+            if not overwrite:
+                raise
+            path.unlink()
+            continue
         old_header = {k: old.get(k) for k in header}
         if old_header == header:
             return name == MANIFEST_NAME
@@ -242,9 +348,17 @@ def shard_paths(path: Path) -> list[Path]:
                                  f"{manifest.get('schema_version')}, this package reads "
                                  f"{SCHEMA_VERSION}")
     paths = [path / s["name"] for s in manifest["shards"]]
-    for p in paths:
+    for p, entry in zip(paths, manifest["shards"], strict=True):
         if not p.exists():
             raise InputFormatError(f"{p}: listed in {path / MANIFEST_NAME} but missing")
+        try:
+            rows = pq.read_metadata(p).num_rows
+        except (pa.ArrowInvalid, OSError) as err:
+            raise InputFormatError(f"{p}: not a readable Parquet file ({err})") from err
+        if rows != entry["num_rows"]:
+            raise InputFormatError(f"{p}: holds {rows} rows, {path / MANIFEST_NAME} says "
+                                   f"{entry['num_rows']}; the set was altered after it was "
+                                   "written, re-run the stage with --overwrite")
     return paths
 
 

@@ -44,7 +44,7 @@ import yaml
 
 from teachers import __version__
 from teachers.config import apply_overrides, load_config_file
-from teachers.data.shards import atomic_write_json, config_hash
+from teachers.data.shards import atomic_write_json, config_hash, make_output_dir
 from teachers.errors import ConfigError, StaleShardsError, TeachersError
 from teachers.parallel import ParallelConfig, run_parallel
 from teachers.train.checkpoint import epoch_checkpoints
@@ -474,7 +474,7 @@ def train_ensemble(members: Sequence[MemberSpec], ens_dir: Path,
     """
     members = _check_members(list(members))
     ens_dir = ens_dir.expanduser().resolve()
-    ens_dir.mkdir(parents=True, exist_ok=True)
+    make_output_dir(ens_dir)
     record_members(ens_dir, members)
     summaries: dict[str, MemberSummary] = {}
     pending = []

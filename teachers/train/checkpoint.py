@@ -1,10 +1,15 @@
 """Atomic checkpoints of a training run and the run directory layout.
 
+Checkpoints hold tensors and plain data only (dicts, lists, strings, numbers: the config is
+stored as plain data) and are read with ``torch.load(..., weights_only=True)``: a shared file
+whose pickle would call anything else (``os.system``, a class constructor) is refused with a
+:class:`~teachers.errors.CheckpointError` before any of it runs.
+
 A run directory holds::
 
     config.json              the TrainConfig (a resumed run must match it)
     checkpoints/epoch-NNN.pt one per finished epoch (model, optimiser, scheduler, history)
-    best.pt                  the epoch with the lowest validation minFDE6
+    best.pt                  the epoch with the lowest validation ``select_metric``
     metrics.csv              one row per finished epoch, rewritten atomically from the history
                              (deterministic: same seed, same bytes)
     timing.csv               wall time and throughput per epoch (appended; varies run to run)
@@ -14,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import io
+import pickle
 import re
 from pathlib import Path
 from typing import Any
@@ -37,12 +43,17 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     """Load a checkpoint on the CPU, naming the file in any error.
 
     Raises:
-        CheckpointError: Missing, truncated or not a teachers checkpoint.
+        CheckpointError: Missing, truncated or not a teachers checkpoint, or a file that holds
+            more than tensors and plain data (refused unread: its pickle could run code).
     """
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise CheckpointError(
+            f"{path}: refused: it holds objects other than tensors and plain data, which a "
+            f"teachers checkpoint never does, and loading it could run code ({err})") from err
     except Exception as err:  # torch raises many types for a damaged file; re-raised named.
         raise CheckpointError(f"{path}: not a readable checkpoint ({err})") from err
     if not isinstance(state, dict) or "model" not in state or "config" not in state:

@@ -30,7 +30,7 @@ from torch import nn
 
 from teachers.cluster.targets import load_targets
 from teachers.data.dataset import FeatureStore, augment_batch, build_feature_store, collate_indices
-from teachers.data.shards import iter_scenarios, read_manifest
+from teachers.data.shards import iter_scenarios, make_output_dir, read_manifest
 from teachers.errors import CheckpointError, ConfigError
 from teachers.evaluate import evaluate_store
 from teachers.models.misc import MISCModel
@@ -180,7 +180,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
     torch.use_deterministic_algorithms(device.type == "cpu", warn_only=True)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    make_output_dir(run_dir)
     if rank == 0:
         _check_run_dir(run_dir, cfg, resume, overwrite)
         atomic_write_json(run_dir / "config.json", cfg.to_dict())

@@ -60,7 +60,8 @@ def test_plots_are_produced_and_non_trivial(tmp_path: Path) -> None:
         spec = ShardSetSpec("predictions", {"m": member}, {}, 10)
         from teachers.data.shards import atomic_write_json
         atomic_write_json(tmp_path / "pred" / member / "manifest.json",
-                          {**spec.header(), "shards": [{"name": "shard-00000.parquet"}]})
+                          {**spec.header(), "shards": [{"name": "shard-00000.parquet",
+                                                          "num_rows": 3 * 6}]})
     conf = np.array([[0.5, 0.3, 0.2]] * 3)
     write_targets(tmp_path / "targets.parquet", ids, future[:, None].repeat(3, 1), conf,
                   np.ones((3, 3), bool))
