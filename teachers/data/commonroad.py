@@ -68,7 +68,13 @@ from teachers.data.lanes import (
     kept_references,
     polyline_distances_m,
 )
-from teachers.data.schema import OBJECT_TYPES, LaneMap, Scenario
+from teachers.data.schema import (
+    MAX_ABS_HEADING_RAD,
+    OBJECT_TYPES,
+    LaneMap,
+    Scenario,
+    check_coordinates_m,
+)
 from teachers.errors import (
     ConfigError,
     DanglingReferenceError,
@@ -648,6 +654,7 @@ def _lane_map(lanelet_network: Any, path: Path) -> LaneMap:
         if not np.all(np.isfinite(line)):
             raise InvalidValueError(f"{path}: lanelet {la.lanelet_id} has a NaN or infinite "
                                     "bound coordinate, expected finite metres")
+        check_coordinates_m(line, f"{path}: lanelet {la.lanelet_id}")
         centerlines.append(line)
     lane_ids = np.array([la.lanelet_id for la in lanelets], np.int64)
     successors = [np.array(sorted(la.successor), np.int64) for la in lanelets]
@@ -734,6 +741,13 @@ def _track(obstacle: Any, path: Path) -> _Track:
             raise InvalidValueError(f"{path}: obstacle {ident} at time step "
                                     f"{int(steps[np.argmax(bad)])}: {name} is NaN or infinite, "
                                     "expected finite values")
+    too_far = np.abs(heading) > MAX_ABS_HEADING_RAD
+    if np.any(too_far):
+        raise InvalidValueError(f"{path}: obstacle {ident} at time step "
+                                f"{int(steps[np.argmax(too_far)])}: orientation "
+                                f"{float(heading[np.argmax(too_far)]):g} rad, expected radians "
+                                f"within +-{MAX_ABS_HEADING_RAD:.4g} (heading_rad; degrees "
+                                "given?)")
     order = np.argsort(steps, kind="stable")
     steps = steps[order]
     repeated = np.flatnonzero(np.diff(steps) == 0)

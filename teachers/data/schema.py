@@ -116,6 +116,14 @@ SCENARIO_SCHEMA = pa.schema(
 )
 
 
+#: Bounds of physically possible values; anything beyond is a unit or encoding error. 1e7 m
+#: holds every UTM northing and local frame; 150 m/s (540 km/h) is faster than any road user;
+#: headings are radians, unwrapped by at most a few turns.
+MAX_ABS_COORDINATE_M = 1.0e7
+MAX_SPEED_MPS = 150.0
+MAX_ABS_HEADING_RAD = 8.0 * np.pi
+
+
 @dataclass(frozen=True, eq=False)
 class LaneMap:
     """Lane segments of one scenario, ``L`` lanes.
@@ -191,6 +199,7 @@ class LaneMap:
                                         f"{line.shape}, expected [P >= 2, 2]")
             if not np.all(np.isfinite(line)):
                 raise InvalidValueError(f"{where}: lane {lane_id} centerline holds NaN or inf")
+            check_coordinates_m(line, f"{where}: lane {lane_id} centerline")
             refs = [*self.successors[i].tolist(), *self.predecessors[i].tolist()]
             refs += [r for r in (int(self.left_neighbor[i]), int(self.right_neighbor[i])) if r >= 0]
             for ref in refs:
@@ -294,10 +303,46 @@ class Scenario:
                 track = int(np.argwhere(bad)[0][0])
                 raise InvalidValueError(f"{where}: track {self.track_ids[track]} has NaN or inf "
                                         f"in {name} at a valid step")
+        self._check_physical_bounds(where)
         if not self.valid[self.focal_index, self.history_steps - 1]:
             raise TrackTooShortError(f"{where}: focal track {self.focal_track_id} is not observed "
                                      f"at the last history step {self.history_steps - 1}")
         self.lanes.validate(where)
+
+
+    def _check_physical_bounds(self, where: str) -> None:
+        """Positions, speeds and headings a real road user can have (see the bounds above)."""
+        valid = self.valid
+        speed = np.hypot(self.velocity_mps[..., 0], self.velocity_mps[..., 1])
+        checks = (
+            ("xy_m", np.abs(self.xy_m).max(axis=-1), MAX_ABS_COORDINATE_M, "m",
+             "metres in a local or projected frame"),
+            ("velocity_mps", speed, MAX_SPEED_MPS, "m/s", "a road user's speed"),
+            ("heading_rad", np.abs(self.heading_rad), MAX_ABS_HEADING_RAD, "rad",
+             "radians (degrees given?)"),
+        )
+        for name, magnitude, bound, unit, meaning in checks:
+            bad = (magnitude > bound) & valid
+            if np.any(bad):
+                track, step = (int(v) for v in np.argwhere(bad)[0])
+                raise InvalidValueError(
+                    f"{where}: track {self.track_ids[track]} has {name} of magnitude "
+                    f"{float(magnitude[track, step]):.6g} {unit} at step {step}, expected at most "
+                    f"{bound:g} {unit} ({meaning})")
+
+
+def check_coordinates_m(points_m: np.ndarray, what: str) -> None:
+    """Raise :class:`InvalidValueError` unless every coordinate is within the physical bound.
+
+    Args:
+        points_m: ``[..., 2]`` coordinates, metres (finite).
+        what: Names the file and object in the message.
+    """
+    if points_m.size and float(np.abs(points_m).max()) > MAX_ABS_COORDINATE_M:
+        raise InvalidValueError(f"{what} has a coordinate of magnitude "
+                                f"{float(np.abs(points_m).max()):.6g} m, expected at most "
+                                f"{MAX_ABS_COORDINATE_M:g} m (metres in a local or projected "
+                                "frame)")
 
 
 # ----------------------------------------------------------------------------- Arrow encoding
