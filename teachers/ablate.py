@@ -158,6 +158,9 @@ class AblationConfig:
         inconsistency_scenarios: Val scenarios of the inconsistency curve (0: all).
         cluster_restarts: k-means restarts of the cluster stage.
         targets: Issue targets checked in the report's verdict (relative improvements).
+        notes: Lines printed verbatim in the report's "Choices made before this run" section:
+            what was tried on val before the study (with its numbers and command), so the
+            report says why the config is what it is.
     """
 
     name: str = "ablation"
@@ -178,6 +181,7 @@ class AblationConfig:
     inconsistency_scenarios: int = 0
     cluster_restarts: int = 10
     targets: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_TARGETS))
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.data.commonroad and not (self.data.train and self.data.val):
@@ -1248,6 +1252,9 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
              f"junction lanes are derived from the lane graph, forks, merges and crossing "
              f"centerlines); {_intersection_count(outcome)} of the {split} windows.",
              ""]
+    if cfg.notes:
+        lines += ["## Choices made before this run (on val)", "",
+                  *(f"- {note}" for note in cfg.notes), ""]
     lines += ["## Table 3: components", "",
               "Reference row: baseline (no goal, no refinement).", ""]
     lines += _metric_table(cfg, outcome, tb["table3"],
