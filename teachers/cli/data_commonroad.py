@@ -37,6 +37,12 @@ from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split
 @click.option("--lane-radius-m", type=click.FloatRange(min=0.0, min_open=True), default=80.0,
               show_default=True, help="Keep lanes this close to the focal's last observed "
               "position, metres.")
+@click.option("--time-step-s", type=click.FloatRange(min=0.0, max=10.0), default=0.0,
+              show_default=True, help="Override every file's timeStepSize, seconds (0: the "
+              "file's own, refused where the recorded motion contradicts it).")
+@click.option("--sample-rate-hz", type=click.FloatRange(min=0.1, max=1000.0), default=10.0,
+              show_default=True, help="Rate of the shard set: files at other rates are "
+              "resampled (coarser ones refused); steps of this rate.")
 @click.option("--shard-size", type=click.IntRange(min=1), default=1000, show_default=True,
               help="Scenarios per shard.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
@@ -45,13 +51,15 @@ from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split
               "or settings.")
 def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction: float,
                test_fraction: float, split_seed: int, history_steps: int, future_steps: int,
-               extra_steps: int, stride_steps: int, lane_radius_m: float, shard_size: int,
-               workers: int, overwrite: bool) -> None:
+               extra_steps: int, stride_steps: int, lane_radius_m: float, time_step_s: float,
+               sample_rate_hz: float, shard_size: int, workers: int,
+               overwrite: bool) -> None:
     """Cut forecasting windows out of CommonRoad XML files or directories of them."""
     config = CommonRoadConfig(
         history_steps=history_steps, future_steps=future_steps, extra_steps=extra_steps,
         stride_steps=stride_steps, lane_radius_m=lane_radius_m, split=Split(split),
-        val_fraction=val_fraction, test_fraction=test_fraction, split_seed=split_seed)
+        val_fraction=val_fraction, test_fraction=test_fraction, split_seed=split_seed,
+        time_step_s=time_step_s, sample_rate_hz=sample_rate_hz)
     adapter = CommonRoadAdapter(list(inputs), config, workers=workers)
     manifest = convert(adapter, out_dir, shard_size=shard_size, overwrite=overwrite)
     stats = adapter.stats

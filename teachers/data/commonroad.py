@@ -75,6 +75,7 @@ from teachers.data.schema import (
     Scenario,
     check_coordinates_m,
 )
+from teachers.data.timing import check_time_step, implied_time_step_s, resample_tracks
 from teachers.errors import (
     ConfigError,
     DanglingReferenceError,
@@ -147,6 +148,11 @@ class CommonRoadConfig:
             (0: no test split, the assignment made before test splits existed).
         split_seed: Seed of the group permutation.
         focal_types: Object types that can be focal (entries of ``OBJECT_TYPES``).
+        time_step_s: Override of every file's stated ``timeStepSize``, seconds (0: the
+            file's own, after checking it against the recorded motion, see
+            :mod:`teachers.data.timing`).
+        sample_rate_hz: Rate of the shard set; a file recorded at another rate is resampled
+            to it (a coarser one is refused), so M, T and the stride are steps of this rate.
     """
 
     history_steps: int = 20
@@ -159,6 +165,8 @@ class CommonRoadConfig:
     test_fraction: float = 0.0
     split_seed: int = 0
     focal_types: tuple[str, ...] = FOCAL_OBJECT_TYPES
+    time_step_s: float = 0.0
+    sample_rate_hz: float = 10.0
 
     def __post_init__(self) -> None:
         for name, low in (("history_steps", 1), ("future_steps", 1), ("extra_steps", 0),
@@ -178,6 +186,12 @@ class CommonRoadConfig:
         if not isinstance(self.split, Split):
             raise ConfigError(f"commonroad config: split={self.split!r}, expected one of "
                               f"{[s.value for s in Split]}")
+        if not (math.isfinite(self.time_step_s) and 0.0 <= self.time_step_s <= 10.0):
+            raise ConfigError(f"commonroad config: time_step_s={self.time_step_s}, expected 0 "
+                              "(the file's) or a time step in (0, 10] seconds")
+        if not (math.isfinite(self.sample_rate_hz) and 0.1 <= self.sample_rate_hz <= 1000.0):
+            raise ConfigError(f"commonroad config: sample_rate_hz={self.sample_rate_hz}, "
+                              "expected a rate in [0.1, 1000] Hz")
         unknown = sorted(set(self.focal_types) - set(OBJECT_TYPES))
         if unknown or not self.focal_types:
             raise ConfigError(f"commonroad config: focal_types={self.focal_types}, expected a "
@@ -381,6 +395,7 @@ class CommonRoadFile:
         velocity_mps: ``[N, S, 2]`` float32, 0 where invalid.
         valid: ``[N, S]`` bool.
         lanes: Every lanelet of the file.
+        file_steps_per_step: File time steps per array step (1 unless resampled).
     """
 
     path: Path
@@ -395,6 +410,7 @@ class CommonRoadFile:
     velocity_mps: np.ndarray
     valid: np.ndarray
     lanes: LaneGraph
+    file_steps_per_step: float = 1.0
 
 
 def _parse_xml(data: bytes, path: Path) -> ElementTree.Element:
@@ -758,11 +774,15 @@ def _track(obstacle: Any, path: Path) -> _Track:
                   velocity_mps=global_velocity[order] if has_global_velocity else None)
 
 
-def read_commonroad_file(path: Path) -> CommonRoadFile:
+def read_commonroad_file(path: Path, time_step_s: float = 0.0,
+                         sample_rate_hz: float = 0.0) -> CommonRoadFile:
     """Read one CommonRoad XML file (2018b or 2020a) into tracks and a lane map.
 
     Args:
         path: The ``.xml`` file.
+        time_step_s: Override of its ``timeStepSize`` (0: the file's, checked against the
+            recorded motion by :func:`teachers.data.timing.check_time_step`).
+        sample_rate_hz: Resample the tracks to this rate (0: keep the file's).
 
     Returns:
         The file's dynamic obstacles as step-aligned arrays and its lanelets as a lane graph.
@@ -771,7 +791,9 @@ def read_commonroad_file(path: Path) -> CommonRoadFile:
         InputFormatError: Malformed XML or an element commonroad-io cannot read (subclasses:
             :class:`MissingElementError`, :class:`InvalidValueError` for NaN/inf or
             non-numbers, :class:`DuplicateIdError`, :class:`DanglingReferenceError`,
-            :class:`UnsupportedVersionError`), naming the file and the element's id.
+            :class:`UnsupportedVersionError`), naming the file and the element's id;
+            :class:`InvalidValueError` also for a ``timeStepSize`` that the motion
+            contradicts, or a recording coarser than ``sample_rate_hz``.
         EmptyInputError: The file holds no dynamic obstacle.
     """
     try:
@@ -815,11 +837,23 @@ def read_commonroad_file(path: Path) -> CommonRoadFile:
                 [np.cos(t.heading_rad), np.sin(t.heading_rad)], axis=1)
     heading = np.where(valid, _wrap_angle_rad(heading), 0.0)
     velocity += 0.0  # no -0.0 from a zero speed times a negative cosine
+    if time_step_s > 0:
+        dt_s = time_step_s
+    else:
+        speed = np.linalg.norm(velocity, axis=-1)
+        check_time_step(dt_s, implied_time_step_s(xy, valid, speed), f"{path}: timeStepSize")
+    ratio = 1.0
+    if sample_rate_hz > 0 and abs(dt_s * sample_rate_hz - 1.0) > 1e-6:
+        out_dt = 1.0 / sample_rate_hz
+        xy, heading, velocity, valid = resample_tracks(xy, heading, velocity, valid, dt_s,
+                                                       out_dt, str(path))
+        ratio, dt_s = out_dt / dt_s, out_dt
     return CommonRoadFile(
         path=path, version=version, benchmark_id=root.get("benchmarkID") or "", dt_s=dt_s,
         first_step=first, obstacle_ids=np.array([o.obstacle_id for o in obstacles], np.int64),
         object_types=object_types, xy_m=xy, heading_rad=heading.astype(np.float32),
-        velocity_mps=velocity.astype(np.float32), valid=valid, lanes=LaneGraph.build(lanes))
+        velocity_mps=velocity.astype(np.float32), valid=valid, lanes=LaneGraph.build(lanes),
+        file_steps_per_step=ratio)
 
 
 def file_windows(record: CommonRoadFile, config: CommonRoadConfig) -> list[Scenario]:
@@ -852,7 +886,7 @@ def file_windows(record: CommonRoadFile, config: CommonRoadConfig) -> list[Scena
             rows = np.concatenate([[focal], others[others != focal]])
             window = slice(start, start + w)
             obstacle_id = int(record.obstacle_ids[focal])
-            start_step = record.first_step + start
+            start_step = record.first_step + int(round(start * record.file_steps_per_step))
             out.append(Scenario(
                 scenario_id=f"{record.path.stem}/{obstacle_id}/{start_step}",
                 dataset="commonroad",
@@ -1010,11 +1044,14 @@ class CommonRoadAdapter(SourceAdapter):
             **({"test_fraction": cfg.test_fraction,
                 "test_groups": sorted(g for g, s in self.groups.items() if s is Split.TEST)}
                if cfg.test_fraction > 0 else {}),
+            # only where set, so sets made before these options existed stay up to date
+            **({"time_step_s": cfg.time_step_s} if cfg.time_step_s > 0 else {}),
+            **({"sample_rate_hz": cfg.sample_rate_hz} if cfg.sample_rate_hz != 10.0 else {}),
         }
 
     def _records(self) -> Iterator[CommonRoadFile]:
         if self.workers == 1 or len(self._files) == 1:
-            yield from map(read_commonroad_file, self._files)
+            yield from (self._read(path) for path in self._files)
             return
         from joblib import Parallel, delayed
 
@@ -1022,7 +1059,12 @@ class CommonRoadAdapter(SourceAdapter):
         # step arrays; windows repeat each agent many times and cost more to pickle than to cut.
         # Results come back in input order, so the shards equal those of a serial run.
         parallel = Parallel(n_jobs=min(self.workers, len(self._files)), return_as="generator")
-        yield from parallel(delayed(read_commonroad_file)(path) for path in self._files)
+        yield from parallel(delayed(read_commonroad_file)(path, self.cfg.time_step_s,
+                                                          self.cfg.sample_rate_hz)
+                            for path in self._files)
+
+    def _read(self, path: Path) -> CommonRoadFile:
+        return read_commonroad_file(path, self.cfg.time_step_s, self.cfg.sample_rate_hz)
 
     def scenarios(self) -> Iterator[Scenario]:
         """Yield every window of the chosen split, files in name order.
