@@ -425,7 +425,7 @@ BAD_FILES = [
     ("huge-lanelet", _edit(r"<x>100\.0</x>", "<x>1e308</x>"), InvalidValueError,
      ("lanelet 1", "5e+307 m", "at most 1e+07 m")),
     ("absurd-speed", _edit(r"<velocity><exact>10\.0</exact>", "<velocity><exact>3000</exact>",
-                           count=0), InvalidValueError, ("track 10", "velocity_mps", "m/s")),
+                           count=0), InvalidValueError, ("timeStepSize", "implies 0.000333 s")),
     ("heading-in-degrees", _edit(r"<orientation><exact>0\.0</exact>",
                                  "<orientation><exact>90.0</exact>", count=0),
      InvalidValueError, ("obstacle 10", "orientation 90 rad", "degrees given?")),

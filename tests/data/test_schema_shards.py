@@ -1,4 +1,5 @@
 import json
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -182,3 +183,39 @@ def test_empty_lane_map_is_valid() -> None:
     sc = _mutate(lanes=LaneMap.empty())
     back = table_to_scenarios(scenarios_to_table([sc]))[0]
     assert back.lanes.num_lanes == 0
+
+
+@pytest.mark.parametrize(("field", "value", "fragment"), [
+    ("speed", 3000.0, "velocity_mps of magnitude 3000"),
+    ("x", 2e7, "xy_m of magnitude 2e+07 m"),
+    ("heading", 90.0, "degrees given?"),
+    ("lane", 1e308, "centerline has a coordinate of magnitude 1e+308 m"),
+])
+def test_values_outside_physical_bounds_are_named(field: str, value: float,
+                                                  fragment: str) -> None:
+    import dataclasses
+
+    from teachers.data.synthetic import straight_road_scenario
+    from teachers.errors import InvalidValueError
+
+    sc = straight_road_scenario("bounds/0", num_agents=2, speed_mps=10.0, heading_rad=0.0,
+                                seed=0)
+    with pytest.raises(InvalidValueError, match=re.escape(fragment)):
+        if field == "speed":
+            velocity = sc.velocity_mps.copy()
+            velocity[1, 3] = [value, 0.0]
+            dataclasses.replace(sc, velocity_mps=velocity).validate()
+        elif field == "x":
+            xy = sc.xy_m.copy()
+            xy[1, 3, 0] = value
+            dataclasses.replace(sc, xy_m=xy).validate()
+        elif field == "heading":
+            heading = sc.heading_rad.copy()
+            heading[0, 2] = value
+            dataclasses.replace(sc, heading_rad=heading).validate()
+        else:
+            lines = list(sc.lanes.centerlines_m)
+            lines[0] = lines[0].copy()
+            lines[0][0, 0] = value
+            lanes = dataclasses.replace(sc.lanes, centerlines_m=lines)
+            dataclasses.replace(sc, lanes=lanes).validate()
