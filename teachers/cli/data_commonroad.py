@@ -73,6 +73,10 @@ def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction
                f"to {out_dir}: split {split} ({groups[Split.TRAIN]} train / "
                f"{groups[Split.VAL]} val{test} groups), {stats.files} file(s), "
                f"{stats.focal_vehicles} focal vehicle(s)")
+    if stats.library_warnings:
+        click.echo(f"note: commonroad-io warned {stats.library_warnings} time(s) while reading "
+                   f"{stats.library_files} file(s) (first: {stats.library_first}); the messages "
+                   "are in the log at DEBUG level")
     if stats.files_without_windows:
         click.echo(f"note: {len(stats.files_without_windows)} file(s) gave no window (tracks "
                    f"shorter than {config.window_steps} steps)")

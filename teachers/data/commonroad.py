@@ -50,9 +50,11 @@ that gives no window at all is a :class:`TrackTooShortError`.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import logging
 import math
+import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -396,6 +398,8 @@ class CommonRoadFile:
         valid: ``[N, S]`` bool.
         lanes: Every lanelet of the file.
         file_steps_per_step: File time steps per array step (1 unless resampled).
+        library_messages: What commonroad-io warned while reading the file (logged at DEBUG
+            level, not printed).
     """
 
     path: Path
@@ -411,6 +415,7 @@ class CommonRoadFile:
     valid: np.ndarray
     lanes: LaneGraph
     file_steps_per_step: float = 1.0
+    library_messages: tuple[str, ...] = ()
 
 
 def _parse_xml(data: bytes, path: Path) -> ElementTree.Element:
@@ -622,7 +627,8 @@ def _open_with_commonroad_io(root: ElementTree.Element, path: Path, version: str
             self._tree = ElementTree.ElementTree(root)
 
     try:
-        scenario, _ = _CheckedTreeReader(str(path)).open(lanelet_assignment=False)
+        with _library_messages() as messages:
+            scenario, _ = _CheckedTreeReader(str(path)).open(lanelet_assignment=False)
     except Exception as err:  # commonroad-io raises bare Exception/AssertionError on bad input
         diagnosis = _diagnose(root, path, version)
         if diagnosis is not None:
@@ -630,7 +636,37 @@ def _open_with_commonroad_io(root: ElementTree.Element, path: Path, version: str
         raise InputFormatError(f"{path}: commonroad-io could not read the file "
                                f"({type(err).__name__}: {err}), expected a valid CommonRoad "
                                f"{version} scenario") from err
-    return scenario
+    for message in messages:
+        logger.debug("%s: commonroad-io: %s", path, message)
+    return scenario, messages
+
+
+@contextlib.contextmanager
+def _library_messages() -> Iterator[list[str]]:
+    """Collect what commonroad-io warns (``warnings`` and its loggers) instead of printing it.
+
+    Yields:
+        The list the messages are appended to (as ``"Category: text"``).
+    """
+    messages: list[str] = []
+
+    class _Collect(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            messages.append(f"{record.levelname.lower()}: {record.getMessage()}")
+
+    library = logging.getLogger("commonroad")
+    handler = _Collect(logging.WARNING)
+    old_propagate = library.propagate
+    library.addHandler(handler)
+    library.propagate = False
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            yield messages
+        messages.extend(f"{w.category.__name__}: {w.message}" for w in caught)
+    finally:
+        library.removeHandler(handler)
+        library.propagate = old_propagate
 
 
 def _exact(value: Any, what: str) -> float:
@@ -803,7 +839,7 @@ def read_commonroad_file(path: Path, time_step_s: float = 0.0,
     root = _parse_xml(data, path)
     version, dt_s = _check_header(root, path)
     _check_tree(root, path, version)
-    scenario = _open_with_commonroad_io(root, path, version)
+    scenario, messages = _open_with_commonroad_io(root, path, version)
     lanes = _lane_map(scenario.lanelet_network, path)
 
     obstacles = sorted(scenario.dynamic_obstacles, key=lambda o: o.obstacle_id)
@@ -853,7 +889,7 @@ def read_commonroad_file(path: Path, time_step_s: float = 0.0,
         first_step=first, obstacle_ids=np.array([o.obstacle_id for o in obstacles], np.int64),
         object_types=object_types, xy_m=xy, heading_rad=heading.astype(np.float32),
         velocity_mps=velocity.astype(np.float32), valid=valid, lanes=LaneGraph.build(lanes),
-        file_steps_per_step=ratio)
+        file_steps_per_step=ratio, library_messages=tuple(messages))
 
 
 def file_windows(record: CommonRoadFile, config: CommonRoadConfig) -> list[Scenario]:
@@ -937,6 +973,9 @@ class ImportStats:
         obstacles: Dynamic obstacles read.
         focal_vehicles: Distinct (file, obstacle) pairs that are focal in at least one window.
         files_without_windows: Files whose vehicles were all shorter than a window.
+        library_warnings: Warnings commonroad-io emitted while reading (logged, not printed).
+        library_files: Files that gave at least one of them.
+        library_first: The first such message.
     """
 
     files: int = 0
@@ -944,6 +983,9 @@ class ImportStats:
     obstacles: int = 0
     focal_vehicles: int = 0
     files_without_windows: list[str] = field(default_factory=list)
+    library_warnings: int = 0
+    library_files: int = 0
+    library_first: str = ""
 
 
 def discover_files(inputs: Sequence[Path]) -> list[Path]:
@@ -1081,6 +1123,10 @@ class CommonRoadAdapter(SourceAdapter):
             stats.obstacles += len(record.object_types)
             stats.windows += len(scenarios)
             stats.focal_vehicles += len({sc.focal_track_id for sc in scenarios})
+            if record.library_messages:
+                stats.library_warnings += len(record.library_messages)
+                stats.library_files += 1
+                stats.library_first = stats.library_first or record.library_messages[0]
             longest = max(longest, longest_run_steps(record, self.cfg.focal_types))
             if not scenarios:
                 stats.files_without_windows.append(record.path.name)

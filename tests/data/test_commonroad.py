@@ -632,3 +632,23 @@ def test_cli_import(ngsim_dir: Path, tmp_path: Path) -> None:
     assert again.exit_code == 0 and "up to date" in again.output
     bad = CliRunner().invoke(cli, [*args[:4], "--out", str(out), "--stride", "0"])
     assert bad.exit_code == 2 and "--stride" in bad.output
+
+
+def test_library_warnings_are_counted_not_printed(ngsim_dir: Path, tmp_path: Path,
+                                                  capfd: pytest.CaptureFixture[str]) -> None:
+    # USA_Peach-1_1 carries the scenario tag 'illegal_cut_in', which commonroad-io's reader
+    # reports through its logger; the import prints one summary line instead.
+    from teachers.cli.main import _register, cli
+
+    record = read_commonroad_file(ngsim_dir / "USA_Peach-1_1_T-1.xml")
+    assert any("illegal_cut_in" in m for m in record.library_messages)
+    _register()
+    result = CliRunner().invoke(cli, ["data", "import", "commonroad",
+                                      str(ngsim_dir / "USA_Peach-1_1_T-1.xml"),
+                                      str(ngsim_dir / "USA_US101-22_1_T-1.xml"),
+                                      "--out", str(tmp_path / "out")], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    notes = [line for line in result.output.splitlines() if "commonroad-io warned" in line]
+    assert len(notes) == 1 and "1 file(s)" in notes[0] and "illegal_cut_in" in notes[0]
+    captured = capfd.readouterr()
+    assert "Scenario tag" not in captured.err and "Scenario tag" not in captured.out
