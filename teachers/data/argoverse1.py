@@ -565,7 +565,7 @@ class Argoverse1Adapter(SourceAdapter):
         return Scenario(
             scenario_id=scenario_id,
             dataset="av1",
-            source_file=str(path),
+            source_file=str(Path(path).resolve()),
             source_ids={"scenario_id": scenario_id, "city": city},
             sample_rate_hz=AV1_SAMPLE_RATE_HZ,
             history_steps=hist,

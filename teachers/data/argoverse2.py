@@ -670,7 +670,7 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
     scenario = Scenario(
         scenario_id=scenario_id,
         dataset="av2",
-        source_file=source_file if source_file is not None else str(parquet_path),
+        source_file=source_file if source_file is not None else str(parquet_path.resolve()),
         source_ids={"scenario_id": scenario_id, "city": city},
         sample_rate_hz=AV2_SAMPLE_RATE_HZ,
         history_steps=hist,

@@ -926,7 +926,7 @@ def file_windows(record: CommonRoadFile, config: CommonRoadConfig) -> list[Scena
             out.append(Scenario(
                 scenario_id=f"{record.path.stem}/{obstacle_id}/{start_step}",
                 dataset="commonroad",
-                source_file=str(record.path),
+                source_file=str(record.path.resolve()),
                 source_ids={"file": record.path.name, "obstacle_id": obstacle_id,
                             "start_step": start_step, "group": group,
                             "benchmark_id": record.benchmark_id,

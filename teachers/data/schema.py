@@ -10,7 +10,7 @@ Shard schema, version 1 (one Parquet row per scenario; readable by polars and du
 
     scenario_id      string        unique within a shard set
     dataset          string        "av2" | "av1" | "commonroad" | "sumo"
-    source_file      string        input file the scenario came from (path as given)
+    source_file      string        input file the scenario came from (absolute path)
     source_ids       string        JSON object of original ids (scenario, city, map, window start)
     sample_rate_hz   float32       10.0 for every current source
     history_steps    int32         M (20 for Argoverse 1 style, 50 for Argoverse 2)

@@ -138,3 +138,22 @@ def test_stale_temp_files_are_removed_by_the_next_run(tmp_path: Path) -> None:
     assert not any(p.exists() for p in left)
     assert keep.exists()
     assert len(load_scenarios(out)) == 5
+
+
+# -- item 6: a resumed import given the same input under another spelling --------------------
+
+def test_resume_with_another_spelling_records_one_source_file(tmp_path: Path,
+                                                              ngsim_dir: Path) -> None:
+    from teachers.data.base import convert
+    from teachers.data.commonroad import CommonRoadAdapter
+
+    name = "USA_US101-22_1_T-1.xml"
+    absolute = (ngsim_dir / name).resolve()
+    relative = Path(os.path.relpath(absolute))
+    out = tmp_path / "out"
+    convert(CommonRoadAdapter([absolute]), out, shard_size=50)
+    manifest = json.loads((out / MANIFEST_NAME).read_text())
+    (out / manifest["shards"][-1]["name"]).unlink()  # as if killed before the last shard
+    (out / MANIFEST_NAME).unlink()
+    convert(CommonRoadAdapter([relative]), out, shard_size=50)
+    assert {sc.source_file for sc in iter_scenarios(out)} == {str(absolute)}
