@@ -51,6 +51,9 @@ class ModelConfig:
             candidate trajectory; ``linear`` is one shared linear layer per mode feature (the
             paper's ``Cls``; it scored at chance on NGSIM, see docs/RESULTS.md).
         scorer_layers: Self-attention blocks of the joint scorer.
+        mode_prior: Add a learned bias per mode slot to the scores. The goal head's slots
+            keep their roles across scenes (one is usually the central prediction), and how
+            often each slot is the best one is a prior the equivariant scorer cannot express.
         num_heads: Attention heads; must divide ``hidden_dim``.
         tpcn_blocks: Dual-representation (point + voxel) blocks of the TPCN backbone.
         voxel_size_m: Side of one BEV cell of the TPCN voxel branch, metres.
@@ -77,6 +80,7 @@ class ModelConfig:
     use_refinement: bool = True
     scorer: ScorerKind = ScorerKind.JOINT
     scorer_layers: int = 1
+    mode_prior: bool = False
     num_heads: int = 4
     tpcn_blocks: int = 2
     voxel_size_m: float = 2.0

@@ -119,6 +119,9 @@ class MISCModel(nn.Module):
             self.refinement = RefinementHead(dim, config.history_steps, config.future_steps,
                                              scale, drop, config.scorer, config.num_heads,
                                              config.scorer_layers)
+        self.mode_bias: nn.Parameter | None = None
+        if config.mode_prior:
+            self.mode_bias = nn.Parameter(torch.zeros(config.num_modes))
 
     def encode_map(self, batch: Mapping[str, Tensor]) -> MapCache:
         """Encode the batch's lanes once, for both windows.
@@ -179,6 +182,8 @@ class MISCModel(nn.Module):
         else:
             assert stage1_scores is not None
             delta, scores = torch.zeros_like(stage1), stage1_scores
+        if self.mode_bias is not None:
+            scores = scores + self.mode_bias
         return MISCOutput(
             goals_xy=goals_rel + anchor[:, None, :],
             traj_stage1_xy=stage1,
@@ -211,6 +216,8 @@ class MISCModel(nn.Module):
             raise ConfigError("MISCModel.refine needs ModelConfig.use_refinement=True; the "
                               "spatial consistency acts on the refinement stage")
         delta, scores = self.refinement(phi, traj_xy, hist_xy)
+        if self.mode_bias is not None:
+            scores = scores + self.mode_bias
         return delta, scores
 
     def predict(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:

@@ -109,3 +109,33 @@ def test_scorer_config() -> None:
         ModelConfig.from_dict({"scorer": "attention"})
     with pytest.raises(ConfigError, match="scorer_layers"):
         ModelConfig(scorer_layers=0)
+
+
+def test_mode_prior_learns_how_often_each_slot_is_best() -> None:
+    """Scores that carry no per-scene information learn the slot frequencies through the bias."""
+    from teachers.models.misc import MISCModel
+    from teachers.models.testing import make_synthetic_batch
+
+    torch.manual_seed(0)
+    config = ModelConfig(hidden_dim=16, num_heads=2, grid_channels=8, grid_extent_m=16.0,
+                         voxel_size_m=4.0, mode_prior=True)
+    model = MISCModel(config)
+    assert model.mode_bias is not None and model.mode_bias.shape == (6,)
+    batch = make_synthetic_batch(4, 3, 4, config.history_steps, config.future_steps,
+                                 config.lane_points, seed=0)
+    out = model(batch)
+    # the bias is added to every scenario's scores: zero at init, so outputs are unchanged
+    base = MISCModel(ModelConfig(**{**config.__dict__, "mode_prior": False}))
+    base.load_state_dict({k: v for k, v in model.state_dict().items() if k != "mode_bias"})
+    torch.testing.assert_close(base(batch)["scores"], out["scores"])
+    target = torch.tensor([0.05, 0.1, 0.4, 0.3, 0.1, 0.05])
+    opt = torch.optim.Adam([model.mode_bias], lr=0.05)
+    for _ in range(300):
+        logp = model(batch)["scores"].log_softmax(-1)
+        loss = -(target * logp).sum(-1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    probs = model(batch)["scores"].softmax(-1).mean(0).detach()
+    assert int(probs.argmax()) == 2
+    assert float((probs - target).abs().max()) < 0.1
