@@ -55,3 +55,29 @@ base:                       # every run: this TrainConfig plus the row's overrid
   loss: {cls_loss: cross_entropy, cls_temperature_m: 5.0}
   optim: {epochs: 10, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
   augment: {enabled: true}
+notes:
+  - "Mode scorer: `joint` (every mode attends over the scene feature and the other modes) is the
+    design the issue asks for, not a pick from a sweep. An exploratory check made before this
+    split existed (seed-0 train/val split, whose val groups USA_Peach-2, USA_US101-13 and
+    USA_US101-7 are test groups here; goal + refinement, 8 epochs, seed 0, softmin 1 m) gave at
+    its last epoch minFDE1 2.53 / minFDE6 0.880 / brier-minFDE6 1.537 for `joint` against
+    2.77 / 0.982 / 1.660 for `linear`; both put about 1/6 on the best mode (brier-minFDE6 -
+    minFDE6 0.66 and 0.68)."
+  - "Softmin temperature 5 m instead of 1 m: on this split's val windows (goal + refinement,
+    seed 0, 6 epochs) minFDE1 2.78-2.95 m over the last three epochs against 3.15-3.68 m at
+    1 m, minFDE6 0.97-1.01 against 1.05-1.28 m; brier-minFDE6 - minFDE6 0.67 either way."
+  - "Why the scores sit at chance, measured after the members were trained, on val only:
+    `python bench/probe_mode_scores.py --checkpoint runs/ablate-ngsim/ensemble/m02-seed1-lr2e-03/best.pt
+    --fit runs/ablate-ngsim/data/train-full --eval runs/ablate-ngsim/data/val-full` (the best
+    member by val brier-minFDE6; 4,000 fit / 1,369 val scenarios). At 5 m the softmin targets
+    are almost uniform (entropy 1.731 against log 6 = 1.792), so the scorer learns almost
+    nothing: p(best mode) 0.167, top-1 is the best mode 17.1% of the time, (1 - p_best)^2
+    0.693, FDE of the top-1 mode 3.03 m. A fresh MLP fitted to the frozen outputs with the
+    same targets does no better (0.181, 25.4%, 0.672, 3.45 m). The plain frequency with which
+    each mode slot is the best one on the fit set does better than both: 0.219, 29.3%, 0.636
+    and 2.51 m. The goal head's slots keep their roles across scenes, and that prior is what
+    the scores should learn first: `model.mode_prior` adds it (not used in this run)."
+  - "Even that prior leaves brier-minFDE6 - minFDE6 at 0.64: with six modes spread over the
+    plausible futures no mode is the best one half of the time, so the target of <= 0.25
+    (p_best >= 0.5) would need fewer, collapsed modes at the cost of minFDE6. The paper's own
+    Argoverse test row has 1.756 - 1.135 = 0.62."
