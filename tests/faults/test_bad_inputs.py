@@ -156,11 +156,25 @@ def edit_manifest(change: Callable[[dict[str, Any]], None]) -> Callable[[Path], 
     return apply
 
 
-def rewrite_parquet(name: str, change: Callable[[pa.Table], pa.Table]) -> Callable[[Path], None]:
-    """Rewrite one Parquet file of a directory through ``change``, keeping schema metadata."""
+def rewrite_parquet(name: str, change: Callable[[pa.Table], pa.Table],
+                    manifest_counts: bool = True) -> Callable[[Path], None]:
+    """Rewrite one Parquet file of a directory through ``change``, keeping schema metadata.
+
+    With ``manifest_counts`` the directory's manifest is given the file's new row count, as a
+    writer with a content bug would write it (so the content check is what fails); without,
+    the manifest keeps the old count (a file altered after the set was written).
+    """
     def apply(root: Path) -> None:
-        table = pq.read_table(root / name)
-        pq.write_table(change(table), root / name)
+        table = change(pq.read_table(root / name))
+        pq.write_table(table, root / name)
+        manifest_path = root / "manifest.json"
+        if manifest_counts and manifest_path.exists():
+            manifest = json.loads(manifest_path.read_text())
+            for entry in manifest.get("shards", []):
+                if entry.get("name") == name:
+                    manifest["num_rows"] += table.num_rows - entry["num_rows"]
+                    entry["num_rows"] = table.num_rows
+            manifest_path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return apply
 
 
@@ -374,6 +388,9 @@ CASES = [
          (f"{{tmp}}/pred/{MEMBER}", "manifest")),
     Case("pred-missing-scenario", pred_case(rewrite_parquet(SHARD, _drop_scenario)),
          "PredictionShardError", (f"member {MEMBER}", "scenario")),
+    Case("pred-rows-differ-from-manifest", pred_case(rewrite_parquet(
+        SHARD, _drop_scenario, manifest_counts=False)), "InputFormatError",
+         (f"{{tmp}}/pred/{MEMBER}/{SHARD}", "says 96")),
     Case("pred-nan-trajectory", pred_case(rewrite_parquet(SHARD, traj_with_nan)),
          "PredictionShardError", (f"{{tmp}}/pred/{MEMBER}/{SHARD}", "NaN")),
     Case("pred-duplicate-rows", pred_case(rewrite_parquet(SHARD, _duplicate_rows)),
