@@ -941,7 +941,7 @@ def write_outputs(cfg: AblationConfig, workdir: Path, report: Path | None = None
     report = report or Path(cfg.report)
     figure = figure or Path(cfg.figure)
     plotted = plot_inconsistency(outcome, cfg, figure)
-    plot_curves(outcome, cfg, figure.with_name(figure.stem + "_curves.png"))
+    plot_curves(outcome, cfg, figure.with_name("training_curves.png"))
     text = render_report(cfg, outcome, figure if plotted else None, report)
     report.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(report, text.encode())
@@ -1291,7 +1291,7 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
                                f"t5-{cfg.other_backbone}-base")
     lines += ["", "## Ensemble vs its best member vs the student", ""]
     lines += _ensemble_table(cfg, outcome)
-    curves = figure.with_name(figure.stem + "_curves.png") if figure is not None else None
+    curves = figure.with_name("training_curves.png") if figure is not None else None
     lines += ["", "## Training curves", "",
               "Val brier-minFDE6 per epoch (mean over seeds) of the Table 3 rows; the marked "
               "epoch of each run is its best.pt. " + _best_epochs(cfg, outcome), ""]

@@ -52,7 +52,7 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     assert "| full MISC |" in text and "| bidirectional | FDE |" in text and "| forward |" in text
     assert "| J=6 |" in text and "| 3 |" in text and "| tpcn + TTC |" in text
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (tmp_path / "fig4_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "training_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # Every row of Tables 3, 4 and J is repeated over both seeds of the tiny config.
     assert "| baseline |" in text and "2/2" in text and "| forward | FDE |" in text
     # Tables are on the test split; the choices were made on val.
