@@ -3,7 +3,7 @@
 # baseline (members) vs ensemble (teacher targets as predictions) vs student.
 # Choices (every best epoch) are made on the val traffic; the table is on test traffic, a
 # third simulation seed that no stage looks at before `evaluate`.
-# Sized to finish in under 15 minutes on 2 CPU cores (579 s here from a clean clone, venv included).
+# Sized to finish in under 10 minutes on 2 CPU cores (549 s here with the venv installed).
 name: demo
 workdir: runs/demo
 vars:
