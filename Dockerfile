@@ -10,14 +10,25 @@ ENV PIP_NO_CACHE_DIR=1 \
     TEACHERS_NO_PROGRESS=1 \
     NUMBA_CACHE_DIR=/opt/numba-cache
 
+# The eclipse-sumo wheel's binaries link libX11, libXext, libXrender and libGL, which the slim
+# image lacks (`teachers data simulate` would fail at its first stage without them). Debian's
+# stable versions, unpinned, so a rebuild picks up security fixes.
+# hadolint ignore=DL3008
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libx11-6 libxext6 libxrender1 libgl1 \
+    && rm -rf /var/lib/apt/lists/*
+
 WORKDIR /opt/teachers
 COPY pyproject.toml README.md ./
 COPY teachers ./teachers
 COPY pipelines ./pipelines
 
-# torch is pinned exactly; the CPU wheel index keeps the image free of CUDA libraries.
+# torch is pinned exactly; the CPU wheel index keeps the image free of CUDA libraries. The
+# cluster extra (dask.distributed, ray) is what pipelines/batch/dask-cluster.md's workers run;
+# its versions are bounded in pyproject.toml.
+# hadolint ignore=DL3013
 RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
-    && pip install . \
+    && pip install '.[cluster]' \
     && python -m teachers.cluster.kernels
 
 RUN useradd --create-home --uid 1000 teachers \

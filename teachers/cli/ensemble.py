@@ -126,12 +126,16 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
               path_type=Path), help="YAML list of per-member override dicts instead of a grid.")
 @click.option("--out", "ens_dir", type=click.Path(file_okay=False, path_type=Path),
               required=True, help="Ensemble directory (one run directory per member).")
+@click.option("--member-index", type=click.IntRange(min=0), default=None,
+              help="Train only the member at this 0-based position of the grid or list (one "
+              "member per batch task, e.g. a Kubernetes Indexed Job's completion index); a "
+              "later run without it skips the finished members and records them all.")
 @parallel_options
 def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
                    train_shards: str | None, val_shards: str | None, epochs: int | None,
                    count: int | None, seeds: list[int] | None, lrs: list[float] | None,
-                   list_path: Path | None, ens_dir: Path, backend: str, jobs: int,
-                   scheduler: str) -> None:
+                   list_path: Path | None, ens_dir: Path, member_index: int | None,
+                   backend: str, jobs: int, scheduler: str) -> None:
     """Train N MISC members without teacher targets, differing by seed and learning rate.
 
     Members are the first N of the seed x lr grid (seeds outer) or of the --list file, named
@@ -160,6 +164,12 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
         members = list_members(base, load_member_list(list_path), count, where=str(list_path))
     else:
         members = grid_members(base, seeds, lrs, count)
+    if member_index is not None:
+        if member_index >= len(members):
+            raise click.BadParameter(f"{member_index}: the ensemble has {len(members)} members "
+                                     f"(indices 0..{len(members) - 1})",
+                                     param_hint="--member-index")
+        members = [members[member_index]]
     summaries = train_ensemble(members, ens_dir, parallel)
     rows = [[s.member_id, s.status, str(s.epochs),
              "-" if math.isnan(s.best_val_min_fde_6) else f"{s.best_val_min_fde_6:.3f}",

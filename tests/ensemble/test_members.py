@@ -208,6 +208,29 @@ def test_cli_ensemble_train_loky(tmp_path: Path, shards: tuple[Path, Path],
     assert "0 trained, 0 resumed, 2 skipped" in again.output
 
 
+def test_cli_member_index_trains_one_member_per_task(tmp_path: Path, shards: tuple[Path, Path],
+                                                    trained: Path) -> None:
+    """As an Indexed Job runs it: one member per task, then one run that records them all."""
+    _register()
+    args = ["ensemble-train", "--train", str(shards[0]), "--val", str(shards[1]),
+            "--seeds", "0,1", "--lrs", "1e-3", "--members", "2", "--out", str(tmp_path / "ENS")]
+    for item in TINY:
+        args += ["--set", item]
+    one = CliRunner().invoke(cli, [*args, "--member-index", "1"], catch_exceptions=False)
+    assert one.exit_code == 0, one.output
+    assert "m01-seed1-lr1e-03" in one.output and "m00-seed0-lr1e-03" not in one.output
+    assert not (tmp_path / "ENS" / "m00-seed0-lr1e-03").exists()
+    assert _same_weights(tmp_path / "ENS" / "m01-seed1-lr1e-03" / "best.pt",
+                         trained / "m01-seed1-lr1e-03" / "best.pt")
+    CliRunner().invoke(cli, [*args, "--member-index", "0"], catch_exceptions=False)
+    final = CliRunner().invoke(cli, args, catch_exceptions=False)
+    assert "0 trained, 0 resumed, 2 skipped" in final.output
+    entries = json.loads((tmp_path / "ENS" / "ensemble.json").read_text())["members"]
+    assert [e["member_id"] for e in entries] == ["m00-seed0-lr1e-03", "m01-seed1-lr1e-03"]
+    bad = CliRunner().invoke(cli, [*args, "--member-index", "2"])
+    assert bad.exit_code != 0 and "the ensemble has 2 members" in bad.output
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
