@@ -412,17 +412,6 @@ def plan_runs(cfg: AblationConfig, workdir: Path, train: Path, val: Path,
 # Jobs (each runs in a worker process; arguments and results are plain data)
 
 
-def _load(path: Path, limit: int) -> list[Any]:
-    from teachers.data.shards import iter_scenarios
-
-    scenarios = []
-    for i, sc in enumerate(iter_scenarios(path)):
-        if limit and i >= limit:
-            break
-        scenarios.append(sc)
-    return scenarios
-
-
 def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, Any]:
     """Metrics of predictions on one split, overall and on its intersection windows.
 
@@ -472,6 +461,7 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
         ``{"splits": {name: split_metrics(...)}, "inconsistency": {s: m}, ...}``.
     """
     from teachers.data.dataset import build_feature_store
+    from teachers.data.shards import load_scenarios
     from teachers.evaluate import inconsistency_curve, predict_store
     from teachers.train.loop import model_from_checkpoint
 
@@ -479,7 +469,7 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
     out: dict[str, Any] = {"splits": {}}
     scenarios: list[Any] = []
     for name, path, limit in splits:
-        scenarios = _load(Path(path), limit)
+        scenarios = load_scenarios(Path(path), limit)
         store = build_feature_store(scenarios, train_cfg.features, total=len(scenarios))
         pred, probs = predict_store(model, store)
         out["splits"][name] = split_metrics(pred, probs, store)
@@ -613,7 +603,7 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
     """Evaluate a teacher-target set of the report split as predictions (cached beside it)."""
     from teachers.data.dataset import build_feature_store
     from teachers.data.features import FeatureConfig
-    from teachers.data.shards import read_manifest
+    from teachers.data.shards import load_scenarios, read_manifest
     from teachers.evaluate import targets_as_predictions
 
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
@@ -626,7 +616,7 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
         if old.get("manifest_hash") == stamp:
             return dict(old)
     started = time.perf_counter()
-    scenarios = _load(Path(val), val_limit)
+    scenarios = load_scenarios(Path(val), val_limit)
     store = build_feature_store(scenarios, build_dataclass(FeatureConfig, features),
                                 total=len(scenarios))
     xy, conf = targets_as_predictions(path, store, max_targets=6)

@@ -174,15 +174,11 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         targets: Teacher-target shard sets evaluated as predictions (one row each).
         names: Row names for ``checkpoints`` then ``targets`` (default: derived from paths).
     """
-    from teachers.data.shards import iter_scenarios
+    from teachers.data.shards import load_scenarios
     from teachers.metrics.submission import write_av2_submission
     from teachers.train.loop import model_from_checkpoint
 
-    scenarios = []
-    for i, sc in enumerate(iter_scenarios(shards)):
-        if limit and i >= limit:
-            break
-        scenarios.append(sc)
+    scenarios = load_scenarios(shards, limit)
     rows: dict[str, dict[str, float]] = {}
     for index, path in enumerate(checkpoints):
         model, cfg = model_from_checkpoint(path, device)

@@ -386,6 +386,14 @@ def iter_scenarios(path: Path) -> Iterator[Scenario]:
             yield sc
 
 
-def load_scenarios(path: Path) -> list[Scenario]:
-    """All scenarios of a shard set (small sets only; use :func:`iter_scenarios` otherwise)."""
-    return list(iter_scenarios(path))
+def load_scenarios(path: Path, limit: int = 0) -> list[Scenario]:
+    """The scenarios of a shard set, in order: all, or the first ``limit`` (0: all).
+
+    For sets that fit in memory; use :func:`iter_scenarios` otherwise.
+    """
+    scenarios: list[Scenario] = []
+    for sc in iter_scenarios(path):
+        if limit and len(scenarios) >= limit:
+            break
+        scenarios.append(sc)
+    return scenarios

@@ -17,6 +17,30 @@ from teachers.models.scorer import JointModeScorer, ScorerKind
 __all__ = ["CompletionHead", "DirectRegressionHead", "GoalHead", "RefinementHead"]
 
 
+def _mode_scorers(kind: ScorerKind, mode_dim: int, phi_dim: int, future_steps: int,
+                  num_heads: int, scorer_layers: int,
+                  dropout: float) -> tuple[nn.Linear | None, JointModeScorer | None]:
+    """``(cls, scorer)`` of a head: the linear ``Cls`` or the joint scorer, the other None.
+
+    The linear layer keeps its attribute name ``cls``, so checkpoints of either kind load.
+    """
+    if kind is ScorerKind.JOINT:
+        return None, JointModeScorer(mode_dim, phi_dim, future_steps, num_heads, scorer_layers,
+                                     dropout)
+    return nn.Linear(mode_dim, 1), None
+
+
+def _score(cls: nn.Linear | None, scorer: JointModeScorer | None, hidden: Tensor,
+           traj_units: Tensor, phi: Tensor) -> Tensor:
+    """Logits ``[B, K]`` from whichever of ``cls`` / ``scorer`` a head has."""
+    if cls is not None:
+        out: Tensor = cls(hidden).squeeze(-1)
+        return out
+    assert scorer is not None
+    joint: Tensor = scorer(hidden, traj_units, phi)
+    return joint
+
+
 def _hidden_stack(in_dim: int, dim: int, dropout: float) -> nn.Sequential:
     """Two ``Linear -> LayerNorm -> ReLU`` layers: the stage-1 feature of a mode."""
     layers: list[nn.Module] = []
@@ -76,10 +100,9 @@ class CompletionHead(nn.Module):
         self.position_scale_m = position_scale_m
         self.body = _hidden_stack(in_dim + 2, in_dim, dropout)
         self.reg = nn.Linear(in_dim, future_steps * 2)
-        self.cls = nn.Linear(in_dim, 1) if with_scores and scorer is ScorerKind.LINEAR else None
-        self.scorer = JointModeScorer(in_dim, in_dim, future_steps, num_heads, scorer_layers,
-                                      dropout) \
-            if with_scores and scorer is ScorerKind.JOINT else None
+        self.cls, self.scorer = _mode_scorers(scorer, in_dim, in_dim, future_steps, num_heads,
+                                              scorer_layers, dropout) \
+            if with_scores else (None, None)
 
     def forward(self, phi: Tensor, goals_rel_m: Tensor) -> tuple[Tensor, Tensor | None]:
         """Complete one trajectory per goal.
@@ -97,11 +120,8 @@ class CompletionHead(nn.Module):
                        goals_rel_m / self.position_scale_m], dim=-1)
         hidden = self.body(x)
         traj_units = self.reg(hidden).view(b, k, self.future_steps, 2)
-        scores: Tensor | None = None
-        if self.cls is not None:
-            scores = self.cls(hidden).squeeze(-1)
-        elif self.scorer is not None:
-            scores = self.scorer(hidden, traj_units, phi)
+        scores = None if self.cls is None and self.scorer is None else \
+            _score(self.cls, self.scorer, hidden, traj_units, phi)
         return traj_units * self.position_scale_m, scores
 
 
@@ -170,9 +190,8 @@ class RefinementHead(nn.Module):
         self.reg = nn.Linear(dim, 2 * future_steps)
         nn.init.zeros_(self.reg.weight)
         nn.init.zeros_(self.reg.bias)
-        self.cls = nn.Linear(dim, 1) if scorer is ScorerKind.LINEAR else None
-        self.scorer = JointModeScorer(dim, in_dim, future_steps, num_heads, scorer_layers,
-                                      dropout) if scorer is ScorerKind.JOINT else None
+        self.cls, self.scorer = _mode_scorers(scorer, dim, in_dim, future_steps, num_heads,
+                                              scorer_layers, dropout)
 
     def forward(self, phi: Tensor, traj_xy_m: Tensor, hist_xy_m: Tensor) -> tuple[Tensor, Tensor]:
         """Offsets and scores of K anchor trajectories.
@@ -197,9 +216,6 @@ class RefinementHead(nn.Module):
         hidden = self.inp(x)
         hidden = torch.relu(hidden + self.residual(hidden))
         delta_units = self.reg(hidden).view(b, k, self.future_steps, 2)
-        if self.cls is not None:
-            scores = self.cls(hidden).squeeze(-1)
-        else:
-            assert self.scorer is not None
-            scores = self.scorer(hidden, traj.view(b, k, self.future_steps, 2) + delta_units, phi)
+        scores = _score(self.cls, self.scorer, hidden,
+                        traj.view(b, k, self.future_steps, 2) + delta_units, phi)
         return delta_units * self.position_scale_m, scores
