@@ -695,7 +695,7 @@ def prepare_data(cfg: AblationConfig, workdir: Path) -> dict[str, Any]:
             "test": used["test"].resolve() if "test" in used else None, "counts": counts}
 
 
-def eval_splits(cfg: AblationConfig, data: Mapping[str, Any]) -> list[tuple[str, str, int]]:
+def eval_splits(data: Mapping[str, Any]) -> list[tuple[str, str, int]]:
     """``(name, shard set, limit)`` every model is evaluated on; the report split last."""
     out = [("val", str(data["val"]), 0)]
     if data.get("test"):
@@ -887,7 +887,7 @@ def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
     echo("data: preparing shard sets")
     data = prepare_data(cfg, workdir)
     train, val, test, counts = data["train"], data["val"], data["test"], data["counts"]
-    splits = eval_splits(cfg, data)
+    splits = eval_splits(data)
     report = Path(splits[-1][1])
     state.update({"train": str(train), "val": str(val), "test": str(test) if test else "",
                   "counts": counts, "report_split": cfg.report_split})

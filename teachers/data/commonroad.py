@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import functools
 import logging
 import math
 import warnings
@@ -1092,8 +1093,10 @@ class CommonRoadAdapter(SourceAdapter):
         }
 
     def _records(self) -> Iterator[CommonRoadFile]:
+        read = functools.partial(read_commonroad_file, time_step_s=self.cfg.time_step_s,
+                                 sample_rate_hz=self.cfg.sample_rate_hz)
         if self.workers == 1 or len(self._files) == 1:
-            yield from (self._read(path) for path in self._files)
+            yield from map(read, self._files)
             return
         from joblib import Parallel, delayed
 
@@ -1101,12 +1104,7 @@ class CommonRoadAdapter(SourceAdapter):
         # step arrays; windows repeat each agent many times and cost more to pickle than to cut.
         # Results come back in input order, so the shards equal those of a serial run.
         parallel = Parallel(n_jobs=min(self.workers, len(self._files)), return_as="generator")
-        yield from parallel(delayed(read_commonroad_file)(path, self.cfg.time_step_s,
-                                                          self.cfg.sample_rate_hz)
-                            for path in self._files)
-
-    def _read(self, path: Path) -> CommonRoadFile:
-        return read_commonroad_file(path, self.cfg.time_step_s, self.cfg.sample_rate_hz)
+        yield from parallel(delayed(read)(path) for path in self._files)
 
     def scenarios(self) -> Iterator[Scenario]:
         """Yield every window of the chosen split, files in name order.
