@@ -31,9 +31,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from teachers.ensemble.predictions import (
+from teachers.data.predictions import (
     FLOAT_COLUMNS,
-    MemberPredictions,
+    Predictions,
     predictions_to_table,
     read_prediction_shard,
     write_prediction_shard,
@@ -41,7 +41,7 @@ from teachers.ensemble.predictions import (
 
 
 def synthetic_predictions(num_scenarios: int, num_modes: int, future_steps: int,
-                          seed: int = 0) -> MemberPredictions:
+                          seed: int = 0) -> Predictions:
     """Smooth, plausible trajectories (integrated noisy velocities) and softmax scores."""
     rng = np.random.default_rng(seed)
     speed_mps = rng.uniform(0.0, 20.0, (num_scenarios, num_modes, 1))
@@ -55,7 +55,7 @@ def synthetic_predictions(num_scenarios: int, num_modes: int, future_steps: int,
     logits = rng.normal(0.0, 1.5, (num_scenarios, num_modes))
     probs = np.exp(logits - logits.max(axis=1, keepdims=True))
     probs /= probs.sum(axis=1, keepdims=True)
-    return MemberPredictions(
+    return Predictions(
         "m00-seed0-lr1e-03",
         [f"{rng.integers(0, 2**63):016x}-{i:06d}" for i in range(num_scenarios)],
         pred_xy_m.astype(np.float32), probs.astype(np.float32),

@@ -63,7 +63,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
-    from teachers.train.loop import model_from_checkpoint
+    from teachers.train.checkpoint import model_from_checkpoint
 
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)

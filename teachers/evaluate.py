@@ -20,66 +20,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from teachers.data.dataset import FeatureStore, build_feature_store, collate_indices
+from teachers.data.dataset import FeatureStore, build_feature_store
 from teachers.data.features import FeatureConfig, to_source
 from teachers.data.schema import Scenario
 from teachers.data.shards import atomic_write_bytes, atomic_write_json
 from teachers.metrics.consistency import temporal_inconsistency
-from teachers.metrics.displacement import summarize
+from teachers.models.inference import predict_store
 from teachers.models.misc import MISCModel
+from teachers.train.validate import displacement_metrics
 
 METRIC_ORDER = ("min_ade_1", "min_fde_1", "mr_1", "min_ade_6", "min_fde_6", "mr_6",
                 "brier_min_fde_6")
-
-
-@torch.no_grad()
-def predict_store(model: MISCModel, store: FeatureStore, batch_size: int = 64,
-                  device: torch.device | str = "cpu", window: str = "ref",
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Predictions of ``model`` for every scenario of ``store``, in the focal agent frame.
-
-    Args:
-        model: The forecaster (put in eval mode here, restored after).
-        store: Scenario features.
-        batch_size: Scenarios per forward pass.
-        device: Where to run.
-        window: ``"ref"`` (reference window) or ``"shift"`` (window shifted by the store's s).
-
-    Returns:
-        ``pred_xy [N, K, T, 2]`` float32 metres and ``probs [N, K]`` float32 summing to 1.
-    """
-    was_training = model.training
-    model.eval()
-    preds, probs = [], []
-    for start in range(0, len(store), batch_size):
-        idx = np.arange(start, min(start + batch_size, len(store)))
-        batch = {k: v.to(device) for k, v in collate_indices(store, idx).items()}
-        out = model(batch, window=window)
-        preds.append(out["traj_xy"].float().cpu().numpy())
-        probs.append(torch.softmax(out["scores"].float(), dim=-1).cpu().numpy())
-    model.train(was_training)
-    if not preds:
-        k, t = model.config.num_modes, model.config.future_steps
-        return np.zeros((0, k, t, 2), np.float32), np.zeros((0, k), np.float32)
-    return np.concatenate(preds), np.concatenate(probs)
-
-
-def displacement_metrics(pred_xy: np.ndarray, probs: np.ndarray,
-                         store: FeatureStore) -> dict[str, float]:
-    """Displacement metrics of predictions against the store's ground truth."""
-    gt = store.arrays["future_xy_m"].astype(np.float64)
-    valid = store.arrays["future_valid"]
-    top_ks = tuple(k for k in (1, 6) if k <= pred_xy.shape[1])
-    metrics = summarize(pred_xy.astype(np.float64), gt, probs.astype(np.float64), valid,
-                        top_ks=top_ks)
-    return {k: float(v) for k, v in metrics.items()}
-
-
-def evaluate_store(model: MISCModel, store: FeatureStore, batch_size: int = 64,
-                   device: torch.device | str = "cpu") -> dict[str, float]:
-    """Displacement metrics of ``model`` on ``store``."""
-    pred, probs = predict_store(model, store, batch_size, device)
-    return displacement_metrics(pred, probs, store)
 
 
 def inconsistency_curve(model: MISCModel, scenarios: list[Scenario], features: FeatureConfig,
@@ -145,10 +96,11 @@ def targets_as_predictions(path: Path, store: FeatureStore, max_targets: int,
     Empty target slots (fewer clusters than J) repeat the most confident target with
     probability 0, so they neither help nor hurt min-over-modes metrics.
     """
-    from teachers.cluster.targets import load_targets
+    from teachers.data.targets import load_targets
 
     steps = store.arrays["future_xy_m"].shape[1]
-    xy, conf, mask = load_targets(path, store.scenario_ids, steps, max_targets)
+    targets = load_targets(path, store.scenario_ids, steps, max_targets)
+    xy, conf, mask = targets.teacher_xy_m, targets.teacher_conf, targets.teacher_mask
     best = np.argmax(np.where(mask, conf, -1.0), axis=1)
     filler = xy[np.arange(len(xy)), best]
     xy = np.where(mask[:, :, None, None], xy, filler[:, None])
@@ -175,8 +127,9 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         names: Row names for ``checkpoints`` then ``targets`` (default: derived from paths).
     """
     from teachers.data.shards import load_scenarios
+    from teachers.data.targets import num_targets_of
     from teachers.metrics.submission import write_av2_submission
-    from teachers.train.loop import model_from_checkpoint
+    from teachers.train.checkpoint import model_from_checkpoint
 
     scenarios = load_scenarios(shards, limit)
     rows: dict[str, dict[str, float]] = {}
@@ -199,7 +152,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
     for offset, path in enumerate(targets or []):
         features = cfg.features if checkpoints else FeatureConfig()
         store = build_feature_store(scenarios, features, total=len(scenarios))
-        xy, conf = targets_as_predictions(path, store, max_targets=6)
+        xy, conf = targets_as_predictions(path, store, num_targets_of(path))
         index = len(checkpoints) + offset
         name = names[index] if names and index < len(names) else f"ensemble ({path.name})"
         rows[name] = displacement_metrics(xy, conf, store)

@@ -27,17 +27,17 @@ def teacher_overlays(scenario: Scenario, predictions: Path | None, targets: Path
         targets: Teacher-target shard set, or None.
         checkpoint: Student checkpoint, or None.
     """
-    from teachers.cluster.targets import load_targets
+    from teachers.data.predictions import read_prediction_shard
     from teachers.data.shards import shard_paths
-    from teachers.ensemble.predictions import read_prediction_shard
+    from teachers.data.targets import load_targets, num_targets_of
 
     extra: dict[str, Any] = {}
     features = FeatureConfig(future_steps=min(30, scenario.future_steps),
                              history_steps=min(20, scenario.history_steps))
     store = None
     if checkpoint is not None:
-        from teachers.evaluate import predict_store
-        from teachers.train.loop import model_from_checkpoint
+        from teachers.models.inference import predict_store
+        from teachers.train.checkpoint import model_from_checkpoint
 
         model, cfg = model_from_checkpoint(checkpoint)
         features = cfg.features
@@ -63,7 +63,9 @@ def teacher_overlays(scenario: Scenario, predictions: Path | None, targets: Path
                                        f"{scenario.scenario_id}")
         extra["members_xy"] = np.stack(members)
     if targets is not None:
-        xy, conf, mask = load_targets(targets, [scenario.scenario_id], features.future_steps, 6)
-        extra["teacher_xy"] = _source(xy[0][mask[0]], origin, rot)
-        extra["teacher_conf"] = conf[0][mask[0]]
+        found = load_targets(targets, [scenario.scenario_id], features.future_steps,
+                             num_targets_of(targets))
+        mask = found.teacher_mask[0]
+        extra["teacher_xy_m"] = _source(found.teacher_xy_m[0][mask], origin, rot)
+        extra["teacher_conf"] = found.teacher_conf[0][mask]
     return extra

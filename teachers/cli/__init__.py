@@ -1,5 +1,1 @@
-"""The ``teachers`` command line: one click group, one module per command family."""
-
-from teachers.cli.main import main
-
-__all__ = ["main"]
+"""The ``teachers`` command line: one module per command family, the tree in ``main``."""

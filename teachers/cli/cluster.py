@@ -6,7 +6,6 @@ from pathlib import Path
 
 import click
 
-from teachers.cli.main import cli
 
 
 def _n_jobs(ctx: click.Context, param: click.Parameter, value: int) -> int:
@@ -22,7 +21,7 @@ def _scheduler(ctx: click.Context, param: click.Parameter, value: str) -> str:
     return value
 
 
-@cli.command(name="cluster")
+@click.command(name="cluster")
 @click.option("--predictions", "pred_dir", required=True,
               type=click.Path(exists=True, file_okay=False, path_type=Path),
               help="Prediction shards, one folder per member: PRED/<member_id>/shard-*.parquet.")

@@ -7,12 +7,11 @@ from pathlib import Path
 
 import click
 
-from teachers.cli.main import cli, data
 from teachers.data.shards import iter_scenarios, read_manifest
 from teachers.data.summary import find_scenario, plot_scenario, summarize_scenarios
 
 
-@data.command()
+@click.command()
 @click.argument("shards", type=click.Path(exists=True, path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def inspect(shards: Path, as_json: bool) -> None:
@@ -40,7 +39,7 @@ def inspect(shards: Path, as_json: bool) -> None:
                        else f"  {key:24s} {value}")
 
 
-@data.command()
+@click.command()
 @click.argument("scenario_id")
 @click.option("--shards", type=click.Path(exists=True, path_type=Path), required=True,
               help="Shard set directory or shard file holding the scenario.")
@@ -53,7 +52,7 @@ def plot(scenario_id: str, shards: Path, out_path: Path) -> None:
     click.echo(f"wrote {out_path}")
 
 
-@cli.command(name="plot")
+@click.command(name="plot")
 @click.argument("scenario_id")
 @click.option("--shards", type=click.Path(exists=True, path_type=Path), required=True,
               help="Scenario shard set holding the scenario.")

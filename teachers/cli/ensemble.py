@@ -9,7 +9,6 @@ from typing import Any
 
 import click
 
-from teachers.cli.main import cli
 
 BACKENDS = ("serial", "loky", "dask", "ray")
 _SCHEDULER_RE = re.compile(r"^(tcp|tls|ucx|inproc|ws|wss)://\S+$")
@@ -108,7 +107,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-@cli.command(name="ensemble-train")
+@click.command(name="ensemble-train")
 @click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False,
               path_type=Path), help="Base YAML/TOML training config (defaults where absent).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
@@ -180,7 +179,7 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
                ", ".join(f"{v} {k}" for k, v in counts.items()))
 
 
-@cli.command()
+@click.command()
 @click.option("--ensemble", "ens_dir", type=click.Path(exists=True, file_okay=False,
               path_type=Path), required=True, help="Ensemble directory (ensemble-train --out).")
 @click.option("--shards", type=click.Path(exists=True, file_okay=False, path_type=Path),

@@ -1,6 +1,7 @@
-"""Entry point of the ``teachers`` command: the click groups and the error boundary.
+"""Entry point of the ``teachers`` command: the command tree and the error boundary.
 
-Each command parses its options into a config and calls one stage function; a
+The command modules of :mod:`teachers.cli` define commands; this module adds them to the
+groups. Each command parses its options into a config and calls one stage function; a
 :class:`~teachers.errors.TeachersError` becomes a one-line ``error:`` message and exit code 1.
 """
 
@@ -11,6 +12,18 @@ import sys
 import click
 
 from teachers import __version__
+from teachers.cli import (
+    ablate,
+    cluster,
+    data_argoverse,
+    data_commonroad,
+    data_simulate,
+    data_tools,
+    ensemble,
+    pipeline,
+    report,
+    train_eval,
+)
 from teachers.errors import TeachersError
 
 
@@ -20,34 +33,33 @@ def cli() -> None:
     """Teacher targets for motion forecasting: data, ensemble, cluster, train, evaluate."""
 
 
-@cli.group()
+@click.group()
 def data() -> None:
     """Turn datasets and simulated traffic into scenario shards; inspect and plot them."""
 
 
-@data.group(name="import")
+@click.group(name="import")
 def data_import() -> None:
     """Import a real dataset (av2, av1, commonroad) into scenario shards."""
 
 
-def _register() -> None:
-    # Imported here so that each command module can import this one for its group.
-    from teachers.cli import (  # noqa: F401
-        ablate,
-        cluster,
-        data_argoverse,
-        data_commonroad,
-        data_simulate,
-        data_tools,
-        ensemble,
-        pipeline,
-        train_eval,
-    )
+# The command tree, in pipeline order. Command modules define commands and import nothing of
+# this module, so the tree is built here, once, and nothing imports back up.
+data_import.add_command(data_argoverse.import_av2)
+data_import.add_command(data_argoverse.import_av1)
+data_import.add_command(data_commonroad.commonroad)
+data.add_command(data_import)
+data.add_command(data_simulate.simulate)
+data.add_command(data_tools.inspect)
+data.add_command(data_tools.plot)
+for command in (data, ensemble.ensemble_train, ensemble.predict, cluster.cluster,
+                train_eval.train, train_eval.evaluate, data_tools.plot_teachers,
+                report.report, pipeline.pipeline, ablate.ablate):
+    cli.add_command(command)
 
 
 def main() -> None:
     """Run the CLI, turning package errors into one-line messages."""
-    _register()
     try:
         cli.main(standalone_mode=False)
     except click.exceptions.Abort:

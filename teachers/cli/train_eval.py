@@ -6,10 +6,9 @@ from pathlib import Path
 
 import click
 
-from teachers.cli.main import cli
 
 
-@cli.command()
+@click.command()
 @click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False,
               path_type=Path), help="YAML/TOML training config (defaults where absent).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
@@ -50,7 +49,7 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
     click.echo("last epoch: " + ", ".join(f"{k}={v:.3f}" for k, v in shown.items()))
 
 
-@cli.command()
+@click.command()
 @click.option("--checkpoint", "checkpoints", multiple=True,
               type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Model checkpoint (repeatable: one table row each).")

@@ -1,18 +1,18 @@
 """The cluster stage: every member's prediction shards in, teacher-target shards out.
 
-Input (see :mod:`teachers.ensemble.predictions`)::
+Input (see :mod:`teachers.data.predictions`)::
 
     PRED/<member_id>/manifest.json          one finished prediction shard set per member
     PRED/<member_id>/shard-NNNNN.parquet    shard NNNNN of every member: the same scenarios
 
-Output (see :mod:`teachers.cluster.targets`)::
+Output (see :mod:`teachers.data.targets`)::
 
     TARGETS/shard-NNNNN.parquet             J targets per scenario of prediction shard NNNNN
     TARGETS/manifest.json                   kind "targets": config (J, method, seed, ...),
                                             inputs = sha256 of every member's manifest
 
 For every shard index the members' shards are read and validated
-(:func:`~teachers.ensemble.predictions.read_prediction_shard`: NaN, negative scores, scores
+(:func:`~teachers.data.predictions.read_prediction_shard`: NaN, negative scores, scores
 not summing to 1, duplicate rows and schema drift raise its named errors), stacked, and each
 trajectory gets the weight ``score / number of members that predicted the scenario``, so a
 scenario's weights sum to 1. The scenarios are clustered ``chunk_size`` at a time (bounded
@@ -28,7 +28,7 @@ warning and clusters the members present (their weights renormalised as above).
 A scenario with fewer distinct trajectories than ``J`` gets fewer targets (the rest of its
 slots are empty, see :mod:`teachers.cluster.kmeans`); the count is logged and kept in the
 manifest. A target set of another ``J`` than the trainer wants is the trainer's business
-(:func:`~teachers.cluster.targets.load_targets` takes ``max_targets``).
+(:func:`~teachers.data.targets.load_targets` takes ``max_targets``).
 
 Resumable: a shard already under its final name (same spec) is kept, since its bytes are
 what a fresh run writes; shards missing from a finished set are rebuilt. A directory holding
@@ -54,25 +54,22 @@ import pyarrow.parquet as pq
 
 from teachers.cluster.aggregate import DEFAULT_NMS_THRESHOLD_M, endpoint_nms
 from teachers.cluster.kmeans import ClusterResult, weighted_kmeans
-from teachers.cluster.targets import write_targets
+from teachers.data.predictions import read_prediction_shard, stack_members
 from teachers.data.shards import (
     MANIFEST_NAME,
-    PARTIAL_NAME,
     ShardSetSpec,
-    atomic_write_json,
+    ShardSetWriter,
     file_sha256,
-    prepare_output,
     read_manifest,
     shard_paths,
 )
-from teachers.ensemble.predictions import read_prediction_shard, stack_members
+from teachers.data.targets import TeacherTargets, write_targets
 from teachers.errors import (
     ConfigError,
     EmptyInputError,
     InputFormatError,
     PredictionShardError,
     SchemaError,
-    StaleShardsError,
 )
 from teachers.parallel import Backend, ParallelConfig, run_parallel
 
@@ -243,7 +240,11 @@ def _cluster_shard(job: _ShardJob) -> dict[str, Any]:
         bad = scenario_ids[int(np.flatnonzero(~mask[:, 0])[0])]
         raise PredictionShardError(f"{_where(job)}: scenario {bad} got no target (no "
                                    "trajectory with positive weight)")
-    write_targets(job.out_path, scenario_ids, xy, conf, mask)
+    try:
+        targets = TeacherTargets(scenario_ids, xy, conf, mask)
+    except PredictionShardError as err:
+        raise PredictionShardError(f"{_where(job)}: {err}") from err
+    write_targets(job.out_path, targets)
     return {"name": job.name, "num_rows": int(mask.sum()), "num_scenarios": s,
             "num_short": int((mask.sum(axis=1) < j).sum())}
 
@@ -313,40 +314,6 @@ def _jobs(pred_dir: Path, out_dir: Path, members: dict[str, list[Path]], future_
     return jobs
 
 
-def _refuse_foreign(out_dir: Path, overwrite: bool) -> None:
-    """Refuse shards with neither a finished nor a partial manifest beside them.
-
-    A partial manifest with no shard beside it (a run that failed before writing any) holds
-    nothing to protect and is removed, so that a run with another config can start.
-    """
-    if not out_dir.is_dir() or (out_dir / MANIFEST_NAME).exists():
-        return
-    foreign = sorted(out_dir.glob("shard-*.parquet"))
-    if (out_dir / PARTIAL_NAME).exists():
-        if not foreign:
-            (out_dir / PARTIAL_NAME).unlink()
-        return
-    if foreign and not overwrite:
-        raise StaleShardsError(f"{out_dir}: holds {len(foreign)} shards without a manifest "
-                               "(made by what?); pass --overwrite to replace them")
-    for path in foreign:
-        path.unlink()
-
-
-def _verified(out_dir: Path, manifest: dict[str, Any]) -> bool:
-    """Whether every shard a finished manifest lists is there with its recorded sha256."""
-    ok = True
-    for entry in manifest.get("shards", []):
-        path = out_dir / entry["name"]
-        if not path.exists():
-            ok = False
-        elif file_sha256(path) != entry.get("sha256"):
-            log.warning("%s: sha256 differs from %s; rebuilding it", path, MANIFEST_NAME)
-            path.unlink()
-            ok = False
-    return ok
-
-
 def cluster_targets(pred_dir: Path, out_dir: Path, config: ClusterConfig,
                     parallel: ParallelConfig | None = None, overwrite: bool = False,
                     ) -> ClusterSummary:
@@ -382,27 +349,20 @@ def cluster_targets(pred_dir: Path, out_dir: Path, config: ClusterConfig,
         kind="targets", config={**config.to_dict(), "future_steps": future_steps},
         inputs={m: file_sha256(pred_dir / m / MANIFEST_NAME) for m in members},
         shard_size=int(sizes.pop() or 0) if len(sizes) == 1 else 0)
-    _refuse_foreign(out_dir, overwrite)
-    if prepare_output(out_dir, spec, overwrite):
-        manifest = read_manifest(out_dir)
-        assert manifest is not None
-        if _verified(out_dir, manifest):
-            return _summary(out_dir, members, manifest, written=0)
-    atomic_write_json(out_dir / PARTIAL_NAME, spec.header())
-    todo = [job for job in jobs if not job.out_path.exists()]
-    done = run_parallel(_cluster_shard, [(job,) for job in todo], parallel, description="cluster")
+    writer = ShardSetWriter(out_dir, spec, overwrite)
+    finished = writer.prepare()
+    if finished is not None:
+        return _summary(out_dir, members, finished, written=0)
+    todo = set(writer.missing(job.out_path.name for job in jobs))
+    done = run_parallel(_cluster_shard, [(job,) for job in jobs if job.name in todo], parallel,
+                        description="cluster")
     counts = {entry["name"]: entry for entry in done}
-    shards = []
-    for job in jobs:
-        entry = counts.get(job.name) or _shard_counts(job.out_path, config.num_targets)
-        shards.append({**entry, "sha256": file_sha256(job.out_path)})
-    manifest = {**spec.header(), "shards": shards,
-                "num_rows": sum(e["num_rows"] for e in shards),
-                "num_scenarios": sum(e["num_scenarios"] for e in shards),
-                "num_short": sum(e["num_short"] for e in shards),
-                "members": sorted(members)}
-    atomic_write_json(out_dir / MANIFEST_NAME, manifest)
-    (out_dir / PARTIAL_NAME).unlink(missing_ok=True)
+    entries = [counts.get(job.name) or _shard_counts(job.out_path, config.num_targets)
+               for job in jobs]
+    manifest = writer.finish(entries,
+                             num_scenarios=sum(e["num_scenarios"] for e in entries),
+                             num_short=sum(e["num_short"] for e in entries),
+                             members=sorted(members))
     summary = _summary(out_dir, members, manifest, written=len(done))
     if summary.num_short:
         log.warning("%s: %d of %d scenarios have fewer than J=%d distinct trajectories and so "

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -49,6 +50,8 @@ from teachers.errors import (
 MANIFEST_NAME = "manifest.json"
 PARTIAL_NAME = "manifest.partial.json"
 SHARD_PATTERN = "shard-{:05d}.parquet"
+
+log = logging.getLogger(__name__)
 
 
 def _new_file_mode() -> int:
@@ -281,6 +284,137 @@ def prepare_output(out_dir: Path, spec: ShardSetSpec, overwrite: bool) -> bool:
     return False
 
 
+class ShardSetWriter:
+    """The one resumable writer of a shard set, used by every stage (see the module docstring).
+
+    The steps, in order::
+
+        writer = ShardSetWriter(out_dir, spec, overwrite)
+        manifest = writer.prepare()          # a finished, verified set of this spec: done
+        for name in writer.missing(names):   # shards not yet under their final name
+            write(writer.path(name))         # any atomic writer of this module
+        manifest = writer.finish(entries, **fields)
+
+    :meth:`prepare` refuses shard files with neither manifest nor partial manifest beside
+    them (made by what?) unless ``overwrite``, refuses a set of another spec unless
+    ``overwrite``, and checks a finished set's shards against their recorded sha256
+    (:meth:`verify`), deleting any that differ so they are written again. :meth:`finish`
+    records each shard's sha256 and the total ``num_rows``, writes ``manifest.json`` and
+    removes the partial manifest.
+
+    Attributes:
+        out_dir: The shard set directory.
+        spec: What the set is made from.
+        overwrite: Replace a set made from another spec (or foreign shards).
+    """
+
+    def __init__(self, out_dir: Path, spec: ShardSetSpec, overwrite: bool = False) -> None:
+        self.out_dir = out_dir
+        self.spec = spec
+        self.overwrite = overwrite
+
+    def path(self, name: str) -> Path:
+        """Where shard ``name`` goes."""
+        return self.out_dir / name
+
+    def prepare(self) -> dict[str, Any] | None:
+        """Check the directory; the finished manifest where nothing is left to do, else None.
+
+        Raises:
+            OutputPathError: The path is a file or not writable.
+            StaleShardsError: Another spec's set, or foreign shards, without ``overwrite``.
+            InputFormatError: An unreadable manifest without ``overwrite``.
+        """
+        self._refuse_foreign()
+        if prepare_output(self.out_dir, self.spec, self.overwrite):
+            manifest = read_manifest(self.out_dir)
+            assert manifest is not None
+            if self.verify(manifest):
+                return manifest
+        atomic_write_json(self.out_dir / PARTIAL_NAME, self.spec.header())
+        return None
+
+    def missing(self, names: Iterable[str]) -> list[str]:
+        """The shard names of ``names`` not yet written under their final name, in order."""
+        return [name for name in names if not self.path(name).exists()]
+
+    def finish(self, entries: list[dict[str, Any]], **fields: Any) -> dict[str, Any]:
+        """Write the manifest and end the write.
+
+        Args:
+            entries: One per shard, with ``name`` and ``num_rows`` (its sha256 is added).
+            fields: Set-level fields added beside the header.
+        """
+        shards = [{**entry, "sha256": file_sha256(self.path(entry["name"]))}
+                  for entry in entries]
+        manifest = {**self.spec.header(), **fields, "shards": shards,
+                    "num_rows": sum(int(entry["num_rows"]) for entry in shards)}
+        atomic_write_json(self.out_dir / MANIFEST_NAME, manifest)
+        (self.out_dir / PARTIAL_NAME).unlink(missing_ok=True)
+        return manifest
+
+    def verify(self, manifest: dict[str, Any]) -> bool:
+        """Whether every shard ``manifest`` lists is there with its sha256.
+
+        Shards whose sha256 differs are deleted, to be written again.
+        """
+        ok = True
+        for entry in manifest.get("shards", []):
+            path = self.path(entry["name"])
+            if not path.exists():
+                ok = False
+            elif file_sha256(path) != entry.get("sha256"):
+                log.warning("%s: sha256 differs from %s; rebuilding it", path, MANIFEST_NAME)
+                path.unlink()
+                ok = False
+        return ok
+
+    def _refuse_foreign(self) -> None:
+        """Refuse shards with neither a finished nor a partial manifest beside them.
+
+        A partial manifest with no shard beside it (a run that failed before writing any)
+        holds nothing to protect and is removed, so that a run with another spec can start.
+        """
+        out_dir = self.out_dir
+        if not out_dir.is_dir() or (out_dir / MANIFEST_NAME).exists():
+            return
+        foreign = sorted(out_dir.glob("shard-*.parquet"))
+        if (out_dir / PARTIAL_NAME).exists():
+            if not foreign:
+                (out_dir / PARTIAL_NAME).unlink()
+            return
+        if foreign and not self.overwrite:
+            raise StaleShardsError(f"{out_dir}: holds {len(foreign)} shards without a manifest "
+                                   "(made by what?); pass --overwrite to replace them")
+        for path in foreign:
+            path.unlink()
+
+
+def check_header(path: Path, metadata: dict[bytes, bytes] | None, kind: str, version: int,
+                 future_steps: int) -> None:
+    """Check the version and horizon a shard's Parquet key-value metadata records.
+
+    Args:
+        path: The shard, for messages.
+        metadata: The Arrow schema metadata (``teachers.<kind>_version``,
+            ``teachers.future_steps``).
+        kind: ``predictions`` or ``targets``.
+        version: The version this package reads.
+        future_steps: ``T`` the reader expects.
+
+    Raises:
+        SchemaVersionError: Another version or horizon, or no such keys.
+    """
+    meta = metadata or {}
+    got = meta.get(f"teachers.{kind}_version".encode())
+    if got != str(version).encode():
+        raise SchemaVersionError(f"{path}: {kind} version {got!r}, expected {version}")
+    steps = meta.get(b"teachers.future_steps")
+    if steps != str(future_steps).encode():
+        raise SchemaVersionError(f"{path}: {kind} of T={steps!r} steps, expected "
+                                 f"T={future_steps}")
+
+
 def write_scenario_shards(
     scenarios: Iterable[Scenario],
     out_dir: Path,
@@ -301,12 +435,11 @@ def write_scenario_shards(
     Returns:
         The manifest written.
     """
-    if prepare_output(out_dir, spec, overwrite):
-        manifest = read_manifest(out_dir)
-        assert manifest is not None
-        return manifest
-    atomic_write_json(out_dir / PARTIAL_NAME, spec.header())
-    shards = []
+    writer = ShardSetWriter(out_dir, spec, overwrite)
+    finished = writer.prepare()
+    if finished is not None:
+        return finished
+    entries = []
     seen: set[str] = set()
     for index, chunk in enumerate(_chunks(scenarios, spec.shard_size)):
         for sc in chunk:
@@ -314,18 +447,13 @@ def write_scenario_shards(
                 raise DuplicateIdError(f"{sc.source_file}: scenario id {sc.scenario_id} occurs "
                                        "twice in the shard set, expected unique ids")
             seen.add(sc.scenario_id)
-        path = out_dir / SHARD_PATTERN.format(index)
-        if not path.exists():
+        name = SHARD_PATTERN.format(index)
+        if writer.missing([name]):
             # Dictionary encoding of the float lists costs time and saves nothing.
-            atomic_write_parquet(path, scenarios_to_table(chunk),
+            atomic_write_parquet(writer.path(name), scenarios_to_table(chunk),
                                  use_dictionary=["dataset", "source_file"])
-        shards.append({"name": path.name, "num_rows": len(chunk), "sha256": file_sha256(path)})
-    # Shards left from an earlier, longer run of the same spec cannot exist (same bytes), but a
-    # set truncated by a changed input would have been refused above.
-    manifest = {**spec.header(), "shards": shards, "num_rows": sum(s["num_rows"] for s in shards)}
-    atomic_write_json(out_dir / MANIFEST_NAME, manifest)
-    (out_dir / PARTIAL_NAME).unlink(missing_ok=True)
-    return manifest
+        entries.append({"name": name, "num_rows": len(chunk)})
+    return writer.finish(entries)
 
 
 def shard_paths(path: Path) -> list[Path]:

@@ -68,7 +68,7 @@ def plot_scenario(scenario: Scenario, out_path: Path, extra: dict[str, Any] | No
         out_path: PNG path (written atomically).
         extra: Optional overlays, all in the scenario's source frame, metres:
             ``members_xy`` ``[N, K, T, 2]`` every ensemble member's modes (faint);
-            ``teacher_xy`` ``[J, T, 2]`` with ``teacher_conf`` ``[J]`` (bold, labelled);
+            ``teacher_xy_m`` ``[J, T, 2]`` with ``teacher_conf`` ``[J]`` (bold, labelled);
             ``pred_xy`` ``[K, T, 2]`` with ``pred_prob`` ``[K]`` the student (dashed).
     """
     import matplotlib
@@ -108,9 +108,9 @@ def plot_scenario(scenario: Scenario, out_path: Path, extra: dict[str, Any] | No
             for k, traj in enumerate(modes):
                 ax.plot(traj[:, 0], traj[:, 1], color=colors(n % 10), lw=0.8, alpha=0.35,
                         label=f"member {n}" if k == 0 and n < 3 else None, zorder=3)
-    if "teacher_xy" in extra:
-        conf = np.asarray(extra.get("teacher_conf", np.ones(len(extra["teacher_xy"]))))
-        for j, traj in enumerate(np.asarray(extra["teacher_xy"])):
+    if "teacher_xy_m" in extra:
+        conf = np.asarray(extra.get("teacher_conf", np.ones(len(extra["teacher_xy_m"]))))
+        for j, traj in enumerate(np.asarray(extra["teacher_xy_m"])):
             ax.plot(traj[:, 0], traj[:, 1], color="#6a0dad", lw=1.0 + 4.0 * float(conf[j]),
                     label="teacher targets" if j == 0 else None, zorder=6)
             ax.annotate(f"{float(conf[j]):.2f}", traj[-1], fontsize=9, color="#6a0dad",

@@ -4,7 +4,7 @@ For every member of an ensemble directory (see :mod:`teachers.ensemble.members`)
 scenario shard ``shard-NNNNN.parquet`` of a shard set, in manifest order, the member's best
 checkpoint predicts the reference window (K trajectories and their softmax probabilities, in
 the focal agent frame, with the frame's origin and rotation) and the result is written to
-``PRED/<member_id>/shard-NNNNN.parquet`` (:func:`~teachers.ensemble.predictions.
+``PRED/<member_id>/shard-NNNNN.parquet`` (:func:`~teachers.data.predictions.
 write_prediction_shard`), so shard ``NNNNN`` of every member holds the same scenarios in the
 same order. Each member directory gets a ``manifest.json`` keyed by what made it: kind
 ``predictions``, the member id, batch size, device and format version as config, and the
@@ -27,29 +27,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from teachers.data.dataset import FeatureStore, build_feature_store
 from teachers.data.features import FeatureConfig
+from teachers.data.predictions import (
+    PREDICTIONS_VERSION,
+    write_prediction_shard,
+)
 from teachers.data.schema import table_to_scenarios
 from teachers.data.shards import (
     MANIFEST_NAME,
-    PARTIAL_NAME,
     ShardSetSpec,
-    atomic_write_json,
+    ShardSetWriter,
     file_sha256,
-    prepare_output,
     read_manifest,
     read_shard_table,
     shard_paths,
 )
 from teachers.ensemble.members import is_finished, member_error, read_ensemble
-from teachers.ensemble.predictions import (
-    PREDICTIONS_VERSION,
-    MemberPredictions,
-    write_prediction_shard,
-)
 from teachers.errors import (
     CheckpointError,
     ConfigError,
@@ -57,8 +53,9 @@ from teachers.errors import (
     StaleShardsError,
     TeachersError,
 )
-from teachers.models.misc import MISCModel
+from teachers.models.inference import predict_features
 from teachers.parallel import Backend, ParallelConfig, run_parallel
+from teachers.train.checkpoint import model_from_checkpoint
 from teachers.train.config import TrainConfig, train_config_from_dict
 
 
@@ -138,42 +135,6 @@ def prediction_spec(member_id: str, checkpoint_sha256: str, scenario_manifest: d
                         inputs, int(scenario_manifest["shard_size"]))
 
 
-def predict_features(model: MISCModel, config: TrainConfig, store: FeatureStore,
-                     member_id: str, batch_size: int = 64,
-                     device: torch.device | str = "cpu") -> MemberPredictions:
-    """A member's predictions of the reference window of the scenarios in ``store``.
-
-    Args:
-        model: The member's forecaster.
-        config: Its training config (features, modes, future steps).
-        store: Features built with ``config.features``, in scenario order.
-        member_id: The member, for the result and messages.
-        batch_size: Scenarios per forward pass.
-        device: Where the forward passes run.
-
-    Returns:
-        ``pred_xy_m [S, K, T, 2]`` in each scenario's focal agent frame, softmax ``probs
-        [S, K]``, and the frames' origins and rotations.
-
-    Raises:
-        ConfigError: ``store`` was built with another feature config.
-    """
-    from teachers.evaluate import predict_store
-
-    if store.config != config.features:
-        raise ConfigError(f"member {member_id}: features built with {store.config}, the "
-                          f"model expects {config.features}")
-    if not len(store):
-        k, t = config.model.num_modes, config.model.future_steps
-        return MemberPredictions(member_id, [], np.zeros((0, k, t, 2), np.float32),
-                                 np.zeros((0, k), np.float32), np.zeros((0, 2)), np.zeros(0))
-    pred_xy, probs = predict_store(model, store, batch_size=batch_size, device=device,
-                                   window="ref")
-    return MemberPredictions(member_id, list(store.scenario_ids), pred_xy, probs,
-                             store.arrays["origin_xy_m"].astype(np.float64),
-                             store.arrays["rotation_rad"].astype(np.float64))
-
-
 def scenario_manifest(shards: Path) -> dict[str, Any]:
     """The manifest of a scenario shard set directory, checked to list existing shards.
 
@@ -197,8 +158,6 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
         CheckpointError: Unreadable checkpoint.
         TeachersError: Any other of the package's errors; a member's own names the member.
     """
-    from teachers.train.loop import model_from_checkpoint
-
     started = time.perf_counter()
     source = job.scenarios / job.shard
     if file_sha256(source) != job.sha256:
@@ -219,8 +178,8 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
                     stores[config.features] = build_feature_store(
                         scenarios, config.features, total=len(scenarios))
                 write_prediction_shard(member.out_dir / job.shard, predict_features(
-                    model, config, stores[config.features], member.member_id, job.batch_size,
-                    job.device))
+                    model, config.features, stores[config.features], member.member_id,
+                    job.batch_size, job.device))
             except TeachersError as err:
                 raise member_error(err, member.member_id) from err
             seconds[member.member_id] = time.perf_counter() - begun
@@ -280,8 +239,9 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
         raise ConfigError(f"{ens_dir}: no member(s) {unknown}; it holds {sorted(entries)}")
     manifest = scenario_manifest(shards)
     parallel = parallel or ParallelConfig()
-    targets: dict[str, tuple[MemberTarget, ShardSetSpec, TrainConfig]] = {}
+    writers: dict[str, tuple[MemberTarget, ShardSetWriter, TrainConfig]] = {}
     summaries: dict[str, PredictSummary] = {}
+    names = [s["name"] for s in manifest["shards"]]
     for mid in chosen:
         cfg = train_config_from_dict(entries[mid]["config"])
         if not is_finished(ens_dir / mid, cfg):
@@ -291,17 +251,15 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
         try:
             spec = prediction_spec(mid, file_sha256(member.checkpoint), manifest, batch_size,
                                    device)
-            done = prepare_output(member.out_dir, spec, overwrite)
+            writer = ShardSetWriter(member.out_dir, spec, overwrite)
+            finished = writer.prepare()
         except TeachersError as err:
             raise member_error(err, mid) from err
-        if done and all((member.out_dir / s["name"]).exists() for s in manifest["shards"]):
-            summaries[mid] = PredictSummary(mid, 0, len(manifest["shards"]),
-                                            int(manifest["num_rows"]), 0.0)
+        if finished is not None:
+            summaries[mid] = PredictSummary(mid, 0, len(names), int(manifest["num_rows"]), 0.0)
             continue
-        atomic_write_json(member.out_dir / PARTIAL_NAME, spec.header())
-        targets[mid] = (member, spec, cfg)
-    todo = {s["name"]: [m for m, _, _ in targets.values()
-                        if not (m.out_dir / s["name"]).exists()] for s in manifest["shards"]}
+        writers[mid] = (member, writer, cfg)
+    todo = {name: [m for m, w, _ in writers.values() if w.missing([name])] for name in names}
     todo = {name: lacking for name, lacking in todo.items() if lacking}
     sha = {s["name"]: s["sha256"] for s in manifest["shards"]}
     jobs = [(PredictJob(name, sha[name], shards, group, batch_size, device, num_threads),)
@@ -313,20 +271,15 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
         for mid, spent in result.items():
             seconds[mid] = seconds.get(mid, 0.0) + spent
             written[mid] = written.get(mid, 0) + 1
-    for mid, (member, spec, cfg) in targets.items():
+    for mid, (_, writer, cfg) in writers.items():
         entries_out = [{"name": s["name"], "num_scenarios": int(s["num_rows"]),
-                        "num_rows": int(s["num_rows"]) * cfg.model.num_modes,
-                        "sha256": file_sha256(member.out_dir / s["name"])}
+                        "num_rows": int(s["num_rows"]) * cfg.model.num_modes}
                        for s in manifest["shards"]]
-        out_manifest = {**spec.header(), "shards": entries_out,
-                        "num_scenarios": sum(e["num_scenarios"] for e in entries_out),
-                        "num_rows": sum(e["num_rows"] for e in entries_out),
-                        "member_id": mid, "num_modes": cfg.model.num_modes,
-                        "future_steps": cfg.model.future_steps,
-                        "predictions_version": PREDICTIONS_VERSION}
-        atomic_write_json(member.out_dir / MANIFEST_NAME, out_manifest)
-        (member.out_dir / PARTIAL_NAME).unlink(missing_ok=True)
+        out_manifest = writer.finish(
+            entries_out, num_scenarios=sum(e["num_scenarios"] for e in entries_out),
+            member_id=mid, num_modes=cfg.model.num_modes,
+            future_steps=cfg.model.future_steps, predictions_version=PREDICTIONS_VERSION)
         done_now = written.get(mid, 0)
-        summaries[mid] = PredictSummary(mid, done_now, len(manifest["shards"]) - done_now,
+        summaries[mid] = PredictSummary(mid, done_now, len(names) - done_now,
                                         out_manifest["num_scenarios"], seconds.get(mid, 0.0))
     return [summaries[mid] for mid in chosen]

@@ -37,7 +37,7 @@ def teacher_target_loss(
     scores: Tensor,
     gt_xy: Tensor,
     gt_valid: Tensor,
-    teacher_xy: Tensor,
+    teacher_xy_m: Tensor,
     teacher_conf: Tensor,
     teacher_mask: Tensor,
     *,
@@ -60,7 +60,7 @@ def teacher_target_loss(
             :func:`~teachers.losses.wta.softmin_classification_loss`.
         gt_xy: ``[B, T, 2]`` ground-truth future, same frame, metres.
         gt_valid: ``[B, T]`` bool, valid ground-truth steps.
-        teacher_xy: ``[B, J, T, 2]`` teacher trajectories, same frame, metres (``J >= 0``);
+        teacher_xy_m: ``[B, J, T, 2]`` teacher trajectories, same frame, metres (``J >= 0``);
             every step of a present teacher is valid.
         teacher_conf: ``[B, J]`` teacher confidences ``c_j >= 0`` (e.g. cluster weights).
         teacher_mask: ``[B, J]`` bool, teachers that exist for the item.
@@ -87,8 +87,8 @@ def teacher_target_loss(
     check_shape("scores [B, K]", scores, (batch_size, num_modes))
     check_shape("gt_xy [B, T, 2]", gt_xy, (batch_size, num_steps, 2))
     check_shape("gt_valid [B, T]", gt_valid, (batch_size, num_steps))
-    check_shape("teacher_xy [B, J, T, 2]", teacher_xy, (batch_size, None, num_steps, 2))
-    num_teachers = teacher_xy.shape[1]
+    check_shape("teacher_xy_m [B, J, T, 2]", teacher_xy_m, (batch_size, None, num_steps, 2))
+    num_teachers = teacher_xy_m.shape[1]
     check_shape("teacher_conf [B, J]", teacher_conf, (batch_size, num_teachers))
     check_shape("teacher_mask [B, J]", teacher_mask, (batch_size, num_teachers))
     if goals_xy is not None:
@@ -105,7 +105,7 @@ def teacher_target_loss(
         present = teacher_mask[:, j].bool() & (teacher_conf[:, j] > 0)
         valid = present[:, None].expand(batch_size, num_steps)
         weight = teacher_conf[:, j].to(pred_xy.dtype) * present.to(pred_xy.dtype)
-        targets.append((teacher_xy[:, j], valid, weight))
+        targets.append((teacher_xy_m[:, j], valid, weight))
 
     reg = pred_xy.new_zeros(batch_size)
     cls = pred_xy.new_zeros(batch_size)

@@ -28,6 +28,8 @@ import torch
 
 from teachers.data.shards import atomic_write_bytes
 from teachers.errors import CheckpointError
+from teachers.models.misc import MISCModel
+from teachers.train.config import TrainConfig, train_config_from_dict
 
 _EPOCH_RE = re.compile(r"epoch-(\d{3,})\.pt$")
 
@@ -90,3 +92,37 @@ def append_timing(path: Path, row: dict[str, Any]) -> None:
         if new:
             writer.writeheader()
         writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+
+
+def legacy_config(values: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint's config dict with the defaults of the version that wrote it filled in.
+
+    Checkpoints written before ``model.scorer`` existed scored modes with the linear layer;
+    their configs lack the key, and today's default (``joint``) would not fit their weights.
+    """
+    model = dict(values.get("model", {}))
+    if "scorer" in model:
+        return values
+    model["scorer"] = "linear"
+    return {**values, "model": model}
+
+
+def model_from_checkpoint(path: Path, device: torch.device | str = "cpu",
+                          ) -> tuple[MISCModel, TrainConfig]:
+    """Rebuild the model and its training config from a checkpoint.
+
+    Raises:
+        CheckpointError: Unreadable, refused (see the module docstring), or weights that do
+            not fit the model of its config.
+    """
+    state = load_checkpoint(path)
+    cfg = train_config_from_dict(legacy_config(state["config"]))
+    model = MISCModel(cfg.model)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as err:
+        raise CheckpointError(f"{path}: weights do not fit the model of its config ({err})") \
+            from err
+    return model.to(device).eval(), cfg
+
+

@@ -1,7 +1,7 @@
 """The MISC training loop: data, optimiser, schedule, checkpoints, resume and DDP.
 
 Thin plumbing around :class:`teachers.train.objective.MISCObjective` (the losses) and
-:func:`teachers.evaluate.evaluate_store` (validation). Determinism: parameters come from
+:func:`teachers.train.validate.evaluate_store` (validation). Determinism: parameters come from
 ``seed``; the batch order, augmentation and perturbation noise of epoch ``e`` come from
 generators seeded with ``(seed, e, rank)``, so a resumed run continues exactly as an
 uninterrupted one and the same seed on the CPU gives bit-identical checkpoints and metrics.
@@ -28,11 +28,10 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from teachers.cluster.targets import load_targets
 from teachers.data.dataset import FeatureStore, augment_batch, build_feature_store, collate_indices
 from teachers.data.shards import iter_scenarios, make_output_dir, read_manifest
+from teachers.data.targets import load_targets
 from teachers.errors import CheckpointError, ConfigError
-from teachers.evaluate import evaluate_store
 from teachers.models.misc import MISCModel
 from teachers.progress import track
 from teachers.train.checkpoint import (
@@ -44,6 +43,7 @@ from teachers.train.checkpoint import (
 )
 from teachers.train.config import Schedule, TrainConfig
 from teachers.train.objective import MISCObjective
+from teachers.train.validate import evaluate_store
 
 log = logging.getLogger(__name__)
 
@@ -90,9 +90,10 @@ def attach_targets(store: FeatureStore, cfg: TrainConfig) -> FeatureStore:
         return store
     if not cfg.data.targets:
         raise ConfigError("loss.teacher is on but data.targets names no teacher-target shards")
-    xy, conf, mask = load_targets(Path(cfg.data.targets), store.scenario_ids,
-                                  cfg.features.future_steps, cfg.model.num_modes)
-    arrays = {**store.arrays, "teacher_xy_m": xy, "teacher_conf": conf, "teacher_mask": mask}
+    targets = load_targets(Path(cfg.data.targets), store.scenario_ids,
+                           cfg.features.future_steps, cfg.model.num_modes)
+    arrays = {**store.arrays, "teacher_xy_m": targets.teacher_xy_m,
+              "teacher_conf": targets.teacher_conf, "teacher_mask": targets.teacher_mask}
     return FeatureStore(store.scenario_ids, arrays, store.config)
 
 
@@ -290,34 +291,3 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
             raise CheckpointError(f"{run_dir}: training finished without a checkpoint")
         best_path = finished[-1][1]
     return TrainResult(run_dir, best_path, history)
-
-
-def legacy_config(values: dict[str, Any]) -> dict[str, Any]:
-    """A checkpoint's config dict with the defaults of the version that wrote it filled in.
-
-    Checkpoints written before ``model.scorer`` existed scored modes with the linear layer;
-    their configs lack the key, and today's default (``joint``) would not fit their weights.
-    """
-    model = dict(values.get("model", {}))
-    if "scorer" in model:
-        return values
-    model["scorer"] = "linear"
-    return {**values, "model": model}
-
-
-def model_from_checkpoint(path: Path, device: torch.device | str = "cpu",
-                          ) -> tuple[MISCModel, TrainConfig]:
-    """Rebuild the model and its training config from a checkpoint."""
-    from teachers.train.config import train_config_from_dict
-
-    state = load_checkpoint(path)
-    cfg = train_config_from_dict(legacy_config(state["config"]))
-    model = MISCModel(cfg.model)
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as err:
-        raise CheckpointError(f"{path}: weights do not fit the model of its config ({err})") \
-            from err
-    return model.to(device).eval(), cfg
-
-

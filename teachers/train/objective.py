@@ -70,19 +70,20 @@ class MISCObjective(nn.Module):
         cfg, model_cfg = self.loss, self.model.config
         out = self.model(batch, window="ref")
         gt, valid = batch["future_xy_m"], batch["future_valid"]
-        t_xy, t_conf, t_mask = self._teachers(batch)
-        stage1 = teacher_target_loss(out["traj_stage1_xy"], out["scores"], gt, valid, t_xy,
-                                     t_conf, t_mask,
+        teacher_xy_m, teacher_conf, teacher_mask = self._teachers(batch)
+        stage1 = teacher_target_loss(out["traj_stage1_xy"], out["scores"], gt, valid,
+                                     teacher_xy_m, teacher_conf, teacher_mask,
                                      goals_xy=out["goals_xy"] if model_cfg.use_goal else None,
                                      temperature_m=cfg.cls_temperature_m,
                                      cls_form=cfg.cls_loss.value,
                                      teacher_cls=cfg.teacher_cls)
         terms: dict[str, Tensor] = {"reg": stage1["reg"], "cls": stage1["cls"]}
         if model_cfg.use_refinement:
-            final = teacher_target_loss(out["traj_xy"], out["scores"], gt, valid, t_xy, t_conf,
-                                        t_mask, temperature_m=cfg.cls_temperature_m,
+            final = teacher_target_loss(out["traj_xy"], out["scores"], gt, valid, teacher_xy_m,
+                                        teacher_conf, teacher_mask,
+                                        temperature_m=cfg.cls_temperature_m,
                                         cls_form=cfg.cls_loss.value,
-                                     teacher_cls=cfg.teacher_cls)
+                                        teacher_cls=cfg.teacher_cls)
             terms["reg"] = terms["reg"] + final["reg"]
             terms["cls"] = final["cls"]
         if model_cfg.use_goal:

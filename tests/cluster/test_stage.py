@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from teachers.cli.main import _register, cli
+from teachers.cli.main import cli
 from teachers.cluster import stage
 from teachers.cluster.kmeans import weighted_kmeans
 from teachers.cluster.stage import ClusterConfig, Method, cluster_targets, read_cluster_inputs
-from teachers.cluster.targets import load_targets
+from teachers.data.predictions import Predictions, write_prediction_shard
 from teachers.data.shards import (
     MANIFEST_NAME,
     PARTIAL_NAME,
@@ -25,7 +25,7 @@ from teachers.data.shards import (
     file_sha256,
     read_manifest,
 )
-from teachers.ensemble.predictions import MemberPredictions, write_prediction_shard
+from teachers.data.targets import load_targets
 from teachers.errors import (
     ConfigError,
     EmptyInputError,
@@ -45,7 +45,7 @@ def _ids(shard: int) -> list[str]:
     return [f"sc{shard}-{i:02d}" for i in range(PER_SHARD)]
 
 
-def _member_predictions(member: int, shard: int, steps: int = STEPS) -> MemberPredictions:
+def _member_predictions(member: int, shard: int, steps: int = STEPS) -> Predictions:
     rng = np.random.default_rng(100 * member + shard)
     t = np.arange(1, steps + 1, dtype=np.float32)[None, None, :] / steps
     end = rng.normal(0, 10, (PER_SHARD, MODES, 2)).astype(np.float32)
@@ -55,11 +55,11 @@ def _member_predictions(member: int, shard: int, steps: int = STEPS) -> MemberPr
     xy = end[:, :, None, :] * t[..., None]
     logits = rng.normal(0, 1, (PER_SHARD, MODES))
     probs = (np.exp(logits) / np.exp(logits).sum(1, keepdims=True)).astype(np.float32)
-    return MemberPredictions(f"m{member}", _ids(shard), xy.astype(np.float32), probs,
+    return Predictions(f"m{member}", _ids(shard), xy.astype(np.float32), probs,
                              np.zeros((PER_SHARD, 2)), np.zeros(PER_SHARD))
 
 
-def _write_member(pred_dir: Path, member: str, preds: dict[int, MemberPredictions]) -> None:
+def _write_member(pred_dir: Path, member: str, preds: dict[int, Predictions]) -> None:
     out = pred_dir / member
     shards = []
     for shard, pred in sorted(preds.items()):
@@ -95,7 +95,8 @@ def test_end_to_end_targets(pred_dir: Path, tmp_path: Path) -> None:
     assert [s["sha256"] for s in manifest["shards"]] == [
         file_sha256(out / f"shard-{i:05d}.parquet") for i in range(SHARDS)]
     ids = _ids(0) + _ids(1)
-    xy, conf, mask = load_targets(out, ids, STEPS, 4)
+    got = load_targets(out, ids, STEPS, 4)
+    xy, conf = got.teacher_xy_m, got.teacher_conf
     np.testing.assert_allclose(conf.sum(axis=1), 1, atol=1e-5)
     # Same numbers as clustering the stacked members directly (weights = score / members).
     preds = [_member_predictions(m, 0) for m in range(len(MEMBERS))]
@@ -122,7 +123,8 @@ def test_read_cluster_inputs_is_what_the_stage_clusters(pred_dir: Path) -> None:
 
 def test_nms_method(pred_dir: Path, tmp_path: Path) -> None:
     cluster_targets(pred_dir, tmp_path / "t", ClusterConfig(num_targets=3, method=Method.NMS))
-    _, conf, mask = load_targets(tmp_path / "t", _ids(0), STEPS, 3)
+    got = load_targets(tmp_path / "t", _ids(0), STEPS, 3)
+    conf, mask = got.teacher_conf, got.teacher_mask
     np.testing.assert_allclose(conf.sum(axis=1), 1, atol=1e-5)
     assert mask[:, 0].all()
 
@@ -181,21 +183,21 @@ def test_missing_member_shard(pred_dir: Path, tmp_path: Path) -> None:
     loose = ClusterConfig(num_targets=4, chunk_size=5, allow_missing_members=True)
     summary = cluster_targets(pred_dir, tmp_path / "t", loose)
     assert summary.num_scenarios == SHARDS * PER_SHARD
-    _, conf, _ = load_targets(tmp_path / "t", _ids(1), STEPS, 4)
+    conf = load_targets(tmp_path / "t", _ids(1), STEPS, 4).teacher_conf
     np.testing.assert_allclose(conf.sum(axis=1), 1, atol=1e-5)
 
 
 def test_missing_scenarios_and_unfinished_members(pred_dir: Path, tmp_path: Path) -> None:
     part = _member_predictions(1, 0)
     keep = slice(0, PER_SHARD - 2)
-    short = MemberPredictions("m1", part.scenario_ids[keep], part.pred_xy_m[keep],
+    short = Predictions("m1", part.scenario_ids[keep], part.pred_xy_m[keep],
                               part.probs[keep], part.origin_xy_m[keep], part.rotation_rad[keep])
     _write_member(pred_dir, "m1", {0: short, 1: _member_predictions(1, 1)})
     with pytest.raises(PredictionShardError, match="no prediction for scenario"):
         cluster_targets(pred_dir, tmp_path / "a", CONFIG)
     loose = ClusterConfig(num_targets=4, chunk_size=5, allow_missing_members=True)
     cluster_targets(pred_dir, tmp_path / "a", loose)
-    _, conf, _ = load_targets(tmp_path / "a", _ids(0), STEPS, 4)
+    conf = load_targets(tmp_path / "a", _ids(0), STEPS, 4).teacher_conf
     np.testing.assert_allclose(conf.sum(axis=1), 1, atol=1e-5)
     (pred_dir / "m2" / MANIFEST_NAME).unlink()
     with pytest.raises(InputFormatError, match="not a finished shard set"):
@@ -218,26 +220,25 @@ def test_empty_predictions_directory(tmp_path: Path) -> None:
         cluster_targets(tmp_path / "pred", tmp_path / "t", CONFIG)
 
 
-def _nan(pred: MemberPredictions) -> MemberPredictions:
+def _nan(pred: Predictions) -> Predictions:
     pred.pred_xy_m[3, 1, 2, 0] = np.nan
     return pred
 
 
-def _unnormalised(pred: MemberPredictions) -> MemberPredictions:
+def _unnormalised(pred: Predictions) -> Predictions:
     pred.probs[2] *= 0.5
     return pred
 
 
-def _negative(pred: MemberPredictions) -> MemberPredictions:
+def _negative(pred: Predictions) -> Predictions:
     pred.probs[1, 0] = -0.1
     return pred
 
 
-def _duplicate(pred: MemberPredictions) -> MemberPredictions:
-    ids = list(pred.scenario_ids)
-    ids[5] = ids[3]  # not adjacent: the reader sees a split scenario
-    return MemberPredictions(pred.member_id, ids, pred.pred_xy_m, pred.probs,
-                             pred.origin_xy_m, pred.rotation_rad)
+def _duplicate(pred: Predictions) -> Predictions:
+    # Spoiled after construction (which validates): the reader sees a split scenario.
+    pred.scenario_ids[5] = pred.scenario_ids[3]  # not adjacent
+    return pred
 
 
 BAD_SHARDS = [
@@ -273,7 +274,6 @@ CLI_ERRORS = [
 
 
 def test_cli_runs_and_reports(pred_dir: Path, tmp_path: Path) -> None:
-    _register()
     out = tmp_path / "t"
     args = ["cluster", "--predictions", str(pred_dir), "--out", str(out), "--J", "4",
             "--chunk-size", "5"]
@@ -289,7 +289,6 @@ def test_cli_runs_and_reports(pred_dir: Path, tmp_path: Path) -> None:
 @pytest.mark.parametrize("extra, message", CLI_ERRORS)
 def test_cli_rejects_bad_options(pred_dir: Path, tmp_path: Path, extra: list[str],
                                  message: str) -> None:
-    _register()
     result = CliRunner().invoke(cli, ["cluster", "--predictions", str(pred_dir), "--out",
                                       str(tmp_path / "t"), *extra])
     assert result.exit_code == 2 and message in result.output

@@ -4,13 +4,13 @@ import numpy as np
 from click.testing import CliRunner
 from matplotlib.image import imread
 
-from teachers.cli.main import _register, cli
-from teachers.cluster.targets import write_targets
+from teachers.cli.main import cli
 from teachers.data.dataset import build_feature_store
 from teachers.data.features import FeatureConfig
+from teachers.data.predictions import Predictions, write_prediction_shard
 from teachers.data.shards import ShardSetSpec, load_scenarios, write_scenario_shards
 from teachers.data.synthetic import straight_road_scenario
-from teachers.ensemble.predictions import MemberPredictions, write_prediction_shard
+from teachers.data.targets import TeacherTargets, write_targets
 
 
 def _shards(tmp_path: Path) -> Path:
@@ -27,7 +27,6 @@ def _non_trivial_png(path: Path) -> None:
 
 
 def test_inspect_prints_counts(tmp_path: Path) -> None:
-    _register()
     shards = _shards(tmp_path)
     result = CliRunner().invoke(cli, ["data", "inspect", str(shards)], catch_exceptions=False)
     assert result.exit_code == 0, result.output
@@ -37,7 +36,6 @@ def test_inspect_prints_counts(tmp_path: Path) -> None:
 
 
 def test_plots_are_produced_and_non_trivial(tmp_path: Path) -> None:
-    _register()
     shards = _shards(tmp_path)
     out = tmp_path / "scenario.png"
     result = CliRunner().invoke(cli, ["data", "plot", "s/1", "--shards", str(shards), "--out",
@@ -54,7 +52,7 @@ def test_plots_are_produced_and_non_trivial(tmp_path: Path) -> None:
         pred = future[:, None] + rng.normal(scale=1.0, size=(3, 6, 30, 2))
         probs = np.full((3, 6), 1 / 6)
         write_prediction_shard(tmp_path / "pred" / member / "shard-00000.parquet",
-                               MemberPredictions(member, ids, pred.astype(np.float32), probs,
+                               Predictions(member, ids, pred.astype(np.float32), probs,
                                                  store.arrays["origin_xy_m"],
                                                  store.arrays["rotation_rad"]))
         spec = ShardSetSpec("predictions", {"m": member}, {}, 10)
@@ -63,8 +61,8 @@ def test_plots_are_produced_and_non_trivial(tmp_path: Path) -> None:
                           {**spec.header(), "shards": [{"name": "shard-00000.parquet",
                                                           "num_rows": 3 * 6}]})
     conf = np.array([[0.5, 0.3, 0.2]] * 3)
-    write_targets(tmp_path / "targets.parquet", ids, future[:, None].repeat(3, 1), conf,
-                  np.ones((3, 3), bool))
+    write_targets(tmp_path / "targets.parquet",
+                  TeacherTargets(ids, future[:, None].repeat(3, 1), conf, np.ones((3, 3), bool)))
     out = tmp_path / "teachers.png"
     result = CliRunner().invoke(cli, ["plot", "s/1", "--shards", str(shards), "--predictions",
                                       str(tmp_path / "pred"), "--targets",

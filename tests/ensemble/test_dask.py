@@ -16,7 +16,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from teachers.cli.main import _register, cli
+from teachers.cli.main import cli
 from teachers.ensemble.members import grid_members, load_base_values, train_ensemble
 from teachers.parallel import Backend, ParallelConfig
 from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
@@ -93,7 +93,6 @@ def dask_scheduler(tmp_path: Path) -> Iterator[str]:
 def test_ensemble_train_on_a_dask_cluster(tmp_path: Path, dask_scheduler: str,
                                           reference: tuple[Path, list[str]]) -> None:
     serial, overrides = reference
-    _register()
     args = ["ensemble-train", "--seeds", "0", "--lrs", "1e-3,5e-4", "--backend", "dask",
             "--scheduler", dask_scheduler, "--out", str(tmp_path / "ENS")]
     for item in overrides:

@@ -6,7 +6,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from teachers.cli.main import _register, cli
+from teachers.cli.main import cli
 from teachers.ensemble.members import (
     ENSEMBLE_FILE,
     LOG_NAME,
@@ -188,7 +188,6 @@ def test_failing_member_raises_named_error(tmp_path: Path, base: dict, backend: 
 
 def test_cli_ensemble_train_loky(tmp_path: Path, shards: tuple[Path, Path],
                                  trained: Path) -> None:
-    _register()
     args = ["ensemble-train", "--train", str(shards[0]), "--val", str(shards[1]),
             "--seeds", "0,1", "--lrs", "1e-3", "--members", "2", "--jobs", "2",
             "--out", str(tmp_path / "ENS")]
@@ -211,7 +210,6 @@ def test_cli_ensemble_train_loky(tmp_path: Path, shards: tuple[Path, Path],
 def test_cli_member_index_trains_one_member_per_task(tmp_path: Path, shards: tuple[Path, Path],
                                                     trained: Path) -> None:
     """As an Indexed Job runs it: one member per task, then one run that records them all."""
-    _register()
     args = ["ensemble-train", "--train", str(shards[0]), "--val", str(shards[1]),
             "--seeds", "0,1", "--lrs", "1e-3", "--members", "2", "--out", str(tmp_path / "ENS")]
     for item in TINY:
@@ -247,7 +245,6 @@ def test_cli_member_index_trains_one_member_per_task(tmp_path: Path, shards: tup
          "bad-seed", "repeated-seed", "members-0"],
 )
 def test_cli_rejects_bad_options(tmp_path: Path, extra: list[str], message: str) -> None:
-    _register()
     result = CliRunner().invoke(cli, ["ensemble-train", "--out", str(tmp_path / "E"), *extra])
     assert result.exit_code == 2, result.output
     assert message in result.output
@@ -255,7 +252,6 @@ def test_cli_rejects_bad_options(tmp_path: Path, extra: list[str], message: str)
 
 
 def test_cli_list_and_grid_are_exclusive(tmp_path: Path) -> None:
-    _register()
     path = tmp_path / "m.yaml"
     path.write_text("- {seed: 0}\n")
     result = CliRunner().invoke(cli, ["ensemble-train", "--out", str(tmp_path / "E"),

@@ -9,18 +9,18 @@ import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
 
-from teachers.cli.main import _register, cli
+from teachers.cli.main import cli
 from teachers.data.dataset import build_feature_store
-from teachers.data.shards import MANIFEST_NAME, PARTIAL_NAME, file_sha256, iter_scenarios
-from teachers.ensemble.members import grid_members, load_base_values, train_ensemble
-from teachers.ensemble.predict import predict_ensemble
-from teachers.ensemble.predictions import (
-    MemberPredictions,
+from teachers.data.predictions import (
+    Predictions,
     predictions_to_table,
     read_prediction_shard,
     stack_members,
     write_prediction_shard,
 )
+from teachers.data.shards import MANIFEST_NAME, PARTIAL_NAME, file_sha256, iter_scenarios
+from teachers.ensemble.members import grid_members, load_base_values, train_ensemble
+from teachers.ensemble.predict import predict_ensemble
 from teachers.errors import (
     CheckpointError,
     ConfigError,
@@ -29,9 +29,9 @@ from teachers.errors import (
     SchemaVersionError,
     StaleShardsError,
 )
-from teachers.evaluate import predict_store
+from teachers.models.inference import predict_store
 from teachers.parallel import Backend, ParallelConfig
-from teachers.train.loop import model_from_checkpoint
+from teachers.train.checkpoint import model_from_checkpoint
 from tests.train.conftest import TINY, write_synthetic
 
 SERIAL = ParallelConfig(Backend.SERIAL)
@@ -164,7 +164,6 @@ def test_unknown_and_unfinished_members(tmp_path: Path, ensemble: tuple[Path, Pa
 
 
 def test_cli_predict(tmp_path: Path, ensemble: tuple[Path, Path], predicted: Path) -> None:
-    _register()
     ens, scenarios = ensemble
     args = ["predict", "--ensemble", str(ens), "--shards", str(scenarios), "--out",
             str(tmp_path / "PRED"), "--members", ",".join(MEMBERS), "--batch-size", "8",
@@ -184,10 +183,10 @@ def test_cli_predict(tmp_path: Path, ensemble: tuple[Path, Path], predicted: Pat
 
 # The reader's validation, case by case (guards the vectorised checks in predictions.py).
 
-def _member(num_scenarios: int = 4, mid: str = "m00") -> MemberPredictions:
+def _member(num_scenarios: int = 4, mid: str = "m00") -> Predictions:
     rng = np.random.default_rng(0)
     probs = rng.uniform(0.1, 1.0, (num_scenarios, 6)).astype(np.float32)
-    return MemberPredictions(mid, [f"s{i}" for i in range(num_scenarios)],
+    return Predictions(mid, [f"s{i}" for i in range(num_scenarios)],
                              rng.normal(size=(num_scenarios, 6, 3, 2)).astype(np.float32),
                              probs / probs.sum(axis=1, keepdims=True),
                              rng.normal(size=(num_scenarios, 2)), rng.normal(size=num_scenarios))

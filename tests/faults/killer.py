@@ -312,8 +312,7 @@ def timed(argv: list[str], cwd: Path, env: dict[str, str] | None = None,
 _ZYGOTE = r"""
 import json, os, runpy, sys, traceback
 import pyarrow.parquet, torch  # the heavy imports, done once
-from teachers.cli.main import _register
-_register()
+import teachers.cli.main  # noqa: F401  (the command tree)
 for line in sys.stdin:
     req = json.loads(line)
     pid = os.fork()

@@ -40,11 +40,10 @@ def test_malicious_checkpoint_is_refused_and_nothing_runs(tmp_path: Path) -> Non
 
 
 def test_cli_evaluate_refuses_it_with_one_named_error(tmp_path: Path) -> None:
-    from teachers.cli.main import _register, cli
+    from teachers.cli.main import cli
 
     marker = tmp_path / "ran"
     path = _malicious(tmp_path / "bad.pt", marker)
-    _register()
     shards = write_synthetic(tmp_path / "shards", 4, 0)
     result = CliRunner().invoke(cli, ["evaluate", "--checkpoint", str(path), "--shards",
                                       str(shards), "--out", str(tmp_path / "out")])

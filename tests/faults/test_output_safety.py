@@ -31,9 +31,8 @@ def _scenarios(count: int = 5) -> list:
 
 
 def _cli(args: list[str]) -> object:
-    from teachers.cli.main import _register, cli
+    from teachers.cli.main import cli
 
-    _register()
     return CliRunner().invoke(cli, args)
 
 

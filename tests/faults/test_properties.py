@@ -23,18 +23,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from teachers.cluster.kmeans import weighted_kmeans
-from teachers.cluster.targets import load_targets, write_targets
 from teachers.data.argoverse2 import Argoverse2Adapter, Argoverse2Config
 from teachers.data.base import convert
 from teachers.data.commonroad import CommonRoadConfig, file_windows, read_commonroad_file
-from teachers.data.shards import ShardSetSpec, iter_scenarios, read_manifest
-from teachers.data.shards import write_scenario_shards as write_shards
-from teachers.data.synthetic import straight_road_scenario
-from teachers.ensemble.predictions import (
-    MemberPredictions,
+from teachers.data.predictions import (
+    Predictions,
     read_prediction_shard,
     write_prediction_shard,
 )
+from teachers.data.shards import ShardSetSpec, iter_scenarios, read_manifest
+from teachers.data.shards import write_scenario_shards as write_shards
+from teachers.data.synthetic import straight_road_scenario
+from teachers.data.targets import TeacherTargets, load_targets, write_targets
 from tests.data import test_argoverse2 as av2
 from tests.data.test_commonroad import _document, _lanelet, _obstacle
 
@@ -240,7 +240,7 @@ def _softmax(logits: np.ndarray) -> np.ndarray:
 @given(s=st.integers(1, 6), k=st.integers(1, 6), t=st.integers(1, 8), seed=st.integers(0, 999))
 def test_prediction_shard_round_trip(s: int, k: int, t: int, seed: int) -> None:
     rng = np.random.default_rng(seed)
-    pred = MemberPredictions(
+    pred = Predictions(
         "m00", [f"sc{i}" for i in range(s)],
         rng.normal(0, 30, (s, k, t, 2)).astype(np.float32),
         _softmax(rng.normal(0, 2, (s, k))),
@@ -268,9 +268,10 @@ def test_target_shard_round_trip(n: int, j: int, t: int, seed: int) -> None:
     xy = np.where(mask[..., None, None], rng.normal(0, 20, (n, j, t, 2)), 0).astype(np.float32)
     ids = [f"sc{i}" for i in range(n)]
     path = _tmp() / "shard-00000.parquet"
-    write_targets(path, ids, xy, conf, mask)
+    write_targets(path, TeacherTargets(ids, xy, conf, mask))
     order = list(rng.permutation(n))  # the trainer's order need not be the file's
-    got_xy, got_conf, got_mask = load_targets(path, [ids[i] for i in order], t, j)
+    got = load_targets(path, [ids[i] for i in order], t, j)
+    got_xy, got_conf, got_mask = got.teacher_xy_m, got.teacher_conf, got.teacher_mask
     np.testing.assert_array_equal(got_mask, mask[order])
     np.testing.assert_array_equal(got_conf, conf[order])
     np.testing.assert_array_equal(got_xy, xy[order])

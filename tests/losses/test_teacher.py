@@ -24,7 +24,7 @@ def _batch(seed: int = 0) -> dict[str, torch.Tensor]:
 
 def _no_teachers() -> dict[str, torch.Tensor]:
     return {
-        "teacher_xy": torch.zeros(B, 0, T, 2, dtype=torch.float64),
+        "teacher_xy_m": torch.zeros(B, 0, T, 2, dtype=torch.float64),
         "teacher_conf": torch.zeros(B, 0, dtype=torch.float64),
         "teacher_mask": torch.zeros(B, 0, dtype=torch.bool),
     }
@@ -56,7 +56,7 @@ def test_absent_teacher_contributes_nothing(conf: float, mask: bool) -> None:
     batch = _batch(1)
     far_teacher = torch.full((B, 1, T, 2), 80.0, dtype=torch.float64)
     teachers = {
-        "teacher_xy": far_teacher,
+        "teacher_xy_m": far_teacher,
         "teacher_conf": torch.full((B, 1), conf, dtype=torch.float64),
         "teacher_mask": torch.full((B, 1), mask),
     }
@@ -85,7 +85,7 @@ def test_teacher_identical_to_ground_truth_scales_by_one_plus_conf() -> None:
     batch = _batch(2)
     batch["gt_valid"] = torch.ones(B, T, dtype=torch.bool)
     teachers = {
-        "teacher_xy": batch["gt_xy"][:, None].clone(),
+        "teacher_xy_m": batch["gt_xy"][:, None].clone(),
         "teacher_conf": torch.full((B, 1), 0.25, dtype=torch.float64),
         "teacher_mask": torch.ones(B, 1, dtype=torch.bool),
     }
@@ -115,13 +115,13 @@ def test_teacher_supervises_item_without_ground_truth() -> None:
         ("teacher_conf", torch.tensor([[-0.1]] * B, dtype=torch.float64), "teacher_conf"),
         ("teacher_conf", torch.tensor([[float("nan")]] * B, dtype=torch.float64), "teacher_conf"),
         ("teacher_mask", torch.ones(B, 2, dtype=torch.bool), "teacher_mask"),
-        ("teacher_xy", torch.zeros(B, 1, T + 1, 2, dtype=torch.float64), "teacher_xy"),
+        ("teacher_xy_m", torch.zeros(B, 1, T + 1, 2, dtype=torch.float64), "teacher_xy_m"),
     ],
     ids=["negative-conf", "nan-conf", "mask-shape", "teacher-steps"],
 )
 def test_bad_teacher_inputs_raise(field, value, match) -> None:
     teachers = {
-        "teacher_xy": torch.zeros(B, 1, T, 2, dtype=torch.float64),
+        "teacher_xy_m": torch.zeros(B, 1, T, 2, dtype=torch.float64),
         "teacher_conf": torch.full((B, 1), 0.5, dtype=torch.float64),
         "teacher_mask": torch.ones(B, 1, dtype=torch.bool),
     }
@@ -135,7 +135,7 @@ def test_teacher_cls_off_scores_against_ground_truth_only(form: str) -> None:
     batch = _batch(2)
     gen = torch.Generator().manual_seed(3)
     teachers = {
-        "teacher_xy": torch.randn(B, 2, T, 2, generator=gen, dtype=torch.float64) * 3,
+        "teacher_xy_m": torch.randn(B, 2, T, 2, generator=gen, dtype=torch.float64) * 3,
         "teacher_conf": torch.tensor([[0.6, 0.4]] * B, dtype=torch.float64),
         "teacher_mask": torch.ones(B, 2, dtype=torch.bool),
     }

@@ -3,7 +3,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from teachers.cli.main import _register, cli
+from teachers.cli.main import cli
 from teachers.errors import ConfigError
 from teachers.pipeline.runner import StageFailedError, fingerprint, load_pipeline, run_pipeline
 
@@ -56,7 +56,6 @@ def test_runs_then_skips_then_reruns_what_changed(tmp_path: Path, pipeline_file:
 
 
 def test_cli_prints_summary(tmp_path: Path, pipeline_file: Path) -> None:
-    _register()
     result = CliRunner().invoke(cli, ["pipeline", "run", str(pipeline_file), "--workdir",
                                       str(tmp_path / "w")], catch_exceptions=False)
     assert result.exit_code == 0, result.output

@@ -8,7 +8,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from teachers.cli.main import _register, cli
+from teachers.cli.main import cli
 from teachers.errors import CheckpointError
 from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
 from teachers.train.config import load_train_config
@@ -72,7 +72,6 @@ def test_same_seed_same_weights_and_resume_matches(
 
 
 def test_cli_train_then_evaluate(tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
-    _register()
     train_dir, val_dir = synthetic_shards
     runner = CliRunner()
     args = ["train", "--train", str(train_dir), "--val", str(val_dir), "--out",
@@ -139,8 +138,7 @@ def test_select_metric_is_checked() -> None:
 def test_checkpoint_without_scorer_key_loads_as_linear(
         tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
     from teachers.models.scorer import ScorerKind
-    from teachers.train.checkpoint import save_checkpoint
-    from teachers.train.loop import model_from_checkpoint
+    from teachers.train.checkpoint import model_from_checkpoint, save_checkpoint
 
     result = train(_cfg(synthetic_shards, "model.scorer=linear", "optim.epochs=1"),
                    tmp_path / "run")

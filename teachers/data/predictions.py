@@ -38,12 +38,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from teachers.data.shards import atomic_write_parquet, read_shard_table
-from teachers.errors import PredictionShardError, SchemaError, SchemaVersionError
+from teachers.data.shards import atomic_write_parquet, check_header, read_shard_table
+from teachers.errors import PredictionShardError, SchemaError
 
 PREDICTIONS_VERSION = 1
-_VERSION_KEY = b"teachers.predictions_version"
-_STEPS_KEY = b"teachers.future_steps"
 #: Tolerance on the sum of a member's scores for one scenario.
 SCORE_SUM_ATOL = 1e-3
 FLOAT_COLUMNS = ["score", "trajectory_xy", "origin_x_m", "origin_y_m", "rotation_rad"]
@@ -56,22 +54,25 @@ def predictions_schema(future_steps: int) -> pa.Schema:
          ("score", pa.float32()), ("trajectory_xy", pa.list_(pa.float32(), 2 * future_steps)),
          ("origin_x_m", pa.float64()), ("origin_y_m", pa.float64()),
          ("rotation_rad", pa.float64())],
-        metadata={_VERSION_KEY: str(PREDICTIONS_VERSION).encode(),
-                  _STEPS_KEY: str(future_steps).encode()},
+        metadata={b"teachers.predictions_version": str(PREDICTIONS_VERSION).encode(),
+                  b"teachers.future_steps": str(future_steps).encode()},
     )
 
 
 @dataclass(frozen=True, eq=False)
-class MemberPredictions:
-    """One member's predictions for ``S`` scenarios.
+class Predictions:
+    """One member's predictions for ``S`` scenarios, validated when constructed.
 
     Attributes:
         member_id: The member.
-        scenario_ids: ``S`` scenario ids.
-        pred_xy_m: ``[S, K, T, 2]`` float32, focal agent frame, metres.
-        probs: ``[S, K]`` float32, rows sum to 1.
+        scenario_ids: ``S`` scenario ids, unique.
+        pred_xy_m: ``[S, K, T, 2]`` float32, focal agent frame, metres, finite.
+        probs: ``[S, K]`` float32, non-negative, rows sum to 1 (within ``SCORE_SUM_ATOL``).
         origin_xy_m: ``[S, 2]`` float64 frame origins in the source frame.
         rotation_rad: ``[S]`` float64 frame rotations.
+
+    Raises:
+        PredictionShardError: From :meth:`validate`.
     """
 
     member_id: str
@@ -80,6 +81,46 @@ class MemberPredictions:
     probs: np.ndarray
     origin_xy_m: np.ndarray
     rotation_rad: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Check shapes, finiteness and scores; messages name the scenario and mode.
+
+        Raises:
+            PredictionShardError: Shapes that disagree, duplicate scenario ids, NaN/inf
+                trajectories, negative or non-finite scores, scores not summing to 1.
+        """
+        s = len(self.scenario_ids)
+        xy, probs = self.pred_xy_m, self.probs
+        if xy.ndim != 4 or xy.shape[0] != s or xy.shape[-1] != 2:
+            raise PredictionShardError(f"member {self.member_id}: pred_xy_m has shape "
+                                       f"{xy.shape}, expected [S={s}, K, T, 2]")
+        k = xy.shape[1]
+        for name, arr, shape in (("probs", probs, (s, k)), ("origin_xy_m", self.origin_xy_m,
+                                 (s, 2)), ("rotation_rad", self.rotation_rad, (s,))):
+            if arr.shape != shape:
+                raise PredictionShardError(f"member {self.member_id}: {name} has shape "
+                                           f"{arr.shape}, expected {list(shape)}")
+        dup = first_duplicate(self.scenario_ids)
+        if dup is not None:
+            raise PredictionShardError(f"scenario {dup} rows are split or duplicated")
+        finite = np.isfinite(xy).all(axis=(2, 3))
+        if not finite.all():
+            i, m = (int(v[0]) for v in np.nonzero(~finite))
+            raise PredictionShardError(f"scenario {self.scenario_ids[i]} mode {m} trajectory "
+                                       "holds NaN or inf")
+        good = (np.isfinite(probs) & (probs >= 0)).all(axis=1)
+        if not good.all():
+            bad = self.scenario_ids[int(np.flatnonzero(~good)[0])]
+            raise PredictionShardError(f"scenario {bad} has a negative or non-finite score")
+        sums = probs.sum(axis=1)
+        off = np.abs(sums - 1) > SCORE_SUM_ATOL
+        if off.any():
+            i = int(np.flatnonzero(off)[0])
+            raise PredictionShardError(f"scenario {self.scenario_ids[i]} scores sum to "
+                                       f"{sums[i]:.4f}, expected 1")
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,7 +146,7 @@ class EnsembleChunk:
     rotation_rad: np.ndarray
 
 
-def predictions_to_table(pred: MemberPredictions) -> pa.Table:
+def predictions_to_table(pred: Predictions) -> pa.Table:
     """Encode one member's predictions as a prediction-shard table."""
     s, k, t, _ = pred.pred_xy_m.shape
     flat = np.ascontiguousarray(pred.pred_xy_m, np.float32).reshape(-1)
@@ -124,11 +165,19 @@ def predictions_to_table(pred: MemberPredictions) -> pa.Table:
         schema=predictions_schema(t))
 
 
-def write_prediction_shard(path: Path, pred: MemberPredictions) -> None:
+def write_prediction_shard(path: Path, pred: Predictions) -> None:
     """Write one member's prediction shard atomically (byte-stream-split + lz4 floats)."""
     atomic_write_parquet(path, predictions_to_table(pred), compression="lz4",
                          use_byte_stream_split=FLOAT_COLUMNS,
                          use_dictionary=["scenario_id", "member_id"])
+
+
+def first_duplicate(ids: list[str]) -> str | None:
+    """The first id of ``ids`` that occurs more than once, or None."""
+    if len(set(ids)) == len(ids):
+        return None
+    seen = Counter(ids)
+    return next(x for x in ids if seen[x] > 1)
 
 
 def _run_starts(ids: pa.ChunkedArray) -> np.ndarray:
@@ -145,7 +194,7 @@ def _run_starts(ids: pa.ChunkedArray) -> np.ndarray:
     return np.flatnonzero(np.concatenate([[True], change]))
 
 
-def read_prediction_shard(path: Path, future_steps: int) -> MemberPredictions:
+def read_prediction_shard(path: Path, future_steps: int) -> Predictions:
     """Read and validate one member's prediction shard.
 
     Raises:
@@ -156,13 +205,8 @@ def read_prediction_shard(path: Path, future_steps: int) -> MemberPredictions:
             or scenarios with differing mode counts.
     """
     table = read_shard_table(path)
-    meta = table.schema.metadata or {}
-    if meta.get(_VERSION_KEY) != str(PREDICTIONS_VERSION).encode():
-        raise SchemaVersionError(f"{path}: predictions version {meta.get(_VERSION_KEY)!r}, "
-                                 f"expected {PREDICTIONS_VERSION}")
-    if meta.get(_STEPS_KEY) != str(future_steps).encode():
-        raise SchemaVersionError(f"{path}: predictions of T={meta.get(_STEPS_KEY)!r} steps, "
-                                 f"expected T={future_steps}")
+    check_header(path, table.schema.metadata, "predictions", PREDICTIONS_VERSION,
+                 future_steps)
     for expected in predictions_schema(future_steps):
         if expected.name not in table.column_names:
             raise SchemaError(f"{path}: missing column {expected.name!r}")
@@ -182,9 +226,8 @@ def read_prediction_shard(path: Path, future_steps: int) -> MemberPredictions:
     starts = _run_starts(id_column)
     counts = np.diff(np.append(starts, table.num_rows))
     scenario_ids = [str(x) for x in id_column.take(pa.array(starts)).to_pylist()]
-    if len(set(scenario_ids)) != len(scenario_ids):
-        seen = Counter(scenario_ids)
-        dup = next(x for x in scenario_ids if seen[x] > 1)
+    dup = first_duplicate(scenario_ids)
+    if dup is not None:
         raise PredictionShardError(f"{path}: scenario {dup} rows are split or duplicated")
     k = int(counts[0]) if len(counts) else 0
     if np.any(counts != k):
@@ -197,27 +240,18 @@ def read_prediction_shard(path: Path, future_steps: int) -> MemberPredictions:
         raise PredictionShardError(f"{path}: scenario {id_column[bad_row].as_py()} modes are "
                                    f"duplicated or out of order (row {bad_row} has mode "
                                    f"{mode[bad_row]})")
-    if not np.isfinite(traj).all():
-        bad_row = int(np.flatnonzero(~np.isfinite(traj).all(axis=(1, 2)))[0])
-        raise PredictionShardError(f"{path}: scenario {id_column[bad_row].as_py()} mode "
-                                   f"{mode[bad_row]} trajectory holds NaN or inf")
     probs = score.reshape(-1, k) if k else np.zeros((0, 0), np.float32)
-    if not np.isfinite(probs).all() or (probs < 0).any():
-        bad = scenario_ids[int(np.flatnonzero(~(np.isfinite(probs) & (probs >= 0)).all(1))[0])]
-        raise PredictionShardError(f"{path}: scenario {bad} has a negative or non-finite score")
-    sums = probs.sum(axis=1)
-    if np.any(np.abs(sums - 1) > SCORE_SUM_ATOL):
-        i = int(np.flatnonzero(np.abs(sums - 1) > SCORE_SUM_ATOL)[0])
-        raise PredictionShardError(f"{path}: scenario {scenario_ids[i]} scores sum to "
-                                   f"{sums[i]:.4f}, expected 1")
     origin = np.stack([table.column("origin_x_m").to_numpy()[starts],
                        table.column("origin_y_m").to_numpy()[starts]], axis=1)
-    return MemberPredictions(members[0] if members else "", scenario_ids,
-                             traj.reshape(len(starts), k, future_steps, 2), probs,
-                             origin, table.column("rotation_rad").to_numpy()[starts])
+    try:
+        return Predictions(members[0] if members else "", scenario_ids,
+                           traj.reshape(len(starts), k, future_steps, 2), probs,
+                           origin, table.column("rotation_rad").to_numpy()[starts])
+    except PredictionShardError as err:
+        raise PredictionShardError(f"{path}: {err}") from err
 
 
-def stack_members(preds: list[MemberPredictions], allow_missing: bool = False,
+def stack_members(preds: list[Predictions], allow_missing: bool = False,
                   where: str = "") -> EnsembleChunk:
     """Stack members' predictions of the same scenarios into one chunk.
 
