@@ -13,6 +13,7 @@ import json
 import tomllib
 import types
 import typing
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -52,25 +53,38 @@ def load_config_file(path: Path) -> dict[str, Any]:
     return data
 
 
-def apply_overrides(values: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """Fold ``dotted.key=value`` overrides into a nested dict (values parsed as YAML scalars).
+def apply_overrides(values: dict[str, Any], overrides: list[str],
+                    fields: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Fold overrides into a copy of a nested dict.
+
+    Args:
+        values: The config as nested dicts.
+        overrides: ``dotted.key=value`` strings (``--set``), values parsed as YAML scalars.
+        fields: ``dotted.key -> value`` of typed command-line options, set as given (no
+            parsing), after ``overrides``.
 
     Raises:
-        ConfigError: An override without ``=``.
+        ConfigError: An override without ``=``, or a key whose parent is not a section.
     """
     out = json.loads(json.dumps(values))
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"override {item!r} is not of the form key.sub=value")
         key, raw = item.split("=", 1)
-        node = out
-        parts = key.strip().split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"override {item!r}: {part} is not a section")
-        node[parts[-1]] = yaml.safe_load(raw)
+        _set_dotted(out, key.strip(), yaml.safe_load(raw), item)
+    for key, value in (fields or {}).items():
+        _set_dotted(out, key, value, key)
     return out
+
+
+def _set_dotted(out: dict[str, Any], key: str, value: Any, where: str) -> None:
+    node = out
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"override {where!r}: {part} is not a section")
+    node[parts[-1]] = value
 
 
 def _convert(value: Any, hint: Any, key: str) -> Any:

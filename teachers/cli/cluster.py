@@ -6,19 +6,8 @@ from pathlib import Path
 
 import click
 
-
-
-def _n_jobs(ctx: click.Context, param: click.Parameter, value: int) -> int:
-    if value == 0 or value < -1:
-        raise click.BadParameter(f"{value}: expected -1 (one per core) or a positive count")
-    return value
-
-
-def _scheduler(ctx: click.Context, param: click.Parameter, value: str) -> str:
-    if value and not value.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
-        raise click.BadParameter(f"{value!r}: expected a Dask scheduler address such as "
-                                 "tcp://host:8786")
-    return value
+from teachers.cli.options import default_of, parallel_config, parallel_options
+from teachers.cluster.config import ClusterConfig, Method
 
 
 @click.command(name="cluster")
@@ -28,49 +17,48 @@ def _scheduler(ctx: click.Context, param: click.Parameter, value: str) -> str:
 @click.option("--out", "out_dir", required=True,
               type=click.Path(file_okay=False, path_type=Path),
               help="Teacher-target shard set to write (resumes an unfinished one).")
-@click.option("--J", "--num-targets", "num_targets", type=click.IntRange(min=1), default=6,
+@click.option("--J", "--num-targets", "num_targets", type=click.IntRange(min=1),
+              default=default_of(ClusterConfig, "num_targets"),
               show_default=True, help="Targets per scenario (fewer where fewer distinct "
               "trajectories).")
-@click.option("--method", type=click.Choice(["kmeans", "nms"]), default="kmeans",
+@click.option("--method", type=click.Choice([m.value for m in Method]),
+              default=default_of(ClusterConfig, "method"),
               show_default=True, help="Weighted k-means (the paper's) or MTR's endpoint NMS.")
-@click.option("--seed", type=int, default=0, show_default=True, help="k-means seeding seed.")
-@click.option("--restarts", type=click.IntRange(min=1), default=10, show_default=True,
+@click.option("--seed", type=int, default=default_of(ClusterConfig, "seed"), show_default=True,
+              help="k-means seeding seed.")
+@click.option("--restarts", type=click.IntRange(min=1),
+              default=default_of(ClusterConfig, "restarts"), show_default=True,
               help="k-means restarts per scenario (sklearn's n_init).")
-@click.option("--max-iter", type=click.IntRange(min=1), default=100, show_default=True,
+@click.option("--max-iter", type=click.IntRange(min=1),
+              default=default_of(ClusterConfig, "max_iter"), show_default=True,
               help="k-means Lloyd iterations at most.")
-@click.option("--tol", type=click.FloatRange(min=0), default=1e-4, show_default=True,
+@click.option("--tol", type=click.FloatRange(min=0), default=default_of(ClusterConfig, "tol"),
+              show_default=True,
               help="k-means convergence: relative inertia decrease.")
 @click.option("--nms-threshold", "nms_threshold_m", type=click.FloatRange(min=0),
-              default=2.5, show_default=True, help="NMS endpoint suppression radius, metres.")
-@click.option("--chunk-size", type=click.IntRange(min=1), default=4096, show_default=True,
+              default=default_of(ClusterConfig, "nms_threshold_m"), show_default=True,
+              help="NMS endpoint suppression radius, metres.")
+@click.option("--chunk-size", type=click.IntRange(min=1),
+              default=default_of(ClusterConfig, "chunk_size"), show_default=True,
               help="Scenarios clustered at once (memory grows with it).")
 @click.option("--allow-missing-members", is_flag=True,
               help="Cluster the members present where some lack a shard or scenario (logged).")
-@click.option("--backend", type=click.Choice(["serial", "loky", "dask", "ray"]),
-              default="serial", show_default=True, help="Where shard jobs run.")
-@click.option("--n-jobs", type=int, default=1, show_default=True, callback=_n_jobs,
-              help="Concurrent shard jobs for loky / local Dask workers (-1: one per core).")
-@click.option("--scheduler", default="", callback=_scheduler,
-              help="Address of a running Dask scheduler (with --backend dask).")
+@parallel_options(default_backend="serial")
 @click.option("--overwrite", is_flag=True,
               help="Replace a target set made from other inputs or another config.")
 def cluster(pred_dir: Path, out_dir: Path, num_targets: int, method: str, seed: int,
             restarts: int, max_iter: int, tol: float, nms_threshold_m: float, chunk_size: int,
-            allow_missing_members: bool, backend: str, n_jobs: int, scheduler: str,
+            allow_missing_members: bool, backend: str, jobs: int, scheduler: str,
             overwrite: bool) -> None:
     """Cluster every member's predictions into J weighted teacher targets per scenario."""
-    from teachers.cluster.stage import ClusterConfig, Method, cluster_targets
-    from teachers.parallel import Backend, ParallelConfig
+    from teachers.cluster.stage import cluster_targets
 
-    if scheduler and backend != "dask":
-        raise click.BadParameter("a scheduler address needs --backend dask",
-                                 param_hint="--scheduler")
     config = ClusterConfig(num_targets=num_targets, method=Method(method), seed=seed,
                            restarts=restarts, max_iter=max_iter, tol=tol,
                            nms_threshold_m=nms_threshold_m, chunk_size=chunk_size,
                            allow_missing_members=allow_missing_members)
     summary = cluster_targets(pred_dir, out_dir, config,
-                              ParallelConfig(Backend(backend), n_jobs, scheduler), overwrite)
+                              parallel_config(backend, jobs, scheduler), overwrite)
     click.echo(f"{summary.num_shards} target shards ({summary.num_written} written now), "
                f"{summary.num_scenarios} scenarios from members {', '.join(summary.members)} "
                f"-> {out_dir}")

@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 from typing import Any
 
 import click
 
-
-BACKENDS = ("serial", "loky", "dask", "ray")
-_SCHEDULER_RE = re.compile(r"^(tcp|tls|ucx|inproc|ws|wss)://\S+$")
-_DEVICE_RE = re.compile(r"^(cpu|cuda|cuda:\d+)$")
+from teachers.cli.options import device_option, parallel_config, parallel_options
 
 
 class CommaList(click.ParamType):
@@ -51,51 +47,6 @@ class CommaList(click.ParamType):
         return items
 
 
-def _check_jobs(ctx: click.Context, param: click.Parameter, value: int) -> int:
-    if value == 0:
-        raise click.BadParameter("expected -1 (one per core) or a positive count")
-    return value
-
-
-def _check_scheduler(ctx: click.Context, param: click.Parameter, value: str | None) -> str:
-    if value and not _SCHEDULER_RE.match(value):
-        raise click.BadParameter(f"{value!r}: expected a scheduler address like "
-                                 "tcp://host:8786")
-    return value or ""
-
-
-def _check_device(ctx: click.Context, param: click.Parameter, value: str) -> str:
-    if not _DEVICE_RE.match(value):
-        raise click.BadParameter(f"{value!r}: expected cpu, cuda or cuda:N")
-    return value
-
-
-def parallel_options(fn: Any) -> Any:
-    """The options that choose where jobs run (shared by both commands)."""
-    fn = click.option("--scheduler", callback=_check_scheduler, metavar="ADDRESS",
-                      help="Running Dask scheduler, e.g. tcp://host:8786 (needs --backend "
-                           "dask; without it dask starts a local cluster).")(fn)
-    fn = click.option("--jobs", type=click.IntRange(min=-1), default=-1, show_default=True,
-                      callback=_check_jobs,
-                      help="Concurrent jobs for loky, workers of a local Dask cluster "
-                           "(-1: one per core).")(fn)
-    fn = click.option("--backend", type=click.Choice(BACKENDS), default="loky",
-                      show_default=True, help="Where jobs run.")(fn)
-    return fn
-
-
-def _parallel(backend: str, jobs: int, scheduler: str) -> Any:
-    import os
-
-    from teachers.parallel import Backend, ParallelConfig
-
-    if scheduler and backend != "dask":
-        raise click.UsageError("--scheduler needs --backend dask")
-    if backend == "dask" and not scheduler and jobs == -1:
-        jobs = os.cpu_count() or 1  # a local cluster of one worker per core
-    return ParallelConfig(Backend(backend), n_jobs=jobs, scheduler=scheduler)
-
-
 def _table(header: list[str], rows: list[list[str]]) -> str:
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
               for i, h in enumerate(header)]
@@ -129,7 +80,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
               help="Train only the member at this 0-based position of the grid or list (one "
               "member per batch task, e.g. a Kubernetes Indexed Job's completion index); a "
               "later run without it skips the finished members and records them all.")
-@parallel_options
+@parallel_options()
 def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
                    train_shards: str | None, val_shards: str | None, epochs: int | None,
                    count: int | None, seeds: list[int] | None, lrs: list[float] | None,
@@ -152,13 +103,11 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
     if list_path and (seeds or lrs):
         raise click.UsageError("--list and --seeds/--lrs are exclusive: a list names every "
                                "member's overrides itself")
-    extra = list(overrides)
-    for key, value in (("data.train", train_shards), ("data.val", val_shards),
-                       ("optim.epochs", epochs)):
-        if value is not None:
-            extra.append(f"{key}={value}")
-    parallel = _parallel(backend, jobs, scheduler)
-    base = load_base_values(config_path, extra)
+    fields = {key: value for key, value in (
+        ("data.train", train_shards), ("data.val", val_shards), ("optim.epochs", epochs))
+        if value is not None}
+    parallel = parallel_config(backend, jobs, scheduler)
+    base = load_base_values(config_path, list(overrides), fields)
     if list_path:
         members = list_members(base, load_member_list(list_path), count, where=str(list_path))
     else:
@@ -190,13 +139,12 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
               help="Members to predict with (repeatable or comma-separated; default: all).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True,
               help="Scenarios per forward pass.")
-@click.option("--device", default="cpu", show_default=True, callback=_check_device,
-              help="cpu, cuda or cuda:N.")
+@device_option()
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="torch threads per job (a job: one scenario shard, its members).")
 @click.option("--overwrite", is_flag=True,
               help="Replace prediction sets made from another checkpoint or shard set.")
-@parallel_options
+@parallel_options()
 def predict(ens_dir: Path, shards: Path, out_dir: Path, member_ids: tuple[str, ...],
             batch_size: int, device: str, threads: int, overwrite: bool, backend: str,
             jobs: int, scheduler: str) -> None:
@@ -208,7 +156,7 @@ def predict(ens_dir: Path, shards: Path, out_dir: Path, member_ids: tuple[str, .
     from teachers.ensemble.predict import predict_ensemble
 
     chosen = [m.strip() for item in member_ids for m in item.split(",") if m.strip()]
-    parallel = _parallel(backend, jobs, scheduler)
+    parallel = parallel_config(backend, jobs, scheduler)
     summaries = predict_ensemble(ens_dir, shards, out_dir, chosen or None, batch_size, device,
                                  threads, overwrite, parallel)
     rows = [[s.member_id, str(s.shards_written), str(s.shards_kept), str(s.num_scenarios),

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from teachers.cli.options import device_option
 
 
 @click.command()
@@ -19,7 +20,7 @@ import click
               help="Teacher-target shards (sets data.targets and loss.teacher=true).")
 @click.option("--epochs", type=click.IntRange(min=1), help="Sets optim.epochs.")
 @click.option("--seed", type=int, help="Sets seed.")
-@click.option("--device", help="cpu, cuda or cuda:N (sets device).")
+@device_option(default=None, help_suffix=" (sets device)")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               required=True, help="Run directory (config, checkpoints, metrics.csv).")
 @click.option("--resume", is_flag=True, help="Continue from the last finished epoch.")
@@ -33,15 +34,12 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
     from teachers.train.config import load_train_config
     from teachers.train.loop import train as run_train
 
-    extra = list(overrides)
-    for key, value in (("data.train", train_shards), ("data.val", val_shards),
-                       ("data.targets", target_shards), ("optim.epochs", epochs),
-                       ("seed", seed), ("device", device)):
-        if value is not None:
-            extra.append(f"{key}={value}")
+    fields = {key: value for key, value in (
+        ("data.train", train_shards), ("data.val", val_shards), ("data.targets", target_shards),
+        ("optim.epochs", epochs), ("seed", seed), ("device", device)) if value is not None}
     if target_shards:
-        extra.append("loss.teacher=true")
-    cfg = load_train_config(config_path, extra)
+        fields["loss.teacher"] = True
+    cfg = load_train_config(config_path, list(overrides), fields)
     result = run_train(cfg, out_dir, resume=resume, overwrite=overwrite)
     last = result.history[-1] if result.history else {}
     shown = {k: v for k, v in last.items() if k.startswith("val_") or k == "train_total"}
@@ -70,7 +68,7 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
               path_type=Path), help="Add a row per member of this ensemble directory.")
 @click.option("--name", "names", multiple=True,
               help="Row names, in order: ensemble members, checkpoints, then targets.")
-@click.option("--device", default="cpu", show_default=True)
+@device_option()
 def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shift: int,
              limit: int, av2_submission: Path | None, targets: tuple[Path, ...],
              ensemble_dir: Path | None, names: tuple[str, ...], device: str) -> None:

@@ -19,13 +19,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from teachers.cluster.config import DEFAULT_NMS_THRESHOLD_M
 from teachers.cluster.kmeans import ClusterResult, check_cluster_inputs, ordered_result
 from teachers.errors import ConfigError
 
 __all__ = ["DEFAULT_NMS_THRESHOLD_M", "endpoint_nms"]
-
-#: Endpoint distance below which a trajectory is suppressed (MTR's ensembling uses 2.5 m).
-DEFAULT_NMS_THRESHOLD_M = 2.5
 
 
 def endpoint_nms(traj_xy_m: np.ndarray, weights: np.ndarray, num_targets: int, *,

@@ -41,10 +41,9 @@ each job reads its inputs and writes its output itself, so with a remote Dask cl
 
 from __future__ import annotations
 
-import enum
 import logging
 from collections.abc import Iterable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +51,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from teachers.cluster.aggregate import DEFAULT_NMS_THRESHOLD_M, endpoint_nms
+from teachers.cluster.aggregate import endpoint_nms
+from teachers.cluster.config import ClusterConfig, Method
 from teachers.cluster.kmeans import ClusterResult, weighted_kmeans
 from teachers.data.predictions import read_prediction_shard, stack_members
 from teachers.data.shards import (
@@ -65,7 +65,6 @@ from teachers.data.shards import (
 )
 from teachers.data.targets import TeacherTargets, write_targets
 from teachers.errors import (
-    ConfigError,
     EmptyInputError,
     InputFormatError,
     PredictionShardError,
@@ -77,57 +76,6 @@ __all__ = ["ClusterConfig", "ClusterSummary", "Method", "cluster_chunk", "cluste
            "read_cluster_inputs"]
 
 log = logging.getLogger(__name__)
-
-
-class Method(enum.Enum):
-    """How an ensemble's trajectories become targets."""
-
-    KMEANS = "kmeans"
-    NMS = "nms"
-
-
-@dataclass(frozen=True)
-class ClusterConfig:
-    """Configuration of the cluster stage.
-
-    Attributes:
-        num_targets: ``J``, targets per scenario (at most).
-        method: kmeans (weighted k-means, the paper's) or nms (MTR's endpoint NMS).
-        seed: Seed of the k-means seeding draws.
-        restarts: k-means restarts per scenario (sklearn's ``n_init``).
-        max_iter: k-means Lloyd iterations at most.
-        tol: k-means convergence threshold (relative inertia decrease).
-        nms_threshold_m: NMS suppression radius around an endpoint, metres.
-        chunk_size: Scenarios clustered at once: memory grows linearly with it; the targets
-            do not depend on it (it still keys the set, conservatively).
-        allow_missing_members: Cluster the members present where some are missing (logged)
-            instead of failing.
-    """
-
-    num_targets: int = 6
-    method: Method = Method.KMEANS
-    seed: int = 0
-    restarts: int = 10
-    max_iter: int = 100
-    tol: float = 1e-4
-    nms_threshold_m: float = DEFAULT_NMS_THRESHOLD_M
-    chunk_size: int = 4096
-    allow_missing_members: bool = False
-
-    def __post_init__(self) -> None:
-        for name in ("num_targets", "restarts", "max_iter", "chunk_size"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name}={getattr(self, name)}: expected at least 1")
-        if not self.tol >= 0 or not self.nms_threshold_m >= 0:
-            raise ConfigError(f"tol={self.tol}, nms_threshold_m={self.nms_threshold_m}: "
-                              "expected values >= 0")
-        if not isinstance(self.method, Method):
-            raise ConfigError(f"method={self.method!r}: expected one of "
-                              f"{[m.value for m in Method]}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """The config as JSON-serialisable values (the method by name)."""
-        return {**asdict(self), "method": self.method.value}
 
 
 @dataclass(frozen=True)

@@ -108,8 +108,12 @@ def member_id(index: int, config: TrainConfig, name: str = "", width: int = 2) -
     return f"{ident}-{name}" if name else ident
 
 
-def load_base_values(config_path: Path | None, overrides: Sequence[str]) -> dict[str, Any]:
-    """The base config as a nested dict: a config file (or defaults) plus ``key=value`` overrides.
+def load_base_values(config_path: Path | None, overrides: Sequence[str],
+                     fields: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The base config as a nested dict: a config file (or defaults) plus overrides.
+
+    ``overrides`` are ``key=value`` strings (``--set``), ``fields`` typed option values
+    (``key -> value``) applied last, as given.
 
     Relative data paths are made absolute, so that members running on other workers (another
     working directory) read the same shard sets.
@@ -119,12 +123,13 @@ def load_base_values(config_path: Path | None, overrides: Sequence[str]) -> dict
     """
     try:
         values = _absolute_data_paths(apply_overrides(
-            load_config_file(config_path) if config_path else {}, list(overrides)))
+            load_config_file(config_path) if config_path else {}, list(overrides), fields))
         train_config_from_dict(values)  # fail early on a bad base, before naming any member
     except ConfigError as err:
         if config_path is None or str(err).startswith(str(config_path)):
             raise
-        where = f"{config_path} (plus command-line overrides)" if overrides else str(config_path)
+        where = (f"{config_path} (plus command-line overrides)" if overrides or fields
+                 else str(config_path))
         raise ConfigError(f"{where}: {err}") from err
     return values
 

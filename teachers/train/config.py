@@ -10,6 +10,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Any
 
 from teachers.config import apply_overrides, build_dataclass, dataclass_to_dict, load_config_file
@@ -217,7 +218,8 @@ class TrainConfig:
         seed: Seed of parameters, batch order and augmentation.
         device: "cpu", "cuda" or "cuda:N".
         num_threads: torch intra-op threads (0: torch's default).
-        log_tensorboard: Also write TensorBoard event files (needs the tensorboard package).
+        log_tensorboard: Also write TensorBoard event files to ``RUN/tensorboard/``, one
+            scalar per metric per epoch (needs tensorboardX: ``teachers[tensorboard]``).
         select_metric: Validation metric whose lowest epoch is saved as ``best.pt`` (without a
             validation set: the training loss).
         data: Inputs.
@@ -276,17 +278,23 @@ def train_config_from_dict(values: dict[str, Any]) -> TrainConfig:
     return build_dataclass(TrainConfig, values)
 
 
-def load_train_config(path: Path | None, overrides: list[str]) -> TrainConfig:
-    """Read a config file (or defaults) and apply ``key.sub=value`` overrides.
+def load_train_config(path: Path | None, overrides: list[str],
+                      fields: Mapping[str, Any] | None = None) -> TrainConfig:
+    """Read a config file (or defaults) and apply overrides.
+
+    Args:
+        path: YAML/TOML config file, or None for the defaults.
+        overrides: ``key.sub=value`` strings (``--set``).
+        fields: ``key.sub -> value`` of typed options, applied last, as given.
 
     Raises:
         ConfigError: Unreadable file, malformed override or invalid config (naming the file).
     """
     values = load_config_file(path) if path else {}
     try:
-        return train_config_from_dict(apply_overrides(values, overrides))
+        return train_config_from_dict(apply_overrides(values, overrides, fields))
     except ConfigError as err:
         if path is None:
             raise
-        where = f"{path} (plus command-line overrides)" if overrides else str(path)
+        where = f"{path} (plus command-line overrides)" if overrides or fields else str(path)
         raise ConfigError(f"{where}: {err}") from err

@@ -43,6 +43,7 @@ from teachers.train.checkpoint import (
 )
 from teachers.train.config import Schedule, TrainConfig
 from teachers.train.objective import MISCObjective
+from teachers.train.tensorboard import EpochScalars
 from teachers.train.validate import evaluate_store
 
 log = logging.getLogger(__name__)
@@ -214,6 +215,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
             history = list(state["history"])
             start_epoch = int(state["epoch"]) + 1
             best = float(state["best"])
+    scalars = EpochScalars(run_dir) if cfg.log_tensorboard and rank == 0 and \
+        start_epoch < cfg.optim.epochs else None
 
     for epoch in range(start_epoch, cfg.optim.epochs):
         torch.manual_seed(cfg.seed * 100_003 + epoch)
@@ -271,6 +274,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
             if improved:
                 save_checkpoint(run_dir / "best.pt", state)
             write_metrics_csv(run_dir / "metrics.csv", history)
+            if scalars is not None:
+                scalars.add(row)
             log.info("%s: epoch %d: %s (%.1f s)", run_dir.name, epoch, ", ".join(
                 f"{k}={v:.4g}" for k, v in row.items() if k != "epoch" and isinstance(v, float)),
                 elapsed)
@@ -281,6 +286,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
             # Keep every rank's history in step so a resume on any rank sees the same.
             history = list(load_checkpoint(run_dir / "checkpoints" /
                                            f"epoch-{epoch:03d}.pt")["history"])
+    if scalars is not None:
+        scalars.close()
     if world > 1:
         dist.barrier()
         dist.destroy_process_group()

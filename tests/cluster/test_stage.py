@@ -267,7 +267,7 @@ def test_schema_drift_between_members(pred_dir: Path, tmp_path: Path) -> None:
 CLI_ERRORS = [
     pytest.param(["--J", "0"], "--J", id="J-zero"),
     pytest.param(["--method", "mean"], "--method", id="unknown-method"),
-    pytest.param(["--n-jobs", "0"], "--n-jobs", id="n-jobs-zero"),
+    pytest.param(["--jobs", "0"], "--jobs", id="jobs-zero"),
     pytest.param(["--scheduler", "tcp://h:1"], "needs --backend dask", id="scheduler-no-dask"),
     pytest.param(["--backend", "dask", "--scheduler", "h:1"], "scheduler", id="bad-address"),
 ]

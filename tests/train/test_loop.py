@@ -149,3 +149,36 @@ def test_checkpoint_without_scorer_key_loads_as_linear(
     model, cfg = model_from_checkpoint(old)
     assert cfg.model.scorer is ScorerKind.LINEAR
     assert all(torch.equal(v, state["model"][k]) for k, v in model.state_dict().items())
+
+
+def _events(path: Path) -> list[tuple[int, str, float]]:
+    """(step, tag, value) of every scalar in a TensorBoard event file (TFRecord framing)."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    data, at, found = path.read_bytes(), 0, []
+    while at < len(data):
+        (length,) = struct.unpack("<Q", data[at:at + 8])
+        event = event_pb2.Event()
+        event.ParseFromString(data[at + 12:at + 12 + length])
+        at += 12 + length + 4
+        found += [(event.step, v.tag, v.simple_value) for v in event.summary.value]
+    return found
+
+
+def test_tensorboard_event_files_hold_every_epoch_metric(
+        tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
+    result = train(_cfg(synthetic_shards, "log_tensorboard=true"), tmp_path / "run")
+    files = sorted((tmp_path / "run" / "tensorboard").glob("events.out.tfevents.*"))
+    assert len(files) == 1
+    scalars = {(step, tag): value for step, tag, value in _events(files[0])}
+    assert len(result.history) == 2
+    for row in result.history:
+        for key, value in row.items():
+            if key != "epoch":
+                assert scalars[(row["epoch"], key)] == pytest.approx(value, rel=1e-6), key
+    assert {tag for _, tag in scalars} >= {"train_total", "val_min_fde_6", "lr"}
+    # Off by default: no event files.
+    train(_cfg(synthetic_shards), tmp_path / "plain")
+    assert not (tmp_path / "plain" / "tensorboard").exists()

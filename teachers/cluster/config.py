@@ -1,0 +1,63 @@
+"""Configuration of the cluster stage (light: the CLI reads its defaults without numba)."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from teachers.errors import ConfigError
+
+#: Endpoint distance below which a trajectory is suppressed (MTR's ensembling uses 2.5 m).
+DEFAULT_NMS_THRESHOLD_M = 2.5
+
+
+class Method(enum.Enum):
+    """How an ensemble's trajectories become targets."""
+
+    KMEANS = "kmeans"
+    NMS = "nms"
+
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    """Configuration of the cluster stage.
+
+    Attributes:
+        num_targets: ``J``, targets per scenario (at most).
+        method: kmeans (weighted k-means, the paper's) or nms (MTR's endpoint NMS).
+        seed: Seed of the k-means seeding draws.
+        restarts: k-means restarts per scenario (sklearn's ``n_init``).
+        max_iter: k-means Lloyd iterations at most.
+        tol: k-means convergence threshold (relative inertia decrease).
+        nms_threshold_m: NMS suppression radius around an endpoint, metres.
+        chunk_size: Scenarios clustered at once: memory grows linearly with it; the targets
+            do not depend on it (it still keys the set, conservatively).
+        allow_missing_members: Cluster the members present where some are missing (logged)
+            instead of failing.
+    """
+
+    num_targets: int = 6
+    method: Method = Method.KMEANS
+    seed: int = 0
+    restarts: int = 10
+    max_iter: int = 100
+    tol: float = 1e-4
+    nms_threshold_m: float = DEFAULT_NMS_THRESHOLD_M
+    chunk_size: int = 4096
+    allow_missing_members: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("num_targets", "restarts", "max_iter", "chunk_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}={getattr(self, name)}: expected at least 1")
+        if not self.tol >= 0 or not self.nms_threshold_m >= 0:
+            raise ConfigError(f"tol={self.tol}, nms_threshold_m={self.nms_threshold_m}: "
+                              "expected values >= 0")
+        if not isinstance(self.method, Method):
+            raise ConfigError(f"method={self.method!r}: expected one of "
+                              f"{[m.value for m in Method]}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as JSON-serialisable values (the method by name)."""
+        return {**asdict(self), "method": self.method.value}
