@@ -8,7 +8,13 @@ from typing import Any
 
 import click
 
-from teachers.cli.options import device_option, parallel_config, parallel_options
+from teachers.cli.options import (
+    device_option,
+    parallel_config,
+    parallel_options,
+    train_config_fields,
+    train_config_options,
+)
 
 
 class CommaList(click.ParamType):
@@ -59,13 +65,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 
 @click.command(name="ensemble-train")
-@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False,
-              path_type=Path), help="Base YAML/TOML training config (defaults where absent).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override a base config key, e.g. --set optim.epochs=36 (repeatable).")
-@click.option("--train", "train_shards", help="Training shard set (sets data.train).")
-@click.option("--val", "val_shards", help="Validation shard set (sets data.val).")
-@click.option("--epochs", type=click.IntRange(min=1), help="Sets optim.epochs.")
+@train_config_options
 @click.option("--members", "count", type=click.IntRange(min=1),
               help="Number of members: the first N of the grid or list (default: all).")
 @click.option("--seeds", type=CommaList(int), metavar="0,1,2",
@@ -103,9 +103,8 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
     if list_path and (seeds or lrs):
         raise click.UsageError("--list and --seeds/--lrs are exclusive: a list names every "
                                "member's overrides itself")
-    fields = {key: value for key, value in (
-        ("data.train", train_shards), ("data.val", val_shards), ("optim.epochs", epochs))
-        if value is not None}
+    fields = train_config_fields(train_shards=train_shards, val_shards=val_shards,
+                                 epochs=epochs)
     parallel = parallel_config(backend, jobs, scheduler)
     base = load_base_values(config_path, list(overrides), fields)
     if list_path:

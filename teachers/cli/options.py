@@ -88,3 +88,31 @@ def device_option(default: str | None = "cpu", help_suffix: str = "") -> Callabl
     """``--device``: cpu, cuda or cuda:N (``default`` None: leave the config's value)."""
     return click.option("--device", default=default, show_default=default is not None,
                         callback=_check_device, help="cpu, cuda or cuda:N" + help_suffix + ".")
+
+
+def train_config_options(fn: Any) -> Any:
+    """``--config``, ``--set``, ``--train``, ``--val``, ``--epochs``: a training config.
+
+    The command gets ``config_path``, ``overrides``, ``train_shards``, ``val_shards`` and
+    ``epochs``; :func:`train_config_fields` turns the typed ones into config fields.
+    """
+    from pathlib import Path
+
+    fn = click.option("--epochs", type=click.IntRange(min=1), help="Sets optim.epochs.")(fn)
+    fn = click.option("--val", "val_shards", help="Validation shard set (sets data.val).")(fn)
+    fn = click.option("--train", "train_shards", help="Training shard set (sets data.train).")(fn)
+    fn = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+                      help="Override a config key, e.g. --set loss.temporal=true "
+                           "(repeatable).")(fn)
+    fn = click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False,
+                      path_type=Path),
+                      help="YAML/TOML training config (defaults where absent).")(fn)
+    return fn
+
+
+def train_config_fields(**options: Any) -> dict[str, Any]:
+    """Config fields (``data.train`` ...) of the typed training options that were given."""
+    keys = {"train_shards": "data.train", "val_shards": "data.val",
+            "target_shards": "data.targets", "epochs": "optim.epochs", "seed": "seed",
+            "device": "device"}
+    return {keys[name]: value for name, value in options.items() if value is not None}

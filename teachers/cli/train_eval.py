@@ -6,19 +6,13 @@ from pathlib import Path
 
 import click
 
-from teachers.cli.options import device_option
+from teachers.cli.options import device_option, train_config_fields, train_config_options
 
 
 @click.command()
-@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False,
-              path_type=Path), help="YAML/TOML training config (defaults where absent).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override a config key, e.g. --set loss.temporal=true (repeatable).")
-@click.option("--train", "train_shards", help="Training shard set (sets data.train).")
-@click.option("--val", "val_shards", help="Validation shard set (sets data.val).")
+@train_config_options
 @click.option("--targets", "target_shards",
               help="Teacher-target shards (sets data.targets and loss.teacher=true).")
-@click.option("--epochs", type=click.IntRange(min=1), help="Sets optim.epochs.")
 @click.option("--seed", type=int, help="Sets seed.")
 @device_option(default=None, help_suffix=" (sets device)")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
@@ -34,9 +28,9 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
     from teachers.train.config import load_train_config
     from teachers.train.loop import train as run_train
 
-    fields = {key: value for key, value in (
-        ("data.train", train_shards), ("data.val", val_shards), ("data.targets", target_shards),
-        ("optim.epochs", epochs), ("seed", seed), ("device", device)) if value is not None}
+    fields = train_config_fields(train_shards=train_shards, val_shards=val_shards,
+                                 target_shards=target_shards, epochs=epochs, seed=seed,
+                                 device=device)
     if target_shards:
         fields["loss.teacher"] = True
     cfg = load_train_config(config_path, list(overrides), fields)
