@@ -76,7 +76,7 @@ def write_report(out_dir: Path, rows: dict[str, dict[str, float]], extra: dict[s
 
 
 def predictions_to_source(pred_xy: np.ndarray, store: FeatureStore) -> np.ndarray:
-    """Predictions ``[N, K, T, 2]`` from each scenario's focal frame to its source frame."""
+    """Predictions ``[S, K, T, 2]`` from each scenario's focal frame to its source frame."""
     out = np.empty(pred_xy.shape, np.float64)
     for i in range(len(store)):
         out[i] = to_source(pred_xy[i].astype(np.float64), store.arrays["origin_xy_m"][i],
@@ -91,7 +91,7 @@ def report_json(path: Path) -> dict[str, Any]:
 
 def targets_as_predictions(path: Path, store: FeatureStore, max_targets: int,
                            ) -> tuple[np.ndarray, np.ndarray]:
-    """Teacher targets of ``store``'s scenarios as predictions ``[N, J, T, 2]``, ``[N, J]``.
+    """Teacher targets of ``store``'s scenarios as predictions ``[S, J, T, 2]``, ``[S, J]``.
 
     Empty target slots (fewer clusters than J) repeat the most confident target with
     probability 0, so they neither help nor hurt min-over-modes metrics.
@@ -120,7 +120,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         shards: Scenario shard set.
         out_dir: Where ``metrics.json`` and ``metrics.md`` go.
         max_shift: Temporal inconsistency for s = 1..max_shift (0: skip).
-        limit: Only the first N scenarios (0: all).
+        limit: Only the first S scenarios (0: all).
         av2_submission: Also write an Argoverse 2 submission Parquet for the first checkpoint.
         device: Where to run.
         targets: Teacher-target shard sets evaluated as predictions (one row each).

@@ -52,7 +52,7 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
 @click.option("--max-shift", type=click.IntRange(min=0), default=5, show_default=True,
               help="Temporal inconsistency for s = 1..max-shift (0: skip).")
 @click.option("--limit", type=click.IntRange(min=0), default=0,
-              help="Evaluate only the first N scenarios (0: all).")
+              help="Evaluate only the first S scenarios (0: all).")
 @click.option("--av2-submission", type=click.Path(dir_okay=False, path_type=Path),
               help="Also write an Argoverse 2 submission Parquet (first checkpoint).")
 @click.option("--targets", "targets", multiple=True,

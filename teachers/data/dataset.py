@@ -1,7 +1,7 @@
 """Scenario features stacked into tensors, a torch Dataset over them, collate and augmentation.
 
 Features are computed once per scenario (:func:`build_feature_store`) and kept as stacked arrays
-``[N, ...]``; a batch is an index into them, trimmed to the agents and lanes actually used.
+``[S, ...]``; a batch is an index into them, trimmed to the agents and lanes actually used.
 Augmentation (random flip about the x axis with p=0.5, global scaling in [0.8, 1.25], as in the
 paper's experimental details) is applied to whole batches in torch.
 """
@@ -28,11 +28,11 @@ _LANE_KEYS = ("lane_xy_m", "lane_valid", "lane_is_intersection")
 
 @dataclass(frozen=True, eq=False)
 class FeatureStore:
-    """Stacked features of ``N`` scenarios.
+    """Stacked features of ``S`` scenarios.
 
     Attributes:
-        scenario_ids: ``N`` scenario ids, in order.
-        arrays: Feature name -> ``[N, ...]`` array (names as in :mod:`teachers.data.features`).
+        scenario_ids: ``S`` scenario ids, in order.
+        arrays: Feature name -> ``[S, ...]`` array (names as in :mod:`teachers.data.features`).
         config: The feature config that made them.
     """
 

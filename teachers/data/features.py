@@ -125,7 +125,7 @@ def cut_polyline(line_m: np.ndarray, piece_m: float, num_points: int) -> np.ndar
     """Cut a polyline into pieces of at most ``piece_m`` arc length, ``num_points`` each.
 
     Returns:
-        ``[N, num_points, 2]`` pieces in travel order.
+        ``[L, num_points, 2]`` pieces in travel order.
     """
     seg = np.linalg.norm(np.diff(line_m, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(seg)])

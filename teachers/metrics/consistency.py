@@ -1,6 +1,6 @@
 """Temporal inconsistency between predictions of windows shifted in time (the paper's Fig. 4).
 
-``pred_a_xy [N, K, T, 2]`` is predicted from the original window and ``pred_b_xy`` from the
+``pred_a_xy [S, K, T, 2]`` is predicted from the original window and ``pred_b_xy`` from the
 window shifted by ``s`` steps, both in one frame, metres; ``pred_b_xy[:, :, t]`` is the
 waypoint of original step ``t + s``. Modes are paired by the matching of the temporal
 consistency loss (:func:`teachers.losses.consistency.match_trajectories`, reused here through a
@@ -32,7 +32,7 @@ def _check_pair(pred_a_xy: np.ndarray, pred_b_xy: np.ndarray, shift_steps: int) 
     pred_a = np.asarray(pred_a_xy, dtype=np.float64)
     pred_b = np.asarray(pred_b_xy, dtype=np.float64)
     if pred_a.ndim != 4 or pred_a.shape[-1] != 2 or 0 in pred_a.shape:
-        raise MetricInputError(f"pred_a_xy: expected shape [N, K, T, 2], got {pred_a.shape}")
+        raise MetricInputError(f"pred_a_xy: expected shape [S, K, T, 2], got {pred_a.shape}")
     if pred_b.shape != pred_a.shape:
         raise MetricInputError(
             f"pred_b_xy: expected the shape of pred_a_xy {pred_a.shape}, got {pred_b.shape}"
@@ -62,15 +62,15 @@ def temporal_inconsistency_per_scenario(
     """Mean L2 distance between matched modes' overlapping waypoints, per scenario.
 
     Args:
-        pred_a_xy: ``[N, K, T, 2]`` predictions of the original window, metres.
-        pred_b_xy: ``[N, K, T, 2]`` predictions of the window shifted by ``s``, same frame.
+        pred_a_xy: ``[S, K, T, 2]`` predictions of the original window, metres.
+        pred_b_xy: ``[S, K, T, 2]`` predictions of the window shifted by ``s``, same frame.
         shift_steps: Shift ``s`` in steps, ``0 <= s < T``.
         matching: Matching strategy (``"forward"``, ``"backward"``, ``"bidirectional"``,
             ``"hungarian"``); bidirectional duplicates count once.
         similarity: Matching similarity, ``"fde"`` or ``"ade"``.
 
     Returns:
-        ``[N]`` metres: per scenario, the L2 distance averaged over overlapping steps and then
+        ``[S]`` metres: per scenario, the L2 distance averaged over overlapping steps and then
         over matched pairs.
 
     Raises:
@@ -90,9 +90,9 @@ def temporal_inconsistency_per_scenario(
     pair_mask = pairs.pair_mask.numpy()
     num_steps = pred_a.shape[2]
     rows = np.arange(pred_a.shape[0])[:, None]
-    overlap_a = pred_a[:, :, shift:][rows, idx_a]  # [N, P, T-s, 2]
+    overlap_a = pred_a[:, :, shift:][rows, idx_a]  # [S, P, T-s, 2]
     overlap_b = pred_b[:, :, : num_steps - shift][rows, idx_b]
-    per_pair = np.linalg.norm(overlap_a - overlap_b, axis=-1).mean(axis=-1)  # [N, P]
+    per_pair = np.linalg.norm(overlap_a - overlap_b, axis=-1).mean(axis=-1)  # [S, P]
     return (per_pair * pair_mask).sum(axis=1) / pair_mask.sum(axis=1)
 
 
@@ -108,8 +108,8 @@ def temporal_inconsistency(
     See :func:`temporal_inconsistency_per_scenario` for the arguments.
 
     Args:
-        pred_a_xy: ``[N, K, T, 2]`` predictions of the original window, metres.
-        pred_b_xy: ``[N, K, T, 2]`` predictions of the shifted window, same frame, metres.
+        pred_a_xy: ``[S, K, T, 2]`` predictions of the original window, metres.
+        pred_b_xy: ``[S, K, T, 2]`` predictions of the shifted window, same frame, metres.
         shift_steps: Shift ``s`` in steps.
         matching: Matching strategy.
         similarity: Matching similarity.
@@ -133,9 +133,9 @@ def inconsistency_curve(
     """Temporal inconsistency as a function of the shift ``s`` (the paper's Fig. 4).
 
     Args:
-        preds_by_shift: ``{s: [N, K, T, 2]}`` predictions of the window shifted by ``s``
+        preds_by_shift: ``{s: [S, K, T, 2]}`` predictions of the window shifted by ``s``
             (``1 <= s < T``), in the frame of ``base_xy``, metres.
-        base_xy: ``[N, K, T, 2]`` predictions of the unshifted window, metres.
+        base_xy: ``[S, K, T, 2]`` predictions of the unshifted window, metres.
         matching: Matching strategy.
         similarity: Matching similarity.
 

@@ -1,6 +1,6 @@
 """Displacement metrics: ADE, FDE, minADE/minFDE over the top-K modes, miss rate, brier-minFDE.
 
-Shapes: ``N`` scenarios, ``K`` modes, ``T`` future steps, xy in metres; ``probs [N, K]`` are
+Shapes: ``S`` scenarios, ``K`` modes, ``T`` future steps, xy in metres; ``probs [S, K]`` are
 mode probabilities (non-negative, each row summing to 1).
 
 Argoverse conventions, followed throughout:
@@ -15,7 +15,7 @@ Argoverse conventions, followed throughout:
 * brier-minFDE: renormalise the top-``k`` probabilities to sum to 1 and add ``(1 - p)^2`` of
   the best mode to its FDE.
 
-Masked ground truth (``valid_mask [N, T]``): ADE averages over valid steps only; FDE needs the
+Masked ground truth (``valid_mask [S, T]``): ADE averages over valid steps only; FDE needs the
 final step, so the per-scenario functions raise :class:`MetricInputError` for a scenario whose
 final step is invalid, and :func:`summarize` excludes such scenarios from every metric (minADE
 included, since its best mode is chosen by FDE) and reports how many it excluded.
@@ -54,8 +54,8 @@ def check_trajectories(pred_xy: np.ndarray, gt_xy: np.ndarray) -> tuple[np.ndarr
     """Validate a prediction / ground-truth pair and return both as float64.
 
     Args:
-        pred_xy: ``[N, K, T, 2]`` predictions, metres.
-        gt_xy: ``[N, T, 2]`` ground truth, metres.
+        pred_xy: ``[S, K, T, 2]`` predictions, metres.
+        gt_xy: ``[S, T, 2]`` ground truth, metres.
 
     Returns:
         ``(pred_xy, gt_xy)`` as float64 arrays.
@@ -66,11 +66,11 @@ def check_trajectories(pred_xy: np.ndarray, gt_xy: np.ndarray) -> tuple[np.ndarr
     pred = np.asarray(pred_xy, dtype=np.float64)
     gt = np.asarray(gt_xy, dtype=np.float64)
     if pred.ndim != 4 or pred.shape[-1] != 2:
-        raise MetricInputError(f"pred_xy: expected shape [N, K, T, 2], got {pred.shape}")
+        raise MetricInputError(f"pred_xy: expected shape [S, K, T, 2], got {pred.shape}")
     num, modes, steps, _ = pred.shape
     if gt.shape != (num, steps, 2):
         raise MetricInputError(
-            f"gt_xy: expected shape [N, T, 2] = {(num, steps, 2)}, got {gt.shape}"
+            f"gt_xy: expected shape [S, T, 2] = {(num, steps, 2)}, got {gt.shape}"
         )
     if modes == 0 or steps == 0:
         raise MetricInputError(f"pred_xy: expected K >= 1 and T >= 1, got shape {pred.shape}")
@@ -85,11 +85,11 @@ def check_trajectories(pred_xy: np.ndarray, gt_xy: np.ndarray) -> tuple[np.ndarr
 def validate_probs(
     probs: np.ndarray, num_scenarios: int, num_modes: int, atol: float = PROB_SUM_ATOL
 ) -> np.ndarray:
-    """Check mode probabilities: shape ``[N, K]``, finite, >= 0, rows summing to 1.
+    """Check mode probabilities: shape ``[S, K]``, finite, >= 0, rows summing to 1.
 
     Args:
-        probs: ``[N, K]`` mode probabilities.
-        num_scenarios: Expected ``N``.
+        probs: ``[S, K]`` mode probabilities.
+        num_scenarios: Expected ``S``.
         num_modes: Expected ``K``.
         atol: Allowed ``|row sum - 1|``.
 
@@ -102,7 +102,7 @@ def validate_probs(
     arr = np.asarray(probs, dtype=np.float64)
     if arr.shape != (num_scenarios, num_modes):
         raise MetricInputError(
-            f"probs: expected shape [N, K] = {(num_scenarios, num_modes)}, got {arr.shape}"
+            f"probs: expected shape [S, K] = {(num_scenarios, num_modes)}, got {arr.shape}"
         )
     finite = np.isfinite(arr).all(axis=1)
     if not finite.all():
@@ -128,8 +128,8 @@ def check_valid_mask(valid_mask: np.ndarray, num_scenarios: int, num_steps: int)
     """Check a ground-truth validity mask.
 
     Args:
-        valid_mask: ``[N, T]`` bool.
-        num_scenarios: Expected ``N``.
+        valid_mask: ``[S, T]`` bool.
+        num_scenarios: Expected ``S``.
         num_steps: Expected ``T``.
 
     Returns:
@@ -141,7 +141,7 @@ def check_valid_mask(valid_mask: np.ndarray, num_scenarios: int, num_steps: int)
     mask = np.asarray(valid_mask)
     if mask.shape != (num_scenarios, num_steps):
         raise MetricInputError(
-            f"valid_mask: expected shape [N, T] = {(num_scenarios, num_steps)}, got {mask.shape}"
+            f"valid_mask: expected shape [S, T] = {(num_scenarios, num_steps)}, got {mask.shape}"
         )
     if mask.dtype != np.bool_:
         raise MetricInputError(f"valid_mask: expected dtype bool, got {mask.dtype}")
@@ -158,7 +158,7 @@ def _require_final_valid(valid_mask: np.ndarray | None) -> None:
 
 
 def _distances(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """``[N, K, T]`` L2 distance per step."""
+    """``[S, K, T]`` L2 distance per step."""
     return np.linalg.norm(pred - gt[:, None], axis=-1)
 
 
@@ -168,12 +168,12 @@ def ade(
     """Average displacement error of every mode.
 
     Args:
-        pred_xy: ``[N, K, T, 2]`` predictions, metres.
-        gt_xy: ``[N, T, 2]`` ground truth, metres.
-        valid_mask: ``[N, T]`` bool valid ground-truth steps, or None (all valid).
+        pred_xy: ``[S, K, T, 2]`` predictions, metres.
+        gt_xy: ``[S, T, 2]`` ground truth, metres.
+        valid_mask: ``[S, T]`` bool valid ground-truth steps, or None (all valid).
 
     Returns:
-        ``[N, K]`` mean L2 distance over the (valid) steps, metres.
+        ``[S, K]`` mean L2 distance over the (valid) steps, metres.
 
     Raises:
         MetricInputError: On bad inputs, or a scenario without any valid step.
@@ -197,12 +197,12 @@ def fde(
     """Final displacement error of every mode.
 
     Args:
-        pred_xy: ``[N, K, T, 2]`` predictions, metres.
-        gt_xy: ``[N, T, 2]`` ground truth, metres.
-        valid_mask: ``[N, T]`` bool, or None; the final step must be valid.
+        pred_xy: ``[S, K, T, 2]`` predictions, metres.
+        gt_xy: ``[S, T, 2]`` ground truth, metres.
+        valid_mask: ``[S, T]`` bool, or None; the final step must be valid.
 
     Returns:
-        ``[N, K]`` L2 distance at the final step, metres.
+        ``[S, K]`` L2 distance at the final step, metres.
 
     Raises:
         MetricInputError: On bad inputs, or a scenario whose final step is masked.
@@ -219,13 +219,13 @@ def top_k_modes(
     """Indices of the ``top_k`` most probable modes, most probable first.
 
     Args:
-        probs: ``[N, K]`` validated probabilities, or None (modes in their given order).
-        num_scenarios: ``N``.
+        probs: ``[S, K]`` validated probabilities, or None (modes in their given order).
+        num_scenarios: ``S``.
         num_modes: ``K``.
         top_k: Number of modes to keep, ``1 <= top_k <= K``.
 
     Returns:
-        ``[N, top_k]`` int mode indices.
+        ``[S, top_k]`` int mode indices.
 
     Raises:
         MetricInputError: If ``top_k`` is out of range.
@@ -246,7 +246,7 @@ def _best_of_top_k(
     top_k: int,
     valid_mask: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Shared core: ``(ade [N, k], fde [N, k], top [N, k], best [N])`` over the top-k modes."""
+    """Shared core: ``(ade [S, k], fde [S, k], top [S, k], best [S])`` over the top-k modes."""
     pred, gt = check_trajectories(pred_xy, gt_xy)
     num, modes, _, _ = pred.shape
     if probs is not None:
@@ -271,16 +271,16 @@ def min_ade_fde(
     """Minimum ADE and FDE over the ``top_k`` most probable modes, per scenario.
 
     Args:
-        pred_xy: ``[N, K, T, 2]`` predictions, metres.
-        gt_xy: ``[N, T, 2]`` ground truth, metres.
-        probs: ``[N, K]`` mode probabilities, or None (modes in their given order).
+        pred_xy: ``[S, K, T, 2]`` predictions, metres.
+        gt_xy: ``[S, T, 2]`` ground truth, metres.
+        probs: ``[S, K]`` mode probabilities, or None (modes in their given order).
         top_k: Number of modes scored (``1`` = the most probable mode).
-        valid_mask: ``[N, T]`` bool valid ground-truth steps, or None.
+        valid_mask: ``[S, T]`` bool valid ground-truth steps, or None.
         ade_of_best_fde: minADE is the ADE of the minimum-FDE mode (Argoverse); False takes
             the lowest ADE of the top ``k`` independently.
 
     Returns:
-        ``(min_ade [N], min_fde [N])`` in metres.
+        ``(min_ade [S], min_fde [S])`` in metres.
     """
     ade_top, fde_top, _, best = _best_of_top_k(pred_xy, gt_xy, probs, top_k, valid_mask)
     rows = np.arange(ade_top.shape[0])
@@ -300,12 +300,12 @@ def miss_rate(
     """Fraction of scenarios whose minFDE over the top ``k`` modes exceeds the threshold.
 
     Args:
-        pred_xy: ``[N, K, T, 2]`` predictions, metres.
-        gt_xy: ``[N, T, 2]`` ground truth, metres.
-        probs: ``[N, K]`` mode probabilities, or None (modes in their given order).
+        pred_xy: ``[S, K, T, 2]`` predictions, metres.
+        gt_xy: ``[S, T, 2]`` ground truth, metres.
+        probs: ``[S, K]`` mode probabilities, or None (modes in their given order).
         top_k: Number of modes scored.
         miss_threshold_m: A scenario is a miss if ``minFDE > miss_threshold_m``, metres.
-        valid_mask: ``[N, T]`` bool valid ground-truth steps, or None.
+        valid_mask: ``[S, T]`` bool valid ground-truth steps, or None.
 
     Returns:
         Miss rate in [0, 1].
@@ -330,14 +330,14 @@ def brier_min_fde(
     the one with the lowest FDE among them and return ``FDE + (1 - p)^2`` of that mode.
 
     Args:
-        pred_xy: ``[N, K, T, 2]`` predictions, metres.
-        gt_xy: ``[N, T, 2]`` ground truth, metres.
-        probs: ``[N, K]`` mode probabilities (required).
+        pred_xy: ``[S, K, T, 2]`` predictions, metres.
+        gt_xy: ``[S, T, 2]`` ground truth, metres.
+        probs: ``[S, K]`` mode probabilities (required).
         top_k: Number of modes scored.
-        valid_mask: ``[N, T]`` bool valid ground-truth steps, or None.
+        valid_mask: ``[S, T]`` bool valid ground-truth steps, or None.
 
     Returns:
-        ``[N]`` brier-minFDE (metres plus a unitless penalty in [0, 1]).
+        ``[S]`` brier-minFDE (metres plus a unitless penalty in [0, 1]).
     """
     if probs is None:
         raise MetricInputError("probs: brier_min_fde needs mode probabilities, got None")
@@ -366,10 +366,10 @@ def summarize(
     from every metric).
 
     Args:
-        pred_xy: ``[N, K, T, 2]`` predictions, metres.
-        gt_xy: ``[N, T, 2]`` ground truth, metres.
-        probs: ``[N, K]`` mode probabilities, or None (modes in their given order, no brier).
-        valid_mask: ``[N, T]`` bool valid ground-truth steps, or None (all valid).
+        pred_xy: ``[S, K, T, 2]`` predictions, metres.
+        gt_xy: ``[S, T, 2]`` ground truth, metres.
+        probs: ``[S, K]`` mode probabilities, or None (modes in their given order, no brier).
+        valid_mask: ``[S, T]`` bool valid ground-truth steps, or None (all valid).
         top_ks: The ``k`` values to report; each needs ``k <= K``.
         miss_threshold_m: Miss threshold, metres.
 

@@ -48,10 +48,10 @@ class Av2Submission(NamedTuple):
     """Predictions of a submission file, one entry per (scenario, track).
 
     Attributes:
-        scenario_ids: ``N`` scenario ids.
-        track_ids: ``N`` track ids.
-        pred_xy: ``[N, K, 60, 2]`` world-frame positions, metres.
-        probs: ``[N, K]`` mode probabilities.
+        scenario_ids: ``S`` scenario ids.
+        track_ids: ``S`` track ids.
+        pred_xy: ``[S, K, 60, 2]`` world-frame positions, metres.
+        probs: ``[S, K]`` mode probabilities.
     """
 
     scenario_ids: list[str]
@@ -81,14 +81,14 @@ def submission_table(
     """Validate predictions and lay them out as a submission table.
 
     Args:
-        scenario_ids: ``N`` scenario ids.
-        track_ids: ``N`` focal track ids, one per scenario.
-        pred_xy: ``[N, K, 60, 2]`` world-frame positions, metres.
-        probs: ``[N, K]`` mode probabilities (>= 0, each row summing to 1).
+        scenario_ids: ``S`` scenario ids.
+        track_ids: ``S`` focal track ids, one per scenario.
+        pred_xy: ``[S, K, 60, 2]`` world-frame positions, metres.
+        probs: ``[S, K]`` mode probabilities (>= 0, each row summing to 1).
         prob_atol: Allowed ``|row sum - 1|``.
 
     Returns:
-        A table with ``SUBMISSION_SCHEMA``, ``N * K`` rows.
+        A table with ``SUBMISSION_SCHEMA``, ``S * K`` rows.
 
     Raises:
         MetricInputError: On a shape mismatch, a non-finite position or bad probabilities.
@@ -97,7 +97,7 @@ def submission_table(
     pred = np.asarray(pred_xy, dtype=np.float64)
     if pred.ndim != 4 or pred.shape[2:] != (AV2_PRED_STEPS, 2) or pred.shape[1] == 0:
         raise MetricInputError(
-            f"pred_xy: expected shape [N, K, {AV2_PRED_STEPS}, 2] with K >= 1, got {pred.shape}"
+            f"pred_xy: expected shape [S, K, {AV2_PRED_STEPS}, 2] with K >= 1, got {pred.shape}"
         )
     num, modes, _, _ = pred.shape
     finite = np.isfinite(pred).reshape(num, -1).all(axis=1)
@@ -138,10 +138,10 @@ def write_av2_submission(
 
     Args:
         path: Output ``.parquet`` path; its directory is created.
-        scenario_ids: ``N`` scenario ids.
-        track_ids: ``N`` focal track ids, one per scenario.
-        pred_xy: ``[N, K, 60, 2]`` world-frame positions, metres.
-        probs: ``[N, K]`` mode probabilities (>= 0, each row summing to 1).
+        scenario_ids: ``S`` scenario ids.
+        track_ids: ``S`` focal track ids, one per scenario.
+        pred_xy: ``[S, K, 60, 2]`` world-frame positions, metres.
+        probs: ``[S, K]`` mode probabilities (>= 0, each row summing to 1).
         prob_atol: Allowed ``|row sum - 1|``.
 
     Raises:

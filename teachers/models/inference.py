@@ -30,7 +30,7 @@ def predict_store(model: MISCModel, store: FeatureStore, batch_size: int = 64,
         window: ``"ref"`` (reference window) or ``"shift"`` (window shifted by the store's s).
 
     Returns:
-        ``pred_xy [N, K, T, 2]`` float32 metres and ``probs [N, K]`` float32 summing to 1.
+        ``pred_xy [S, K, T, 2]`` float32 metres and ``probs [S, K]`` float32 summing to 1.
     """
     was_training = model.training
     model.eval()

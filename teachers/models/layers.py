@@ -46,11 +46,11 @@ def zero_invalid(values: Tensor, mask: Tensor) -> Tensor:
 
 
 def masked_sum(values: Tensor, mask: Tensor) -> Tensor:
-    """Sum of the valid entries of ``values [..., N, C]`` over the ``N`` axis.
+    """Sum of the valid entries of ``values [..., E, C]`` over the ``E`` axis.
 
     Args:
-        values: ``[..., N, C]`` features.
-        mask: ``[..., N]`` bool validity.
+        values: ``[..., E, C]`` features.
+        mask: ``[..., E]`` bool validity.
 
     Returns:
         ``[..., C]`` sums; 0 where nothing is valid.
@@ -59,17 +59,17 @@ def masked_sum(values: Tensor, mask: Tensor) -> Tensor:
 
 
 def masked_mean(values: Tensor, mask: Tensor) -> Tensor:
-    """Mean of the valid entries of ``values [..., N, C]`` over ``N``: ``[..., C]``, 0 if none."""
+    """Mean of the valid entries of ``values [..., E, C]`` over ``E``: ``[..., C]``, 0 if none."""
     count = mask.sum(dim=-1, keepdim=True).clamp(min=1).to(values.dtype)
     return masked_sum(values, mask) / count
 
 
 def masked_max(values: Tensor, mask: Tensor) -> Tensor:
-    """Max of the valid entries of ``values [..., N, C]`` over the ``N`` axis.
+    """Max of the valid entries of ``values [..., E, C]`` over the ``E`` axis.
 
     Args:
-        values: ``[..., N, C]`` features.
-        mask: ``[..., N]`` bool validity.
+        values: ``[..., E, C]`` features.
+        mask: ``[..., E]`` bool validity.
 
     Returns:
         ``[..., C]`` maxima; 0 where nothing is valid.
@@ -143,8 +143,8 @@ class MaskedAttention(nn.Module):
 
         Args:
             query: ``[B, Q, C]`` queries.
-            context: ``[B, N, C]`` keys/values.
-            context_mask: ``[B, N]`` bool, True for keys that may be attended to.
+            context: ``[B, E, C]`` keys/values.
+            context_mask: ``[B, E]`` bool, True for keys that may be attended to.
 
         Returns:
             ``[B, Q, C]`` attended values (a query with no valid key gets a uniform average of
@@ -156,7 +156,7 @@ class MaskedAttention(nn.Module):
         q = self.q_proj(query).view(b, q_len, self.num_heads, self.head_dim).transpose(1, 2)
         k, v = self.kv_proj(context).view(b, n, 2, self.num_heads, self.head_dim).unbind(2)
         k, v = k.transpose(1, 2), v.transpose(1, 2)
-        logits = (q @ k.transpose(-1, -2)) * self.head_dim**-0.5  # [B, H, Q, N]
+        logits = (q @ k.transpose(-1, -2)) * self.head_dim**-0.5  # [B, H, Q, E]
         lowest = torch.finfo(logits.dtype).min
         logits = logits.masked_fill(~context_mask[:, None, None, :], lowest)
         weights = self.dropout(logits.softmax(dim=-1))
@@ -185,7 +185,7 @@ class AttentionBlock(nn.Module):
         self.ffn = MLP(dim, 2 * dim, dim, num_layers=2, norm=False, dropout=dropout)
 
     def forward(self, query: Tensor, context: Tensor, context_mask: Tensor) -> Tensor:
-        """Update ``query [B, Q, C]`` from ``context [B, N, C]`` (valid where ``context_mask``)."""
+        """Update ``query [B, Q, C]`` from ``context [B, E, C]`` (valid where ``context_mask``)."""
         x = query + self.attn(self.norm_q(query), self.norm_ctx(context), context_mask)
         out: Tensor = x + self.ffn(self.norm_ffn(x))
         return out

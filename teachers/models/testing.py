@@ -20,7 +20,7 @@ _DT_S = 0.1
 
 def _rollout(xy_m: np.ndarray, heading_rad: np.ndarray, speed_mps: np.ndarray,
              yaw_rate_radps: np.ndarray, steps: int) -> np.ndarray:
-    """Constant speed and turn rate rollouts ``[N, steps, 2]`` starting at ``xy_m [N, 2]``."""
+    """Constant speed and turn rate rollouts ``[S, steps, 2]`` starting at ``xy_m [S, 2]``."""
     heading = heading_rad[:, None] + yaw_rate_radps[:, None] * _DT_S * np.arange(steps)
     step = speed_mps[:, None, None] * _DT_S * np.stack([np.cos(heading), np.sin(heading)], -1)
     return xy_m[:, None, :] + np.concatenate(

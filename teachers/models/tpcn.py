@@ -63,11 +63,11 @@ class BevGrid:
         """Flat cell of each point over the whole batch; a dummy cell for the rest.
 
         Args:
-            rel_xy_m: ``[B, N, 2]`` point positions relative to the anchor, metres.
-            valid: ``[B, N]`` point validity.
+            rel_xy_m: ``[B, P, 2]`` point positions relative to the anchor, metres.
+            valid: ``[B, P]`` point validity.
 
         Returns:
-            ``[B, N]`` int64 in ``[0, B * cells**2]``; ``B * cells**2`` (the dummy cell) for
+            ``[B, P]`` int64 in ``[0, B * cells**2]``; ``B * cells**2`` (the dummy cell) for
             invalid points and points outside the grid.
         """
         b = rel_xy_m.shape[0]
@@ -82,8 +82,8 @@ class BevGrid:
         """Average point features per cell.
 
         Args:
-            point_feat: ``[B, N, G]`` point features (finite everywhere).
-            cell: ``[B, N]`` output of :meth:`cell_index`.
+            point_feat: ``[B, P, G]`` point features (finite everywhere).
+            cell: ``[B, P]`` output of :meth:`cell_index`.
 
         Returns:
             ``[B, G, cells, cells]`` grid (rows = y, columns = x); empty cells are 0.
@@ -104,10 +104,10 @@ class BevGrid:
 
         Args:
             grid: ``[B, G, cells, cells]`` grid features.
-            cell: ``[B, N]`` output of :meth:`cell_index`.
+            cell: ``[B, P]`` output of :meth:`cell_index`.
 
         Returns:
-            ``[B, N, G]`` point features.
+            ``[B, P, G]`` point features.
         """
         b, g = grid.shape[:2]
         flat = grid.permute(0, 2, 3, 1).reshape(b * self.cells**2, g)
@@ -170,7 +170,7 @@ class MultiIntervalTemporal(nn.Module):
 class DualRepresentationBlock(nn.Module):
     """One point-branch + voxel-branch exchange over all agent and lane points.
 
-    Points are kept in one tensor ``[B, N, C]``, the ``A*M`` agent points (agent-major) then
+    Points are kept in one tensor ``[B, P, C]``, the ``A*M`` agent points (agent-major) then
     the ``L*P`` lane points. Features at invalid points are finite but meaningless: every
     consumer masks them (pooling, attention) or routes them to the grid's dummy cell.
 

@@ -62,8 +62,8 @@ class PolylineSubgraph(nn.Module):
         """Encode polylines.
 
         Args:
-            nodes: ``[..., N, F]`` node features (arbitrary where invalid).
-            valid: ``[..., N]`` node validity.
+            nodes: ``[..., E, F]`` node features (arbitrary where invalid).
+            valid: ``[..., E]`` node validity.
 
         Returns:
             ``[..., C]`` polyline features; a polyline with no valid node gets a constant.
