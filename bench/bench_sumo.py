@@ -31,7 +31,7 @@ from rich.table import Table  # noqa: E402
 
 from teachers.data.base import convert  # noqa: E402
 from teachers.data.sumo import SumoAdapter, SumoConfig, auto_demand_period  # noqa: E402
-from teachers.data.sumo_net import LaneIndex, sumo_version  # noqa: E402
+from teachers.data.sumo_net import SumoNetwork, sumo_version  # noqa: E402
 from teachers.data.sumo_sim import build_network, route_demand, run_sumo  # noqa: E402
 
 
@@ -41,7 +41,7 @@ def sumo_only(cfg: SumoConfig, write_fcd: bool) -> tuple[float, int]:
         workdir = Path(tmp)
         start = time.perf_counter()
         net = build_network(cfg.network, None, cfg.seed, workdir)
-        lanes = LaneIndex.from_net_file(net)  # the adapter needs it for the demand size too
+        lanes = SumoNetwork.from_net_file(net)  # the adapter needs it for the demand size too
         period = cfg.demand_period_s or auto_demand_period(
             lanes.total_lane_length_m, lanes.diagonal_m, cfg.traffic_density_per_km)
         routes = route_demand(net, cfg.seed, cfg.duration_s, period, workdir)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from teachers.cli.main import data_import
+from teachers.cli.data_options import lane_radius_option
 from teachers.data.argoverse1 import Argoverse1Adapter, Argoverse1Config, find_vector_maps
 from teachers.data.argoverse2 import Argoverse2Adapter, Argoverse2Config
 from teachers.data.base import convert
@@ -14,7 +14,6 @@ from teachers.errors import TeachersError
 
 _DIR = click.Path(exists=True, file_okay=False, dir_okay=True, path_type=Path)
 _OUT = click.Path(file_okay=False, dir_okay=True, writable=True, path_type=Path)
-_RADIUS = click.FloatRange(min=0.0, min_open=True, max=1e7)
 
 
 def _check_map_dir(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
@@ -33,12 +32,10 @@ def _report(manifest: dict[str, object], out: Path) -> None:
                f"{len(shards) if isinstance(shards, list) else 0} shard(s) to {out}")
 
 
-@data_import.command("av2")
+@click.command("av2")
 @click.argument("directory", type=_DIR)
 @click.option("--out", required=True, type=_OUT, help="Output shard-set directory.")
-@click.option("--lane-radius-m", type=_RADIUS, default=100.0, show_default=True,
-              help="Keep lanes within this distance of the focal agent's last observed "
-                   "position, metres.")
+@lane_radius_option(default_m=100.0)
 @click.option("--shard-size", type=click.IntRange(min=1), default=1000, show_default=True,
               help="Scenarios per shard.")
 @click.option("--overwrite", is_flag=True, help="Replace a shard set made from other inputs.")
@@ -57,15 +54,13 @@ def import_av2(directory: Path, out: Path, lane_radius_m: float, shard_size: int
                    "to lanes outside their log map archive")
 
 
-@data_import.command("av1")
+@click.command("av1")
 @click.argument("directory", type=_DIR)
 @click.option("--out", required=True, type=_OUT, help="Output shard-set directory.")
 @click.option("--map-dir", type=_DIR, default=None, callback=_check_map_dir,
               help="Directory of pruned_argoverse_<CITY>_<id>_vector_map.xml; without it the "
                    "scenarios have no lanes.")
-@click.option("--lane-radius-m", type=_RADIUS, default=100.0, show_default=True,
-              help="Keep lanes within this distance of the focal agent's last observed "
-                   "position, metres.")
+@lane_radius_option(default_m=100.0)
 @click.option("--shard-size", type=click.IntRange(min=1), default=1000, show_default=True,
               help="Scenarios per shard.")
 @click.option("--overwrite", is_flag=True, help="Replace a shard set made from other inputs.")

@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import click
 
-from teachers.cli.main import data_import
-from teachers.data.base import convert
+from teachers.cli.data_options import window_options
+from teachers.data.base import WindowConfig, convert
 from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split
 
 
-@data_import.command(name="commonroad")
+@click.command(name="commonroad")
 @click.argument("inputs", nargs=-1, required=True,
                 type=click.Path(exists=True, path_type=Path))
 @click.option("--out", "out_dir", required=True,
@@ -26,17 +27,7 @@ from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split
               "used for a choice); 0: train/val only.")
 @click.option("--split-seed", type=int, default=0, show_default=True,
               help="Seed of the group permutation.")
-@click.option("--history-steps", type=click.IntRange(min=1), default=20, show_default=True,
-              help="M, observed steps per window.")
-@click.option("--future-steps", type=click.IntRange(min=1), default=30, show_default=True,
-              help="T, steps to predict.")
-@click.option("--extra-steps", type=click.IntRange(min=0), default=5, show_default=True,
-              help="Steps after M + T (ground truth for windows shifted by s <= this).")
-@click.option("--stride", "stride_steps", type=click.IntRange(min=1), default=10,
-              show_default=True, help="Steps between window starts of one vehicle.")
-@click.option("--lane-radius-m", type=click.FloatRange(min=0.0, min_open=True), default=80.0,
-              show_default=True, help="Keep lanes this close to the focal's last observed "
-              "position, metres.")
+@window_options
 @click.option("--time-step-s", type=click.FloatRange(min=0.0, max=10.0), default=0.0,
               show_default=True, help="Override every file's timeStepSize, seconds (0: the "
               "file's own, refused where the recorded motion contradicts it).")
@@ -50,16 +41,14 @@ from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split
 @click.option("--overwrite", is_flag=True, help="Replace a shard set made from other inputs "
               "or settings.")
 def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction: float,
-               test_fraction: float, split_seed: int, history_steps: int, future_steps: int,
-               extra_steps: int, stride_steps: int, lane_radius_m: float, time_step_s: float,
+               test_fraction: float, split_seed: int, window: WindowConfig, time_step_s: float,
                sample_rate_hz: float, shard_size: int, workers: int,
                overwrite: bool) -> None:
     """Cut forecasting windows out of CommonRoad XML files or directories of them."""
     config = CommonRoadConfig(
-        history_steps=history_steps, future_steps=future_steps, extra_steps=extra_steps,
-        stride_steps=stride_steps, lane_radius_m=lane_radius_m, split=Split(split),
-        val_fraction=val_fraction, test_fraction=test_fraction, split_seed=split_seed,
-        time_step_s=time_step_s, sample_rate_hz=sample_rate_hz)
+        **dataclasses.asdict(window), split=Split(split), val_fraction=val_fraction,
+        test_fraction=test_fraction, split_seed=split_seed, time_step_s=time_step_s,
+        sample_rate_hz=sample_rate_hz)
     adapter = CommonRoadAdapter(list(inputs), config, workers=workers)
     manifest = convert(adapter, out_dir, shard_size=shard_size, overwrite=overwrite)
     stats = adapter.stats

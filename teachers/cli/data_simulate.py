@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import click
 
-from teachers.cli.main import data
-from teachers.data.base import convert
+from teachers.cli.data_options import window_options
+from teachers.data.base import WindowConfig, convert
 from teachers.data.sumo import SumoAdapter, SumoConfig
 from teachers.data.sumo_net import GENERATED_NETWORKS, OSM_NETWORKS, check_network_name
 from teachers.errors import ConfigError, UnknownNetworkError
@@ -25,7 +26,7 @@ def _network(ctx: click.Context, param: click.Parameter, value: str) -> str:
     return value
 
 
-@data.command()
+@click.command()
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of network generation, demand, routing and simulation.")
 @click.option("--duration", "duration_s", type=click.FloatRange(min=0, min_open=True),
@@ -43,17 +44,7 @@ def _network(ctx: click.Context, param: click.Parameter, value: str) -> str:
               type=click.FloatRange(min=0, min_open=True), default=None,
               help="Mean seconds between departures [default: sized to the network for "
                    "moderate traffic].")
-@click.option("--history-steps", type=click.IntRange(min=2), default=20, show_default=True,
-              help="M, observed steps per window.")
-@click.option("--future-steps", type=click.IntRange(min=1), default=30, show_default=True,
-              help="T, steps to predict.")
-@click.option("--extra-steps", type=click.IntRange(min=0), default=5, show_default=True,
-              help="Steps after M + T (ground truth of shifted windows).")
-@click.option("--stride", type=click.IntRange(min=1), default=10, show_default=True,
-              help="Steps between window starts.")
-@click.option("--lane-radius", "lane_radius_m", type=click.FloatRange(min=0, min_open=True),
-              default=80.0, show_default=True,
-              help="Metres around the focal vehicle within which lanes are kept.")
+@window_options
 @click.option("--agent-radius", "agent_radius_m", type=click.FloatRange(min=0, min_open=True),
               default=80.0, show_default=True,
               help="Metres around the focal vehicle within which other vehicles are kept.")
@@ -68,8 +59,7 @@ def _network(ctx: click.Context, param: click.Parameter, value: str) -> str:
 @click.pass_context
 def simulate(ctx: click.Context, seed: int, duration_s: float, network: str,
              net_file: Path | None, out_dir: Path, lanechange_duration_s: float,
-             demand_period_s: float | None, history_steps: int, future_steps: int,
-             extra_steps: int, stride: int, lane_radius_m: float, agent_radius_m: float,
+             demand_period_s: float | None, window: WindowConfig, agent_radius_m: float,
              non_junction_fraction: float, shard_size: int, overwrite: bool,
              keep_sumo_files: Path | None) -> None:
     """Simulate seeded traffic with SUMO and cut it into forecasting windows."""
@@ -81,8 +71,7 @@ def simulate(ctx: click.Context, seed: int, duration_s: float, network: str,
             seed=seed, duration_s=duration_s, network=network,
             net_file=str(net_file) if net_file else None,
             lanechange_duration_s=lanechange_duration_s, demand_period_s=demand_period_s,
-            history_steps=history_steps, future_steps=future_steps, extra_steps=extra_steps,
-            stride=stride, lane_radius_m=lane_radius_m, agent_radius_m=agent_radius_m,
+            **dataclasses.asdict(window), agent_radius_m=agent_radius_m,
             non_junction_fraction=non_junction_fraction)
     except ConfigError as err:
         raise click.UsageError(str(err)) from err

@@ -35,8 +35,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from teachers.data.argoverse2 import LaneArchive, build_lane_archive
 from teachers.data.base import SourceAdapter
+from teachers.data.lanes import LaneGraph
 from teachers.data.schema import LaneMap, Scenario
 from teachers.data.shards import file_sha256
 from teachers.errors import (
@@ -146,14 +146,14 @@ def _bool_tag(value: str, key: str, where: str) -> bool:
     return value == "True"
 
 
-def read_av1_vector_map(path: Path) -> LaneArchive:
-    """Parse one Argoverse 1 vector-map XML into a lane archive.
+def read_av1_vector_map(path: Path) -> LaneGraph:
+    """Parse one Argoverse 1 vector-map XML into a lane graph.
 
     Args:
         path: ``pruned_argoverse_<CITY>_<id>_vector_map.xml``.
 
     Returns:
-        The checked archive (lane ids are the ``lane_id`` attributes).
+        The checked graph (lane ids are the ``lane_id`` attributes).
 
     Raises:
         InputFormatError: The XML is malformed or an element lacks a field.
@@ -239,7 +239,7 @@ def read_av1_vector_map(path: Path) -> LaneArchive:
         raise DanglingReferenceError(f"{where}: lane {owner} refers to node {err.args[0]}, "
                                      "which is not a <node> of the file") from err
     nodes = np.array(node_xy, np.float64).reshape(-1, 2)
-    return build_lane_archive(
+    return LaneGraph.build(
         where,
         np.array(lane_ids, np.int64),
         nodes[np.array(point_rows, np.int64)] if point_rows else np.zeros((0, 2)),
@@ -400,7 +400,7 @@ class Argoverse1Adapter(SourceAdapter):
         self.external_refs_pruned = 0
         self._files: list[Path] | None = None
         self._map_files: dict[str, Path] | None = None
-        self._archives: dict[str, LaneArchive] = {}
+        self._city_lanes: dict[str, LaneGraph] = {}
 
     def csv_files(self) -> list[Path]:
         """Scenario CSVs under the root, sorted.
@@ -452,22 +452,22 @@ class Argoverse1Adapter(SourceAdapter):
     def _lanes(self, city: str, center_xy_m: np.ndarray, where: str) -> LaneMap:
         if self.cfg.map_dir is None:
             return LaneMap.empty()
-        if city not in self._archives:
+        if city not in self._city_lanes:
             if city not in self.map_files():
                 raise InputFormatError(f"{where}: CITY_NAME {city} has no vector map in "
                                        f"{self.cfg.map_dir}, expected one of "
                                        f"{sorted(self.map_files())}")
             try:
-                archive = read_av1_vector_map(self.map_files()[city])
+                graph = read_av1_vector_map(self.map_files()[city])
             except InputFormatError as err:
                 # Same class, with the scenario that needed the map named in front.
                 raise type(err)(f"{where}: its city map is unusable: {err}") from err
-            self._archives[city] = archive
-            self.external_refs_pruned += archive.external_refs_pruned
+            self._city_lanes[city] = graph
+            self.external_refs_pruned += graph.external_refs_pruned
             logger.info("av1: %s: %d lanes; dropped %d successor/predecessor reference(s) to "
-                        "lanes outside the file", archive.where, archive.num_lanes,
-                        archive.external_refs_pruned)
-        return self._archives[city].crop(center_xy_m, self.cfg.lane_radius_m)
+                        "lanes outside the file", graph.where, graph.num_lanes,
+                        graph.external_refs_pruned)
+        return self._city_lanes[city].crop(center_xy_m, self.cfg.lane_radius_m)
 
     def load(self, path: Path) -> Scenario:
         """Read one scenario CSV.

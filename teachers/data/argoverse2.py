@@ -29,7 +29,6 @@ import logging
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -39,13 +38,8 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from teachers.data.base import SourceAdapter
-from teachers.data.lanes import (
-    kept_neighbors,
-    kept_references,
-    polyline_distances_m,
-    split_ranges,
-)
-from teachers.data.schema import LaneMap, Scenario
+from teachers.data.lanes import LaneGraph
+from teachers.data.schema import Scenario
 from teachers.data.shards import file_sha256
 from teachers.errors import (
     ColumnTypeError,
@@ -112,206 +106,7 @@ AV2_COLUMNS: dict[str, tuple[str, Callable[[pa.DataType], bool]]] = {
 }
 
 
-# ----------------------------------------------------------------------------- lane archives
-
-
-def _segment_ranges(offsets: np.ndarray, chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # Flat indices of the elements of the chosen ranges, and the new offsets.
-    lengths = offsets[chosen + 1] - offsets[chosen]
-    new_offsets = np.zeros(len(chosen) + 1, np.int64)
-    np.cumsum(lengths, out=new_offsets[1:])
-    flat = np.arange(new_offsets[-1], dtype=np.int64)
-    flat += np.repeat(offsets[chosen] - new_offsets[:-1], lengths)
-    return flat, new_offsets
-
-
-#: Above this many lanes (city-wide AV1 maps) :meth:`LaneArchive.crop` first drops lanes whose
-#: bounding box is out of reach; for a per-scenario AV2 archive that costs more than it saves.
-_BBOX_PREFILTER_LANES = 256
-
-
-@dataclass(frozen=True, eq=False)
-class LaneArchive:
-    """Every lane of one map file as flat arrays: ``N`` lanes, ``P`` centerline points.
-
-    Built (and checked) by :func:`build_lane_archive`; :meth:`crop` cuts the
-    :class:`~teachers.data.schema.LaneMap` of one scenario out of it.
-
-    Attributes:
-        where: The map file (and scenario), for messages.
-        lane_ids: ``[N]`` int64, unique.
-        points_m: ``[P, 2]`` float64 centerline vertices, metres, lanes back to back.
-        point_offsets: ``[N + 1]`` int64; lane ``l`` owns ``points_m[o[l]:o[l + 1]]``, >= 2.
-        succ_owner: ``[E_s]`` int64 archive index of the lane holding each successor reference.
-        succ_target: ``[E_s]`` int64 archive index of the successor; sorted by owner.
-        pred_owner: ``[E_p]`` int64, as ``succ_owner`` for predecessors.
-        pred_target: ``[E_p]`` int64, as ``succ_target`` for predecessors.
-        left_index: ``[N]`` int64 archive index of the left neighbour, -1 where none.
-        right_index: ``[N]`` int64 archive index of the right neighbour, -1 where none.
-        is_intersection: ``[N]`` bool.
-        external_refs_pruned: Successor/predecessor references to lanes outside the file
-            that were dropped.
-    """
-
-    where: str
-    lane_ids: np.ndarray
-    points_m: np.ndarray
-    point_offsets: np.ndarray
-    succ_owner: np.ndarray
-    succ_target: np.ndarray
-    pred_owner: np.ndarray
-    pred_target: np.ndarray
-    left_index: np.ndarray
-    right_index: np.ndarray
-    is_intersection: np.ndarray
-    external_refs_pruned: int
-
-    @property
-    def num_lanes(self) -> int:
-        """Number of lanes N."""
-        return int(self.lane_ids.shape[0])
-
-    @cached_property
-    def _bbox_m(self) -> np.ndarray:
-        # [N, 4] min_x, min_y, max_x, max_y: a cheap prefilter for city-wide maps.
-        starts = self.point_offsets[:-1]
-        lo = np.minimum.reduceat(self.points_m, starts, axis=0)
-        hi = np.maximum.reduceat(self.points_m, starts, axis=0)
-        return np.concatenate([lo, hi], axis=1)
-
-    def crop(self, center_xy_m: np.ndarray, radius_m: float) -> LaneMap:
-        """The lanes within ``radius_m`` of a point, with references to dropped lanes removed.
-
-        Args:
-            center_xy_m: ``[2]`` float64, metres (the focal agent's last observed position).
-            radius_m: Keep a lane when some point of its centerline is this close, metres.
-
-        Returns:
-            The cropped lane map; lanes keep the archive's order.
-        """
-        if self.num_lanes == 0:
-            return LaneMap.empty()
-        if self.num_lanes > _BBOX_PREFILTER_LANES:
-            box = self._bbox_m
-            gap = np.maximum(np.maximum(box[:, :2] - center_xy_m, center_xy_m - box[:, 2:]), 0.0)
-            candidates = np.flatnonzero(np.hypot(gap[:, 0], gap[:, 1]) <= radius_m)
-        else:
-            candidates = np.arange(self.num_lanes)
-        keep = np.zeros(self.num_lanes, np.bool_)
-        if len(candidates):
-            flat, offsets = _segment_ranges(self.point_offsets, candidates)
-            dist = polyline_distances_m(self.points_m[flat], offsets, center_xy_m)
-            keep[candidates[dist <= radius_m]] = True
-        kept = np.flatnonzero(keep)
-        if len(kept) == 0:
-            return LaneMap.empty()
-        flat, offsets = _segment_ranges(self.point_offsets, kept)
-        lane_ids = self.lane_ids[kept]
-        return LaneMap(
-            lane_ids=lane_ids,
-            source_lane_ids=[str(i) for i in lane_ids.tolist()],
-            centerlines_m=split_ranges(self.points_m[flat], offsets),
-            successors=kept_references(keep, self.succ_owner, self.succ_target, self.lane_ids),
-            predecessors=kept_references(keep, self.pred_owner, self.pred_target, self.lane_ids),
-            left_neighbor=kept_neighbors(keep, self.left_index, self.lane_ids),
-            right_neighbor=kept_neighbors(keep, self.right_index, self.lane_ids),
-            is_intersection=self.is_intersection[kept],
-        )
-
-
-def build_lane_archive(
-    where: str,
-    lane_ids: np.ndarray,
-    points_m: np.ndarray,
-    point_counts: np.ndarray,
-    successors: np.ndarray,
-    successor_counts: np.ndarray,
-    predecessors: np.ndarray,
-    predecessor_counts: np.ndarray,
-    left_neighbor: np.ndarray,
-    right_neighbor: np.ndarray,
-    is_intersection: np.ndarray,
-) -> LaneArchive:
-    """Check a map file's lanes and index their references (shared by AV1 and AV2).
-
-    Args:
-        where: The map file and scenario, for messages.
-        lane_ids: ``[N]`` int64.
-        points_m: ``[P, 2]`` float64 centerline vertices, lanes back to back.
-        point_counts: ``[N]`` int64 vertices per lane.
-        successors: ``[E_s]`` int64 lane ids, lanes back to back.
-        successor_counts: ``[N]`` int64 successors per lane.
-        predecessors: ``[E_p]`` int64 lane ids, lanes back to back.
-        predecessor_counts: ``[N]`` int64 predecessors per lane.
-        left_neighbor: ``[N]`` int64 lane id, -1 where none.
-        right_neighbor: ``[N]`` int64 lane id, -1 where none.
-        is_intersection: ``[N]`` bool.
-
-    Returns:
-        The archive; successor/predecessor references to lanes outside it are dropped and
-        counted in ``external_refs_pruned``.
-
-    Raises:
-        DuplicateIdError: Two lanes share an id.
-        InvalidValueError: A centerline has fewer than 2 points or a NaN/inf coordinate.
-        DanglingReferenceError: A left/right neighbour id is not a lane of the file.
-    """
-    num = len(lane_ids)
-    order = np.argsort(lane_ids, kind="stable")
-    sorted_ids = lane_ids[order]
-    if num > 1 and np.any(sorted_ids[1:] == sorted_ids[:-1]):
-        dup = int(sorted_ids[1:][sorted_ids[1:] == sorted_ids[:-1]][0])
-        raise DuplicateIdError(f"{where}: lane id {dup} occurs more than once, expected unique "
-                               "lane ids")
-    if np.any(point_counts < 2):
-        lane = int(lane_ids[np.argmax(point_counts < 2)])
-        raise InvalidValueError(f"{where}: lane {lane} centerline has "
-                                f"{int(point_counts[point_counts < 2][0])} point(s), "
-                                "expected at least 2")
-    finite = np.isfinite(points_m).all(axis=1)
-    if not finite.all():
-        lane = int(np.repeat(lane_ids, point_counts)[np.argmin(finite)])
-        raise InvalidValueError(f"{where}: lane {lane} centerline holds NaN or inf, expected "
-                                "finite coordinates")
-
-    def index_of(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pos = np.minimum(np.searchsorted(sorted_ids, ids), max(num - 1, 0))
-        found = sorted_ids[pos] == ids if num else np.zeros(len(ids), np.bool_)
-        return order[pos] if num else pos, found
-
-    pruned = 0
-    edges = []
-    for refs, counts in ((successors, successor_counts), (predecessors, predecessor_counts)):
-        owner = np.repeat(np.arange(num, dtype=np.int64), counts)
-        target, found = index_of(refs)
-        pruned += int(np.count_nonzero(~found))
-        edges.append((owner[found], target[found].astype(np.int64)))
-    sides = []
-    for side, neighbor in (("left", left_neighbor), ("right", right_neighbor)):
-        target, found = index_of(neighbor)
-        missing = (neighbor >= 0) & ~found
-        if missing.any():
-            lane = int(lane_ids[np.argmax(missing)])
-            raise DanglingReferenceError(
-                f"{where}: lane {lane} has {side} neighbour {int(neighbor[np.argmax(missing)])}, "
-                "which is not a lane of the map file (expected a lane id of the file or null)")
-        sides.append(np.where(neighbor >= 0, target, -1).astype(np.int64))
-    offsets = np.zeros(num + 1, np.int64)
-    np.cumsum(point_counts, out=offsets[1:])
-    return LaneArchive(
-        where=where,
-        lane_ids=lane_ids.astype(np.int64, copy=False),
-        points_m=points_m,
-        point_offsets=offsets,
-        succ_owner=edges[0][0],
-        succ_target=edges[0][1],
-        pred_owner=edges[1][0],
-        pred_target=edges[1][1],
-        left_index=sides[0],
-        right_index=sides[1],
-        is_intersection=is_intersection.astype(np.bool_, copy=False),
-        external_refs_pruned=pruned,
-    )
+# ----------------------------------------------------------------------------- lane maps
 
 
 def _is_int(value: Any) -> bool:
@@ -382,15 +177,15 @@ def _int_array(values: list[Any], field: str, segments: dict[str, Any], where: s
     return arr.astype(np.int64)
 
 
-def av2_lane_archive(map_obj: Any, where: str) -> LaneArchive:
-    """Lane archive of a parsed AV2 ``log_map_archive_*.json``.
+def av2_lane_graph(map_obj: Any, where: str) -> LaneGraph:
+    """Lane graph of a parsed AV2 ``log_map_archive_*.json``.
 
     Args:
         map_obj: The parsed JSON document.
         where: The map file and scenario, for messages.
 
     Returns:
-        The checked archive.
+        The checked graph (see :meth:`~teachers.data.lanes.LaneGraph.build`).
 
     Raises:
         InputFormatError: The document lacks ``lane_segments`` or a lane lacks a field.
@@ -434,7 +229,7 @@ def av2_lane_archive(map_obj: Any, where: str) -> LaneArchive:
             raise _lane_type_error(segments, field, where)
     if not all(isinstance(v, bool) for v in inter):
         raise _lane_type_error(segments, "is_intersection", where)
-    return build_lane_archive(
+    return LaneGraph.build(
         where,
         lane_ids,
         np.array(coords, np.float64).reshape(-1, 2),
@@ -662,11 +457,11 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
                                "expected one per scenario") from err
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise InputFormatError(f"{map_where}: not valid JSON ({err})") from err
-    archive = av2_lane_archive(map_obj, map_where)
-    lanes = archive.crop(xy[focal, hist - 1], config.lane_radius_m)
-    if archive.external_refs_pruned:
+    graph = av2_lane_graph(map_obj, map_where)
+    lanes = graph.crop(xy[focal, hist - 1], config.lane_radius_m)
+    if graph.external_refs_pruned:
         logger.debug("%s: dropped %d successor/predecessor reference(s) to lanes outside the "
-                     "archive", map_where, archive.external_refs_pruned)
+                     "archive", map_where, graph.external_refs_pruned)
     scenario = Scenario(
         scenario_id=scenario_id,
         dataset="av2",
@@ -684,7 +479,7 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
         focal_index=focal,
         lanes=lanes,
     )
-    return scenario, archive.external_refs_pruned
+    return scenario, graph.external_refs_pruned
 
 
 class Argoverse2Adapter(SourceAdapter):

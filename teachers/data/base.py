@@ -1,20 +1,107 @@
-"""The one interface every data source adapter implements, and the conversion driver.
+"""The one interface every data source adapter implements, the window settings, the driver.
 
 An adapter turns its source (files or a simulator) into :class:`~teachers.data.schema.Scenario`
 objects in a deterministic order; :func:`convert` hashes its inputs, writes the shard set
-atomically and resumably, and shows progress.
+atomically and resumably, and shows progress. Adapters that cut windows out of long recordings
+(CommonRoad, SUMO) take their window settings as :class:`WindowConfig`, which their configs
+extend.
 """
 
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Iterator
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from teachers.data.schema import Scenario
+from teachers.data.schema import MAX_ABS_COORDINATE_M, Scenario
 from teachers.data.shards import ShardSetSpec, file_sha256, write_scenario_shards
+from teachers.errors import ConfigError
 from teachers.progress import track
+
+
+@dataclass(frozen=True)
+class Bound:
+    """The accepted range of a numeric setting.
+
+    Attributes:
+        low: Smallest value (excluded where ``low_open``).
+        high: Largest value, None for no upper bound.
+        low_open: Whether ``low`` itself is refused.
+    """
+
+    low: float
+    high: float | None = None
+    low_open: bool = False
+
+    def contains(self, value: float) -> bool:
+        """Whether ``value`` lies in the range (NaN never does)."""
+        above = value > self.low if self.low_open else value >= self.low
+        return bool(above and (self.high is None or value <= self.high))
+
+    def describe(self) -> str:
+        """The range as text: ``>= 2``, ``in (0, 1e+07]``."""
+        if self.high is None:
+            return f"{'>' if self.low_open else '>='} {self.low:g}"
+        return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}]"
+
+
+def _window_field(default: float, bound: Bound) -> Any:
+    return field(default=default, metadata={"bound": bound})
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """How a recording is cut into forecasting windows, and which lanes each window keeps.
+
+    A window is ``W = M + T + extra`` consecutive steps of its focal vehicle; a vehicle's
+    windows start ``stride_steps`` apart. Each field's bound is its ``Bound`` in the field
+    metadata (``dataclasses.fields(WindowConfig)``), which :meth:`__post_init__` checks and the
+    command-line options (:func:`teachers.cli.options.window_options`) read.
+
+    Attributes:
+        history_steps: M, observed steps per window, >= 2 (one step shows no motion, and the
+            model's features need the last two).
+        future_steps: T, steps to predict, >= 1.
+        extra_steps: Steps after M + T, so that windows shifted by s <= extra keep their ground
+            truth, >= 0.
+        stride_steps: Steps between the starts of consecutive windows of one vehicle, >= 1.
+        lane_radius_m: Keep lanes that pass this close to the focal vehicle's last observed
+            position, metres, in (0, 1e7] (1e7 m bounds every coordinate).
+    """
+
+    history_steps: int = _window_field(20, Bound(2))
+    future_steps: int = _window_field(30, Bound(1))
+    extra_steps: int = _window_field(5, Bound(0))
+    stride_steps: int = _window_field(10, Bound(1))
+    lane_radius_m: float = _window_field(80.0, Bound(0.0, MAX_ABS_COORDINATE_M, low_open=True))
+
+    def __post_init__(self) -> None:
+        """Check every window field against its bound.
+
+        Raises:
+            ConfigError: A field is out of its bound or of the wrong type.
+        """
+        for spec in fields(WindowConfig):
+            value = getattr(self, spec.name)
+            bound: Bound = spec.metadata["bound"]
+            if isinstance(spec.default, int):
+                ok = isinstance(value, int) and not isinstance(value, bool)
+                what = "an int"
+            else:
+                ok = (isinstance(value, int | float) and not isinstance(value, bool)
+                      and math.isfinite(value))
+                what = "a finite number"
+            if not (ok and bound.contains(value)):
+                raise ConfigError(f"{type(self).__name__}.{spec.name}={value!r}, expected "
+                                  f"{what} {bound.describe()}")
+
+    @property
+    def window_steps(self) -> int:
+        """W = M + T + extra, the steps of every window."""
+        return self.history_steps + self.future_steps + self.extra_steps
 
 
 class SourceAdapter(abc.ABC):

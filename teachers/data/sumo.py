@@ -9,11 +9,11 @@ data into vehicle tracks and cuts forecasting windows from them:
   radians counter-clockwise from +x (:func:`sumo_angle_to_heading`, :func:`front_to_center`).
 * A vehicle that disappears (a teleport out of a jam) or jumps is split into several tracks
   (:func:`segment_starts`); the second piece of vehicle ``42`` is track ``42~1``.
-* Windows are ``M + T + extra_steps`` steps long and start at multiples of ``stride``; the focal
-  vehicle is observed over the whole window; other vehicles observed at least once in the
-  history and within ``agent_radius_m`` of the focal vehicle are included; lanes within
-  ``lane_radius_m`` of the focal vehicle's last observed position are kept, references to
-  cropped-out lanes removed.
+* Windows (:class:`~teachers.data.base.WindowConfig`) are ``M + T + extra_steps`` steps long
+  and start at multiples of ``stride_steps``; the focal vehicle is observed over the whole
+  window; other vehicles observed at least once in the history and within ``agent_radius_m``
+  of the focal vehicle are included; lanes within ``lane_radius_m`` of the focal vehicle's
+  last observed position are kept, references to cropped-out lanes removed.
 * Windows whose future crosses a junction (the focal vehicle enters an internal lane or changes
   edge) are all kept, a ``non_junction_fraction`` of the others (:func:`plan_windows`), so that
   futures are multi-modal. ``source_ids`` records ``crosses_junction`` and ``turn``
@@ -34,10 +34,16 @@ from typing import Any
 
 import numpy as np
 
-from teachers.data.base import SourceAdapter
+from teachers.data.base import SourceAdapter, WindowConfig
+from teachers.data.lanes import LaneGraph
 from teachers.data.schema import Scenario
 from teachers.data.shards import config_hash, file_sha256
-from teachers.data.sumo_net import LaneIndex, check_network_name, lane_edge_names, sumo_version
+from teachers.data.sumo_net import (
+    SumoNetwork,
+    check_network_name,
+    lane_edge_names,
+    sumo_version,
+)
 from teachers.data.sumo_sim import (
     STEP_LENGTH_S,
     VEHICLE_TYPES,
@@ -63,12 +69,13 @@ _AUTO_DEMAND_SPEED_MPS = 8.0
 
 
 @dataclass(frozen=True)
-class SumoConfig:
-    """Everything that changes the simulated scenarios.
+class SumoConfig(WindowConfig):
+    """Everything that changes the simulated scenarios: the window settings plus the simulation.
 
     Attributes:
         seed: Seed of netgenerate, randomTrips, duarouter and sumo.
-        duration_s: Simulated seconds (departures happen in ``[0, duration_s)``).
+        duration_s: Simulated seconds (departures happen in ``[0, duration_s)``), at least one
+            window.
         network: ``grid``, ``spider``, ``random`` or ``osm:<name>``
             (see :data:`teachers.data.sumo_net.OSM_NETWORKS`); ignored with ``net_file``.
         net_file: A user's own ``.net.xml`` (path as given), or None.
@@ -78,13 +85,6 @@ class SumoConfig:
             about ``traffic_density_per_km`` vehicles drive per lane kilometre.
         traffic_density_per_km: Target vehicles per lane kilometre of the automatic demand
             (moderate: jammed traffic gridlocks and teleports).
-        history_steps: M, observed steps.
-        future_steps: T, steps to predict.
-        extra_steps: Steps after M + T so that windows shifted by up to this many frames keep
-            their ground truth.
-        stride: Steps between the starts of consecutive windows of one vehicle.
-        lane_radius_m: Lanes within this radius of the focal vehicle's last observed position
-            are kept.
         agent_radius_m: Other vehicles farther than this from the focal vehicle's last
             observed position (at their own last observed history step) are dropped.
         non_junction_fraction: Fraction of the windows whose future crosses no junction that
@@ -98,15 +98,17 @@ class SumoConfig:
     lanechange_duration_s: float = 2.0
     demand_period_s: float | None = None
     traffic_density_per_km: float = 5.0
-    history_steps: int = 20
-    future_steps: int = 30
-    extra_steps: int = 5
-    stride: int = 10
-    lane_radius_m: float = 80.0
     agent_radius_m: float = 80.0
     non_junction_fraction: float = 0.25
 
     def __post_init__(self) -> None:
+        """Check the window settings, the network name and every simulation setting.
+
+        Raises:
+            ConfigError: A setting is out of range.
+            UnknownNetworkError: ``network`` is not one this package can make.
+        """
+        super().__post_init__()
         if self.net_file is None:
             check_network_name(self.network)
         checks = {
@@ -114,11 +116,6 @@ class SumoConfig:
             "lanechange_duration_s": self.lanechange_duration_s >= 0,
             "demand_period_s": self.demand_period_s is None or self.demand_period_s > 0,
             "traffic_density_per_km": self.traffic_density_per_km > 0,
-            "history_steps": self.history_steps >= 2,
-            "future_steps": self.future_steps >= 1,
-            "extra_steps": self.extra_steps >= 0,
-            "stride": self.stride >= 1,
-            "lane_radius_m": self.lane_radius_m > 0,
             "agent_radius_m": self.agent_radius_m > 0,
             "non_junction_fraction": 0.0 <= self.non_junction_fraction <= 1.0,
         }
@@ -127,7 +124,6 @@ class SumoConfig:
                           f"{self.window_steps * STEP_LENGTH_S:g} s)",
             "non_junction_fraction": "in [0, 1]",
             "demand_period_s": "> 0 or None (automatic)",
-            "history_steps": ">= 2",
         }
         for name, ok in checks.items():
             if not ok:
@@ -135,18 +131,19 @@ class SumoConfig:
                                   f"{expected.get(name, '> 0' if name.endswith('_m') else '>= 0')}")
 
     @property
-    def window_steps(self) -> int:
-        """Steps of one window, M + T + extra_steps."""
-        return self.history_steps + self.future_steps + self.extra_steps
-
-    @property
     def network_label(self) -> str:
         """``file:<name>`` for a user's network, else the network name."""
         return f"file:{Path(self.net_file).name}" if self.net_file else self.network
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain, JSON-serialisable dict of the fields."""
-        return asdict(self)
+        """Plain, JSON-serialisable dict of the fields.
+
+        ``stride_steps`` keeps its earlier key ``stride``: the config hash of every SUMO shard
+        set made so far is over these keys.
+        """
+        values = asdict(self)
+        values["stride"] = values.pop("stride_steps")
+        return values
 
 
 @dataclass
@@ -390,7 +387,7 @@ def plan_windows(tracks: Tracks, cfg: SumoConfig) -> WindowPlan:
     The kept fraction of non-junction windows is drawn from a generator seeded with
     ``cfg.seed``, in a fixed order, so the plan is deterministic.
     """
-    window, stride = cfg.window_steps, cfg.stride
+    window, stride = cfg.window_steps, cfg.stride_steps
     first = -(-tracks.first_step // stride) * stride  # first multiple of stride in each track
     last = tracks.first_step + tracks.length - window
     count = np.where(last >= first, (last - first) // stride + 1, 0)
@@ -418,7 +415,7 @@ def plan_windows(tracks: Tracks, cfg: SumoConfig) -> WindowPlan:
                       num_candidates=len(keep))
 
 
-def cut_scenarios(tracks: Tracks, plan: WindowPlan, lanes: LaneIndex, cfg: SumoConfig,
+def cut_scenarios(tracks: Tracks, plan: WindowPlan, lanes: LaneGraph, cfg: SumoConfig,
                   source_file: str) -> Iterator[Scenario]:
     """Yield the planned windows as scenarios, in plan order.
 
@@ -482,7 +479,7 @@ def cut_scenarios(tracks: Tracks, plan: WindowPlan, lanes: LaneIndex, cfg: SumoC
                 velocity_mps=velocity,
                 valid=valid,
                 focal_index=0,
-                lanes=lanes.crop(lane_sets[j]),
+                lanes=lanes.select(lane_sets[j]),
             )
 
 
@@ -526,14 +523,14 @@ class SumoAdapter(SourceAdapter):
         """What every scenario names as its source (no temporary path, so bytes repeat)."""
         return f"sumo:{self.cfg.network_label}"
 
-    def simulate(self, workdir: Path) -> tuple[Tracks, LaneIndex]:
+    def simulate(self, workdir: Path) -> tuple[Tracks, LaneGraph]:
         """Run SUMO in ``workdir`` and read its tracks and lanes (fills :attr:`stats`)."""
         cfg = self.cfg
         net_path = build_network(cfg.network, Path(cfg.net_file) if cfg.net_file else None,
                                  cfg.seed, workdir)
-        lanes = LaneIndex.from_net_file(net_path)
+        network = SumoNetwork.from_net_file(net_path)
         period = cfg.demand_period_s or auto_demand_period(
-            lanes.total_lane_length_m, lanes.diagonal_m, cfg.traffic_density_per_km)
+            network.total_lane_length_m, network.diagonal_m, cfg.traffic_density_per_km)
         routes = route_demand(net_path, cfg.seed, cfg.duration_s, period, workdir)
         fcd_path, teleports, inserted, wall = run_sumo(net_path, routes, cfg.seed,
                                                        cfg.duration_s, cfg.lanechange_duration_s,
@@ -543,7 +540,7 @@ class SumoAdapter(SourceAdapter):
             simulated_s=cfg.duration_s, demand_period_s=period, inserted=inserted,
             teleports=teleports, tracks=tracks.num_tracks,
             track_splits=tracks.num_tracks - len(set(tracks.vehicle_ids)), sumo_wall_s=wall)
-        return tracks, lanes
+        return tracks, network.lanes
 
     def scenarios(self) -> Iterator[Scenario]:
         """Simulate, then yield the planned windows in (start step, track) order.

@@ -7,10 +7,10 @@ Networks come from three places:
   wheel ships with its game scenarios (:data:`OSM_NETWORKS`);
 * a user's own ``.net.xml`` (``--net-file``).
 
-:class:`LaneIndex` reads a ``.net.xml`` with sumolib once and crops a
-:class:`~teachers.data.schema.LaneMap` around any point. Lanes are the drivable lanes of normal
-edges plus the internal ``:`` lanes, which are the paths through junctions
-(``is_intersection=True``). Successors follow connections, via internal lanes where the
+:class:`SumoNetwork` reads a ``.net.xml`` with sumolib once into a
+:class:`~teachers.data.lanes.LaneGraph`, which crops the lanes around any point. Lanes are the
+drivable lanes of normal edges plus the internal ``:`` lanes, which are the paths through
+junctions (``is_intersection=True``). Successors follow connections, via internal lanes where the
 connection has one; neighbours are the adjacent lane indices of the same edge (SUMO numbers lanes
 from the right, so index + 1 is the left neighbour). Integer lane ids are the positions of the
 lane names in sorted order, so they are deterministic.
@@ -27,8 +27,8 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from teachers.data.lanes import LaneGraph
 from teachers.data.schema import LaneMap
 from teachers.errors import InputFormatError, SimulationError, UnknownNetworkError
 
@@ -177,35 +177,23 @@ def _edge_of(lane_name: str) -> str:
 
 
 @dataclass(frozen=True, eq=False)
-class LaneIndex:
-    """Every drivable lane of a network, ``N`` lanes, and a spatial index to crop them.
+class SumoNetwork:
+    """A SUMO network as the simulator adapter needs it: its lanes and its size.
 
     Attributes:
-        names: ``N`` SUMO lane names, sorted; the lane id of ``names[i]`` is ``i``.
-        centerlines_m: ``N`` arrays ``[P, 2]`` float64, lane shapes in travel order.
-        successors: ``N`` int64 arrays of lane ids.
-        predecessors: ``N`` int64 arrays of lane ids.
-        left_neighbor: ``[N]`` int64, -1 where there is none.
-        right_neighbor: ``[N]`` int64, -1 where there is none.
-        is_intersection: ``[N]`` bool, True for internal (junction) lanes.
+        lanes: Every drivable lane (see the module docstring); lane id ``i`` is the ``i``-th
+            lane name in sorted order, the source lane id its SUMO name. Queries are by
+            centerline points every <= 4 m (:data:`_QUERY_SPACING_M`).
         total_lane_length_m: Summed length of the normal (non-internal) lanes.
         diagonal_m: Diagonal of the network's bounding box.
     """
 
-    names: list[str]
-    centerlines_m: list[np.ndarray]
-    successors: list[np.ndarray]
-    predecessors: list[np.ndarray]
-    left_neighbor: np.ndarray
-    right_neighbor: np.ndarray
-    is_intersection: np.ndarray
+    lanes: LaneGraph
     total_lane_length_m: float
     diagonal_m: float
-    _tree: cKDTree
-    _point_lane: np.ndarray
 
     @staticmethod
-    def from_net_file(path: Path) -> LaneIndex:
+    def from_net_file(path: Path) -> SumoNetwork:
         """Read a ``.net.xml`` (or ``.net.xml.gz``) with sumolib.
 
         Raises:
@@ -246,83 +234,24 @@ class LaneIndex:
                 right[lane_id[name]] = lane_id.get(edge_lanes[index - 1].getID(), -1)
         lines = [np.asarray(lanes[name].getShape(), np.float64)[:, :2] for name in names]
         lines = [line if len(line) >= 2 else np.repeat(line, 2, axis=0) for line in lines]
-        is_internal = np.array([name.startswith(":") for name in names], bool)
-        points, owners = _densify(lines)
-        (x0, y0), (x1, y1) = net.getBBoxXY()
-        return LaneIndex(
-            names=names,
+        all_lanes = LaneMap(
+            lane_ids=np.arange(n, dtype=np.int64),
+            source_lane_ids=names,
             centerlines_m=lines,
             successors=[np.array(sorted(s), np.int64) for s in succ],
             predecessors=[np.array(sorted(p), np.int64) for p in pred],
             left_neighbor=left,
             right_neighbor=right,
-            is_intersection=is_internal,
+            is_intersection=np.array([name.startswith(":") for name in names], bool),
+        )
+        (x0, y0), (x1, y1) = net.getBBoxXY()
+        return SumoNetwork(
+            lanes=LaneGraph.from_lane_map(all_lanes, str(path),
+                                          query_spacing_m=_QUERY_SPACING_M),
             total_lane_length_m=float(sum(lanes[name].getLength()
                                           for name in names if not name.startswith(":"))),
             diagonal_m=float(math.hypot(x1 - x0, y1 - y0)),
-            _tree=cKDTree(points),
-            _point_lane=owners,
         )
-
-    @property
-    def num_lanes(self) -> int:
-        """Number of lanes N."""
-        return len(self.names)
-
-    def lanes_near(self, centers_m: np.ndarray, radius_m: float) -> list[np.ndarray]:
-        """Sorted lane ids with a point within ``radius_m`` of each centre.
-
-        Args:
-            centers_m: ``[Q, 2]`` query positions.
-            radius_m: Search radius.
-
-        Returns:
-            ``Q`` sorted int64 arrays of lane ids.
-        """
-        hits = self._tree.query_ball_point(np.asarray(centers_m, np.float64),
-                                           radius_m + 0.5 * _QUERY_SPACING_M)
-        return [np.unique(self._point_lane[np.asarray(h, np.int64)]) for h in hits]
-
-    def crop(self, selected: np.ndarray) -> LaneMap:
-        """The lane map of the ``selected`` lane ids, references to other lanes pruned.
-
-        Args:
-            selected: Sorted, unique int64 lane ids.
-        """
-        keep = np.zeros(self.num_lanes + 1, bool)  # last slot: -1 (no neighbour) maps here
-        keep[selected] = True
-
-        def inside(ids: np.ndarray) -> np.ndarray:
-            return ids[keep[ids]]
-
-        left = self.left_neighbor[selected]
-        right = self.right_neighbor[selected]
-        return LaneMap(
-            lane_ids=selected.astype(np.int64, copy=True),
-            source_lane_ids=[self.names[i] for i in selected.tolist()],
-            centerlines_m=[self.centerlines_m[i] for i in selected.tolist()],
-            successors=[inside(self.successors[i]) for i in selected.tolist()],
-            predecessors=[inside(self.predecessors[i]) for i in selected.tolist()],
-            left_neighbor=np.where(keep[left], left, -1),
-            right_neighbor=np.where(keep[right], right, -1),
-            is_intersection=self.is_intersection[selected],
-        )
-
-
-def _densify(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Points every <= ``_QUERY_SPACING_M`` along each line, and the line index of each point."""
-    points, owners = [], []
-    for index, line in enumerate(lines):
-        seg = np.diff(line, axis=0)
-        pieces = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / _QUERY_SPACING_M))
-        parts = [line[:1]]
-        for start, delta, count in zip(line[:-1], seg, pieces.astype(np.int64), strict=True):
-            frac = np.arange(1, count + 1, dtype=np.float64)[:, None] / count
-            parts.append(start + frac * delta)
-        dense = np.concatenate(parts)
-        points.append(dense)
-        owners.append(np.full(len(dense), index, np.int64))
-    return np.concatenate(points), np.concatenate(owners)
 
 
 def lane_edge_names(lane_names: list[str]) -> list[str]:

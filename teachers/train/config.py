@@ -8,9 +8,9 @@ YAML/TOML file and applies ``key.sub=value`` overrides.
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Mapping
 from typing import Any
 
 from teachers.config import apply_overrides, build_dataclass, dataclass_to_dict, load_config_file

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from teachers.cli.main import _register, cli
+from teachers.cli.main import cli
 from teachers.data.argoverse1 import (
     Argoverse1Adapter,
     Argoverse1Config,
@@ -240,11 +240,11 @@ def test_csv_with_map_round_trip(tmp_path: Path) -> None:
 
 
 def test_vector_map_reader_keeps_every_lane(tmp_path: Path) -> None:
-    archive = read_av1_vector_map(write_maps(tmp_path) / "pruned_argoverse_PIT_10314_vector_map"
+    graph = read_av1_vector_map(write_maps(tmp_path) / "pruned_argoverse_PIT_10314_vector_map"
                                   ".xml")
-    assert archive.lane_ids.tolist() == [1001, 1002, 1003, 1004]
-    assert archive.external_refs_pruned == 1
-    everything = archive.crop(np.array([500.0, 200.0]), 1e5)
+    assert graph.lane_ids.tolist() == [1001, 1002, 1003, 1004]
+    assert graph.external_refs_pruned == 1
+    everything = graph.crop(np.array([500.0, 200.0]), 1e5)
     assert [s.tolist() for s in everything.successors] == [[1002], [1004], [], []]
 
 
@@ -400,7 +400,6 @@ def test_bad_input_raises_named_error(write: Writer, error: type[Exception], nee
 
 @pytest.fixture(scope="module")
 def app() -> Any:
-    _register()
     return cli
 
 
@@ -450,7 +449,7 @@ def test_cli_rejects_bad_options_at_parse_time(app: Any, tmp_path: Path, args: l
 @given(seed=st.integers(0, 2**16), radius=st.floats(5.0, 400.0))
 def test_city_map_crop_prefilter_is_exact(seed: int, radius: float) -> None:
     """City-wide maps (> 256 lanes) take the bounding-box prefilter; it must drop nothing."""
-    from teachers.data.argoverse2 import build_lane_archive, polyline_distances_m
+    from teachers.data.lanes import LaneGraph, polyline_distances_m
 
     rng = np.random.default_rng(seed)
     num = 600
@@ -459,12 +458,12 @@ def test_city_map_crop_prefilter_is_exact(seed: int, radius: float) -> None:
     points = starts + rng.normal(0, 40, (int(counts.sum()), 2))
     ids = np.arange(num, dtype=np.int64) * 7 + 1
     succ = ids[rng.integers(0, num, num)]
-    archive = build_lane_archive("city", ids, points, counts, succ, np.ones(num, np.int64),
-                                 np.zeros(0, np.int64), np.zeros(num, np.int64),
-                                 np.full(num, -1), np.full(num, -1), np.zeros(num, bool))
+    graph = LaneGraph.build("city", ids, points, counts, succ, np.ones(num, np.int64),
+                            np.zeros(0, np.int64), np.zeros(num, np.int64),
+                            np.full(num, -1), np.full(num, -1), np.zeros(num, bool))
     center = rng.uniform(-1500, 1500, 2)
     offsets = np.concatenate([[0], np.cumsum(counts)])
     expected = ids[polyline_distances_m(points, offsets, center) <= radius]
-    lanes = archive.crop(center, radius)
+    lanes = graph.crop(center, radius)
     assert lanes.lane_ids.tolist() == expected.tolist()
     lanes.validate("city")

@@ -21,15 +21,15 @@ from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from teachers.cli.main import _register, cli
+from teachers.cli.main import cli
 from teachers.data.argoverse2 import (
     AV2_OBJECT_TYPES,
     Argoverse2Adapter,
     Argoverse2Config,
-    av2_lane_archive,
-    polyline_distances_m,
+    av2_lane_graph,
 )
 from teachers.data.base import convert
+from teachers.data.lanes import polyline_distances_m
 from teachers.data.schema import OBJECT_TYPES
 from teachers.data.shards import load_scenarios
 from teachers.errors import (
@@ -203,11 +203,11 @@ def test_small_radius_prunes_references_to_dropped_lanes(av2_sample_dir: Path,
 def test_crop_is_monotone_in_radius_and_exact(sample_map: dict[str, Any],
                                               sample_table: pa.Table, r1: float,
                                               r2: float) -> None:
-    archive = av2_lane_archive(sample_map, "sample")
+    graph = av2_lane_graph(sample_map, "sample")
     center = np.array(focal_last_xy(sample_table))
     small, large = sorted((r1, r2))
-    lanes_small = set(archive.crop(center, small).lane_ids.tolist())
-    lanes_large = set(archive.crop(center, large).lane_ids.tolist())
+    lanes_small = set(graph.crop(center, small).lane_ids.tolist())
+    lanes_large = set(graph.crop(center, large).lane_ids.tolist())
     assert lanes_small <= lanes_large
     for k, seg in sample_map["lane_segments"].items():
         d = lane_min_distance(seg["centerline"], *center)
@@ -468,7 +468,6 @@ def test_adapter_rejects_bad_radius(radius: float, tmp_path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def app() -> Any:
-    _register()
     return cli
 
 

@@ -21,11 +21,10 @@ from teachers.data.commonroad import (
     assign_groups,
     file_group,
     file_windows,
-    polyline_distances_m,
-    read_commonroad_file,
-    resample_polyline,
     window_starts,
 )
+from teachers.data.commonroad_xml import read_commonroad_file, resample_polyline
+from teachers.data.lanes import polyline_distances_m
 from teachers.data.shards import load_scenarios
 from teachers.errors import (
     ConfigError,
@@ -318,7 +317,7 @@ def test_unequal_bounds_are_resampled(tmp_path: Path) -> None:
     body = (_lanelet(1, 0.0, right_points=5) + _obstacle(10, list(range(60)), "2018b"))
     path = tmp_path / "ZAM_Bounds-1_1_T-1.xml"
     path.write_text(_document(body))
-    line = read_commonroad_file(path).lanes.lanes.centerlines_m[0]
+    line = read_commonroad_file(path).lanes.lane_map().centerlines_m[0]
     assert line.shape == (5, 2)
     np.testing.assert_allclose(line, np.stack([np.linspace(0, 200, 5), np.full(5, 1.75)], 1))
 
@@ -330,7 +329,7 @@ def test_2020a_hand_written(tmp_path: Path) -> None:
     assert record.version == "2020a"
     scenarios = file_windows(record, CommonRoadConfig())
     assert len(scenarios) == 5
-    lanes = read_commonroad_file(path).lanes.lanes
+    lanes = read_commonroad_file(path).lanes.lane_map()
     assert lanes.is_intersection.tolist() == [False, False, True, False]
     twin = tmp_path / "b" / path.name
     twin.parent.mkdir()
@@ -529,11 +528,11 @@ def test_bad_runs(tmp_path: Path, case: str, setup: Callable[[Path], list[Path]]
 
 @pytest.mark.parametrize(
     "overrides",
-    [{"history_steps": 0}, {"extra_steps": -1}, {"stride_steps": 1.5}, {"lane_radius_m": 0.0},
-     {"lane_radius_m": float("nan")}, {"val_fraction": 1.5}, {"split": "val"},
-     {"focal_types": ("car",)}],
-    ids=["history-0", "extra-negative", "stride-float", "radius-0", "radius-nan",
-         "fraction-above-1", "split-string", "focal-type-unknown"],
+    [{"history_steps": 0}, {"history_steps": 1}, {"extra_steps": -1}, {"stride_steps": 1.5},
+     {"lane_radius_m": 0.0}, {"lane_radius_m": float("nan")}, {"lane_radius_m": 2e7},
+     {"val_fraction": 1.5}, {"split": "val"}, {"focal_types": ("car",)}],
+    ids=["history-0", "history-1", "extra-negative", "stride-float", "radius-0", "radius-nan",
+         "radius-above-coordinates", "fraction-above-1", "split-string", "focal-type-unknown"],
 )
 def test_config_rejects(overrides: dict) -> None:
     with pytest.raises(ConfigError):
@@ -611,9 +610,8 @@ def test_parallel_error_keeps_its_type(tmp_path: Path) -> None:
 
 
 def test_cli_import(ngsim_dir: Path, tmp_path: Path) -> None:
-    from teachers.cli.main import _register, cli
+    from teachers.cli.main import cli
 
-    _register()
     out = tmp_path / "cli_out"
     args = ["data", "import", "commonroad", *(str(ngsim_dir / n) for n in REAL_SMALL),
             "--out", str(out), "--split", "all", "--history-steps", "20", "--future-steps",
@@ -638,11 +636,10 @@ def test_library_warnings_are_counted_not_printed(ngsim_dir: Path, tmp_path: Pat
                                                   capfd: pytest.CaptureFixture[str]) -> None:
     # USA_Peach-1_1 carries the scenario tag 'illegal_cut_in', which commonroad-io's reader
     # reports through its logger; the import prints one summary line instead.
-    from teachers.cli.main import _register, cli
+    from teachers.cli.main import cli
 
     record = read_commonroad_file(ngsim_dir / "USA_Peach-1_1_T-1.xml")
     assert any("illegal_cut_in" in m for m in record.library_messages)
-    _register()
     result = CliRunner().invoke(cli, ["data", "import", "commonroad",
                                       str(ngsim_dir / "USA_Peach-1_1_T-1.xml"),
                                       str(ngsim_dir / "USA_US101-22_1_T-1.xml"),

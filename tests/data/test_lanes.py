@@ -72,9 +72,9 @@ def test_tiny_maps(count: int) -> None:
 
 
 def test_real_lankershim_has_junctions_us101_has_none(ngsim_dir: Path) -> None:
-    from teachers.data.commonroad import read_commonroad_file
+    from teachers.data.commonroad_xml import read_commonroad_file
 
-    lanker = read_commonroad_file(ngsim_dir / "USA_Lanker-1_10_T-1.xml").lanes.lanes
-    us101 = read_commonroad_file(ngsim_dir / "USA_US101-22_1_T-1.xml").lanes.lanes
+    lanker = read_commonroad_file(ngsim_dir / "USA_Lanker-1_10_T-1.xml").lanes.lane_map()
+    us101 = read_commonroad_file(ngsim_dir / "USA_US101-22_1_T-1.xml").lanes.lane_map()
     assert 0 < lanker.is_intersection.sum() < len(lanker.lane_ids)
     assert us101.is_intersection.sum() == 0

@@ -13,7 +13,7 @@ from click.testing import CliRunner
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from teachers.cli.main import _register, cli
+from teachers.cli.main import cli
 from teachers.data.base import convert
 from teachers.data.shards import MANIFEST_NAME, load_scenarios
 from teachers.data.sumo import (
@@ -31,7 +31,7 @@ from teachers.data.sumo import (
     sumo_angle_to_heading,
     wrap_angle,
 )
-from teachers.data.sumo_net import OSM_NETWORKS, LaneIndex, osm_network_path, sumo_version
+from teachers.data.sumo_net import OSM_NETWORKS, SumoNetwork, osm_network_path, sumo_version
 from teachers.data.sumo_sim import (
     FCD_COLUMNS,
     FcdTable,
@@ -207,8 +207,8 @@ def _straight_tracks(lanes_per_row: list[str], length: int) -> Tracks:
 
 
 def test_plan_windows_junctions() -> None:
-    cfg = SumoConfig(duration_s=100.0, history_steps=2, future_steps=3, extra_steps=1, stride=2,
-                     non_junction_fraction=0.0)
+    cfg = SumoConfig(duration_s=100.0, history_steps=2, future_steps=3, extra_steps=1,
+                     stride_steps=2, non_junction_fraction=0.0)
     # Window = 6 steps; the track enters junction lane ":J_0_0" at step 9 only.
     lanes = ["a_0"] * 9 + [":J_0_0"] + ["b_0"] * 10
     plan = plan_windows(_straight_tracks(lanes, 20), cfg)
@@ -218,7 +218,7 @@ def test_plan_windows_junctions() -> None:
     assert plan.crosses_junction.all()
     keep_all = plan_windows(_straight_tracks(lanes, 20),
                             SumoConfig(duration_s=100.0, history_steps=2, future_steps=3,
-                                       extra_steps=1, stride=2, non_junction_fraction=1.0))
+                                       extra_steps=1, stride_steps=2, non_junction_fraction=1.0))
     assert keep_all.start_step.tolist() == [0, 2, 4, 6, 8, 10, 12, 14]
     assert keep_all.crosses_junction.tolist() == [False] * 3 + [True] * 2 + [False] * 3
 
@@ -232,14 +232,16 @@ CONFIG_ERRORS = [
     ({"duration_s": 0.0}, ConfigError, "duration_s"),
     ({"duration_s": 1.0}, ConfigError, "one window"),
     ({"non_junction_fraction": 1.5}, ConfigError, "[0, 1]"),
-    ({"stride": 0}, ConfigError, "stride"),
+    ({"stride_steps": 0}, ConfigError, "stride_steps"),
+    ({"history_steps": 1}, ConfigError, "history_steps"),
+    ({"lane_radius_m": float("inf")}, ConfigError, "lane_radius_m"),
     ({"demand_period_s": -1.0}, ConfigError, "demand_period_s"),
 ]
 
 
 @pytest.mark.parametrize(("kwargs", "error", "expected"), CONFIG_ERRORS,
                          ids=["network", "osm-network", "zero-duration", "short-duration",
-                              "fraction", "stride", "period"])
+                              "fraction", "stride", "history-1", "radius-inf", "period"])
 def test_config_errors(kwargs: dict, error: type[Exception], expected: str) -> None:
     with pytest.raises(error, match=expected.replace("[", r"\[").replace("]", r"\]")):
         SumoConfig(**kwargs)
@@ -310,24 +312,25 @@ def test_parse_teleports_needs_statistics() -> None:
 
 @pytest.mark.parametrize("name", sorted(OSM_NETWORKS))
 def test_shipped_osm_networks_load(name: str) -> None:
-    lanes = LaneIndex.from_net_file(osm_network_path(name))
+    lanes = SumoNetwork.from_net_file(osm_network_path(name)).lanes
     assert lanes.num_lanes > 50
     assert lanes.is_intersection.any() and not lanes.is_intersection.all()
 
 
 def test_lane_index_of_grid(sim_run: tuple[Path, SumoAdapter, Path]) -> None:
-    lanes = LaneIndex.from_net_file(sim_run[2] / "network.net.xml")
-    assert lanes.names == sorted(lanes.names)
-    ids = {name: i for i, name in enumerate(lanes.names)}
+    lanes = SumoNetwork.from_net_file(sim_run[2] / "network.net.xml").lanes.lane_map()
+    names = lanes.source_lane_ids
+    assert names == sorted(names) and lanes.lane_ids.tolist() == list(range(len(names)))
+    ids = {name: i for i, name in enumerate(names)}
     # Two lanes per edge: lane 1 is left of lane 0.
     assert lanes.left_neighbor[ids["A0A1_0"]] == ids["A0A1_1"]
     assert lanes.right_neighbor[ids["A0A1_1"]] == ids["A0A1_0"]
     assert lanes.left_neighbor[ids["A0A1_1"]] == -1
     # Leaving A0A1 at junction A1 goes through internal lanes, which lead to normal lanes.
-    succ = [lanes.names[s] for s in lanes.successors[ids["A0A1_0"]]]
+    succ = [names[s] for s in lanes.successors[ids["A0A1_0"]]]
     assert succ and all(name.startswith(":A1_") for name in succ)
     assert all(lanes.is_intersection[ids[name]] for name in succ)
-    after = {lanes.names[s] for name in succ for s in lanes.successors[ids[name]]}
+    after = {names[s] for name in succ for s in lanes.successors[ids[name]]}
     assert after and not any(name.startswith(":") for name in after)
     assert ids["A0A1_0"] in lanes.predecessors[ids[succ[0]]]
 
@@ -354,7 +357,7 @@ def test_simulation_windows(sim_run: tuple[Path, SumoAdapter, Path], sim_scenari
         assert sc.dataset == "sumo" and sc.source_file == "sumo:grid"
         vehicle, start = sc.source_ids["vehicle"], sc.source_ids["start_step"]
         assert sc.scenario_id == f"sumo-3/{vehicle}/{start}"
-        assert start % cfg.stride == 0
+        assert start % cfg.stride_steps == 0
         assert sc.num_steps == 55 and sc.history_steps == 20 and sc.future_steps == 30
         assert sc.valid[sc.focal_index].all()
         assert sc.valid[:, :20].any(axis=1).all()  # every agent observed in the history
@@ -393,7 +396,6 @@ def test_fingerprints(sim_run: tuple[Path, SumoAdapter, Path]) -> None:
 
 def test_cli_same_seed_identical_bytes(sim_run: tuple[Path, SumoAdapter, Path],
                                        tmp_path: Path) -> None:
-    _register()
     out = tmp_path / "again"
     result = CliRunner().invoke(cli, [*CLI_ARGS, "--out", str(out), "--shard-size", "200"])
     assert result.exit_code == 0, result.output
@@ -408,7 +410,6 @@ def test_cli_same_seed_identical_bytes(sim_run: tuple[Path, SumoAdapter, Path],
 
 def test_cli_other_seed_own_net_file(sim_run: tuple[Path, SumoAdapter, Path],
                                      tmp_path: Path) -> None:
-    _register()
     net = sim_run[2] / "network.net.xml"
     args = ["data", "simulate", "--seed", "4", "--duration", "20", "--net-file", str(net),
             "--out", str(tmp_path)]
@@ -434,7 +435,6 @@ CLI_ERRORS = [
 @pytest.mark.parametrize(("args", "expected"), CLI_ERRORS,
                          ids=["network", "zero-duration", "short-duration", "stride"])
 def test_cli_rejects_bad_options(args: list[str], expected: str, tmp_path: Path) -> None:
-    _register()
     result = CliRunner().invoke(cli, ["data", "simulate", "--out", str(tmp_path), *args])
     assert result.exit_code == 2
     assert expected in result.output

@@ -25,7 +25,8 @@ from hypothesis import strategies as st
 from teachers.cluster.kmeans import weighted_kmeans
 from teachers.data.argoverse2 import Argoverse2Adapter, Argoverse2Config
 from teachers.data.base import convert
-from teachers.data.commonroad import CommonRoadConfig, file_windows, read_commonroad_file
+from teachers.data.commonroad import CommonRoadConfig, file_windows
+from teachers.data.commonroad_xml import read_commonroad_file
 from teachers.data.predictions import (
     Predictions,
     read_prediction_shard,
