@@ -94,19 +94,19 @@ def kinematics_from_positions(
     0 for a track that never moves).
 
     Args:
-        xy_m: ``[A, S, 2]`` positions, metres; values at invalid steps are ignored.
-        valid: ``[A, S]`` bool.
+        xy_m: ``[A, W, 2]`` positions, metres; values at invalid steps are ignored.
+        valid: ``[A, W]`` bool.
         dt_s: Time between steps, seconds.
         smooth_steps: Odd window length, steps (1: no smoothing).
         min_speed_mps: Speed below which heading is held, metres per second.
 
     Returns:
-        ``velocity_mps`` ``[A, S, 2]`` float64 and ``heading_rad`` ``[A, S]`` float64, both 0
+        ``velocity_mps`` ``[A, W, 2]`` float64 and ``heading_rad`` ``[A, W]`` float64, both 0
         at invalid steps.
     """
     num_tracks, num_steps = valid.shape
     xy = np.where(valid[..., None], xy_m, 0.0)
-    step_ok = valid[:, 1:] & valid[:, :-1]                       # [A, S-1] pair (t, t+1)
+    step_ok = valid[:, 1:] & valid[:, :-1]                       # [A, W-1] pair (t, t+1)
     diff = (xy[:, 1:] - xy[:, :-1]) / dt_s * step_ok[..., None]
     total = np.zeros((num_tracks, num_steps, 2))
     count = np.zeros((num_tracks, num_steps))

@@ -5,7 +5,7 @@ Input layout (the official one; ``DIR`` may be a split directory or any folder a
     DIR/<id>/scenario_<id>.parquet        one row per (track, timestep), 110 steps at 10 Hz
     DIR/<id>/log_map_archive_<id>.json    lane_segments keyed by lane id, plus areas we ignore
 
-The parquet is read with pyarrow and pivoted to ``[A, S]`` arrays with numpy index arithmetic
+The parquet is read with pyarrow and pivoted to ``[A, W]`` arrays with numpy index arithmetic
 (no per-row Python). Steps without a row are invalid; ``observed`` must agree with AV2's
 history split (True exactly for timesteps < 50). The focal track must be observed at the last
 history step and at every future step. AV2 object types map onto

@@ -169,7 +169,7 @@ def window_starts(valid: np.ndarray, window_steps: int, stride_steps: int) -> np
     """Start indices of the windows of one track.
 
     Args:
-        valid: ``[S]`` bool observation mask.
+        valid: ``[W]`` bool observation mask.
         window_steps: W, steps every window needs, all valid.
         stride_steps: Steps between consecutive starts within one valid run.
 

@@ -113,7 +113,7 @@ def _wrap_angle_rad(angle: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class CommonRoadFile:
-    """The tracks and lanes of one CommonRoad file: ``N`` dynamic obstacles over ``S`` steps.
+    """The tracks and lanes of one CommonRoad file: ``A`` dynamic obstacles over ``W`` steps.
 
     Step ``k`` of the arrays is the file's time step ``first_step + k``.
 
@@ -123,12 +123,12 @@ class CommonRoadFile:
         benchmark_id: Its ``benchmarkID`` attribute ("" where absent).
         dt_s: Its ``timeStepSize``, seconds.
         first_step: Time step of array index 0.
-        obstacle_ids: ``[N]`` int64, ascending.
-        object_types: ``N`` entries of :data:`OBJECT_TYPES`.
-        xy_m: ``[N, S, 2]`` float64 positions, metres, 0 where invalid.
-        heading_rad: ``[N, S]`` float32 in [-pi, pi), 0 where invalid.
-        velocity_mps: ``[N, S, 2]`` float32, 0 where invalid.
-        valid: ``[N, S]`` bool.
+        obstacle_ids: ``[A]`` int64, ascending.
+        object_types: ``A`` entries of :data:`OBJECT_TYPES`.
+        xy_m: ``[A, W, 2]`` float64 positions, metres, 0 where invalid.
+        heading_rad: ``[A, W]`` float32 in [-pi, pi), 0 where invalid.
+        velocity_mps: ``[A, W, 2]`` float32, 0 where invalid.
+        valid: ``[A, W]`` bool.
         lanes: Every lanelet of the file, in lanelet id order.
         file_steps_per_step: File time steps per array step (1 unless resampled).
         library_messages: What commonroad-io warned while reading the file (logged at DEBUG

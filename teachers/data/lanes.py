@@ -59,7 +59,7 @@ def split_ranges(flat: np.ndarray, offsets: np.ndarray) -> list[np.ndarray]:
     """Views ``flat[offsets[i]:offsets[i + 1]]`` for every range (cheaper than ``np.split``).
 
     Args:
-        flat: ``[N, ...]`` array.
+        flat: ``[R, ...]`` array.
         offsets: ``[R + 1]`` int64, non-decreasing.
 
     Returns:
@@ -200,23 +200,23 @@ def densify(lines: list[np.ndarray], spacing_m: float) -> tuple[np.ndarray, np.n
 
 @dataclass(frozen=True, eq=False)
 class LaneGraph:
-    """Every lane of one map as flat arrays: ``N`` lanes, ``P`` centerline vertices.
+    """Every lane of one map as flat arrays: ``L`` lanes, ``P`` centerline vertices.
 
     Attributes:
         where: The map (file, scenario or network), for messages.
-        lane_ids: ``[N]`` int64, unique.
-        source_lane_ids: ``N`` strings, the source's own lane ids.
+        lane_ids: ``[L]`` int64, unique.
+        source_lane_ids: ``L`` strings, the source's own lane ids.
         points_m: ``[P, 2]`` float64 centerline vertices, metres, in travel order, lanes back
             to back.
-        point_offsets: ``[N + 1]`` int64; lane ``l`` owns ``points_m[o[l]:o[l + 1]]``, >= 2.
+        point_offsets: ``[L + 1]`` int64; lane ``l`` owns ``points_m[o[l]:o[l + 1]]``, >= 2.
         succ_owner: ``[E_s]`` int64 graph index of the lane holding each successor reference.
         succ_target: ``[E_s]`` int64 graph index of the successor; sorted by owner, each
             owner's references in the source's order.
         pred_owner: ``[E_p]`` int64, as ``succ_owner`` for predecessors.
         pred_target: ``[E_p]`` int64, as ``succ_target`` for predecessors.
-        left_index: ``[N]`` int64 graph index of the left neighbour, -1 where none.
-        right_index: ``[N]`` int64 graph index of the right neighbour, -1 where none.
-        is_intersection: ``[N]`` bool, the lane is part of a junction.
+        left_index: ``[L]`` int64 graph index of the left neighbour, -1 where none.
+        right_index: ``[L]`` int64 graph index of the right neighbour, -1 where none.
+        is_intersection: ``[L]`` bool, the lane is part of a junction.
         external_refs_pruned: Successor/predecessor references to lanes outside the map that
             :meth:`build` dropped.
         query_spacing_m: How :meth:`lanes_near` measures. None: a lane is near a point when
@@ -260,17 +260,17 @@ class LaneGraph:
 
         Args:
             where: The map file (and scenario), for messages.
-            lane_ids: ``[N]`` int64.
+            lane_ids: ``[L]`` int64.
             points_m: ``[P, 2]`` float64 centerline vertices, lanes back to back.
-            point_counts: ``[N]`` int64 vertices per lane.
+            point_counts: ``[L]`` int64 vertices per lane.
             successors: ``[E_s]`` int64 lane ids, lanes back to back.
-            successor_counts: ``[N]`` int64 successors per lane.
+            successor_counts: ``[L]`` int64 successors per lane.
             predecessors: ``[E_p]`` int64 lane ids, lanes back to back.
-            predecessor_counts: ``[N]`` int64 predecessors per lane.
-            left_neighbor: ``[N]`` int64 lane id, -1 where none.
-            right_neighbor: ``[N]`` int64 lane id, -1 where none.
-            is_intersection: ``[N]`` bool.
-            source_lane_ids: ``N`` source ids; the lane ids as text where None.
+            predecessor_counts: ``[L]`` int64 predecessors per lane.
+            left_neighbor: ``[L]`` int64 lane id, -1 where none.
+            right_neighbor: ``[L]`` int64 lane id, -1 where none.
+            is_intersection: ``[L]`` bool.
+            source_lane_ids: ``L`` source ids; the lane ids as text where None.
             query_spacing_m: See the class attribute.
 
         Returns:
@@ -372,17 +372,17 @@ class LaneGraph:
 
     @property
     def num_lanes(self) -> int:
-        """Number of lanes N."""
+        """Number of lanes L."""
         return int(self.lane_ids.shape[0])
 
     @cached_property
     def centerlines_m(self) -> list[np.ndarray]:
-        """``N`` views ``[P_l, 2]`` into :attr:`points_m`, one per lane."""
+        """``L`` views ``[P_l, 2]`` into :attr:`points_m`, one per lane."""
         return split_ranges(self.points_m, self.point_offsets)
 
     @cached_property
     def _bbox_m(self) -> np.ndarray:
-        # [N, 4] min_x, min_y, max_x, max_y: a cheap prefilter for city-wide maps.
+        # [L, 4] min_x, min_y, max_x, max_y: a cheap prefilter for city-wide maps.
         starts = self.point_offsets[:-1]
         lo = np.minimum.reduceat(self.points_m, starts, axis=0)
         hi = np.maximum.reduceat(self.points_m, starts, axis=0)

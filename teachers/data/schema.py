@@ -15,15 +15,15 @@ Shard schema, version 1 (one Parquet row per scenario; readable by polars and du
     sample_rate_hz   float32       10.0 for every current source
     history_steps    int32         M (20 for Argoverse 1 style, 50 for Argoverse 2)
     future_steps     int32         T (30 / 60)
-    num_steps        int32         S >= M + T, length of every per-step list below
+    num_steps        int32         W >= M + T, length of every per-step list below
     focal_track_id   string        track_id of the agent to forecast
     tracks           list<struct>  one per agent:
         track_id     string        original track id (unique within the scenario)
         object_type  string        one of OBJECT_TYPES
-        x, y         list<float64> metres, world/map frame of the source, S entries
-        heading      list<float32> radians, counter-clockwise from the +x axis, S entries
-        vx, vy       list<float32> metres per second, world frame, S entries
-        valid        list<bool>    whether the agent was observed at that step, S entries
+        x, y         list<float64> metres, world/map frame of the source, W entries
+        heading      list<float32> radians, counter-clockwise from the +x axis, W entries
+        vx, vy       list<float32> metres per second, world frame, W entries
+        valid        list<bool>    whether the agent was observed at that step, W entries
     lanes            list<struct>  lane segments near the focal agent:
         lane_id          int64          unique within the scenario
         source_lane_id   string         the source's own id (SUMO lane names, lanelet ids)
@@ -210,7 +210,7 @@ class LaneMap:
 
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """One forecasting scenario: ``A`` agents over ``S`` steps plus a lane map.
+    """One forecasting scenario: ``A`` agents over ``W`` steps plus a lane map.
 
     Attributes:
         scenario_id: Unique id within a shard set.
@@ -222,10 +222,10 @@ class Scenario:
         future_steps: T, steps to predict.
         track_ids: ``A`` original track ids, unique.
         object_types: ``A`` entries of :data:`OBJECT_TYPES`.
-        xy_m: ``[A, S, 2]`` float64 positions, metres, source frame.
-        heading_rad: ``[A, S]`` float32, counter-clockwise from +x.
-        velocity_mps: ``[A, S, 2]`` float32, source frame.
-        valid: ``[A, S]`` bool observation mask.
+        xy_m: ``[A, W, 2]`` float64 positions, metres, source frame.
+        heading_rad: ``[A, W]`` float32, counter-clockwise from +x.
+        velocity_mps: ``[A, W, 2]`` float32, source frame.
+        valid: ``[A, W]`` bool observation mask.
         focal_index: Index of the focal agent in the track arrays.
         lanes: The lane map near the focal agent.
     """
@@ -256,7 +256,7 @@ class Scenario:
 
     @property
     def num_steps(self) -> int:
-        """Number of timesteps S."""
+        """Number of timesteps W."""
         return int(self.valid.shape[1])
 
     @property
@@ -272,7 +272,7 @@ class Scenario:
             raise SchemaError(f"{where}: dataset {self.dataset!r}, expected one of {DATASETS}")
         if self.valid.ndim != 2 or self.valid.shape[0] != a or self.valid.dtype != np.bool_:
             raise SchemaError(f"{where}: valid has shape {self.valid.shape} dtype "
-                              f"{self.valid.dtype}, expected [{a}, S] bool")
+                              f"{self.valid.dtype}, expected [{a}, W] bool")
         s = self.valid.shape[1]
         expected = {"xy_m": (a, s, 2), "heading_rad": (a, s), "velocity_mps": (a, s, 2)}
         for name, shape in expected.items():

@@ -359,13 +359,13 @@ def build_tracks(fcd: FcdTable, vehicle_types: tuple[VehicleType, ...] = VEHICLE
 
 @dataclass(frozen=True, eq=False)
 class WindowPlan:
-    """The windows to cut, ``N`` of them, sorted by (start step, track).
+    """The windows to cut, ``S`` of them, sorted by (start step, track).
 
     Attributes:
-        track: ``[N]`` int64 focal track index.
-        start_step: ``[N]`` int64 first step of the window.
-        crosses_junction: ``[N]`` bool, the future enters a junction or another edge.
-        turn: ``[N]`` int64 index into :data:`TURNS`.
+        track: ``[S]`` int64 focal track index.
+        start_step: ``[S]`` int64 first step of the window.
+        crosses_junction: ``[S]`` bool, the future enters a junction or another edge.
+        turn: ``[S]`` int64 index into :data:`TURNS`.
         num_candidates: Windows before dropping non-junction ones.
     """
 
@@ -377,7 +377,7 @@ class WindowPlan:
 
     @property
     def num_windows(self) -> int:
-        """Number of windows N."""
+        """Number of windows S."""
         return int(self.track.shape[0])
 
 

@@ -30,9 +30,9 @@ def implied_time_step_s(xy_m: np.ndarray, valid: np.ndarray, speed_mps: np.ndarr
     """The time step implied by distance travelled against recorded speed.
 
     Args:
-        xy_m: ``[N, S, 2]`` positions, metres.
-        valid: ``[N, S]`` bool.
-        speed_mps: ``[N, S]`` recorded speeds, m/s (magnitudes).
+        xy_m: ``[A, W, 2]`` positions, metres.
+        valid: ``[A, W]`` bool.
+        speed_mps: ``[A, W]`` recorded speeds, m/s (magnitudes).
         min_speed_mps: Pairs whose mean speed is below this are ignored.
 
     Returns:
@@ -83,10 +83,10 @@ def resample_tracks(xy_m: np.ndarray, heading_rad: np.ndarray, velocity_mps: np.
     (``dt_in_s > dt_out_s``) is refused: every output step in between would be invented.
 
     Args:
-        xy_m: ``[N, S, 2]`` positions, metres.
-        heading_rad: ``[N, S]`` radians.
-        velocity_mps: ``[N, S, 2]`` m/s.
-        valid: ``[N, S]`` bool.
+        xy_m: ``[A, W, 2]`` positions, metres.
+        heading_rad: ``[A, W]`` radians.
+        velocity_mps: ``[A, W, 2]`` m/s.
+        valid: ``[A, W]`` bool.
         dt_in_s: The recording's time step, seconds.
         dt_out_s: The shard set's time step, seconds.
         where: Names the file in errors.
