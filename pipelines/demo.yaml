@@ -75,5 +75,13 @@ stages:
           --checkpoint, "{workdir}/student/best.pt", --out, "{workdir}/report/scenario.png"]
     inputs: ["{workdir}/predictions/test", "{workdir}/targets/test", "{workdir}/student"]
     outputs: ["{workdir}/report/scenario.png"]
+  - name: report
+    run: [report, "{workdir}/ensemble", --student, "{workdir}/student",
+          --eval, "{workdir}/report", --shards, "{workdir}/data/test",
+          --predictions, "{workdir}/predictions/test", --targets, "{workdir}/targets/test",
+          --out, "{workdir}/report"]
+    inputs: ["{workdir}/ensemble", "{workdir}/student", "{workdir}/report/metrics.json",
+             "{workdir}/data/test", "{workdir}/predictions/test", "{workdir}/targets/test"]
+    outputs: ["{workdir}/report/index.html", "{workdir}/report/img"]
 summary: ["{workdir}/report/metrics.md", "{workdir}/report/scenario.png",
-          "{workdir}/report/metrics.json"]
+          "{workdir}/report/metrics.json", "{workdir}/report/index.html"]

@@ -94,3 +94,31 @@ class UnknownNetworkError(ConfigError):
 
 class MissingElementError(InputFormatError):
     """A structured input (XML, JSON) lacks a required element, attribute or child."""
+
+
+class MissingInputError(InputFormatError):
+    """A file or directory a stage needs (a run's metrics.csv, an eval's metrics.json) is absent."""
+
+
+class RecordFormatError(InputFormatError):
+    """A framed binary record (TFRecord) is truncated or fails its length or data checksum."""
+
+
+class ProtoDecodeError(InputFormatError):
+    """A record's bytes are not a valid protocol buffer of the expected message."""
+
+
+class UnknownScenarioError(DanglingReferenceError):
+    """A prediction or target names a scenario id that the scenario shards do not hold."""
+
+
+class HorizonMismatchError(InputFormatError):
+    """A trajectory has another number of future steps T than the reader or scenario expects."""
+
+
+class ProbabilitySumError(InvalidValueError):
+    """A scenario's mode probabilities (or target confidences) do not sum to 1."""
+
+
+class NoFutureError(InputFormatError):
+    """A stage that needs ground truth got a scenario without a future (the AV2 test split)."""

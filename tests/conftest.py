@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -31,3 +32,11 @@ def av2_sample_dir(shared_data: Path) -> Path:
 def ngsim_dir(shared_data: Path) -> Path:
     """The NGSIM recordings converted to CommonRoad XML 2018b."""
     return shared_data / "ngsim-commonroad"
+
+
+@pytest.fixture(scope="session")
+def pipeline_inputs(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The tiny pipeline of :func:`tests.faults.conftest.build_pipeline_inputs`, once a session."""
+    from tests.faults.conftest import build_pipeline_inputs
+
+    return build_pipeline_inputs(tmp_path_factory)

@@ -147,9 +147,12 @@ def run_pipeline(root: Path) -> list[str]:
     return []
 
 
-@pytest.fixture(scope="session")
-def pipeline_inputs(tmp_path_factory: pytest.TempPathFactory) -> PipelineInputs:
-    """The whole tiny pipeline, run once through the real CLI, kept as ``root/first``."""
+def build_pipeline_inputs(tmp_path_factory: pytest.TempPathFactory) -> PipelineInputs:
+    """The whole tiny pipeline, run through the real CLI, kept as ``root/first``.
+
+    The session fixture ``pipeline_inputs`` (tests/conftest.py, shared by the fault and report
+    suites, so that it runs once per session) calls this.
+    """
     root = tmp_path_factory.mktemp("pipeline")
     failures = run_pipeline(root / "run")
     if failures:
