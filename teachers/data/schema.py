@@ -9,7 +9,7 @@ scenario may hold extra steps after M + T so that windows shifted by s frames (h
 Shard schema, version 1 (one Parquet row per scenario; readable by polars and duckdb)::
 
     scenario_id      string        unique within a shard set
-    dataset          string        "av2" | "av1" | "commonroad" | "sumo"
+    dataset          string        "av2" | "av1" | "commonroad" | "sumo" | "womd"
     source_file      string        input file the scenario came from (absolute path)
     source_ids       string        JSON object of original ids (scenario, city, map, window start)
     sample_rate_hz   float32       10.0 for every current source
@@ -71,7 +71,7 @@ OBJECT_TYPES: tuple[str, ...] = (
     "unknown",
 )
 OBJECT_TYPE_INDEX: dict[str, int] = {name: i for i, name in enumerate(OBJECT_TYPES)}
-DATASETS: tuple[str, ...] = ("av2", "av1", "commonroad", "sumo")
+DATASETS: tuple[str, ...] = ("av2", "av1", "commonroad", "sumo", "womd")
 
 _TRACK_TYPE = pa.struct(
     [
@@ -191,15 +191,23 @@ class LaneMap:
         if np.any(counts > 1):
             raise DuplicateIdError(f"{where}: lane id {int(ids[counts > 1][0])} occurs "
                                    f"{int(counts.max())} times, expected unique lane ids")
-        known = set(self.lane_ids.tolist())
-        for i, lane_id in enumerate(self.lane_ids.tolist()):
-            line = self.centerlines_m[i]
+        lane_ids = self.lane_ids.tolist()
+        for i, line in enumerate(self.centerlines_m):
             if line.ndim != 2 or line.shape[1] != 2 or line.shape[0] < 2:
-                raise InvalidValueError(f"{where}: lane {lane_id} centerline has shape "
+                raise InvalidValueError(f"{where}: lane {lane_ids[i]} centerline has shape "
                                         f"{line.shape}, expected [P >= 2, 2]")
-            if not np.all(np.isfinite(line)):
-                raise InvalidValueError(f"{where}: lane {lane_id} centerline holds NaN or inf")
-            check_coordinates_m(line, f"{where}: lane {lane_id} centerline")
+        if n:
+            # One pass over every vertex; the loop below runs only to name a failing lane.
+            points = np.concatenate(self.centerlines_m)
+            if not np.all(np.isfinite(points)) or \
+                    not np.abs(points).max() <= MAX_ABS_COORDINATE_M:
+                for i, line in enumerate(self.centerlines_m):
+                    if not np.all(np.isfinite(line)):
+                        raise InvalidValueError(f"{where}: lane {lane_ids[i]} centerline holds "
+                                                "NaN or inf")
+                    check_coordinates_m(line, f"{where}: lane {lane_ids[i]} centerline")
+        known = set(lane_ids)
+        for i, lane_id in enumerate(lane_ids):
             refs = [*self.successors[i].tolist(), *self.predecessors[i].tolist()]
             refs += [r for r in (int(self.left_neighbor[i]), int(self.right_neighbor[i])) if r >= 0]
             for ref in refs:
