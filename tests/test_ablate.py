@@ -15,7 +15,7 @@ from teachers.ablate import (
     render_report,
     tables,
 )
-from teachers.cli.main import _register, cli
+from teachers.cli.main import cli
 from teachers.errors import ConfigError
 
 from .train.conftest import write_synthetic
@@ -42,7 +42,6 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     args = ["ablate", str(TINY_CONFIG), "--workdir", str(tmp_path / "work"), "--jobs", "2",
             "--train", str(train), "--val", str(val), "--test", str(test),
             "--report", str(report), "--figure", str(figure)]
-    _register()
     result = CliRunner().invoke(cli, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
     text = report.read_text()
@@ -69,11 +68,17 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     # the N study: N=1 in its draws (rotated members), N=3 (all members) once
     assert len(list((tmp_path / "work" / "targets").glob("test-N1-J6*.result.json"))) == 3
     assert len(list((tmp_path / "work" / "targets").glob("test-N3-J6*.result.json"))) == 1
-    # A second invocation trains nothing and rewrites the same report.
+    # The study is a pipeline file the runner ran; a second invocation runs no stage (the
+    # runner's records say every one is up to date) and rewrites the report.
+    assert (tmp_path / "work" / "ablate" / "pipeline.yaml").exists()
     results = sorted((tmp_path / "work" / "runs").glob("*/result.json"))
     before = [p.stat().st_mtime_ns for p in results]
-    again = CliRunner().invoke(cli, [*args, "--report-only"], catch_exceptions=False)
+    again = CliRunner().invoke(cli, args, catch_exceptions=False)
     assert again.exit_code == 0, again.output
+    assert "teachers ablate run-one" not in again.output and "up to date" in again.output
+    assert [p.stat().st_mtime_ns for p in results] == before
+    only = CliRunner().invoke(cli, [*args, "--report-only"], catch_exceptions=False)
+    assert only.exit_code == 0, only.output
     assert [p.stat().st_mtime_ns for p in results] == before
     for path in results:
         assert math.isfinite(json.loads(path.read_text())["splits"]["test"]["metrics"]

@@ -6,10 +6,8 @@ from pathlib import Path
 
 import click
 
-from teachers.cli.main import cli
 
-
-@cli.group()
+@click.group()
 def pipeline() -> None:
     """Run pipelines (data -> members -> predict -> cluster -> student -> evaluate)."""
 
@@ -21,7 +19,11 @@ def pipeline() -> None:
 @click.option("--var", "variables", multiple=True, metavar="KEY=VALUE",
               help="Override one of the pipeline's vars (repeatable).")
 @click.option("--force", is_flag=True, help="Run every stage, even those up to date.")
-def run(path: Path, workdir: Path | None, variables: tuple[str, ...], force: bool) -> None:
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Stages run at once, each in a reusable worker process (1: one after the "
+              "other, output shown).")
+def run(path: Path, workdir: Path | None, variables: tuple[str, ...], force: bool,
+        jobs: int) -> None:
     """Run the stages of PATH that are not up to date, then print its summary files."""
     from teachers.pipeline.runner import load_pipeline, run_pipeline
 
@@ -32,7 +34,7 @@ def run(path: Path, workdir: Path | None, variables: tuple[str, ...], force: boo
         key, value = item.split("=", 1)
         overrides[key] = value
     spec = load_pipeline(path, workdir, overrides)
-    run_pipeline(spec, force=force, echo=click.echo)
+    run_pipeline(spec, force=force, echo=click.echo, jobs=jobs)
     for item in spec.summary:
         target = Path(item)
         if target.suffix in (".md", ".txt") and target.exists():

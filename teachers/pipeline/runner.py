@@ -1,22 +1,17 @@
 """Whole runs described in YAML: stages of ``teachers`` commands, skipped when up to date.
 
-A pipeline file::
-
-    name: demo
-    workdir: runs/demo            # relative to the current directory; {workdir} in args
-    vars: {seed: 0}               # substituted as {seed} in args
-    stages:
-      - name: sim-train
-        run: [data, simulate, --seed, "{seed}", --out, "{workdir}/data/train"]
-        inputs: []                # paths whose content the stage depends on
-        outputs: ["{workdir}/data/train"]
+The file format (stages, vars, sweeps, dependencies) is in :mod:`teachers.pipeline.spec`.
 
 Each stage runs ``python -m teachers <run...>`` in a subprocess (its output is shown and kept
-in ``{workdir}/logs/<stage>.log``). After a stage succeeds, ``{workdir}/.pipeline/<stage>.json``
-records the fingerprint of its command and inputs and of its outputs. A stage is skipped when
-its command+inputs fingerprint and its outputs' fingerprint both match the record; otherwise it
-runs again, and since every stage command is itself resumable (atomic shards, ``--resume`` for
-training), re-running after a crash finishes the work instead of starting over.
+in ``{workdir}/logs/<stage>.log``); with ``jobs`` > 1, up to that many stages whose
+dependencies are done run at once, each in one of ``jobs`` reusable worker processes
+(:mod:`teachers.pipeline.worker`; output in the log file only), started in file order. After
+a stage succeeds, ``{workdir}/.pipeline/<stage>.json`` records the fingerprint of its command
+and inputs and of its outputs. A stage is skipped when its command+inputs fingerprint and its
+outputs' fingerprint both match the record; otherwise it runs again, and since every stage
+command is itself resumable (atomic shards, ``--resume`` for training), re-running after a
+crash finishes the work instead of starting over. A failed stage stops new starts; the
+running ones finish (and are recorded) before the error is raised.
 
 Fingerprints: a shard-set directory (one with ``manifest.json``) is its manifest's sha256; any
 other directory is the sha256 of its files' relative paths and contents, leaving out logs,
@@ -27,117 +22,31 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
-import re
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
-from teachers.config import load_config_file
 from teachers.data.shards import atomic_write_json, file_sha256
-from teachers.errors import ConfigError, TeachersError
+from teachers.errors import TeachersError
+from teachers.pipeline.spec import Pipeline, Stage, dependencies, load_pipeline
+
+__all__ = ["Pipeline", "Stage", "StageFailedError", "fingerprint", "load_pipeline",
+           "run_pipeline", "stage_is_current"]
 
 _IGNORED_NAMES = {"timing.csv", ".pipeline", "logs"}
 _IGNORED_SUFFIXES = (".log", ".tmp")
-_PLACEHOLDER = re.compile(r"\{([a-zA-Z_][a-zA-Z0-9_]*)\}")
+#: Lines of a failed stage's log shown when its output was not streamed.
+_TAIL_LINES = 20
 
 
 class StageFailedError(TeachersError):
     """A pipeline stage's command exited with a non-zero status."""
-
-
-@dataclass(frozen=True)
-class Stage:
-    """One stage of a pipeline.
-
-    Attributes:
-        name: Unique name (also the log and record file name).
-        run: The ``teachers`` arguments, placeholders substituted.
-        inputs: Paths the stage reads.
-        outputs: Paths the stage writes.
-    """
-
-    name: str
-    run: tuple[str, ...]
-    inputs: tuple[str, ...]
-    outputs: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class Pipeline:
-    """A parsed pipeline file.
-
-    Attributes:
-        name: Pipeline name.
-        workdir: Directory the stages write under.
-        stages: Stages in execution order.
-        summary: Paths of result files to print at the end (tables, plots).
-    """
-
-    name: str
-    workdir: Path
-    stages: tuple[Stage, ...]
-    summary: tuple[str, ...]
-
-
-def _substitute(text: str, values: dict[str, str], where: str) -> str:
-    def repl(match: re.Match[str]) -> str:
-        key = match.group(1)
-        if key not in values:
-            raise ConfigError(f"{where}: unknown placeholder {{{key}}}; known: {sorted(values)}")
-        return values[key]
-
-    return _PLACEHOLDER.sub(repl, text)
-
-
-def load_pipeline(path: Path, workdir: Path | None = None,
-                  overrides: dict[str, str] | None = None) -> Pipeline:
-    """Parse and check a pipeline file.
-
-    Args:
-        path: The YAML file.
-        workdir: Override of its ``workdir``.
-        overrides: Override of its ``vars``.
-
-    Raises:
-        ConfigError: Unknown keys, missing fields, duplicate stage names, unknown placeholders.
-    """
-    raw = load_config_file(path)
-    unknown = sorted(set(raw) - {"name", "workdir", "vars", "stages", "summary"})
-    if unknown:
-        raise ConfigError(f"{path}: unknown keys {unknown}")
-    if not isinstance(raw.get("stages"), list) or not raw["stages"]:
-        raise ConfigError(f"{path}: needs a non-empty list 'stages'")
-    values = {k: str(v) for k, v in (raw.get("vars") or {}).items()}
-    values.update(overrides or {})
-    wd = workdir or Path(str(raw.get("workdir", f"runs/{path.stem}")))
-    values["workdir"] = str(wd)
-    stages, names = [], set()
-    for i, item in enumerate(raw["stages"]):
-        where = f"{path}: stage {i}"
-        if not isinstance(item, dict):
-            raise ConfigError(f"{where}: expected a mapping")
-        bad = sorted(set(item) - {"name", "run", "inputs", "outputs"})
-        if bad:
-            raise ConfigError(f"{where}: unknown keys {bad}")
-        name = str(item.get("name", ""))
-        if not name or name in names:
-            raise ConfigError(f"{where}: stage name {name!r} missing or duplicated")
-        names.add(name)
-        if not isinstance(item.get("run"), list) or not item["run"]:
-            raise ConfigError(f"{where} ({name}): 'run' must be a non-empty list of arguments")
-
-        def subst(seq: Any, name: str = name, where: str = where) -> tuple[str, ...]:
-            return tuple(_substitute(str(v), values, f"{where} ({name})") for v in (seq or []))
-
-        stages.append(Stage(name, subst(item["run"]), subst(item.get("inputs")),
-                            subst(item.get("outputs"))))
-    summary = tuple(_substitute(str(v), values, f"{path}: summary")
-                    for v in raw.get("summary") or [])
-    return Pipeline(str(raw.get("name", path.stem)), wd, tuple(stages), summary)
 
 
 def fingerprint(path: Path) -> str:
@@ -180,16 +89,43 @@ def stage_is_current(stage: Stage, record_dir: Path) -> bool:
                 and all(v != "missing" for v in old.get("outputs", {}).values()))
 
 
-def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print) -> list[str]:
-    """Run every stage that is not up to date, in order.
+def _environment() -> dict[str, str]:
+    return {**os.environ, "TEACHERS_NO_PROGRESS": os.environ.get("TEACHERS_NO_PROGRESS", "1")}
+
+
+def _run_streamed(stage: Stage, log_path: Path, echo: Callable[[str], Any]) -> int:
+    """Run a stage in a fresh subprocess, its output echoed and logged; its exit status."""
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "teachers", *stage.run],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                env=_environment())
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            log.write(line)
+            log.flush()
+            echo(f"    {line.rstrip()}")
+        return proc.wait()
+
+
+def _record(stage: Stage, record_dir: Path, started: float, seconds: float) -> None:
+    atomic_write_json(record_dir / f"{stage.name}.json",
+                      {"key": _stage_key(stage), "outputs": _outputs_key(stage),
+                       "run": list(stage.run), "started": started, "seconds": seconds})
+
+
+def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print, jobs: int = 1,
+                 on_done: Callable[[Stage, float, float], None] | None = None) -> list[str]:
+    """Run every stage that is not up to date, after the stages it depends on.
 
     Args:
         pipeline: The parsed pipeline.
         force: Run every stage even when up to date.
         echo: Where progress lines go.
+        jobs: Stages run at once (1: one after the other in file order, output streamed).
+        on_done: Called with (stage, start time.time(), seconds) after each stage that ran.
 
     Returns:
-        Names of the stages that ran.
+        Names of the stages that ran, in the order they finished.
 
     Raises:
         StageFailedError: A stage exited non-zero (its log file is named).
@@ -197,33 +133,78 @@ def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print) -> 
     record_dir = pipeline.workdir / ".pipeline"
     log_dir = pipeline.workdir / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
-    ran = []
-    for index, stage in enumerate(pipeline.stages, start=1):
-        label = f"[{index}/{len(pipeline.stages)}] {stage.name}"
-        if not force and stage_is_current(stage, record_dir):
-            echo(f"{label}: up to date, skipped")
-            continue
-        echo(f"{label}: teachers {' '.join(stage.run)}")
-        started = time.perf_counter()
+    stages = list(pipeline.stages)
+    number = {s.name: i for i, s in enumerate(stages, start=1)}
+    deps = dependencies(stages)
+
+    def label(stage: Stage) -> str:
+        return f"[{number[stage.name]}/{len(stages)}] {stage.name}"
+
+    def finished(stage: Stage, code: int, started: float, seconds: float) -> None:
         log_path = log_dir / f"{stage.name}.log"
-        env = {**os.environ, "TEACHERS_NO_PROGRESS": os.environ.get("TEACHERS_NO_PROGRESS",
-                                                                       "1")}
-        with open(log_path, "w") as log:
-            proc = subprocess.Popen([sys.executable, "-m", "teachers", *stage.run],
-                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                    env=env)
-            assert proc.stdout is not None
-            for line in proc.stdout:
-                log.write(line)
-                log.flush()
-                echo(f"    {line.rstrip()}")
-            code = proc.wait()
         if code != 0:
+            if jobs > 1 and log_path.exists():
+                for line in log_path.read_text().splitlines()[-_TAIL_LINES:]:
+                    echo(f"    {line}")
             raise StageFailedError(f"stage {stage.name} failed with exit code {code}; "
                                    f"see {log_path}")
-        atomic_write_json(record_dir / f"{stage.name}.json",
-                          {"key": _stage_key(stage), "outputs": _outputs_key(stage),
-                           "run": list(stage.run)})
-        echo(f"{label}: done in {time.perf_counter() - started:.1f} s")
-        ran.append(stage.name)
+        _record(stage, record_dir, started, seconds)
+        echo(f"{label(stage)}: done in {seconds:.1f} s")
+        if on_done is not None:
+            on_done(stage, started, seconds)
+
+    ran: list[str] = []
+    if jobs <= 1:
+        for stage in stages:
+            if not force and stage_is_current(stage, record_dir):
+                echo(f"{label(stage)}: up to date, skipped")
+                continue
+            echo(f"{label(stage)}: teachers {' '.join(stage.run)}")
+            started, t0 = time.time(), time.perf_counter()
+            code = _run_streamed(stage, log_dir / f"{stage.name}.log", echo)
+            finished(stage, code, started, time.perf_counter() - t0)
+            ran.append(stage.name)
+        return ran
+
+    from teachers.pipeline.worker import run_in_worker
+
+    done: set[str] = set()
+    pending = list(stages)
+    running: dict[Future[int], tuple[Stage, float, float]] = {}
+    failure: StageFailedError | None = None
+    os.environ.setdefault("TEACHERS_NO_PROGRESS", "1")  # inherited by the workers
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        while True:
+            while failure is None and len(running) < jobs:
+                ready = next((s for s in pending if deps[s.name] <= done), None)
+                if ready is None:
+                    break
+                pending.remove(ready)
+                if not force and stage_is_current(ready, record_dir):
+                    echo(f"{label(ready)}: up to date, skipped")
+                    done.add(ready.name)
+                    continue
+                echo(f"{label(ready)}: teachers {' '.join(ready.run)}")
+                future = pool.submit(run_in_worker, list(ready.run),
+                                     str(log_dir / f"{ready.name}.log"))
+                running[future] = (ready, time.time(), time.perf_counter())
+            if not running:
+                break
+            complete, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in complete:
+                stage, started, t0 = running.pop(future)
+                try:
+                    code = future.result()
+                except Exception as err:  # noqa: BLE001 - a dead worker fails its stage
+                    echo(f"{label(stage)}: worker failed: {type(err).__name__}: {err}")
+                    code = -1
+                try:
+                    finished(stage, code, started, time.perf_counter() - t0)
+                except StageFailedError as err:
+                    failure = failure or err
+                    continue
+                done.add(stage.name)
+                ran.append(stage.name)
+    if failure is not None:
+        raise failure
     return ran

@@ -1,0 +1,205 @@
+"""The ablation config: one file (``pipelines/ablations/*.yaml``) describes the whole study."""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from teachers.config import build_dataclass, load_config_file
+from teachers.errors import ConfigError
+
+#: Issue targets of the verdict: relative improvements, except ``brier_margin_max`` (metres).
+DEFAULT_TARGETS: dict[str, float] = {
+    "misc_min_fde_6": 0.15, "misc_min_fde_1": 0.10, "inconsistency_s1": 0.30,
+    "ensemble_min_fde_6": 0.05, "student_vs_best_member": 0.03, "brier_margin_max": 0.25}
+#: Matching strategies and similarities of Table 4, in the paper's order.
+MATCHINGS = ("forward", "backward", "bidirectional", "hungarian")
+SIMILARITIES = ("ade", "fde")
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    """Where the scenario shards come from.
+
+    Attributes:
+        commonroad: CommonRoad XML directory (imported into ``WORKDIR/data/{train,val}-full``);
+            ignored when ``train`` and ``val`` are given.
+        train: Ready training shard set (instead of importing).
+        val: Ready validation shard set (instead of importing).
+        test: Ready held-out test shard set ("" for none, unless imported).
+        workers: Processes of the CommonRoad import.
+        val_fraction: Fraction of recording groups imported as the val split.
+        test_fraction: Fraction of recording groups imported as the held-out test split
+            (0: no test split; the tables are then on val, where the choices were made).
+        split_seed: Seed of the group permutation of the import.
+        train_scenarios: Evenly spaced subset of the training windows (0: all).
+        val_scenarios: Evenly spaced subset of the validation windows (0: all).
+        test_scenarios: Evenly spaced subset of the test windows (0: all).
+    """
+
+    commonroad: str = ""
+    train: str = ""
+    val: str = ""
+    test: str = ""
+    workers: int = 2
+    val_fraction: float = 0.2
+    test_fraction: float = 0.0
+    split_seed: int = 0
+    train_scenarios: int = 0
+    val_scenarios: int = 0
+    test_scenarios: int = 0
+
+    def __post_init__(self) -> None:
+        if min(self.train_scenarios, self.val_scenarios, self.test_scenarios) < 0 or \
+                self.workers < 1:
+            raise ConfigError("data: train_scenarios, val_scenarios and test_scenarios must "
+                              "be >= 0, workers >= 1")
+        if not 0 < self.val_fraction < 1 or not 0 <= self.test_fraction < 1 - self.val_fraction:
+            raise ConfigError(f"data: val_fraction={self.val_fraction}, test_fraction="
+                              f"{self.test_fraction}: expected 0 < val, 0 <= test, val + test "
+                              "< 1")
+
+    @property
+    def has_test(self) -> bool:
+        """Whether the study has a held-out test split."""
+        return bool(self.test) if (self.train and self.val) else self.test_fraction > 0
+
+
+@dataclass(frozen=True)
+class EnsembleSpec:
+    """The self-ensemble (teacher) of the TTC rows and of the N study.
+
+    Attributes:
+        seeds: Seeds of the member grid (outer loop).
+        lrs: Learning rates of the member grid (inner loop).
+        members: Members trained: the first ``members`` of the grid.
+        overrides: Dotted config overrides applied to every member over the base config.
+    """
+
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    lrs: tuple[float, ...] = (2e-3, 1e-3)
+    members: int = 10
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.members <= len(self.seeds) * len(self.lrs):
+            raise ConfigError(f"ensemble.members={self.members}: expected 1 .. "
+                              f"{len(self.seeds) * len(self.lrs)} (seeds x lrs)")
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """One ablation study.
+
+    Attributes:
+        name: Title of the report.
+        workdir: Where data, members, targets and runs go (``--workdir`` overrides it).
+        report: Markdown report path.
+        figure: Fig. 4 PNG path.
+        data: Scenario shards.
+        base: Nested TrainConfig values shared by every run (paths are filled in here).
+        seeds: Seeds of every row of Tables 3, 4 and the J study (Table 5 uses the first).
+        other_backbone: Backbone of Table 5 (the base's backbone is the main one); "" leaves
+            Table 5 out.
+        ensemble: The teacher ensemble.
+        teacher_numbers: J of the teacher-number study; its largest is the J of every TTC row.
+        member_numbers: N of the ensemble-size study (each <= ``ensemble.members``).
+        member_draws: Draws of N members per N < ``ensemble.members`` (members rotated by
+            ``members // draws`` per draw), for the spread of the N study.
+        matchings: Matching strategies of Table 4.
+        similarities: Similarities of Table 4.
+        max_shift: Fig. 4 shifts s = 1 .. max_shift (each <= the data's extra steps).
+        inconsistency_scenarios: Val scenarios of the inconsistency curve (0: all).
+        cluster_restarts: k-means restarts of the cluster stage.
+        targets: Issue targets checked in the report's verdict (relative improvements).
+        notes: Lines printed verbatim in the report's "Choices made before this run" section:
+            what was tried on val before the study (with its numbers and command), so the
+            report says why the config is what it is.
+    """
+
+    name: str = "ablation"
+    workdir: str = "runs/ablate"
+    report: str = "docs/RESULTS.md"
+    figure: str = "docs/fig4_inconsistency.png"
+    data: DataSpec = field(default_factory=DataSpec)
+    base: dict[str, Any] = field(default_factory=dict)
+    seeds: tuple[int, ...] = (0, 1, 2)
+    other_backbone: str = "tpcn"
+    ensemble: EnsembleSpec = field(default_factory=EnsembleSpec)
+    teacher_numbers: tuple[int, ...] = (1, 3, 6)
+    member_numbers: tuple[int, ...] = (1, 3, 5, 10)
+    member_draws: int = 3
+    matchings: tuple[str, ...] = MATCHINGS
+    similarities: tuple[str, ...] = SIMILARITIES
+    max_shift: int = 5
+    inconsistency_scenarios: int = 0
+    cluster_restarts: int = 10
+    targets: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_TARGETS))
+    notes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.data.commonroad and not (self.data.train and self.data.val):
+            raise ConfigError("data: give commonroad (a directory to import) or both train "
+                              "and val shard sets")
+        if not self.seeds:
+            raise ConfigError("seeds: need at least one")
+        if not self.teacher_numbers or min(self.teacher_numbers) < 1:
+            raise ConfigError("teacher_numbers: need J values >= 1")
+        if not self.member_numbers or not all(1 <= n <= self.ensemble.members
+                                              for n in self.member_numbers):
+            raise ConfigError(f"member_numbers {list(self.member_numbers)}: each must be in "
+                              f"1 .. ensemble.members={self.ensemble.members}")
+        bad = sorted(set(self.matchings) - set(MATCHINGS)) + \
+            sorted(set(self.similarities) - set(SIMILARITIES))
+        if bad:
+            raise ConfigError(f"matchings/similarities: unknown {bad}")
+        if self.max_shift < 1:
+            raise ConfigError("max_shift must be >= 1")
+        if self.member_draws < 1:
+            raise ConfigError("member_draws must be >= 1")
+
+    @property
+    def report_split(self) -> str:
+        """The split every table is on: ``test`` when there is one, else ``val``."""
+        return "test" if self.data.has_test else "val"
+
+    def member_offsets(self, num: int) -> list[int]:
+        """Start indices of the draws of ``num`` members (one draw when all are taken)."""
+        total = self.ensemble.members
+        if num >= total:
+            return [0]
+        step = max(1, total // self.member_draws)
+        return sorted({(k * step) % total for k in range(self.member_draws)})
+
+    @property
+    def ttc_j(self) -> int:
+        """J of every TTC row (the largest of ``teacher_numbers``)."""
+        return max(self.teacher_numbers)
+
+
+def load_ablation_config(path: Path, workdir: Path | None = None,
+                         data: Mapping[str, str] | None = None) -> AblationConfig:
+    """Read an ablation config file (YAML/TOML/JSON).
+
+    Args:
+        path: The file.
+        workdir: Override of its ``workdir``.
+        data: Overrides of its ``data`` section (e.g. ready ``train``/``val`` shard sets).
+
+    Raises:
+        ConfigError: Unknown keys, wrong types or invalid values (base config included).
+    """
+    values = load_config_file(path)
+    if workdir is not None:
+        values["workdir"] = str(workdir)
+    if data:
+        values["data"] = {**values.get("data", {}), **data}
+    cfg = build_dataclass(AblationConfig, values)
+    cfg = AblationConfig(**{**cfg.__dict__, "targets": {**DEFAULT_TARGETS, **cfg.targets}})
+    from teachers.train.config import train_config_from_dict
+
+    train_config_from_dict(copy.deepcopy(cfg.base))  # fail early on a bad base
+    return cfg

@@ -1,0 +1,282 @@
+"""The study's own jobs, each behind a ``teachers ablate`` internal subcommand.
+
+What no generic command does: train-and-evaluate one run, evaluate a member or a
+teacher-target set on every split, cut an evenly spaced subset of a shard set.
+
+Each job writes its result JSON where :mod:`teachers.ablate.report` reads it: ``result.json``
+in a run or member directory, ``<targets>.result.json`` beside a teacher-target set.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from teachers.config import build_dataclass
+from teachers.data.shards import atomic_write_json, config_hash
+from teachers.errors import ConfigError
+
+RESULT_NAME = "result.json"
+
+
+def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, Any]:
+    """Metrics of predictions on one split, overall and on its intersection windows.
+
+    Adds ``brier_margin_6`` (brier-minFDE6 - minFDE6 = mean ``(1 - p_best)^2``: 0.69 for
+    uniform scores over 6 modes). Intersection windows: the focal agent's last observed
+    position or ground-truth future within
+    :data:`~teachers.metrics.subsets.DEFAULT_INTERSECTION_RADIUS_M` of a junction lane.
+    """
+    from teachers.metrics.displacement import summarize
+    from teachers.metrics.subsets import near_intersection
+
+    arrays = store.arrays
+    gt = arrays["future_xy_m"].astype(np.float64)
+    valid = arrays["future_valid"]
+
+    def metrics(keep: np.ndarray) -> dict[str, float]:
+        top_ks = tuple(k for k in (1, 6) if k <= pred.shape[1])
+        out = {k: float(v) for k, v in summarize(
+            pred[keep].astype(np.float64), gt[keep], probs[keep].astype(np.float64),
+            valid[keep], top_ks=top_ks).items()}
+        if "brier_min_fde_6" in out:
+            out["brier_margin_6"] = out["brier_min_fde_6"] - out["min_fde_6"]
+        return out
+
+    path = np.concatenate([arrays["agent_xy_m"][:, 0, -1:], arrays["future_xy_m"]], axis=1)
+    path_valid = np.concatenate([arrays["agent_valid"][:, 0, -1:], valid], axis=1)
+    inter = near_intersection(arrays["lane_xy_m"], arrays["lane_valid"],
+                              arrays["lane_is_intersection"], path, path_valid) & valid[:, -1]
+    result: dict[str, Any] = {"metrics": metrics(np.ones(len(gt), bool)),
+                              "num_scenarios": len(gt), "num_intersection": int(inter.sum())}
+    if inter.any():
+        result["intersection"] = metrics(inter)
+    return result
+
+
+def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], max_shift: int,
+                    incons_limit: int) -> dict[str, Any]:
+    """Metrics of a checkpoint on every split, and its inconsistency curve on the last.
+
+    Args:
+        checkpoint: The checkpoint.
+        splits: ``(name, shard set, scenario limit or 0)``; the last is the report split.
+        max_shift: Curve s = 1..max_shift (0: no curve).
+        incons_limit: Scenarios of the curve (0: all).
+
+    Returns:
+        ``{"splits": {name: split_metrics(...)}, "inconsistency": {s: m}, ...}``.
+    """
+    from teachers.data.dataset import build_feature_store
+    from teachers.data.shards import load_scenarios
+    from teachers.evaluate import inconsistency_curve
+    from teachers.models.inference import predict_store
+    from teachers.train.checkpoint import model_from_checkpoint
+
+    model, train_cfg = model_from_checkpoint(checkpoint)
+    out: dict[str, Any] = {"splits": {}}
+    scenarios: list[Any] = []
+    for name, path, limit in splits:
+        scenarios = load_scenarios(Path(path), limit)
+        store = build_feature_store(scenarios, train_cfg.features, total=len(scenarios))
+        pred, probs = predict_store(model, store)
+        out["splits"][name] = split_metrics(pred, probs, store)
+    curve: dict[int, float] = {}
+    if max_shift:
+        subset = scenarios[:incons_limit] if incons_limit else scenarios
+        curve = inconsistency_curve(model, subset, train_cfg.features, max_shift)
+    out["inconsistency"] = {str(k): v for k, v in curve.items()}
+    out["inconsistency_split"] = splits[-1][0]
+    return out
+
+
+def _has_splits(result: Mapping[str, Any], splits: Sequence[tuple[str, str, int]]) -> bool:
+    return all(name in result.get("splits", {}) for name, _, _ in splits)
+
+
+def _curves(run_dir: Path) -> dict[str, list[float]]:
+    """Per-epoch val metrics of a run, from its ``metrics.csv`` (the training curve)."""
+    import csv
+
+    path = run_dir / "metrics.csv"
+    if not path.exists():
+        return {}
+    rows = list(csv.DictReader(path.open()))
+    keys = ("val_brier_min_fde_6", "val_min_fde_6", "val_min_fde_1", "train_total")
+    return {k: [float(r[k]) for r in rows if r.get(k)] for k in keys if rows and k in rows[0]}
+
+
+def _augment_teacher_targets() -> bool:
+    """Make the trainer's flip/scale augmentation act on the teacher targets too.
+
+    ``teachers.data.dataset.XY_KEYS`` (not this module's file) omits ``teacher_xy_m``, so with
+    augmentation on, a mirrored or scaled scene kept its unmirrored, unscaled teacher
+    trajectories and TTC pulled predictions towards the wrong side. Until that is fixed there,
+    add the key for the runs of this study; a no-op once it is.
+
+    Returns:
+        Whether the key had to be added.
+    """
+    from teachers.data import dataset
+
+    if "teacher_xy_m" in dataset.XY_KEYS:
+        return False
+    dataset.XY_KEYS = (*dataset.XY_KEYS, "teacher_xy_m")  # type: ignore[assignment]
+    return True
+
+
+def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: int,
+            splits: Sequence[tuple[str, str, int]]) -> dict[str, Any]:
+    """Train (resume, or skip) one run and evaluate it; write and return its result.
+
+    Args:
+        run_dir: The run directory.
+        values: Full nested TrainConfig values.
+        max_shift: Inconsistency curve s = 1..max_shift.
+        incons_limit: Scenarios of the curve (0: all), from the report split.
+        splits: ``(name, shard set, limit)`` to evaluate on; the last is the report split.
+
+    Returns:
+        The content of ``run_dir/result.json``.
+    """
+    import torch
+
+    from teachers.ensemble.members import is_finished
+    from teachers.train.checkpoint import load_checkpoint
+    from teachers.train.config import train_config_from_dict
+    from teachers.train.loop import train
+
+    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    patched = _augment_teacher_targets()
+    path = Path(run_dir)
+    cfg = train_config_from_dict(copy.deepcopy(values))
+    torch.set_num_threads(cfg.num_threads or 1)
+    result_path = path / RESULT_NAME
+    hash_ = config_hash(cfg.to_dict())
+    if result_path.exists():
+        old = json.loads(result_path.read_text())
+        if old.get("config_hash") == hash_ and is_finished(path, cfg) and \
+                _has_splits(old, splits):
+            return dict(old)
+    timing_path = path / "ablate-timing.json"
+    timing = json.loads(timing_path.read_text()) if timing_path.exists() else {"train_s": 0.0}
+    if not is_finished(path, cfg):
+        started = time.perf_counter()
+        train(cfg, path, resume=True)
+        timing["train_s"] = float(timing.get("train_s", 0.0)) + time.perf_counter() - started
+        atomic_write_json(timing_path, timing)
+    started = time.perf_counter()
+    result = _evaluate_model(path / "best.pt", splits, max_shift, incons_limit)
+    best_epoch = int(load_checkpoint(path / "best.pt")["epoch"])
+    result.update({"config_hash": hash_, "seed": cfg.seed, "epochs": cfg.optim.epochs,
+                   "best_epoch": best_epoch, "select_metric": cfg.select_metric.value,
+                   "curves": _curves(path),
+                   "teacher_xy_augmented": True, "augment_patched": patched,
+                   "train_s": timing["train_s"], "eval_s": time.perf_counter() - started})
+    atomic_write_json(result_path, result)
+    return result
+
+
+def member_eval_job(member_dir: str, splits: Sequence[tuple[str, str, int]],
+                    ) -> dict[str, Any]:
+    """Evaluate one finished ensemble member on every split (cached in ``result.json``)."""
+    import torch
+
+    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    torch.set_num_threads(1)
+    path = Path(member_dir)
+    result_path = path / RESULT_NAME
+    checkpoint = path / "best.pt"
+    stamp = checkpoint.stat().st_mtime
+    if result_path.exists():
+        old = json.loads(result_path.read_text())
+        if old.get("checkpoint_mtime") == stamp and _has_splits(old, splits):
+            return dict(old)
+    started = time.perf_counter()
+    result = _evaluate_model(checkpoint, splits, 0, 0)
+    train_s = 0.0
+    timing = path / "timing.csv"
+    if timing.exists():
+        lines = timing.read_text().splitlines()
+        col = lines[0].split(",").index("epoch_s") if lines else -1
+        train_s = sum(float(line.split(",")[col]) for line in lines[1:] if col >= 0)
+    result.update({"checkpoint_mtime": stamp, "eval_s": time.perf_counter() - started,
+                   "train_s": train_s})
+    atomic_write_json(result_path, result)
+    return result
+
+
+def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str, Any],
+                     ) -> dict[str, Any]:
+    """Evaluate a teacher-target set of the report split as predictions (cached beside it)."""
+    from teachers.data.dataset import build_feature_store
+    from teachers.data.features import FeatureConfig
+    from teachers.data.shards import load_scenarios, read_manifest
+    from teachers.evaluate import targets_as_predictions
+
+    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    path = Path(targets)
+    manifest = read_manifest(path) or {}
+    stamp = config_hash(manifest)
+    result_path = path.parent / f"{path.name}.result.json"
+    if result_path.exists():
+        old = json.loads(result_path.read_text())
+        if old.get("manifest_hash") == stamp:
+            return dict(old)
+    started = time.perf_counter()
+    scenarios = load_scenarios(Path(val), val_limit)
+    store = build_feature_store(scenarios, build_dataclass(FeatureConfig, features),
+                                total=len(scenarios))
+    xy, conf = targets_as_predictions(path, store, max_targets=6)
+    result = {**split_metrics(xy, conf, store), "manifest_hash": stamp,
+              "eval_s": time.perf_counter() - started}
+    atomic_write_json(result_path, result)
+    return result
+
+
+
+def subset_shards(source: Path, out: Path, count: int) -> Path:
+    """Write an evenly spaced subset of ``count`` scenarios of a shard set to ``out``.
+
+    A ``count`` of at least the set's size keeps every scenario (a copy, so that the stages
+    after it read one fixed path).
+    """
+    from teachers.data.shards import (
+        ShardSetSpec,
+        iter_scenarios,
+        read_manifest,
+        write_scenario_shards,
+    )
+
+    manifest = read_manifest(source)
+    if manifest is None:
+        raise ConfigError(f"{source}: not a finished shard set (no manifest.json)")
+    total = int(manifest["num_rows"])
+    keep = set(np.linspace(0, total - 1, min(count, total)).round().astype(int).tolist())
+    spec = ShardSetSpec("scenarios", {"subset_of": source.name, "count": len(keep),
+                                      "rule": "evenly spaced"},
+                        {"source": config_hash(manifest)}, 1000)
+    stream = (sc for i, sc in enumerate(iter_scenarios(source)) if i in keep)
+    write_scenario_shards(stream, out, spec, overwrite=True)
+    return out
+
+
+def link_members(pred_dir: Path, members: Sequence[str], out: Path) -> Path:
+    """A prediction folder of ``members`` only (links to ``pred_dir/<member>``), for cluster.
+
+    The cluster stage takes every member folder of its predictions: this gives it the N
+    members of one draw.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    for mid in members:
+        link = out / mid
+        if not link.exists():
+            link.symlink_to((pred_dir / mid).resolve())
+    return out

@@ -1,0 +1,293 @@
+"""The study as a pipeline: an ablation config -> a pipeline file run by the pipeline runner.
+
+Stages (names by step; the step's wall time is summed over its stages' span in the report)::
+
+    data-import-{split}       teachers data import commonroad (when importing)
+    data-subset-{split}       teachers ablate subset (when *_scenarios > 0)
+    ensemble-member-{index}   teachers ensemble-train --member-index (one member each)
+    ensemble-record           teachers ensemble-train (records them all in ensemble.json)
+    ensemble-predict-...      teachers predict --members (one member, one split each)
+    ensemble-draw-...         teachers ablate link-members (N members of a draw, as links)
+    ensemble-cluster-...      teachers cluster (every J of train, every N draw of the report split)
+    eval-member-{member}      teachers ablate eval-member
+    eval-teacher-...          teachers ablate eval-teacher
+    run-{run}                 teachers ablate run-one (train + evaluate one table run)
+
+Besides ``pipeline.yaml`` the generator writes, under ``WORKDIR/ablate/``, the members' base
+config (``member.json``) and every run's full TrainConfig (``runs/<run>.json``); the runner
+fingerprints them as the stages' inputs, so a changed row re-runs that row only.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import shlex
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from teachers.ablate.config import AblationConfig
+from teachers.ablate.plan import plan_runs, run_order, set_dotted, targets_dir
+from teachers.ablate.report import STATE_NAME, read_json, write_outputs
+from teachers.data.shards import atomic_write_bytes, atomic_write_json
+
+PIPELINE_DIR = "ablate"
+#: Report step of each stage-name prefix (the ``steps_s`` of the state file).
+STEPS = (("data-", "data"), ("ensemble-", "ensemble"), ("eval-", "ensemble-eval"),
+         ("run-", "runs"))
+
+
+def data_paths(cfg: AblationConfig, workdir: Path) -> dict[str, Path]:
+    """Split -> the (absolute) shard set its models train or are evaluated on."""
+    data = cfg.data
+    names = ("train", "val", "test") if data.has_test else ("train", "val")
+    if data.train and data.val:
+        full = {"train": Path(data.train), "val": Path(data.val)}
+        if data.test:
+            full["test"] = Path(data.test)
+    else:
+        full = {split: workdir / "data" / f"{split}-full" for split in names}
+    limits = {"train": data.train_scenarios, "val": data.val_scenarios,
+              "test": data.test_scenarios}
+    return {split: (full[split] if not limits[split] else
+                    workdir / "data" / f"{split}-{limits[split]}").resolve()
+            for split in names}
+
+
+def eval_splits(paths: dict[str, Path]) -> list[tuple[str, str, int]]:
+    """``(name, shard set, limit)`` every model is evaluated on; the report split last."""
+    out = [("val", str(paths["val"]), 0)]
+    if "test" in paths:
+        out.append(("test", str(paths["test"]), 0))
+    return out
+
+
+def member_ids(cfg: AblationConfig, paths: dict[str, Path]) -> tuple[dict[str, Any], list[str]]:
+    """The members' base config values (no data paths) and their ids, in grid order."""
+    from teachers.ensemble.members import grid_members
+
+    base = copy.deepcopy(cfg.base)
+    for key, value in cfg.ensemble.overrides.items():
+        set_dotted(base, key, value)
+    with_data = copy.deepcopy(base)
+    set_dotted(with_data, "data.train", str(paths["train"]))
+    set_dotted(with_data, "data.val", str(paths["val"]))
+    members = grid_members(with_data, list(cfg.ensemble.seeds), list(cfg.ensemble.lrs),
+                           cfg.ensemble.members)
+    return base, [m.member_id for m in members]
+
+
+def _draws(cfg: AblationConfig, ids: Sequence[str]) -> list[tuple[str, int, int, int]]:
+    """``(split, N, J, offset)`` of every teacher-target set (train J study, report N study)."""
+    wanted = [("train", cfg.ensemble.members, j, 0) for j in sorted(set(cfg.teacher_numbers))]
+    wanted += [(cfg.report_split, n, 6, off) for n in sorted(set(cfg.member_numbers))
+               for off in cfg.member_offsets(n)]
+    return wanted
+
+
+class _Dumper(yaml.SafeDumper):
+    """Plain YAML: a list used twice is written twice, not as an anchor and alias."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        """Never write an alias."""
+        return True
+
+
+def _write_if_changed(path: Path, text: str) -> None:
+    if not path.exists() or path.read_text() != text:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(path, text.encode())
+
+
+def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
+    """Write the study's pipeline file (and the configs it names) under ``workdir/ablate``.
+
+    Returns:
+        The pipeline file, for :func:`teachers.pipeline.runner.load_pipeline`.
+    """
+    out = workdir / PIPELINE_DIR
+    paths = data_paths(cfg, workdir)
+    split_args = [a for name, path, _ in eval_splits(paths) for a in ("--split", f"{name}={path}")]
+    data_inputs = [str(p) for p in paths.values()]
+    report = str(paths[cfg.report_split])
+    stages: list[dict[str, Any]] = []
+    d = cfg.data
+    if not (d.train and d.val):
+        stages.append({
+            "name": "data-import-{split}", "sweep": {"split": list(paths)},
+            "run": ["data", "import", "commonroad", d.commonroad, "--split", "{split}",
+                    "--val-fraction", repr(d.val_fraction), "--test-fraction",
+                    repr(d.test_fraction), "--split-seed", str(d.split_seed), "--workers",
+                    str(d.workers), "--out", "{workdir}/data/{split}-full"],
+            "inputs": [d.commonroad], "outputs": ["{workdir}/data/{split}-full"]})
+    limits = {"train": d.train_scenarios, "val": d.val_scenarios, "test": d.test_scenarios}
+    for split in paths:
+        if limits[split]:
+            source = (Path(getattr(d, split)) if d.train and d.val else
+                      workdir / "data" / f"{split}-full")
+            stages.append({"name": f"data-subset-{split}",
+                           "run": ["ablate", "subset", str(source), "--count",
+                                   str(limits[split]), "--out", str(paths[split])],
+                           "inputs": [str(source)], "outputs": [str(paths[split])]})
+
+    base, ids = member_ids(cfg, paths)
+    member_config = out / "member.json"
+    _write_if_changed(member_config, json.dumps(base, indent=2, sort_keys=True) + "\n")
+    ens = "{workdir}/ensemble"
+    grid = ["ensemble-train", "--config", str(member_config), "--members",
+            str(cfg.ensemble.members), "--seeds", ",".join(map(str, cfg.ensemble.seeds)),
+            "--lrs", ",".join(map(repr, cfg.ensemble.lrs)), "--train", str(paths["train"]),
+            "--val", str(paths["val"]), "--out", ens, "--jobs", "1"]
+    grid_inputs = [str(member_config), str(paths["train"]), str(paths["val"])]
+    stages.append({"name": "ensemble-member-{index}",
+                   "sweep": [{"index": i, "member": mid} for i, mid in enumerate(ids)],
+                   "run": [*grid, "--member-index", "{index}"], "inputs": grid_inputs,
+                   "outputs": [f"{ens}/{{member}}/best.pt"]})
+    checkpoints = [f"{ens}/{mid}/best.pt" for mid in ids]
+    stages.append({"name": "ensemble-record", "run": grid,
+                   "inputs": [*grid_inputs, *checkpoints],
+                   "outputs": [f"{ens}/ensemble.json"]})
+    predicted = {"train": str(paths["train"]), cfg.report_split: report}
+    stages.append({"sweep": [{"split": s, "shards": p} for s, p in predicted.items()],
+                   "stages": [{
+                       "name": "ensemble-predict-{split}-{member}", "sweep": {"member": ids},
+                       "run": ["predict", "--ensemble", ens, "--shards", "{shards}", "--out",
+                               "{workdir}/predictions/{split}", "--members", "{member}",
+                               "--jobs", "1", "--overwrite"],
+                       "inputs": [f"{ens}/ensemble.json", f"{ens}/{{member}}/best.pt",
+                                  "{shards}"],
+                       "outputs": ["{workdir}/predictions/{split}/{member}"]}]})
+    for split, count, num_targets, offset in _draws(cfg, ids):
+        chosen = [ids[(offset + k) % len(ids)] for k in range(count)]
+        inputs = [f"{{workdir}}/predictions/{split}/{mid}" for mid in chosen]
+        pred_dir = f"{{workdir}}/predictions/{split}"
+        if count < len(ids):
+            draw = f"-o{offset}" if offset else ""
+            pred_dir = f"{{workdir}}/predictions/{split}-first{count}{draw}"
+            stages.append({"name": f"ensemble-draw-{split}-first{count}{draw}",
+                           "run": ["ablate", "link-members", "--predictions",
+                                   f"{{workdir}}/predictions/{split}", "--members",
+                                   ",".join(chosen), "--out", pred_dir],
+                           "inputs": inputs, "outputs": [pred_dir]})
+            inputs = [pred_dir, *inputs]
+        target = targets_dir(Path("{workdir}"), split, count, num_targets, offset)
+        stages.append({"name": f"ensemble-cluster-{target.name}",
+                       "run": ["cluster", "--predictions", pred_dir, "--J", str(num_targets),
+                               "--restarts", str(cfg.cluster_restarts), "--out", str(target),
+                               "--overwrite"],
+                       "inputs": inputs, "outputs": [str(target)]})
+    stages.append({"name": "eval-member-{member}", "sweep": {"member": ids},
+                   "run": ["ablate", "eval-member", f"{ens}/{{member}}", *split_args],
+                   "inputs": [f"{ens}/{{member}}/best.pt", *data_inputs[1:]],
+                   "outputs": [f"{ens}/{{member}}/result.json"]})
+    features = json.dumps(cfg.base.get("features", {}), sort_keys=True)
+    teachers = [targets_dir(Path("{workdir}"), cfg.report_split, n, 6, off).name
+                for n in sorted(set(cfg.member_numbers)) for off in cfg.member_offsets(n)]
+    stages.append({"name": "eval-teacher-{targets}", "sweep": {"targets": teachers},
+                   "run": ["ablate", "eval-teacher", "{workdir}/targets/{targets}",
+                           "--shards", report, "--features", features],
+                   "inputs": ["{workdir}/targets/{targets}", report],
+                   "outputs": ["{workdir}/targets/{targets}.result.json"]})
+    runs, _ = plan_runs(cfg, workdir, paths["train"], paths["val"])
+    points = []
+    for run in run_order(runs, cfg):
+        config = out / "runs" / f"{run.run_id}.json"
+        _write_if_changed(config, json.dumps(run.values, indent=2, sort_keys=True) + "\n")
+        points.append({"run": run.run_id, "config": str(config),
+                       "targets": run.values.get("data", {}).get("targets", "")})
+    stages.append({"name": "run-{run}", "sweep": points,
+                   "run": ["ablate", "run-one", "--config", "{config}", "--out",
+                           "{workdir}/runs/{run}", "--max-shift", str(cfg.max_shift),
+                           "--inconsistency-scenarios", str(cfg.inconsistency_scenarios),
+                           *split_args],
+                   "inputs": ["{config}", *data_inputs, "{targets}"],
+                   "outputs": ["{workdir}/runs/{run}/result.json"]})
+    spec = {"name": f"ablate: {cfg.name}", "workdir": str(workdir), "stages": stages}
+    path = out / "pipeline.yaml"
+    header = ("# Generated by `teachers ablate` from the ablation config; run it with\n"
+              f"#   teachers pipeline run {path} --jobs 2\n"
+              "# then write the report with `teachers ablate report CONFIG`.\n")
+    text = yaml.dump(spec, Dumper=_Dumper, sort_keys=False, width=96, default_flow_style=None,
+                     allow_unicode=True)
+    _write_if_changed(path, header + text)
+    return path
+
+
+def _step(name: str) -> str:
+    return next((step for prefix, step in STEPS if name.startswith(prefix)), "other")
+
+
+def _counts(paths: dict[str, Path], cfg: AblationConfig, workdir: Path) -> dict[str, int]:
+    from teachers.data.shards import read_manifest
+
+    d = cfg.data
+    counts = {}
+    for split, used in paths.items():
+        full = (Path(getattr(d, split)) if d.train and d.val else
+                workdir / "data" / f"{split}-full")
+        for name, path in ((f"{split}_full", full), (split, used)):
+            manifest = read_manifest(path)
+            counts[name] = int(manifest["num_rows"]) if manifest else 0
+    return counts
+
+
+def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
+                 echo: Callable[[str], None] = print, command: str = "",
+                 report: Path | None = None, figure: Path | None = None) -> str:
+    """Generate the study's pipeline, run what is not done (``jobs`` stages at once), report.
+
+    The state file (``ablate-state.json``: command, sessions, step times, data paths and
+    counts, members) is kept here for the report; what ran and what is current is the
+    runner's alone.
+
+    Returns:
+        The report's Markdown.
+    """
+    from teachers.pipeline.runner import load_pipeline, run_pipeline
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    state_path = workdir / STATE_NAME
+    state = read_json(state_path) or {}
+    state.pop("finished_at", None)
+    paths = data_paths(cfg, workdir)
+    _, ids = member_ids(cfg, paths)
+    state.update({"command": command or state.get("command", ""), "jobs": jobs,
+                  "sessions": [*state.get("sessions", []), {"start": time.time()}],
+                  "train": str(paths["train"]), "val": str(paths["val"]),
+                  "test": str(paths.get("test", "")), "report_split": cfg.report_split,
+                  "members": ids})
+    spans: dict[str, list[float]] = {}
+
+    def on_done(stage: Any, started: float, seconds: float) -> None:
+        span = spans.setdefault(_step(stage.name), [started, started + seconds])
+        span[0], span[1] = min(span[0], started), max(span[1], started + seconds)
+
+    pipeline = load_pipeline(ablation_pipeline(cfg, workdir))
+    echo(f"pipeline: {pipeline.workdir / PIPELINE_DIR / 'pipeline.yaml'}, "
+         f"{len(pipeline.stages)} stages on {jobs} jobs")
+    interrupted = True
+    try:
+        run_pipeline(pipeline, echo=echo, jobs=jobs, on_done=on_done)
+        interrupted = False
+    finally:
+        steps = dict(state.get("steps_s", {}))
+        for _, step in STEPS:
+            # The runs step of an interrupted session is left out (as before the runner).
+            if step in spans and not (interrupted and step == "runs"):
+                steps[step] = steps.get(step, 0.0) + spans[step][1] - spans[step][0]
+        state.update({"steps_s": steps, "counts": _counts(paths, cfg, workdir)})
+        state["sessions"][-1]["end"] = time.time()
+        atomic_write_json(state_path, state)
+    return write_outputs(cfg, workdir, report, figure)
+
+
+def command_line(argv: Sequence[str] | None = None) -> str:
+    """The command as typed (``teachers ...``), for the report."""
+    args = list(sys.argv if argv is None else argv)
+    return "teachers " + " ".join(shlex.quote(a) for a in args[1:])
+
