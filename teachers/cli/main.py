@@ -19,9 +19,12 @@ from teachers.cli import (
     data_commonroad,
     data_simulate,
     data_tools,
+    data_womd,
     ensemble,
     pipeline,
+    predictions,
     report,
+    targets,
     train_eval,
 )
 from teachers.errors import TeachersError
@@ -40,7 +43,7 @@ def data() -> None:
 
 @click.group(name="import")
 def data_import() -> None:
-    """Import a real dataset (av2, av1, commonroad) into scenario shards."""
+    """Import a real dataset (av2, av1, commonroad, womd) into scenario shards."""
 
 
 # The command tree, in pipeline order. Command modules define commands and import nothing of
@@ -48,6 +51,7 @@ def data_import() -> None:
 data_import.add_command(data_argoverse.import_av2)
 data_import.add_command(data_argoverse.import_av1)
 data_import.add_command(data_commonroad.commonroad)
+data_import.add_command(data_womd.import_womd)
 data.add_command(data_import)
 data.add_command(data_simulate.simulate)
 data.add_command(data_tools.inspect)
@@ -56,6 +60,8 @@ for command in (data, ensemble.ensemble_train, ensemble.predict, cluster.cluster
                 train_eval.train, train_eval.evaluate, data_tools.plot_teachers,
                 report.report, pipeline.pipeline, ablate.ablate):
     cli.add_command(command)
+cli.add_command(predictions.predictions)
+cli.add_command(targets.targets)
 
 
 def main() -> None:

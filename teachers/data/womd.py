@@ -1,0 +1,477 @@
+"""Waymo Open Motion Dataset adapter: scenario TFRecords -> one scenario per track to predict.
+
+Input: ``.tfrecord`` files (the official ``training.tfrecord-00000-of-01000`` names too), one
+``waymo.open_dataset.Scenario`` protocol buffer per record, read without TensorFlow: the
+framing and both CRCs by :mod:`teachers.data.tfrecord`, the message by the schema of
+:mod:`teachers.data.womd_proto`. ``PATH`` is one file or a directory searched recursively for
+``*.tfrecord*``.
+
+Windows are the dataset's own: ``history_steps = current_time_index + 1`` (11: 1.1 s) and the
+steps after it are the future (80: 8 s at 10 Hz); ``future_steps`` may ask for fewer (the rest
+stay as extra ground truth). ``timestamps_seconds`` must be 0.1 s apart (within 5 ms), which
+the recorded motion must confirm (:func:`teachers.data.timing.check_time_step`).
+
+Scenarios. Each entry of ``tracks_to_predict`` gives one scenario, id ``<scenario_id>/<track
+id>``, whose focal agent is that track (it must be valid at the current step) and whose agents
+are all tracks of the record, in record order, every state kept (invalid states are zeros).
+Object types map as TYPE_VEHICLE -> vehicle, TYPE_PEDESTRIAN -> pedestrian, TYPE_CYCLIST ->
+cyclist, TYPE_OTHER -> unknown; TYPE_UNSET (the proto calls it an error) is refused.
+
+Lanes are the ``lane`` map features (LaneCenter), lane id = feature id: polyline x/y in travel
+order, ``exit_lanes`` -> successors, ``entry_lanes`` -> predecessors (references to lanes not in
+the record are dropped and counted), and of the ``left_neighbors`` / ``right_neighbors`` (the
+schema keeps one per side) the one whose ``self`` segment is longest. A lane of one polyline
+point becomes a zero-length two-point lane, a lane of none is dropped (both counted). WOMD has
+no intersection attribute (``interpolating`` is false on every lane of the real sample, and its
+boundary-less lanes are not the junction ones), so ``is_intersection`` comes from the lane
+graph's geometry (:func:`teachers.data.lanes.junction_lanes`), as for CommonRoad 2018b. The
+graph is built once per record and cropped per focal agent to ``lane_radius_m`` around its
+current position. Road lines, road edges, stop signs, crosswalks, speed bumps and driveways
+have no place in the shard schema and are counted only.
+
+Dynamic map states (traffic signals) are summarised in ``source_ids``: the number of steps that
+carry them and, as ``signals_at_current``, each controlled lane's state at the current step
+(``{"<lane id>": "LANE_STATE_GO", ...}``); the per-step history is not kept.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from google.protobuf.message import DecodeError
+
+from teachers.data.base import SourceAdapter
+from teachers.data.lanes import LaneGraph, junction_lanes
+from teachers.data.schema import Scenario
+from teachers.data.shards import file_sha256
+from teachers.data.tfrecord import iter_records
+from teachers.data.timing import check_time_step, implied_time_step_s
+from teachers.data.womd_proto import enum_name, scenario_class
+from teachers.errors import (
+    DanglingReferenceError,
+    DuplicateIdError,
+    EmptyInputError,
+    InputFormatError,
+    InvalidValueError,
+    ProtoDecodeError,
+    TrackTooShortError,
+)
+
+logger = logging.getLogger(__name__)
+
+WOMD_SAMPLE_RATE_HZ = 10.0
+WOMD_TIME_STEP_S = 0.1
+#: Largest accepted deviation of a timestamp step from 0.1 s (the sample's: 5e-5 s).
+WOMD_TIME_STEP_TOLERANCE_S = 0.005
+WOMD_HISTORY_STEPS = 11
+WOMD_FUTURE_STEPS = 80
+
+#: ``Track.ObjectType`` number -> :data:`teachers.data.schema.OBJECT_TYPES` (0, unset, refused).
+WOMD_OBJECT_TYPES: dict[int, str] = {1: "vehicle", 2: "pedestrian", 3: "cyclist", 4: "unknown"}
+
+
+@dataclass(frozen=True)
+class WomdConfig:
+    """Settings of the WOMD import.
+
+    Attributes:
+        root: A TFRecord file, or a directory searched recursively for ``*.tfrecord*``.
+        lane_radius_m: Keep lanes whose centerline passes within this distance of the focal
+            agent's current position, metres, > 0.
+        future_steps: T, steps to predict, 1 .. the record's steps after the current one (80).
+    """
+
+    root: Path
+    lane_radius_m: float = 100.0
+    future_steps: int = WOMD_FUTURE_STEPS
+
+
+@dataclass
+class WomdStats:
+    """What an import read and kept, summed over records.
+
+    Attributes:
+        records: Scenario records read.
+        scenarios: Scenarios written (one per track to predict).
+        tracks: Tracks of the records.
+        valid_states: Valid object states of the records.
+        lanes: Lane map features of the records (all in the graphs, before cropping).
+        single_point_lanes: Lanes of one polyline point, kept as zero-length lanes.
+        empty_lanes: Lanes without polyline points, dropped.
+        external_refs_pruned: Entry/exit/neighbour references to lanes not in their record.
+        other_map_features: Map features that are not lanes, by kind (road_line, ...).
+    """
+
+    records: int = 0
+    scenarios: int = 0
+    tracks: int = 0
+    valid_states: int = 0
+    lanes: int = 0
+    single_point_lanes: int = 0
+    empty_lanes: int = 0
+    external_refs_pruned: int = 0
+    other_map_features: dict[str, int] = field(default_factory=dict)
+
+
+def find_tfrecords(root: Path) -> list[Path]:
+    """The TFRecord files of an import: ``root`` itself, or ``*.tfrecord*`` below it, sorted.
+
+    Raises:
+        InputFormatError: ``root`` does not exist.
+        EmptyInputError: A directory holds no ``*.tfrecord*`` file.
+    """
+    if root.is_file():
+        return [root]
+    if not root.is_dir():
+        raise InputFormatError(f"{root}: no such file or directory, expected a WOMD scenario "
+                               "TFRecord file or a directory of them")
+    files = sorted(p for p in root.rglob("*.tfrecord*") if p.is_file())
+    if not files:
+        raise EmptyInputError(f"{root}: no *.tfrecord* files found (searched recursively), "
+                              "expected WOMD scenario TFRecords such as "
+                              "training.tfrecord-00000-of-01000")
+    return files
+
+
+def read_scenario_protos(path: Path) -> Iterator[tuple[int, Any]]:
+    """Yield ``(record index, Scenario message)`` for every record of a TFRecord file.
+
+    Raises:
+        RecordFormatError: A record is truncated or fails a checksum.
+        ProtoDecodeError: A record's bytes are not a Scenario protocol buffer.
+    """
+    scenario_type = scenario_class()
+    for index, data in enumerate(iter_records(path)):
+        try:
+            message = scenario_type.FromString(data)
+        except (DecodeError, RuntimeError, ValueError, TypeError, IndexError) as err:
+            # The pure-Python parser can fail with any of these on garbage bytes.
+            raise ProtoDecodeError(f"{path}: record {index}: {len(data)} bytes that are not a "
+                                   f"waymo.open_dataset.Scenario message ({err})") from err
+        yield index, message
+
+
+def _neighbor_id(neighbors: Any, known: set[int]) -> tuple[int, int]:
+    # (chosen lane id or -1, references to lanes not in the record); longest self segment wins.
+    best, best_len, missing = -1, -1, 0
+    for nb in neighbors:
+        if nb.feature_id not in known:
+            missing += 1
+            continue
+        length = nb.self_end_index - nb.self_start_index
+        if length > best_len:
+            best, best_len = int(nb.feature_id), length
+    return best, missing
+
+
+def womd_lane_graph(proto: Any, where: str, stats: WomdStats | None = None) -> LaneGraph:
+    """Lane graph of every ``lane`` map feature of a Scenario message (see module docstring).
+
+    Args:
+        proto: The ``waymo.open_dataset.Scenario`` message.
+        where: File, record and scenario, for messages.
+        stats: Counts to add to (lanes, padded and dropped lanes, pruned references).
+
+    Returns:
+        The graph; ``external_refs_pruned`` counts entry, exit and neighbour references to lanes
+        that are not in the record.
+
+    Raises:
+        DuplicateIdError: Two lanes share a feature id.
+        InvalidValueError: A polyline holds NaN or inf.
+    """
+    stats = stats if stats is not None else WomdStats()
+    lanes = []
+    for feature in proto.map_features:
+        kind = feature.WhichOneof("feature_data")
+        if kind == "lane":
+            lanes.append(feature)
+        else:
+            name = kind or "unset"
+            stats.other_map_features[name] = stats.other_map_features.get(name, 0) + 1
+    stats.lanes += len(lanes)
+    kept, lines = [], []
+    for feature in lanes:
+        points = np.array([(p.x, p.y) for p in feature.lane.polyline], np.float64).reshape(-1, 2)
+        if len(points) == 0:
+            stats.empty_lanes += 1
+            logger.debug("%s: lane %d has no polyline point, dropped", where, feature.id)
+            continue
+        if len(points) == 1:
+            stats.single_point_lanes += 1
+            points = np.repeat(points, 2, axis=0)
+        kept.append(feature)
+        lines.append(points)
+    lane_ids = np.array([f.id for f in kept], np.int64)
+    known = set(lane_ids.tolist())
+    successors = [np.array(f.lane.exit_lanes, np.int64) for f in kept]
+    predecessors = [np.array(f.lane.entry_lanes, np.int64) for f in kept]
+    left: list[int] = []
+    right: list[int] = []
+    missing = 0
+    for feature in kept:
+        for side, out in ((feature.lane.left_neighbors, left),
+                          (feature.lane.right_neighbors, right)):
+            lane_id, unknown = _neighbor_id(side, known)
+            out.append(lane_id)
+            missing += unknown
+    neighbors = [np.array([n.feature_id for n in (*f.lane.left_neighbors,
+                                                   *f.lane.right_neighbors)], np.int64)
+                 for f in kept]
+
+    def flat(arrays: list[np.ndarray], empty: np.ndarray) -> np.ndarray:
+        return np.concatenate(arrays) if arrays else empty
+
+    def counts(arrays: list[np.ndarray]) -> np.ndarray:
+        return np.array([len(a) for a in arrays], np.int64)
+
+    no_refs = np.zeros(0, np.int64)
+    if len(set(lane_ids.tolist())) == len(lane_ids):
+        is_intersection = junction_lanes(lane_ids, lines, successors, predecessors, neighbors)
+    else:
+        is_intersection = np.zeros(len(lane_ids), np.bool_)  # build() names the duplicate
+    graph = LaneGraph.build(
+        where, lane_ids, flat(lines, np.zeros((0, 2), np.float64)), counts(lines),
+        flat(successors, no_refs), counts(successors), flat(predecessors, no_refs),
+        counts(predecessors), np.array(left, np.int64), np.array(right, np.int64),
+        is_intersection, source_lane_ids=[str(i) for i in lane_ids.tolist()])
+    pruned = graph.external_refs_pruned + missing
+    stats.external_refs_pruned += pruned
+    if pruned:
+        logger.debug("%s: dropped %d reference(s) to lanes not in the record", where, pruned)
+    return graph
+
+
+@dataclass(frozen=True)
+class WomdTracks:
+    """The tracks of one Scenario message as arrays: ``A`` tracks, ``W`` steps.
+
+    Attributes:
+        track_ids: ``A`` track ids as text, unique.
+        object_types: ``A`` entries of :data:`~teachers.data.schema.OBJECT_TYPES`.
+        xy_m: ``[A, W, 2]`` float64 box centres, metres (zeros where invalid).
+        heading_rad: ``[A, W]`` float32.
+        velocity_mps: ``[A, W, 2]`` float32.
+        valid: ``[A, W]`` bool.
+    """
+
+    track_ids: list[str]
+    object_types: list[str]
+    xy_m: np.ndarray
+    heading_rad: np.ndarray
+    velocity_mps: np.ndarray
+    valid: np.ndarray
+
+
+def womd_tracks(proto: Any, where: str) -> WomdTracks:
+    """Every track of a Scenario message, checked (ids, types, state counts, finite values).
+
+    Raises:
+        EmptyInputError: No tracks or no timestamps.
+        DuplicateIdError: Two tracks share an id.
+        InvalidValueError: An unset or unknown object type, or a NaN/inf in a valid state.
+        InputFormatError: A track's state count differs from the number of timestamps.
+    """
+    num_steps = len(proto.timestamps_seconds)
+    if not proto.tracks or not num_steps:
+        raise EmptyInputError(f"{where}: {len(proto.tracks)} tracks and {num_steps} timestamps, "
+                              "expected both > 0")
+    track_ids = [str(track.id) for track in proto.tracks]
+    if len(set(track_ids)) != len(track_ids):
+        dup = next(t for t in track_ids if track_ids.count(t) > 1)
+        raise DuplicateIdError(f"{where}: track id {dup} occurs twice, expected unique ids")
+    object_types = []
+    for track in proto.tracks:
+        if track.object_type not in WOMD_OBJECT_TYPES:
+            name = enum_name("Track", "ObjectType", track.object_type)
+            raise InvalidValueError(f"{where}: track {track.id} has object_type {name}, "
+                                    "expected one of TYPE_VEHICLE, TYPE_PEDESTRIAN, "
+                                    "TYPE_CYCLIST, TYPE_OTHER")
+        if len(track.states) != num_steps:
+            raise InputFormatError(f"{where}: track {track.id} has {len(track.states)} states, "
+                                   f"expected one per timestamp ({num_steps})")
+        object_types.append(WOMD_OBJECT_TYPES[track.object_type])
+    values = np.array([[(s.center_x, s.center_y, s.heading, s.velocity_x, s.velocity_y)
+                        for s in track.states] for track in proto.tracks], np.float64)
+    valid = np.array([[s.valid for s in track.states] for track in proto.tracks], np.bool_)
+    values[~valid] = 0.0
+    bad = ~np.isfinite(values).all(axis=-1)
+    if bad.any():
+        track, step = (int(v) for v in np.argwhere(bad)[0])
+        raise InvalidValueError(f"{where}: track {track_ids[track]} has NaN or inf in its state "
+                                f"at step {step}, expected finite values")
+    return WomdTracks(track_ids=track_ids, object_types=object_types,
+                      xy_m=values[..., :2].copy(), heading_rad=values[..., 2].astype(np.float32),
+                      velocity_mps=values[..., 3:5].astype(np.float32), valid=valid)
+
+
+def _check_timestamps(timestamps_s: np.ndarray, where: str) -> None:
+    steps = np.diff(timestamps_s)
+    off = np.abs(steps - WOMD_TIME_STEP_S) > WOMD_TIME_STEP_TOLERANCE_S
+    if off.any():
+        first = int(np.argmax(off))
+        raise InvalidValueError(f"{where}: timestamps_seconds[{first}..{first + 1}] are "
+                                f"{steps[first]:.6g} s apart, expected {WOMD_TIME_STEP_S} s "
+                                f"(10 Hz) within {WOMD_TIME_STEP_TOLERANCE_S} s")
+
+
+def _signals_at(proto: Any, step: int) -> dict[str, str]:
+    if step >= len(proto.dynamic_map_states):
+        return {}
+    return {str(state.lane): enum_name("TrafficSignalLaneState", "State", state.state)
+            for state in proto.dynamic_map_states[step].lane_states}
+
+
+def womd_scenarios(proto: Any, path: Path, record_index: int, config: WomdConfig,
+                   stats: WomdStats | None = None) -> list[Scenario]:
+    """The scenarios of one Scenario message: one per track to predict.
+
+    Args:
+        proto: The ``waymo.open_dataset.Scenario`` message.
+        path: Its TFRecord file (stored as the scenarios' source file).
+        record_index: Its record in the file.
+        config: Future steps and lane radius.
+        stats: Counts to add to.
+
+    Returns:
+        Validated scenarios, in ``tracks_to_predict`` order.
+
+    Raises:
+        InputFormatError: Any of its subclasses, naming file, record, scenario and track.
+    """
+    stats = stats if stats is not None else WomdStats()
+    scenario_id = proto.scenario_id
+    where = f"{path}: record {record_index}: scenario {scenario_id or '<no id>'}"
+    if not scenario_id:
+        raise InputFormatError(f"{where}: the Scenario has no scenario_id, expected one")
+    tracks = womd_tracks(proto, where)
+    num_tracks, num_steps = tracks.valid.shape
+    current = int(proto.current_time_index)
+    if not 1 <= current < num_steps:
+        raise InvalidValueError(f"{where}: current_time_index {current}, expected in [1, "
+                                f"{num_steps - 1}] for {num_steps} timestamps")
+    history, future = current + 1, config.future_steps
+    if num_steps - history < future:
+        raise TrackTooShortError(f"{where}: {num_steps - history} steps after the current one "
+                                 f"(index {current}), expected at least future_steps = {future}")
+    _check_timestamps(np.array(proto.timestamps_seconds, np.float64), where)
+    speed = np.hypot(tracks.velocity_mps[..., 0], tracks.velocity_mps[..., 1])
+    check_time_step(WOMD_TIME_STEP_S, implied_time_step_s(tracks.xy_m, tracks.valid, speed),
+                    f"{where}: timestamps_seconds")
+    if not proto.tracks_to_predict:
+        logger.debug("%s: no tracks_to_predict, no scenario", where)
+    graph = womd_lane_graph(proto, where, stats)
+    sdc = int(proto.sdc_track_index)
+    common = {
+        "scenario_id": scenario_id,
+        "record_index": record_index,
+        "current_time_index": current,
+        "sdc_track_id": tracks.track_ids[sdc] if 0 <= sdc < num_tracks else None,
+        "objects_of_interest": [int(i) for i in proto.objects_of_interest],
+        "num_dynamic_map_states": len(proto.dynamic_map_states),
+        "signals_at_current": _signals_at(proto, current),
+    }
+    scenarios, seen = [], set()
+    for required in proto.tracks_to_predict:
+        index = int(required.track_index)
+        if not 0 <= index < num_tracks:
+            raise DanglingReferenceError(f"{where}: tracks_to_predict names track index {index}, "
+                                         f"expected one of the {num_tracks} tracks")
+        track_id = tracks.track_ids[index]
+        if index in seen:
+            raise DuplicateIdError(f"{where}: track {track_id} is in tracks_to_predict twice, "
+                                   "expected each once")
+        seen.add(index)
+        if not tracks.valid[index, current]:
+            raise TrackTooShortError(f"{where}: track to predict {track_id} is not valid at the "
+                                     f"current step {current}, expected a valid state there")
+        scenarios.append(Scenario(
+            scenario_id=f"{scenario_id}/{track_id}",
+            dataset="womd",
+            source_file=str(path.resolve()),
+            source_ids={**common, "track_id": track_id, "track_index": index,
+                        "difficulty": enum_name("RequiredPrediction", "DifficultyLevel",
+                                                required.difficulty)},
+            sample_rate_hz=WOMD_SAMPLE_RATE_HZ,
+            history_steps=history,
+            future_steps=future,
+            track_ids=tracks.track_ids,
+            object_types=tracks.object_types,
+            xy_m=tracks.xy_m,
+            heading_rad=tracks.heading_rad,
+            velocity_mps=tracks.velocity_mps,
+            valid=tracks.valid,
+            focal_index=index,
+            lanes=graph.crop(tracks.xy_m[index, current], config.lane_radius_m),
+        ))
+    stats.records += 1
+    stats.tracks += num_tracks
+    stats.valid_states += int(tracks.valid.sum())
+    stats.scenarios += len(scenarios)
+    return scenarios
+
+
+class WomdAdapter(SourceAdapter):
+    """Waymo Open Motion Dataset: one scenario per track to predict of every record.
+
+    Attributes:
+        stats: What the import read so far (see :class:`WomdStats`).
+    """
+
+    name = "womd"
+
+    def __init__(self, config: WomdConfig) -> None:
+        """Set up the adapter.
+
+        Args:
+            config: Input path and settings; checked here.
+
+        Raises:
+            InvalidValueError: A setting is out of range.
+        """
+        if not math.isfinite(config.lane_radius_m) or config.lane_radius_m <= 0:
+            raise InvalidValueError(f"lane_radius_m={config.lane_radius_m}, expected a finite "
+                                    "number > 0")
+        if isinstance(config.future_steps, bool) or config.future_steps < 1:
+            raise InvalidValueError(f"future_steps={config.future_steps}, expected >= 1")
+        self.cfg = config
+        self.stats = WomdStats()
+        self._files: list[Path] | None = None
+
+    def input_files(self) -> list[Path]:
+        """The TFRecord files, sorted (see :func:`find_tfrecords`)."""
+        if self._files is None:
+            self._files = find_tfrecords(self.cfg.root)
+        return self._files
+
+    def input_fingerprints(self) -> dict[str, str]:
+        """Path relative to the root (the file name for a file root) -> sha256."""
+        root = self.cfg.root
+        return {(p.name if root.is_file() else p.relative_to(root).as_posix()): file_sha256(p)
+                for p in self.input_files()}
+
+    def config(self) -> dict[str, Any]:
+        """Settings that change the output (the root path does not)."""
+        return {"lane_radius_m": self.cfg.lane_radius_m, "future_steps": self.cfg.future_steps}
+
+    def scenarios(self) -> Iterator[Scenario]:
+        """Yield the scenarios of every record of every file, in file and record order.
+
+        Raises:
+            InputFormatError: Any of its subclasses on the first bad record.
+        """
+        for path in self.input_files():
+            for index, proto in read_scenario_protos(path):
+                yield from womd_scenarios(proto, path, index, self.cfg, self.stats)
+        if self.stats.records and not self.stats.scenarios:
+            logger.warning("womd: %d record(s) without any track to predict",
+                           self.stats.records)
+        logger.info("womd: %d scenario(s) from %d record(s); %d lane(s), %d reference(s) to "
+                    "lanes outside their record dropped", self.stats.scenarios,
+                    self.stats.records, self.stats.lanes, self.stats.external_refs_pruned)
