@@ -5,7 +5,8 @@ only parts whose cost grows with the number of restarts. Written for numba (nopy
 no fastmath, so every float operation runs in a fixed order and results are bit-reproducible);
 compiled on first use (about 20 s) and cached on disk: next to this file, in numba's
 per-user cache where the package directory is read-only, or in ``NUMBA_CACHE_DIR``.
-``python -m teachers.cluster.kernels`` compiles them ahead (the Dockerfile does).
+``python -P -m teachers.cluster.kernels`` compiles them ahead (the Dockerfile does; ``-P`` keeps a
+source checkout in the working directory off ``sys.path``, so the installed package is compiled).
 
 Layout: the points of one scenario are ``y [d, P]`` (dimension-major), so the innermost loops
 run over the ``P`` points with unit stride and vectorise. Distances are squared Euclidean,
