@@ -1,0 +1,113 @@
+"""Summarise a seeded study: choose on val, report on test, verdicts beyond twice the SE.
+
+Reads ``STUDY/eval/{val,test}/<variant>-s<seed>/metrics.json`` (written by ``teachers
+evaluate --name <variant>-s<seed>``, as pipelines/studies/*.yaml do), groups the runs by
+variant, and prints two Markdown tables:
+
+1. val: every variant, mean ± std over seeds, with brier-minFDE6 - minFDE6, the cost of the
+   probability given to the best mode (0 for a certain, right score; 0.69 for uniform over six);
+2. test: only the variant chosen on val (lowest mean ``--select`` metric) and the
+   ``--baseline`` variant, with the difference and its verdict. A difference counts only beyond
+   twice its standard error (independent seeds: sqrt(se_a^2 + se_b^2)); otherwise it is "within
+   noise".
+
+    python bench/summarize_study.py runs/study-cls-temperature --baseline t5.0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+METRICS = ("min_fde_1", "min_fde_6", "brier_min_fde_6", "mr_6")
+_RUN = re.compile(r"^(?P<variant>.+)-s(?P<seed>\d+)$")
+
+
+def read_split(study: Path, split: str) -> dict[str, dict[int, dict[str, float]]]:
+    """Variant -> seed -> metrics row, from ``study/eval/<split>/*/metrics.json``."""
+    out: dict[str, dict[int, dict[str, float]]] = {}
+    for path in sorted((study / "eval" / split).glob("*/metrics.json")):
+        rows = json.loads(path.read_text())["rows"]
+        for name, row in rows.items():
+            match = _RUN.match(name)
+            if match is None:
+                raise SystemExit(f"{path}: row {name!r} is not named <variant>-s<seed>")
+            row = dict(row)
+            row["margin"] = row["brier_min_fde_6"] - row["min_fde_6"]
+            out.setdefault(match["variant"], {})[int(match["seed"])] = row
+    return out
+
+
+def stats(values: Sequence[float]) -> tuple[float, float, float]:
+    """Mean, sample standard deviation and standard error of the mean."""
+    n = len(values)
+    mean = sum(values) / n
+    std = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1)) if n > 1 else 0.0
+    return mean, std, std / math.sqrt(n)
+
+
+def verdict(diff: float, se: float) -> str:
+    """``better``/``worse`` (lower is better) beyond 2 SE, else ``within noise``."""
+    if abs(diff) <= 2 * se:
+        return "within noise"
+    return "better" if diff < 0 else "worse"
+
+
+def table(split: dict[str, dict[int, dict[str, float]]], variants: Sequence[str]) -> list[str]:
+    cols = (*METRICS, "margin")
+    lines = ["| variant | seeds | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
+    for variant in variants:
+        runs = split[variant]
+        cells = []
+        for col in cols:
+            mean, std, _ = stats([runs[s][col] for s in sorted(runs)])
+            cells.append(f"{mean:.3f} ± {std:.3f}")
+        lines.append(f"| {variant} | {len(runs)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("study", type=Path)
+    parser.add_argument("--baseline", required=True, help="Variant the chosen one is judged "
+                        "against (e.g. t5.0).")
+    parser.add_argument("--select", default="brier_min_fde_6", choices=METRICS,
+                        help="Val metric the variant is chosen by (lowest mean).")
+    parser.add_argument("--min-seeds", type=int, default=3)
+    args = parser.parse_args()
+    val, test = read_split(args.study, "val"), read_split(args.study, "test")
+    if args.baseline not in val:
+        sys.exit(f"{args.study}: no val runs of the baseline {args.baseline!r}")
+    short = {v: len(r) for v, r in val.items() if len(r) < args.min_seeds}
+    if short:
+        sys.exit(f"{args.study}: variants with fewer than {args.min_seeds} finished seeds on "
+                 f"val: {short}")
+    variants = sorted(val, key=lambda v: stats([r[args.select] for r in val[v].values()])[0])
+    chosen = variants[0]
+    print(f"## val ({args.study}): every variant, mean ± std over seeds\n")
+    print("\n".join(table(val, variants)))
+    print(f"\nChosen on val by mean {args.select}: **{chosen}**.\n")
+    shown = [chosen] if chosen == args.baseline else [chosen, args.baseline]
+    missing = [v for v in shown if set(test.get(v, {})) != set(val[v])]
+    if missing:
+        sys.exit(f"{args.study}: test runs missing for {missing}")
+    print(f"## test: the variant chosen on val against the baseline {args.baseline}\n")
+    print("\n".join(table(test, shown)))
+    if chosen != args.baseline:
+        print(f"\n| metric | {chosen} - {args.baseline} | 2 SE | verdict |\n|---|---|---|---|")
+        for col in (*METRICS, "margin"):
+            a = stats([r[col] for r in test[chosen].values()])
+            b = stats([r[col] for r in test[args.baseline].values()])
+            diff, se = a[0] - b[0], math.sqrt(a[2] ** 2 + b[2] ** 2)
+            print(f"| {col} | {diff:+.3f} | {2 * se:.3f} | {verdict(diff, se)} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
