@@ -24,13 +24,19 @@ from teachers.data.dataset import FeatureStore, build_feature_store
 from teachers.data.features import FeatureConfig, to_source
 from teachers.data.schema import Scenario
 from teachers.data.shards import atomic_write_bytes, atomic_write_json
+from teachers.errors import NoFutureError
 from teachers.metrics.consistency import temporal_inconsistency
+from teachers.metrics.horizons import horizon_steps, metrics_at_horizons
 from teachers.models.inference import predict_store
 from teachers.models.misc import MISCModel
 from teachers.train.validate import displacement_metrics
 
 METRIC_ORDER = ("min_ade_1", "min_fde_1", "mr_1", "min_ade_6", "min_fde_6", "mr_6",
                 "brier_min_fde_6")
+#: Metrics shown per horizon (``min_fde_6@3s`` ...) in the Markdown table; metrics.json has all.
+HORIZON_COLUMNS = ("min_ade_6", "min_fde_6", "mr_6")
+#: Waymo Open Motion's reporting horizons, seconds, used by default on WOMD scenarios.
+WOMD_HORIZONS_S = (3.0, 5.0, 8.0)
 
 
 def inconsistency_curve(model: MISCModel, scenarios: list[Scenario], features: FeatureConfig,
@@ -69,6 +75,9 @@ def write_report(out_dir: Path, rows: dict[str, dict[str, float]], extra: dict[s
     """Write ``metrics.json`` and ``metrics.md`` under ``out_dir``; return the Markdown."""
     columns = list(METRIC_ORDER) + sorted({k for r in rows.values() for k in r
                                            if k.startswith("inconsistency")})
+    columns += sorted({k for r in rows.values() for k in r if "@" in k and
+                       k.split("@")[0] in HORIZON_COLUMNS},
+                      key=lambda k: (float(k.split("@")[1].rstrip("s")), k))
     table = markdown_table(rows, columns)
     atomic_write_json(out_dir / "metrics.json", {"rows": rows, **extra})
     atomic_write_bytes(out_dir / "metrics.md", table.encode())
@@ -108,11 +117,28 @@ def targets_as_predictions(path: Path, store: FeatureStore, max_targets: int,
     return xy, conf / conf.sum(axis=1, keepdims=True)
 
 
+def refuse_without_future(scenarios: list[Scenario], shards: Path) -> None:
+    """Raise where a scenario has no ground-truth future (the Argoverse 2 test split).
+
+    Raises:
+        NoFutureError: Naming the shard set, how many and the first such scenario.
+    """
+    from teachers.data.argoverse2 import has_future
+
+    blind = [sc.scenario_id for sc in scenarios if not has_future(sc)]
+    if blind:
+        raise NoFutureError(f"{shards}: {len(blind)} of {len(scenarios)} scenarios have no "
+                            f"future to evaluate against (e.g. {blind[0]}, an Argoverse 2 "
+                            "test scenario); predict them and write a submission with "
+                            "`teachers predictions export --av2-submission` instead")
+
+
 def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
                          max_shift: int = 5, limit: int = 0,
                          av2_submission: Path | None = None,
                          device: str = "cpu", targets: list[Path] | None = None,
-                         names: list[str] | None = None) -> str:
+                         names: list[str] | None = None,
+                         horizons_s: tuple[float, ...] | None = None) -> str:
     """Evaluate checkpoints on a shard set; write the report; return its Markdown table.
 
     Args:
@@ -125,6 +151,9 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         device: Where to run.
         targets: Teacher-target shard sets evaluated as predictions (one row each).
         names: Row names for ``checkpoints`` then ``targets`` (default: derived from paths).
+        horizons_s: Also report minADE/minFDE/MR at these horizons, seconds (``min_fde_6@3s``;
+            horizons beyond the models' T are left out). None: Waymo Open Motion's 3, 5 and
+            8 s where every scenario is a WOMD one, else none.
     """
     from teachers.data.shards import load_scenarios
     from teachers.data.targets import num_targets_of
@@ -132,12 +161,28 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
     from teachers.train.checkpoint import model_from_checkpoint
 
     scenarios = load_scenarios(shards, limit)
+    refuse_without_future(scenarios, shards)
+    if horizons_s is None:
+        womd = bool(scenarios) and all(sc.dataset == "womd" for sc in scenarios)
+        horizons_s = WOMD_HORIZONS_S if womd else ()
+    rate = scenarios[0].sample_rate_hz if scenarios else 10.0
+
+    def at_horizons(pred: np.ndarray, probs: np.ndarray, store: FeatureStore
+                    ) -> dict[str, float]:
+        steps = [h for h in horizon_steps(horizons_s, rate) if h <= pred.shape[2]]
+        if not steps:
+            return {}
+        return metrics_at_horizons(
+            pred, store.arrays["future_xy_m"], probs, store.arrays["future_valid"], steps,
+            sample_rate_hz=rate, top_ks=tuple(k for k in (1, 6) if k <= pred.shape[1]))
+
     rows: dict[str, dict[str, float]] = {}
     for index, path in enumerate(checkpoints):
         model, cfg = model_from_checkpoint(path, device)
         store = build_feature_store(scenarios, cfg.features, total=len(scenarios))
         pred, probs = predict_store(model, store, device=device)
         row = displacement_metrics(pred, probs, store)
+        row.update(at_horizons(pred, probs, store))
         if max_shift:
             for shift, value in inconsistency_curve(model, scenarios, cfg.features, max_shift,
                                                     device=device).items():
@@ -155,7 +200,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         xy, conf = targets_as_predictions(path, store, num_targets_of(path))
         index = len(checkpoints) + offset
         name = names[index] if names and index < len(names) else f"ensemble ({path.name})"
-        rows[name] = displacement_metrics(xy, conf, store)
+        rows[name] = {**displacement_metrics(xy, conf, store), **at_horizons(xy, conf, store)}
     return write_report(out_dir, rows, {"shards": str(shards), "num_scenarios": len(scenarios),
                                         "checkpoints": [str(p) for p in checkpoints],
                                         "targets": [str(p) for p in targets or []]})

@@ -60,12 +60,16 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
               help="Teacher-target shards to evaluate as predictions (repeatable).")
 @click.option("--ensemble", "ensemble_dir", type=click.Path(exists=True, file_okay=False,
               path_type=Path), help="Add a row per member of this ensemble directory.")
+@click.option("--horizon-s", "horizons_s", multiple=True, type=click.FloatRange(min=0.0,
+              min_open=True), help="Also report minADE/minFDE/MR at this horizon, seconds "
+              "(repeatable; default: 3, 5, 8 s on Waymo Open Motion scenarios, else none).")
 @click.option("--name", "names", multiple=True,
               help="Row names, in order: ensemble members, checkpoints, then targets.")
 @device_option()
 def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shift: int,
              limit: int, av2_submission: Path | None, targets: tuple[Path, ...],
-             ensemble_dir: Path | None, names: tuple[str, ...], device: str) -> None:
+             ensemble_dir: Path | None, horizons_s: tuple[float, ...], names: tuple[str, ...],
+             device: str) -> None:
     """Report minADE/minFDE/MR at K=1 and K=6, brier-minFDE6 and temporal inconsistency.
 
     Rows: each member of --ensemble, each --checkpoint, each --targets set (the clustered
@@ -84,6 +88,7 @@ def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shi
                                  param_hint="--name")
     table = evaluate_checkpoints(paths, shards, out_dir, max_shift=max_shift,
                                  limit=limit, av2_submission=av2_submission, device=device,
-                                 targets=list(targets), names=list(names) or None)
+                                 targets=list(targets), names=list(names) or None,
+                                 horizons_s=tuple(horizons_s) or None)
     click.echo(table)
     click.echo(f"wrote {out_dir / 'metrics.json'} and {out_dir / 'metrics.md'}")

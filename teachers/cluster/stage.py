@@ -8,15 +8,22 @@ Input (see :mod:`teachers.data.predictions`)::
 Output (see :mod:`teachers.data.targets`)::
 
     TARGETS/shard-NNNNN.parquet             J targets per scenario of prediction shard NNNNN
-    TARGETS/manifest.json                   kind "targets": config (J, method, seed, ...),
-                                            inputs = sha256 of every member's manifest
+    TARGETS/manifest.json                   kind "targets": config (J, method, seed, T,
+                                            targets version, ...), inputs = sha256 of every
+                                            member's manifest; sample_rate_hz and
+                                            member_modes (member id -> K) beside them
 
 For every shard index the members' shards are read and validated
 (:func:`~teachers.data.predictions.read_prediction_shard`: NaN, negative scores, scores
 not summing to 1, duplicate rows and schema drift raise its named errors), stacked, and each
 trajectory gets the weight ``score / number of members that predicted the scenario``, so a
-scenario's weights sum to 1. The scenarios are clustered ``chunk_size`` at a time (bounded
-memory) by :func:`~teachers.cluster.kmeans.weighted_kmeans` or
+scenario's weights sum to 1. Members may predict different numbers of modes (other
+backbones, imported submissions, see :mod:`teachers.data.import_predictions`): their modes
+are pooled side by side, and for members of equal K the result is what it always was. They
+must agree on T, on each scenario's focal frame (which the targets record, so they can be
+moved to the world frame) and on the sample rate where their manifests record one.
+The scenarios are clustered ``chunk_size`` at a time (bounded memory) by
+:func:`~teachers.cluster.kmeans.weighted_kmeans` or
 :func:`~teachers.cluster.aggregate.endpoint_nms`, and the targets written atomically.
 
 Missing members: a member directory without a finished manifest, a member without shard
@@ -27,8 +34,8 @@ warning and clusters the members present (their weights renormalised as above).
 
 A scenario with fewer distinct trajectories than ``J`` gets fewer targets (the rest of its
 slots are empty, see :mod:`teachers.cluster.kmeans`); the count is logged and kept in the
-manifest. A target set of another ``J`` than the trainer wants is the trainer's business
-(:func:`~teachers.data.targets.load_targets` takes ``max_targets``).
+manifest. A target set of another ``J`` than the trainer wants is the trainer's business: a
+J above the student's K is refused when training starts, a smaller one leaves slots empty.
 
 Resumable: a shard already under its final name (same spec) is kept, since its bytes are
 what a fresh run writes; shards missing from a finished set are rebuilt. A directory holding
@@ -54,7 +61,7 @@ import pyarrow.parquet as pq
 from teachers.cluster.aggregate import endpoint_nms
 from teachers.cluster.config import ClusterConfig, Method
 from teachers.cluster.kmeans import ClusterResult, weighted_kmeans
-from teachers.data.predictions import read_prediction_shard, stack_members
+from teachers.data.predictions import EnsembleChunk, read_prediction_shard, stack_members
 from teachers.data.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
@@ -63,7 +70,7 @@ from teachers.data.shards import (
     read_manifest,
     shard_paths,
 )
-from teachers.data.targets import TeacherTargets, write_targets
+from teachers.data.targets import TARGETS_VERSION, TeacherTargets, write_targets
 from teachers.errors import (
     EmptyInputError,
     InputFormatError,
@@ -110,6 +117,7 @@ class _ShardJob:
     out_path: Path
     future_steps: int
     config: ClusterConfig
+    sample_rate_hz: float | None = None
 
 
 def cluster_chunk(traj_xy_m: np.ndarray, weights: np.ndarray, config: ClusterConfig
@@ -131,9 +139,24 @@ def _shard_inputs(job: _ShardJob) -> tuple[list[str], np.ndarray, np.ndarray]:
     """One shard's stacked members.
 
     Returns:
-        Its ``S`` scenario ids, ``[S, N*K, T, 2]`` trajectories (metres, agent frame) and
-        ``[S, N*K]`` weights (scores / members present).
+        Its ``S`` scenario ids, ``[S, P, T, 2]`` trajectories (metres, agent frame; ``P`` the
+        members' modes pooled, ``N*K`` for equal K) and ``[S, P]`` weights (scores / members
+        present).
     """
+    chunk = _stacked(job)
+    traj, weights = _pooled(chunk)
+    return list(chunk.scenario_ids), traj, weights
+
+
+def _pooled(chunk: EnsembleChunk) -> tuple[np.ndarray, np.ndarray]:
+    """``[S, P, T, 2]`` trajectories and ``[S, P]`` weights (scores / members present)."""
+    traj, probs = chunk.pooled()
+    present = chunk.present.sum(axis=1)
+    return traj, probs.astype(np.float64) / np.maximum(present, 1)[:, None]
+
+
+def _stacked(job: _ShardJob) -> EnsembleChunk:
+    """One shard's members, read, checked and stacked."""
     where = _where(job)
     preds = []
     for member_id, path in job.inputs:
@@ -147,11 +170,7 @@ def _shard_inputs(job: _ShardJob) -> tuple[list[str], np.ndarray, np.ndarray]:
         log.warning("%s: %d of %d scenarios lack some members; clustering the members present",
                     job.out_path.name, int((~chunk.present.all(axis=1)).sum()),
                     len(chunk.scenario_ids))
-    s, n, k, t, _ = chunk.pred_xy_m.shape
-    present = chunk.present.sum(axis=1)
-    weights = chunk.probs.astype(np.float64) / np.maximum(present, 1)[:, None, None]
-    return (list(chunk.scenario_ids), chunk.pred_xy_m.reshape(s, n * k, t, 2),
-            weights.reshape(s, n * k))
+    return chunk
 
 
 def read_cluster_inputs(pred_dir: Path, allow_missing_members: bool = False
@@ -174,7 +193,9 @@ def read_cluster_inputs(pred_dir: Path, allow_missing_members: bool = False
 
 def _cluster_shard(job: _ShardJob) -> dict[str, Any]:
     """Read, stack, weight, cluster and write one shard; returns its row counts."""
-    scenario_ids, traj, weights = _shard_inputs(job)
+    chunk = _stacked(job)
+    scenario_ids = list(chunk.scenario_ids)
+    traj, weights = _pooled(chunk)
     s, _, t, _ = traj.shape
     j = job.config.num_targets
     xy = np.zeros((s, j, t, 2), np.float32)
@@ -189,10 +210,11 @@ def _cluster_shard(job: _ShardJob) -> dict[str, Any]:
         raise PredictionShardError(f"{_where(job)}: scenario {bad} got no target (no "
                                    "trajectory with positive weight)")
     try:
-        targets = TeacherTargets(scenario_ids, xy, conf, mask)
+        targets = TeacherTargets(scenario_ids, xy, conf, mask, chunk.origin_xy_m,
+                                 chunk.rotation_rad)
     except PredictionShardError as err:
         raise PredictionShardError(f"{_where(job)}: {err}") from err
-    write_targets(job.out_path, targets)
+    write_targets(job.out_path, targets, job.sample_rate_hz, chunk.member_modes)
     return {"name": job.name, "num_rows": int(mask.sum()), "num_scenarios": s,
             "num_short": int((mask.sum(axis=1) < j).sum())}
 
@@ -239,8 +261,22 @@ def _members(pred_dir: Path, allow_missing: bool
     return members, manifests
 
 
+def _sample_rate(pred_dir: Path, manifests: dict[str, dict[str, Any]]) -> float | None:
+    """The members' common sample rate, where their manifests record one (else None).
+
+    Raises:
+        PredictionShardError: Members record different rates.
+    """
+    rates = {m: float(v) for m, man in manifests.items()
+             if (v := man.get("sample_rate_hz")) is not None}
+    if len(set(rates.values())) > 1:
+        raise PredictionShardError(f"{pred_dir}: members predict at different sample rates "
+                                   f"{dict(sorted(rates.items()))} Hz, expected one rate")
+    return next(iter(rates.values())) if rates else None
+
+
 def _jobs(pred_dir: Path, out_dir: Path, members: dict[str, list[Path]], future_steps: int,
-          config: ClusterConfig) -> list[_ShardJob]:
+          config: ClusterConfig, sample_rate_hz: float | None = None) -> list[_ShardJob]:
     """One job per shard name, with the members that have that shard."""
     by_name: dict[str, dict[str, Path]] = {}
     for member_id, paths in members.items():
@@ -258,7 +294,7 @@ def _jobs(pred_dir: Path, out_dir: Path, members: dict[str, list[Path]], future_
             log.warning("%s: members %s have no %s; clustering the %d present", pred_dir,
                         missing, name, len(have))
         jobs.append(_ShardJob(name, tuple(sorted(have.items())), out_dir / name,
-                              future_steps, config))
+                              future_steps, config, sample_rate_hz))
     return jobs
 
 
@@ -290,11 +326,13 @@ def cluster_targets(pred_dir: Path, out_dir: Path, config: ClusterConfig,
     members, manifests = _members(pred_dir, config.allow_missing_members)
     first = [paths[0] for paths in members.values() if paths]
     future_steps = _future_steps(first[0]) if first else 0
-    jobs = _jobs(pred_dir, out_dir, members, future_steps, config)
+    sample_rate_hz = _sample_rate(pred_dir, manifests)
+    jobs = _jobs(pred_dir, out_dir, members, future_steps, config, sample_rate_hz)
     # Target shards mirror prediction shards, so the set's shard size is theirs.
     sizes = {m.get("shard_size") for m in manifests.values()}
     spec = ShardSetSpec(
-        kind="targets", config={**config.to_dict(), "future_steps": future_steps},
+        kind="targets", config={**config.to_dict(), "future_steps": future_steps,
+                                "targets_version": TARGETS_VERSION},
         inputs={m: file_sha256(pred_dir / m / MANIFEST_NAME) for m in members},
         shard_size=int(sizes.pop() or 0) if len(sizes) == 1 else 0)
     writer = ShardSetWriter(out_dir, spec, overwrite)
@@ -310,13 +348,21 @@ def cluster_targets(pred_dir: Path, out_dir: Path, config: ClusterConfig,
     manifest = writer.finish(entries,
                              num_scenarios=sum(e["num_scenarios"] for e in entries),
                              num_short=sum(e["num_short"] for e in entries),
-                             members=sorted(members))
+                             members=sorted(members), sample_rate_hz=sample_rate_hz,
+                             member_modes=_member_modes(manifests),
+                             targets_version=TARGETS_VERSION)
     summary = _summary(out_dir, members, manifest, written=len(done))
     if summary.num_short:
         log.warning("%s: %d of %d scenarios have fewer than J=%d distinct trajectories and so "
                     "fewer targets", out_dir, summary.num_short, summary.num_scenarios,
                     config.num_targets)
     return summary
+
+
+def _member_modes(manifests: dict[str, dict[str, Any]]) -> dict[str, int | None]:
+    """Member id -> K as its manifest records it (``num_modes``; None where it does not)."""
+    return {m: (int(v) if isinstance(v := man.get("num_modes"), int) else None)
+            for m, man in sorted(manifests.items())}
 
 
 def _shard_counts(path: Path, num_targets: int) -> dict[str, Any]:

@@ -12,6 +12,13 @@ history step and at every future step. AV2 object types map onto
 :data:`~teachers.data.schema.OBJECT_TYPES`; the four static kinds (static, background,
 construction, riderless_bicycle) become ``static``.
 
+Test split. A scenario parquet of the test split holds only the 50 observed steps. It imports
+as a scenario *without a future*: its steps after the history are padded as unobserved
+(``valid`` False, values 0) up to M + T, and ``source_ids`` holds ``"has_future": false``
+(:data:`HAS_FUTURE_KEY`; :func:`has_future` reads it, and any scenario without the key has a
+future). ``teachers predict`` and ``teachers predictions export --av2-submission`` work on such
+scenarios; ``teachers evaluate`` refuses them with :class:`~teachers.errors.NoFutureError`.
+
 Lane references. A log map archive is a crop of the city map, and the real sample shows what
 that means: 8 of its 87 successor and 9 of its 88 predecessor references point at lanes outside
 the archive, while all 42 left/right neighbour references resolve. So successor and predecessor
@@ -57,6 +64,13 @@ logger = logging.getLogger(__name__)
 AV2_SAMPLE_RATE_HZ = 10.0
 AV2_HISTORY_STEPS = 50
 AV2_FUTURE_STEPS = 60
+#: ``source_ids`` key marking a scenario without ground-truth future (value ``False``).
+HAS_FUTURE_KEY = "has_future"
+
+
+def has_future(scenario: Scenario) -> bool:
+    """Whether ``scenario`` has a ground-truth future (False for the AV2 test split)."""
+    return scenario.source_ids.get(HAS_FUTURE_KEY, True) is not False
 
 #: AV2 object type -> :data:`teachers.data.schema.OBJECT_TYPES`.
 AV2_OBJECT_TYPES: dict[str, str] = {
@@ -375,7 +389,9 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
         raise InvalidValueError(f"{where}: track {track_ids[track_of_row[row]]} has timestep "
                                 f"{int(step_of_row[row])}, expected timesteps >= 0")
     num_steps = int(step_of_row.max()) + 1
-    if num_steps < hist + fut:
+    # The test split holds the observed steps only: no future to check, padded below.
+    future = not (num_steps == AV2_HISTORY_STEPS and hist <= AV2_HISTORY_STEPS)
+    if future and num_steps < hist + fut:
         raise TrackTooShortError(f"{where}: timesteps span {num_steps} steps, expected at least "
                                  f"M + T = {hist + fut} (history {hist} + future {fut})")
     # ``observed`` marks AV2's own history split, whatever M this import uses.
@@ -435,6 +451,14 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
     heading[cell] = values["heading"]
     valid = valid_flat.reshape(num_tracks, num_steps)
     xy = xy_flat.reshape(num_tracks, num_steps, 2)
+    heading_steps = heading.reshape(num_tracks, num_steps)
+    velocity_steps = velocity.reshape(num_tracks, num_steps, 2)
+    if not future:
+        pad = max(hist + fut - num_steps, 0)
+        valid = np.pad(valid, ((0, 0), (0, pad)))
+        xy = np.pad(xy, ((0, 0), (0, pad), (0, 0)))
+        heading_steps = np.pad(heading_steps, ((0, 0), (0, pad)))
+        velocity_steps = np.pad(velocity_steps, ((0, 0), (0, pad), (0, 0)))
 
     if focal_id not in track_ids:
         raise DanglingReferenceError(f"{where}: focal_track_id {focal_id} has no rows, expected "
@@ -444,7 +468,7 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
         raise TrackTooShortError(f"{where}: focal track {focal_id} is not observed at the last "
                                  f"history step {hist - 1}, expected a row there")
     missing = np.flatnonzero(~valid[focal, hist:hist + fut])
-    if len(missing):
+    if future and len(missing):
         raise TrackTooShortError(f"{where}: focal track {focal_id} lacks {len(missing)} of its "
                                  f"{fut} future steps (first: timestep {hist + int(missing[0])}), "
                                  "expected every future step")
@@ -466,15 +490,16 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
         scenario_id=scenario_id,
         dataset="av2",
         source_file=source_file if source_file is not None else str(parquet_path.resolve()),
-        source_ids={"scenario_id": scenario_id, "city": city},
+        source_ids={"scenario_id": scenario_id, "city": city,
+                    **({} if future else {HAS_FUTURE_KEY: False})},
         sample_rate_hz=AV2_SAMPLE_RATE_HZ,
         history_steps=hist,
         future_steps=fut,
         track_ids=track_ids,
         object_types=object_types,
         xy_m=xy,
-        heading_rad=heading.reshape(num_tracks, num_steps),
-        velocity_mps=velocity.reshape(num_tracks, num_steps, 2),
+        heading_rad=heading_steps,
+        velocity_mps=velocity_steps,
         valid=valid,
         focal_index=focal,
         lanes=lanes,

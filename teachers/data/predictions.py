@@ -22,6 +22,12 @@ Schema, version 1 (one row per scenario, member and mode)::
     rotation_rad   float64                     frame x axis in the source frame; source =
                                                R(rotation) @ xy + origin
 
+The Parquet key-value metadata must hold ``teachers.predictions_version`` (1) and
+``teachers.future_steps`` (T); a shard without them is refused (:func:`read_prediction_shard`).
+Forecasts made elsewhere are best brought in with ``teachers predictions import``
+(:mod:`teachers.data.import_predictions`, docs/BYO.md), which writes these shards and the
+member's manifest. Members of different K cluster together (:func:`stack_members`).
+
 Float columns are written with byte-stream-split encoding and lz4: measured here, zstd made
 files barely smaller than lz4 (random-walk trajectories leave little to compress) but read at
 about 60 % of pyarrow's default speed, lz4 faster than the default (see
@@ -125,7 +131,11 @@ class Predictions:
 
 @dataclass(frozen=True, eq=False)
 class EnsembleChunk:
-    """All members' predictions for ``S`` scenarios, ``N`` members, ``K`` modes.
+    """All members' predictions for ``S`` scenarios, ``N`` members, up to ``K`` modes each.
+
+    Members may predict different numbers of modes ``K_n`` (other backbones, imported
+    submissions): ``K`` is the largest, and a member's modes ``K_n .. K-1`` are padding
+    (``mode_present`` False, trajectory and probability 0), which the cluster stage drops.
 
     Attributes:
         scenario_ids: ``S`` scenario ids.
@@ -135,6 +145,7 @@ class EnsembleChunk:
         present: ``[S, N]`` bool, whether member n predicted scenario s.
         origin_xy_m: ``[S, 2]`` float64.
         rotation_rad: ``[S]`` float64.
+        mode_present: ``[N, K]`` bool, whether member n has mode k (all True for equal K).
     """
 
     scenario_ids: list[str]
@@ -144,6 +155,27 @@ class EnsembleChunk:
     present: np.ndarray
     origin_xy_m: np.ndarray
     rotation_rad: np.ndarray
+    mode_present: np.ndarray
+
+    @property
+    def member_modes(self) -> dict[str, int]:
+        """Member id -> its number of modes ``K_n``."""
+        return {m: int(n) for m, n in zip(self.member_ids, self.mode_present.sum(axis=1),
+                                          strict=True)}
+
+    def pooled(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every member's real modes side by side, padding dropped.
+
+        Returns:
+            ``[S, P, T, 2]`` trajectories and ``[S, P]`` probabilities, ``P = sum_n K_n``,
+            member by member (for equal K exactly ``pred_xy_m`` and ``probs`` reshaped).
+        """
+        s, n, k, t, _ = self.pred_xy_m.shape
+        keep = self.mode_present.reshape(-1)
+        xy, probs = self.pred_xy_m.reshape(s, n * k, t, 2), self.probs.reshape(s, n * k)
+        if keep.all():
+            return xy, probs
+        return xy[:, keep], probs[:, keep]
 
 
 def predictions_to_table(pred: Predictions) -> pa.Table:
@@ -251,9 +283,17 @@ def read_prediction_shard(path: Path, future_steps: int) -> Predictions:
         raise PredictionShardError(f"{path}: {err}") from err
 
 
+#: Largest disagreement of two members' frame origins (m) and rotations (rad) for a scenario.
+FRAME_ATOL_M = 1e-6
+FRAME_ATOL_RAD = 1e-9
+
+
 def stack_members(preds: list[Predictions], allow_missing: bool = False,
                   where: str = "") -> EnsembleChunk:
     """Stack members' predictions of the same scenarios into one chunk.
+
+    Members may predict different numbers of modes (padded, see :class:`EnsembleChunk`);
+    they must agree on ``T`` and on each scenario's focal frame.
 
     Args:
         preds: One entry per member (any order; sorted by member id here).
@@ -262,8 +302,9 @@ def stack_members(preds: list[Predictions], allow_missing: bool = False,
         where: Text naming the shard, for messages.
 
     Raises:
-        PredictionShardError: Duplicate member ids, differing K or T, or (without
-            ``allow_missing``) a scenario missing from some member.
+        PredictionShardError: Duplicate member ids, differing T, members whose frames of a
+            scenario differ, or (without ``allow_missing``) a scenario missing from some
+            member.
     """
     if not preds:
         raise PredictionShardError(f"{where}: no member predictions to stack")
@@ -271,25 +312,50 @@ def stack_members(preds: list[Predictions], allow_missing: bool = False,
     member_ids = [p.member_id for p in preds]
     if len(set(member_ids)) != len(member_ids):
         raise PredictionShardError(f"{where}: member ids {member_ids} are not unique")
-    shapes = {p.pred_xy_m.shape[1:] for p in preds if len(p.scenario_ids)}
+    shapes = {p.pred_xy_m.shape[2:] for p in preds if len(p.scenario_ids)}
     if len(shapes) > 1:
-        raise PredictionShardError(f"{where}: members predict different [K, T, 2]: {shapes}")
+        raise PredictionShardError(f"{where}: members predict different [T, 2]: {shapes}")
     scenario_ids = list(dict.fromkeys(sid for p in preds for sid in p.scenario_ids))
     position = {sid: i for i, sid in enumerate(scenario_ids)}
-    k, t, _ = shapes.pop() if shapes else (0, 0, 2)
+    t, _ = shapes.pop() if shapes else (0, 2)
+    modes = [p.pred_xy_m.shape[1] for p in preds]
+    k = max(modes)
     s, n = len(scenario_ids), len(preds)
     pred_xy = np.zeros((s, n, k, t, 2), np.float32)
     probs = np.zeros((s, n, k), np.float32)
     present = np.zeros((s, n), bool)
+    mode_present = np.arange(k)[None, :] < np.asarray(modes)[:, None]
     origin = np.zeros((s, 2), np.float64)
     rotation = np.zeros(s, np.float64)
+    framed = np.zeros(s, bool)
     for j, p in enumerate(preds):
         rows = np.asarray([position[sid] for sid in p.scenario_ids], np.int64)
-        pred_xy[rows, j], probs[rows, j], present[rows, j] = p.pred_xy_m, p.probs, True
-        origin[rows], rotation[rows] = p.origin_xy_m, p.rotation_rad
+        kj = modes[j]
+        pred_xy[rows, j, :kj], probs[rows, j, :kj], present[rows, j] = p.pred_xy_m, p.probs, True
+        seen = rows[framed[rows]]
+        if len(seen):
+            _check_frames(origin[seen], rotation[seen], p, rows, framed, where)
+        origin[rows], rotation[rows], framed[rows] = p.origin_xy_m, p.rotation_rad, True
     if not allow_missing and not present.all():
         i, j = (int(v[0]) for v in np.nonzero(~present))
         raise PredictionShardError(f"{where}: member {member_ids[j]} has no prediction for "
                                    f"scenario {scenario_ids[i]} (pass allow_missing to cluster "
                                    "the members that have one)")
-    return EnsembleChunk(scenario_ids, member_ids, pred_xy, probs, present, origin, rotation)
+    return EnsembleChunk(scenario_ids, member_ids, pred_xy, probs, present, origin, rotation,
+                         mode_present)
+
+
+def _check_frames(origin_xy_m: np.ndarray, rotation_rad: np.ndarray, pred: Predictions,
+                  rows: np.ndarray, framed: np.ndarray, where: str) -> None:
+    """Raise unless ``pred``'s frames agree with those stacked before it (``[R, 2]``, ``[R]``)."""
+    mine = framed[rows]
+    d_xy = np.abs(pred.origin_xy_m[mine] - origin_xy_m).max(axis=1)
+    d_rot = np.abs(np.angle(np.exp(1j * (pred.rotation_rad[mine] - rotation_rad))))
+    bad = (d_xy > FRAME_ATOL_M) | (d_rot > FRAME_ATOL_RAD)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        sid = [sid for sid, m in zip(pred.scenario_ids, mine, strict=True) if m][i]
+        raise PredictionShardError(f"{where}: member {pred.member_id} predicts scenario {sid} "
+                                   f"in another focal frame (origin off by {d_xy[i]:.3g} m, "
+                                   f"rotation by {d_rot[i]:.3g} rad) than the members before "
+                                   "it; every member must use the scenario's reference frame")

@@ -5,6 +5,11 @@ One Parquet row per (scenario, track, mode) with the columns of ``SUBMISSION_SCH
 ``predicted_trajectory_x`` / ``predicted_trajectory_y`` (``list<float64>`` of 60 world-frame
 positions in metres, 6 s at 10 Hz). Rows keep the order of the inputs: scenario by scenario,
 modes in the given order.
+
+:func:`export_av2_submission` writes one member's prediction shards (a trained member's or an
+imported one's) as such a file: each prediction shard records its scenarios' focal frames, so
+only the focal track ids come from the scenario shards. It works on scenarios without a
+future (the Argoverse 2 test split) as on any other.
 """
 
 from __future__ import annotations
@@ -17,27 +22,32 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from teachers.data.shards import atomic_write_parquet
-from teachers.errors import DuplicateIdError, MetricInputError, MissingColumnError
+from teachers.data.export_targets import focal_tracks
+from teachers.data.features import to_source
+from teachers.data.import_predictions import AV2_SUBMISSION_SCHEMA
+from teachers.data.predictions import read_prediction_shard
+from teachers.data.shards import atomic_write_parquet, read_manifest, shard_paths
+from teachers.errors import (
+    DuplicateIdError,
+    HorizonMismatchError,
+    InputFormatError,
+    MetricInputError,
+    MissingColumnError,
+    UnknownScenarioError,
+)
 from teachers.metrics.displacement import PROB_SUM_ATOL, validate_probs
 
 AV2_PRED_STEPS = 60
 """Future steps of an Argoverse 2 forecast (6 s at 10 Hz)."""
 
-SUBMISSION_SCHEMA = pa.schema(
-    [
-        pa.field("scenario_id", pa.string(), nullable=False),
-        pa.field("track_id", pa.string(), nullable=False),
-        pa.field("probability", pa.float64(), nullable=False),
-        pa.field("predicted_trajectory_x", pa.list_(pa.float64()), nullable=False),
-        pa.field("predicted_trajectory_y", pa.list_(pa.float64()), nullable=False),
-    ]
-)
+#: The layout (defined beside its reader, :mod:`teachers.data.import_predictions`).
+SUBMISSION_SCHEMA = AV2_SUBMISSION_SCHEMA
 
 __all__ = [
     "AV2_PRED_STEPS",
     "SUBMISSION_SCHEMA",
     "Av2Submission",
+    "export_av2_submission",
     "read_av2_submission",
     "submission_table",
     "write_av2_submission",
@@ -198,3 +208,47 @@ def read_av2_submission(path: Path) -> Av2Submission:
         pred_xy=xy.reshape(len(starts), modes, AV2_PRED_STEPS, 2),
         probs=prob_col.reshape(len(starts), modes),
     )
+
+
+def export_av2_submission(member_dir: Path, shards: Path, out: Path) -> int:
+    """Write a member's prediction shard set as an Argoverse 2 submission file.
+
+    Args:
+        member_dir: ``PRED/<member_id>``, a finished prediction shard set of T = 60.
+        shards: The scenario shard set it was predicted on (for the focal track ids).
+        out: The ``.parquet`` file to write.
+
+    Returns:
+        The number of scenarios written.
+
+    Raises:
+        InputFormatError: Not a finished prediction set.
+        HorizonMismatchError: The member predicts another T than 60.
+        UnknownScenarioError: A predicted scenario is not in ``shards``.
+        MetricInputError: From :func:`submission_table`.
+    """
+    manifest = read_manifest(member_dir) if member_dir.is_dir() else None
+    if manifest is None or manifest.get("kind") != "predictions":
+        raise InputFormatError(f"{member_dir}: not a finished prediction shard set (expected "
+                               "PRED/<member_id> with a manifest.json of kind predictions)")
+    steps = manifest.get("future_steps")
+    if steps != AV2_PRED_STEPS:
+        raise HorizonMismatchError(f"{member_dir}: predicts T={steps} steps, an Argoverse 2 "
+                                   f"submission needs T={AV2_PRED_STEPS}")
+    tracks = focal_tracks(shards)
+    ids: list[str] = []
+    xy_parts, prob_parts = [], []
+    for path in shard_paths(member_dir):
+        pred = read_prediction_shard(path, AV2_PRED_STEPS)
+        for i, sid in enumerate(pred.scenario_ids):
+            if sid not in tracks:
+                raise UnknownScenarioError(f"{path}: scenario {sid} is not in {shards}")
+            xy_parts.append(to_source(pred.pred_xy_m[i].astype(np.float64),
+                                      pred.origin_xy_m[i], float(pred.rotation_rad[i])))
+        ids += pred.scenario_ids
+        prob_parts.append(pred.probs.astype(np.float64))
+    if not ids:
+        raise InputFormatError(f"{member_dir}: holds no predictions")
+    write_av2_submission(out, ids, [tracks[sid] for sid in ids], np.stack(xy_parts),
+                         np.concatenate(prob_parts))
+    return len(ids)

@@ -381,8 +381,9 @@ BAD_INPUTS: list[tuple[str, Mutation, type[Exception], list[str]]] = [
     ("focal-future-gap", bad_table(lambda t: without_rows(
         t, ~(steps_of(t, FOCAL) & np.isin(t["timestep"].to_numpy(), [70, 71])))),
      TrackTooShortError, [SID, f"focal track {FOCAL}", "timestep 70"]),
-    ("too-few-steps", bad_table(lambda t: without_rows(t, t["timestep"].to_numpy() < 50)),
-     TrackTooShortError, [SID, "50 steps", "110"]),
+    # 50 steps is the test split (no future, tests/data/test_byo.py); a cut future is not.
+    ("too-few-steps", bad_table(lambda t: without_rows(t, t["timestep"].to_numpy() < 80)),
+     TrackTooShortError, [SID, "80 steps", "110"]),
     ("negative-timestep", bad_table(lambda t: with_value(t, "timestep", OTHER, 0, -1)),
      InvalidValueError, [SID, f"track {OTHER}", "-1"]),
     ("observed-flag-wrong", bad_table(lambda t: with_value(t, "observed", FOCAL, 80, True)),

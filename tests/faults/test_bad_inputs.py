@@ -413,8 +413,8 @@ CASES = [
         SHARD, scale_column("confidence", -1.0, slice(0, 1)))),
          "PredictionShardError", (f"{{tmp}}/targets/{SHARD}", "outside [0, 1]")),
     Case("targets-version-mismatch", targets_case(rewrite_parquet(
-        SHARD, set_metadata(b"teachers.targets_version", b"2"))),
-         "SchemaVersionError", (f"{{tmp}}/targets/{SHARD}", "expected 1")),
+        SHARD, set_metadata(b"teachers.targets_version", b"7"))),
+         "SchemaVersionError", (f"{{tmp}}/targets/{SHARD}", "reads [1, 2]")),
     Case("targets-missing-scenarios", targets_case(rewrite_parquet(SHARD, _drop_scenario)),
          "PredictionShardError", ("{tmp}/targets", "no teacher targets")),
     # --- configs, checkpoints, ensembles
