@@ -219,6 +219,7 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
     from teachers.data.dataset import build_feature_store
     from teachers.data.features import FeatureConfig
     from teachers.data.shards import load_scenarios, read_manifest
+    from teachers.data.targets import num_targets_of
     from teachers.evaluate import targets_as_predictions
 
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
@@ -234,7 +235,7 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
     scenarios = load_scenarios(Path(val), val_limit)
     store = build_feature_store(scenarios, build_dataclass(FeatureConfig, features),
                                 total=len(scenarios))
-    xy, conf = targets_as_predictions(path, store, max_targets=6)
+    xy, conf = targets_as_predictions(path, store, num_targets_of(path))
     result = {**split_metrics(xy, conf, store), "manifest_hash": stamp,
               "eval_s": time.perf_counter() - started}
     atomic_write_json(result_path, result)

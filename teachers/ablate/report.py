@@ -33,7 +33,8 @@ class Outcome:
         runs: Run id -> result (only finished runs).
         index: (recipe, seed) -> run id.
         members: Member id -> result (only evaluated members).
-        teachers: N -> results of the report split's teacher targets (J=6), one per draw
+        teachers: N -> results of the report split's teacher targets (J = ``ttc_j``), one per
+            draw
             of N members.
         state: The driver's state file (command, counts, wall times).
     """
@@ -75,7 +76,7 @@ def collect(cfg: AblationConfig, workdir: Path) -> Outcome:
     teachers: dict[int, list[dict[str, Any]]] = {}
     for num in cfg.member_numbers:
         for offset in cfg.member_offsets(num):
-            path = targets_dir(workdir, split, num, 6, offset)
+            path = targets_dir(workdir, split, num, cfg.ttc_j, offset)
             result = read_json(path.parent / f"{path.name}.result.json")
             if result is not None and "num_intersection" in result:
                 teachers.setdefault(num, []).append(result)
@@ -376,7 +377,8 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
                 "which flatters every row."),
              f"- Model: backbone `{model.get('backbone', 'tpcn')}`"
              + (f" (Table 5: `{cfg.other_backbone}`)" if cfg.other_backbone else "")
-             + f", hidden_dim {model.get('hidden_dim', 64)}, K=6 modes, mode scorer "
+             + f", hidden_dim {model.get('hidden_dim', 64)}, K={model.get('num_modes', 6)} "
+             "modes, mode scorer "
              f"`{model.get('scorer', 'joint')}`, classification loss "
              f"`{base.get('loss', {}).get('cls_loss', 'cross_entropy')}`; "
              f"{optim.get('epochs', 10)} epochs, batch {optim.get('batch_size', 32)}, "
@@ -438,7 +440,7 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
     lines += _metric_table(cfg, outcome, tb["tableJ"], ["J"], "t3-goal-ref",
                            key="intersection")
     lines += ["", "## Ensemble size N (teachers used directly as predictions)", "",
-              f"N members clustered at J=6 on the {split} windows, evaluated with "
+              f"N members clustered at J={cfg.ttc_j} on the {split} windows, evaluated with "
               "`targets_as_predictions`; mean ± std over the draws of N members. Reference "
               "row: the smallest N.", ""]
     lines += _teacher_table(cfg, outcome)
@@ -541,7 +543,7 @@ def _ensemble_table(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     rows.append((f"all {len(outcome.members)} members (mean ± std)",
                  list(outcome.members.values())))
     top = max(cfg.member_numbers)
-    rows.append((f"ensemble (N={top} teachers, J=6, as predictions)",
+    rows.append((f"ensemble (N={top} teachers, J={cfg.ttc_j}, as predictions)",
                  outcome.teachers.get(top, [])))
     student = _values(outcome, "t3-misc", cfg.seeds)
     rows.append((f"student: full MISC ({len(student)} seeds)", student))

@@ -85,7 +85,7 @@ def member_ids(cfg: AblationConfig, paths: dict[str, Path]) -> tuple[dict[str, A
 def _draws(cfg: AblationConfig, ids: Sequence[str]) -> list[tuple[str, int, int, int]]:
     """``(split, N, J, offset)`` of every teacher-target set (train J study, report N study)."""
     wanted = [("train", cfg.ensemble.members, j, 0) for j in sorted(set(cfg.teacher_numbers))]
-    wanted += [(cfg.report_split, n, 6, off) for n in sorted(set(cfg.member_numbers))
+    wanted += [(cfg.report_split, n, cfg.ttc_j, off) for n in sorted(set(cfg.member_numbers))
                for off in cfg.member_offsets(n)]
     return wanted
 
@@ -186,7 +186,7 @@ def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
                    "inputs": [f"{ens}/{{member}}/best.pt", *data_inputs[1:]],
                    "outputs": [f"{ens}/{{member}}/result.json"]})
     features = json.dumps(cfg.base.get("features", {}), sort_keys=True)
-    teachers = [targets_dir(Path("{workdir}"), cfg.report_split, n, 6, off).name
+    teachers = [targets_dir(Path("{workdir}"), cfg.report_split, n, cfg.ttc_j, off).name
                 for n in sorted(set(cfg.member_numbers)) for off in cfg.member_offsets(n)]
     stages.append({"name": "eval-teacher-{targets}", "sweep": {"targets": teachers},
                    "run": ["ablate", "eval-teacher", "{workdir}/targets/{targets}",

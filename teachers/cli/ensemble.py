@@ -80,16 +80,22 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
               help="Train only the member at this 0-based position of the grid or list (one "
               "member per batch task, e.g. a Kubernetes Indexed Job's completion index); a "
               "later run without it skips the finished members and records them all.")
+@click.option("--separate", is_flag=True,
+              help="Train every member as a process of its own, even members that could "
+              "train together as one batched model (the default where they share an "
+              "architecture and differ in seed, lr, schedule or augmentation only).")
 @parallel_options()
 def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
                    train_shards: str | None, val_shards: str | None, epochs: int | None,
                    count: int | None, seeds: list[int] | None, lrs: list[float] | None,
                    list_path: Path | None, ens_dir: Path, member_index: int | None,
-                   backend: str, jobs: int, scheduler: str) -> None:
+                   separate: bool, backend: str, jobs: int, scheduler: str) -> None:
     """Train N MISC members without teacher targets, differing by seed and learning rate.
 
     Members are the first N of the seed x lr grid (seeds outer) or of the --list file, named
     like m00-seed0-lr1e-03. Finished members are skipped and interrupted ones resumed.
+    Members that share an architecture train in one process as one batched model (one
+    feature pipeline, one forward for all; serial and loky backends) unless --separate.
     """
     from teachers.ensemble.members import (
         ENSEMBLE_FILE,
@@ -117,7 +123,7 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
                                      f"(indices 0..{len(members) - 1})",
                                      param_hint="--member-index")
         members = [members[member_index]]
-    summaries = train_ensemble(members, ens_dir, parallel)
+    summaries = train_ensemble(members, ens_dir, parallel, batched=not separate)
     rows = [[s.member_id, s.status, str(s.epochs),
              "-" if math.isnan(s.best_val_min_fde_6) else f"{s.best_val_min_fde_6:.3f}",
              f"{s.seconds:.1f}"] for s in summaries]

@@ -18,8 +18,14 @@ epoch) is skipped, an interrupted one resumes from its last finished epoch (CPU 
 bit-identical, so the result is the same as an uninterrupted run), and a member id that exists
 with another config is refused rather than silently mixed.
 
-Members run as independent jobs through :func:`teachers.parallel.run_parallel` (serial, loky,
-Dask or Ray); each job trains one member with ``torch.set_num_threads(num_threads or 1)``.
+Members that share an architecture (everything but seed, learning rate and schedule, weight
+decay, clipping and augmentation: :data:`teachers.ensemble.batched.PER_MEMBER_KEYS`) train by
+default in one process as one batched model (:mod:`teachers.ensemble.batched`) with one feature
+store, on the serial and loky backends; the run directories are the same as a separate run's.
+Other members, ``batched=False`` (``--separate``) and the Dask and Ray backends run one job
+per member through :func:`teachers.parallel.run_parallel`; each job trains one member with
+``torch.set_num_threads(num_threads or 1)``, a batched job with the threads of the member jobs
+it replaces.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import yaml
 
@@ -46,7 +53,7 @@ from teachers import __version__
 from teachers.config import apply_overrides, load_config_file
 from teachers.data.shards import atomic_write_json, config_hash, make_output_dir
 from teachers.errors import ConfigError, StaleShardsError, TeachersError
-from teachers.parallel import ParallelConfig, run_parallel
+from teachers.parallel import Backend, ParallelConfig, run_parallel
 from teachers.train.checkpoint import epoch_checkpoints
 from teachers.train.config import TrainConfig, train_config_from_dict
 
@@ -461,14 +468,84 @@ def record_members(ens_dir: Path, members: Sequence[MemberSpec]) -> list[dict[st
     return ordered
 
 
+def train_member_group(specs: Sequence[MemberSpec], ens_dir: Path, threads: int = 1,
+                       batch_alone: bool = False) -> list[MemberSummary]:
+    """Train members as one batched model (one member: :func:`train_member`): one parallel job.
+
+    Args:
+        specs: Members that share everything but :data:`~teachers.ensemble.batched.
+            PER_MEMBER_KEYS` (see :func:`~teachers.ensemble.batched.batch_groups`).
+        ens_dir: The ensemble directory.
+        threads: torch threads of the batched job.
+        batch_alone: A lone member whose run was trained batched goes on batched (see
+            :mod:`teachers.ensemble.batched`) rather than through :func:`train_member`.
+
+    Returns:
+        One summary per member, in the order of ``specs``.
+    """
+    from teachers.ensemble.batched import resumes_batched, train_batched
+
+    if len(specs) == 1 and not (batch_alone and resumes_batched(ens_dir / specs[0].member_id)):
+        return [train_member(specs[0], ens_dir)]
+    done = train_batched([s.member_id for s in specs], [s.config for s in specs], ens_dir,
+                         threads)
+    summaries = []
+    for spec, (status, seconds) in zip(specs, done, strict=True):
+        epochs, best = _metrics_summary(ens_dir / spec.member_id)
+        summaries.append(MemberSummary(spec.member_id, status, epochs, best, seconds))
+    return summaries
+
+
+def plan_jobs(members: Sequence[MemberSpec], parallel: ParallelConfig, batched: bool = True,
+              ens_dir: Path | None = None) -> list[tuple[list[MemberSpec], int, bool]]:
+    """The jobs that train ``members``: ``(members of the job, torch threads, batched)`` each.
+
+    With ``batched`` on the serial or loky backend, members that can train as one batched
+    model (:func:`~teachers.ensemble.batched.batch_groups`) form one job, or one per
+    concurrent loky job (contiguous, near-equal parts of at least two members) so that the
+    cores the member jobs would have used train; otherwise every member is a job of its own.
+    Every job runs with ``num_threads or 1`` threads, as a member job does, so results do not
+    depend on how many threads a job got. ``batched`` in a job's tuple: a lone member whose
+    run was trained batched goes on batched. A run in ``ens_dir`` that was started as a
+    separate job goes on as one.
+    """
+    from teachers.ensemble.batched import batch_groups, resumes_batched, unbatchable_reason
+
+    def started_separately(spec: MemberSpec) -> bool:
+        run_dir = ens_dir / spec.member_id if ens_dir else None
+        return run_dir is not None and bool(epoch_checkpoints(run_dir)) and \
+            not resumes_batched(run_dir)
+
+    local = parallel.backend in (Backend.SERIAL, Backend.LOKY)
+    together = [i for i, m in enumerate(members) if not started_separately(m)] \
+        if batched and local else []
+    groups = [[together[j] for j in g]
+              for g in batch_groups([members[i].config for i in together])]
+    groups += [[i] for i in range(len(members)) if i not in together]
+    groups.sort(key=lambda g: g[0])
+    slots = 1 if parallel.backend is Backend.SERIAL else \
+        parallel.n_jobs if parallel.n_jobs > 0 else os.cpu_count() or 1
+    jobs = []
+    for group in groups:
+        # Parts of two or more: a lone fresh member would train unbatched (other numbers).
+        for part in np.array_split(np.asarray(group), max(1, min(slots, len(group) // 2))):
+            specs = [members[int(i)] for i in part]
+            jobs.append((specs, specs[0].config.num_threads or 1,
+                         batched and local and not unbatchable_reason(specs[0].config)))
+    return jobs
+
+
 def train_ensemble(members: Sequence[MemberSpec], ens_dir: Path,
-                   parallel: ParallelConfig | None = None) -> list[MemberSummary]:
+                   parallel: ParallelConfig | None = None,
+                   batched: bool = True) -> list[MemberSummary]:
     """Train every member not yet finished, in parallel; record them in ``ensemble.json``.
 
     Args:
         members: The members (see :func:`grid_members`, :func:`list_members`).
         ens_dir: The ensemble directory.
         parallel: Where the member jobs run (default: loky, one job at a time).
+        batched: Train members that share an architecture as one batched model (see
+            :func:`plan_jobs`); False trains every member as a job of its own.
 
     Returns:
         One summary per member, in the order of ``members``.
@@ -489,8 +566,12 @@ def train_ensemble(members: Sequence[MemberSpec], ens_dir: Path,
             summaries[m.member_id] = MemberSummary(m.member_id, "skipped", epochs, best, 0.0)
         else:
             pending.append(m)
-    logger.info("%d members to train, %d already finished", len(pending), len(summaries))
-    for summary in run_parallel(train_member, [(m, ens_dir) for m in pending],
-                                parallel or ParallelConfig(), description="members trained"):
-        summaries[summary.member_id] = summary
+    parallel = parallel or ParallelConfig()
+    jobs = plan_jobs(pending, parallel, batched, ens_dir)
+    logger.info("%d members to train in %d jobs, %d already finished", len(pending), len(jobs),
+                len(summaries))
+    for done in run_parallel(train_member_group, [(specs, ens_dir, threads, alone)
+                                                  for specs, threads, alone in jobs],
+                             parallel, description="member jobs finished"):
+        summaries.update((s.member_id, s) for s in done)
     return [summaries[m.member_id] for m in members]

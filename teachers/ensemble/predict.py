@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
 import torch
 
 from teachers.data.dataset import FeatureStore, build_feature_store
@@ -150,6 +152,18 @@ def scenario_manifest(shards: Path) -> dict[str, Any]:
     return manifest
 
 
+def scenario_sample_rate_hz(shards: Path, manifest: dict[str, Any]) -> float | None:
+    """The one sample rate of a scenario shard set, Hz; None for an empty or mixed-rate set.
+
+    Prediction manifests record it, so that the cluster stage can record it in the targets.
+    """
+    rates: set[float] = set()
+    for entry in manifest["shards"]:
+        column = pq.read_table(shards / entry["name"], columns=["sample_rate_hz"]).column(0)
+        rates.update(float(r) for r in pc.unique(column).to_pylist())
+    return rates.pop() if len(rates) == 1 else None
+
+
 def predict_shard(job: PredictJob) -> dict[str, float]:
     """Write ``job.shard`` of every member in ``job.members``; returns seconds per member.
 
@@ -265,6 +279,7 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
     jobs = [(PredictJob(name, sha[name], shards, group, batch_size, device, num_threads),)
             for name, lacking in todo.items()
             for group in _member_groups(lacking, len(todo), parallel)]
+    rate = scenario_sample_rate_hz(shards, manifest)
     seconds: dict[str, float] = {}
     written: dict[str, int] = {}
     for result in run_parallel(predict_shard, jobs, parallel, description="shards predicted"):
@@ -278,7 +293,8 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
         out_manifest = writer.finish(
             entries_out, num_scenarios=sum(e["num_scenarios"] for e in entries_out),
             member_id=mid, num_modes=cfg.model.num_modes,
-            future_steps=cfg.model.future_steps, predictions_version=PREDICTIONS_VERSION)
+            future_steps=cfg.model.future_steps, predictions_version=PREDICTIONS_VERSION,
+            sample_rate_hz=rate)
         done_now = written.get(mid, 0)
         summaries[mid] = PredictSummary(mid, done_now, len(names) - done_now,
                                         out_manifest["num_scenarios"], seconds.get(mid, 0.0))

@@ -112,7 +112,7 @@ def teacher_target_loss(
     goal = pred_xy.new_zeros(batch_size)
     has_target = torch.zeros(batch_size, dtype=torch.bool, device=pred_xy.device)
     for index, (target_xy, valid, weight) in enumerate(targets):
-        has_target |= valid.any(dim=-1)
+        has_target = has_target | valid.any(dim=-1)  # not |=: vmap (batched members)
         reg = reg + wta_regression_loss(
             pred_xy, target_xy, valid, weight, by=by, beta=beta, reduction="none"
         )

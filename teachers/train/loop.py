@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
@@ -91,8 +92,19 @@ def attach_targets(store: FeatureStore, cfg: TrainConfig) -> FeatureStore:
         return store
     if not cfg.data.targets:
         raise ConfigError("loss.teacher is on but data.targets names no teacher-target shards")
+    from teachers.data.targets import num_targets_of
+
+    # J > K cannot be matched one-to-one to the student's modes: refuse before training.
+    num_targets = num_targets_of(Path(cfg.data.targets))
+    if num_targets > cfg.model.num_modes:
+        raise ConfigError(f"data.targets {cfg.data.targets} holds J={num_targets} teacher "
+                          f"targets per scenario, more than the student's model.num_modes="
+                          f"K={cfg.model.num_modes}; cluster with --J {cfg.model.num_modes} "
+                          "or raise model.num_modes")
+    # Targets recorded in another focal frame are moved into the student's.
     targets = load_targets(Path(cfg.data.targets), store.scenario_ids,
-                           cfg.features.future_steps, cfg.model.num_modes)
+                           cfg.features.future_steps, cfg.model.num_modes,
+                           frames=(store.arrays["origin_xy_m"], store.arrays["rotation_rad"]))
     arrays = {**store.arrays, "teacher_xy_m": targets.teacher_xy_m,
               "teacher_conf": targets.teacher_conf, "teacher_mask": targets.teacher_mask}
     return FeatureStore(store.scenario_ids, arrays, store.config)
@@ -129,7 +141,8 @@ def lr_factor(epoch_progress: float, cfg: TrainConfig) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * done)) * 0.99 + 0.01
 
 
-def _device(cfg: TrainConfig, rank: int) -> torch.device:
+def train_device(cfg: TrainConfig, rank: int = 0) -> torch.device:
+    """The device a run (or rank) trains on, as ``cfg.device`` names it."""
     if cfg.device.startswith("cuda"):
         if not torch.cuda.is_available():
             raise ConfigError(f"device {cfg.device!r} requested but CUDA is not available")
@@ -138,7 +151,13 @@ def _device(cfg: TrainConfig, rank: int) -> torch.device:
     return torch.device(cfg.device)
 
 
-def _check_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool) -> None:
+def check_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool) -> None:
+    """Refuse a run directory that holds another config (unless ``overwrite``) or checkpoints.
+
+    Raises:
+        CheckpointError: Another config without ``overwrite``, or checkpoints without
+            ``resume``.
+    """
     config_path = run_dir / "config.json"
     if config_path.exists():
         old = json.loads(config_path.read_text())
@@ -154,6 +173,85 @@ def _check_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool, overwrite: boo
         if not resume and epoch_checkpoints(run_dir):
             raise CheckpointError(f"{run_dir}: already holds checkpoints; pass --resume to "
                                   "continue the run")
+
+
+def init_model(cfg: TrainConfig, device: torch.device | str = "cpu") -> MISCModel:
+    """A fresh model, its parameters drawn from ``cfg.seed`` (the global RNG is reseeded)."""
+    torch.manual_seed(cfg.seed)
+    return MISCModel(cfg.model).to(device)
+
+
+def new_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
+    """The run's AdamW over ``model``'s parameters at the peak learning rate."""
+    return torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr,
+                             weight_decay=cfg.optim.weight_decay)
+
+
+def epoch_order(cfg: TrainConfig, epoch: int, size: int, rank: int = 0,
+                world: int = 1) -> np.ndarray:
+    """This rank's scenario order of ``epoch``: a permutation of ``range(size)`` from the seed.
+
+    Returns:
+        ``[size // world]`` int64 indices (every ``world``-th of the epoch's permutation).
+    """
+    order = torch.randperm(size, generator=torch.Generator().manual_seed(
+        cfg.seed * 1_000_003 + epoch)).numpy()
+    return order[: (len(order) // world) * world][rank::world]
+
+
+def epoch_generator(cfg: TrainConfig, epoch: int, rank: int = 0) -> torch.Generator:
+    """The generator of ``epoch``'s augmentation and perturbation noise on ``rank``."""
+    return torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch * 7919 + rank)
+
+
+def epoch_state(cfg: TrainConfig, epoch: int, model: nn.Module, optimizer: torch.optim.Optimizer,
+                history: list[dict[str, Any]], best: float,
+                extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The checkpoint of a finished epoch (what ``checkpoints/epoch-NNN.pt`` holds).
+
+    ``extra`` adds plain entries (the batched trainer marks its checkpoints).
+    """
+    return {"epoch": epoch, "model": model.state_dict(),
+            "optimizer": _interned(optimizer.state_dict()),
+            "history": _interned(history), "best": best,
+            "config": _interned(cfg.to_dict()), **_interned(extra or {})}
+
+
+def record_epoch(run_dir: Path, cfg: TrainConfig, epoch: int, model: MISCModel,
+                 optimizer: torch.optim.Optimizer, history: list[dict[str, Any]], best: float,
+                 row: dict[str, Any], timing: dict[str, Any], val_store: FeatureStore | None,
+                 device: torch.device | str, scalars: EpochScalars | None,
+                 elapsed: float, extra: dict[str, Any] | None = None) -> float:
+    """Validate a finished epoch and write its row, ``best.pt`` and checkpoint (rank 0).
+
+    Appends ``row`` (plus the validation metrics) to ``history``; ``extra`` goes into the
+    checkpoints (see :func:`epoch_state`).
+
+    Returns:
+        The best score so far.
+    """
+    if val_store is not None and len(val_store):
+        metrics = evaluate_store(model, val_store, batch_size=64, device=device)
+        row.update({f"val_{k}": v for k, v in metrics.items()})
+    history.append(row)
+    score = row.get(f"val_{cfg.select_metric.value}", row.get("train_total", math.inf))
+    improved = score < best
+    best = min(best, score)
+    state = epoch_state(cfg, epoch, model, optimizer, history, best, extra)
+    # The epoch checkpoint is written last: it marks the epoch finished, so a run
+    # killed before it redoes the epoch (same bytes) and never skips best.pt or the
+    # epoch's metrics row.
+    if improved:
+        save_checkpoint(run_dir / "best.pt", state)
+    write_metrics_csv(run_dir / "metrics.csv", history)
+    if scalars is not None:
+        scalars.add(row)
+    log.info("%s: epoch %d: %s (%.1f s)", run_dir.name, epoch, ", ".join(
+        f"{k}={v:.4g}" for k, v in row.items() if k != "epoch" and isinstance(v, float)),
+        elapsed)
+    append_timing(run_dir / "timing.csv", timing)
+    save_checkpoint(run_dir / "checkpoints" / f"epoch-{epoch:03d}.pt", state)
+    return best
 
 
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
@@ -178,13 +276,13 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
         dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
     if world > 1 and overwrite:
         raise ConfigError("--overwrite is not supported under torchrun; clear the run first")
-    device = _device(cfg, rank)
+    device = train_device(cfg, rank)
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
     torch.use_deterministic_algorithms(device.type == "cpu", warn_only=True)
     make_output_dir(run_dir)
     if rank == 0:
-        _check_run_dir(run_dir, cfg, resume, overwrite)
+        check_run_dir(run_dir, cfg, resume, overwrite)
         atomic_write_json(run_dir / "config.json", cfg.to_dict())
 
     train_store = attach_targets(load_store(cfg.data.train, cfg, cfg.data.max_train_scenarios),
@@ -194,13 +292,11 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
     if len(train_store) == 0:
         raise ConfigError(f"{cfg.data.train}: no training scenarios")
 
-    torch.manual_seed(cfg.seed)
-    model = MISCModel(cfg.model).to(device)
+    model = init_model(cfg, device)
     objective: nn.Module = MISCObjective(model, cfg.loss, cfg.features.shift_steps)
     if world > 1:
         objective = nn.parallel.DistributedDataParallel(objective, find_unused_parameters=True)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr,
-                                  weight_decay=cfg.optim.weight_decay)
+    optimizer = new_optimizer(model, cfg)
     steps_per_epoch = max(1, (len(train_store) // world) // cfg.optim.batch_size)
 
     history: list[dict[str, Any]] = []
@@ -220,10 +316,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
 
     for epoch in range(start_epoch, cfg.optim.epochs):
         torch.manual_seed(cfg.seed * 100_003 + epoch)
-        gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch * 7919 + rank)
-        order = torch.randperm(len(train_store), generator=torch.Generator().manual_seed(
-            cfg.seed * 1_000_003 + epoch)).numpy()
-        order = order[: (len(order) // world) * world][rank::world]
+        gen = epoch_generator(cfg, epoch, rank)
+        order = epoch_order(cfg, epoch, len(train_store), rank, world)
         objective.train()
         sums: dict[str, float] = {}
         started = time.perf_counter()
@@ -257,30 +351,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
         if world > 1:
             dist.barrier()
         if rank == 0:
-            if val_store is not None and len(val_store):
-                metrics = evaluate_store(model, val_store, batch_size=64, device=device)
-                row.update({f"val_{k}": v for k, v in metrics.items()})
-            history.append(row)
-            score = row.get(f"val_{cfg.select_metric.value}", row.get("train_total", math.inf))
-            improved = score < best
-            best = min(best, score)
-            state = {"epoch": epoch, "model": model.state_dict(),
-                     "optimizer": _interned(optimizer.state_dict()),
-                     "history": _interned(history), "best": best,
-                     "config": _interned(cfg.to_dict())}
-            # The epoch checkpoint is written last: it marks the epoch finished, so a run
-            # killed before it redoes the epoch (same bytes) and never skips best.pt or the
-            # epoch's metrics row.
-            if improved:
-                save_checkpoint(run_dir / "best.pt", state)
-            write_metrics_csv(run_dir / "metrics.csv", history)
-            if scalars is not None:
-                scalars.add(row)
-            log.info("%s: epoch %d: %s (%.1f s)", run_dir.name, epoch, ", ".join(
-                f"{k}={v:.4g}" for k, v in row.items() if k != "epoch" and isinstance(v, float)),
-                elapsed)
-            append_timing(run_dir / "timing.csv", timing)
-            save_checkpoint(run_dir / "checkpoints" / f"epoch-{epoch:03d}.pt", state)
+            best = record_epoch(run_dir, cfg, epoch, model, optimizer, history, best, row,
+                                timing, val_store, device, scalars, elapsed)
         if world > 1:
             dist.barrier()
             # Keep every rank's history in step so a resume on any rank sees the same.

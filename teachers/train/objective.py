@@ -52,16 +52,23 @@ class MISCObjective(nn.Module):
             conf = batch["teacher_conf"] * self.loss.teacher_weight
             return batch["teacher_xy_m"], conf, batch["teacher_mask"]
         size, steps = gt.shape[0], gt.shape[1]
-        return (gt.new_zeros(size, 0, steps, 2), gt.new_zeros(size, 0),
+        # torch.zeros, not gt.new_zeros: under torch.func.vmap (batched members) new_zeros of a
+        # batched tensor is batched, and the loss's validity check of these would not vmap.
+        return (torch.zeros(size, 0, steps, 2, dtype=gt.dtype, device=gt.device),
+                torch.zeros(size, 0, dtype=gt.dtype, device=gt.device),
                 torch.zeros(size, 0, dtype=torch.bool, device=gt.device))
 
-    def forward(self, batch: dict[str, Tensor],
-                generator: torch.Generator | None = None) -> dict[str, Tensor]:
+    def forward(self, batch: dict[str, Tensor], generator: torch.Generator | None = None,
+                spatial_draws: tuple[Tensor, Tensor] | None = None) -> dict[str, Tensor]:
         """Loss terms of one batch.
 
         Args:
             batch: A collated (and augmented) batch, see :mod:`teachers.data.features`.
             generator: CPU generator of the spatial perturbation.
+            spatial_draws: The perturbation's random draws made beforehand, ``(flip [B] bool,
+                noise [B, K, T, 2])`` as :func:`draw_spatial` makes them from ``generator``
+                (same values, same order), instead of drawing here: random ops do not run
+                under :func:`torch.func.vmap`, which trains batched members.
 
         Returns:
             ``total`` plus each enabled term (``reg``, ``goal``, ``cls``, ``temporal``,
@@ -98,11 +105,21 @@ class MISCObjective(nn.Module):
                 cfg.similarity.value, has_window)
         if cfg.spatial and model_cfg.use_refinement:
             size = gt.shape[0]
-            perturbation = SpatialPerturbation.random(
-                size, 0.5 if cfg.spatial_flip else 0.0, cfg.spatial_noise_sigma_m, generator)
-            noise_gen = generator if gt.device.type == "cpu" else None
-            traj_z, hist_z = perturbation.apply(out["traj_stage1_xy"].detach(), out["hist_xy"],
-                                                noise_gen)
+            if spatial_draws is None:
+                perturbation = SpatialPerturbation.random(
+                    size, 0.5 if cfg.spatial_flip else 0.0, cfg.spatial_noise_sigma_m,
+                    generator)
+                noise_gen = generator if gt.device.type == "cpu" else None
+                traj_z, hist_z = perturbation.apply(out["traj_stage1_xy"].detach(),
+                                                    out["hist_xy"], noise_gen)
+            else:
+                # perturb_inputs' arithmetic with its noise given: flip, then add sigma * noise.
+                flip, noise = spatial_draws
+                perturbation = SpatialPerturbation(flip=flip)
+                traj_z, hist_z = perturbation.apply(out["traj_stage1_xy"].detach(),
+                                                    out["hist_xy"])
+                if cfg.spatial_noise_sigma_m > 0:
+                    traj_z = traj_z + cfg.spatial_noise_sigma_m * noise
             delta_z, _ = self.model.refine(out["phi"], traj_z, hist_z)
             terms["spatial"] = spatial_consistency_loss(out["delta_xy"],
                                                         perturbation.inverse_offsets(delta_z))
@@ -110,3 +127,29 @@ class MISCObjective(nn.Module):
                    "temporal": cfg.temporal_weight, "spatial": cfg.spatial_weight}
         total = sum((weights[k] * v for k, v in terms.items()), gt.new_zeros(()))
         return {"total": total, **terms}
+
+
+def draw_spatial(loss: LossConfig, batch_size: int, num_modes: int, future_steps: int,
+                 generator: torch.Generator | None) -> tuple[Tensor, Tensor]:
+    """The spatial perturbation's random draws of one batch, as :class:`MISCObjective` makes them.
+
+    Draws from ``generator`` exactly what the objective's forward draws on the CPU, in the same
+    order (the flip per item, then the anchor noise), so a forward given these draws computes
+    the same losses as one given the generator.
+
+    Args:
+        loss: The loss config (``spatial_flip``, ``spatial_noise_sigma_m``).
+        batch_size: B.
+        num_modes: K.
+        future_steps: T.
+        generator: The step's CPU generator (after the batch's augmentation drew from it).
+
+    Returns:
+        ``(flip [B] bool, noise [B, K, T, 2] float32)``; the noise is zeros (and nothing is
+        drawn for it) when ``spatial_noise_sigma_m`` is 0.
+    """
+    flip = torch.rand(batch_size, generator=generator) < (0.5 if loss.spatial_flip else 0.0)
+    shape = (batch_size, num_modes, future_steps, 2)
+    noise = torch.randn(shape, generator=generator) if loss.spatial_noise_sigma_m > 0 else \
+        torch.zeros(shape)
+    return flip, noise

@@ -28,14 +28,17 @@ START_TIMEOUT_S = 90
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[str]]:
-    """Two tiny members trained serially, and the base overrides that made them."""
+    """Two tiny members trained serially, and the base overrides that made them.
+
+    One job per member (``batched=False``), as the Dask and Ray backends always train them.
+    """
     root = tmp_path_factory.mktemp("cluster")
     train_dir, val_dir = write_synthetic(root / "train", 16, 0), write_synthetic(root / "val",
                                                                                  6, 1)
     overrides = [*TINY, f"data.train={train_dir}", f"data.val={val_dir}"]
     base = load_base_values(None, overrides)
     train_ensemble(grid_members(base, [0], [1e-3, 5e-4]), root / "SERIAL",
-                   ParallelConfig(Backend.SERIAL))
+                   ParallelConfig(Backend.SERIAL), batched=False)
     return root / "SERIAL", overrides
 
 

@@ -44,6 +44,14 @@ def trained(tmp_path_factory: pytest.TempPathFactory, base: dict) -> Path:
     return ens
 
 
+@pytest.fixture(scope="module")
+def trained_separate(tmp_path_factory: pytest.TempPathFactory, base: dict) -> Path:
+    """The same members, each trained as a job of its own (``--separate``)."""
+    ens = tmp_path_factory.mktemp("ens-separate") / "ENS"
+    train_ensemble(grid_members(base, [0, 1], [1e-3]), ens, SERIAL, batched=False)
+    return ens
+
+
 def _same_weights(a: Path, b: Path) -> bool:
     sa, sb = load_checkpoint(a)["model"], load_checkpoint(b)["model"]
     return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
@@ -208,8 +216,11 @@ def test_cli_ensemble_train_loky(tmp_path: Path, shards: tuple[Path, Path],
 
 
 def test_cli_member_index_trains_one_member_per_task(tmp_path: Path, shards: tuple[Path, Path],
-                                                    trained: Path) -> None:
-    """As an Indexed Job runs it: one member per task, then one run that records them all."""
+                                                    trained_separate: Path) -> None:
+    """As an Indexed Job runs it: one member per task, then one run that records them all.
+
+    A task trains its member alone, as ``--separate`` does (not batched).
+    """
     args = ["ensemble-train", "--train", str(shards[0]), "--val", str(shards[1]),
             "--seeds", "0,1", "--lrs", "1e-3", "--members", "2", "--out", str(tmp_path / "ENS")]
     for item in TINY:
@@ -219,7 +230,7 @@ def test_cli_member_index_trains_one_member_per_task(tmp_path: Path, shards: tup
     assert "m01-seed1-lr1e-03" in one.output and "m00-seed0-lr1e-03" not in one.output
     assert not (tmp_path / "ENS" / "m00-seed0-lr1e-03").exists()
     assert _same_weights(tmp_path / "ENS" / "m01-seed1-lr1e-03" / "best.pt",
-                         trained / "m01-seed1-lr1e-03" / "best.pt")
+                         trained_separate / "m01-seed1-lr1e-03" / "best.pt")
     CliRunner().invoke(cli, [*args, "--member-index", "0"], catch_exceptions=False)
     final = CliRunner().invoke(cli, args, catch_exceptions=False)
     assert "0 trained, 0 resumed, 2 skipped" in final.output
