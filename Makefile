@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(BIN)/teachers pipeline run pipelines/demo.yaml
 
 lint: $(STAMP)
-	$(BIN)/ruff check teachers tests bench
+	$(BIN)/ruff check teachers tests bench examples
 	$(BIN)/mypy
 
 test: lint

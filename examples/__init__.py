@@ -1,0 +1,1 @@
+"""Worked examples that use ``teachers`` from the outside, as any other project would."""

@@ -1,0 +1,170 @@
+"""The example forecaster (examples/simple_forecaster): its frame, its loss, its training.
+
+Tiny synthetic shard sets; seconds. The NGSIM study itself is docs/BYO.md's
+"Example: a non-MISC student".
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from examples.simple_forecaster.data import (
+    InputConfig,
+    load_inputs,
+    load_teacher_arrays,
+    scenario_inputs,
+)
+from examples.simple_forecaster.loss import wta_loss
+from examples.simple_forecaster.model import ModelConfig, SimpleForecaster
+from examples.simple_forecaster.study import compare
+from examples.simple_forecaster.train import (
+    TrainConfig,
+    arrays_of,
+    batch_of,
+    loss_terms,
+    train_run,
+)
+from teachers.data.features import FeatureConfig, scenario_features
+from teachers.data.synthetic import straight_road_scenario
+from teachers.data.targets import TeacherTargets, write_targets
+from teachers.losses.teacher import teacher_target_loss
+from tests.train.conftest import write_synthetic
+
+TINY: dict[str, Any] = {"epochs": 4, "batch_size": 8, "hidden_dim": 16, "lr": 3e-3}
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("example")
+    return write_synthetic(root / "train", 32, 0), write_synthetic(root / "val", 12, 1)
+
+
+def _targets(train: Path, out: Path, world: bool = False) -> Path:
+    """J = 3 targets per scenario: the true future and two laterally shifted copies.
+
+    ``world``: record them in the world frame (origin 0, rotation 0) instead of the focal one.
+    """
+    inputs = load_inputs(train, InputConfig())
+    fut = inputs.future_xy_m.astype(np.float64)
+    xy = np.stack([fut, fut + [0.0, 3.0], fut - [0.0, 3.0]], axis=1)  # [S, 3, T, 2] focal
+    origin, rotation = inputs.origin_xy_m, inputs.rotation_rad
+    if world:
+        c, s = np.cos(rotation)[:, None, None], np.sin(rotation)[:, None, None]
+        xy = np.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], -1)
+        xy = xy + origin[:, None, None]
+        origin, rotation = np.zeros_like(origin), np.zeros_like(rotation)
+    s = len(inputs)
+    targets = TeacherTargets(inputs.scenario_ids, xy.astype(np.float32),
+                             np.tile(np.array([0.6, 0.2, 0.2], np.float32), (s, 1)),
+                             np.ones((s, 3), bool), origin, rotation)
+    write_targets(out, targets, sample_rate_hz=10.0)
+    return out
+
+
+@pytest.mark.parametrize("heading_rad", [0.0, 1.2, -2.8], ids=["east", "north-west", "west"])
+def test_inputs_are_in_the_features_frame(heading_rad: float) -> None:
+    sc = straight_road_scenario(heading_rad=heading_rad, seed=3)
+    mine = scenario_inputs(sc, InputConfig())
+    ref = scenario_features(sc, FeatureConfig(max_agents=4))
+    np.testing.assert_allclose(mine["origin_xy_m"], ref["origin_xy_m"])
+    np.testing.assert_allclose(mine["rotation_rad"], ref["rotation_rad"])
+    np.testing.assert_allclose(mine["hist_xy_m"], ref["agent_xy_m"][0], atol=1e-4)
+    np.testing.assert_allclose(mine["future_xy_m"], ref["future_xy_m"], atol=1e-4)
+    # the focal agent drives along +x of its frame
+    assert mine["hist_vel_mps"][-1, 0] > 5 and abs(mine["hist_vel_mps"][-1, 1]) < 0.5
+
+
+def _random_case(seed: int, j: int) -> tuple[torch.Tensor, ...]:
+    g = torch.Generator().manual_seed(seed)
+    pred = torch.randn(5, 6, 30, 2, generator=g) * 3
+    scores = torch.randn(5, 6, generator=g)
+    gt = torch.randn(5, 30, 2, generator=g) * 3
+    valid = torch.ones(5, 30, dtype=torch.bool)
+    valid[1, 20:] = False
+    teacher = torch.randn(5, j, 30, 2, generator=g) * 3
+    conf = torch.softmax(torch.randn(5, j, generator=g), dim=1)
+    return pred, scores, gt, valid, teacher, conf, torch.ones(5, j, dtype=torch.bool)
+
+
+def test_own_loss_is_the_package_loss_without_teachers() -> None:
+    pred, scores, gt, valid, *_ = _random_case(0, 0)
+    mine = wta_loss(pred, scores, gt, valid, temperature_m=2.0)
+    ref = teacher_target_loss(pred, scores, gt, valid, torch.zeros(5, 0, 30, 2),
+                              torch.zeros(5, 0), torch.zeros(5, 0, dtype=torch.bool),
+                              temperature_m=2.0, cls_form="cross_entropy")
+    torch.testing.assert_close(mine["reg"], ref["reg"])
+    torch.testing.assert_close(mine["cls"], ref["cls"])
+
+
+def test_own_loss_plus_teacher_terms_is_the_paper_sum() -> None:
+    pred, scores, gt, valid, teacher, conf, mask = _random_case(1, 4)
+    own = wta_loss(pred, scores, gt, valid)
+    alone = teacher_target_loss(pred, scores, gt, torch.zeros_like(valid), teacher, conf, mask,
+                                cls_form="cross_entropy")
+    full = teacher_target_loss(pred, scores, gt, valid, teacher, conf, mask,
+                               cls_form="cross_entropy")
+    torch.testing.assert_close(own["reg"] + alone["reg"], full["reg"])
+    torch.testing.assert_close(own["cls"] + alone["cls"], full["cls"])
+
+
+def test_targets_recorded_in_another_frame_arrive_in_the_focal_frame(
+        shards: tuple[Path, Path], tmp_path: Path) -> None:
+    inputs = load_inputs(shards[0], InputConfig())
+    arrays = load_teacher_arrays(_targets(shards[0], tmp_path / "t.parquet", world=True), inputs)
+    np.testing.assert_allclose(arrays["teacher_xy_m"][:, 0], inputs.future_xy_m, atol=1e-3)
+    np.testing.assert_allclose(arrays["teacher_xy_m"][:, 1], inputs.future_xy_m + [0, 3],
+                               atol=1e-3)
+
+
+def test_teacher_terms_reach_the_gradient(shards: tuple[Path, Path], tmp_path: Path) -> None:
+    inputs = load_inputs(shards[0], InputConfig())
+    arrays = {**arrays_of(inputs), **load_teacher_arrays(
+        _targets(shards[0], tmp_path / "t.parquet"), inputs)}
+    torch.manual_seed(0)
+    model = SimpleForecaster(ModelConfig(hidden_dim=16))
+    batch = batch_of(arrays, np.arange(8))
+    with_t = loss_terms(model, batch)
+    without = loss_terms(model, {k: v for k, v in batch.items() if not k.startswith("teacher")})
+    assert set(with_t) - set(without) == {"teacher_reg", "teacher_cls"}
+    assert float(with_t["total"].detach()) > float(without["total"].detach())
+    (with_t["total"] - without["total"]).backward()
+    grads = [p.grad for p in model.parameters()]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert sum(float(g.abs().sum()) for g in grads if g is not None) > 0
+
+
+@pytest.mark.parametrize("with_targets", [False, True], ids=["without", "with-targets"])
+def test_trains_and_picks_an_epoch_on_val(shards: tuple[Path, Path], tmp_path: Path,
+                                          with_targets: bool) -> None:
+    train, val = shards
+    targets = _targets(train, tmp_path / "t.parquet") if with_targets else None
+    result = train_run(TrainConfig(train=train, val=val, test=val, targets=targets,
+                                   out=tmp_path / "run", **TINY))
+    epochs = result["epochs"]
+    assert isinstance(epochs, list) and len(epochs) == TINY["epochs"]
+    losses = [row["train_total"] for row in epochs]
+    assert all(np.isfinite(losses)) and losses[-1] < losses[0]
+    assert ("train_teacher_reg" in epochs[0]) == with_targets
+    assert isinstance(result["test"], dict) and np.isfinite(result["test"]["min_fde_6"])
+    best = min(epochs, key=lambda r: r["val_brier_min_fde_6"])
+    assert result["best_epoch"] == best["epoch"]
+    assert (tmp_path / "run" / "best.pt").is_file() and (tmp_path / "run" / "metrics.csv").is_file()
+
+
+@pytest.mark.parametrize(
+    ("without", "with_", "verdict"),
+    [
+        ([2.0, 2.1, 1.9], [1.5, 1.6, 1.4], "better"),
+        ([2.0, 2.1, 1.9], [2.5, 2.6, 2.4], "worse"),
+        ([2.0, 2.4, 1.6], [1.9, 2.3, 1.5], "within noise"),
+    ],
+    ids=["better", "worse", "noise"],
+)
+def test_verdict_needs_twice_the_standard_error(without: list[float], with_: list[float],
+                                                verdict: str) -> None:
+    assert compare(without, with_)["verdict"] == verdict
