@@ -355,7 +355,7 @@ def resumes_batched(run_dir: Path) -> bool:
 
 
 def train_batched(member_ids: Sequence[str], configs: Sequence[TrainConfig], ens_dir: Path,
-                  threads: int = 1) -> list[tuple[str, float]]:
+                  threads: int = 1, device: str | None = None) -> list[tuple[str, float]]:
     """Train (or resume) members of one architecture together; write one run dir each.
 
     Args:
@@ -363,6 +363,9 @@ def train_batched(member_ids: Sequence[str], configs: Sequence[TrainConfig], ens
         configs: Their configs; all share what :func:`shared_config_key` hashes.
         ens_dir: The ensemble directory.
         threads: torch threads of this process while it trains.
+        device: Where the group trains, e.g. its GPU of
+            :func:`~teachers.models.devices.member_devices` (one batched group per device);
+            None: the configs' ``device`` (:func:`~teachers.train.loop.train_device`).
 
     Returns:
         Per member, ``(status, seconds)``: status ``trained`` or ``resumed``.
@@ -382,7 +385,7 @@ def train_batched(member_ids: Sequence[str], configs: Sequence[TrainConfig], ens
     try:
         with _members_log({mid: d / "train.log" for mid, d in zip(member_ids, run_dirs,
                                                                    strict=True)}):
-            statuses = _train_group(member_ids, configs, run_dirs)
+            statuses = _train_group(member_ids, configs, run_dirs, device)
             logger.info("%s %s: finished in %.1f s (one batch)",
                         "member" if len(member_ids) == 1 else "members", ", ".join(member_ids),
                         time.perf_counter() - started)
@@ -397,7 +400,7 @@ def train_batched(member_ids: Sequence[str], configs: Sequence[TrainConfig], ens
 
 
 def _train_group(member_ids: Sequence[str], configs: Sequence[TrainConfig],
-                 run_dirs: Sequence[Path]) -> list[str]:
+                 run_dirs: Sequence[Path], device_name: str | None = None) -> list[str]:
     """The body of :func:`train_batched`; returns each member's status."""
     real = len(configs)
     if real == 1:  # the ghost: the member again, trained and dropped
@@ -405,7 +408,7 @@ def _train_group(member_ids: Sequence[str], configs: Sequence[TrainConfig],
                     "computes otherwise)", member_ids[0])
         configs, run_dirs = [configs[0], configs[0]], [run_dirs[0], run_dirs[0]]
     cfg0 = configs[0]
-    device = train_device(cfg0)
+    device = torch.device(device_name) if device_name else train_device(cfg0)
     torch.use_deterministic_algorithms(device.type == "cpu", warn_only=True)
     for run_dir, cfg in zip(run_dirs[:real], configs[:real], strict=True):
         make_output_dir(run_dir)

@@ -16,6 +16,13 @@ The parallel jobs are scenario shards, not members: a job reads its shard and bu
 features once per distinct feature config, and every member lacking the shard predicts from
 them (on 4 NGSIM members x 7,532 scenarios, 2 jobs: 61 s, was 144 s one job per member, same
 bytes).
+
+With ``batched=True`` the members of a job that share an architecture and feature config
+predict in one vmapped forward per batch (:func:`~teachers.models.inference.
+predict_store_batched`); their bytes then differ from the per-member default by float
+rounding, so the manifest records ``batched``. ``device="cuda"`` spreads the members over the
+visible GPUs round robin (:func:`~teachers.models.devices.member_devices`); ``amp`` runs them
+under bfloat16 autocast on CUDA (recorded in the manifest; ignored on the CPU).
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
@@ -35,6 +43,7 @@ from teachers.data.dataset import FeatureStore, build_feature_store
 from teachers.data.features import FeatureConfig
 from teachers.data.predictions import (
     PREDICTIONS_VERSION,
+    Predictions,
     write_prediction_shard,
 )
 from teachers.data.schema import table_to_scenarios
@@ -55,7 +64,9 @@ from teachers.errors import (
     StaleShardsError,
     TeachersError,
 )
-from teachers.models.inference import predict_features
+from teachers.models.devices import member_devices
+from teachers.models.inference import predict_features, predict_store_batched
+from teachers.models.misc import MISCModel
 from teachers.parallel import Backend, ParallelConfig, run_parallel
 from teachers.train.checkpoint import model_from_checkpoint
 from teachers.train.config import TrainConfig, train_config_from_dict
@@ -74,6 +85,7 @@ class MemberTarget:
     member_id: str
     checkpoint: Path
     out_dir: Path
+    device: str | None = None
 
 
 @dataclass(frozen=True)
@@ -89,8 +101,12 @@ class PredictJob:
         scenarios: The scenario shard set directory (with a manifest).
         members: The members to predict with, in member-id order.
         batch_size: Scenarios per forward pass.
-        device: ``cpu``, ``cuda`` or ``cuda:N``.
+        device: ``cpu``, ``cuda`` or ``cuda:N``; a member's own ``device`` (its GPU of the
+            round robin) wins.
         num_threads: torch intra-op threads of the job.
+        batched: Members of one architecture and feature config predict in one vmapped
+            forward per batch (on the device of the first of them).
+        amp: bfloat16 autocast on CUDA.
     """
 
     shard: str
@@ -100,6 +116,8 @@ class PredictJob:
     batch_size: int = 64
     device: str = "cpu"
     num_threads: int = 1
+    batched: bool = False
+    amp: bool = False
 
 
 @dataclass(frozen=True)
@@ -123,18 +141,23 @@ class PredictSummary:
 
 
 def prediction_spec(member_id: str, checkpoint_sha256: str, scenario_manifest: dict[str, Any],
-                    batch_size: int, device: str) -> ShardSetSpec:
+                    batch_size: int, device: str, batched: bool = False,
+                    amp: bool = False) -> ShardSetSpec:
     """The identity of a member's prediction set.
 
     ``device`` is part of it because CUDA and CPU kernels give different bytes, and
-    ``batch_size`` because batches are padded to their largest scenario.
+    ``batch_size`` because batches are padded to their largest scenario; ``batched`` and
+    ``amp`` (recorded only when set, so default manifests keep their bytes) change rounding.
     """
     inputs = {"checkpoint": checkpoint_sha256}
     inputs.update({f"scenarios/{s['name']}": s["sha256"] for s in scenario_manifest["shards"]})
-    return ShardSetSpec("predictions", {"member_id": member_id, "batch_size": batch_size,
-                                        "device": device,
-                                        "predictions_version": PREDICTIONS_VERSION},
-                        inputs, int(scenario_manifest["shard_size"]))
+    config: dict[str, Any] = {"member_id": member_id, "batch_size": batch_size,
+                              "device": device, "predictions_version": PREDICTIONS_VERSION}
+    if batched:
+        config["batched"] = True
+    if amp:
+        config["amp"] = True
+    return ShardSetSpec("predictions", config, inputs, int(scenario_manifest["shard_size"]))
 
 
 def scenario_manifest(shards: Path) -> dict[str, Any]:
@@ -184,22 +207,60 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
     stores: dict[FeatureConfig, FeatureStore] = {}
     seconds: dict[str, float] = {}
     try:
+        loaded: dict[str, tuple[MISCModel, TrainConfig]] = {}
         for member in job.members:
-            begun = time.perf_counter()
             try:
-                model, config = model_from_checkpoint(member.checkpoint, job.device)
-                if config.features not in stores:  # the first member of a config pays
-                    stores[config.features] = build_feature_store(
-                        scenarios, config.features, total=len(scenarios))
-                write_prediction_shard(member.out_dir / job.shard, predict_features(
-                    model, config.features, stores[config.features], member.member_id,
-                    job.batch_size, job.device))
+                loaded[member.member_id] = model_from_checkpoint(member.checkpoint,
+                                                                 member.device or job.device)
             except TeachersError as err:
                 raise member_error(err, member.member_id) from err
-            seconds[member.member_id] = time.perf_counter() - begun
+        for group in _forward_groups(job, {m: cfg for m, (_, cfg) in loaded.items()}):
+            begun = time.perf_counter()
+            try:
+                device = group[0].device or job.device
+                features = loaded[group[0].member_id][1].features
+                if features not in stores:  # the first member of a config pays
+                    stores[features] = build_feature_store(scenarios, features,
+                                                           total=len(scenarios))
+                results = _predict_group(job, group, [loaded[m.member_id][0] for m in group],
+                                         features, stores[features], device)
+                for member, result in zip(group, results, strict=True):
+                    write_prediction_shard(member.out_dir / job.shard, result)
+            except TeachersError as err:
+                raise member_error(err, ", ".join(m.member_id for m in group)) from err
+            for member in group:
+                seconds[member.member_id] = (time.perf_counter() - begun) / len(group)
     finally:
         torch.set_num_threads(saved_threads)
     return {m: t + read_s / len(seconds) for m, t in seconds.items()}
+
+
+def _forward_groups(job: PredictJob, configs: dict[str, TrainConfig],
+                    ) -> list[tuple[MemberTarget, ...]]:
+    """The job's members as they run: one at a time, or (``batched``) by architecture."""
+    if not job.batched:
+        return [(m,) for m in job.members]
+    groups: dict[tuple[Any, ...], list[MemberTarget]] = {}
+    for member in job.members:
+        cfg = configs[member.member_id]
+        groups.setdefault((cfg.model, cfg.features, member.device or job.device),
+                          []).append(member)
+    return [tuple(g) for g in groups.values()]
+
+
+def _predict_group(job: PredictJob, group: tuple[MemberTarget, ...], models: list[MISCModel],
+                   features: FeatureConfig, store: FeatureStore, device: str,
+                   ) -> list[Predictions]:
+    """Predictions of one member alone, or of a group in one vmapped forward per batch."""
+    if len(group) == 1:
+        return [predict_features(models[0], features, store, group[0].member_id,
+                                 job.batch_size, device, amp=job.amp)]
+    outputs = predict_store_batched(models, store, job.batch_size, device, amp=job.amp)
+    frames = (store.arrays["origin_xy_m"].astype(np.float64),
+              store.arrays["rotation_rad"].astype(np.float64)) if len(store) else \
+        (np.zeros((0, 2)), np.zeros(0))
+    return [Predictions(m.member_id, list(store.scenario_ids), pred_xy, probs, *frames)
+            for m, (pred_xy, probs) in zip(group, outputs, strict=True)]
 
 
 def _member_groups(members: list[MemberTarget], num_shards: int, parallel: ParallelConfig
@@ -217,7 +278,8 @@ def _member_groups(members: list[MemberTarget], num_shards: int, parallel: Paral
 def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
                      members: Sequence[str] | None = None, batch_size: int = 64,
                      device: str = "cpu", num_threads: int = 1, overwrite: bool = False,
-                     parallel: ParallelConfig | None = None) -> list[PredictSummary]:
+                     parallel: ParallelConfig | None = None, batched: bool = False,
+                     amp: bool = False) -> list[PredictSummary]:
     """Write every (selected) member's prediction set under ``out_dir``, shards in parallel.
 
     Args:
@@ -226,12 +288,15 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
         out_dir: ``PRED``; member ``m`` goes to ``PRED/m``.
         members: Member ids to predict with (default: all of ``ensemble.json``).
         batch_size: Scenarios per forward pass.
-        device: ``cpu``, ``cuda`` or ``cuda:N``.
+        device: ``cpu``, ``cuda`` (members round robin over the visible GPUs) or ``cuda:N``.
         num_threads: torch intra-op threads per job.
         overwrite: Replace prediction sets made from another checkpoint or shard set.
         parallel: Where the shard jobs run (default: loky, one job at a time): a job reads
             one scenario shard, builds its features once and predicts it with the members
             that lack it (members are split into groups when shards are fewer than jobs).
+        batched: Members of one architecture predict in one vmapped forward per batch
+            (faster; bytes differ from the default by float rounding).
+        amp: bfloat16 autocast on CUDA.
 
     Returns:
         One summary per member, in member-id order.
@@ -256,15 +321,18 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
     writers: dict[str, tuple[MemberTarget, ShardSetWriter, TrainConfig]] = {}
     summaries: dict[str, PredictSummary] = {}
     names = [s["name"] for s in manifest["shards"]]
+    # Round robin over the GPUs of device="cuda"; members of a batched group share the first's.
+    placed = dict(zip(chosen, member_devices(device, len(chosen)), strict=True))
     for mid in chosen:
         cfg = train_config_from_dict(entries[mid]["config"])
         if not is_finished(ens_dir / mid, cfg):
             raise CheckpointError(f"{ens_dir / mid}: member {mid} has not finished training "
                                   "(re-run ensemble-train to resume it)")
-        member = MemberTarget(mid, ens_dir / mid / "best.pt", out_dir / mid)
+        member = MemberTarget(mid, ens_dir / mid / "best.pt", out_dir / mid,
+                              None if placed[mid] == device else placed[mid])
         try:
             spec = prediction_spec(mid, file_sha256(member.checkpoint), manifest, batch_size,
-                                   device)
+                                   device, batched, amp and device.startswith("cuda"))
             writer = ShardSetWriter(member.out_dir, spec, overwrite)
             finished = writer.prepare()
         except TeachersError as err:
@@ -276,7 +344,8 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
     todo = {name: [m for m, w, _ in writers.values() if w.missing([name])] for name in names}
     todo = {name: lacking for name, lacking in todo.items() if lacking}
     sha = {s["name"]: s["sha256"] for s in manifest["shards"]}
-    jobs = [(PredictJob(name, sha[name], shards, group, batch_size, device, num_threads),)
+    jobs = [(PredictJob(name, sha[name], shards, group, batch_size, device, num_threads,
+                        batched, amp),)
             for name, lacking in todo.items()
             for group in _member_groups(lacking, len(todo), parallel)]
     rate = scenario_sample_rate_hz(shards, manifest)

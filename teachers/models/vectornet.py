@@ -71,7 +71,9 @@ class PolylineSubgraph(nn.Module):
         x = zero_invalid(nodes, valid)
         for layer in self.layers:
             encoded = zero_invalid(layer(x), valid)
-            pooled = masked_max(encoded, valid).unsqueeze(-2).expand_as(encoded)
+            # encoded is >= 0 (ReLU) and 0 where invalid, so its plain max over E is the masked
+            # max, gradient included: a max tied with invalid zeros is 0 and the ReLU stops it.
+            pooled = encoded.amax(dim=-2, keepdim=True).expand_as(encoded)
             x = torch.cat([encoded, pooled], dim=-1)
         out: Tensor = self.out(masked_max(x, valid))
         return out

@@ -15,6 +15,8 @@ forward per step although the model runs on two windows and the refinement head 
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import Tensor, nn
 
@@ -24,7 +26,9 @@ from teachers.losses.consistency import (
     temporal_consistency_loss,
 )
 from teachers.losses.teacher import teacher_target_loss
-from teachers.models.misc import MISCModel
+from teachers.models.devices import autocast
+from teachers.models.layers import MapCache
+from teachers.models.misc import MISCModel, MISCOutput
 from teachers.train.config import LossConfig
 
 
@@ -36,15 +40,35 @@ class MISCObjective(nn.Module):
         loss: Switches and weights.
         shift_steps: ``s`` of the temporal consistency (the batch's shifted window).
         share_map: Encode the map once for both windows (False re-encodes it, for benchmarks).
+        amp: Run the model's forward passes under bfloat16 autocast on CUDA
+            (:func:`~teachers.models.devices.autocast`), the losses in float32 on its
+            outputs; no effect on the CPU.
     """
 
     def __init__(self, model: MISCModel, loss: LossConfig, shift_steps: int,
-                 share_map: bool = True) -> None:
+                 share_map: bool = True, amp: bool = False) -> None:
         super().__init__()
         self.model = model
         self.loss = loss
         self.shift_steps = shift_steps
         self.share_map = share_map
+        self.amp = amp
+
+    def _forward(self, batch: dict[str, Tensor], window: str,
+                 map_cache: MapCache | None = None) -> MISCOutput:
+        """``self.model(batch, window, map_cache)``, under autocast when ``amp``."""
+        if not self.amp:
+            return self.model(batch, window=window, map_cache=map_cache)
+        with autocast(batch["agent_xy_m"].device, True):
+            out = self.model(batch, window=window, map_cache=map_cache)
+        return cast(MISCOutput, {k: v.float() if isinstance(v, Tensor) else v
+                                 for k, v in out.items()})
+
+    def _refine(self, phi: Tensor, traj_xy: Tensor, hist_xy: Tensor) -> Tensor:
+        """The refinement offsets of ``self.model.refine``, under autocast when ``amp``."""
+        with autocast(phi.device, self.amp):
+            delta, _ = self.model.refine(phi, traj_xy, hist_xy)
+        return delta.float() if self.amp else delta
 
     def _teachers(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
         gt = batch["future_xy_m"]
@@ -75,7 +99,7 @@ class MISCObjective(nn.Module):
             ``spatial``), all scalars; ``total`` is their weighted sum.
         """
         cfg, model_cfg = self.loss, self.model.config
-        out = self.model(batch, window="ref")
+        out = self._forward(batch, "ref")
         gt, valid = batch["future_xy_m"], batch["future_valid"]
         teacher_xy_m, teacher_conf, teacher_mask = self._teachers(batch)
         stage1 = teacher_target_loss(out["traj_stage1_xy"], out["scores"], gt, valid,
@@ -98,7 +122,7 @@ class MISCObjective(nn.Module):
         if cfg.temporal:
             cache = out["map_cache"] if self.share_map else None
             with torch.set_grad_enabled(not cfg.temporal_stop_grad and torch.is_grad_enabled()):
-                shifted = self.model(batch, window="shift", map_cache=cache)
+                shifted = self._forward(batch, "shift", cache)
             has_window = batch["shift_agent_valid"][:, 0, -1]
             terms["temporal"] = temporal_consistency_loss(
                 out["traj_xy"], shifted["traj_xy"], self.shift_steps, cfg.matching.value,
@@ -120,7 +144,7 @@ class MISCObjective(nn.Module):
                                                     out["hist_xy"])
                 if cfg.spatial_noise_sigma_m > 0:
                     traj_z = traj_z + cfg.spatial_noise_sigma_m * noise
-            delta_z, _ = self.model.refine(out["phi"], traj_z, hist_z)
+            delta_z = self._refine(out["phi"], traj_z, hist_z)
             terms["spatial"] = spatial_consistency_loss(out["delta_xy"],
                                                         perturbation.inverse_offsets(delta_z))
         weights = {"reg": cfg.reg_weight, "cls": cfg.cls_weight, "goal": cfg.goal_weight,

@@ -19,6 +19,7 @@ from teachers.data.predictions import (
     write_prediction_shard,
 )
 from teachers.data.shards import MANIFEST_NAME, PARTIAL_NAME, file_sha256, iter_scenarios
+from teachers.ensemble import predict as predict_module
 from teachers.ensemble.members import grid_members, load_base_values, train_ensemble
 from teachers.ensemble.predict import predict_ensemble
 from teachers.errors import (
@@ -108,6 +109,65 @@ def test_predictions_equal_the_models_own_in_the_focal_frame(ensemble: tuple[Pat
     np.testing.assert_array_equal(got.probs, probs)
     np.testing.assert_array_equal(got.origin_xy_m, store.arrays["origin_xy_m"])
     np.testing.assert_array_equal(got.rotation_rad, store.arrays["rotation_rad"])
+
+
+def test_batched_prediction_matches_per_member_to_rounding(
+        tmp_path: Path, ensemble: tuple[Path, Path], predicted: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    ens, scenarios = ensemble
+    calls: list[int] = []
+    real = predict_module.predict_store_batched
+
+    def counting(models, *args, **kwargs):  # type: ignore[no-untyped-def]
+        calls.append(len(models))
+        return real(models, *args, **kwargs)
+
+    monkeypatch.setattr(predict_module, "predict_store_batched", counting)
+    out = tmp_path / "PRED"
+    summaries = predict_ensemble(ens, scenarios, out, batch_size=8, parallel=SERIAL,
+                                 batched=True)
+    assert [(s.member_id, s.shards_written) for s in summaries] == [(m, 3) for m in MEMBERS]
+    assert calls == [2] * len(SHARDS)  # both members in one vmapped forward per shard
+    for mid in MEMBERS:
+        manifest = json.loads((out / mid / MANIFEST_NAME).read_text())
+        assert manifest["config"]["batched"] is True
+        for name in SHARDS:
+            got = read_prediction_shard(out / mid / name, T)
+            want = read_prediction_shard(predicted / mid / name, T)
+            assert got.scenario_ids == want.scenario_ids
+            np.testing.assert_allclose(got.pred_xy_m, want.pred_xy_m, atol=1e-4)
+            np.testing.assert_allclose(got.probs, want.probs, atol=1e-5)
+            np.testing.assert_array_equal(got.origin_xy_m, want.origin_xy_m)
+    # A batched set is another spec than the per-member one: refused in place.
+    with pytest.raises(StaleShardsError):
+        predict_ensemble(ens, scenarios, out, batch_size=8, parallel=SERIAL)
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_cuda_members_round_robin_over_the_visible_gpus(
+        tmp_path: Path, ensemble: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    ens, scenarios = ensemble
+    seen: list[tuple[tuple[str, str | None], ...]] = []
+
+    def fake_run(func, jobs, parallel, description):  # type: ignore[no-untyped-def]
+        for (job,) in jobs:
+            seen.append(tuple((m.member_id, m.device) for m in job.members))
+            assert job.device == "cuda"
+        raise _Stop  # the jobs are what this test checks; nothing runs on a GPU
+
+    monkeypatch.setattr(predict_module.torch.cuda, "device_count", lambda: 2)
+    monkeypatch.setattr(predict_module, "run_parallel", fake_run)
+    with pytest.raises(_Stop):
+        predict_ensemble(ens, scenarios, tmp_path / "PRED", batch_size=8, parallel=SERIAL,
+                         device="cuda")
+    assert seen == [((MEMBERS[0], "cuda:0"), (MEMBERS[1], "cuda:1"))] * len(SHARDS)
+    monkeypatch.setattr(predict_module.torch.cuda, "device_count", lambda: 0)
+    with pytest.raises(ConfigError, match="no CUDA device"):
+        predict_ensemble(ens, scenarios, tmp_path / "PRED2", batch_size=8, parallel=SERIAL,
+                         device="cuda")
 
 
 def test_resume_and_rerun_give_the_same_bytes(tmp_path: Path, ensemble: tuple[Path, Path],

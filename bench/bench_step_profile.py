@@ -1,0 +1,124 @@
+"""One member's training step, profiled: samples/s and the top ops of the demo and NGSIM configs.
+
+Two configurations, each trained the way :func:`teachers.train.loop.train` trains a member
+(collate, augment, objective forward, backward, AdamW step; 1 thread unless ``--threads``):
+
+- ``demo``: ``pipelines/train/member.yaml`` (TPCN h64, no consistency terms);
+- ``ngsim``: ``pipelines/studies/ngsim-goal-ref.yaml`` with ``loss.temporal=true`` and
+  ``loss.spatial=true`` (VectorNet h32, joint scorer).
+
+For each it prints samples/s (best of ``--rounds`` runs over the same ``--steps`` batches) and
+a :mod:`torch.profiler` table of the ops with the most self CPU time over ``--profile-steps``
+steps. Code changes cannot be compared in one run, so compare two runs close in time on the
+same machine (note ``uptime``); ``PYTHONPATH`` picks the code under test::
+
+    git worktree add /tmp/base HEAD
+    PYTHONPATH=/tmp/base .venv/bin/python bench/bench_step_profile.py > before.txt
+    .venv/bin/python bench/bench_step_profile.py > after.txt
+
+Without ``--shards`` it simulates 120 s of SUMO grid traffic first (about 10 s), as
+``bench/bench_train.py`` does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.profiler import ProfilerActivity, profile
+
+from teachers.data.base import convert
+from teachers.data.dataset import augment_batch, build_feature_store, collate_indices
+from teachers.data.shards import load_scenarios
+from teachers.data.sumo import SumoAdapter, SumoConfig
+from teachers.train.config import TrainConfig, load_train_config
+from teachers.train.objective import MISCObjective
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIGS: dict[str, tuple[Path, list[str]]] = {
+    "demo": (REPO / "pipelines" / "train" / "member.yaml", []),
+    "ngsim": (REPO / "pipelines" / "studies" / "ngsim-goal-ref.yaml",
+              ["loss.temporal=true", "loss.spatial=true"]),
+}
+
+
+def run_steps(objective: MISCObjective, optimizer: torch.optim.Optimizer,
+              batches: list[dict[str, torch.Tensor]], cfg: TrainConfig,
+              generator: torch.Generator) -> float:
+    """Train on ``batches`` once as the training loop does; returns the loss of the last step."""
+    loss = 0.0
+    for batch in batches:
+        if cfg.augment.enabled:
+            batch = augment_batch(batch, generator, cfg.augment.flip_prob,
+                                  (cfg.augment.scale_min, cfg.augment.scale_max))
+        losses = objective(batch, generator=generator)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        optimizer.step()
+        loss = float(losses["total"].detach())
+    return loss
+
+
+def bench(name: str, shards: Path, args: argparse.Namespace) -> None:
+    """Samples/s and the op table of configuration ``name``."""
+    path, overrides = CONFIGS[name]
+    cfg = load_train_config(path, [*overrides, *args.set])
+    scenarios = load_scenarios(shards)[: args.steps * cfg.optim.batch_size]
+    store = build_feature_store(scenarios, cfg.features, total=len(scenarios))
+    size = cfg.optim.batch_size
+    batches = [collate_indices(store, np.arange(i, i + size))
+               for i in range(0, len(store) - size + 1, size)][: args.steps]
+    torch.manual_seed(cfg.seed)
+    from teachers.models.misc import MISCModel  # noqa: PLC0415 - after the seed, as init_model
+    model = MISCModel(cfg.model)
+    objective = MISCObjective(model, cfg.loss, cfg.features.shift_steps)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr,
+                                  weight_decay=cfg.optim.weight_decay)
+    generator = torch.Generator().manual_seed(0)
+    run_steps(objective, optimizer, batches[:2], cfg, generator)  # warm-up
+    best = 0.0
+    last = 0.0
+    for _ in range(args.rounds):
+        started = time.perf_counter()
+        last = run_steps(objective, optimizer, batches, cfg, generator)
+        best = max(best, len(batches) * size / (time.perf_counter() - started))
+    b = batches[0]
+    print(f"== {name}: {path.relative_to(REPO)} {' '.join(overrides + args.set)}")
+    print(f"   backbone {cfg.model.backbone.value} h{cfg.model.hidden_dim}, batch {size}, "
+          f"agents {tuple(b['agent_xy_m'].shape)}, lanes {tuple(b['lane_xy_m'].shape)}, "
+          f"{len(batches)} steps x {args.rounds} rounds, {torch.get_num_threads()} threads")
+    print(f"   samples/s {best:.1f}   (last loss {last:.6f}; load {os.getloadavg()[0]:.2f})")
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        run_steps(objective, optimizer, batches[: args.profile_steps], cfg, generator)
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.top))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--shards", type=Path)
+    parser.add_argument("--configs", default="demo,ngsim")
+    parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--profile-steps", type=int, default=3)
+    parser.add_argument("--top", type=int, default=15)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--set", action="append", default=[],
+                        help="extra config override for every configuration, key=value")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    if args.shards is None:
+        tmp = Path(tempfile.mkdtemp())
+        convert(SumoAdapter(SumoConfig(seed=0, duration_s=120.0)), tmp / "sim")
+        args.shards = tmp / "sim"
+    for name in args.configs.split(","):
+        bench(name, args.shards, args)
+
+
+if __name__ == "__main__":
+    main()
