@@ -149,10 +149,14 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
               help="torch threads per job (a job: one scenario shard, its members).")
 @click.option("--overwrite", is_flag=True,
               help="Replace prediction sets made from another checkpoint or shard set.")
+@click.option("--batched", is_flag=True,
+              help="Members sharing an architecture in one vmapped forward per batch (for a "
+              "GPU; on the CPU slower, and not bit-equal to the per-member default).")
+@click.option("--amp", is_flag=True, help="bfloat16 autocast on CUDA (no-op on the CPU).")
 @parallel_options()
 def predict(ens_dir: Path, shards: Path, out_dir: Path, member_ids: tuple[str, ...],
-            batch_size: int, device: str, threads: int, overwrite: bool, backend: str,
-            jobs: int, scheduler: str) -> None:
+            batch_size: int, device: str, threads: int, overwrite: bool, batched: bool,
+            amp: bool, backend: str, jobs: int, scheduler: str) -> None:
     """Write every member's predictions (K trajectories + probabilities) as shards.
 
     Prediction shard NNNNN of each member holds the scenarios of scenario shard NNNNN, in the
@@ -163,7 +167,7 @@ def predict(ens_dir: Path, shards: Path, out_dir: Path, member_ids: tuple[str, .
     chosen = [m.strip() for item in member_ids for m in item.split(",") if m.strip()]
     parallel = parallel_config(backend, jobs, scheduler)
     summaries = predict_ensemble(ens_dir, shards, out_dir, chosen or None, batch_size, device,
-                                 threads, overwrite, parallel)
+                                 threads, overwrite, parallel, batched=batched, amp=amp)
     rows = [[s.member_id, str(s.shards_written), str(s.shards_kept), str(s.num_scenarios),
              f"{s.seconds:.1f}"] for s in summaries]
     click.echo(_table(["member", "written", "kept", "scenarios", "seconds"], rows))

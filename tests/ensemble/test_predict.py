@@ -239,6 +239,12 @@ def test_cli_predict(tmp_path: Path, ensemble: tuple[Path, Path], predicted: Pat
         [[m, "0", "3", "36"] for m in MEMBERS]
     bad = CliRunner().invoke(cli, [*args[:-2], "--device", "gpu"])
     assert bad.exit_code == 2 and "expected cpu, cuda or cuda:N" in bad.output
+    batched = CliRunner().invoke(cli, [*args[:6], str(tmp_path / "B"), *args[7:], "--batched"],
+                                 catch_exceptions=False)
+    assert batched.exit_code == 0, batched.output
+    for mid in MEMBERS:
+        manifest = json.loads((tmp_path / "B" / mid / MANIFEST_NAME).read_text())
+        assert manifest["config"]["batched"] is True
 
 
 # The reader's validation, case by case (guards the vectorised checks in predictions.py).
