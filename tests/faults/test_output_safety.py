@@ -13,6 +13,7 @@ from click.testing import CliRunner
 
 from teachers.data.shards import (
     MANIFEST_NAME,
+    PARTIAL_NAME,
     ShardSetSpec,
     iter_scenarios,
     load_scenarios,
@@ -152,7 +153,8 @@ def test_resume_with_another_spelling_records_one_source_file(tmp_path: Path,
     out = tmp_path / "out"
     convert(CommonRoadAdapter([absolute]), out, shard_size=50)
     manifest = json.loads((out / MANIFEST_NAME).read_text())
-    (out / manifest["shards"][-1]["name"]).unlink()  # as if killed before the last shard
-    (out / MANIFEST_NAME).unlink()
+    # As if killed before the last shard: its partial manifest is there, not the final one.
+    (out / manifest["shards"][-1]["name"]).unlink()
+    (out / MANIFEST_NAME).rename(out / PARTIAL_NAME)
     convert(CommonRoadAdapter([relative]), out, shard_size=50)
     assert {sc.source_file for sc in iter_scenarios(out)} == {str(absolute)}
