@@ -27,10 +27,13 @@ stages:
     run: [data, simulate, --seed, "2", --duration, "{test_seconds}", --network, grid,
           --out, "{workdir}/data/test"]
     outputs: ["{workdir}/data/test"]
+  # --separate: 3 TPCN members on 2 cores train faster as 2 jobs than as one batched group on
+  # one core (measured idle: 110 s per epoch batched for the 3, against 38 s per member-epoch
+  # separately; the step is compute-bound). Batching pays where members outnumber the cores.
   - name: ensemble-train
     run: [ensemble-train, --config, pipelines/train/member.yaml, --members, "{members}",
           --seeds, "0,1,2,3,4", --lrs, "0.002", --train, "{workdir}/data/train",
-          --val, "{workdir}/data/val", --out, "{workdir}/ensemble", --jobs, "2",
+          --val, "{workdir}/data/val", --out, "{workdir}/ensemble", --jobs, "2", --separate,
           --set, "optim.epochs={member_epochs}"]
     inputs: [pipelines/train/member.yaml, "{workdir}/data/train", "{workdir}/data/val"]
     outputs: ["{workdir}/ensemble"]
