@@ -71,19 +71,24 @@ def apply_overrides(values: dict[str, Any], overrides: list[str],
         if "=" not in item:
             raise ConfigError(f"override {item!r} is not of the form key.sub=value")
         key, raw = item.split("=", 1)
-        _set_dotted(out, key.strip(), yaml.safe_load(raw), item)
+        set_dotted(out, key.strip(), yaml.safe_load(raw), f"override {item!r}")
     for key, value in (fields or {}).items():
-        _set_dotted(out, key, value, key)
+        set_dotted(out, key, value, f"override {key!r}")
     return out
 
 
-def _set_dotted(out: dict[str, Any], key: str, value: Any, where: str) -> None:
-    node = out
-    parts = key.split(".")
+def set_dotted(values: dict[str, Any], dotted: str, value: Any, where: str = "") -> None:
+    """Set ``values["a"]["b"] = value`` for ``dotted`` ``"a.b"``, creating the levels.
+
+    Raises:
+        ConfigError: A level on the way is a value, not a section (``where`` names the source).
+    """
+    node = values
+    parts = dotted.split(".")
     for part in parts[:-1]:
         node = node.setdefault(part, {})
         if not isinstance(node, dict):
-            raise ConfigError(f"override {where!r}: {part} is not a section")
+            raise ConfigError(f"{where or dotted}: {part} is not a section")
     node[parts[-1]] = value
 
 

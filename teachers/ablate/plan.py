@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from teachers.ablate.config import AblationConfig
+from teachers.config import set_dotted
 from teachers.data.shards import config_hash
 
 
@@ -119,15 +120,6 @@ def tables(cfg: AblationConfig) -> dict[str, list[Row]]:
           Row(f"{bb} + consistency", f"t5-{bb}-consistency", (bb, c, "×")),
           Row(f"{bb} + TTC", f"t5-{bb}-ttc", (bb, "×", c))]
     return {"table3": t3, "table4": t4, "tableJ": tj, "table5": t5 if bb else []}
-
-
-def set_dotted(values: dict[str, Any], dotted: str, value: Any) -> None:
-    """Set ``values["a"]["b"] = value`` for ``dotted`` ``"a.b"`` (creating the levels)."""
-    node = values
-    parts = dotted.split(".")
-    for part in parts[:-1]:
-        node = node.setdefault(part, {})
-    node[parts[-1]] = value
 
 
 def targets_dir(workdir: Path, split: str, members: int, num_targets: int,

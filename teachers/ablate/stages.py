@@ -32,8 +32,9 @@ from typing import Any
 import yaml
 
 from teachers.ablate.config import AblationConfig
-from teachers.ablate.plan import plan_runs, run_order, set_dotted, targets_dir
+from teachers.ablate.plan import plan_runs, run_order, targets_dir
 from teachers.ablate.report import STATE_NAME, read_json, write_outputs
+from teachers.config import set_dotted
 from teachers.data.shards import atomic_write_bytes, atomic_write_json
 
 PIPELINE_DIR = "ablate"

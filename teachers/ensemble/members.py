@@ -50,7 +50,7 @@ import torch
 import yaml
 
 from teachers import __version__
-from teachers.config import apply_overrides, load_config_file
+from teachers.config import apply_overrides, load_config_file, set_dotted
 from teachers.data.shards import atomic_write_json, config_hash, make_output_dir
 from teachers.errors import ConfigError, StaleShardsError, TeachersError
 from teachers.parallel import Backend, ParallelConfig, run_parallel
@@ -172,13 +172,7 @@ def member_config(base_values: Mapping[str, Any], overrides: Mapping[str, Any]) 
     """
     values = copy.deepcopy(dict(base_values))
     for key, value in overrides.items():
-        node = values
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"member override {key!r}: {part} is not a section")
-        node[parts[-1]] = value
+        set_dotted(values, key, value, f"member override {key!r}")
     return train_config_from_dict(_absolute_data_paths(values))
 
 
