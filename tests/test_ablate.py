@@ -83,6 +83,14 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     for path in results:
         assert math.isfinite(json.loads(path.read_text())["splits"]["test"]["metrics"]
                              ["min_fde_6"])
+    # A finished run whose recorded config no longer matches the plan is named, not hidden.
+    assert "no longer matches" not in only.output
+    stale = results[0]
+    record = json.loads(stale.read_text())
+    stale.write_text(json.dumps({**record, "config_hash": "0" * 64}))
+    flagged = CliRunner().invoke(cli, [*args, "--report-only"], catch_exceptions=False)
+    assert f"1 finished runs were trained with a config that no longer matches the plan " \
+        f"({stale.parent.name})" in flagged.output
 
 
 def test_plan_shares_runs_with_equal_configs() -> None:

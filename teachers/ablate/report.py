@@ -83,6 +83,27 @@ def collect(cfg: AblationConfig, workdir: Path) -> Outcome:
     return Outcome(runs, index, members, teachers, state)
 
 
+def stale_runs(cfg: AblationConfig, workdir: Path) -> list[str]:
+    """Finished runs whose recorded config hash differs from the plan's config for them.
+
+    Such a run was trained with a config that no longer matches (a field added or changed
+    since): re-running the study retrains it. The report still renders it; callers say so.
+    """
+    from teachers.data.shards import config_hash
+    from teachers.train.config import train_config_from_dict
+
+    state = read_json(workdir / STATE_NAME) or {}
+    train = Path(state.get("train", workdir / "data" / "train"))
+    val = Path(state.get("val", workdir / "data" / "val"))
+    stale = []
+    for run in plan_runs(cfg, workdir, train, val)[0]:
+        result = read_json(workdir / "runs" / run.run_id / RESULT_NAME)
+        want = config_hash(train_config_from_dict(dict(run.values)).to_dict())
+        if result is not None and result.get("config_hash") != want:
+            stale.append(run.run_id)
+    return stale
+
+
 def _on_split(result: dict[str, Any] | None, split: str) -> dict[str, Any] | None:
     """A result with ``metrics`` (and ``intersection``) of ``split``, ``val_metrics`` of val.
 

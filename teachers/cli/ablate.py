@@ -99,6 +99,7 @@ def run(config_path: Path, workdir: Path | None, train_shards: str | None,
         run_ablation(cfg, work, jobs, echo=click.echo, command=command_line(), report=report,
                      figure=figure)
     click.echo(f"report: {report or cfg.report}")
+    _warn_stale(cfg)
 
 
 @ablate.command(name="report")
@@ -114,6 +115,7 @@ def report_command(config_path: Path, workdir: Path | None, train_shards: str | 
     cfg = _load(config_path, workdir, train_shards, val_shards, test_shards)
     write_outputs(cfg, Path(cfg.workdir), report, figure)
     click.echo(f"report: {report or cfg.report}")
+    _warn_stale(cfg)
 
 
 @ablate.command(name="pipeline")
@@ -222,3 +224,15 @@ def subset_command(source: Path, count: int, out_dir: Path) -> None:
 
     subset_shards(source, out_dir, count)
     click.echo(f"{out_dir}: {count} of {source}")
+
+
+def _warn_stale(cfg: Any) -> None:
+    """Say which finished runs were trained with a config that no longer matches."""
+    from teachers.ablate.report import stale_runs
+
+    stale = stale_runs(cfg, Path(cfg.workdir))
+    if stale:
+        more = ", ..." if len(stale) > 3 else ""
+        click.echo(f"warning: {len(stale)} finished runs were trained with a config that no "
+                   f"longer matches the plan ({', '.join(stale[:3])}{more}); the report shows "
+                   "them, `teachers ablate CONFIG` retrains them", err=True)
