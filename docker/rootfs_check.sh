@@ -161,7 +161,7 @@ cleanup() {
         printf '  %5s s  total\n' "$((SECONDS - T0))"
     fi
     if [[ $rc -eq 0 ]]; then
-        echo "=== RESULT: OK (rootfs $ROOTFS, log $LOG)"
+        echo "=== RESULT: OK (rootfs $ROOTFS, log ${LOG#"$REPO"/})"
     else
         local failed=setup
         [[ ${#STEP_NAMES[@]} -gt 0 ]] && failed=${STEP_NAMES[-1]}
@@ -174,7 +174,7 @@ trap 'exit 130' INT TERM
 step "host and inputs"
 echo "date:     $(date -u +%Y-%m-%dT%H:%M:%SZ)"
 echo "host:     $(. /etc/os-release && echo "$PRETTY_NAME"), kernel $(uname -r), $(nproc) cores"
-echo "repo:     $REPO @ $(git -C "$REPO" rev-parse --short HEAD)"
+echo "repo:     the checkout of this script @ $(git -C "$REPO" rev-parse --short HEAD)"
 echo "source:   $SRC$([[ $SRC != worktree ]] && echo " = $(git -C "$REPO" rev-parse --short "$SRC")")  (uncommitted changes under the copied paths: $(git -C "$REPO" status \
     --porcelain -- pyproject.toml README.md teachers pipelines | wc -l) files)"
 echo "rootfs:   $ROOTFS  (suite $SUITE, mirror $MIRROR)"
