@@ -22,7 +22,6 @@ lane-free and a warning says so.
 from __future__ import annotations
 
 import logging
-import math
 import re
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
@@ -35,7 +34,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from teachers.data.base import SourceAdapter
+from teachers.data.base import SourceAdapter, check_lane_radius_m
 from teachers.data.lanes import LaneGraph
 from teachers.data.schema import LaneMap, Scenario
 from teachers.data.shards import file_sha256
@@ -387,9 +386,7 @@ class Argoverse1Adapter(SourceAdapter):
         Raises:
             InvalidValueError: A setting is out of range.
         """
-        if not math.isfinite(config.lane_radius_m) or config.lane_radius_m <= 0:
-            raise InvalidValueError(f"lane_radius_m={config.lane_radius_m}, expected a finite "
-                                    "number > 0")
+        check_lane_radius_m(config.lane_radius_m)
         if config.history_steps < 1 or config.future_steps < 1:
             raise InvalidValueError(f"history_steps={config.history_steps}, future_steps="
                                     f"{config.future_steps}, expected both >= 1")

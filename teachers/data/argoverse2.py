@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +43,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from teachers.data.base import SourceAdapter
+from teachers.data.base import SourceAdapter, check_lane_radius_m
 from teachers.data.lanes import LaneGraph
 from teachers.data.schema import Scenario
 from teachers.data.shards import file_sha256
@@ -526,9 +525,7 @@ class Argoverse2Adapter(SourceAdapter):
         Raises:
             InvalidValueError: A setting is out of range.
         """
-        if not math.isfinite(config.lane_radius_m) or config.lane_radius_m <= 0:
-            raise InvalidValueError(f"lane_radius_m={config.lane_radius_m}, expected a finite "
-                                    "number > 0")
+        check_lane_radius_m(config.lane_radius_m)
         if config.history_steps < 1 or config.future_steps < 1:
             raise InvalidValueError(f"history_steps={config.history_steps}, future_steps="
                                     f"{config.future_steps}, expected both >= 1")

@@ -18,7 +18,7 @@ from typing import Any
 
 from teachers.data.schema import MAX_ABS_COORDINATE_M, Scenario
 from teachers.data.shards import ShardSetSpec, file_sha256, write_scenario_shards
-from teachers.errors import ConfigError
+from teachers.errors import ConfigError, InvalidValueError
 from teachers.progress import track
 
 
@@ -102,6 +102,16 @@ class WindowConfig:
     def window_steps(self) -> int:
         """W = M + T + extra, the steps of every window."""
         return self.history_steps + self.future_steps + self.extra_steps
+
+
+def check_lane_radius_m(lane_radius_m: float) -> None:
+    """Refuse a lane crop radius that is not a finite number > 0 (metres), as adapters do.
+
+    Raises:
+        InvalidValueError: Naming the value.
+    """
+    if not math.isfinite(lane_radius_m) or lane_radius_m <= 0:
+        raise InvalidValueError(f"lane_radius_m={lane_radius_m}, expected a finite number > 0")
 
 
 class SourceAdapter(abc.ABC):

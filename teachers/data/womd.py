@@ -37,7 +37,6 @@ carry them and, as ``signals_at_current``, each controlled lane's state at the c
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,7 +45,7 @@ from typing import Any
 import numpy as np
 from google.protobuf.message import DecodeError
 
-from teachers.data.base import SourceAdapter
+from teachers.data.base import SourceAdapter, check_lane_radius_m
 from teachers.data.lanes import LaneGraph, junction_lanes
 from teachers.data.schema import Scenario
 from teachers.data.shards import file_sha256
@@ -435,9 +434,7 @@ class WomdAdapter(SourceAdapter):
         Raises:
             InvalidValueError: A setting is out of range.
         """
-        if not math.isfinite(config.lane_radius_m) or config.lane_radius_m <= 0:
-            raise InvalidValueError(f"lane_radius_m={config.lane_radius_m}, expected a finite "
-                                    "number > 0")
+        check_lane_radius_m(config.lane_radius_m)
         if isinstance(config.future_steps, bool) or config.future_steps < 1:
             raise InvalidValueError(f"future_steps={config.future_steps}, expected >= 1")
         self.cfg = config
