@@ -1,9 +1,14 @@
-"""Progress bars for long loops (rich), quiet when ``TEACHERS_NO_PROGRESS`` is set."""
+"""Progress bars for long loops (rich), quiet when ``TEACHERS_NO_PROGRESS`` is set.
+
+:func:`package_log_handlers` routes the package's log to a job's files, bars off meanwhile.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from typing import TypeVar
 
 from rich.progress import (
@@ -43,3 +48,30 @@ def track(items: Iterable[T], description: str, total: int | None = None) -> Ite
         for item in items:
             yield item
             bar.advance(task)
+
+
+@contextlib.contextmanager
+def package_log_handlers(handlers: Sequence[logging.Handler]) -> Iterator[None]:
+    """Route the package's logging (at INFO at least) to ``handlers``, progress bars off.
+
+    The package logger's level and ``TEACHERS_NO_PROGRESS`` are restored on exit.
+    """
+    package_logger = logging.getLogger("teachers")
+    saved_level, saved_env = package_logger.level, os.environ.get("TEACHERS_NO_PROGRESS")
+    for handler in handlers:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: "
+                                               "%(message)s"))
+        package_logger.addHandler(handler)
+    if package_logger.getEffectiveLevel() > logging.INFO:
+        package_logger.setLevel(logging.INFO)
+    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            package_logger.removeHandler(handler)
+        package_logger.setLevel(saved_level)
+        if saved_env is None:
+            os.environ.pop("TEACHERS_NO_PROGRESS", None)
+        else:
+            os.environ["TEACHERS_NO_PROGRESS"] = saved_env

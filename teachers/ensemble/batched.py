@@ -59,7 +59,7 @@ from teachers.data.dataset import XY_KEYS, FeatureStore, augment_batch
 from teachers.data.shards import atomic_write_json, config_hash, make_output_dir
 from teachers.errors import CheckpointError, ConfigError, TeachersError
 from teachers.models.misc import MISCModel
-from teachers.progress import track
+from teachers.progress import package_log_handlers, track
 from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
 from teachers.train.config import Matching, TrainConfig
 from teachers.train.loop import (
@@ -299,16 +299,12 @@ def batched_losses(objective: MISCObjective, params: Mapping[str, Tensor],
 @contextlib.contextmanager
 def _members_log(logs: Mapping[str, Path]) -> Iterator[None]:
     """Send the package's log records about each member (or about all) into its log file."""
-    package_logger = logging.getLogger("teachers")
-    saved_level, saved_env = package_logger.level, os.environ.get("TEACHERS_NO_PROGRESS")
     ids = set(logs)
-    handlers = []
+    handlers: list[logging.Handler] = []
     with contextlib.ExitStack() as stack:
         for member, path in logs.items():
             path.parent.mkdir(parents=True, exist_ok=True)
             handler = logging.StreamHandler(stack.enter_context(path.open("a", buffering=1)))
-            handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: "
-                                                   "%(message)s"))
 
             def keep(record: logging.LogRecord, member: str = member) -> bool:
                 tagged = getattr(record, "member", None)
@@ -318,21 +314,9 @@ def _members_log(logs: Mapping[str, Path]) -> Iterator[None]:
                 return prefix == member or prefix not in ids
 
             handler.addFilter(keep)
-            package_logger.addHandler(handler)
             handlers.append(handler)
-        if package_logger.getEffectiveLevel() > logging.INFO:
-            package_logger.setLevel(logging.INFO)
-        os.environ["TEACHERS_NO_PROGRESS"] = "1"
-        try:
+        with package_log_handlers(handlers):
             yield
-        finally:
-            for handler in handlers:
-                package_logger.removeHandler(handler)
-            package_logger.setLevel(saved_level)
-            if saved_env is None:
-                os.environ.pop("TEACHERS_NO_PROGRESS", None)
-            else:
-                os.environ["TEACHERS_NO_PROGRESS"] = saved_env
 
 
 def _resume_point(run_dirs: Sequence[Path]) -> tuple[int, list[Path | None]]:

@@ -54,6 +54,7 @@ from teachers.config import apply_overrides, load_config_file, set_dotted
 from teachers.data.shards import atomic_write_json, config_hash, make_output_dir
 from teachers.errors import ConfigError, StaleShardsError, TeachersError
 from teachers.parallel import Backend, ParallelConfig, run_parallel
+from teachers.progress import package_log_handlers
 from teachers.train.checkpoint import epoch_checkpoints
 from teachers.train.config import TrainConfig, train_config_from_dict
 
@@ -327,26 +328,10 @@ def member_error(err: TeachersError, member_id: str) -> TeachersError:
 def _member_log(path: Path) -> Iterator[logging.Logger]:
     """Send the package's logging, stdout and stderr into ``path`` (appending), bars off."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    package_logger = logging.getLogger("teachers")
-    saved_level, saved_env = package_logger.level, os.environ.get("TEACHERS_NO_PROGRESS")
-    with path.open("a", buffering=1) as stream:
-        handler = logging.StreamHandler(stream)
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: "
-                                               "%(message)s"))
-        package_logger.addHandler(handler)
-        if package_logger.getEffectiveLevel() > logging.INFO:
-            package_logger.setLevel(logging.INFO)
-        os.environ["TEACHERS_NO_PROGRESS"] = "1"
-        try:
-            with contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
-                yield logger
-        finally:
-            package_logger.removeHandler(handler)
-            package_logger.setLevel(saved_level)
-            if saved_env is None:
-                os.environ.pop("TEACHERS_NO_PROGRESS", None)
-            else:
-                os.environ["TEACHERS_NO_PROGRESS"] = saved_env
+    with path.open("a", buffering=1) as stream, \
+            package_log_handlers([logging.StreamHandler(stream)]), \
+            contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
+        yield logger
 
 
 def train_member(spec: MemberSpec, ens_dir: Path) -> MemberSummary:
