@@ -62,6 +62,7 @@ from teachers.data.predictions import (
     PREDICTIONS_VERSION,
     SCORE_SUM_ATOL,
     Predictions,
+    first_unnormalised,
     write_prediction_shard,
 )
 from teachers.data.schema import Scenario, table_to_scenarios
@@ -377,12 +378,10 @@ def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Pat
         raise UnknownScenarioError(f"{path}: {len(unknown)} scenario id(s) not in {shards}, "
                                    f"e.g. {unknown[:3]}")
     probs = rows.probs[index]
-    sums = probs.sum(axis=1)
-    off = np.abs(sums - 1.0) > SCORE_SUM_ATOL
-    if off.any():
-        i = int(np.flatnonzero(off)[0])
-        raise ProbabilitySumError(f"{path}: probabilities of scenario {ids[i]} sum to "
-                                  f"{sums[i]:.6f}, expected 1 (within {SCORE_SUM_ATOL})")
+    off = first_unnormalised(probs)
+    if off is not None:
+        raise ProbabilitySumError(f"{path}: probabilities of scenario {ids[off[0]]} sum to "
+                                  f"{off[1]:.6f}, expected 1 (within {SCORE_SUM_ATOL})")
     if rows.track_ids is not None:
         for row, (sid, track) in enumerate(zip(rows.scenario_ids, rows.track_ids,
                                                strict=True)):

@@ -121,12 +121,10 @@ class Predictions:
         if not good.all():
             bad = self.scenario_ids[int(np.flatnonzero(~good)[0])]
             raise PredictionShardError(f"scenario {bad} has a negative or non-finite score")
-        sums = probs.sum(axis=1)
-        off = np.abs(sums - 1) > SCORE_SUM_ATOL
-        if off.any():
-            i = int(np.flatnonzero(off)[0])
-            raise PredictionShardError(f"scenario {self.scenario_ids[i]} scores sum to "
-                                       f"{sums[i]:.4f}, expected 1")
+        off = first_unnormalised(probs)
+        if off is not None:
+            raise PredictionShardError(f"scenario {self.scenario_ids[off[0]]} scores sum to "
+                                       f"{off[1]:.4f}, expected 1")
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,6 +200,14 @@ def write_prediction_shard(path: Path, pred: Predictions) -> None:
     atomic_write_parquet(path, predictions_to_table(pred), compression="lz4",
                          use_byte_stream_split=FLOAT_COLUMNS,
                          use_dictionary=["scenario_id", "member_id"])
+
+
+def first_unnormalised(probs: np.ndarray, atol: float = SCORE_SUM_ATOL
+                       ) -> tuple[int, float] | None:
+    """``(row, sum)`` of the first row of ``probs [S, K]`` not summing to 1 within ``atol``."""
+    sums = probs.sum(axis=1)
+    off = np.flatnonzero(np.abs(sums - 1) > atol)
+    return (int(off[0]), float(sums[off[0]])) if len(off) else None
 
 
 def first_duplicate(ids: list[str]) -> str | None:
