@@ -26,6 +26,7 @@ from teachers.data.schema import Scenario
 from teachers.data.shards import atomic_write_bytes, atomic_write_json
 from teachers.errors import NoFutureError
 from teachers.metrics.consistency import temporal_inconsistency
+from teachers.metrics.displacement import reported_top_ks
 from teachers.metrics.horizons import horizon_steps, metrics_at_horizons
 from teachers.models.inference import predict_store
 from teachers.models.misc import MISCModel
@@ -174,7 +175,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
             return {}
         return metrics_at_horizons(
             pred, store.arrays["future_xy_m"], probs, store.arrays["future_valid"], steps,
-            sample_rate_hz=rate, top_ks=tuple(k for k in (1, 6) if k <= pred.shape[1]))
+            sample_rate_hz=rate, top_ks=reported_top_ks(pred.shape[1]))
 
     rows: dict[str, dict[str, float]] = {}
     for index, path in enumerate(checkpoints):

@@ -34,7 +34,7 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, 
     position or ground-truth future within
     :data:`~teachers.metrics.subsets.DEFAULT_INTERSECTION_RADIUS_M` of a junction lane.
     """
-    from teachers.metrics.displacement import summarize
+    from teachers.metrics.displacement import reported_top_ks, summarize
     from teachers.metrics.subsets import near_intersection
 
     arrays = store.arrays
@@ -42,7 +42,7 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, 
     valid = arrays["future_valid"]
 
     def metrics(keep: np.ndarray) -> dict[str, float]:
-        top_ks = tuple(k for k in (1, 6) if k <= pred.shape[1])
+        top_ks = reported_top_ks(pred.shape[1])
         out = {k: float(v) for k, v in summarize(
             pred[keep].astype(np.float64), gt[keep], probs[keep].astype(np.float64),
             valid[keep], top_ks=top_ks).items()}

@@ -34,6 +34,11 @@ PROB_SUM_ATOL = 1e-5
 
 ARGOVERSE_MISS_THRESHOLD_M = 2.0
 
+
+def reported_top_ks(num_modes: int) -> tuple[int, ...]:
+    """The Argoverse ``k`` values (1 and 6) that a model of ``num_modes`` modes can report."""
+    return tuple(k for k in (1, 6) if k <= num_modes)
+
 __all__ = [
     "ARGOVERSE_MISS_THRESHOLD_M",
     "PROB_SUM_ATOL",

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from teachers.data.dataset import FeatureStore
-from teachers.metrics.displacement import summarize
+from teachers.metrics.displacement import reported_top_ks, summarize
 from teachers.models.inference import predict_store
 from teachers.models.misc import MISCModel
 
@@ -20,7 +20,7 @@ def displacement_metrics(pred_xy: np.ndarray, probs: np.ndarray,
     """Displacement metrics of predictions against the store's ground truth."""
     gt = store.arrays["future_xy_m"].astype(np.float64)
     valid = store.arrays["future_valid"]
-    top_ks = tuple(k for k in (1, 6) if k <= pred_xy.shape[1])
+    top_ks = reported_top_ks(pred_xy.shape[1])
     metrics = summarize(pred_xy.astype(np.float64), gt, probs.astype(np.float64), valid,
                         top_ks=top_ks)
     return {k: float(v) for k, v in metrics.items()}
