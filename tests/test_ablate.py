@@ -91,6 +91,27 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     flagged = CliRunner().invoke(cli, [*args, "--report-only"], catch_exceptions=False)
     assert f"1 finished runs were trained with a config that no longer matches the plan " \
         f"({stale.parent.name})" in flagged.output
+    # A run trained before a TrainConfig field existed is trained again, not re-evaluated.
+    # Its stage reads the full resolved config (every field), so a new field changes the
+    # stage's fingerprint; its record here stands for one made before the field existed.
+    old = next(p.parent for p in results if p.parent.name.startswith("t3-baseline"))
+    resolved = tmp_path / "work" / "ablate" / "resolved" / f"run-{old.name}.json"
+    assert json.loads(resolved.read_text()) == json.loads((old / "config.json").read_text())
+    values = json.loads((old / "config.json").read_text())
+    del values["model"]["mode_prior"]
+    (old / "config.json").write_text(json.dumps(values))
+    record = tmp_path / "work" / ".pipeline" / f"run-{old.name}.json"
+    record.write_text(json.dumps({**json.loads(record.read_text()), "key": "before"}))
+    old_weights = (old / "best.pt").stat().st_mtime_ns
+    # (the result tampered with above is evaluated again, its checkpoints kept)
+    others = [p.stat().st_mtime_ns for p in results if p.parent not in (old, stale.parent)]
+    rerun = CliRunner().invoke(cli, args, catch_exceptions=False)
+    assert rerun.exit_code == 0, rerun.output
+    assert (old / "best.pt").stat().st_mtime_ns != old_weights
+    assert "mode_prior" in json.loads((old / "config.json").read_text())["model"]
+    assert [p.stat().st_mtime_ns for p in results
+            if p.parent not in (old, stale.parent)] == others
+    assert "no longer matches" not in rerun.output
 
 
 def test_plan_shares_runs_with_equal_configs() -> None:

@@ -4,8 +4,9 @@
 # made on val; every table is on test. Run (resumable; re-run until it reports every row):
 #   teachers ablate pipelines/ablations/ngsim.yaml --workdir runs/ablate-ngsim --jobs 2
 #
-# Sized for about 80 min of wall time on 2 CPU cores: vectornet hidden 32, 10 epochs, all
-# train windows. Table 5 (a second backbone, tpcn: ~4x the cost per run) is left out at this
+# Sized for about 90 min of wall time on 2 CPU cores: vectornet hidden 32, 12 epochs, all
+# train windows (10 epochs took 72 min; at 10 most val curves still improved at the last
+# epoch). Table 5 (a second backbone, tpcn: ~4x the cost per run) is left out at this
 # scale (other_backbone: ""), and Table 4 keeps the FDE similarity only.
 # A GPU-scale run: model.hidden_dim 128 and backbone tpcn, optim.epochs 36, other_backbone
 # vectornet, matchings/similarities as in the paper, base.device: cuda, num_threads: 0,
@@ -53,7 +54,7 @@ base:                       # every run: this TrainConfig plus the row's overrid
   # softmin temperature 5 m, not 1 m: on val (seed 0, 6 epochs, goal + refinement) minFDE1
   # 2.78-2.95 m over the last three epochs against 3.15-3.68 m, minFDE6 0.97-1.01 vs 1.05-1.28
   loss: {cls_loss: cross_entropy, cls_temperature_m: 5.0}
-  optim: {epochs: 10, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
+  optim: {epochs: 12, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
   augment: {enabled: true}
 notes:
   - "Mode scorer: `joint` (every mode attends over the scene feature and the other modes) is the

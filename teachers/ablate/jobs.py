@@ -151,7 +151,7 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
     from teachers.ensemble.members import is_finished
     from teachers.train.checkpoint import load_checkpoint
     from teachers.train.config import train_config_from_dict
-    from teachers.train.loop import train
+    from teachers.train.loop import run_config_matches, train
 
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
     patched = _augment_teacher_targets()
@@ -166,10 +166,14 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
                 _has_splits(old, splits):
             return dict(old)
     timing_path = path / "ablate-timing.json"
-    timing = json.loads(timing_path.read_text()) if timing_path.exists() else {"train_s": 0.0}
+    stale = (path / "config.json").exists() and not run_config_matches(path, cfg)
+    timing = json.loads(timing_path.read_text()) if timing_path.exists() and not stale \
+        else {"train_s": 0.0}
     if not is_finished(path, cfg):
         started = time.perf_counter()
-        train(cfg, path, resume=True)
+        # The plan owns this directory: a run of another config (a field changed or added
+        # since) is retrained from scratch, never resumed or reused.
+        train(cfg, path, resume=True, overwrite=stale)
         timing["train_s"] = float(timing.get("train_s", 0.0)) + time.perf_counter() - started
         atomic_write_json(timing_path, timing)
     started = time.perf_counter()

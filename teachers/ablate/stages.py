@@ -70,6 +70,12 @@ def eval_splits(paths: dict[str, Path]) -> list[tuple[str, str, int]]:
 
 def member_ids(cfg: AblationConfig, paths: dict[str, Path]) -> tuple[dict[str, Any], list[str]]:
     """The members' base config values (no data paths) and their ids, in grid order."""
+    base, members = _members(cfg, paths)
+    return base, [m.member_id for m in members]
+
+
+def _members(cfg: AblationConfig, paths: dict[str, Path]) -> tuple[dict[str, Any], list[Any]]:
+    """The members' base config values (no data paths) and their specs, in grid order."""
     from teachers.ensemble.members import grid_members
 
     base = copy.deepcopy(cfg.base)
@@ -80,7 +86,19 @@ def member_ids(cfg: AblationConfig, paths: dict[str, Path]) -> tuple[dict[str, A
     set_dotted(with_data, "data.val", str(paths["val"]))
     members = grid_members(with_data, list(cfg.ensemble.seeds), list(cfg.ensemble.lrs),
                            cfg.ensemble.members)
-    return base, [m.member_id for m in members]
+    return base, members
+
+
+def _write_resolved(out: Path, name: str, config: Any) -> str:
+    """Write ``out/resolved/<name>.json``: the full config a stage trains; return its path.
+
+    Every field is written, defaults included, so a field changed or added to
+    :class:`~teachers.train.config.TrainConfig` since the last run changes this stage
+    input's fingerprint and the runner trains the stage again instead of skipping it.
+    """
+    path = out / "resolved" / f"{name}.json"
+    _write_if_changed(path, json.dumps(config.to_dict(), indent=2, sort_keys=True) + "\n")
+    return str(path)
 
 
 def _draws(cfg: AblationConfig, ids: Sequence[str]) -> list[tuple[str, int, int, int]]:
@@ -136,7 +154,9 @@ def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
                                    str(limits[split]), "--out", str(paths[split])],
                            "inputs": [str(source)], "outputs": [str(paths[split])]})
 
-    base, ids = member_ids(cfg, paths)
+    base, specs = _members(cfg, paths)
+    ids = [m.member_id for m in specs]
+    resolved = {m.member_id: _write_resolved(out, m.member_id, m.config) for m in specs}
     member_config = out / "member.json"
     _write_if_changed(member_config, json.dumps(base, indent=2, sort_keys=True) + "\n")
     ens = "{workdir}/ensemble"
@@ -146,8 +166,10 @@ def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
             "--val", str(paths["val"]), "--out", ens, "--jobs", "1"]
     grid_inputs = [str(member_config), str(paths["train"]), str(paths["val"])]
     stages.append({"name": "ensemble-member-{index}",
-                   "sweep": [{"index": i, "member": mid} for i, mid in enumerate(ids)],
-                   "run": [*grid, "--member-index", "{index}"], "inputs": grid_inputs,
+                   "sweep": [{"index": i, "member": mid, "resolved": resolved[mid]}
+                             for i, mid in enumerate(ids)],
+                   "run": [*grid, "--member-index", "{index}", "--overwrite"],
+                   "inputs": [*grid_inputs, "{resolved}"],
                    "outputs": [f"{ens}/{{member}}/best.pt"]})
     checkpoints = [f"{ens}/{mid}/best.pt" for mid in ids]
     stages.append({"name": "ensemble-record", "run": grid,
@@ -194,19 +216,24 @@ def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
                            "--shards", report, "--features", features],
                    "inputs": ["{workdir}/targets/{targets}", report],
                    "outputs": ["{workdir}/targets/{targets}.result.json"]})
+    from teachers.train.config import train_config_from_dict
+
     runs, _ = plan_runs(cfg, workdir, paths["train"], paths["val"])
     points = []
     for run in run_order(runs, cfg):
         config = out / "runs" / f"{run.run_id}.json"
         _write_if_changed(config, json.dumps(run.values, indent=2, sort_keys=True) + "\n")
         points.append({"run": run.run_id, "config": str(config),
+                       "resolved": _write_resolved(
+                           out, f"run-{run.run_id}",
+                           train_config_from_dict(copy.deepcopy(run.values))),
                        "targets": run.values.get("data", {}).get("targets", "")})
     stages.append({"name": "run-{run}", "sweep": points,
                    "run": ["ablate", "run-one", "--config", "{config}", "--out",
                            "{workdir}/runs/{run}", "--max-shift", str(cfg.max_shift),
                            "--inconsistency-scenarios", str(cfg.inconsistency_scenarios),
                            *split_args],
-                   "inputs": ["{config}", *data_inputs, "{targets}"],
+                   "inputs": ["{config}", "{resolved}", *data_inputs, "{targets}"],
                    "outputs": ["{workdir}/runs/{run}/result.json"]})
     spec = {"name": f"ablate: {cfg.name}", "workdir": str(workdir), "stages": stages}
     path = out / "pipeline.yaml"

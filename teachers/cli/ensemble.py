@@ -84,12 +84,16 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
               help="Train every member as a process of its own, even members that could "
               "train together as one batched model (the default where they share an "
               "architecture and differ in seed, lr, schedule or augmentation only).")
+@click.option("--overwrite", is_flag=True,
+              help="Retrain a member whose run directory holds another config (its "
+              "checkpoints, metrics and evaluation are deleted) instead of refusing it.")
 @parallel_options()
 def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
                    train_shards: str | None, val_shards: str | None, epochs: int | None,
                    count: int | None, seeds: list[int] | None, lrs: list[float] | None,
                    list_path: Path | None, ens_dir: Path, member_index: int | None,
-                   separate: bool, backend: str, jobs: int, scheduler: str) -> None:
+                   separate: bool, overwrite: bool, backend: str, jobs: int,
+                   scheduler: str) -> None:
     """Train N MISC members without teacher targets, differing by seed and learning rate.
 
     Members are the first N of the seed x lr grid (seeds outer) or of the --list file, named
@@ -123,7 +127,8 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
                                      f"(indices 0..{len(members) - 1})",
                                      param_hint="--member-index")
         members = [members[member_index]]
-    summaries = train_ensemble(members, ens_dir, parallel, batched=not separate)
+    summaries = train_ensemble(members, ens_dir, parallel, batched=not separate,
+                               overwrite=overwrite)
     rows = [[s.member_id, s.status, str(s.epochs),
              "-" if math.isnan(s.best_val_min_fde_6) else f"{s.best_val_min_fde_6:.3f}",
              f"{s.seconds:.1f}"] for s in summaries]

@@ -303,10 +303,16 @@ def list_members(base_values: Mapping[str, Any], entries: Sequence[Mapping[str, 
 
 
 def is_finished(run_dir: Path, config: TrainConfig) -> bool:
-    """Whether a member's run has ``best.pt`` and the checkpoint of its last epoch."""
+    """Whether a run of exactly ``config`` has ``best.pt`` and the checkpoint of its last epoch.
+
+    A run directory that holds another config (a field changed or added since) is not
+    finished: its checkpoints answer another question.
+    """
+    from teachers.train.loop import run_config_matches
+
     finished = epoch_checkpoints(run_dir)
     return (run_dir / "best.pt").is_file() and bool(finished) and \
-        finished[-1][0] >= config.optim.epochs - 1
+        finished[-1][0] >= config.optim.epochs - 1 and run_config_matches(run_dir, config)
 
 
 def _metrics_summary(run_dir: Path) -> tuple[int, float]:
@@ -417,15 +423,19 @@ def read_ensemble(ens_dir: Path) -> list[dict[str, Any]]:
     return list(data["members"])
 
 
-def record_members(ens_dir: Path, members: Sequence[MemberSpec]) -> list[dict[str, Any]]:
+def record_members(ens_dir: Path, members: Sequence[MemberSpec],
+                   overwrite: bool = False) -> list[dict[str, Any]]:
     """Add ``members`` to ``ens_dir/ensemble.json`` (atomically); return all its entries.
 
     Members recorded by earlier runs stay listed; a member id that is already recorded, or
-    whose run directory holds a run, with another config is refused.
+    whose run directory holds a run, with another config is refused, or with ``overwrite``
+    its run is deleted (checkpoints, metrics, config, evaluation) so that it trains anew.
 
     Raises:
-        StaleShardsError: A member id exists with another config.
+        StaleShardsError: A member id exists with another config (without ``overwrite``).
     """
+    from teachers.train.loop import clear_run
+
     entries = {e["member_id"]: e for e in read_ensemble(ens_dir)}
     for m in members:
         new = m.config.to_dict()
@@ -433,7 +443,14 @@ def record_members(ens_dir: Path, members: Sequence[MemberSpec]) -> list[dict[st
         config_path = ens_dir / m.member_id / "config.json"
         if old is None and config_path.exists():
             old = json.loads(config_path.read_text())
-        if old is not None and old != new:
+        if old is not None and old != new and overwrite:
+            logger.warning("member %s: %s holds another config (differs in %s); retraining it",
+                           m.member_id, ens_dir / m.member_id,
+                           ", ".join(_differences(old, new)[:6]))
+            clear_run(ens_dir / m.member_id)
+            for name in ("config.json", "result.json"):
+                (ens_dir / m.member_id / name).unlink(missing_ok=True)
+        elif old is not None and old != new:
             raise StaleShardsError(
                 f"{ens_dir / m.member_id}: member {m.member_id} was trained with another config "
                 f"(differs in {', '.join(_differences(old, new)[:6])}); choose another --out or "
@@ -516,7 +533,7 @@ def plan_jobs(members: Sequence[MemberSpec], parallel: ParallelConfig, batched: 
 
 def train_ensemble(members: Sequence[MemberSpec], ens_dir: Path,
                    parallel: ParallelConfig | None = None,
-                   batched: bool = True) -> list[MemberSummary]:
+                   batched: bool = True, overwrite: bool = False) -> list[MemberSummary]:
     """Train every member not yet finished, in parallel; record them in ``ensemble.json``.
 
     Args:
@@ -525,18 +542,21 @@ def train_ensemble(members: Sequence[MemberSpec], ens_dir: Path,
         parallel: Where the member jobs run (default: loky, one job at a time).
         batched: Train members that share an architecture as one batched model (see
             :func:`plan_jobs`); False trains every member as a job of its own.
+        overwrite: Retrain a member whose run directory holds another config (its run is
+            deleted first) instead of refusing it.
 
     Returns:
         One summary per member, in the order of ``members``.
 
     Raises:
-        StaleShardsError: A member id exists in ``ens_dir`` with another config.
+        StaleShardsError: A member id exists in ``ens_dir`` with another config (without
+            ``overwrite``).
         TeachersError: A member failed (its own error type, member id in the message).
     """
     members = _check_members(list(members))
     ens_dir = ens_dir.expanduser().resolve()
     make_output_dir(ens_dir)
-    record_members(ens_dir, members)
+    record_members(ens_dir, members, overwrite)
     summaries: dict[str, MemberSummary] = {}
     pending = []
     for m in members:

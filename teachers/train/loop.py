@@ -151,6 +151,29 @@ def train_device(cfg: TrainConfig, rank: int = 0) -> torch.device:
     return torch.device(cfg.device)
 
 
+def clear_run(run_dir: Path) -> None:
+    """Delete a run's epoch checkpoints, ``best.pt``, metrics and timing (its config stays)."""
+    for _, path in epoch_checkpoints(run_dir):
+        path.unlink()
+    for name in ("best.pt", "metrics.csv", "timing.csv"):
+        (run_dir / name).unlink(missing_ok=True)
+
+
+def run_config_matches(run_dir: Path, cfg: TrainConfig) -> bool:
+    """Whether ``run_dir/config.json`` holds exactly ``cfg`` (every field, defaults included).
+
+    A field added to :class:`TrainConfig` since the run was trained makes it another config:
+    its results are stale, not reused.
+    """
+    path = run_dir / "config.json"
+    if not path.is_file():
+        return False
+    try:
+        return bool(json.loads(path.read_text()) == cfg.to_dict())
+    except json.JSONDecodeError:
+        return False
+
+
 def check_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool) -> None:
     """Refuse a run directory that holds another config (unless ``overwrite``) or checkpoints.
 
@@ -165,10 +188,7 @@ def check_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool
             if not overwrite:
                 raise CheckpointError(f"{run_dir}: holds a run with another config; pass "
                                       "--overwrite to replace it or choose another --out")
-            for _, path in epoch_checkpoints(run_dir):
-                path.unlink()
-            for name in ("best.pt", "metrics.csv", "timing.csv"):
-                (run_dir / name).unlink(missing_ok=True)
+            clear_run(run_dir)
             return
         if not resume and epoch_checkpoints(run_dir):
             raise CheckpointError(f"{run_dir}: already holds checkpoints; pass --resume to "

@@ -12,6 +12,7 @@ from teachers.ensemble.members import (
     LOG_NAME,
     format_lr,
     grid_members,
+    is_finished,
     list_members,
     load_base_values,
     load_member_list,
@@ -184,6 +185,47 @@ def test_member_with_other_config_is_refused(tmp_path: Path, trained: Path,
                                      f"data.train={base['data']['train']}"])
     with pytest.raises(StaleShardsError, match=r"m00-seed0-lr1e-03.*optim.epochs"):
         train_ensemble(grid_members(longer, [0], [1e-3]), ens, SERIAL)
+
+
+def _drop_field(run_dir: Path, section: str, key: str) -> None:
+    """Make ``run_dir`` look trained before ``section.key`` was added to TrainConfig."""
+    path = run_dir / "config.json"
+    values = json.loads(path.read_text())
+    del values[section][key]
+    path.write_text(json.dumps(values))
+
+
+def test_run_of_an_older_config_is_not_finished(tmp_path: Path, trained: Path,
+                                                base: dict) -> None:
+    ens = tmp_path / "ENS"
+    shutil.copytree(trained, ens)
+    member = grid_members(base, [0], [1e-3])[0]
+    run_dir = ens / member.member_id
+    assert is_finished(run_dir, member.config)
+    _drop_field(run_dir, "model", "mode_prior")  # a field with its default value
+    assert not is_finished(run_dir, member.config)
+
+
+def test_overwrite_retrains_a_member_of_an_older_config(tmp_path: Path, trained: Path,
+                                                        trained_separate: Path,
+                                                        base: dict) -> None:
+    ens = tmp_path / "ENS"
+    shutil.copytree(trained, ens)
+    members = grid_members(base, [0, 1], [1e-3])
+    stale = ens / members[0].member_id
+    _drop_field(stale, "model", "mode_prior")
+    (stale / "result.json").write_text("{}")  # an evaluation of the old run
+    entries = json.loads((ens / ENSEMBLE_FILE).read_text())
+    del entries["members"][0]["config"]["model"]["mode_prior"]
+    (ens / ENSEMBLE_FILE).write_text(json.dumps(entries))
+    with pytest.raises(StaleShardsError, match=r"m00-seed0-lr1e-03.*model.mode_prior"):
+        train_ensemble(members, ens, SERIAL)
+    summaries = train_ensemble(members, ens, SERIAL, overwrite=True)
+    assert [s.status for s in summaries] == ["trained", "skipped"]
+    assert not (stale / "result.json").exists()
+    assert json.loads((stale / "config.json").read_text()) == members[0].config.to_dict()
+    # Retrained alone, it is the member a separate run trains (batched ones differ in bits).
+    assert _same_weights(stale / "best.pt", trained_separate / members[0].member_id / "best.pt")
 
 
 @pytest.mark.parametrize("backend", [Backend.SERIAL, Backend.LOKY], ids=["serial", "loky"])
