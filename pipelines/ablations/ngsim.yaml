@@ -50,10 +50,11 @@ base:                       # every run: this TrainConfig plus the row's overrid
   select_metric: brier_min_fde_6
   features: {history_steps: 20, future_steps: 30, shift_steps: 1, max_agents: 16,
              max_lanes: 48}
-  model: {backbone: vectornet, hidden_dim: 32, num_heads: 4, scorer: joint}
-  # softmin temperature 5 m, not 1 m: on val (seed 0, 6 epochs, goal + refinement) minFDE1
-  # 2.78-2.95 m over the last three epochs against 3.15-3.68 m, minFDE6 0.97-1.01 vs 1.05-1.28
-  loss: {cls_loss: cross_entropy, cls_temperature_m: 5.0}
+  # the constant-velocity prior on the mode scores (2 m) and softmin targets at 1 m: chosen on
+  # val (goal + refinement, seed 0, 6 epochs), see notes
+  model: {backbone: vectornet, hidden_dim: 32, num_heads: 4, scorer: joint,
+          kinematic_prior_m: 2.0}
+  loss: {cls_loss: cross_entropy, cls_temperature_m: 1.0}
   optim: {epochs: 12, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
   augment: {enabled: true}
 notes:
@@ -78,6 +79,21 @@ notes:
     each mode slot is the best one on the fit set does better than both: 0.219, 29.3%, 0.636
     and 2.51 m. The goal head's slots keep their roles across scenes, and that prior is what
     the scores should learn first: `model.mode_prior` adds it (not used in this run)."
+  - "Kinematic prior and a 1 m softmin temperature, chosen on val before this run. Found
+    first on val with the 10-epoch goal + refinement model of the previous study (seed 0):
+    ranking its modes by how close each ends to the constant-velocity extrapolation of the
+    last observed step, with no fitting at all, beats its learned scores: (1 - p_best)^2 0.594
+    against 0.676, top-1 FDE 2.45 m against 2.77 m, top-1 is the best mode 28.7% against
+    26.0% of the time. Learned probes on frozen outputs fitted on train did worse on val
+    (0.635-0.670): what they learn on the training recordings does not carry over, the
+    kinematic rule does. So `model.kinematic_prior_m` adds that rule's logits (2 m scale,
+    the rule's best on val) with a learned weight, and the scorer learns a residual. Then,
+    goal + refinement, seed 0, 6 epochs, last epoch on val (minFDE6 / brier-minFDE6 /
+    minFDE1 / margin): softmin 5 m without the prior 0.969 / 1.642 / 2.947 / 0.673; 5 m with
+    it 1.047 / 1.670 / 2.481 / 0.623; 1 m with it 1.062 / 1.619 / 2.413 / 0.557; 1 m without
+    it 1.080 / 1.749 / 3.207 / 0.669. The best brier-minFDE6 (the selection metric) is 1 m
+    with the prior, so every run of this study uses it. One seed: the minFDE6 cost of the
+    sharper targets (about 0.1 m) is a lead to check over seeds, not a verdict."
   - "Even that prior leaves brier-minFDE6 - minFDE6 at 0.64: with six modes spread over the
     plausible futures no mode is the best one half of the time, so the target of <= 0.25
     (p_best >= 0.5) would need fewer, collapsed modes at the cost of minFDE6. The paper's own

@@ -340,12 +340,13 @@ def _member_log(path: Path) -> Iterator[logging.Logger]:
         yield logger
 
 
-def train_member(spec: MemberSpec, ens_dir: Path) -> MemberSummary:
+def train_member(spec: MemberSpec, ens_dir: Path, device: str | None = None) -> MemberSummary:
     """Train (or resume, or skip) one member in ``ens_dir / spec.member_id``: one parallel job.
 
     Args:
         spec: The member.
         ens_dir: The ensemble directory (absolute when jobs run on other workers).
+        device: Where it trains (e.g. its GPU of :func:`job_devices`); None: its config's.
 
     Returns:
         The member's summary.
@@ -371,7 +372,7 @@ def train_member(spec: MemberSpec, ens_dir: Path) -> MemberSummary:
                      done[-1][0] + 1 if done else 0, spec.config.optim.epochs,
                      config_hash(spec.config.to_dict())[:12])
             try:
-                result = train(spec.config, run_dir, resume=True)
+                result = train(spec.config, run_dir, resume=True, device=device)
             except BaseException:
                 log.exception("member %s failed", spec.member_id)
                 raise
@@ -465,7 +466,8 @@ def record_members(ens_dir: Path, members: Sequence[MemberSpec],
 
 
 def train_member_group(specs: Sequence[MemberSpec], ens_dir: Path, threads: int = 1,
-                       batch_alone: bool = False) -> list[MemberSummary]:
+                       batch_alone: bool = False,
+                       device: str | None = None) -> list[MemberSummary]:
     """Train members as one batched model (one member: :func:`train_member`): one parallel job.
 
     Args:
@@ -475,6 +477,7 @@ def train_member_group(specs: Sequence[MemberSpec], ens_dir: Path, threads: int 
         threads: torch threads of the batched job.
         batch_alone: A lone member whose run was trained batched goes on batched (see
             :mod:`teachers.ensemble.batched`) rather than through :func:`train_member`.
+        device: Where the job trains (:func:`job_devices`); None: the configs' ``device``.
 
     Returns:
         One summary per member, in the order of ``specs``.
@@ -482,9 +485,9 @@ def train_member_group(specs: Sequence[MemberSpec], ens_dir: Path, threads: int 
     from teachers.ensemble.batched import resumes_batched, train_batched
 
     if len(specs) == 1 and not (batch_alone and resumes_batched(ens_dir / specs[0].member_id)):
-        return [train_member(specs[0], ens_dir)]
+        return [train_member(specs[0], ens_dir, device)]
     done = train_batched([s.member_id for s in specs], [s.config for s in specs], ens_dir,
-                         threads)
+                         threads, device=device)
     summaries = []
     for spec, (status, seconds) in zip(specs, done, strict=True):
         epochs, best = _metrics_summary(ens_dir / spec.member_id)
@@ -531,6 +534,29 @@ def plan_jobs(members: Sequence[MemberSpec], parallel: ParallelConfig, batched: 
     return jobs
 
 
+def job_devices(configured: Sequence[str], cuda_count: int | None = None) -> list[str | None]:
+    """Where each member job trains: the jobs configured as plain ``cuda`` spread round robin.
+
+    Args:
+        configured: Each job's configured ``device`` (``cpu``, ``cuda`` or ``cuda:N``).
+        cuda_count: Visible GPUs; None asks torch (tests pass it).
+
+    Returns:
+        Per job, ``cuda:i`` (``i`` counting the plain-``cuda`` jobs modulo the visible GPUs,
+        :func:`~teachers.models.devices.member_devices`) or None: the config's own device.
+        The device is not part of a member's config, so a run resumes on any GPU.
+    """
+    from teachers.models.devices import member_devices
+
+    spread = [i for i, device in enumerate(configured) if device == "cuda"]
+    out: list[str | None] = [None] * len(configured)
+    if spread:
+        for i, device in zip(spread, member_devices("cuda", len(spread), cuda_count),
+                             strict=True):
+            out[i] = device
+    return out
+
+
 def train_ensemble(members: Sequence[MemberSpec], ens_dir: Path,
                    parallel: ParallelConfig | None = None,
                    batched: bool = True, overwrite: bool = False) -> list[MemberSummary]:
@@ -567,10 +593,13 @@ def train_ensemble(members: Sequence[MemberSpec], ens_dir: Path,
             pending.append(m)
     parallel = parallel or ParallelConfig()
     jobs = plan_jobs(pending, parallel, batched, ens_dir)
+    devices = job_devices([specs[0].config.device for specs, _, _ in jobs])
     logger.info("%d members to train in %d jobs, %d already finished", len(pending), len(jobs),
                 len(summaries))
-    for done in run_parallel(train_member_group, [(specs, ens_dir, threads, alone)
-                                                  for specs, threads, alone in jobs],
+    for done in run_parallel(train_member_group,
+                             [(specs, ens_dir, threads, alone, device)
+                              for (specs, threads, alone), device in zip(jobs, devices,
+                                                                         strict=True)],
                              parallel, description="member jobs finished"):
         summaries.update((s.member_id, s) for s in done)
     return [summaries[m.member_id] for m in members]

@@ -54,6 +54,12 @@ class ModelConfig:
         mode_prior: Add a learned bias per mode slot to the scores. The goal head's slots
             keep their roles across scenes (one is usually the central prediction), and how
             often each slot is the best one is a prior the equivariant scorer cannot express.
+        kinematic_prior_m: Add ``-w * |end_k - cv_end| / kinematic_prior_m`` to each mode's
+            logit, where ``cv_end`` is where the focal agent ends after T steps at the
+            velocity of its last observed step (constant velocity) and ``w`` a learned weight
+            that starts at 1 (:func:`~teachers.models.scorer.kinematic_prior_logits`): the
+            scorer learns a residual over a prior that needs no fitting and so carries over to
+            unseen recordings. Metres; 0 (default) leaves the scores as they are.
         num_heads: Attention heads; must divide ``hidden_dim``.
         tpcn_blocks: Dual-representation (point + voxel) blocks of the TPCN backbone.
         voxel_size_m: Side of one BEV cell of the TPCN voxel branch, metres.
@@ -81,6 +87,7 @@ class ModelConfig:
     scorer: ScorerKind = ScorerKind.JOINT
     scorer_layers: int = 1
     mode_prior: bool = False
+    kinematic_prior_m: float = 0.0
     num_heads: int = 4
     tpcn_blocks: int = 2
     voxel_size_m: float = 2.0
@@ -116,6 +123,8 @@ class ModelConfig:
             ("lane_points", self.lane_points >= 2, ">= 2"),
             ("num_heads", self.num_heads >= 1, ">= 1"),
             ("scorer_layers", self.scorer_layers >= 1, ">= 1"),
+            ("kinematic_prior_m", math.isfinite(self.kinematic_prior_m)
+             and self.kinematic_prior_m >= 0, "finite and >= 0 (0: off)"),
             ("num_heads", self.hidden_dim % max(self.num_heads, 1) == 0,
              f"a divisor of hidden_dim={self.hidden_dim}"),
             ("tpcn_blocks", self.tpcn_blocks >= 1, ">= 1"),

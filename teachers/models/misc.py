@@ -28,6 +28,7 @@ from teachers.errors import ConfigError
 from teachers.models.config import BackboneKind, ModelConfig
 from teachers.models.heads import CompletionHead, DirectRegressionHead, GoalHead, RefinementHead
 from teachers.models.layers import Backbone, MapCache, fill_invalid_steps
+from teachers.models.scorer import kinematic_prior_logits
 from teachers.models.tpcn import TPCNBackbone
 from teachers.models.vectornet import VectorNetBackbone
 
@@ -122,6 +123,9 @@ class MISCModel(nn.Module):
         self.mode_bias: nn.Parameter | None = None
         if config.mode_prior:
             self.mode_bias = nn.Parameter(torch.zeros(config.num_modes))
+        self.kinematic_weight: nn.Parameter | None = None
+        if config.kinematic_prior_m > 0:
+            self.kinematic_weight = nn.Parameter(torch.ones(()))
 
     def encode_map(self, batch: Mapping[str, Tensor]) -> MapCache:
         """Encode the batch's lanes once, for both windows.
@@ -182,8 +186,7 @@ class MISCModel(nn.Module):
         else:
             assert stage1_scores is not None
             delta, scores = torch.zeros_like(stage1), stage1_scores
-        if self.mode_bias is not None:
-            scores = scores + self.mode_bias
+        scores = self._priors(scores, stage1 + delta, hist_xy)
         return MISCOutput(
             goals_xy=goals_rel + anchor[:, None, :],
             traj_stage1_xy=stage1,
@@ -216,9 +219,16 @@ class MISCModel(nn.Module):
             raise ConfigError("MISCModel.refine needs ModelConfig.use_refinement=True; the "
                               "spatial consistency acts on the refinement stage")
         delta, scores = self.refinement(phi, traj_xy, hist_xy)
+        return delta, self._priors(scores, traj_xy + delta, hist_xy)
+
+    def _priors(self, scores: Tensor, traj_xy: Tensor, hist_xy: Tensor) -> Tensor:
+        """``scores [B, K]`` plus the configured priors: per-slot bias, kinematic prior."""
         if self.mode_bias is not None:
             scores = scores + self.mode_bias
-        return delta, scores
+        if self.kinematic_weight is not None:
+            scores = scores + self.kinematic_weight * kinematic_prior_logits(
+                traj_xy, hist_xy, self.config.kinematic_prior_m)
+        return scores
 
     def predict(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
         """Reference-window predictions in eval mode without gradients.

@@ -24,7 +24,7 @@ import enum
 import torch
 from torch import Tensor, nn
 
-__all__ = ["JointModeScorer", "ScorerKind"]
+__all__ = ["JointModeScorer", "ScorerKind", "kinematic_prior_logits"]
 
 
 class ScorerKind(enum.StrEnum):
@@ -106,3 +106,26 @@ class JointModeScorer(nn.Module):
             tokens = block(tokens)
         scores: Tensor = self.cls(self.norm(tokens[:, 1:])).squeeze(-1)
         return scores
+
+
+def kinematic_prior_logits(traj_xy_m: Tensor, hist_xy_m: Tensor, scale_m: float) -> Tensor:
+    """Logits of a constant-velocity prior over the modes: ``-|end_k - cv_end| / scale_m``.
+
+    ``cv_end = hist[-1] + T * (hist[-1] - hist[-2])``: where the focal agent ends after the
+    T predicted steps at the velocity of its last observed step. A mode that ends near it gets
+    a higher logit. The trajectories are detached: the prior ranks modes, it never moves them.
+
+    Args:
+        traj_xy_m: ``[B, K, T, 2]`` candidate trajectories, frame coordinates, metres.
+        hist_xy_m: ``[B, M, 2]`` focal history (M >= 2, no invalid steps), same frame.
+        scale_m: Distance that lowers a logit by 1, metres (> 0).
+
+    Returns:
+        ``[B, K]`` logits (<= 0).
+    """
+    steps = traj_xy_m.shape[2]
+    last = hist_xy_m[:, -1]
+    cv_end = last + steps * (last - hist_xy_m[:, -2])
+    dist = torch.linalg.vector_norm(traj_xy_m.detach()[:, :, -1] - cv_end.detach()[:, None],
+                                    dim=-1)
+    return -dist / scale_m

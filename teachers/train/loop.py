@@ -275,7 +275,7 @@ def record_epoch(run_dir: Path, cfg: TrainConfig, epoch: int, model: MISCModel,
 
 
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
-          overwrite: bool = False) -> TrainResult:
+          overwrite: bool = False, device: str | None = None) -> TrainResult:
     """Train one MISC model as configured, writing the run directory.
 
     Args:
@@ -283,6 +283,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
         run_dir: Output directory (config, checkpoints, metrics).
         resume: Continue from the last finished epoch in ``run_dir``.
         overwrite: Replace a run made with another config (otherwise an error).
+        device: Train here instead of where ``cfg.device`` says (an ensemble's member on its
+            GPU of a round robin); not under torchrun, where each rank has its own GPU.
 
     Returns:
         The run's best checkpoint and metric history.
@@ -296,10 +298,13 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
         dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
     if world > 1 and overwrite:
         raise ConfigError("--overwrite is not supported under torchrun; clear the run first")
-    device = train_device(cfg, rank)
+    if device is not None and world > 1:
+        raise ConfigError("a device per run is not supported under torchrun; each rank "
+                          "trains on its LOCAL_RANK GPU")
+    where = torch.device(device) if device is not None else train_device(cfg, rank)
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
-    torch.use_deterministic_algorithms(device.type == "cpu", warn_only=True)
+    torch.use_deterministic_algorithms(where.type == "cpu", warn_only=True)
     make_output_dir(run_dir)
     if rank == 0:
         check_run_dir(run_dir, cfg, resume, overwrite)
@@ -312,7 +317,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
     if len(train_store) == 0:
         raise ConfigError(f"{cfg.data.train}: no training scenarios")
 
-    model = init_model(cfg, device)
+    model = init_model(cfg, where)
     objective: nn.Module = MISCObjective(model, cfg.loss, cfg.features.shift_steps)
     if world > 1:
         objective = nn.parallel.DistributedDataParallel(objective, find_unused_parameters=True)
@@ -351,7 +356,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
             if cfg.augment.enabled:
                 batch = augment_batch(batch, gen, cfg.augment.flip_prob,
                                       (cfg.augment.scale_min, cfg.augment.scale_max))
-            batch = {k: v.to(device) for k, v in batch.items()}
+            batch = {k: v.to(where) for k, v in batch.items()}
             losses = objective(batch, generator=gen)
             optimizer.zero_grad(set_to_none=True)
             losses["total"].backward()
@@ -372,7 +377,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
             dist.barrier()
         if rank == 0:
             best = record_epoch(run_dir, cfg, epoch, model, optimizer, history, best, row,
-                                timing, val_store, device, scalars, elapsed)
+                                timing, val_store, where, scalars, elapsed)
         if world > 1:
             dist.barrier()
             # Keep every rank's history in step so a resume on any rank sees the same.

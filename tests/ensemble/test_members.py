@@ -13,6 +13,7 @@ from teachers.ensemble.members import (
     format_lr,
     grid_members,
     is_finished,
+    job_devices,
     list_members,
     load_base_values,
     load_member_list,
@@ -310,3 +311,44 @@ def test_cli_list_and_grid_are_exclusive(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, ["ensemble-train", "--out", str(tmp_path / "E"),
                                       "--list", str(path), "--seeds", "0,1"])
     assert result.exit_code == 2 and "exclusive" in result.output
+
+
+@pytest.mark.parametrize("configured, cuda_count, expected", [
+    (["cpu", "cpu"], 0, [None, None]),
+    (["cuda", "cuda", "cuda"], 2, ["cuda:0", "cuda:1", "cuda:0"]),
+    # Only plain "cuda" jobs are spread, counted among themselves.
+    (["cuda", "cpu", "cuda:1", "cuda"], 2, ["cuda:0", None, None, "cuda:1"]),
+    (["cuda"] * 4, 1, ["cuda:0"] * 4),
+])
+def test_job_devices_round_robin(configured, cuda_count, expected) -> None:
+    assert job_devices(configured, cuda_count) == expected
+
+
+def test_job_devices_without_a_gpu_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="no CUDA device is visible"):
+        job_devices(["cuda"], 0)
+
+
+def test_members_get_their_gpu_of_the_round_robin(monkeypatch: pytest.MonkeyPatch,
+                                                  tmp_path: Path, base: dict) -> None:
+    """Four separate members configured as ``cuda`` on two GPUs train on 0, 1, 0, 1."""
+    import types
+
+    import teachers.train.loop as loop
+
+    got: dict[str, str | None] = {}
+
+    def fake_train(cfg, run_dir, resume=False, overwrite=False, device=None):
+        got[run_dir.name] = device  # nothing needs to train for this check
+        return types.SimpleNamespace(best_checkpoint=run_dir / "best.pt")
+
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    monkeypatch.setattr(loop, "train", fake_train)
+    on_gpu = load_base_values(None, [*TINY, "device=cuda", f"data.train={base['data']['train']}"])
+    members = grid_members(on_gpu, [0, 1, 2, 3], [1e-3])
+    train_ensemble(members, tmp_path / "ENS", SERIAL, batched=False)
+    assert got == {m.member_id: d for m, d in
+                   zip(members, ["cuda:0", "cuda:1", "cuda:0", "cuda:1"], strict=True)}
+    # The device is the job's, not the config's: every member's config still says "cuda",
+    # so a member resumes on whichever GPU its job gets next time.
+    assert {e["config"]["device"] for e in read_ensemble(tmp_path / "ENS")} == {"cuda"}

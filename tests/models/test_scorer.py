@@ -139,3 +139,57 @@ def test_mode_prior_learns_how_often_each_slot_is_best() -> None:
     probs = model(batch)["scores"].softmax(-1).mean(0).detach()
     assert int(probs.argmax()) == 2
     assert float((probs - target).abs().max()) < 0.1
+
+
+# (history [M, 2] with its last two steps, trajectory ends [K, 2], T, scale, expected logits)
+KINEMATIC_CASES = [
+    # 1 m/step along x, T = 3: cv_end = (3, 0) + 3 * (1, 0) = (6, 0)
+    ([[2.0, 0.0], [3.0, 0.0]], [[6.0, 0.0], [6.0, 4.0], [3.0, 0.0]], 3, 1.0, [0.0, -4.0, -3.0]),
+    # the same at scale 2 m: halved
+    ([[2.0, 0.0], [3.0, 0.0]], [[6.0, 0.0], [6.0, 4.0], [3.0, 0.0]], 3, 2.0, [0.0, -2.0, -1.5]),
+    # standing still: cv_end is the anchor (1, 1); a 3-4-5 triangle
+    ([[1.0, 1.0], [1.0, 1.0]], [[4.0, 5.0], [1.0, 1.0], [1.0, 2.0]], 2, 1.0, [-5.0, 0.0, -1.0]),
+]
+
+
+@pytest.mark.parametrize("hist, ends, steps, scale, expected", KINEMATIC_CASES)
+def test_kinematic_prior_hand_worked(hist, ends, steps, scale, expected) -> None:
+    from teachers.models.scorer import kinematic_prior_logits
+
+    hist_xy = torch.tensor([[[0.0, 0.0], *hist]])  # [1, M=3, 2]: only the last two count
+    traj = torch.zeros(1, len(ends), steps, 2)
+    traj[0, :, -1] = torch.tensor(ends)
+    got = kinematic_prior_logits(traj, hist_xy, scale)
+    torch.testing.assert_close(got, torch.tensor([expected]))
+
+
+def test_kinematic_prior_in_the_model() -> None:
+    """Off by default; on, it adds ``w * prior`` (w learned, 1 at init) and moves no trajectory."""
+    from teachers.models.misc import MISCModel
+    from teachers.models.scorer import kinematic_prior_logits
+    from teachers.models.testing import make_synthetic_batch
+
+    small = {"hidden_dim": 16, "num_heads": 2, "grid_channels": 8, "grid_extent_m": 16.0,
+             "voxel_size_m": 4.0}
+    assert ModelConfig().kinematic_prior_m == 0.0
+    for bad in (-1.0, float("inf"), float("nan")):
+        with pytest.raises(ConfigError, match="kinematic_prior_m"):
+            ModelConfig(kinematic_prior_m=bad)
+    torch.manual_seed(0)
+    model = MISCModel(ModelConfig(**small, kinematic_prior_m=2.0))
+    base = MISCModel(ModelConfig(**small))
+    base.load_state_dict({k: v for k, v in model.state_dict().items()
+                          if k != "kinematic_weight"})
+    batch = make_synthetic_batch(4, 3, 4, 20, 30, 10, seed=1)
+    out, plain = model(batch), base(batch)
+    prior = kinematic_prior_logits(out["traj_xy"], out["hist_xy"], 2.0)
+    torch.testing.assert_close(out["scores"], plain["scores"] + prior)
+    torch.testing.assert_close(out["traj_xy"], plain["traj_xy"])
+    # refine() (the spatial consistency's second pass) adds the same prior
+    delta, scores = model.refine(out["phi"], out["traj_stage1_xy"], out["hist_xy"])
+    torch.testing.assert_close(scores, out["scores"])
+    # the prior's gradient reaches its weight, not the trajectories
+    traj = out["traj_xy"].detach().requires_grad_(True)
+    assert not kinematic_prior_logits(traj, out["hist_xy"].detach(), 2.0).requires_grad
+    out["scores"].logsumexp(-1).sum().backward()
+    assert model.kinematic_weight is not None and model.kinematic_weight.grad is not None
