@@ -6,7 +6,9 @@ with cross-entropy to the same softmin targets the trainer uses. If even this sc
 on the frozen outputs, cannot put more than about 1/K on the best mode of held-out scenes,
 the scores are at chance because the model's modes are equally likely given what it sees,
 not because the scorer is too weak. Prints one table: the model's own scores, the probe, the
-mode prior (best-mode frequency on the fit set) and uniform scores.
+mode prior (best-mode frequency on the fit set), the constant-velocity rule (softmin of each
+mode's end distance to where the last observed velocity leads, at 1, 2 and 4 m; what
+``model.kinematic_prior_m`` adds to the scores) and uniform scores.
 
     python bench/probe_mode_scores.py --checkpoint RUN/best.pt --fit TRAIN --eval VAL
 """
@@ -24,6 +26,7 @@ from torch import nn
 def _outputs(model, cfg, shards: Path, limit: int):  # type: ignore[no-untyped-def]
     from teachers.data.dataset import collate_indices
     from teachers.losses.wta import softmin_targets
+    from teachers.models.scorer import kinematic_prior_logits
     from teachers.train.loop import load_store
 
     store = load_store(str(shards), cfg, limit)
@@ -37,7 +40,9 @@ def _outputs(model, cfg, shards: Path, limit: int):  # type: ignore[no-untyped-d
                             cfg.loss.cls_temperature_m)
         fde = torch.linalg.vector_norm(out["traj_xy"][:, :, -1]
                                        - batch["future_xy_m"][:, None, -1], dim=-1)
-        parts.append((rel.flatten(2), out["phi"], q, fde, out["scores"].softmax(-1)))
+        # the constant-velocity rule, without the model's learned weight: prior logits at 1 m
+        cv = kinematic_prior_logits(out["traj_xy"], out["hist_xy"], 1.0)
+        parts.append((rel.flatten(2), out["phi"], q, fde, out["scores"].softmax(-1), cv))
     return [torch.cat(x) for x in zip(*parts, strict=True)]
 
 
@@ -103,6 +108,10 @@ def main() -> None:
         print(_row("the model's own", held[4], q, fde))
         print(_row("probe MLP on frozen outputs", logits(held).softmax(-1), q, fde))
     print(_row("mode prior (fit set)", prior, q, fde))
+    for scale_m in (1.0, 2.0, 4.0):
+        # logits at 1 m divided by the scale: -|end_k - cv_end| / scale_m, no fitting at all
+        print(_row(f"constant-velocity rule, {scale_m:g} m", (held[5] / scale_m).softmax(-1), q,
+                   fde))
     print(_row("uniform", torch.full_like(prior, 1.0 / k), q, fde))
 
 
