@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
@@ -474,7 +475,15 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
 
     map_where = f"{map_path}: scenario {scenario_id}"
     try:
-        map_obj = json.loads(map_path.read_bytes())
+        # orjson: the map archive is most of a scenario's bytes, and its decoding most of the
+        # import's time; orjson decodes it about 3x faster than json, to the same values.
+        raw = map_path.read_bytes()
+        try:
+            map_obj = orjson.loads(raw)
+        except orjson.JSONDecodeError:
+            # NaN and Infinity are not JSON, but the standard decoder reads them, and then the
+            # lane checks name the lane and the bad value instead of a character position.
+            map_obj = json.loads(raw)
     except FileNotFoundError as err:
         raise InputFormatError(f"{where}: no log map archive {map_path.name} beside it, "
                                "expected one per scenario") from err
