@@ -58,8 +58,8 @@ def stale_runs(study: Path) -> dict[str, list[str]]:
     A field added to the TrainConfig since a run was trained (or a default changed) makes
     the run's numbers describe other code: run -> the differing dotted keys.
     """
-    from teachers.train.config import train_config_from_dict
     from teachers.train.checkpoint import legacy_config
+    from teachers.train.config import train_config_from_dict
 
     out = {}
     for path in sorted((study / "runs").glob("*/config.json")):
