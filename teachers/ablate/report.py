@@ -6,6 +6,7 @@ study's stages wrote, :func:`render_report` turns them into the Markdown of ``RE
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -368,9 +369,11 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
     """The Markdown report of a (possibly partial) study."""
     st = outcome.state
     counts = st.get("counts", {})
+    from teachers.train.config import train_config_from_dict
+
     base = cfg.base
     model = base.get("model", {})
-    optim = base.get("optim", {})
+    resolved = train_config_from_dict(copy.deepcopy(base))  # the base with today's defaults
     feats = base.get("features", {})
     tb = tables(cfg)
     split = cfg.report_split
@@ -398,13 +401,14 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
                 "which flatters every row."),
              f"- Model: backbone `{model.get('backbone', 'tpcn')}`"
              + (f" (Table 5: `{cfg.other_backbone}`)" if cfg.other_backbone else "")
-             + f", hidden_dim {model.get('hidden_dim', 64)}, K={model.get('num_modes', 6)} "
-             "modes, mode scorer "
-             f"`{model.get('scorer', 'joint')}`, classification loss "
-             f"`{base.get('loss', {}).get('cls_loss', 'cross_entropy')}`; "
-             f"{optim.get('epochs', 10)} epochs, batch {optim.get('batch_size', 32)}, "
-             f"lr {optim.get('lr', 1e-3)}; best epoch by val "
-             f"`{base.get('select_metric', 'brier_min_fde_6')}`.",
+             + f", hidden_dim {resolved.model.hidden_dim}, K={resolved.model.num_modes} "
+             f"modes, mode scorer `{resolved.model.scorer.value}`"
+             + (f" with the constant-velocity prior at {resolved.model.kinematic_prior_m:g} m"
+                if resolved.model.kinematic_prior_m > 0 else "")
+             + f", classification loss `{resolved.loss.cls_loss.value}` to softmin targets at "
+             f"{resolved.loss.cls_temperature_m:g} m; "
+             f"{resolved.optim.epochs} epochs, batch {resolved.optim.batch_size}, "
+             f"lr {resolved.optim.lr}; best epoch by val `{resolved.select_metric.value}`.",
              f"- Seeds: every row of Tables 3, 4 and the J study over seeds {list(cfg.seeds)}, "
              "shown as mean ± sample std"
              + (f"; Table 5 is one run at seed {cfg.seeds[0]}." if cfg.other_backbone else "."),
