@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from examples.simple_forecaster.train import TrainConfig, train_run
+from examples.simple_forecaster.train import TrainConfig, targets_digest, train_run
 
 METRICS = (("min_ade_6", "minADE6"), ("min_fde_6", "minFDE6"), ("min_fde_1", "minFDE1"),
            ("mr_6", "MR6"), ("brier_min_fde_6", "brier-minFDE6"))
@@ -66,7 +66,8 @@ def _run(cfg: TrainConfig) -> dict[str, Any]:
     want = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()}
     if done.is_file():
         result = json.loads(done.read_text())
-        if result.get("config") == want:
+        if result.get("config") == want and \
+                result.get("targets_manifest_sha256") == targets_digest(cfg.targets):
             return dict(result)
     return train_run(cfg)
 

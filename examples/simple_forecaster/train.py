@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import copy
 import csv
+import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -229,6 +230,7 @@ def train_run(cfg: TrainConfig, data: InputConfig | None = None) -> dict[str, ob
         test = evaluate(model, load_inputs(cfg.test, data, cfg.cache_dir))
     result: dict[str, object] = {
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+        "targets_manifest_sha256": targets_digest(cfg.targets),
         "inputs": asdict(data),
         "best_epoch": best[1],
         "val": {k[4:]: v for k, v in val_best.items() if k.startswith("val_")},
@@ -281,6 +283,17 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
                        batch_size=a.batch_size, lr=a.lr, teacher_weight=a.teacher_weight,
                        temperature_m=a.temperature_m, hidden_dim=a.hidden_dim,
                        select_metric=a.select_metric, num_threads=a.num_threads)
+
+
+def targets_digest(targets: Path | None) -> str | None:
+    """sha256 of a teacher-target set's manifest (None without targets).
+
+    Remade targets at the same path are other targets: a run trained on the old ones is not
+    reused.
+    """
+    if targets is None:
+        return None
+    return hashlib.sha256((Path(targets) / "manifest.json").read_bytes()).hexdigest()
 
 
 def main(argv: list[str] | None = None) -> None:
