@@ -218,3 +218,23 @@ def test_member_offsets() -> None:
     assert with_test.report_split == "test"
     assert AblationConfig(data=DataSpec(commonroad="c", test_fraction=0.2)).report_split == \
         "test"
+
+
+def test_step_spans_come_from_the_current_stage_records(tmp_path: Path) -> None:
+    """Wall time per step is the span of the stages whose outputs are current (hand-worked)."""
+    from teachers.ablate.report import current_step_spans
+
+    records = tmp_path / ".pipeline"
+    records.mkdir()
+    for name, started, seconds in [("ensemble-member-0", 100.0, 50.0),
+                                   ("ensemble-member-1", 120.0, 60.0),  # ends at 180
+                                   ("run-t3-baseline-s0", 200.0, 30.0),
+                                   ("eval-member-m00", 190.0, 5.0),
+                                   ("something-else", 0.0, 1000.0)]:  # not a report step
+        (records / f"{name}.json").write_text(json.dumps({"started": started,
+                                                          "seconds": seconds}))
+    (records / "run-broken.json").write_text("{}")  # no times: skipped
+    assert current_step_spans(tmp_path) == {"ensemble": (100.0, 180.0),
+                                            "ensemble-eval": (190.0, 195.0),
+                                            "runs": (200.0, 230.0)}
+    assert current_step_spans(tmp_path / "missing") == {}

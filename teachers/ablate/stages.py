@@ -33,14 +33,11 @@ import yaml
 
 from teachers.ablate.config import AblationConfig
 from teachers.ablate.plan import plan_runs, run_order, targets_dir
-from teachers.ablate.report import STATE_NAME, read_json, write_outputs
+from teachers.ablate.report import STATE_NAME, STEPS, read_json, write_outputs
 from teachers.config import set_dotted
 from teachers.data.shards import atomic_write_bytes, atomic_write_json
 
 PIPELINE_DIR = "ablate"
-#: Report step of each stage-name prefix (the ``steps_s`` of the state file).
-STEPS = (("data-", "data"), ("ensemble-", "ensemble"), ("eval-", "ensemble-eval"),
-         ("run-", "runs"))
 
 
 def data_paths(cfg: AblationConfig, workdir: Path) -> dict[str, Path]:
