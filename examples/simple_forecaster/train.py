@@ -286,14 +286,17 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
 
 
 def targets_digest(targets: Path | None) -> str | None:
-    """sha256 of a teacher-target set's manifest (None without targets).
+    """sha256 of a teacher-target set's manifest, or of a single target file (None: none).
 
     Remade targets at the same path are other targets: a run trained on the old ones is not
     reused.
     """
     if targets is None:
         return None
-    return hashlib.sha256((Path(targets) / "manifest.json").read_bytes()).hexdigest()
+    path = Path(targets)
+    # a shard set is named by its manifest (which holds its shards' sha256), a file by itself
+    return hashlib.sha256((path / "manifest.json" if path.is_dir() else path).read_bytes()
+                          ).hexdigest()
 
 
 def main(argv: list[str] | None = None) -> None:
