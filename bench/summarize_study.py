@@ -25,6 +25,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 METRICS = ("min_fde_1", "min_fde_6", "brier_min_fde_6", "mr_6")
+#: Shown too where every run has it (``teachers evaluate --max-shift 1`` writes it).
+OPTIONAL = ("inconsistency_s1",)
 _RUN = re.compile(r"^(?P<variant>.+)-s(?P<seed>\d+)$")
 
 
@@ -87,8 +89,14 @@ def verdict(diff: float, se: float) -> str:
     return "better" if diff < 0 else "worse"
 
 
-def table(split: dict[str, dict[int, dict[str, float]]], variants: Sequence[str]) -> list[str]:
-    cols = (*METRICS, "margin")
+def columns(*splits: dict[str, dict[int, dict[str, float]]]) -> tuple[str, ...]:
+    """The metrics to show: :data:`METRICS`, the margin, and each optional one all runs have."""
+    rows = [row for split in splits for runs in split.values() for row in runs.values()]
+    return (*METRICS, "margin", *(k for k in OPTIONAL if all(k in row for row in rows)))
+
+
+def table(split: dict[str, dict[int, dict[str, float]]], variants: Sequence[str],
+          cols: Sequence[str]) -> list[str]:
     lines = ["| variant | seeds | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
     for variant in variants:
         runs = split[variant]
@@ -131,17 +139,18 @@ def main() -> int:
               "study (`teachers pipeline run FILE --force`) before drawing on them.\n")
         print(f"warning: {len(stale)} stale runs ({', '.join(keys)})", file=sys.stderr)
     print(f"## val ({args.study}): every variant, mean ± std over seeds\n")
-    print("\n".join(table(val, variants)))
+    cols = columns(val, test)
+    print("\n".join(table(val, variants, cols)))
     print(f"\nChosen on val by mean {args.select}: **{chosen}**.\n")
     shown = [chosen] if chosen == args.baseline else [chosen, args.baseline]
     missing = [v for v in shown if set(test.get(v, {})) != set(val[v])]
     if missing:
         sys.exit(f"{args.study}: test runs missing for {missing}")
     print(f"## test: the variant chosen on val against the baseline {args.baseline}\n")
-    print("\n".join(table(test, shown)))
+    print("\n".join(table(test, shown, cols)))
     if chosen != args.baseline:
         print(f"\n| metric | {chosen} - {args.baseline} | 2 SE | verdict |\n|---|---|---|---|")
-        for col in (*METRICS, "margin"):
+        for col in cols:
             a = stats([r[col] for r in test[chosen].values()])
             b = stats([r[col] for r in test[args.baseline].values()])
             diff, se = a[0] - b[0], math.sqrt(a[2] ** 2 + b[2] ** 2)
