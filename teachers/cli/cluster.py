@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from teachers.cli.options import default_of, parallel_config, parallel_options
-from teachers.cluster.config import ClusterConfig, Method
+from teachers.cluster.config import ClusterConfig, Method, Weighting
 
 
 @click.command(name="cluster")
@@ -41,6 +41,10 @@ from teachers.cluster.config import ClusterConfig, Method
 @click.option("--chunk-size", type=click.IntRange(min=1),
               default=default_of(ClusterConfig, "chunk_size"), show_default=True,
               help="Scenarios clustered at once (memory grows with it).")
+@click.option("--weighting", type=click.Choice([w.value for w in Weighting]),
+              default=default_of(ClusterConfig, "weighting"), show_default=True,
+              help="What a member's trajectory weighs: its score (the paper's) or an equal "
+              "share of its member's modes (confidences then count trajectories).")
 @click.option("--allow-missing-members", is_flag=True,
               help="Cluster the members present where some lack a shard or scenario (logged).")
 @parallel_options(default_backend="serial")
@@ -48,15 +52,16 @@ from teachers.cluster.config import ClusterConfig, Method
               help="Replace a target set made from other inputs or another config.")
 def cluster(pred_dir: Path, out_dir: Path, num_targets: int, method: str, seed: int,
             restarts: int, max_iter: int, tol: float, nms_threshold_m: float, chunk_size: int,
-            allow_missing_members: bool, backend: str, jobs: int, scheduler: str,
-            overwrite: bool) -> None:
+            weighting: str, allow_missing_members: bool, backend: str, jobs: int,
+            scheduler: str, overwrite: bool) -> None:
     """Cluster every member's predictions into J weighted teacher targets per scenario."""
     from teachers.cluster.stage import cluster_targets
 
     config = ClusterConfig(num_targets=num_targets, method=Method(method), seed=seed,
                            restarts=restarts, max_iter=max_iter, tol=tol,
                            nms_threshold_m=nms_threshold_m, chunk_size=chunk_size,
-                           allow_missing_members=allow_missing_members)
+                           allow_missing_members=allow_missing_members,
+                           weighting=Weighting(weighting))
     summary = cluster_targets(pred_dir, out_dir, config,
                               parallel_config(backend, jobs, scheduler), overwrite)
     click.echo(f"{summary.num_shards} target shards ({summary.num_written} written now), "

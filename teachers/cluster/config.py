@@ -19,6 +19,19 @@ class Method(enum.Enum):
     NMS = "nms"
 
 
+class Weighting(enum.Enum):
+    """What a member's trajectory weighs in the clustering (and so in the confidences).
+
+    Attributes:
+        SCORES: Its score over the members present (the paper's; a scenario's weights sum to 1).
+        UNIFORM: ``1 / K_n`` over the members present, whatever the scores: each target's
+            confidence is then the share of trajectories it gathers.
+    """
+
+    SCORES = "scores"
+    UNIFORM = "uniform"
+
+
 @dataclass(frozen=True)
 class ClusterConfig:
     """Configuration of the cluster stage.
@@ -35,6 +48,8 @@ class ClusterConfig:
             do not depend on it (it still keys the set, conservatively).
         allow_missing_members: Cluster the members present where some are missing (logged)
             instead of failing.
+        weighting: What each member trajectory weighs (:class:`Weighting`): its score
+            (default) or an equal share of its member's modes.
     """
 
     num_targets: int = 6
@@ -46,6 +61,7 @@ class ClusterConfig:
     nms_threshold_m: float = DEFAULT_NMS_THRESHOLD_M
     chunk_size: int = 4096
     allow_missing_members: bool = False
+    weighting: Weighting = Weighting.SCORES
 
     def __post_init__(self) -> None:
         for name in ("num_targets", "restarts", "max_iter", "chunk_size"):
@@ -57,7 +73,17 @@ class ClusterConfig:
         if not isinstance(self.method, Method):
             raise ConfigError(f"method={self.method!r}: expected one of "
                               f"{[m.value for m in Method]}")
+        if not isinstance(self.weighting, Weighting):
+            raise ConfigError(f"weighting={self.weighting!r}: expected one of "
+                              f"{[w.value for w in Weighting]}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The config as JSON-serialisable values (the method by name)."""
-        return {**asdict(self), "method": self.method.value}
+        """The config as JSON-serialisable values (enums by name).
+
+        The default weighting is left out, so target sets made before the field existed keep
+        their key (their weights were the scores).
+        """
+        out = {**asdict(self), "method": self.method.value, "weighting": self.weighting.value}
+        if self.weighting is Weighting.SCORES:
+            del out["weighting"]
+        return out

@@ -59,7 +59,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from teachers.cluster.aggregate import endpoint_nms
-from teachers.cluster.config import ClusterConfig, Method
+from teachers.cluster.config import ClusterConfig, Method, Weighting
 from teachers.cluster.kmeans import ClusterResult, weighted_kmeans
 from teachers.data.predictions import EnsembleChunk, read_prediction_shard, stack_members
 from teachers.data.shards import (
@@ -144,14 +144,23 @@ def _shard_inputs(job: _ShardJob) -> tuple[list[str], np.ndarray, np.ndarray]:
         present).
     """
     chunk = _stacked(job)
-    traj, weights = _pooled(chunk)
+    traj, weights = _pooled(chunk, job.config.weighting)
     return list(chunk.scenario_ids), traj, weights
 
 
-def _pooled(chunk: EnsembleChunk) -> tuple[np.ndarray, np.ndarray]:
-    """``[S, P, T, 2]`` trajectories and ``[S, P]`` weights (scores / members present)."""
+def _pooled(chunk: EnsembleChunk, weighting: Weighting = Weighting.SCORES
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """``[S, P, T, 2]`` trajectories and ``[S, P]`` weights (scores / members present).
+
+    With ``weighting`` uniform, a member's weight ``1 / members present`` is split equally over
+    its ``K_n`` modes instead of by its scores.
+    """
     traj, probs = chunk.pooled()
     present = chunk.present.sum(axis=1)
+    if weighting is Weighting.UNIFORM:
+        share = chunk.mode_present / chunk.mode_present.sum(axis=1, keepdims=True)  # [N, K]
+        uniform = chunk.present[:, :, None] * share[None]  # [S, N, K]
+        probs = uniform.reshape(len(uniform), -1)[:, chunk.mode_present.reshape(-1)]
     return traj, probs.astype(np.float64) / np.maximum(present, 1)[:, None]
 
 
@@ -195,7 +204,7 @@ def _cluster_shard(job: _ShardJob) -> dict[str, Any]:
     """Read, stack, weight, cluster and write one shard; returns its row counts."""
     chunk = _stacked(job)
     scenario_ids = list(chunk.scenario_ids)
-    traj, weights = _pooled(chunk)
+    traj, weights = _pooled(chunk, job.config.weighting)
     s, _, t, _ = traj.shape
     j = job.config.num_targets
     xy = np.zeros((s, j, t, 2), np.float32)

@@ -345,3 +345,42 @@ def test_real_dask_cluster_matches_serial(pred_dir: Path, tmp_path: Path) -> Non
     cluster_targets(pred_dir, tmp_path / "serial", CONFIG)
     assert _bytes(tmp_path / "dask") == _bytes(tmp_path / "serial")
     assert read_manifest(tmp_path / "dask") == read_manifest(tmp_path / "serial")
+
+
+def test_uniform_weighting_hand_worked() -> None:
+    """Two members, K = 3 and K = 2 (padded), one scenario missing the second member."""
+    from teachers.cluster.config import Weighting
+    from teachers.data.predictions import EnsembleChunk
+
+    s, n, k = 2, 2, 3
+    probs = np.array([[[0.7, 0.2, 0.1], [0.9, 0.1, 0.0]],
+                      [[0.5, 0.3, 0.2], [0.0, 0.0, 0.0]]], np.float32)
+    present = np.array([[True, True], [True, False]])
+    mode_present = np.array([[True, True, True], [True, True, False]])
+    chunk = EnsembleChunk(["a", "b"], ["m0", "m1"], np.zeros((s, n, k, 4, 2), np.float32),
+                          probs, present, np.zeros((s, 2)), np.zeros(s), mode_present)
+    _, scores = stage._pooled(chunk, Weighting.SCORES)
+    np.testing.assert_allclose(scores, [[0.35, 0.1, 0.05, 0.45, 0.05],
+                                        [0.5, 0.3, 0.2, 0.0, 0.0]], atol=1e-7)
+    _, uniform = stage._pooled(chunk, Weighting.UNIFORM)
+    # each member present shares 1 / members present equally over its own modes
+    np.testing.assert_allclose(uniform, [[1 / 6, 1 / 6, 1 / 6, 1 / 4, 1 / 4],
+                                         [1 / 3, 1 / 3, 1 / 3, 0.0, 0.0]], atol=1e-12)
+
+
+def test_uniform_weighting_end_to_end(pred_dir: Path, tmp_path: Path) -> None:
+    """The CLI option reaches the clustering; the default keeps the set's old key."""
+    from teachers.cluster.config import Weighting
+
+    out = tmp_path / "t"
+    result = CliRunner().invoke(cli, ["cluster", "--predictions", str(pred_dir), "--out",
+                                      str(out), "--J", "4", "--weighting", "uniform"])
+    assert result.exit_code == 0, result.output
+    manifest = read_manifest(out)
+    assert manifest is not None and manifest["config"]["weighting"] == "uniform"
+    assert "weighting" not in ClusterConfig().to_dict()
+    _, traj, _ = next(iter(read_cluster_inputs(pred_dir)))
+    direct = weighted_kmeans(traj[:5], np.full(traj[:5].shape[:2], 1 / traj.shape[1]), 4)
+    got = load_targets(out, _ids(0)[:5], STEPS, 4)
+    np.testing.assert_allclose(got.teacher_conf, direct.conf, atol=1e-6)
+    assert ClusterConfig(weighting=Weighting.UNIFORM).to_dict()["weighting"] == "uniform"
