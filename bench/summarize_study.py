@@ -45,21 +45,13 @@ def read_split(study: Path, split: str) -> dict[str, dict[int, dict[str, float]]
     return out
 
 
-def _flat(values: object, prefix: str = "") -> dict[str, object]:
-    if not isinstance(values, dict):
-        return {prefix.rstrip("."): values}
-    out: dict[str, object] = {}
-    for key, value in values.items():
-        out.update(_flat(value, f"{prefix}{key}."))
-    return out
-
-
 def stale_runs(study: Path) -> dict[str, list[str]]:
     """Runs under ``study/runs`` whose recorded config today's code resolves differently.
 
     A field added to the TrainConfig since a run was trained (or a default changed) makes
     the run's numbers describe other code: run -> the differing dotted keys.
     """
+    from teachers.config import differing_keys
     from teachers.train.checkpoint import legacy_config
     from teachers.train.config import train_config_from_dict
 
@@ -67,8 +59,7 @@ def stale_runs(study: Path) -> dict[str, list[str]]:
     for path in sorted((study / "runs").glob("*/config.json")):
         recorded = json.loads(path.read_text())
         today = train_config_from_dict(legacy_config(dict(recorded))).to_dict()
-        a, b = _flat(recorded), _flat(today)
-        differing = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        differing = differing_keys(recorded, today)
         if differing:
             out[path.parent.name] = differing
     return out

@@ -77,6 +77,22 @@ def apply_overrides(values: dict[str, Any], overrides: list[str],
     return out
 
 
+def flatten_dotted(values: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested mapping as ``{"a.b.c": leaf}`` (a non-mapping is one leaf named ``prefix``)."""
+    if not isinstance(values, Mapping):
+        return {prefix.rstrip("."): values}
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        out.update(flatten_dotted(value, f"{prefix}{key}."))
+    return out
+
+
+def differing_keys(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
+    """Sorted dotted keys whose leaves differ between two nested configs (or exist in one)."""
+    a, b = flatten_dotted(old), flatten_dotted(new)
+    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+
+
 def set_dotted(values: dict[str, Any], dotted: str, value: Any, where: str = "") -> None:
     """Set ``values["a"]["b"] = value`` for ``dotted`` ``"a.b"``, creating the levels.
 

@@ -50,7 +50,7 @@ import torch
 import yaml
 
 from teachers import __version__
-from teachers.config import apply_overrides, load_config_file, set_dotted
+from teachers.config import apply_overrides, differing_keys, load_config_file, set_dotted
 from teachers.data.shards import atomic_write_json, config_hash, make_output_dir
 from teachers.errors import ConfigError, StaleShardsError, TeachersError
 from teachers.parallel import Backend, ParallelConfig, run_parallel
@@ -389,20 +389,6 @@ def train_member(spec: MemberSpec, ens_dir: Path, device: str | None = None) -> 
     return MemberSummary(spec.member_id, status, epochs, best, time.perf_counter() - started)
 
 
-def _flat(values: Any, prefix: str = "") -> dict[str, Any]:
-    if not isinstance(values, dict):
-        return {prefix.rstrip("."): values}
-    out: dict[str, Any] = {}
-    for key, value in values.items():
-        out.update(_flat(value, f"{prefix}{key}."))
-    return out
-
-
-def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    a, b = _flat(old), _flat(new)
-    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-
-
 def read_ensemble(ens_dir: Path) -> list[dict[str, Any]]:
     """The member entries of ``ens_dir/ensemble.json`` (empty where there is none).
 
@@ -447,14 +433,14 @@ def record_members(ens_dir: Path, members: Sequence[MemberSpec],
         if old is not None and old != new and overwrite:
             logger.warning("member %s: %s holds another config (differs in %s); retraining it",
                            m.member_id, ens_dir / m.member_id,
-                           ", ".join(_differences(old, new)[:6]))
+                           ", ".join(differing_keys(old, new)[:6]))
             clear_run(ens_dir / m.member_id)
             for name in ("config.json", "result.json"):
                 (ens_dir / m.member_id / name).unlink(missing_ok=True)
         elif old is not None and old != new:
             raise StaleShardsError(
                 f"{ens_dir / m.member_id}: member {m.member_id} was trained with another config "
-                f"(differs in {', '.join(_differences(old, new)[:6])}); choose another --out or "
+                f"(differs in {', '.join(differing_keys(old, new)[:6])}); choose another --out or "
                 "delete that member's directory")
         entries[m.member_id] = {"member_id": m.member_id, "overrides": m.overrides,
                                 "config": new, "config_hash": config_hash(new)}

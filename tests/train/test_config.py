@@ -57,3 +57,17 @@ def test_bad_config_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="extension"):
         load_config_file(tmp_path / "c.ini")
     assert apply_overrides({"a": {"b": 1}}, ["a.b=2"]) == {"a": {"b": 2}}
+
+
+@pytest.mark.parametrize("old, new, expected", [
+    ({"a": 1, "b": {"c": 2}}, {"a": 1, "b": {"c": 2}}, []),
+    ({"a": 1, "b": {"c": 2}}, {"a": 1, "b": {"c": 3}}, ["b.c"]),
+    # a field added since (the run's config lacks it) and one removed
+    ({"model": {"x": 1}}, {"model": {"x": 1, "kinematic_prior_m": 0.0}},
+     ["model.kinematic_prior_m"]),
+    ({"z": 1, "a": {"q": 0}}, {"a": {"q": 0}}, ["z"]),
+])
+def test_differing_keys_hand_worked(old, new, expected) -> None:
+    from teachers.config import differing_keys
+
+    assert differing_keys(old, new) == expected
