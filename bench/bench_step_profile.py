@@ -24,18 +24,16 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from bench_train import simulated_shards
 from torch.profiler import ProfilerActivity, profile
 
-from teachers.data.base import convert
 from teachers.data.dataset import augment_batch, build_feature_store, collate_indices
 from teachers.data.shards import load_scenarios
-from teachers.data.sumo import SumoAdapter, SumoConfig
 from teachers.train.config import TrainConfig, load_train_config
 from teachers.train.objective import MISCObjective
 
@@ -113,9 +111,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if args.shards is None:
-        tmp = Path(tempfile.mkdtemp())
-        convert(SumoAdapter(SumoConfig(seed=0, duration_s=120.0)), tmp / "sim")
-        args.shards = tmp / "sim"
+        args.shards = simulated_shards()
     for name in args.configs.split(","):
         bench(name, args.shards, args)
 

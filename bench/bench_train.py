@@ -33,6 +33,13 @@ from teachers.train.config import LossConfig
 from teachers.train.objective import MISCObjective
 
 
+def simulated_shards() -> Path:
+    """A fresh shard set of 120 s of SUMO traffic (seed 0) in a temporary directory."""
+    out = Path(tempfile.mkdtemp()) / "sim"
+    convert(SumoAdapter(SumoConfig(seed=0, duration_s=120.0)), out)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--shards", type=Path)
@@ -44,9 +51,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if args.shards is None:
-        tmp = Path(tempfile.mkdtemp())
-        convert(SumoAdapter(SumoConfig(seed=0, duration_s=120.0)), tmp / "sim")
-        args.shards = tmp / "sim"
+        args.shards = simulated_shards()
     scenarios = load_scenarios(args.shards)[: args.steps * args.batch_size]
     store = build_feature_store(scenarios, FeatureConfig(shift_steps=1), total=len(scenarios))
     batches = [collate_indices(store, np.arange(i, min(i + args.batch_size, len(store))))

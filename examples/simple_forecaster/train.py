@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import copy
 import csv
-import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -36,6 +35,7 @@ from examples.simple_forecaster.data import (
 )
 from examples.simple_forecaster.loss import wta_loss
 from examples.simple_forecaster.model import ModelConfig, SimpleForecaster
+from teachers.data.shards import MANIFEST_NAME, file_sha256
 from teachers.losses.teacher import teacher_target_loss
 from teachers.metrics.displacement import summarize
 
@@ -295,8 +295,7 @@ def targets_digest(targets: Path | None) -> str | None:
         return None
     path = Path(targets)
     # a shard set is named by its manifest (which holds its shards' sha256), a file by itself
-    return hashlib.sha256((path / "manifest.json" if path.is_dir() else path).read_bytes()
-                          ).hexdigest()
+    return file_sha256(path / MANIFEST_NAME if path.is_dir() else path)
 
 
 def main(argv: list[str] | None = None) -> None:
