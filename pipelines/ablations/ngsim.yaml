@@ -54,7 +54,9 @@ base:                       # every run: this TrainConfig plus the row's overrid
   # val (goal + refinement, seed 0, 6 epochs), see notes
   model: {backbone: vectornet, hidden_dim: 32, num_heads: 4, scorer: joint,
           kinematic_prior_m: 2.0}
-  loss: {cls_loss: cross_entropy, cls_temperature_m: 1.0}
+  # temporal consistency at weight 0.25 (every row and member that has it): chosen on val by
+  # the rule in notes (pipelines/studies/temporal-weight.yaml)
+  loss: {cls_loss: cross_entropy, cls_temperature_m: 1.0, temporal_weight: 0.25}
   optim: {epochs: 12, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
   augment: {enabled: true}
 notes:
@@ -98,3 +100,12 @@ notes:
     plausible futures no mode is the best one half of the time, so the target of <= 0.25
     (p_best >= 0.5) would need fewer, collapsed modes at the cost of minFDE6. The paper's own
     Argoverse test row has 1.756 - 1.135 = 0.62."
+  - "Temporal consistency weight 0.25 instead of 1, for the members and every row with
+    temporal consistency, chosen on val before this run (`pipelines/studies/temporal-weight.yaml`
+    on the previous study's split and data, 3 seeds, goal + refinement + temporal, 12 epochs).
+    Rule (stated after the val numbers were read; test was never read for 0.25): the lowest
+    val brier-minFDE6 among the weights that keep at least half of weight 1's cut in val
+    temporal inconsistency at s=1 (weight 0 keeps none and is not eligible). Val (minFDE6 / brier-minFDE6 / inconsistency s=1): weight 0
+    0.899 / 1.520 / 0.215; 0.25 0.900 / 1.539 / 0.189 (59% of the cut); 1 0.926 / 1.593 /
+    0.171. Weight 1 cost 13% test minFDE6 in the previous study, and the members, trained with
+    it, were the teachers' weak point."

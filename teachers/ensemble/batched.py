@@ -422,7 +422,8 @@ def _train_group(member_ids: Sequence[str], configs: Sequence[TrainConfig],
             bests[n] = float(state["best"])
     statuses = ["resumed" if path else "trained" for path in resume_from[:real]]
     stacked = StackedMembers(models, optimizers)
-    objective = MISCObjective(copy.deepcopy(models[0]), cfg0.loss, cfg0.features.shift_steps)
+    objective = MISCObjective(copy.deepcopy(models[0]), cfg0.loss, cfg0.features.shift_steps,
+                              amp=cfg0.amp)
     objective.train()
     scalars = [EpochScalars(d) if c.log_tensorboard and start < c.optim.epochs else None
                for d, c in zip(run_dirs[:real], configs[:real], strict=True)]

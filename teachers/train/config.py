@@ -222,6 +222,9 @@ class TrainConfig:
             scalar per metric per epoch (needs tensorboardX: ``teachers[tensorboard]``).
         select_metric: Validation metric whose lowest epoch is saved as ``best.pt`` (without a
             validation set: the training loss).
+        amp: Mixed precision on CUDA: the model's forward passes under bfloat16 autocast, the
+            losses and optimiser in float32 (no loss scaling needed). No effect on the CPU,
+            so CPU runs give the same bytes either way.
         data: Inputs.
         features: Model-facing view of the scenarios.
         model: Architecture.
@@ -235,6 +238,7 @@ class TrainConfig:
     num_threads: int = 0
     log_tensorboard: bool = False
     select_metric: SelectMetric = SelectMetric.BRIER_MIN_FDE_6
+    amp: bool = False
     data: DataConfig = field(default_factory=DataConfig)
     features: FeatureConfig = field(default_factory=FeatureConfig)
     model: ModelConfig = field(default_factory=ModelConfig)

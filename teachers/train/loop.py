@@ -318,7 +318,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
         raise ConfigError(f"{cfg.data.train}: no training scenarios")
 
     model = init_model(cfg, where)
-    objective: nn.Module = MISCObjective(model, cfg.loss, cfg.features.shift_steps)
+    objective: nn.Module = MISCObjective(model, cfg.loss, cfg.features.shift_steps, amp=cfg.amp)
     if world > 1:
         objective = nn.parallel.DistributedDataParallel(objective, find_unused_parameters=True)
     optimizer = new_optimizer(model, cfg)
