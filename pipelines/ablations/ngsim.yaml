@@ -67,10 +67,10 @@ notes:
     its last epoch minFDE1 2.53 / minFDE6 0.880 / brier-minFDE6 1.537 for `joint` against
     2.77 / 0.982 / 1.660 for `linear`; both put about 1/6 on the best mode (brier-minFDE6 -
     minFDE6 0.66 and 0.68)."
-  - "Softmin temperature 5 m instead of 1 m: on this split's val windows (goal + refinement,
+  - "(Stop 17, superseded by the kinematic prior below.) Softmin temperature 5 m instead of 1 m: on this split's val windows (goal + refinement,
     seed 0, 6 epochs) minFDE1 2.78-2.95 m over the last three epochs against 3.15-3.68 m at
     1 m, minFDE6 0.97-1.01 against 1.05-1.28 m; brier-minFDE6 - minFDE6 0.67 either way."
-  - "Why the scores sit at chance, measured after the members were trained, on val only:
+  - "(Stop 17, the study before the kinematic prior.) Why the scores sit at chance, measured after the members were trained, on val only:
     `python bench/probe_mode_scores.py --checkpoint runs/ablate-ngsim/ensemble/m02-seed1-lr2e-03/best.pt
     --fit runs/ablate-ngsim/data/train-full --eval runs/ablate-ngsim/data/val-full` (the best
     member by val brier-minFDE6; 4,000 fit / 1,369 val scenarios). At 5 m the softmin targets
