@@ -717,7 +717,8 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         se = math.sqrt(no_t[2][0] ** 2 / max(n_no, 1) + with_t[2][0] ** 2 / max(n_with, 1))
         diff = no_t[1][0] - with_t[1][0]
         lines.append(f"- Temporal inconsistency at s=1, + temporal vs + refinement: measured "
-                     f"{100 * gain:.1f}% lower (target >= {100 * t['inconsistency_s1']:.0f}%; "
+                     f"{abs(100 * gain):.1f}% {'lower' if gain >= 0 else 'higher'} "
+                     f"(target >= {100 * t['inconsistency_s1']:.0f}% lower; "
                      f"{no_t[1][0]:.3f} ± {no_t[2][0]:.3f} m -> {with_t[1][0]:.3f} ± "
                      f"{with_t[2][0]:.3f} m): "
                      f"{_judge(gain, t['inconsistency_s1'], diff, se)}.")
