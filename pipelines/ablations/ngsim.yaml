@@ -109,3 +109,9 @@ notes:
     0.899 / 1.520 / 0.215; 0.25 0.900 / 1.539 / 0.189 (59% of the cut); 1 0.926 / 1.593 /
     0.171. Weight 1 cost 13% test minFDE6 in the previous study, and the members, trained with
     it, were the teachers' weak point."
+  - "After this run (stop 19), on val only: `pipelines/studies/temporal-weight.yaml` re-run
+    with this run's checkpoints for weights 0 and 0.25 and weight 1 trained beside them gives
+    minFDE6 0.889 / 0.941 / 0.941 and inconsistency at s=1 0.204 / 0.297 ± 0.181 / 0.174. Seed
+    2 of weight 0.25 picks its epoch 5 (val brier-minFDE6 1.541 against 1.544 at epoch 12) and
+    is both worse and less consistent. By the rule above val would now pick weight 1: the
+    choice of 0.25 did not hold up, and the next run of this study should take it again."
