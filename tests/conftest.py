@@ -40,3 +40,26 @@ def pipeline_inputs(tmp_path_factory: pytest.TempPathFactory) -> Any:
     from tests.faults.conftest import build_pipeline_inputs
 
     return build_pipeline_inputs(tmp_path_factory)
+
+
+@pytest.fixture
+def autocast_calls(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
+    """``enabled`` of every :func:`autocast` region the training objective enters, in order.
+
+    Wraps (does not replace) ``teachers.train.objective.autocast``, so numerics are unchanged.
+    """
+    import contextlib  # noqa: PLC0415 - only this fixture needs it
+
+    import teachers.train.objective as objective_module  # noqa: PLC0415
+
+    calls: list[bool] = []
+    real = objective_module.autocast
+
+    @contextlib.contextmanager
+    def recording(device: Any, enabled: bool) -> Any:
+        calls.append(enabled)
+        with real(device, enabled):
+            yield
+
+    monkeypatch.setattr(objective_module, "autocast", recording)
+    return calls

@@ -253,23 +253,9 @@ def test_separate_members_are_within_reach_of_batched_ones(tmp_path: Path, train
 
 
 def test_batched_members_run_under_amp_and_it_changes_nothing_on_the_cpu(
-        tmp_path: Path, trained: Path, base: dict, monkeypatch: pytest.MonkeyPatch) -> None:
-    import contextlib
-
-    import teachers.train.objective as objective_module
-
-    entered: list[bool] = []
-    real = objective_module.autocast
-
-    @contextlib.contextmanager
-    def recording(device, enabled):  # type: ignore[no-untyped-def]
-        entered.append(enabled)
-        with real(device, enabled):
-            yield
-
-    monkeypatch.setattr(objective_module, "autocast", recording)
+        tmp_path: Path, trained: Path, base: dict, autocast_calls: list[bool]) -> None:
     amp_members = grid_members({**base, "amp": True}, [0, 1], [1e-3, 5e-4], 3)
     train_ensemble(amp_members, tmp_path / "AMP", SERIAL)
-    assert entered and all(entered)
+    assert autocast_calls and all(autocast_calls)
     for mid in IDS:
         assert _same_weights(tmp_path / "AMP" / mid / "best.pt", trained / mid / "best.pt"), mid

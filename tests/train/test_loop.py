@@ -185,26 +185,12 @@ def test_tensorboard_event_files_hold_every_epoch_metric(
 
 
 def test_amp_reaches_the_objective_and_changes_nothing_on_the_cpu(
-        tmp_path: Path, synthetic_shards: tuple[Path, Path],
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    import contextlib
-
-    import teachers.train.objective as objective_module
-
-    entered: list[bool] = []
-    real = objective_module.autocast
-
-    @contextlib.contextmanager
-    def recording(device, enabled):  # type: ignore[no-untyped-def]
-        entered.append(enabled)
-        with real(device, enabled):
-            yield
-
-    monkeypatch.setattr(objective_module, "autocast", recording)
+        tmp_path: Path, synthetic_shards: tuple[Path, Path], autocast_calls: list[bool]) -> None:
     plain = train(_cfg(synthetic_shards, "optim.epochs=1"), tmp_path / "plain")
-    assert not any(entered)
+    assert not any(autocast_calls)
+    autocast_calls.clear()
     amp = train(_cfg(synthetic_shards, "optim.epochs=1", "amp=true"), tmp_path / "amp")
-    assert entered and all(entered)
+    assert autocast_calls and all(autocast_calls)
     assert _same_weights(plain.run_dir / "checkpoints/epoch-000.pt",
                          amp.run_dir / "checkpoints/epoch-000.pt")
     assert (plain.run_dir / "metrics.csv").read_bytes() == \
