@@ -223,8 +223,8 @@ class TrainConfig:
         select_metric: Validation metric whose lowest epoch is saved as ``best.pt`` (without a
             validation set: the training loss).
         amp: Mixed precision on CUDA: the model's forward passes under bfloat16 autocast, the
-            losses and optimiser in float32 (no loss scaling needed). No effect on the CPU,
-            so CPU runs give the same bytes either way.
+            losses and optimiser in float32 (no loss scaling needed). No effect on the CPU:
+            the same weights and metrics either way (only ``config.json`` records it).
         data: Inputs.
         features: Model-facing view of the scenarios.
         model: Architecture.
