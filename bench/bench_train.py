@@ -5,7 +5,9 @@ most 1.5x. Two kinds of sharing: the map is encoded once for both windows, and b
 shifted window's prediction is the target (no gradient), so it costs a forward pass only. This
 runs the same batches through each configuration in one process (round-robin, best of
 --rounds) and prints samples/s and the cost relative to the baseline, including both-windows-
-learn with and without the shared map encoding.
+learn with and without the shared map encoding. The last rows train under ``amp`` (bfloat16
+autocast, ``TrainConfig.amp``) where this CPU has native bfloat16 (skipped otherwise), and
+with AdamW's fused kernel, with the speed-up over the float32 row they repeat.
 
     .venv/bin/python bench/bench_train.py [--shards DIR] [--steps 20] [--threads 2]
 
@@ -15,6 +17,7 @@ Without --shards it simulates 120 s of SUMO grid traffic first (about 10 s).
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -28,6 +31,7 @@ from teachers.data.features import FeatureConfig
 from teachers.data.shards import load_scenarios
 from teachers.data.sumo import SumoAdapter, SumoConfig
 from teachers.models.config import BackboneKind, ModelConfig
+from teachers.models.devices import cpu_has_native_bf16
 from teachers.models.misc import MISCModel
 from teachers.train.config import LossConfig
 from teachers.train.objective import MISCObjective
@@ -67,15 +71,26 @@ def main() -> None:
         ("+ spatial", True, LossConfig(spatial=True)),
         ("+ temporal + spatial (MISC)", True, LossConfig(temporal=True, spatial=True)),
     ]
+    # (name, float32 row it speeds up, amp, fused AdamW)
+    fast = [("baseline, fused AdamW", rows[0][0], False, True)]
+    if cpu_has_native_bf16():
+        fast += [("baseline, amp", rows[0][0], True, False),
+                 ("baseline, amp + fused AdamW", rows[0][0], True, True),
+                 ("MISC, amp + fused AdamW", rows[-1][0], True, True)]
+    else:
+        print("no native bfloat16 on this CPU: the amp rows are skipped")
+    loss_of = {name: (share, loss) for name, share, loss in rows}
     print(f"{len(batches)} batches of {args.batch_size} real SUMO scenarios, backbone "
           f"{args.backbone}, {args.threads} threads")
     print(f"{'configuration':40s} {'samples/s':>10s} {'cost vs baseline':>17s}")
     setups = []
-    for name, share, loss in rows:
+    plan = [(name, share, loss, False, False) for name, share, loss in rows]
+    plan += [(name, *loss_of[like], amp, fused) for name, like, amp, fused in fast]
+    for name, share, loss, amp, fused in plan:
         torch.manual_seed(0)
         model = MISCModel(model_cfg)
-        objective = MISCObjective(model, loss, 1, share_map=share)
-        opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+        objective = MISCObjective(model, loss, 1, share_map=share, amp=amp)
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-3, fused=fused or None)
         setups.append((name, objective, opt, torch.Generator().manual_seed(0)))
     best: dict[str, float] = {}
     # Round-robin over configurations, best of --rounds, so load changes hit all alike.
@@ -94,6 +109,10 @@ def main() -> None:
     base = best[rows[0][0]]
     for name, _, _ in rows:
         print(f"{name:40s} {best[name]:10.1f} {base / best[name]:16.2f}x")
+    print(f"\n{'faster variant':40s} {'samples/s':>10s} {'speed-up vs its float32 row':>28s}")
+    for name, like, _, _ in fast:
+        print(f"{name:40s} {best[name]:10.1f} {best[name] / best[like]:27.2f}x")
+    print(f"load average {os.getloadavg()[0]:.2f}")
 
 if __name__ == "__main__":
     main()

@@ -12,6 +12,10 @@ variant, and prints two Markdown tables:
    noise".
 
     python bench/summarize_study.py runs/study-cls-temperature --baseline t5.0
+
+With ``--val-only`` (a study that chooses nothing, e.g. whether a speed option changes what is
+learnt) it prints the val table, each variant's difference from the baseline with its verdict,
+and the training samples/s of the runs' ``timing.csv``, and reads no test runs.
 """
 
 from __future__ import annotations
@@ -80,6 +84,32 @@ def verdict(diff: float, se: float) -> str:
     return "better" if diff < 0 else "worse"
 
 
+def train_rates(study: Path) -> dict[str, list[float]]:
+    """Variant -> each run's mean training samples/s over its epochs (``runs/*/timing.csv``)."""
+    out: dict[str, list[float]] = {}
+    for path in sorted((study / "runs").glob("*/timing.csv")):
+        match = _RUN.match(path.parent.name)
+        lines = path.read_text().splitlines()
+        if match is None or len(lines) < 2:
+            continue
+        col = lines[0].split(",").index("train_samples_per_s")
+        rates = [float(line.split(",")[col]) for line in lines[1:]]
+        out.setdefault(match["variant"], []).append(sum(rates) / len(rates))
+    return out
+
+
+def differences(split: dict[str, dict[int, dict[str, float]]], variant: str, baseline: str,
+                cols: Sequence[str]) -> list[str]:
+    """Markdown rows of ``variant - baseline`` per metric, with 2 SE and the verdict."""
+    lines = [f"| metric | {variant} - {baseline} | 2 SE | verdict |", "|---|---|---|---|"]
+    for col in cols:
+        a = stats([r[col] for r in split[variant].values()])
+        b = stats([r[col] for r in split[baseline].values()])
+        diff, se = a[0] - b[0], math.sqrt(a[2] ** 2 + b[2] ** 2)
+        lines.append(f"| {col} | {diff:+.3f} | {2 * se:.3f} | {verdict(diff, se)} |")
+    return lines
+
+
 def columns(*splits: dict[str, dict[int, dict[str, float]]]) -> tuple[str, ...]:
     """The metrics to show: :data:`METRICS`, the margin, and each optional one all runs have."""
     rows = [row for split in splits for runs in split.values() for row in runs.values()]
@@ -108,8 +138,11 @@ def main() -> int:
     parser.add_argument("--select", default="brier_min_fde_6", choices=METRICS,
                         help="Val metric the variant is chosen by (lowest mean).")
     parser.add_argument("--min-seeds", type=int, default=3)
+    parser.add_argument("--val-only", action="store_true",
+                        help="Compare every variant with the baseline on val; read no test.")
     args = parser.parse_args()
-    val, test = read_split(args.study, "val"), read_split(args.study, "test")
+    val = read_split(args.study, "val")
+    test = {} if args.val_only else read_split(args.study, "test")
     if args.baseline not in val:
         sys.exit(f"{args.study}: no val runs of the baseline {args.baseline!r}")
     short = {v: len(r) for v, r in val.items() if len(r) < args.min_seeds}
@@ -132,6 +165,18 @@ def main() -> int:
     print(f"## val ({args.study}): every variant, mean ± std over seeds\n")
     cols = columns(val, test)
     print("\n".join(table(val, variants, cols)))
+    if args.val_only:
+        for variant in (v for v in variants if v != args.baseline):
+            print(f"\n{variant} against {args.baseline} on val:\n")
+            print("\n".join(differences(val, variant, args.baseline, cols)))
+        rates = train_rates(args.study)
+        if rates:
+            print("\nTraining samples/s (timing.csv, mean over epochs; runs of one seed trained "
+                  "side by side):\n\n| variant | runs | samples/s |\n|---|---|---|")
+            for variant in sorted(rates):
+                mean, std, _ = stats(rates[variant])
+                print(f"| {variant} | {len(rates[variant])} | {mean:.1f} ± {std:.1f} |")
+        return 0
     print(f"\nChosen on val by mean {args.select}: **{chosen}**.\n")
     shown = [chosen] if chosen == args.baseline else [chosen, args.baseline]
     missing = [v for v in shown if set(test.get(v, {})) != set(val[v])]
@@ -140,12 +185,8 @@ def main() -> int:
     print(f"## test: the variant chosen on val against the baseline {args.baseline}\n")
     print("\n".join(table(test, shown, cols)))
     if chosen != args.baseline:
-        print(f"\n| metric | {chosen} - {args.baseline} | 2 SE | verdict |\n|---|---|---|---|")
-        for col in cols:
-            a = stats([r[col] for r in test[chosen].values()])
-            b = stats([r[col] for r in test[args.baseline].values()])
-            diff, se = a[0] - b[0], math.sqrt(a[2] ** 2 + b[2] ** 2)
-            print(f"| {col} | {diff:+.3f} | {2 * se:.3f} | {verdict(diff, se)} |")
+        print()
+        print("\n".join(differences(test, chosen, args.baseline, cols)))
     return 0
 
 

@@ -157,7 +157,8 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
 @click.option("--batched", is_flag=True,
               help="Members sharing an architecture in one vmapped forward per batch (for a "
               "GPU; on the CPU slower, and not bit-equal to the per-member default).")
-@click.option("--amp", is_flag=True, help="bfloat16 autocast on CUDA (no-op on the CPU).")
+@click.option("--amp", is_flag=True,
+              help="bfloat16 autocast (CUDA, or a CPU with native bfloat16).")
 @parallel_options()
 def predict(ens_dir: Path, shards: Path, out_dir: Path, member_ids: tuple[str, ...],
             batch_size: int, device: str, threads: int, overwrite: bool, batched: bool,

@@ -58,6 +58,7 @@ from torch.nn.attention import SDPBackend, sdpa_kernel
 from teachers.data.dataset import XY_KEYS, FeatureStore, augment_batch
 from teachers.data.shards import atomic_write_json, config_hash, make_output_dir
 from teachers.errors import CheckpointError, ConfigError, TeachersError
+from teachers.models.devices import check_amp
 from teachers.models.misc import MISCModel
 from teachers.progress import package_log_handlers, track
 from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
@@ -393,6 +394,7 @@ def _train_group(member_ids: Sequence[str], configs: Sequence[TrainConfig],
         configs, run_dirs = [configs[0], configs[0]], [run_dirs[0], run_dirs[0]]
     cfg0 = configs[0]
     device = torch.device(device_name) if device_name else train_device(cfg0)
+    check_amp(device, cfg0.amp)
     torch.use_deterministic_algorithms(device.type == "cpu", warn_only=True)
     for run_dir, cfg in zip(run_dirs[:real], configs[:real], strict=True):
         make_output_dir(run_dir)

@@ -22,7 +22,8 @@ predict in one vmapped forward per batch (:func:`~teachers.models.inference.
 predict_store_batched`); their bytes then differ from the per-member default by float
 rounding, so the manifest records ``batched``. ``device="cuda"`` spreads the members over the
 visible GPUs round robin (:func:`~teachers.models.devices.member_devices`); ``amp`` runs them
-under bfloat16 autocast on CUDA (recorded in the manifest; ignored on the CPU).
+under bfloat16 autocast (recorded in the manifest; on the CPU only where it is native, see
+:mod:`teachers.models.devices`).
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ from teachers.errors import (
     StaleShardsError,
     TeachersError,
 )
-from teachers.models.devices import member_devices
+from teachers.models.devices import check_amp, member_devices
 from teachers.models.inference import predict_features, predict_store_batched
 from teachers.models.misc import MISCModel
 from teachers.parallel import Backend, ParallelConfig, run_parallel
@@ -106,7 +107,7 @@ class PredictJob:
         num_threads: torch intra-op threads of the job.
         batched: Members of one architecture and feature config predict in one vmapped
             forward per batch (on the device of the first of them).
-        amp: bfloat16 autocast on CUDA.
+        amp: bfloat16 autocast (CUDA, or a CPU with native bfloat16).
     """
 
     shard: str
@@ -296,7 +297,7 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
             that lack it (members are split into groups when shards are fewer than jobs).
         batched: Members of one architecture predict in one vmapped forward per batch
             (faster; bytes differ from the default by float rounding).
-        amp: bfloat16 autocast on CUDA.
+        amp: bfloat16 autocast (CUDA, or a CPU with native bfloat16).
 
     Returns:
         One summary per member, in member-id order.
@@ -306,6 +307,7 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
         CheckpointError: A member is not finished training.
         StaleShardsError: An existing prediction set of another spec (without ``overwrite``).
     """
+    check_amp(device, amp)
     ens_dir, shards = ens_dir.expanduser().resolve(), shards.expanduser().resolve()
     out_dir = out_dir.expanduser().resolve()
     entries = {e["member_id"]: e for e in read_ensemble(ens_dir)}
@@ -332,7 +334,7 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
                               None if placed[mid] == device else placed[mid])
         try:
             spec = prediction_spec(mid, file_sha256(member.checkpoint), manifest, batch_size,
-                                   device, batched, amp and device.startswith("cuda"))
+                                   device, batched, amp)
             writer = ShardSetWriter(member.out_dir, spec, overwrite)
             finished = writer.prepare()
         except TeachersError as err:

@@ -35,8 +35,8 @@ def predict_store(model: MISCModel, store: FeatureStore, batch_size: int = 64,
         batch_size: Scenarios per forward pass.
         device: Where to run.
         window: ``"ref"`` (reference window) or ``"shift"`` (window shifted by the store's s).
-        amp: bfloat16 autocast on CUDA (:func:`~teachers.models.devices.autocast`; no-op on
-            the CPU); outputs are float32 either way.
+        amp: bfloat16 autocast (:func:`~teachers.models.devices.autocast`: CUDA, or a CPU
+            with native bfloat16); outputs are float32 either way.
 
     Returns:
         ``pred_xy [S, K, T, 2]`` float32 metres and ``probs [S, K]`` float32 summing to 1.
@@ -71,7 +71,7 @@ def predict_features(model: MISCModel, features: FeatureConfig, store: FeatureSt
         member_id: The member, for the result and messages.
         batch_size: Scenarios per forward pass.
         device: Where the forward passes run.
-        amp: bfloat16 autocast on CUDA.
+        amp: bfloat16 autocast (CUDA, or a CPU with native bfloat16).
 
     Returns:
         ``pred_xy_m [S, K, T, 2]`` in each scenario's focal agent frame, softmax ``probs
@@ -113,7 +113,7 @@ def predict_store_batched(models: Sequence[MISCModel], store: FeatureStore,
         batch_size: Scenarios per forward pass.
         device: Where to run.
         window: ``"ref"`` or ``"shift"``.
-        amp: bfloat16 autocast on CUDA.
+        amp: bfloat16 autocast (CUDA, or a CPU with native bfloat16).
 
     Returns:
         One ``(pred_xy [S, K, T, 2], probs [S, K])`` float32 pair per model, in order.

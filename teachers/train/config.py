@@ -222,9 +222,12 @@ class TrainConfig:
             scalar per metric per epoch (needs tensorboardX: ``teachers[tensorboard]``).
         select_metric: Validation metric whose lowest epoch is saved as ``best.pt`` (without a
             validation set: the training loss).
-        amp: Mixed precision on CUDA: the model's forward passes under bfloat16 autocast, the
-            losses and optimiser in float32 (no loss scaling needed). No effect on the CPU:
-            the same weights and metrics either way (only ``config.json`` records it).
+        amp: Mixed precision: the model's training forward passes under bfloat16 autocast,
+            the losses, the optimiser and validation in float32 (no loss scaling needed). On
+            CUDA, and on a CPU with native bfloat16 (AVX512-BF16 or AMX; refused on other
+            CPUs), where it pays for the point backbone (TPCN), whose step is bound by memory
+            traffic; the small VectorNet step is bound by per-op overhead and gets slower
+            (bench/bench_train.py prints both).
         data: Inputs.
         features: Model-facing view of the scenarios.
         model: Architecture.

@@ -33,6 +33,7 @@ from teachers.data.dataset import FeatureStore, augment_batch, build_feature_sto
 from teachers.data.shards import iter_scenarios, make_output_dir, read_manifest
 from teachers.data.targets import load_targets
 from teachers.errors import CheckpointError, ConfigError
+from teachers.models.devices import check_amp
 from teachers.models.misc import MISCModel
 from teachers.progress import track
 from teachers.train.checkpoint import (
@@ -302,6 +303,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
         raise ConfigError("a device per run is not supported under torchrun; each rank "
                           "trains on its LOCAL_RANK GPU")
     where = torch.device(device) if device is not None else train_device(cfg, rank)
+    check_amp(where, cfg.amp)
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
     torch.use_deterministic_algorithms(where.type == "cpu", warn_only=True)

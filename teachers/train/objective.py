@@ -40,9 +40,9 @@ class MISCObjective(nn.Module):
         loss: Switches and weights.
         shift_steps: ``s`` of the temporal consistency (the batch's shifted window).
         share_map: Encode the map once for both windows (False re-encodes it, for benchmarks).
-        amp: Run the model's forward passes under bfloat16 autocast on CUDA
-            (:func:`~teachers.models.devices.autocast`), the losses in float32 on its
-            outputs; no effect on the CPU.
+        amp: Run the model's forward passes under bfloat16 autocast
+            (:func:`~teachers.models.devices.autocast`, CUDA or CPU), the losses in float32 on
+            its outputs.
     """
 
     def __init__(self, model: MISCModel, loss: LossConfig, shift_steps: int,

@@ -16,6 +16,7 @@ from teachers.ensemble.batched import (
     unbatchable_reason,
 )
 from teachers.ensemble.members import grid_members, load_base_values, train_ensemble
+from teachers.models import devices
 from teachers.models.misc import MISCModel
 from teachers.models.testing import make_synthetic_batch
 from teachers.parallel import Backend, ParallelConfig
@@ -252,10 +253,15 @@ def test_separate_members_are_within_reach_of_batched_ones(tmp_path: Path, train
     assert all(_bytes(tmp_path / "SEP" / mid) == before[mid] for mid in IDS)
 
 
-def test_batched_members_run_under_amp_and_it_changes_nothing_on_the_cpu(
-        tmp_path: Path, trained: Path, base: dict, autocast_calls: list[bool]) -> None:
+def test_batched_members_run_under_cpu_amp_close_to_float32(
+        tmp_path: Path, trained: Path, base: dict, autocast_calls: list[bool],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(devices, "cpu_has_native_bf16", lambda: True)  # any CPU can run it
     amp_members = grid_members({**base, "amp": True}, [0, 1], [1e-3, 5e-4], 3)
     train_ensemble(amp_members, tmp_path / "AMP", SERIAL)
-    assert autocast_calls and all(autocast_calls)
+    assert autocast_calls and all(autocast_calls)  # bfloat16 autocast under torch.func.vmap
     for mid in IDS:
-        assert _same_weights(tmp_path / "AMP" / mid / "best.pt", trained / mid / "best.pt"), mid
+        assert not _same_weights(tmp_path / "AMP" / mid / "best.pt", trained / mid / "best.pt")
+        amp_row = load_checkpoint(tmp_path / "AMP" / mid / "best.pt")["history"][-1]
+        plain_row = load_checkpoint(trained / mid / "best.pt")["history"][-1]
+        assert amp_row["train_total"] == pytest.approx(plain_row["train_total"], rel=0.02), mid

@@ -30,6 +30,7 @@ from teachers.errors import (
     SchemaVersionError,
     StaleShardsError,
 )
+from teachers.models import devices
 from teachers.models.inference import predict_store
 from teachers.parallel import Backend, ParallelConfig
 from teachers.train.checkpoint import model_from_checkpoint
@@ -141,6 +142,30 @@ def test_batched_prediction_matches_per_member_to_rounding(
     # A batched set is another spec than the per-member one: refused in place.
     with pytest.raises(StaleShardsError):
         predict_ensemble(ens, scenarios, out, batch_size=8, parallel=SERIAL)
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_cpu_amp_prediction_is_recorded_and_close_to_float32(
+        tmp_path: Path, ensemble: tuple[Path, Path], predicted: Path, batched: bool,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    ens, scenarios = ensemble
+    monkeypatch.setattr(devices, "cpu_has_native_bf16", lambda: True)  # any CPU can run it
+    out = tmp_path / "PRED"
+    predict_ensemble(ens, scenarios, out, batch_size=8, parallel=SERIAL, batched=batched,
+                     amp=True)
+    for mid in MEMBERS:
+        assert json.loads((out / mid / MANIFEST_NAME).read_text())["config"]["amp"] is True
+        got = read_prediction_shard(out / mid / SHARDS[0], T)
+        want = read_prediction_shard(predicted / mid / SHARDS[0], T)
+        assert not np.array_equal(got.pred_xy_m, want.pred_xy_m)  # it ran in bfloat16
+        # metres: bfloat16 moves this tiny model's trajectories by 0.08-0.11 m at most here
+        np.testing.assert_allclose(got.pred_xy_m, want.pred_xy_m, atol=0.25)
+        np.testing.assert_allclose(got.probs, want.probs, atol=0.01)
+    monkeypatch.setattr(devices, "cpu_has_native_bf16", lambda: False)
+    with pytest.raises(ConfigError, match="needs native bfloat16"):
+        predict_ensemble(ens, scenarios, tmp_path / "NO", batch_size=8, parallel=SERIAL,
+                         amp=True)
+    assert not (tmp_path / "NO").exists()
 
 
 class _Stop(Exception):

@@ -9,7 +9,8 @@ import torch
 from click.testing import CliRunner
 
 from teachers.cli.main import cli
-from teachers.errors import CheckpointError
+from teachers.errors import CheckpointError, ConfigError
+from teachers.models import devices
 from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
 from teachers.train.config import load_train_config
 from teachers.train.loop import train
@@ -184,14 +185,29 @@ def test_tensorboard_event_files_hold_every_epoch_metric(
     assert not (tmp_path / "plain" / "tensorboard").exists()
 
 
-def test_amp_reaches_the_objective_and_changes_nothing_on_the_cpu(
-        tmp_path: Path, synthetic_shards: tuple[Path, Path], autocast_calls: list[bool]) -> None:
+def test_amp_trains_under_cpu_autocast_deterministically_close_to_float32(
+        tmp_path: Path, synthetic_shards: tuple[Path, Path], autocast_calls: list[bool],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(devices, "cpu_has_native_bf16", lambda: True)  # any CPU can run it
     plain = train(_cfg(synthetic_shards, "optim.epochs=1"), tmp_path / "plain")
     assert not any(autocast_calls)
     autocast_calls.clear()
     amp = train(_cfg(synthetic_shards, "optim.epochs=1", "amp=true"), tmp_path / "amp")
     assert autocast_calls and all(autocast_calls)
-    assert _same_weights(plain.run_dir / "checkpoints/epoch-000.pt",
-                         amp.run_dir / "checkpoints/epoch-000.pt")
-    assert (plain.run_dir / "metrics.csv").read_bytes() == \
-        (amp.run_dir / "metrics.csv").read_bytes()
+    again = train(_cfg(synthetic_shards, "optim.epochs=1", "amp=true"), tmp_path / "again")
+    assert _same_weights(amp.run_dir / "best.pt", again.run_dir / "best.pt")
+    assert (amp.run_dir / "metrics.csv").read_bytes() == \
+        (again.run_dir / "metrics.csv").read_bytes()
+    assert not _same_weights(plain.run_dir / "best.pt", amp.run_dir / "best.pt")
+    a, b = (load_checkpoint(r.run_dir / "best.pt")["history"][0] for r in (plain, amp))
+    assert b["train_total"] == pytest.approx(a["train_total"], rel=0.02)
+    assert b["val_min_fde_6"] == pytest.approx(a["val_min_fde_6"], rel=0.02)
+
+
+def test_amp_is_refused_on_a_cpu_without_native_bfloat16_before_anything_is_written(
+        tmp_path: Path, synthetic_shards: tuple[Path, Path],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(devices, "cpu_has_native_bf16", lambda: False)
+    with pytest.raises(ConfigError, match="needs native bfloat16"):
+        train(_cfg(synthetic_shards, "optim.epochs=1", "amp=true"), tmp_path / "run")
+    assert not (tmp_path / "run").exists()
