@@ -115,3 +115,12 @@ notes:
     2 of weight 0.25 picks its epoch 5 (val brier-minFDE6 1.541 against 1.544 at epoch 12) and
     is both worse and less consistent. By the rule above val would now pick weight 1: the
     choice of 0.25 did not hold up, and the next run of this study should take it again."
+  - "Stop 20, val only, 5 seeds (`pipelines/studies/temporal-weight.yaml` now trains seeds 3-4
+    of weights 0 and 0.25 from pipelines/studies/ngsim-{goal-ref,temporal}.yaml beside this
+    run's seeds 0-2): minFDE6 0.920 / 0.936 / 0.950, brier-minFDE6 1.524 / 1.545 / 1.604,
+    inconsistency at s=1 0.210 / 0.257 ± 0.140 / 0.175 for weights 0 / 0.25 / 1. Weight 1
+    cuts 0.035; half of that needs <= 0.193, and weight 0.25 has 0.188-0.205 on four seeds
+    (median 0.196) and 0.507 on seed 2. So the rule picks weight 1, on any of these readings;
+    by brier-minFDE6 alone val picks weight 0. This run still uses 0.25: the next run of the
+    study takes weight 1 (members and every temporal row; the rows without temporal
+    consistency keep their checkpoints)."
