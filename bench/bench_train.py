@@ -80,7 +80,7 @@ def main() -> None:
     else:
         print("no native bfloat16 on this CPU: the amp rows are skipped")
     loss_of = {name: (share, loss) for name, share, loss in rows}
-    print(f"{len(batches)} batches of {args.batch_size} real SUMO scenarios, backbone "
+    print(f"{len(batches)} batches of {args.batch_size} scenarios of {args.shards}, backbone "
           f"{args.backbone}, {args.threads} threads")
     print(f"{'configuration':40s} {'samples/s':>10s} {'cost vs baseline':>17s}")
     setups = []

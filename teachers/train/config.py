@@ -225,9 +225,9 @@ class TrainConfig:
         amp: Mixed precision: the model's training forward passes under bfloat16 autocast,
             the losses, the optimiser and validation in float32 (no loss scaling needed). On
             CUDA, and on a CPU with native bfloat16 (AVX512-BF16 or AMX; refused on other
-            CPUs), where it pays for the point backbone (TPCN), whose step is bound by memory
-            traffic; the small VectorNet step is bound by per-op overhead and gets slower
-            (bench/bench_train.py prints both).
+            CPUs). On the CPU it pays where the step is bound by memory traffic (the TPCN
+            point backbone), not where it is bound by per-op overhead (a small VectorNet):
+            ``bench/bench_train.py --backbone B`` prints the ratio.
         data: Inputs.
         features: Model-facing view of the scenarios.
         model: Architecture.
