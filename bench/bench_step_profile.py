@@ -16,6 +16,10 @@ same machine (note ``uptime``); ``PYTHONPATH`` picks the code under test::
     PYTHONPATH=/tmp/base .venv/bin/python bench/bench_step_profile.py > before.txt
     .venv/bin/python bench/bench_step_profile.py > after.txt
 
+``--compile`` wraps the objective in ``torch.compile`` (inductor, static shapes) and prints the
+seconds its first two steps took (the compilation) beside samples/s, so one can see whether it
+pays back within a run; ``--set amp=true`` trains under bfloat16 autocast.
+
 Without ``--shards`` it simulates 120 s of SUMO grid traffic first (about 10 s), as
 ``bench/bench_train.py`` does.
 """
@@ -25,6 +29,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +50,7 @@ CONFIGS: dict[str, tuple[Path, list[str]]] = {
 }
 
 
-def run_steps(objective: MISCObjective, optimizer: torch.optim.Optimizer,
+def run_steps(objective: Callable[..., dict[str, torch.Tensor]], optimizer: torch.optim.Optimizer,
               batches: list[dict[str, torch.Tensor]], cfg: TrainConfig,
               generator: torch.Generator) -> float:
     """Train on ``batches`` once as the training loop does; returns the loss of the last step."""
@@ -78,21 +83,25 @@ def bench(name: str, shards: Path, args: argparse.Namespace) -> None:
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr,
                                   weight_decay=cfg.optim.weight_decay)
     generator = torch.Generator().manual_seed(0)
-    run_steps(objective, optimizer, batches[:2], cfg, generator)  # warm-up
+    step_fn = torch.compile(objective, dynamic=False) if args.compile else objective
+    started = time.perf_counter()
+    run_steps(step_fn, optimizer, batches[:2], cfg, generator)  # warm-up (and compilation)
+    warm_s = time.perf_counter() - started
     best = 0.0
     last = 0.0
     for _ in range(args.rounds):
         started = time.perf_counter()
-        last = run_steps(objective, optimizer, batches, cfg, generator)
+        last = run_steps(step_fn, optimizer, batches, cfg, generator)
         best = max(best, len(batches) * size / (time.perf_counter() - started))
     b = batches[0]
     print(f"== {name}: {path.relative_to(REPO)} {' '.join(overrides + args.set)}")
     print(f"   backbone {cfg.model.backbone.value} h{cfg.model.hidden_dim}, batch {size}, "
           f"agents {tuple(b['agent_xy_m'].shape)}, lanes {tuple(b['lane_xy_m'].shape)}, "
           f"{len(batches)} steps x {args.rounds} rounds, {torch.get_num_threads()} threads")
-    print(f"   samples/s {best:.1f}   (last loss {last:.6f}; load {os.getloadavg()[0]:.2f})")
+    print(f"   samples/s {best:.1f}   (last loss {last:.6f}; load {os.getloadavg()[0]:.2f}; "
+          f"first 2 steps {warm_s:.1f} s{', compiled' if args.compile else ''})")
     with profile(activities=[ProfilerActivity.CPU]) as prof:
-        run_steps(objective, optimizer, batches[: args.profile_steps], cfg, generator)
+        run_steps(step_fn, optimizer, batches[: args.profile_steps], cfg, generator)
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.top))
 
 
@@ -106,6 +115,8 @@ def main() -> None:
     parser.add_argument("--profile-steps", type=int, default=3)
     parser.add_argument("--top", type=int, default=15)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--compile", action="store_true",
+                        help="torch.compile the objective (inductor, static shapes)")
     parser.add_argument("--set", action="append", default=[],
                         help="extra config override for every configuration, key=value")
     args = parser.parse_args()
