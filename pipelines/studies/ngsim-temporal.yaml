@@ -1,13 +1,14 @@
 # The "+ temporal" row of pipelines/ablations/ngsim.yaml (goal + refinement + temporal
 # consistency, bidirectional matching on FDE, no spatial, no teachers) as one TrainConfig, at
 # that study's settings: VectorNet h32, joint scorer with the constant-velocity prior at 2 m,
-# cross-entropy to 1 m softmin targets, temporal weight 0.25, 12 epochs.
+# cross-entropy to 1 m softmin targets, temporal weight 1 (chosen on val over 5 seeds by
+# pipelines/studies/temporal-weight.yaml), 12 epochs.
 device: cpu
 num_threads: 1
 select_metric: brier_min_fde_6
 features: {history_steps: 20, future_steps: 30, shift_steps: 1, max_agents: 16, max_lanes: 48}
 model: {backbone: vectornet, hidden_dim: 32, num_heads: 4, scorer: joint, use_goal: true,
         use_refinement: true, kinematic_prior_m: 2.0}
-loss: {cls_loss: cross_entropy, cls_temperature_m: 1.0, temporal: true, temporal_weight: 0.25}
+loss: {cls_loss: cross_entropy, cls_temperature_m: 1.0, temporal: true, temporal_weight: 1.0}
 optim: {epochs: 12, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
 augment: {enabled: true}
