@@ -8,7 +8,8 @@
 # the study's) with loss.temporal_weight 0.25 and 1, all 5 seeds here. Checkpoints and the
 # variant are chosen on val; test is read for the chosen one against w1.
 #   teachers pipeline run pipelines/studies/temporal-weight.yaml --jobs 2
-#   python bench/summarize_study.py runs/study-temporal-weight --baseline w1
+#   python bench/summarize_study.py runs/study-temporal-weight --baseline w1 \
+#       --keep-cut inconsistency_s1:w0:w1:0.5
 # Needs the finished `teachers ablate pipelines/ablations/ngsim.yaml` under runs/ablate-ngsim.
 name: temporal-weight
 workdir: runs/study-temporal-weight
