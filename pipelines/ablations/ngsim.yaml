@@ -54,9 +54,9 @@ base:                       # every run: this TrainConfig plus the row's overrid
   # val (goal + refinement, seed 0, 6 epochs), see notes
   model: {backbone: vectornet, hidden_dim: 32, num_heads: 4, scorer: joint,
           kinematic_prior_m: 2.0}
-  # temporal consistency at weight 0.25 (every row and member that has it): chosen on val by
-  # the rule in notes (pipelines/studies/temporal-weight.yaml)
-  loss: {cls_loss: cross_entropy, cls_temperature_m: 1.0, temporal_weight: 0.25}
+  # temporal consistency at weight 1 (every row and member that has it): chosen on val by
+  # the rule in notes (pipelines/studies/temporal-weight.yaml, 5 seeds)
+  loss: {cls_loss: cross_entropy, cls_temperature_m: 1.0, temporal_weight: 1.0}
   optim: {epochs: 12, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
   augment: {enabled: true}
 notes:
@@ -121,6 +121,7 @@ notes:
     inconsistency at s=1 0.210 / 0.257 ± 0.140 / 0.175 for weights 0 / 0.25 / 1. Weight 1
     cuts 0.035; half of that needs <= 0.193, and weight 0.25 has 0.188-0.205 on four seeds
     (median 0.196) and 0.507 on seed 2. So the rule picks weight 1, on any of these readings;
-    by brier-minFDE6 alone val picks weight 0. This run still uses 0.25: the next run of the
-    study takes weight 1 (members and every temporal row; the rows without temporal
-    consistency keep their checkpoints)."
+    by brier-minFDE6 alone val picks weight 0. So this run (stop 20) uses weight 1: the
+    members and every row with temporal consistency were trained again, and everything made
+    from the members (predictions, targets, every TTC row); the rows without temporal
+    consistency or teachers kept their checkpoints, whose configs are unchanged."
