@@ -123,5 +123,6 @@ notes:
     (median 0.196) and 0.507 on seed 2. So the rule picks weight 1, on any of these readings;
     by brier-minFDE6 alone val picks weight 0. So this run (stop 20) uses weight 1: the
     members and every row with temporal consistency were trained again, and everything made
-    from the members (predictions, targets, every TTC row); the rows without temporal
-    consistency or teachers kept their checkpoints, whose configs are unchanged."
+    from the members (predictions, targets, every TTC row); the 9 rows without temporal
+    consistency or teachers were retrained too, because the unused weight is in their configs,
+    and gave the same numbers as at stop 19."
