@@ -8,7 +8,8 @@ Mixed precision (``amp``) is bfloat16 autocast, no loss scaling needed, on CUDA 
 with native bfloat16 arithmetic (AVX512-BF16 or AMX). On such a CPU the training step of the
 point backbone is bound by memory traffic of the ``[B, points, C]`` activations, which
 bfloat16 halves (bench/bench_train.py prints the ratio). A CPU without it would emulate
-bfloat16 more slowly than float32, so ``amp`` there is refused (:class:`ConfigError`).
+bfloat16, which is expected to be slower than float32 (not measured here: every CPU of these
+sessions had it), so ``amp`` there is refused (:class:`ConfigError`).
 Without ``amp`` nothing changes: float32 throughout.
 """
 
