@@ -20,7 +20,7 @@ stages:
     stages:
       - name: train-t{temp}-s{seed}
         run: [train, --config, "{base}", --set, "loss.cls_temperature_m={temp}", --seed,
-              "{seed}", --train, "{data}/train-full", --val, "{data}/val-full", --resume,
+              "{seed}", --train, "{data}/train-full", --val, "{data}/val-full", --resume, --overwrite,
               --out, "{workdir}/runs/t{temp}-s{seed}"]
         inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
         outputs: ["{workdir}/runs/t{temp}-s{seed}"]

@@ -19,7 +19,7 @@ stages:
       - name: train-{variant}-s{seed}
         run: [train, --config, "{base}", --set, "amp={amp}", --set, "num_threads=1",
               --set, "optim.epochs=6", --seed, "{seed}", --train, "{data}/train-full",
-              --val, "{data}/val-full", --resume, --out, "{workdir}/runs/{variant}-s{seed}"]
+              --val, "{data}/val-full", --resume, --overwrite, --out, "{workdir}/runs/{variant}-s{seed}"]
         inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
         outputs: ["{workdir}/runs/{variant}-s{seed}"]
       - name: eval-val-{variant}-s{seed}

@@ -22,7 +22,7 @@ stages:
       - name: train-uniform-s{seed}
         run: [train, --config, "{base}", --seed, "{seed}", --train, "{data}/train-full",
               --val, "{data}/val-full", --targets, "{workdir}/targets/train-N10-J6-uniform",
-              --resume, --out, "{workdir}/runs/uniform-s{seed}"]
+              --resume, --overwrite, --out, "{workdir}/runs/uniform-s{seed}"]
         inputs: ["{base}", "{data}/train-full", "{data}/val-full",
                  "{workdir}/targets/train-N10-J6-uniform"]
         outputs: ["{workdir}/runs/uniform-s{seed}"]

@@ -17,7 +17,7 @@ stages:
       - name: train-nocls-s{seed}
         run: [train, --config, "{base}", --set, "loss.teacher_cls=false", --seed, "{seed}",
               --train, "{data}/train-full", --val, "{data}/val-full", --targets,
-              "{ab}/targets/train-N10-J6", --resume, --out, "{workdir}/runs/nocls-s{seed}"]
+              "{ab}/targets/train-N10-J6", --resume, --overwrite, --out, "{workdir}/runs/nocls-s{seed}"]
         inputs: ["{base}", "{data}/train-full", "{data}/val-full", "{ab}/targets/train-N10-J6"]
         outputs: ["{workdir}/runs/nocls-s{seed}"]
       - sweep: {split: [val, test]}

@@ -22,7 +22,7 @@ stages:
         stages:
           - name: train-{variant}-s{seed}
             run: [train, --config, "{base}", --set, "loss.temporal_weight={weight}", --seed,
-                  "{seed}", --train, "{data}/train-full", --val, "{data}/val-full", --resume,
+                  "{seed}", --train, "{data}/train-full", --val, "{data}/val-full", --resume, --overwrite,
                   --out, "{workdir}/runs/{variant}-s{seed}"]
             inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
             outputs: ["{workdir}/runs/{variant}-s{seed}"]
@@ -46,7 +46,7 @@ stages:
     stages:
       - name: train-w0-s{seed}
         run: [train, --config, "pipelines/studies/ngsim-goal-ref.yaml", --seed, "{seed}",
-              --train, "{data}/train-full", --val, "{data}/val-full", --resume,
+              --train, "{data}/train-full", --val, "{data}/val-full", --resume, --overwrite,
               --out, "{workdir}/runs/w0-s{seed}"]
         inputs: ["pipelines/studies/ngsim-goal-ref.yaml", "{data}/train-full",
                  "{data}/val-full"]

@@ -19,7 +19,8 @@ from teachers.cli.options import device_option, train_config_fields, train_confi
               required=True, help="Run directory (config, checkpoints, metrics.csv).")
 @click.option("--resume", is_flag=True, help="Continue from the last finished epoch.")
 @click.option("--overwrite", is_flag=True,
-              help="Replace a run directory made with another config.")
+              help="Replace a run directory made with another config, or on train, val or "
+              "target shards remade since (inputs.json records what a run trained on).")
 def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: str | None,
           val_shards: str | None, target_shards: str | None, epochs: int | None,
           seed: int | None, device: str | None, out_dir: Path, resume: bool,

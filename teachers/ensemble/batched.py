@@ -56,7 +56,7 @@ from torch.func import functional_call, vmap
 from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from teachers.data.dataset import XY_KEYS, FeatureStore, augment_batch
-from teachers.data.shards import atomic_write_json, config_hash, make_output_dir
+from teachers.data.shards import config_hash, make_output_dir
 from teachers.errors import CheckpointError, ConfigError, TeachersError
 from teachers.models.devices import check_amp
 from teachers.models.misc import MISCModel
@@ -72,6 +72,7 @@ from teachers.train.loop import (
     lr_factor,
     new_optimizer,
     record_epoch,
+    record_run,
     train_device,
 )
 from teachers.train.objective import MISCObjective, draw_spatial
@@ -399,7 +400,7 @@ def _train_group(member_ids: Sequence[str], configs: Sequence[TrainConfig],
     for run_dir, cfg in zip(run_dirs[:real], configs[:real], strict=True):
         make_output_dir(run_dir)
         check_run_dir(run_dir, cfg, True, False)
-        atomic_write_json(run_dir / "config.json", cfg.to_dict())
+        record_run(run_dir, cfg)
     start, resume_from = _resume_point(run_dirs)
     for mid, cfg, path in zip(member_ids, configs[:real], resume_from[:real], strict=True):
         logger.info("member %s: %s in one batch of %d (from epoch %d of %d), config hash %s",

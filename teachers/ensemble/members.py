@@ -421,7 +421,7 @@ def record_members(ens_dir: Path, members: Sequence[MemberSpec],
     Raises:
         StaleShardsError: A member id exists with another config (without ``overwrite``).
     """
-    from teachers.train.loop import clear_run
+    from teachers.train.loop import INPUTS_NAME, changed_inputs, clear_run
 
     entries = {e["member_id"]: e for e in read_ensemble(ens_dir)}
     for m in members:
@@ -430,12 +430,16 @@ def record_members(ens_dir: Path, members: Sequence[MemberSpec],
         config_path = ens_dir / m.member_id / "config.json"
         if old is None and config_path.exists():
             old = json.loads(config_path.read_text())
-        if old is not None and old != new and overwrite:
-            logger.warning("member %s: %s holds another config (differs in %s); retraining it",
-                           m.member_id, ens_dir / m.member_id,
-                           ", ".join(differing_keys(old, new)[:6]))
+        remade = changed_inputs(ens_dir / m.member_id, m.config) \
+            if overwrite and old == new and config_path.exists() else []
+        if old is not None and (old != new or remade) and overwrite:
+            logger.warning("member %s: %s holds %s; retraining it", m.member_id,
+                           ens_dir / m.member_id,
+                           f"a run on inputs remade since ({', '.join(remade)})" if remade
+                           else "another config (differs in "
+                           f"{', '.join(differing_keys(old, new)[:6])})")
             clear_run(ens_dir / m.member_id)
-            for name in ("config.json", "result.json"):
+            for name in ("config.json", "result.json", INPUTS_NAME):
                 (ens_dir / m.member_id / name).unlink(missing_ok=True)
         elif old is not None and old != new:
             raise StaleShardsError(

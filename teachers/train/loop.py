@@ -30,7 +30,14 @@ import torch.distributed as dist
 from torch import nn
 
 from teachers.data.dataset import FeatureStore, augment_batch, build_feature_store, collate_indices
-from teachers.data.shards import iter_scenarios, make_output_dir, read_manifest
+from teachers.data.shards import (
+    MANIFEST_NAME,
+    atomic_write_json,
+    file_sha256,
+    iter_scenarios,
+    make_output_dir,
+    read_manifest,
+)
 from teachers.data.targets import load_targets
 from teachers.errors import CheckpointError, ConfigError
 from teachers.models.devices import check_amp
@@ -160,40 +167,115 @@ def clear_run(run_dir: Path) -> None:
         (run_dir / name).unlink(missing_ok=True)
 
 
-def run_config_matches(run_dir: Path, cfg: TrainConfig) -> bool:
-    """Whether ``run_dir/config.json`` holds exactly ``cfg`` (every field, defaults included).
+INPUTS_NAME = "inputs.json"
+"""A run's record of what it was trained on: the sha256 of each input (see :func:`run_inputs`)."""
 
-    A field added to :class:`TrainConfig` since the run was trained makes it another config:
-    its results are stale, not reused.
+INPUT_KEYS = ("train", "val", "targets")
+
+
+def _input_file(path: str) -> Path | None:
+    """The file that names one input: a shard set's manifest, or the file itself (None: none)."""
+    if not path:
+        return None
+    where = Path(path)
+    file = where / MANIFEST_NAME if where.is_dir() else where
+    return file if file.is_file() else None
+
+
+def input_digest(path: str) -> str | None:
+    """sha256 naming one input of a run: a shard set's manifest, or a single file (None: none).
+
+    A shard set's manifest holds its shards' sha256, so shards remade with other content at
+    the same path get another digest, and shards remade with the same bytes the same one.
+    """
+    file = _input_file(path)
+    return file_sha256(file) if file is not None else None
+
+
+def run_inputs(cfg: TrainConfig) -> dict[str, str | None]:
+    """The digest of each of ``cfg.data``'s train, val and targets sets (``inputs.json``)."""
+    return {key: input_digest(getattr(cfg.data, key)) for key in INPUT_KEYS}
+
+
+def changed_inputs(run_dir: Path, cfg: TrainConfig) -> list[str]:
+    """Which of ``cfg``'s inputs (train, val, targets) differ from those ``run_dir`` trained on.
+
+    A run without checkpoints has trained on nothing: no input has changed. A run records its
+    inputs in ``inputs.json``; one trained before that record existed is judged by time: an
+    input whose manifest is newer than the run's first epoch checkpoint was remade after the
+    run started, so it counts as changed.
+    """
+    finished = epoch_checkpoints(run_dir)
+    if not finished and not (run_dir / "best.pt").exists():
+        return []
+    path = run_dir / INPUTS_NAME
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            return list(INPUT_KEYS)
+        new = run_inputs(cfg)
+        return [key for key in INPUT_KEYS if old.get(key) != new[key]]
+    if not finished:
+        return list(INPUT_KEYS)
+    started = finished[0][1].stat().st_mtime
+    return [key for key in INPUT_KEYS
+            if (file := _input_file(getattr(cfg.data, key))) is not None
+            and file.stat().st_mtime > started]
+
+
+def run_config_matches(run_dir: Path, cfg: TrainConfig) -> bool:
+    """Whether ``run_dir`` holds a run of exactly ``cfg`` on exactly ``cfg``'s inputs.
+
+    ``run_dir/config.json`` must equal ``cfg`` in every field, defaults included: a field
+    added to :class:`TrainConfig` since the run was trained makes it another config. And no
+    input may have changed since (:func:`changed_inputs`): teacher targets or shards remade
+    at the same path make its results stale, not reused.
     """
     path = run_dir / "config.json"
     if not path.is_file():
         return False
     try:
-        return bool(json.loads(path.read_text()) == cfg.to_dict())
+        same = bool(json.loads(path.read_text()) == cfg.to_dict())
     except json.JSONDecodeError:
         return False
+    return same and not changed_inputs(run_dir, cfg)
 
 
 def check_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool) -> None:
-    """Refuse a run directory that holds another config (unless ``overwrite``) or checkpoints.
+    """Refuse a run directory that holds another run (unless ``overwrite``) or checkpoints.
+
+    Another run is one of another config, or of the same config on inputs changed since it
+    trained (:func:`changed_inputs`); ``overwrite`` clears it so that it trains anew. Call
+    :func:`record_run` once the directory is accepted.
 
     Raises:
-        CheckpointError: Another config without ``overwrite``, or checkpoints without
+        CheckpointError: Another run without ``overwrite``, or checkpoints without
             ``resume``.
     """
     config_path = run_dir / "config.json"
     if config_path.exists():
         old = json.loads(config_path.read_text())
-        if old != cfg.to_dict():
+        changed = changed_inputs(run_dir, cfg)
+        if old != cfg.to_dict() or changed:
             if not overwrite:
-                raise CheckpointError(f"{run_dir}: holds a run with another config; pass "
+                what = "another config" if old != cfg.to_dict() else (
+                    "the same config on inputs remade since it trained ("
+                    + ", ".join(f"{key} {getattr(cfg.data, key)}" for key in changed) + ")")
+                raise CheckpointError(f"{run_dir}: holds a run with {what}; pass "
                                       "--overwrite to replace it or choose another --out")
             clear_run(run_dir)
+            (run_dir / INPUTS_NAME).unlink(missing_ok=True)
             return
         if not resume and epoch_checkpoints(run_dir):
             raise CheckpointError(f"{run_dir}: already holds checkpoints; pass --resume to "
                                   "continue the run")
+
+
+def record_run(run_dir: Path, cfg: TrainConfig) -> None:
+    """Write ``run_dir``'s ``config.json`` and ``inputs.json`` (atomically) before training."""
+    atomic_write_json(run_dir / "config.json", cfg.to_dict())
+    atomic_write_json(run_dir / INPUTS_NAME, run_inputs(cfg))
 
 
 def init_model(cfg: TrainConfig, device: torch.device | str = "cpu") -> MISCModel:
@@ -290,8 +372,6 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
     Returns:
         The run's best checkpoint and metric history.
     """
-    from teachers.data.shards import atomic_write_json
-
     if not cfg.data.train:
         raise ConfigError("data.train names no scenario shard set")
     rank, world = _dist_info()
@@ -310,7 +390,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False,
     make_output_dir(run_dir)
     if rank == 0:
         check_run_dir(run_dir, cfg, resume, overwrite)
-        atomic_write_json(run_dir / "config.json", cfg.to_dict())
+        record_run(run_dir, cfg)
 
     train_store = attach_targets(load_store(cfg.data.train, cfg, cfg.data.max_train_scenarios),
                                  cfg)

@@ -352,3 +352,27 @@ def test_members_get_their_gpu_of_the_round_robin(monkeypatch: pytest.MonkeyPatc
     # The device is the job's, not the config's: every member's config still says "cuda",
     # so a member resumes on whichever GPU its job gets next time.
     assert {e["config"]["device"] for e in read_ensemble(tmp_path / "ENS")} == {"cuda"}
+
+
+def test_members_on_remade_shards_are_refused_then_retrained_with_overwrite(
+        tmp_path: Path) -> None:
+    from teachers.errors import CheckpointError
+
+    train_dir = write_synthetic(tmp_path / "train", 16, 0)
+    values = load_base_values(None, [*TINY, "optim.epochs=1", f"data.train={train_dir}",
+                                     f"data.val={write_synthetic(tmp_path / 'val', 8, 1)}"])
+    members = grid_members(values, [0, 1], [1e-3])
+    ens = tmp_path / "ENS"
+    train_ensemble(members, ens, SERIAL)
+    assert all(is_finished(ens / m.member_id, m.config) for m in members)
+    shutil.rmtree(train_dir)
+    write_synthetic(train_dir, 16, 7)  # the same path, other scenarios
+    assert not any(is_finished(ens / m.member_id, m.config) for m in members)
+    with pytest.raises(CheckpointError, match=r"m0[01]-seed[01]-lr1e-03.*inputs remade"):
+        train_ensemble(members, ens, SERIAL)
+    summaries = train_ensemble(members, ens, SERIAL, overwrite=True)
+    assert [s.status for s in summaries] == ["trained", "trained"]
+    fresh = tmp_path / "FRESH"
+    train_ensemble(members, fresh, SERIAL)
+    for m in members:
+        assert _same_weights(ens / m.member_id / "best.pt", fresh / m.member_id / "best.pt")
