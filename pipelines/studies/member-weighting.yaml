@@ -14,7 +14,7 @@ vars: {ab: runs/ablate-ngsim, data: runs/ablate-ngsim/data, base: pipelines/stud
 stages:
   - name: cluster-uniform
     run: [cluster, --predictions, "{ab}/predictions/train", --J, "6", --restarts, "10",
-          --weighting, uniform, --out, "{workdir}/targets/train-N10-J6-uniform"]
+          --weighting, uniform, --overwrite, --out, "{workdir}/targets/train-N10-J6-uniform"]
     inputs: ["{ab}/predictions/train"]
     outputs: ["{workdir}/targets/train-N10-J6-uniform"]
   - sweep: {seed: [0, 1, 2]}
