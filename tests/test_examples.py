@@ -168,3 +168,45 @@ def test_trains_and_picks_an_epoch_on_val(shards: tuple[Path, Path], tmp_path: P
 def test_verdict_needs_twice_the_standard_error(without: list[float], with_: list[float],
                                                 verdict: str) -> None:
     assert compare(without, with_)["verdict"] == verdict
+
+
+def _run_row(variant: str, seed: int, val_brier: float, test_brier: float) -> dict:
+    metrics = {"min_ade_6": 1.0, "min_fde_6": 1.0, "min_fde_1": 2.0, "mr_6": 0.1}
+    return {"variant": variant, "seed": seed, "best_epoch": 3, "wall_s": 1.0, "dir": "d",
+            "val": {**metrics, "brier_min_fde_6": val_brier},
+            "test": {**metrics, "brier_min_fde_6": test_brier, "num_scenarios": 5}}
+
+
+@pytest.mark.parametrize(
+    ("val_briers", "chosen"),
+    [
+        ({"with targets": [1.6, 1.7], "with targets, weight 0.5": [1.5, 1.6]},
+         "with targets, weight 0.5"),
+        ({"with targets": [1.5, 1.6], "with targets, weight 0.5": [1.55, 1.55]},
+         "with targets"),  # a tie of means: the first listed
+        ({"with targets": [1.9, 1.1], "with targets, weight 0.25": [1.6, 1.6]},
+         "with targets"),  # the mean decides, not the best seed
+    ],
+    ids=["lower-mean", "tie-first", "mean-not-min"],
+)
+def test_study_chooses_the_teacher_weight_on_val_and_reads_test_for_it_alone(
+        val_briers: dict[str, list[float]], chosen: str) -> None:
+    from examples.simple_forecaster.study import choose_on_val, markdown
+
+    runs = [_run_row("without", s, 1.0, 1.0) for s in range(2)]
+    for variant, values in val_briers.items():
+        # test prefers the variant val did not choose: the choice must not look at it
+        runs += [_run_row(variant, s, v, 0.5 if variant != chosen else 2.0)
+                 for s, v in enumerate(values)]
+    variants = ["without", *val_briers]
+    assert choose_on_val(runs, list(val_briers)) == chosen
+    summary = {"runs": runs, "seeds": [0, 1], "variants": variants, "chosen": chosen,
+               "val": "V", "test": "T", "num_test": 5, "select_metric": "brier_min_fde_6",
+               "comparison": {k: compare([1.0, 1.0], [2.0, 2.0]) for k in
+                              ("min_ade_6", "min_fde_6", "min_fde_1", "mr_6",
+                               "brier_min_fde_6")}}
+    text = markdown(summary)
+    val_part, test_part = text.split("Test split")
+    assert all(f"| {v} |" in val_part for v in variants)
+    assert f"| {chosen} |" in test_part and f"| {chosen} − without" in test_part
+    assert not any(f"| {v} |" in test_part for v in val_briers if v != chosen)

@@ -29,7 +29,6 @@ from examples.simple_forecaster.train import TrainConfig, targets_digest, train_
 
 METRICS = (("min_ade_6", "minADE6"), ("min_fde_6", "minFDE6"), ("min_fde_1", "minFDE1"),
            ("mr_6", "MR6"), ("brier_min_fde_6", "brier-minFDE6"))
-VARIANTS = ("without", "with targets")
 
 
 def compare(without: list[float], with_targets: list[float]) -> dict[str, float | str]:
@@ -72,36 +71,67 @@ def _run(cfg: TrainConfig) -> dict[str, Any]:
     return train_run(cfg)
 
 
+def variant_name(weight: float | None) -> str:
+    """A variant's label: ``without`` (no targets) or ``with targets`` at a teacher weight."""
+    if weight is None:
+        return "without"
+    return "with targets" if weight == 1.0 else f"with targets, weight {weight:g}"
+
+
+def choose_on_val(runs: list[dict[str, Any]], variants: list[str],
+                  metric: str = "brier_min_fde_6") -> str:
+    """The variant with the lowest mean val ``metric`` over its seeds (ties: the first)."""
+    means = {v: float(np.mean([r["val"][metric] for r in runs if r["variant"] == v]))
+             for v in variants}
+    return min(variants, key=lambda v: means[v])
+
+
+def _table(runs: list[dict[str, Any]], variants: list[str], split: str,
+           timing: bool) -> list[str]:
+    lines = ["| variant | " + " | ".join(label for _, label in METRICS)
+             + (" | best epochs | wall s/run |" if timing else " |"),
+             "|---|" + "---|" * (len(METRICS) + (2 if timing else 0))]
+    for variant in variants:
+        rows = [r for r in runs if r["variant"] == variant]
+        cells = []
+        for key, _ in METRICS:
+            values = np.array([r[split][key] for r in rows])
+            std = values.std(ddof=1) if len(values) > 1 else 0.0
+            cells.append(f"{values.mean():.3f} ± {std:.3f}")
+        extra = ""
+        if timing:
+            epochs = ", ".join(str(r["best_epoch"]) for r in rows)
+            extra = f" | {epochs} | {np.mean([r['wall_s'] for r in rows]):.0f}"
+        lines.append(f"| {variant} | " + " | ".join(cells) + extra + " |")
+    return lines
+
+
 def markdown(summary: dict[str, Any]) -> str:
-    """The study as a Markdown table plus the per-run lines."""
+    """The study as Markdown: val for every variant, then test for the chosen one."""
     runs = summary["runs"]
     seeds = summary["seeds"]
-    lines = [
+    variants = summary["variants"]
+    chosen = summary["chosen"]
+    lines: list[str] = []
+    if len(variants) > 2:
+        lines += [f"Val split (`{summary['val']}`), mean ± std over seeds {seeds}, every "
+                  "variant; the teacher weight is chosen here by mean "
+                  f"{summary['select_metric']}: **{chosen}**.", "",
+                  *_table(runs, variants, "val", False), ""]
+    lines += [
         f"Test split (`{summary['test']}`, {summary['num_test']} windows), mean ± std over "
         f"seeds {seeds}; every epoch chosen on val (`{summary['val']}`) by "
         f"{summary['select_metric']}. Lower is better.",
         "",
-        "| variant | " + " | ".join(label for _, label in METRICS)
-        + " | best epochs | wall s/run |",
-        "|---|" + "---|" * (len(METRICS) + 2),
+        *_table(runs, ["without", chosen], "test", True),
     ]
-    for variant in VARIANTS:
-        rows = [r for r in runs if r["variant"] == variant]
-        cells = []
-        for key, _ in METRICS:
-            values = np.array([r["test"][key] for r in rows])
-            std = values.std(ddof=1) if len(values) > 1 else 0.0
-            cells.append(f"{values.mean():.3f} ± {std:.3f}")
-        epochs = ", ".join(str(r["best_epoch"]) for r in rows)
-        wall = np.mean([r["wall_s"] for r in rows])
-        lines.append(f"| {variant} | " + " | ".join(cells) + f" | {epochs} | {wall:.0f} |")
     comparison = summary["comparison"]
     cells = []
     for key, _ in METRICS:
         c = comparison[key]
         rel = 100.0 * c["diff"] / c["mean_a"]
         cells.append(f"{c['diff']:+.3f} ± {c['se_diff']:.3f} ({rel:+.1f}%): **{c['verdict']}**")
-    lines.append("| with − without (± se) | " + " | ".join(cells) + " | | |")
+    lines.append(f"| {chosen} − without (± se) | " + " | ".join(cells) + " | | |")
     return "\n".join(lines) + "\n"
 
 
@@ -115,36 +145,47 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--targets", type=Path, default=root / "targets/train-N10-J6")
     p.add_argument("--seeds", default="0,1,2,3,4")
     p.add_argument("--epochs", type=int, default=20)
+    p.add_argument("--teacher-weights", default="1",
+                   help="Teacher weights of the with-targets variants; with more than one, "
+                        "the one with the lowest mean val brier-minFDE6 is read on test")
     p.add_argument("--out", type=Path, default=Path("runs/examples/simple-forecaster/study"))
     p.add_argument("--cache-dir", type=Path, default=Path("runs/examples/simple-forecaster/cache"))
     a = p.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
+    weights = [float(w) for w in a.teacher_weights.split(",")]
     started, load_start = time.time(), _uptime()
     runs: list[dict[str, Any]] = []
     for seed in seeds:
-        for variant in VARIANTS:
-            name = f"{'with-targets' if variant != 'without' else 'without'}-s{seed}"
+        for weight in [None, *weights]:
+            variant = variant_name(weight)
+            name = "without" if weight is None else "with-targets" if weight == 1.0 else \
+                f"with-targets-w{weight:g}"
             cfg = TrainConfig(train=a.train, val=a.val, test=a.test,
-                              targets=a.targets if variant != "without" else None,
-                              out=a.out / name, cache_dir=a.cache_dir, seed=seed,
-                              epochs=a.epochs)
+                              targets=a.targets if weight is not None else None,
+                              out=a.out / f"{name}-s{seed}", cache_dir=a.cache_dir, seed=seed,
+                              epochs=a.epochs,
+                              teacher_weight=1.0 if weight is None else weight)
             result = _run(cfg)
-            print(f"{name}: best epoch {result['best_epoch']}, test "
-                  + ", ".join(f"{label} {result['test'][key]:.3f}"
-                              for key, label in METRICS)
+            print(f"{name}-s{seed}: best epoch {result['best_epoch']}, val brier-minFDE6 "
+                  f"{result['val']['brier_min_fde_6']:.3f}"
+                  + ("" if len(weights) > 1 else ", test " + ", ".join(
+                      f"{label} {result['test'][key]:.3f}" for key, label in METRICS))
                   + f" ({result['wall_s']:.0f} s)", flush=True)
             runs.append({"variant": variant, "seed": seed, "best_epoch": result["best_epoch"],
                          "val": result["val"], "test": result["test"],
                          "wall_s": result["wall_s"], "dir": str(cfg.out)})
+    with_targets = [variant_name(w) for w in weights]
+    chosen = choose_on_val(runs, with_targets) if len(weights) > 1 else with_targets[0]
     comparison = {key: compare([r["test"][key] for r in runs if r["variant"] == "without"],
-                               [r["test"][key] for r in runs if r["variant"] != "without"])
+                               [r["test"][key] for r in runs if r["variant"] == chosen])
                   for key, _ in METRICS}
     summary: dict[str, Any] = {
         "command": " ".join([Path(sys.executable).name, "-m", "examples.simple_forecaster.study",
                              *(argv if argv is not None else sys.argv[1:])]),
         "train": str(a.train), "val": str(a.val), "test": str(a.test),
         "targets": str(a.targets), "seeds": seeds, "epochs": a.epochs,
-        "select_metric": "brier_min_fde_6",
+        "select_metric": "brier_min_fde_6", "variants": ["without", *with_targets],
+        "chosen": chosen,
         "num_test": runs[0]["test"]["num_scenarios"],
         "uptime_start": load_start, "uptime_end": _uptime(),
         "wall_s": time.time() - started, "runs": runs, "comparison": comparison,
