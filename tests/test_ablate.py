@@ -238,3 +238,33 @@ def test_step_spans_come_from_the_current_stage_records(tmp_path: Path) -> None:
                                             "ensemble-eval": (190.0, 195.0),
                                             "runs": (200.0, 230.0)}
     assert current_step_spans(tmp_path / "missing") == {}
+
+
+@pytest.mark.parametrize(("directions", "word"), [
+    ({"minFDE6": "better", "minFDE1": "better"}, "**reproduces**"),
+    ({"minFDE6": "better", "minFDE1": "within noise"}, "**partly** (better on minFDE6 only"),
+    ({"minFDE6": "within noise", "minFDE1": "within noise"}, "**within noise**"),
+    ({"minFDE6": "worse", "minFDE1": "within noise"}, "**does not reproduce** (worse on minFDE6)"),
+    ({"minFDE6": "better", "minFDE1": "worse"},
+     "**mixed** (better on minFDE6, worse on minFDE1)"),
+    ({"minFDE6": "better"}, "**reproduces**"),
+])
+def test_claim_verdict_table(directions: dict[str, str], word: str) -> None:
+    from teachers.ablate.report import claim_verdict
+
+    assert claim_verdict(directions).startswith(word)
+
+
+@pytest.mark.parametrize(("new", "ref", "direction"), [
+    ((1.0, 2.0, 3.0), (3.0, 5.0), "within noise"),   # diff 2, se sqrt(4/3) = 1.155: 2 <= 2.31
+    ((1.0, 1.1, 0.9), (3.0, 3.2), "better"),          # diff 2.05, se 0.13
+    ((3.0, 3.2), (1.0, 1.1, 0.9), "worse"),
+    ((2.0,), (3.0,), "better"),                        # single runs, no spread: the sign
+    ((2.0,), (2.0,), "within noise"),
+])
+def test_a_claim_counts_only_beyond_twice_the_standard_error(
+        new: tuple[float, ...], ref: tuple[float, ...], direction: str) -> None:
+    from teachers.ablate.report import _direction
+
+    rows = [{"metrics": {"m": v}} for v in new], [{"metrics": {"m": v}} for v in ref]
+    assert _direction(*rows, "m")[0] == direction

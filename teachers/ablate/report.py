@@ -745,22 +745,57 @@ def _mean(outcome: Outcome, cfg: AblationConfig, recipe: str, metric: str) -> fl
     return _stats(_values(outcome, recipe, _row_seeds(cfg, recipe)), metric)[0]
 
 
+def _direction(new: Sequence[Mapping[str, Any]], ref: Sequence[Mapping[str, Any]],
+               metric: str) -> tuple[str, float, float]:
+    """``("better" | "worse" | "within noise", diff, se)`` of ``new`` against ``ref``.
+
+    ``diff`` is ref mean - new mean (lower metric values are better); a side wins only beyond
+    twice the standard error. With no spread at all (single runs) the sign decides.
+    """
+    diff, se = _significant(new, ref, metric)
+    if math.isnan(diff) or (se > 0 and abs(diff) <= 2 * se) or diff == 0:
+        return "within noise", diff, se
+    return ("better" if diff > 0 else "worse"), diff, se
+
+
+def claim_verdict(directions: Mapping[str, str]) -> str:
+    """One claim's verdict from its per-metric directions (``better``/``worse``/noise).
+
+    Every metric better beyond 2 SE: reproduces; some better and none worse: partly; none
+    beyond 2 SE either way: within noise; some worse and none better: does not reproduce;
+    better on some and worse on others: mixed.
+    """
+    better = [m for m, d in directions.items() if d == "better"]
+    worse = [m for m, d in directions.items() if d == "worse"]
+    if better and worse:
+        return f"**mixed** (better on {', '.join(better)}, worse on {', '.join(worse)})"
+    if better:
+        return "**reproduces**" if len(better) == len(directions) else \
+            f"**partly** (better on {', '.join(better)} only; the rest within noise)"
+    if worse:
+        return f"**does not reproduce** (worse on {', '.join(worse)})"
+    return "**within noise** (|difference| <= 2 SE on every metric)"
+
+
 def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     lines = []
 
+    def runs(recipe: str) -> list[dict[str, Any]]:
+        return _values(outcome, recipe, _row_seeds(cfg, recipe))
+
     def claim(text: str, better: str, worse: str) -> None:
-        b6, w6 = _mean(outcome, cfg, better, "min_fde_6"), _mean(outcome, cfg, worse,
-                                                                "min_fde_6")
-        b1, w1 = _mean(outcome, cfg, better, "min_fde_1"), _mean(outcome, cfg, worse,
-                                                                "min_fde_1")
-        if any(math.isnan(v) for v in (b6, w6, b1, w1)):
+        new, ref = runs(better), runs(worse)
+        if not new or not ref:
             lines.append(f"- {text}: {_check(None)}.")
             return
-        ok6, ok1 = b6 < w6, b1 < w1
-        verdict = "**reproduces**" if ok6 and ok1 else (
-            "**partly** (one of the two metrics)" if ok6 or ok1 else "**does not reproduce**")
-        lines.append(f"- {text}: minFDE6 {w6:.3f} -> {b6:.3f} ({_rel(b6, w6)}), minFDE1 "
-                     f"{w1:.3f} -> {b1:.3f} ({_rel(b1, w1)}): {verdict}.")
+        parts, directions = [], {}
+        for metric, label in (("min_fde_6", "minFDE6"), ("min_fde_1", "minFDE1")):
+            direction, diff, se = _direction(new, ref, metric)
+            directions[label] = direction
+            m_new, m_ref = _stats(new, metric)[0], _stats(ref, metric)[0]
+            parts.append(f"{label} {m_ref:.3f} -> {m_new:.3f} ({_rel(m_new, m_ref)}, "
+                         f"difference {diff:.3f} ± {se:.3f} SE)")
+        lines.append(f"- {text}: {', '.join(parts)}: {claim_verdict(directions)}.")
 
     claim("Goal prediction helps (baseline -> + goal)", "t3-goal", "t3-baseline")
     claim("Refinement helps (+ goal -> + refinement)", "t3-goal-ref", "t3-goal")
@@ -773,34 +808,47 @@ def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     if bb:
         claim(f"Consistency as a plug-in on {bb}", f"t5-{bb}-consistency", f"t5-{bb}-base")
         claim(f"TTC as a plug-in on {bb}", f"t5-{bb}-ttc", f"t5-{bb}-base")
-    t4 = {f"{m}/{s}": _mean(outcome, cfg, f"t4-{m}-{s}", "min_fde_6")
-          for m in cfg.matchings for s in cfg.similarities}
+    t4 = {f"{m}/{s}": runs(f"t4-{m}-{s}") for m in cfg.matchings for s in cfg.similarities}
     planned = len(cfg.matchings) * len(cfg.similarities)
-    t4 = {k: v for k, v in t4.items() if not math.isnan(v)}
+    t4 = {k: v for k, v in t4.items() if v}
     if len(t4) < 2:
         lines.append(f"- Table 4, paper's best is bidirectional/FDE: {_check(None)}.")
     else:
-        best = min(t4, key=lambda k: t4[k])
-        spread = max(t4.values()) - min(t4.values())
+        means = {k: _stats(v, "min_fde_6")[0] for k, v in t4.items()}
+        best = min(means, key=lambda k: means[k])
+        spread = max(means.values()) - min(means.values())
+        paper = "bidirectional/fde"
+        if paper not in t4:
+            verdict = _check(None)
+        elif best == paper:
+            second = min((k for k in means if k != paper), key=lambda k: means[k])
+            direction = _direction(t4[paper], t4[second], "min_fde_6")[0]
+            verdict = "**reproduces**" if direction == "better" else \
+                f"**within noise** (the best, within 2 SE of {second})"
+        else:
+            direction = _direction(t4[paper], t4[best], "min_fde_6")[0]
+            verdict = "**does not reproduce**" if direction == "worse" else \
+                f"**within noise** (within 2 SE of the best, {best})"
         lines.append(f"- Table 4, paper's best is bidirectional/FDE: the best here is {best} "
-                     f"(minFDE6 {t4[best]:.3f}; spread over the {len(t4)} of {planned} "
-                     f"variants measured {spread:.3f} m, means over seeds): " + (
-                         "**reproduces**" if best == "bidirectional/fde" else
-                         "**does not reproduce**") + ".")
-    js = [(j, _mean(outcome, cfg, f"j{j}-ttc", "min_fde_6")) for j in sorted(cfg.teacher_numbers)]
-    js = [(j, v) for j, v in js if not math.isnan(v)]
+                     f"(minFDE6 {means[best]:.3f}; spread over the {len(t4)} of {planned} "
+                     f"variants measured {spread:.3f} m, means over seeds): {verdict}.")
+    js = [(j, runs(f"j{j}-ttc")) for j in sorted(cfg.teacher_numbers)]
+    js = [(j, v) for j, v in js if v]
     if len(js) > 1:
-        mono = all(b[1] <= a[1] for a, b in zip(js, js[1:], strict=False))
+        direction, diff, se = _direction(js[-1][1], js[0][1], "min_fde_6")
         lines.append("- More teacher targets are better (minFDE6 " + ", ".join(
-            f"J={j}: {v:.3f}" for j, v in js) + "): " + ("**reproduces**" if mono else
-                                                         "**does not reproduce**") + ".")
-    ns = [(n, _teacher_stats(outcome, n, "min_fde_6")[0]) for n in sorted(cfg.member_numbers)
-          if outcome.teachers.get(n)]
+            f"J={j}: {_stats(v, 'min_fde_6')[0]:.3f}" for j, v in js)
+            + f"; J={js[-1][0]} against J={js[0][0]}: difference {diff:.3f} ± {se:.3f} SE): "
+            + claim_verdict({"minFDE6": direction}) + ".")
+    ns = [(n, outcome.teachers[n]) for n in sorted(cfg.member_numbers) if outcome.teachers.get(n)]
     if len(ns) > 1:
-        mono = all(b[1] <= a[1] for a, b in zip(ns, ns[1:], strict=False))
+        direction, diff, se = _direction(ns[-1][1], ns[0][1], "min_fde_6")
         lines.append("- Larger ensembles give better teachers (minFDE6 " + ", ".join(
-            f"N={n}: {v:.3f}" for n, v in ns) + "): " + ("**reproduces**" if mono else
-                                                         "**does not reproduce**") + ".")
-    lines += ["", "These qualitative checks compare means only; a difference within twice its "
-              "standard error (see the seed spreads in the tables) is within noise."]
+            f"N={n}: {_stats(v, 'min_fde_6')[0]:.3f}" for n, v in ns)
+            + f"; N={ns[-1][0]} against N={ns[0][0]}, over {len(ns[0][1])} and "
+            f"{len(ns[-1][1])} draws: difference {diff:.3f} ± {se:.3f} SE): "
+            + claim_verdict({"minFDE6": direction}) + ".")
+    lines += ["", "Each claim compares the two rows' means over seeds: a metric counts as "
+              "better or worse only where the difference exceeds twice its standard error "
+              "(sqrt(s_a^2/n_a + s_b^2/n_b)), otherwise it is within noise."]
     return lines
