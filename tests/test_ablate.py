@@ -134,6 +134,19 @@ def test_plan_shares_runs_with_equal_configs() -> None:
                                              Path("RESULTS.md"))
 
 
+def test_ttc_overrides_reach_the_rows_with_teachers_only() -> None:
+    cfg = AblationConfig(**{**_small().__dict__, "ttc_overrides": {"loss.teacher_weight": 0.25}})
+    runs, _ = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    plain, _ = plan_runs(_small(), Path("w"), Path("t"), Path("v"))
+    weights = {r.run_id: r.values.get("loss", {}).get("teacher_weight") for r in runs}
+    with_targets = {r.run_id for r in runs if r.targets_j}
+    assert with_targets and all(weights[i] == 0.25 for i in with_targets)
+    assert all(weights[i] is None for i in weights if i not in with_targets)
+    # the rows without teachers keep exactly their configs (nothing of theirs is retrained)
+    assert {r.run_id: r.values for r in runs if not r.targets_j} == \
+        {r.run_id: r.values for r in plain if not r.targets_j}
+
+
 def test_report_marks_missing_rows() -> None:
     cfg = _small()
     _, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
@@ -152,7 +165,10 @@ def test_report_marks_missing_rows() -> None:
     ("data: {train: a, val: b}\nmatchings: [sideways]", "sideways"),
     ("data: {train: a, val: b}\nbase: {model: {hidden_dim: 3}}", "hidden_dim"),
     ("data: {train: a, val: b}\nbogus: 1", "bogus"),
-], ids=["no-data", "no-seeds", "too-many-members", "bad-matching", "bad-base", "unknown-key"])
+    ("data: {train: a, val: b}\nttc_overrides: {loss.teacher_wieght: 0.5}",
+     "ttc_overrides.*teacher_wieght"),
+], ids=["no-data", "no-seeds", "too-many-members", "bad-matching", "bad-base", "unknown-key",
+        "bad-ttc-override"])
 def test_config_errors(tmp_path: Path, yaml_text: str, message: str) -> None:
     path = tmp_path / "c.yaml"
     path.write_text(yaml_text)

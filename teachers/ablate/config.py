@@ -106,6 +106,9 @@ class AblationConfig:
             Table 5 out.
         ensemble: The teacher ensemble.
         teacher_numbers: J of the teacher-number study; its largest is the J of every TTC row.
+        ttc_overrides: Dotted TrainConfig values set on every row with teacher targets (the
+            TTC rows and the J study) on top of ``base`` and the row's own overrides, such as
+            ``loss.teacher_weight``; rows without targets never see them.
         member_numbers: N of the ensemble-size study (each <= ``ensemble.members``).
         member_draws: Draws of N members per N < ``ensemble.members`` (members rotated by
             ``members // draws`` per draw), for the spread of the N study.
@@ -130,6 +133,7 @@ class AblationConfig:
     other_backbone: str = "tpcn"
     ensemble: EnsembleSpec = field(default_factory=EnsembleSpec)
     teacher_numbers: tuple[int, ...] = (1, 3, 6)
+    ttc_overrides: dict[str, Any] = field(default_factory=dict)
     member_numbers: tuple[int, ...] = (1, 3, 5, 10)
     member_draws: int = 3
     matchings: tuple[str, ...] = MATCHINGS
@@ -202,4 +206,14 @@ def load_ablation_config(path: Path, workdir: Path | None = None,
     from teachers.train.config import train_config_from_dict
 
     train_config_from_dict(copy.deepcopy(cfg.base))  # fail early on a bad base
+    if cfg.ttc_overrides:
+        from teachers.config import set_dotted
+
+        with_ttc = copy.deepcopy(cfg.base)
+        for key, value in cfg.ttc_overrides.items():
+            set_dotted(with_ttc, key, value)
+        try:
+            train_config_from_dict(with_ttc)
+        except ConfigError as err:
+            raise ConfigError(f"{path}: ttc_overrides: {err}") from err
     return cfg

@@ -429,7 +429,9 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
              f"lrs {list(cfg.ensemble.lrs)}, first {cfg.ensemble.members}; overrides "
              f"{dict(cfg.ensemble.overrides) or 'none'}), weighted k-means (J as stated; TTC "
              f"rows use J={cfg.ttc_j} from all members); the N study takes "
-             f"{cfg.member_draws} draws of N members (rotated) per N.",
+             f"{cfg.member_draws} draws of N members (rotated) per N."
+             + (f" Every row with teacher targets also sets {dict(cfg.ttc_overrides)}."
+                if cfg.ttc_overrides else ""),
              f"- Hardware: {_hardware(st)}.",
              *(["- Augmentation and TTC: the trainer's flip/scale augmentation did not act on "
                 "the teacher targets (`teachers.data.dataset.XY_KEYS` lacks `teacher_xy_m`), "
