@@ -126,3 +126,14 @@ notes:
     from the members (predictions, targets, every TTC row); the 9 rows without temporal
     consistency or teachers were retrained too, because the unused weight is in their configs,
     and gave the same numbers as at stop 19."
+  - "After this run (stop 21), on val only, the three parts of the teachers' loss that the
+    issue asks about, each on the \"TTC alone\" row (this run's checkpoints) against the same
+    config with one part changed, 3 seeds each, trained on this run's targets: the teacher
+    classification term (`pipelines/studies/teacher-cls.yaml`; brier-minFDE6 1.516 ± 0.021
+    with it, 1.526 ± 0.006 without), weighting the k-means by the members' scores
+    (`pipelines/studies/member-weighting.yaml`; 1.516 against 1.520 ± 0.025 with every
+    trajectory weighted equally) and the teacher weight (`pipelines/studies/teacher-weight.yaml`;
+    1.516 at the paper's 1, 1.524 ± 0.020 at 0.5, 1.525 ± 0.021 at 0.25). Val keeps the
+    paper's choice in all three, each within noise, so none of them hurts and this run
+    keeps them; the pages are docs/studies/*.md, where test is read for the chosen variant
+    only."
