@@ -112,6 +112,22 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     assert [p.stat().st_mtime_ns for p in results
             if p.parent not in (old, stale.parent)] == others
     assert "no longer matches" not in rerun.output
+    # Teacher targets remade at the same path with other content: the rows trained on them
+    # are trained again (their inputs.json names the old manifest), the others are kept.
+    ttc = [p.parent for p in results if json.loads((p.parent / "config.json").read_text())
+           ["data"]["targets"]]
+    assert ttc
+    manifest = Path(json.loads((ttc[0] / "config.json").read_text())["data"]["targets"]) / \
+        "manifest.json"
+    remade = json.loads(manifest.read_text())
+    manifest.write_text(json.dumps({**remade, "remade": True}))
+    on_it = [d for d in ttc if json.loads((d / "config.json").read_text())["data"]["targets"]
+             == str(manifest.parent)]
+    weights = {d: (d / "best.pt").stat().st_mtime_ns for d in (p.parent for p in results)}
+    again = CliRunner().invoke(cli, args, catch_exceptions=False)
+    assert again.exit_code == 0, again.output
+    for d, before in weights.items():
+        assert ((d / "best.pt").stat().st_mtime_ns != before) == (d in on_it), d.name
 
 
 def test_plan_shares_runs_with_equal_configs() -> None:
