@@ -35,7 +35,7 @@ from examples.simple_forecaster.data import (
 )
 from examples.simple_forecaster.loss import wta_loss
 from examples.simple_forecaster.model import ModelConfig, SimpleForecaster
-from teachers.data.shards import MANIFEST_NAME, file_sha256
+from teachers.data.shards import set_digest
 from teachers.losses.teacher import teacher_target_loss
 from teachers.metrics.displacement import summarize
 
@@ -291,11 +291,7 @@ def targets_digest(targets: Path | None) -> str | None:
     Remade targets at the same path are other targets: a run trained on the old ones is not
     reused.
     """
-    if targets is None:
-        return None
-    path = Path(targets)
-    # a shard set is named by its manifest (which holds its shards' sha256), a file by itself
-    return file_sha256(path / MANIFEST_NAME if path.is_dir() else path)
+    return None if targets is None else set_digest(targets)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from teachers.config import build_dataclass, load_config_file
+from teachers.config import build_dataclass, load_config_file, set_dotted
 from teachers.errors import ConfigError
 
 #: Issue targets of the verdict: relative improvements, except ``brier_margin_max`` (metres).
@@ -178,6 +178,12 @@ class AblationConfig:
         step = max(1, total // self.member_draws)
         return sorted({(k * step) % total for k in range(self.member_draws)})
 
+    def with_ttc_overrides(self, values: dict[str, Any]) -> dict[str, Any]:
+        """``values`` (nested TrainConfig values) with ``ttc_overrides`` set, in place."""
+        for key, value in self.ttc_overrides.items():
+            set_dotted(values, key, value)
+        return values
+
     @property
     def ttc_j(self) -> int:
         """J of every TTC row (the largest of ``teacher_numbers``)."""
@@ -207,13 +213,8 @@ def load_ablation_config(path: Path, workdir: Path | None = None,
 
     train_config_from_dict(copy.deepcopy(cfg.base))  # fail early on a bad base
     if cfg.ttc_overrides:
-        from teachers.config import set_dotted
-
-        with_ttc = copy.deepcopy(cfg.base)
-        for key, value in cfg.ttc_overrides.items():
-            set_dotted(with_ttc, key, value)
         try:
-            train_config_from_dict(with_ttc)
+            train_config_from_dict(cfg.with_ttc_overrides(copy.deepcopy(cfg.base)))
         except ConfigError as err:
             raise ConfigError(f"{path}: ttc_overrides: {err}") from err
     return cfg

@@ -151,8 +151,7 @@ def plan_runs(cfg: AblationConfig, workdir: Path, train: Path, val: Path,
             if recipe.targets_j:
                 set_dotted(values, "data.targets", str(targets_dir(
                     workdir, "train", cfg.ensemble.members, recipe.targets_j)))
-                for key, value in cfg.ttc_overrides.items():
-                    set_dotted(values, key, value)
+                cfg.with_ttc_overrides(values)
             full = train_config_from_dict(copy.deepcopy(values)).to_dict()
             key = config_hash(full)
             if key not in by_hash:

@@ -743,10 +743,6 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     return lines
 
 
-def _mean(outcome: Outcome, cfg: AblationConfig, recipe: str, metric: str) -> float:
-    return _stats(_values(outcome, recipe, _row_seeds(cfg, recipe)), metric)[0]
-
-
 def _direction(new: Sequence[Mapping[str, Any]], ref: Sequence[Mapping[str, Any]],
                metric: str) -> tuple[str, float, float]:
     """``("better" | "worse" | "within noise", diff, se)`` of ``new`` against ``ref``.

@@ -146,6 +146,25 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def naming_file(path: str | Path) -> Path | None:
+    """The file that names a shard set (its manifest) or a single file (None: none there)."""
+    if not str(path):
+        return None
+    where = Path(path)
+    file = where / MANIFEST_NAME if where.is_dir() else where
+    return file if file.is_file() else None
+
+
+def set_digest(path: str | Path) -> str | None:
+    """sha256 naming a shard set (of its manifest) or a single file (None: nothing there).
+
+    A manifest holds its shards' sha256, so shards remade with other content at the same path
+    get another digest, and shards remade with the same bytes the same one.
+    """
+    file = naming_file(path)
+    return file_sha256(file) if file is not None else None
+
+
 def config_hash(config: Any) -> str:
     """Hex sha256 of a JSON-serialisable config in canonical form."""
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()

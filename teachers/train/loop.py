@@ -31,12 +31,12 @@ from torch import nn
 
 from teachers.data.dataset import FeatureStore, augment_batch, build_feature_store, collate_indices
 from teachers.data.shards import (
-    MANIFEST_NAME,
     atomic_write_json,
-    file_sha256,
     iter_scenarios,
     make_output_dir,
+    naming_file,
     read_manifest,
+    set_digest,
 )
 from teachers.data.targets import load_targets
 from teachers.errors import CheckpointError, ConfigError
@@ -173,28 +173,9 @@ INPUTS_NAME = "inputs.json"
 INPUT_KEYS = ("train", "val", "targets")
 
 
-def _input_file(path: str) -> Path | None:
-    """The file that names one input: a shard set's manifest, or the file itself (None: none)."""
-    if not path:
-        return None
-    where = Path(path)
-    file = where / MANIFEST_NAME if where.is_dir() else where
-    return file if file.is_file() else None
-
-
-def input_digest(path: str) -> str | None:
-    """sha256 naming one input of a run: a shard set's manifest, or a single file (None: none).
-
-    A shard set's manifest holds its shards' sha256, so shards remade with other content at
-    the same path get another digest, and shards remade with the same bytes the same one.
-    """
-    file = _input_file(path)
-    return file_sha256(file) if file is not None else None
-
-
 def run_inputs(cfg: TrainConfig) -> dict[str, str | None]:
     """The digest of each of ``cfg.data``'s train, val and targets sets (``inputs.json``)."""
-    return {key: input_digest(getattr(cfg.data, key)) for key in INPUT_KEYS}
+    return {key: set_digest(getattr(cfg.data, key)) for key in INPUT_KEYS}
 
 
 def changed_inputs(run_dir: Path, cfg: TrainConfig) -> list[str]:
@@ -220,7 +201,7 @@ def changed_inputs(run_dir: Path, cfg: TrainConfig) -> list[str]:
         return list(INPUT_KEYS)
     started = finished[0][1].stat().st_mtime
     return [key for key in INPUT_KEYS
-            if (file := _input_file(getattr(cfg.data, key))) is not None
+            if (file := naming_file(getattr(cfg.data, key))) is not None
             and file.stat().st_mtime > started]
 
 
@@ -255,11 +236,11 @@ def check_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool, overwrite: bool
     """
     config_path = run_dir / "config.json"
     if config_path.exists():
-        old = json.loads(config_path.read_text())
+        other_config = json.loads(config_path.read_text()) != cfg.to_dict()
         changed = changed_inputs(run_dir, cfg)
-        if old != cfg.to_dict() or changed:
+        if other_config or changed:
             if not overwrite:
-                what = "another config" if old != cfg.to_dict() else (
+                what = "another config" if other_config else (
                     "the same config on inputs remade since it trained ("
                     + ", ".join(f"{key} {getattr(cfg.data, key)}" for key in changed) + ")")
                 raise CheckpointError(f"{run_dir}: holds a run with {what}; pass "
