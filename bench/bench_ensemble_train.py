@@ -12,6 +12,10 @@ the largest N.
 
     .venv/bin/python bench/bench_ensemble_train.py [--train DIR --val DIR] [--epochs 1]
         [--train-scenarios 320] [--val-scenarios 160] [--members 1,2,5,10] [--widths 32,64]
+        [--device cpu|cuda]
+
+``--device cuda`` trains every member there (``TrainConfig.device``; ``cuda`` spreads members
+or batched groups over the visible GPUs round robin).
 
 Without --train/--val it imports 20 NGSIM CommonRoad files (every 7th of
 ../shared/data/ngsim-commonroad, alternately into train and val) first.
@@ -60,6 +64,7 @@ def base_values(args: argparse.Namespace, hidden_dim: int) -> dict[str, Any]:
         section, leaf = key.split(".")
         values.setdefault(section, {})[leaf] = value
     values["model"]["hidden_dim"] = hidden_dim
+    values["device"] = args.device
     values["optim"]["epochs"] = args.epochs
     values["data"] = {"train": str(args.train.resolve()), "val": str(args.val.resolve()),
                       "max_train_scenarios": args.train_scenarios,
@@ -104,6 +109,7 @@ def main() -> None:
     parser.add_argument("--widths", default="32,64", help="hidden_dim: first is the curve's")
     parser.add_argument("--jobs", type=int, default=1, help="loky jobs (1: serial backend)")
     parser.add_argument("--workdir", type=Path)
+    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (every member)")
     args = parser.parse_args()
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench-ensemble-"))
@@ -116,7 +122,8 @@ def main() -> None:
     load = os.getloadavg()
     print(f"NGSIM {args.train} / {args.val}: {args.train_scenarios} train / "
           f"{args.val_scenarios} val scenarios, {args.epochs} epoch(s), vectornet, "
-          f"{'serial' if args.jobs == 1 else f'loky x{args.jobs}'}, 1 torch thread per job; "
+          f"{'serial' if args.jobs == 1 else f'loky x{args.jobs}'}, 1 torch thread per job, "
+          f"device {args.device}; "
           f"load average before {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on "
           f"{os.cpu_count()} cores", flush=True)
     # Warm-up (imports, file cache), so that the first row is not the one that pays for it.

@@ -10,6 +10,11 @@ autocast, ``TrainConfig.amp``) where this CPU has native bfloat16 (skipped other
 with AdamW's fused kernel, with the speed-up over the float32 row they repeat.
 
     .venv/bin/python bench/bench_train.py [--shards DIR] [--steps 20] [--threads 2]
+        [--device cpu|cuda[:N]]
+
+``--device cuda`` trains on the GPU (the batches are augmented on the CPU and copied over, as
+the training loop does; the clock stops after the device has finished); run it beside a
+``--device cpu --threads 2`` run on the same machine to compare (``bench/device_check.sh``).
 
 Without --shards it simulates 120 s of SUMO grid traffic first (about 10 s).
 """
@@ -52,8 +57,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--backbone", default="tpcn", choices=["tpcn", "vectornet"])
+    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise SystemExit(f"--device {args.device}: CUDA is not available here")
+    on_cuda = device.type == "cuda"
     if args.shards is None:
         args.shards = simulated_shards()
     scenarios = load_scenarios(args.shards)[: args.steps * args.batch_size]
@@ -73,22 +83,24 @@ def main() -> None:
     ]
     # (name, float32 row it speeds up, amp, fused AdamW)
     fast = [("baseline, fused AdamW", rows[0][0], False, True)]
-    if cpu_has_native_bf16():
+    if on_cuda or cpu_has_native_bf16():
         fast += [("baseline, amp", rows[0][0], True, False),
                  ("baseline, amp + fused AdamW", rows[0][0], True, True),
                  ("MISC, amp + fused AdamW", rows[-1][0], True, True)]
     else:
         print("no native bfloat16 on this CPU: the amp rows are skipped")
     loss_of = {name: (share, loss) for name, share, loss in rows}
+    where = (f"{torch.cuda.get_device_name(device)} ({device})" if on_cuda
+             else f"cpu, {args.threads} threads")
     print(f"{len(batches)} batches of {args.batch_size} scenarios of {args.shards}, backbone "
-          f"{args.backbone}, {args.threads} threads")
+          f"{args.backbone}, {where}")
     print(f"{'configuration':40s} {'samples/s':>10s} {'cost vs baseline':>17s}")
     setups = []
     plan = [(name, share, loss, False, False) for name, share, loss in rows]
     plan += [(name, *loss_of[like], amp, fused) for name, like, amp, fused in fast]
     for name, share, loss, amp, fused in plan:
         torch.manual_seed(0)
-        model = MISCModel(model_cfg)
+        model = MISCModel(model_cfg).to(device)
         objective = MISCObjective(model, loss, 1, share_map=share, amp=amp)
         opt = torch.optim.AdamW(model.parameters(), lr=1e-3, fused=fused or None)
         setups.append((name, objective, opt, torch.Generator().manual_seed(0)))
@@ -99,11 +111,14 @@ def main() -> None:
             started = time.perf_counter()
             samples = 0
             for batch in batches:
-                losses = objective(augment_batch(batch, gen), generator=gen)
+                moved = {k: v.to(device) for k, v in augment_batch(batch, gen).items()}
+                losses = objective(moved, generator=gen)
                 opt.zero_grad()
                 losses["total"].backward()
                 opt.step()
                 samples += batch["agent_xy_m"].shape[0]
+            if on_cuda:
+                torch.cuda.synchronize(device)
             rate = samples / (time.perf_counter() - started)
             best[name] = max(best.get(name, 0.0), rate)
     base = best[rows[0][0]]
