@@ -18,7 +18,9 @@ same machine (note ``uptime``); ``PYTHONPATH`` picks the code under test::
 
 ``--compile`` wraps the objective in ``torch.compile`` (inductor, static shapes) and prints the
 seconds its first two steps took (the compilation) beside samples/s, so one can see whether it
-pays back within a run; ``--set amp=true`` trains under bfloat16 autocast.
+pays back within a run; ``--compile-target backbone`` compiles only the backbone's ``encode``
+(where the ``[B, points, C]`` tensors live) and ``blocks`` each dual-representation block;
+``--set amp=true`` trains under bfloat16 autocast.
 
 Without ``--shards`` it simulates 120 s of SUMO grid traffic first (about 10 s), as
 ``bench/bench_train.py`` does.
@@ -83,7 +85,19 @@ def bench(name: str, shards: Path, args: argparse.Namespace) -> None:
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr,
                                   weight_decay=cfg.optim.weight_decay)
     generator = torch.Generator().manual_seed(0)
-    step_fn = torch.compile(objective, dynamic=False) if args.compile else objective
+    step_fn: Callable[..., dict[str, torch.Tensor]] = objective
+    if args.compile and args.compile_target == "objective":
+        step_fn = torch.compile(objective, dynamic=False)
+    elif args.compile and args.compile_target == "backbone":
+        backbone = model.backbone
+        backbone.encode = torch.compile(backbone.encode, dynamic=False)  # type: ignore[method-assign]
+    elif args.compile:
+        blocks = getattr(model.backbone, "blocks", None)
+        if blocks is None:
+            raise SystemExit(f"--compile-target blocks: the {cfg.model.backbone.value} "
+                             "backbone has no blocks")
+        for i, block in enumerate(blocks):
+            blocks[i] = torch.compile(block, dynamic=False)
     started = time.perf_counter()
     run_steps(step_fn, optimizer, batches[:2], cfg, generator)  # warm-up (and compilation)
     warm_s = time.perf_counter() - started
@@ -99,7 +113,8 @@ def bench(name: str, shards: Path, args: argparse.Namespace) -> None:
           f"agents {tuple(b['agent_xy_m'].shape)}, lanes {tuple(b['lane_xy_m'].shape)}, "
           f"{len(batches)} steps x {args.rounds} rounds, {torch.get_num_threads()} threads")
     print(f"   samples/s {best:.1f}   (last loss {last:.6f}; load {os.getloadavg()[0]:.2f}; "
-          f"first 2 steps {warm_s:.1f} s{', compiled' if args.compile else ''})")
+          f"first 2 steps {warm_s:.1f} s"
+          f"{f', compiled: {args.compile_target}' if args.compile else ''})")
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         run_steps(step_fn, optimizer, batches[: args.profile_steps], cfg, generator)
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.top))
@@ -116,7 +131,9 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=15)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--compile", action="store_true",
-                        help="torch.compile the objective (inductor, static shapes)")
+                        help="torch.compile (inductor, static shapes), see --compile-target")
+    parser.add_argument("--compile-target", default="objective",
+                        choices=["objective", "backbone", "blocks"])
     parser.add_argument("--set", action="append", default=[],
                         help="extra config override for every configuration, key=value")
     args = parser.parse_args()
