@@ -33,4 +33,4 @@ timeout 120 "$py" bench/bench_train.py --shards "$train" --device cuda --steps 2
   2>&1 | tee "$out/bench_train_cuda.txt"
 timeout 240 "$py" bench/bench_ensemble_train.py --train "$train" --val "$val" --device cuda \
   --train-scenarios 1280 --val-scenarios 160 --epochs 3 --members 1,10 --widths 32 \
-  --workdir /tmp/bench-ensemble 2>&1 | tee "$out/bench_ensemble_train_cuda.txt"
+  --workdir "$(mktemp -d /tmp/bench-ensemble.XXXXXX)" 2>&1 | tee "$out/bench_ensemble_train_cuda.txt"
