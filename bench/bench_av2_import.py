@@ -4,7 +4,7 @@ Makes ``--scenarios`` AV2-format scenarios by copying the real sample with a new
 jittered positions (the map archive is copied byte for byte), then times
 
 * baseline: ``pyarrow.parquet.read_table`` + ``json.load`` of every file, nothing else;
-* import: ``teachers.data.base.convert`` with :class:`Argoverse2Adapter` (discover, hash the
+* import: ``teachers.data.sources.base.convert`` with :class:`Argoverse2Adapter` (discover, hash the
   inputs, parse, validate, crop lanes, encode, write zstd shards and the manifest).
 
 Arrow is pinned to one thread so that "per core" means one core; the table reports both
@@ -33,8 +33,8 @@ import numpy as np  # noqa: E402
 import pyarrow as pa  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
-from teachers.data.argoverse2 import Argoverse2Adapter, Argoverse2Config  # noqa: E402
-from teachers.data.base import convert  # noqa: E402
+from teachers.data.sources.argoverse2 import Argoverse2Adapter, Argoverse2Config  # noqa: E402
+from teachers.data.sources.base import convert  # noqa: E402
 
 SAMPLE = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "av2-sample"
 TARGET_PER_CORE = 200.0

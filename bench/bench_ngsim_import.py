@@ -31,9 +31,14 @@ from pathlib import Path
 import numpy as np
 from joblib import Parallel, delayed
 
-from teachers.data.base import convert
-from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split, file_group
-from teachers.data.shards import iter_scenarios
+from teachers.data.formats.shards import iter_scenarios
+from teachers.data.sources.base import convert
+from teachers.data.sources.commonroad.adapter import (
+    CommonRoadAdapter,
+    CommonRoadConfig,
+    Split,
+    file_group,
+)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO_ROOT / ".." / "shared" / "data" / "ngsim-commonroad"

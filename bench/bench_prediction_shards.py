@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from teachers.data.predictions import (
+from teachers.data.formats.predictions import (
     FLOAT_COLUMNS,
     Predictions,
     predictions_to_table,

@@ -39,8 +39,8 @@ import torch
 from bench_train import simulated_shards
 from torch.profiler import ProfilerActivity, profile
 
-from teachers.data.dataset import augment_batch, build_feature_store, collate_indices
-from teachers.data.shards import load_scenarios
+from teachers.data.formats.shards import load_scenarios
+from teachers.data.view.dataset import augment_batch, build_feature_store, collate_indices
 from teachers.train.config import TrainConfig, load_train_config
 from teachers.train.objective import MISCObjective
 

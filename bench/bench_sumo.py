@@ -29,10 +29,10 @@ os.environ.setdefault("TEACHERS_NO_PROGRESS", "1")
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from teachers.data.base import convert  # noqa: E402
-from teachers.data.sumo import SumoAdapter, SumoConfig, auto_demand_period  # noqa: E402
-from teachers.data.sumo_net import SumoNetwork, sumo_version  # noqa: E402
-from teachers.data.sumo_sim import build_network, route_demand, run_sumo  # noqa: E402
+from teachers.data.sources.base import convert  # noqa: E402
+from teachers.data.sources.sumo.adapter import SumoAdapter, SumoConfig, auto_demand_period  # noqa: E402
+from teachers.data.sources.sumo.network import SumoNetwork, sumo_version  # noqa: E402
+from teachers.data.sources.sumo.simulation import build_network, route_demand, run_sumo  # noqa: E402
 
 
 def sumo_only(cfg: SumoConfig, write_fcd: bool) -> tuple[float, int]:

@@ -30,11 +30,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from teachers.data.base import convert
-from teachers.data.dataset import augment_batch, build_feature_store, collate_indices
-from teachers.data.features import FeatureConfig
-from teachers.data.shards import load_scenarios
-from teachers.data.sumo import SumoAdapter, SumoConfig
+from teachers.data.formats.shards import load_scenarios
+from teachers.data.sources.base import convert
+from teachers.data.sources.sumo.adapter import SumoAdapter, SumoConfig
+from teachers.data.view.dataset import augment_batch, build_feature_store, collate_indices
+from teachers.data.view.features import FeatureConfig
 from teachers.models.config import BackboneKind, ModelConfig
 from teachers.models.devices import cpu_has_native_bf16
 from teachers.models.misc import MISCModel

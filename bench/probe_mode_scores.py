@@ -24,7 +24,7 @@ from torch import nn
 
 
 def _outputs(model, cfg, shards: Path, limit: int):  # type: ignore[no-untyped-def]
-    from teachers.data.dataset import collate_indices
+    from teachers.data.view.dataset import collate_indices
     from teachers.losses.wta import softmin_targets
     from teachers.models.scorer import kinematic_prior_logits
     from teachers.train.loop import load_store

@@ -5,7 +5,9 @@ Two pipelines run through the real CLI (``python -m teachers``) under ``ROOT``:
 - ``tiny``: the determinism suite's pipeline (simulate -> ensemble-train 2 tiny members ->
   predict -> cluster -> student -> evaluate, :func:`tests.faults.conftest.run_pipeline`);
 - ``ngsim``: NGSIM CommonRoad import (4 real files of ``../shared/data/ngsim-commonroad``)
-  -> ensemble-train 2 tiny members -> predict -> cluster.
+  -> ensemble-train 2 tiny members -> predict -> cluster;
+- ``ablate``: ``teachers ablate pipelines/ablations/tiny.yaml`` on synthetic shards (every
+  row, the report's Markdown and its figures), as ``tests/test_ablate.py`` runs it.
 
 Every compared file (the determinism suite's rule: no temp files, timings or logs) is hashed;
 checkpoints are hashed entry by entry (their zip CRCs cover nothing else). Outputs embed
@@ -59,6 +61,23 @@ def run_ngsim(root: Path) -> list[str]:
     return []
 
 
+def run_ablation(root: Path) -> list[str]:
+    """The tiny ablation (train -> members -> teachers -> rows -> report) under ``root``."""
+    from tests.train.conftest import write_synthetic
+
+    root.mkdir(parents=True)
+    sets = [write_synthetic(root / name, count, seed)
+            for name, count, seed in (("train", 32, 0), ("val", 12, 1), ("test", 10, 2))]
+    args = ["ablate", str(REPO / "pipelines" / "ablations" / "tiny.yaml"), "--workdir",
+            str(root / "work"), "--jobs", "1", "--train", str(sets[0]), "--val", str(sets[1]),
+            "--test", str(sets[2]), "--report", str(root / "RESULTS.md"), "--figure",
+            str(root / "fig4.png")]
+    done = run_once(cli(*args), root, fast_env(), timeout_s=900)
+    if done.returncode != 0:
+        return [f"teachers ablate exited {done.returncode}: {done.stderr[-2000:]}"]
+    return []
+
+
 def digest(path: Path) -> str:
     """SHA-256 of a file; of each entry for a torch checkpoint (a zip archive)."""
     data = path.read_bytes()
@@ -76,7 +95,8 @@ def digest(path: Path) -> str:
 def main(root: Path) -> int:
     if root.exists():
         shutil.rmtree(root)
-    failures = run_pipeline(root / "tiny") + run_ngsim(root / "ngsim")
+    failures = run_pipeline(root / "tiny") + run_ngsim(root / "ngsim") + \
+        run_ablation(root / "ablate")
     for failure in failures:
         print(failure, file=sys.stderr)
     for path in sorted(root.rglob("*")):

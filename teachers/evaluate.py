@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from teachers.data.dataset import FeatureStore, build_feature_store
-from teachers.data.features import FeatureConfig, to_source
-from teachers.data.schema import Scenario
-from teachers.data.shards import atomic_write_bytes, atomic_write_json
+from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.shards import atomic_write_bytes, atomic_write_json
+from teachers.data.view.dataset import FeatureStore, build_feature_store
+from teachers.data.view.features import FeatureConfig, to_source
 from teachers.errors import NoFutureError
 from teachers.metrics.consistency import temporal_inconsistency
 from teachers.metrics.displacement import reported_top_ks
@@ -106,7 +106,7 @@ def targets_as_predictions(path: Path, store: FeatureStore, max_targets: int,
     Empty target slots (fewer clusters than J) repeat the most confident target with
     probability 0, so they neither help nor hurt min-over-modes metrics.
     """
-    from teachers.data.targets import load_targets
+    from teachers.data.formats.targets import load_targets
 
     steps = store.arrays["future_xy_m"].shape[1]
     targets = load_targets(path, store.scenario_ids, steps, max_targets)
@@ -124,7 +124,7 @@ def refuse_without_future(scenarios: list[Scenario], shards: Path) -> None:
     Raises:
         NoFutureError: Naming the shard set, how many and the first such scenario.
     """
-    from teachers.data.argoverse2 import has_future
+    from teachers.data.sources.argoverse2 import has_future
 
     blind = [sc.scenario_id for sc in scenarios if not has_future(sc)]
     if blind:
@@ -156,8 +156,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
             horizons beyond the models' T are left out). None: Waymo Open Motion's 3, 5 and
             8 s where every scenario is a WOMD one, else none.
     """
-    from teachers.data.shards import load_scenarios
-    from teachers.data.targets import num_targets_of
+    from teachers.data.formats.shards import load_scenarios
+    from teachers.data.formats.targets import num_targets_of
     from teachers.metrics.submission import write_av2_submission
     from teachers.train.checkpoint import model_from_checkpoint
 

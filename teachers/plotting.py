@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from teachers.data.dataset import build_feature_store
-from teachers.data.features import FeatureConfig, to_source
-from teachers.data.schema import Scenario
+from teachers.data.formats.scenario import Scenario
+from teachers.data.view.dataset import build_feature_store
+from teachers.data.view.features import FeatureConfig, to_source
 from teachers.errors import PredictionShardError
 
 
@@ -19,7 +19,7 @@ def _source(xy: np.ndarray, origin: np.ndarray, rotation: float) -> np.ndarray:
 
 def teacher_overlays(scenario: Scenario, predictions: Path | None, targets: Path | None,
                      checkpoint: Path | None) -> dict[str, Any]:
-    """Overlay arrays for :func:`teachers.data.summary.plot_scenario`, in the source frame.
+    """Overlay arrays for :func:`teachers.data.tools.summary.plot_scenario`, in the source frame.
 
     Args:
         scenario: The scenario drawn.
@@ -27,9 +27,9 @@ def teacher_overlays(scenario: Scenario, predictions: Path | None, targets: Path
         targets: Teacher-target shard set, or None.
         checkpoint: Student checkpoint, or None.
     """
-    from teachers.data.predictions import read_prediction_shard
-    from teachers.data.shards import shard_paths
-    from teachers.data.targets import load_targets, num_targets_of
+    from teachers.data.formats.predictions import read_prediction_shard
+    from teachers.data.formats.shards import shard_paths
+    from teachers.data.formats.targets import load_targets, num_targets_of
 
     extra: dict[str, Any] = {}
     features = FeatureConfig(future_steps=min(30, scenario.future_steps),

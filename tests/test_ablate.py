@@ -201,7 +201,7 @@ def test_teacher_targets_are_augmented_with_the_scene(monkeypatch: pytest.Monkey
     import torch
 
     from teachers.ablate import _augment_teacher_targets
-    from teachers.data import dataset
+    from teachers.data.view import dataset
 
     monkeypatch.setattr(dataset, "XY_KEYS", dataset.XY_KEYS)  # restored after the test
     _augment_teacher_targets()

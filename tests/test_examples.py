@@ -29,9 +29,9 @@ from examples.simple_forecaster.train import (
     loss_terms,
     train_run,
 )
-from teachers.data.features import FeatureConfig, scenario_features
-from teachers.data.synthetic import straight_road_scenario
-from teachers.data.targets import TeacherTargets, write_targets
+from teachers.data.formats.targets import TeacherTargets, write_targets
+from teachers.data.sources.synthetic import straight_road_scenario
+from teachers.data.view.features import FeatureConfig, scenario_features
 from teachers.losses.teacher import teacher_target_loss
 from tests.train.conftest import write_synthetic
 

@@ -129,10 +129,11 @@ def test_cycle_finder(graph: dict[str, set[str]], expected: list[list[str]]) -> 
 
 def test_checker_sees_lazy_imports(tmp_path: Path) -> None:
     source = tmp_path / "m.py"
-    source.write_text("import os\n\ndef f():\n    from teachers.data import shards\n"
+    source.write_text("import os\n\ndef f():\n    from teachers.data.formats import shards\n"
                       "    from teachers.errors import ConfigError\n")
-    assert imports_of(source, {"teachers.data", "teachers.data.shards", "teachers.errors"}) \
-        == {"teachers.data.shards", "teachers.errors"}
+    modules = {"teachers.data", "teachers.data.formats", "teachers.data.formats.shards",
+               "teachers.errors"}
+    assert imports_of(source, modules) == {"teachers.data.formats.shards", "teachers.errors"}
 
 
 def test_no_import_cycles() -> None:

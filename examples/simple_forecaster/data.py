@@ -1,7 +1,7 @@
 """Inputs of the simple forecaster, built from scenario shards with numpy and pyarrow only.
 
 The frame is the one every ``teachers`` model predicts in and every target shard stores
-(``teachers.data.features``): origin at the focal agent's position at the last history step
+(``teachers.data.view.features``): origin at the focal agent's position at the last history step
 ``e = history_steps - 1``, x axis along its heading at ``e``. Per scenario::
 
     hist_xy_m      [M, 2]  float32   focal history, metres (0 where not observed)
@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from teachers.data.schema import Scenario
-from teachers.data.shards import MANIFEST_NAME, iter_scenarios
-from teachers.data.targets import load_targets, num_targets_of
+from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.shards import MANIFEST_NAME, iter_scenarios
+from teachers.data.formats.targets import load_targets, num_targets_of
 
 ARRAY_FIELDS = ("hist_xy_m", "hist_vel_mps", "hist_valid", "lane_xy_m", "lane_dir",
                 "lane_valid", "future_xy_m", "future_valid", "origin_xy_m", "rotation_rad")

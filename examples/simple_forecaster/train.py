@@ -35,7 +35,7 @@ from examples.simple_forecaster.data import (
 )
 from examples.simple_forecaster.loss import wta_loss
 from examples.simple_forecaster.model import ModelConfig, SimpleForecaster
-from teachers.data.shards import set_digest
+from teachers.data.formats.shards import set_digest
 from teachers.losses.teacher import teacher_target_loss
 from teachers.metrics.displacement import summarize
 

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from teachers.config import build_dataclass
-from teachers.data.shards import atomic_write_json, config_hash
+from teachers.data.formats.shards import atomic_write_json, config_hash
 from teachers.errors import ConfigError
 
 RESULT_NAME = "result.json"
@@ -74,8 +74,8 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
     Returns:
         ``{"splits": {name: split_metrics(...)}, "inconsistency": {s: m}, ...}``.
     """
-    from teachers.data.dataset import build_feature_store
-    from teachers.data.shards import load_scenarios
+    from teachers.data.formats.shards import load_scenarios
+    from teachers.data.view.dataset import build_feature_store
     from teachers.evaluate import inconsistency_curve
     from teachers.models.inference import predict_store
     from teachers.train.checkpoint import model_from_checkpoint
@@ -116,7 +116,7 @@ def _curves(run_dir: Path) -> dict[str, list[float]]:
 def _augment_teacher_targets() -> bool:
     """Make the trainer's flip/scale augmentation act on the teacher targets too.
 
-    ``teachers.data.dataset.XY_KEYS`` (not this module's file) omits ``teacher_xy_m``, so with
+    ``teachers.data.view.dataset.XY_KEYS`` (not this module's file) omits ``teacher_xy_m``, so with
     augmentation on, a mirrored or scaled scene kept its unmirrored, unscaled teacher
     trajectories and TTC pulled predictions towards the wrong side. Until that is fixed there,
     add the key for the runs of this study; a no-op once it is.
@@ -124,7 +124,7 @@ def _augment_teacher_targets() -> bool:
     Returns:
         Whether the key had to be added.
     """
-    from teachers.data import dataset
+    from teachers.data.view import dataset
 
     if "teacher_xy_m" in dataset.XY_KEYS:
         return False
@@ -220,10 +220,10 @@ def member_eval_job(member_dir: str, splits: Sequence[tuple[str, str, int]],
 def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str, Any],
                      ) -> dict[str, Any]:
     """Evaluate a teacher-target set of the report split as predictions (cached beside it)."""
-    from teachers.data.dataset import build_feature_store
-    from teachers.data.features import FeatureConfig
-    from teachers.data.shards import load_scenarios, read_manifest
-    from teachers.data.targets import num_targets_of
+    from teachers.data.formats.shards import load_scenarios, read_manifest
+    from teachers.data.formats.targets import num_targets_of
+    from teachers.data.view.dataset import build_feature_store
+    from teachers.data.view.features import FeatureConfig
     from teachers.evaluate import targets_as_predictions
 
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
@@ -253,7 +253,7 @@ def subset_shards(source: Path, out: Path, count: int) -> Path:
     A ``count`` of at least the set's size keeps every scenario (a copy, so that the stages
     after it read one fixed path).
     """
-    from teachers.data.shards import (
+    from teachers.data.formats.shards import (
         ShardSetSpec,
         iter_scenarios,
         read_manifest,

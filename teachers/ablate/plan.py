@@ -9,7 +9,7 @@ from typing import Any
 
 from teachers.ablate.config import AblationConfig
 from teachers.config import set_dotted
-from teachers.data.shards import config_hash
+from teachers.data.formats.shards import config_hash
 
 
 @dataclass(frozen=True)

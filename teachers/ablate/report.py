@@ -21,7 +21,7 @@ import numpy as np
 from teachers.ablate.config import AblationConfig
 from teachers.ablate.jobs import RESULT_NAME
 from teachers.ablate.plan import Row, plan_runs, recipes, tables, targets_dir
-from teachers.data.shards import atomic_write_bytes
+from teachers.data.formats.shards import atomic_write_bytes
 
 STATE_NAME = "ablate-state.json"
 
@@ -90,7 +90,7 @@ def stale_runs(cfg: AblationConfig, workdir: Path) -> list[str]:
     Such a run was trained with a config that no longer matches (a field added or changed
     since): re-running the study retrains it. The report still renders it; callers say so.
     """
-    from teachers.data.shards import config_hash
+    from teachers.data.formats.shards import config_hash
     from teachers.train.config import train_config_from_dict
 
     state = read_json(workdir / STATE_NAME) or {}
@@ -434,7 +434,7 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
                 if cfg.ttc_overrides else ""),
              f"- Hardware: {_hardware(st)}.",
              *(["- Augmentation and TTC: the trainer's flip/scale augmentation did not act on "
-                "the teacher targets (`teachers.data.dataset.XY_KEYS` lacks `teacher_xy_m`), "
+                "the teacher targets (`teachers.data.view.dataset.XY_KEYS` lacks `teacher_xy_m`), "
                 "so a mirrored scene kept unmirrored teachers; the TTC runs here were trained "
                 "with the key added by the driver (`teachers.ablate._augment_teacher_targets`)."]
                if any(r.get("augment_patched") for r in outcome.runs.values()) else []),

@@ -35,7 +35,7 @@ from teachers.ablate.config import AblationConfig
 from teachers.ablate.plan import plan_runs, run_order, targets_dir
 from teachers.ablate.report import STATE_NAME, STEPS, read_json, write_outputs
 from teachers.config import set_dotted
-from teachers.data.shards import atomic_write_bytes, atomic_write_json
+from teachers.data.formats.shards import atomic_write_bytes, atomic_write_json
 
 PIPELINE_DIR = "ablate"
 
@@ -248,7 +248,7 @@ def _step(name: str) -> str:
 
 
 def _counts(paths: dict[str, Path], cfg: AblationConfig, workdir: Path) -> dict[str, int]:
-    from teachers.data.shards import read_manifest
+    from teachers.data.formats.shards import read_manifest
 
     d = cfg.data
     counts = {}

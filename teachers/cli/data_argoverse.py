@@ -7,9 +7,9 @@ from pathlib import Path
 import click
 
 from teachers.cli.data_options import lane_radius_option
-from teachers.data.argoverse1 import Argoverse1Adapter, Argoverse1Config, find_vector_maps
-from teachers.data.argoverse2 import Argoverse2Adapter, Argoverse2Config
-from teachers.data.base import convert
+from teachers.data.sources.argoverse1 import Argoverse1Adapter, Argoverse1Config, find_vector_maps
+from teachers.data.sources.argoverse2 import Argoverse2Adapter, Argoverse2Config
+from teachers.data.sources.base import convert
 from teachers.errors import TeachersError
 
 _DIR = click.Path(exists=True, file_okay=False, dir_okay=True, path_type=Path)

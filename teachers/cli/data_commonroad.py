@@ -8,8 +8,8 @@ from pathlib import Path
 import click
 
 from teachers.cli.data_options import window_options
-from teachers.data.base import WindowConfig, convert
-from teachers.data.commonroad import CommonRoadAdapter, CommonRoadConfig, Split
+from teachers.data.sources.base import WindowConfig, convert
+from teachers.data.sources.commonroad.adapter import CommonRoadAdapter, CommonRoadConfig, Split
 
 
 @click.command(name="commonroad")

@@ -1,7 +1,7 @@
 """Options of the data commands, their defaults and bounds read from the window config.
 
-:func:`window_options` adds the :class:`~teachers.data.base.WindowConfig` options to a command
-(``teachers data import commonroad``, ``teachers data simulate``) and hands it one
+:func:`window_options` adds the :class:`~teachers.data.sources.base.WindowConfig` options to a
+command (``teachers data import commonroad``, ``teachers data simulate``) and hands it one
 ``window: WindowConfig``; :func:`lane_radius_option` is the lane-radius option alone, for the
 imports whose windows the dataset fixes (Argoverse).
 """
@@ -15,7 +15,7 @@ from typing import Any
 
 import click
 
-from teachers.data.base import Bound, WindowConfig
+from teachers.data.sources.base import Bound, WindowConfig
 
 _WINDOW_FIELDS = {spec.name: spec for spec in dataclasses.fields(WindowConfig)}
 
@@ -58,7 +58,8 @@ def window_options(command: Callable[..., Any]) -> Callable[..., Any]:
 
     ``--history-steps``, ``--future-steps``, ``--extra-steps``, ``--stride`` and
     ``--lane-radius-m``; each default is the dataclass field's default and each range its
-    :class:`~teachers.data.base.Bound`, so a value click accepts is one WindowConfig accepts.
+    :class:`~teachers.data.sources.base.Bound`, so a value click accepts is one WindowConfig
+    accepts.
 
     Args:
         command: The command function; it takes a ``window`` keyword instead of the five.

@@ -8,9 +8,9 @@ from pathlib import Path
 import click
 
 from teachers.cli.data_options import window_options
-from teachers.data.base import WindowConfig, convert
-from teachers.data.sumo import SumoAdapter, SumoConfig
-from teachers.data.sumo_net import GENERATED_NETWORKS, OSM_NETWORKS, check_network_name
+from teachers.data.sources.base import WindowConfig, convert
+from teachers.data.sources.sumo.adapter import SumoAdapter, SumoConfig
+from teachers.data.sources.sumo.network import GENERATED_NETWORKS, OSM_NETWORKS, check_network_name
 from teachers.errors import ConfigError, UnknownNetworkError
 
 _NETWORK_HELP = ("Road network: " + ", ".join(GENERATED_NETWORKS) + " (netgenerate) or "

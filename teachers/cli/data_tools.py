@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
-from teachers.data.shards import iter_scenarios, read_manifest
-from teachers.data.summary import find_scenario, plot_scenario, summarize_scenarios
+from teachers.data.formats.shards import iter_scenarios, read_manifest
+from teachers.data.tools.summary import find_scenario, plot_scenario, summarize_scenarios
 
 
 @click.command()

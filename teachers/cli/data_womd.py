@@ -7,8 +7,8 @@ from pathlib import Path
 import click
 
 from teachers.cli.data_options import lane_radius_option
-from teachers.data.base import convert
-from teachers.data.womd import WOMD_FUTURE_STEPS, WomdAdapter, WomdConfig
+from teachers.data.sources.base import convert
+from teachers.data.sources.womd.adapter import WOMD_FUTURE_STEPS, WomdAdapter, WomdConfig
 
 _INPUT = click.Path(exists=True, file_okay=True, dir_okay=True, path_type=Path)
 _OUT = click.Path(file_okay=False, dir_okay=True, writable=True, path_type=Path)

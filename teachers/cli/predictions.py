@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from teachers.data.import_predictions import ImportFormat, import_predictions
+from teachers.data.tools.import_predictions import ImportFormat, import_predictions
 
 _FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
 _DIR = click.Path(exists=True, file_okay=False, path_type=Path)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from teachers.data.export_targets import export_targets
+from teachers.data.tools.export_targets import export_targets
 
 _DIR = click.Path(exists=True, file_okay=False, path_type=Path)
 

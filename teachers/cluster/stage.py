@@ -1,11 +1,11 @@
 """The cluster stage: every member's prediction shards in, teacher-target shards out.
 
-Input (see :mod:`teachers.data.predictions`)::
+Input (see :mod:`teachers.data.formats.predictions`)::
 
     PRED/<member_id>/manifest.json          one finished prediction shard set per member
     PRED/<member_id>/shard-NNNNN.parquet    shard NNNNN of every member: the same scenarios
 
-Output (see :mod:`teachers.data.targets`)::
+Output (see :mod:`teachers.data.formats.targets`)::
 
     TARGETS/shard-NNNNN.parquet             J targets per scenario of prediction shard NNNNN
     TARGETS/manifest.json                   kind "targets": config (J, method, seed, T,
@@ -14,11 +14,11 @@ Output (see :mod:`teachers.data.targets`)::
                                             member_modes (member id -> K) beside them
 
 For every shard index the members' shards are read and validated
-(:func:`~teachers.data.predictions.read_prediction_shard`: NaN, negative scores, scores
+(:func:`~teachers.data.formats.predictions.read_prediction_shard`: NaN, negative scores, scores
 not summing to 1, duplicate rows and schema drift raise its named errors), stacked, and each
 trajectory gets the weight ``score / number of members that predicted the scenario``, so a
 scenario's weights sum to 1. Members may predict different numbers of modes (other
-backbones, imported submissions, see :mod:`teachers.data.import_predictions`): their modes
+backbones, imported submissions, see :mod:`teachers.data.tools.import_predictions`): their modes
 are pooled side by side, and for members of equal K the result is what it always was. They
 must agree on T, on each scenario's focal frame (which the targets record, so they can be
 moved to the world frame) and on the sample rate where their manifests record one.
@@ -61,8 +61,8 @@ import pyarrow.parquet as pq
 from teachers.cluster.aggregate import endpoint_nms
 from teachers.cluster.config import ClusterConfig, Method, Weighting
 from teachers.cluster.kmeans import ClusterResult, weighted_kmeans
-from teachers.data.predictions import EnsembleChunk, read_prediction_shard, stack_members
-from teachers.data.shards import (
+from teachers.data.formats.predictions import EnsembleChunk, read_prediction_shard, stack_members
+from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
     ShardSetWriter,
@@ -70,7 +70,7 @@ from teachers.data.shards import (
     read_manifest,
     shard_paths,
 )
-from teachers.data.targets import TARGETS_VERSION, TeacherTargets, write_targets
+from teachers.data.formats.targets import TARGETS_VERSION, TeacherTargets, write_targets
 from teachers.errors import (
     EmptyInputError,
     InputFormatError,

@@ -55,8 +55,8 @@ from torch import Tensor
 from torch.func import functional_call, vmap
 from torch.nn.attention import SDPBackend, sdpa_kernel
 
-from teachers.data.dataset import XY_KEYS, FeatureStore, augment_batch
-from teachers.data.shards import config_hash, make_output_dir
+from teachers.data.formats.shards import config_hash, make_output_dir
+from teachers.data.view.dataset import XY_KEYS, FeatureStore, augment_batch
 from teachers.errors import CheckpointError, ConfigError, TeachersError
 from teachers.models.devices import check_amp
 from teachers.models.misc import MISCModel

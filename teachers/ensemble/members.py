@@ -51,7 +51,7 @@ import yaml
 
 from teachers import __version__
 from teachers.config import apply_overrides, differing_keys, load_config_file, set_dotted
-from teachers.data.shards import atomic_write_json, config_hash, make_output_dir
+from teachers.data.formats.shards import atomic_write_json, config_hash, make_output_dir
 from teachers.errors import ConfigError, StaleShardsError, TeachersError
 from teachers.parallel import Backend, ParallelConfig, run_parallel
 from teachers.progress import package_log_handlers

@@ -4,7 +4,7 @@ For every member of an ensemble directory (see :mod:`teachers.ensemble.members`)
 scenario shard ``shard-NNNNN.parquet`` of a shard set, in manifest order, the member's best
 checkpoint predicts the reference window (K trajectories and their softmax probabilities, in
 the focal agent frame, with the frame's origin and rotation) and the result is written to
-``PRED/<member_id>/shard-NNNNN.parquet`` (:func:`~teachers.data.predictions.
+``PRED/<member_id>/shard-NNNNN.parquet`` (:func:`~teachers.data.formats.predictions.
 write_prediction_shard`), so shard ``NNNNN`` of every member holds the same scenarios in the
 same order. Each member directory gets a ``manifest.json`` keyed by what made it: kind
 ``predictions``, the member id, batch size, device and format version as config, and the
@@ -40,15 +40,13 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
-from teachers.data.dataset import FeatureStore, build_feature_store
-from teachers.data.features import FeatureConfig
-from teachers.data.predictions import (
+from teachers.data.formats.predictions import (
     PREDICTIONS_VERSION,
     Predictions,
     write_prediction_shard,
 )
-from teachers.data.schema import table_to_scenarios
-from teachers.data.shards import (
+from teachers.data.formats.scenario import table_to_scenarios
+from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
     ShardSetWriter,
@@ -57,6 +55,8 @@ from teachers.data.shards import (
     read_shard_table,
     shard_paths,
 )
+from teachers.data.view.dataset import FeatureStore, build_feature_store
+from teachers.data.view.features import FeatureConfig
 from teachers.ensemble.members import is_finished, member_error, read_ensemble
 from teachers.errors import (
     CheckpointError,

@@ -22,11 +22,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from teachers.data.export_targets import focal_tracks
-from teachers.data.features import to_source
-from teachers.data.import_predictions import AV2_SUBMISSION_SCHEMA
-from teachers.data.predictions import read_prediction_shard
-from teachers.data.shards import atomic_write_parquet, read_manifest, shard_paths
+from teachers.data.formats.predictions import read_prediction_shard
+from teachers.data.formats.shards import atomic_write_parquet, read_manifest, shard_paths
+from teachers.data.tools.export_targets import focal_tracks
+from teachers.data.tools.import_predictions import AV2_SUBMISSION_SCHEMA
+from teachers.data.view.features import to_source
 from teachers.errors import (
     DuplicateIdError,
     HorizonMismatchError,
@@ -40,7 +40,7 @@ from teachers.metrics.displacement import PROB_SUM_ATOL, validate_probs
 AV2_PRED_STEPS = 60
 """Future steps of an Argoverse 2 forecast (6 s at 10 Hz)."""
 
-#: The layout (defined beside its reader, :mod:`teachers.data.import_predictions`).
+#: The layout (defined beside its reader, :mod:`teachers.data.tools.import_predictions`).
 SUBMISSION_SCHEMA = AV2_SUBMISSION_SCHEMA
 
 __all__ = [

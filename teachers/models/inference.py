@@ -15,9 +15,9 @@ from torch import Tensor
 from torch.func import functional_call, stack_module_state, vmap
 from torch.nn.attention import SDPBackend, sdpa_kernel
 
-from teachers.data.dataset import FeatureStore, collate_indices
-from teachers.data.features import FeatureConfig
-from teachers.data.predictions import Predictions
+from teachers.data.formats.predictions import Predictions
+from teachers.data.view.dataset import FeatureStore, collate_indices
+from teachers.data.view.features import FeatureConfig
 from teachers.errors import ConfigError
 from teachers.models.devices import autocast
 from teachers.models.misc import MISCModel

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from teachers.data.schema import OBJECT_TYPES
+from teachers.data.formats.scenario import OBJECT_TYPES
 
 __all__ = ["make_synthetic_batch"]
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from teachers.data.schema import OBJECT_TYPES
+from teachers.data.formats.scenario import OBJECT_TYPES
 from teachers.models.config import ModelConfig
 from teachers.models.layers import (
     MLP,

@@ -32,7 +32,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from pathlib import Path
 from typing import Any
 
-from teachers.data.shards import atomic_write_json, file_sha256
+from teachers.data.formats.shards import atomic_write_json, file_sha256
 from teachers.errors import TeachersError
 from teachers.pipeline.spec import Pipeline, Stage, dependencies, load_pipeline
 

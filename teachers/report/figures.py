@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from teachers.data.features import to_frame
-from teachers.data.schema import Scenario
+from teachers.data.formats.scenario import Scenario
+from teachers.data.view.features import to_frame
 
 TEACHER_COLOR = "#6a0dad"
 STUDENT_COLOR = "#2ca02c"

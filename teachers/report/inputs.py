@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 
-from teachers.data.dataset import FeatureStore, build_feature_store
-from teachers.data.features import FeatureConfig, to_frame, to_source
-from teachers.data.schema import Scenario
+from teachers.data.formats.scenario import Scenario
+from teachers.data.view.dataset import FeatureStore, build_feature_store
+from teachers.data.view.features import FeatureConfig, to_frame, to_source
 from teachers.errors import InputFormatError, MissingInputError, PredictionShardError
 
 
@@ -195,8 +195,8 @@ def member_outputs(pred_dir: Path, store: FeatureStore) -> list[ModelOutputs]:
         PredictionShardError: A member did not predict one of the scenarios, or predicts
             another horizon than the store's.
     """
-    from teachers.data.predictions import read_prediction_shard
-    from teachers.data.shards import shard_paths
+    from teachers.data.formats.predictions import read_prediction_shard
+    from teachers.data.formats.shards import shard_paths
 
     member_dirs = sorted(p for p in pred_dir.iterdir() if p.is_dir()) if pred_dir.is_dir() \
         else []
@@ -239,7 +239,7 @@ def member_outputs(pred_dir: Path, store: FeatureStore) -> list[ModelOutputs]:
 
 def teacher_outputs(targets: Path, store: FeatureStore, name: str = "teachers") -> ModelOutputs:
     """The teacher targets of ``store``'s scenarios as a model (padded slots invalid)."""
-    from teachers.data.targets import load_targets, num_targets_of
+    from teachers.data.formats.targets import load_targets, num_targets_of
 
     steps = store.arrays["future_xy_m"].shape[1]
     loaded = load_targets(targets, store.scenario_ids, steps, num_targets_of(targets))
@@ -292,7 +292,7 @@ def load_inputs(eval_dir: Path, shards: Path, runs: list[Path], student: Path | 
         MissingInputError: A file the report needs is absent.
         InputFormatError: The shard set is not the one evaluated (another scenario count).
     """
-    from teachers.data.shards import load_scenarios
+    from teachers.data.formats.shards import load_scenarios
 
     evaluation = read_evaluation(eval_dir)
     scenarios = load_scenarios(shards)

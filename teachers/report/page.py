@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from teachers.data.shards import atomic_write_bytes, make_output_dir
+from teachers.data.formats.shards import atomic_write_bytes, make_output_dir
 from teachers.metrics.subsets import near_intersection
 from teachers.report import breakdown, calibration, figures, spread
 from teachers.report.inputs import ModelOutputs, ReportInputs

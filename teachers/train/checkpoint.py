@@ -26,7 +26,7 @@ from typing import Any
 
 import torch
 
-from teachers.data.shards import atomic_write_bytes
+from teachers.data.formats.shards import atomic_write_bytes
 from teachers.errors import CheckpointError
 from teachers.models.misc import MISCModel
 from teachers.train.config import TrainConfig, train_config_from_dict

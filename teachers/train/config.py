@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from teachers.config import apply_overrides, build_dataclass, dataclass_to_dict, load_config_file
-from teachers.data.features import FeatureConfig
+from teachers.data.view.features import FeatureConfig
 from teachers.errors import ConfigError
 from teachers.models.config import ModelConfig
 

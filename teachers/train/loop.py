@@ -29,8 +29,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from teachers.data.dataset import FeatureStore, augment_batch, build_feature_store, collate_indices
-from teachers.data.shards import (
+from teachers.data.formats.shards import (
     atomic_write_json,
     iter_scenarios,
     make_output_dir,
@@ -38,7 +37,13 @@ from teachers.data.shards import (
     read_manifest,
     set_digest,
 )
-from teachers.data.targets import load_targets
+from teachers.data.formats.targets import load_targets
+from teachers.data.view.dataset import (
+    FeatureStore,
+    augment_batch,
+    build_feature_store,
+    collate_indices,
+)
 from teachers.errors import CheckpointError, ConfigError
 from teachers.models.devices import check_amp
 from teachers.models.misc import MISCModel
@@ -100,7 +105,7 @@ def attach_targets(store: FeatureStore, cfg: TrainConfig) -> FeatureStore:
         return store
     if not cfg.data.targets:
         raise ConfigError("loss.teacher is on but data.targets names no teacher-target shards")
-    from teachers.data.targets import num_targets_of
+    from teachers.data.formats.targets import num_targets_of
 
     # J > K cannot be matched one-to-one to the student's modes: refuse before training.
     num_targets = num_targets_of(Path(cfg.data.targets))

@@ -87,7 +87,7 @@ class MISCObjective(nn.Module):
         """Loss terms of one batch.
 
         Args:
-            batch: A collated (and augmented) batch, see :mod:`teachers.data.features`.
+            batch: A collated (and augmented) batch, see :mod:`teachers.data.view.features`.
             generator: CPU generator of the spatial perturbation.
             spatial_draws: The perturbation's random draws made beforehand, ``(flip [B] bool,
                 noise [B, K, T, 2])`` as :func:`draw_spatial` makes them from ``generator``

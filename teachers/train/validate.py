@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from teachers.data.dataset import FeatureStore
+from teachers.data.view.dataset import FeatureStore
 from teachers.metrics.displacement import reported_top_ks, summarize
 from teachers.models.inference import predict_store
 from teachers.models.misc import MISCModel

@@ -16,8 +16,8 @@ from teachers.cli.main import cli
 from teachers.cluster import stage
 from teachers.cluster.kmeans import weighted_kmeans
 from teachers.cluster.stage import ClusterConfig, Method, cluster_targets, read_cluster_inputs
-from teachers.data.predictions import Predictions, write_prediction_shard
-from teachers.data.shards import (
+from teachers.data.formats.predictions import Predictions, write_prediction_shard
+from teachers.data.formats.shards import (
     MANIFEST_NAME,
     PARTIAL_NAME,
     ShardSetSpec,
@@ -25,7 +25,7 @@ from teachers.data.shards import (
     file_sha256,
     read_manifest,
 )
-from teachers.data.targets import load_targets
+from teachers.data.formats.targets import load_targets
 from teachers.errors import (
     ConfigError,
     EmptyInputError,
@@ -350,7 +350,7 @@ def test_real_dask_cluster_matches_serial(pred_dir: Path, tmp_path: Path) -> Non
 def test_uniform_weighting_hand_worked() -> None:
     """Two members, K = 3 and K = 2 (padded), one scenario missing the second member."""
     from teachers.cluster.config import Weighting
-    from teachers.data.predictions import EnsembleChunk
+    from teachers.data.formats.predictions import EnsembleChunk
 
     s, n, k = 2, 2, 3
     probs = np.array([[[0.7, 0.2, 0.1], [0.9, 0.1, 0.0]],

@@ -17,14 +17,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teachers.cli.main import cli
-from teachers.data.argoverse1 import (
+from teachers.data.formats.shards import load_scenarios
+from teachers.data.sources.argoverse1 import (
     Argoverse1Adapter,
     Argoverse1Config,
     kinematics_from_positions,
     read_av1_vector_map,
 )
-from teachers.data.base import convert
-from teachers.data.shards import load_scenarios
+from teachers.data.sources.base import convert
 from teachers.errors import (
     ColumnTypeError,
     DanglingReferenceError,
@@ -251,7 +251,7 @@ def test_vector_map_reader_keeps_every_lane(tmp_path: Path) -> None:
 def test_without_map_warns_and_has_no_lanes(tmp_path: Path,
                                             caplog: pytest.LogCaptureFixture) -> None:
     write_csv(tmp_path / "csv", track_rows())
-    with caplog.at_level(logging.WARNING, logger="teachers.data.argoverse1"):
+    with caplog.at_level(logging.WARNING, logger="teachers.data.sources.argoverse1"):
         convert(Argoverse1Adapter(Argoverse1Config(root=tmp_path / "csv")), tmp_path / "out")
     assert "no map directory" in caplog.text
     (sc,) = load_scenarios(tmp_path / "out")
@@ -449,7 +449,7 @@ def test_cli_rejects_bad_options_at_parse_time(app: Any, tmp_path: Path, args: l
 @given(seed=st.integers(0, 2**16), radius=st.floats(5.0, 400.0))
 def test_city_map_crop_prefilter_is_exact(seed: int, radius: float) -> None:
     """City-wide maps (> 256 lanes) take the bounding-box prefilter; it must drop nothing."""
-    from teachers.data.lanes import LaneGraph, polyline_distances_m
+    from teachers.data.view.lanes import LaneGraph, polyline_distances_m
 
     rng = np.random.default_rng(seed)
     num = 600

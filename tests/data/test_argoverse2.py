@@ -22,16 +22,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teachers.cli.main import cli
-from teachers.data.argoverse2 import (
+from teachers.data.formats.scenario import OBJECT_TYPES
+from teachers.data.formats.shards import load_scenarios
+from teachers.data.sources.argoverse2 import (
     AV2_OBJECT_TYPES,
     Argoverse2Adapter,
     Argoverse2Config,
     av2_lane_graph,
 )
-from teachers.data.base import convert
-from teachers.data.lanes import polyline_distances_m
-from teachers.data.schema import OBJECT_TYPES
-from teachers.data.shards import load_scenarios
+from teachers.data.sources.base import convert
+from teachers.data.view.lanes import polyline_distances_m
 from teachers.errors import (
     ColumnTypeError,
     DanglingReferenceError,

@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from teachers.cli.data_options import window_options
-from teachers.data.base import Bound, WindowConfig
+from teachers.data.sources.base import Bound, WindowConfig
 from teachers.errors import ConfigError
 
 BOUNDS = [

@@ -22,35 +22,35 @@ from click.testing import CliRunner, Result
 
 from teachers.cli.main import cli
 from teachers.cluster.stage import ClusterConfig, cluster_chunk, cluster_targets
-from teachers.data.argoverse2 import Argoverse2Adapter, Argoverse2Config, has_future
-from teachers.data.base import convert
-from teachers.data.export_targets import export_targets
-from teachers.data.features import FeatureConfig, scenario_features, to_source
-from teachers.data.import_predictions import (
-    ImportFormat,
-    import_predictions,
-    reference_frame,
-)
-from teachers.data.predictions import (
+from teachers.data.formats.predictions import (
     Predictions,
     read_prediction_shard,
     stack_members,
     write_prediction_shard,
 )
-from teachers.data.shards import (
+from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
     atomic_write_json,
     file_sha256,
     load_scenarios,
 )
-from teachers.data.targets import (
+from teachers.data.formats.targets import (
     TeacherTargets,
     load_targets,
     num_targets_of,
     read_targets_header,
     write_targets,
 )
+from teachers.data.sources.argoverse2 import Argoverse2Adapter, Argoverse2Config, has_future
+from teachers.data.sources.base import convert
+from teachers.data.tools.export_targets import export_targets
+from teachers.data.tools.import_predictions import (
+    ImportFormat,
+    import_predictions,
+    reference_frame,
+)
+from teachers.data.view.features import FeatureConfig, scenario_features, to_source
 from teachers.errors import (
     ColumnTypeError,
     HorizonMismatchError,
@@ -455,12 +455,12 @@ def test_shards_are_read_without_torch(sample: tuple[Path, Path], tmp_path: Path
     got = _without_torch(f"""
         import json
         from pathlib import Path
-        import teachers.data.schema, teachers.data.shards
-        import teachers.data.export_targets, teachers.data.import_predictions
+        import teachers.data.formats.scenario, teachers.data.formats.shards
+        import teachers.data.tools.export_targets, teachers.data.tools.import_predictions
         import teachers.metrics.submission
-        from teachers.data.predictions import read_prediction_shard
-        from teachers.data.shards import load_scenarios
-        from teachers.data.targets import load_targets
+        from teachers.data.formats.predictions import read_prediction_shard
+        from teachers.data.formats.shards import load_scenarios
+        from teachers.data.formats.targets import load_targets
         sc = load_scenarios(Path({str(shards)!r}))
         pred = read_prediction_shard(Path({str(tmp_path / 'pred/sub/shard-00000.parquet')!r}),
                                      60)

@@ -13,8 +13,9 @@ from click.testing import CliRunner
 from hypothesis import given
 from hypothesis import strategies as st
 
-from teachers.data.base import convert
-from teachers.data.commonroad import (
+from teachers.data.formats.shards import load_scenarios
+from teachers.data.sources.base import convert
+from teachers.data.sources.commonroad.adapter import (
     CommonRoadAdapter,
     CommonRoadConfig,
     Split,
@@ -23,9 +24,8 @@ from teachers.data.commonroad import (
     file_windows,
     window_starts,
 )
-from teachers.data.commonroad_xml import read_commonroad_file, resample_polyline
-from teachers.data.lanes import polyline_distances_m
-from teachers.data.shards import load_scenarios
+from teachers.data.sources.commonroad.reader import read_commonroad_file, resample_polyline
+from teachers.data.view.lanes import polyline_distances_m
 from teachers.errors import (
     ConfigError,
     DanglingReferenceError,

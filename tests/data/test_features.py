@@ -4,8 +4,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from teachers.data.dataset import augment_batch, build_feature_store, collate_indices
-from teachers.data.features import (
+from teachers.data.sources.synthetic import straight_road_scenario
+from teachers.data.view.dataset import augment_batch, build_feature_store, collate_indices
+from teachers.data.view.features import (
     FeatureConfig,
     cut_polyline,
     resample_polyline,
@@ -13,7 +14,6 @@ from teachers.data.features import (
     to_frame,
     to_source,
 )
-from teachers.data.synthetic import straight_road_scenario
 from teachers.errors import ConfigError, TrackTooShortError
 
 

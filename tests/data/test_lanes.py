@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from teachers.data.lanes import junction_lanes
+from teachers.data.view.lanes import junction_lanes
 
 
 def _line(*points: tuple[float, float]) -> np.ndarray:
@@ -72,7 +72,7 @@ def test_tiny_maps(count: int) -> None:
 
 
 def test_real_lankershim_has_junctions_us101_has_none(ngsim_dir: Path) -> None:
-    from teachers.data.commonroad_xml import read_commonroad_file
+    from teachers.data.sources.commonroad.reader import read_commonroad_file
 
     lanker = read_commonroad_file(ngsim_dir / "USA_Lanker-1_10_T-1.xml").lanes.lane_map()
     us101 = read_commonroad_file(ngsim_dir / "USA_US101-22_1_T-1.xml").lanes.lane_map()

@@ -11,14 +11,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from teachers.data.schema import (
+from teachers.data.formats.scenario import (
     SCENARIO_SCHEMA,
     LaneMap,
     Scenario,
     scenarios_to_table,
     table_to_scenarios,
 )
-from teachers.data.shards import (
+from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
     iter_scenarios,
@@ -26,7 +26,7 @@ from teachers.data.shards import (
     shard_paths,
     write_scenario_shards,
 )
-from teachers.data.synthetic import straight_road_scenario
+from teachers.data.sources.synthetic import straight_road_scenario
 from teachers.errors import (
     DanglingReferenceError,
     DuplicateIdError,
@@ -195,7 +195,7 @@ def test_values_outside_physical_bounds_are_named(field: str, value: float,
                                                   fragment: str) -> None:
     import dataclasses
 
-    from teachers.data.synthetic import straight_road_scenario
+    from teachers.data.sources.synthetic import straight_road_scenario
     from teachers.errors import InvalidValueError
 
     sc = straight_road_scenario("bounds/0", num_agents=2, speed_mps=10.0, heading_rad=0.0,

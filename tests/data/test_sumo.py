@@ -14,9 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teachers.cli.main import cli
-from teachers.data.base import convert
-from teachers.data.shards import MANIFEST_NAME, load_scenarios
-from teachers.data.sumo import (
+from teachers.data.formats.shards import MANIFEST_NAME, load_scenarios
+from teachers.data.sources.base import convert
+from teachers.data.sources.sumo.adapter import (
     TURNS,
     SumoAdapter,
     SumoConfig,
@@ -31,8 +31,13 @@ from teachers.data.sumo import (
     sumo_angle_to_heading,
     wrap_angle,
 )
-from teachers.data.sumo_net import OSM_NETWORKS, SumoNetwork, osm_network_path, sumo_version
-from teachers.data.sumo_sim import (
+from teachers.data.sources.sumo.network import (
+    OSM_NETWORKS,
+    SumoNetwork,
+    osm_network_path,
+    sumo_version,
+)
+from teachers.data.sources.sumo.simulation import (
     FCD_COLUMNS,
     FcdTable,
     fcd_from_table,

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from teachers.data.commonroad import CommonRoadConfig, file_windows
-from teachers.data.commonroad_xml import read_commonroad_file
-from teachers.data.timing import check_time_step, implied_time_step_s, resample_tracks
+from teachers.data.sources.commonroad.adapter import CommonRoadConfig, file_windows
+from teachers.data.sources.commonroad.reader import read_commonroad_file
+from teachers.data.sources.timing import check_time_step, implied_time_step_s, resample_tracks
 from teachers.errors import InvalidValueError
 from tests.data.test_commonroad import tiny_scenario_xml
 

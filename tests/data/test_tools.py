@@ -5,12 +5,12 @@ from click.testing import CliRunner
 from matplotlib.image import imread
 
 from teachers.cli.main import cli
-from teachers.data.dataset import build_feature_store
-from teachers.data.features import FeatureConfig
-from teachers.data.predictions import Predictions, write_prediction_shard
-from teachers.data.shards import ShardSetSpec, load_scenarios, write_scenario_shards
-from teachers.data.synthetic import straight_road_scenario
-from teachers.data.targets import TeacherTargets, write_targets
+from teachers.data.formats.predictions import Predictions, write_prediction_shard
+from teachers.data.formats.shards import ShardSetSpec, load_scenarios, write_scenario_shards
+from teachers.data.formats.targets import TeacherTargets, write_targets
+from teachers.data.sources.synthetic import straight_road_scenario
+from teachers.data.view.dataset import build_feature_store
+from teachers.data.view.features import FeatureConfig
 
 
 def _shards(tmp_path: Path) -> Path:
@@ -56,7 +56,7 @@ def test_plots_are_produced_and_non_trivial(tmp_path: Path) -> None:
                                                  store.arrays["origin_xy_m"],
                                                  store.arrays["rotation_rad"]))
         spec = ShardSetSpec("predictions", {"m": member}, {}, 10)
-        from teachers.data.shards import atomic_write_json
+        from teachers.data.formats.shards import atomic_write_json
         atomic_write_json(tmp_path / "pred" / member / "manifest.json",
                           {**spec.header(), "shards": [{"name": "shard-00000.parquet",
                                                           "num_rows": 3 * 6}]})

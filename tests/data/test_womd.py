@@ -13,11 +13,9 @@ import pytest
 from click.testing import CliRunner
 
 from teachers.cli.main import cli
-from teachers.data.lanes import polyline_distances_m
-from teachers.data.schema import Scenario
-from teachers.data.shards import load_scenarios
-from teachers.data.tfrecord import crc32c, iter_records, masked_crc32c, record_bytes
-from teachers.data.womd import (
+from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.shards import load_scenarios
+from teachers.data.sources.womd.adapter import (
     WOMD_OBJECT_TYPES,
     WomdAdapter,
     WomdConfig,
@@ -25,7 +23,15 @@ from teachers.data.womd import (
     read_scenario_protos,
     womd_lane_graph,
 )
-from teachers.data.womd_proto import ENUMS, MESSAGES, enum_name, message_classes, scenario_class
+from teachers.data.sources.womd.proto import (
+    ENUMS,
+    MESSAGES,
+    enum_name,
+    message_classes,
+    scenario_class,
+)
+from teachers.data.sources.womd.tfrecord import crc32c, iter_records, masked_crc32c, record_bytes
+from teachers.data.view.lanes import polyline_distances_m
 from teachers.errors import (
     DanglingReferenceError,
     DuplicateIdError,
@@ -429,7 +435,7 @@ def test_too_few_future_steps_and_bad_settings(sample_path: Path, tmp_path: Path
 
 def test_a_tiny_model_trains_on_and_predicts_the_sample(sample_path: Path,
                                                         tmp_path: Path) -> None:
-    from teachers.data.dataset import build_feature_store
+    from teachers.data.view.dataset import build_feature_store
     from teachers.models.inference import predict_store
     from teachers.train.checkpoint import model_from_checkpoint
     from teachers.train.config import load_train_config

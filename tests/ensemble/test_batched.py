@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from teachers.data.dataset import augment_batch
+from teachers.data.view.dataset import augment_batch
 from teachers.ensemble.batched import (
     StackedMembers,
     batch_groups,

@@ -10,15 +10,15 @@ import pytest
 from click.testing import CliRunner
 
 from teachers.cli.main import cli
-from teachers.data.dataset import build_feature_store
-from teachers.data.predictions import (
+from teachers.data.formats.predictions import (
     Predictions,
     predictions_to_table,
     read_prediction_shard,
     stack_members,
     write_prediction_shard,
 )
-from teachers.data.shards import MANIFEST_NAME, PARTIAL_NAME, file_sha256, iter_scenarios
+from teachers.data.formats.shards import MANIFEST_NAME, PARTIAL_NAME, file_sha256, iter_scenarios
+from teachers.data.view.dataset import build_feature_store
 from teachers.ensemble import predict as predict_module
 from teachers.ensemble.members import grid_members, load_base_values, train_ensemble
 from teachers.ensemble.predict import predict_ensemble

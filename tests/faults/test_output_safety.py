@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from teachers.data.shards import (
+from teachers.data.formats.shards import (
     MANIFEST_NAME,
     PARTIAL_NAME,
     ShardSetSpec,
@@ -20,7 +20,7 @@ from teachers.data.shards import (
     read_manifest,
     write_scenario_shards,
 )
-from teachers.data.synthetic import straight_road_scenario
+from teachers.data.sources.synthetic import straight_road_scenario
 from teachers.errors import InputFormatError, OutputPathError
 
 SPEC = ShardSetSpec("scenarios", {"test": 1}, {}, 2)
@@ -144,8 +144,8 @@ def test_stale_temp_files_are_removed_by_the_next_run(tmp_path: Path) -> None:
 
 def test_resume_with_another_spelling_records_one_source_file(tmp_path: Path,
                                                               ngsim_dir: Path) -> None:
-    from teachers.data.base import convert
-    from teachers.data.commonroad import CommonRoadAdapter
+    from teachers.data.sources.base import convert
+    from teachers.data.sources.commonroad.adapter import CommonRoadAdapter
 
     name = "USA_US101-22_1_T-1.xml"
     absolute = (ngsim_dir / name).resolve()

@@ -23,19 +23,19 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from teachers.cluster.kmeans import weighted_kmeans
-from teachers.data.argoverse2 import Argoverse2Adapter, Argoverse2Config
-from teachers.data.base import convert
-from teachers.data.commonroad import CommonRoadConfig, file_windows
-from teachers.data.commonroad_xml import read_commonroad_file
-from teachers.data.predictions import (
+from teachers.data.formats.predictions import (
     Predictions,
     read_prediction_shard,
     write_prediction_shard,
 )
-from teachers.data.shards import ShardSetSpec, iter_scenarios, read_manifest
-from teachers.data.shards import write_scenario_shards as write_shards
-from teachers.data.synthetic import straight_road_scenario
-from teachers.data.targets import TeacherTargets, load_targets, write_targets
+from teachers.data.formats.shards import ShardSetSpec, iter_scenarios, read_manifest
+from teachers.data.formats.shards import write_scenario_shards as write_shards
+from teachers.data.formats.targets import TeacherTargets, load_targets, write_targets
+from teachers.data.sources.argoverse2 import Argoverse2Adapter, Argoverse2Config
+from teachers.data.sources.base import convert
+from teachers.data.sources.commonroad.adapter import CommonRoadConfig, file_windows
+from teachers.data.sources.commonroad.reader import read_commonroad_file
+from teachers.data.sources.synthetic import straight_road_scenario
 from tests.data import test_argoverse2 as av2
 from tests.data.test_commonroad import _document, _lanelet, _obstacle
 

@@ -3,8 +3,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from teachers.data.shards import ShardSetSpec, write_scenario_shards
-from teachers.data.synthetic import straight_road_scenario
+from teachers.data.formats.shards import ShardSetSpec, write_scenario_shards
+from teachers.data.sources.synthetic import straight_road_scenario
 
 TINY = [
     "model.hidden_dim=16", "model.num_heads=2", "model.grid_channels=8",

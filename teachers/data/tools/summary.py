@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from teachers.data.schema import Scenario
+from teachers.data.formats.scenario import Scenario
 from teachers.errors import InputFormatError
 
 
@@ -76,7 +76,7 @@ def plot_scenario(scenario: Scenario, out_path: Path, extra: dict[str, Any] | No
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from teachers.data.shards import atomic_write_bytes
+    from teachers.data.formats.shards import atomic_write_bytes
 
     e, f = scenario.history_steps - 1, scenario.focal_index
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)

@@ -38,7 +38,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from teachers import __version__
-from teachers.data.schema import SCHEMA_VERSION, Scenario, scenarios_to_table, table_to_scenarios
+from teachers.data.formats.scenario import (
+    SCHEMA_VERSION,
+    Scenario,
+    scenarios_to_table,
+    table_to_scenarios,
+)
 from teachers.errors import (
     DuplicateIdError,
     InputFormatError,

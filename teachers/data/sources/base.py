@@ -1,10 +1,10 @@
 """The one interface every data source adapter implements, the window settings, the driver.
 
-An adapter turns its source (files or a simulator) into :class:`~teachers.data.schema.Scenario`
-objects in a deterministic order; :func:`convert` hashes its inputs, writes the shard set
-atomically and resumably, and shows progress. Adapters that cut windows out of long recordings
-(CommonRoad, SUMO) take their window settings as :class:`WindowConfig`, which their configs
-extend.
+An adapter turns its source (files or a simulator) into
+:class:`~teachers.data.formats.scenario.Scenario` objects in a deterministic order; :func:`convert`
+hashes its inputs, writes the shard set atomically and resumably, and shows progress. Adapters that
+cut windows out of long recordings (CommonRoad, SUMO) take their window settings as
+:class:`WindowConfig`, which their configs extend.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from teachers.data.schema import MAX_ABS_COORDINATE_M, Scenario
-from teachers.data.shards import ShardSetSpec, file_sha256, write_scenario_shards
+from teachers.data.formats.scenario import MAX_ABS_COORDINATE_M, Scenario
+from teachers.data.formats.shards import ShardSetSpec, file_sha256, write_scenario_shards
 from teachers.errors import ConfigError, InvalidValueError
 from teachers.progress import track
 
@@ -117,7 +117,7 @@ def check_lane_radius_m(lane_radius_m: float) -> None:
 class SourceAdapter(abc.ABC):
     """A data source: its input files, its config, and the scenarios it yields."""
 
-    #: Short name, one of :data:`teachers.data.schema.DATASETS`.
+    #: Short name, one of :data:`teachers.data.formats.scenario.DATASETS`.
     name: str = ""
 
     @abc.abstractmethod

@@ -3,7 +3,7 @@
 :class:`LaneGraph` holds every lane of one map (an Argoverse log map archive or city map, the
 lanelets of a CommonRoad file, the drivable lanes of a SUMO network) as flat arrays; an adapter
 only builds it from its source (:meth:`LaneGraph.build`, :meth:`LaneGraph.from_lane_map`) and
-cuts each scenario's :class:`~teachers.data.schema.LaneMap` out of it with
+cuts each scenario's :class:`~teachers.data.formats.scenario.LaneMap` out of it with
 :meth:`LaneGraph.crop` (or :meth:`LaneGraph.lanes_near` + :meth:`LaneGraph.select` for many
 query points at once). A crop keeps the graph's lane order and removes every reference to a
 lane it drops.
@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from teachers.data.schema import LaneMap
+from teachers.data.formats.scenario import LaneMap
 from teachers.errors import DanglingReferenceError, DuplicateIdError, InvalidValueError
 
 if TYPE_CHECKING:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from teachers.data.schema import LaneMap, Scenario
+from teachers.data.formats.scenario import LaneMap, Scenario
 
 
 def straight_road_scenario(

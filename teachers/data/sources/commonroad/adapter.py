@@ -1,10 +1,10 @@
 """CommonRoad adapter: the tracks of CommonRoad XML files cut into forecasting windows, by split.
 
-Files are read by :mod:`teachers.data.commonroad_xml` (tracks over the file's steps and a
-:class:`~teachers.data.lanes.LaneGraph` of its lanelets).
+Files are read by :mod:`teachers.data.sources.commonroad.reader` (tracks over the file's steps and a
+:class:`~teachers.data.view.lanes.LaneGraph` of its lanelets).
 
 Windows. A focal-type obstacle (see :data:`FOCAL_OBJECT_TYPES`) valid on ``W = M + T + extra``
-consecutive steps (:class:`~teachers.data.base.WindowConfig`) gives a window starting at the
+consecutive steps (:class:`~teachers.data.sources.base.WindowConfig`) gives a window starting at the
 first step of each of its valid runs and every ``stride_steps`` after it while the window fits
 the run: a run of ``R >= W`` steps gives ``(R - W) // stride + 1`` windows. Other agents are
 kept when valid at any history step of the window; tracks are cropped to the window, focal
@@ -39,9 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from teachers.data.base import SourceAdapter, WindowConfig
-from teachers.data.commonroad_xml import CommonRoadFile, read_commonroad_file
-from teachers.data.schema import OBJECT_TYPES, Scenario
+from teachers.data.formats.scenario import OBJECT_TYPES, Scenario
+from teachers.data.sources.base import SourceAdapter, WindowConfig
+from teachers.data.sources.commonroad.reader import CommonRoadFile, read_commonroad_file
 from teachers.errors import (
     ConfigError,
     DuplicateIdError,
@@ -78,7 +78,7 @@ class CommonRoadConfig(WindowConfig):
         focal_types: Object types that can be focal (entries of ``OBJECT_TYPES``).
         time_step_s: Override of every file's stated ``timeStepSize``, seconds (0: the
             file's own, after checking it against the recorded motion, see
-            :mod:`teachers.data.timing`).
+            :mod:`teachers.data.sources.timing`).
         sample_rate_hz: Rate of the shard set; a file recorded at another rate is resampled
             to it (a coarser one is refused), so M, T and the stride are steps of this rate.
     """

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from teachers.data.schema import OBJECT_TYPE_INDEX, Scenario
+from teachers.data.formats.scenario import OBJECT_TYPE_INDEX, Scenario
 from teachers.errors import ConfigError, TrackTooShortError
 
 

@@ -25,7 +25,7 @@ Schema, version 1 (one row per scenario, member and mode)::
 The Parquet key-value metadata must hold ``teachers.predictions_version`` (1) and
 ``teachers.future_steps`` (T); a shard without them is refused (:func:`read_prediction_shard`).
 Forecasts made elsewhere are best brought in with ``teachers predictions import``
-(:mod:`teachers.data.import_predictions`, docs/BYO.md), which writes these shards and the
+(:mod:`teachers.data.tools.import_predictions`, docs/BYO.md), which writes these shards and the
 member's manifest. Members of different K cluster together (:func:`stack_members`).
 
 Float columns are written with byte-stream-split encoding and lz4: measured here, zstd made
@@ -44,7 +44,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from teachers.data.shards import atomic_write_parquet, check_header, read_shard_table
+from teachers.data.formats.shards import atomic_write_parquet, check_header, read_shard_table
 from teachers.errors import PredictionShardError, SchemaError
 
 PREDICTIONS_VERSION = 1

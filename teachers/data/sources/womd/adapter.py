@@ -2,14 +2,14 @@
 
 Input: ``.tfrecord`` files (the official ``training.tfrecord-00000-of-01000`` names too), one
 ``waymo.open_dataset.Scenario`` protocol buffer per record, read without TensorFlow: the
-framing and both CRCs by :mod:`teachers.data.tfrecord`, the message by the schema of
-:mod:`teachers.data.womd_proto`. ``PATH`` is one file or a directory searched recursively for
-``*.tfrecord*``.
+framing and both CRCs by :mod:`teachers.data.sources.womd.tfrecord`, the message by the schema of
+:mod:`teachers.data.sources.womd.proto`. ``PATH`` is one file or a directory searched recursively
+for ``*.tfrecord*``.
 
 Windows are the dataset's own: ``history_steps = current_time_index + 1`` (11: 1.1 s) and the
 steps after it are the future (80: 8 s at 10 Hz); ``future_steps`` may ask for fewer (the rest
 stay as extra ground truth). ``timestamps_seconds`` must be 0.1 s apart (within 5 ms), which
-the recorded motion must confirm (:func:`teachers.data.timing.check_time_step`).
+the recorded motion must confirm (:func:`teachers.data.sources.timing.check_time_step`).
 
 Scenarios. Each entry of ``tracks_to_predict`` gives one scenario, id ``<scenario_id>/<track
 id>``, whose focal agent is that track (it must be valid at the current step) and whose agents
@@ -24,7 +24,7 @@ schema keeps one per side) the one whose ``self`` segment is longest. A lane of 
 point becomes a zero-length two-point lane, a lane of none is dropped (both counted). WOMD has
 no intersection attribute (``interpolating`` is false on every lane of the real sample, and its
 boundary-less lanes are not the junction ones), so ``is_intersection`` comes from the lane
-graph's geometry (:func:`teachers.data.lanes.junction_lanes`), as for CommonRoad 2018b. The
+graph's geometry (:func:`teachers.data.view.lanes.junction_lanes`), as for CommonRoad 2018b. The
 graph is built once per record and cropped per focal agent to ``lane_radius_m`` around its
 current position. Road lines, road edges, stop signs, crosswalks, speed bumps and driveways
 have no place in the shard schema and are counted only.
@@ -45,13 +45,13 @@ from typing import Any
 import numpy as np
 from google.protobuf.message import DecodeError
 
-from teachers.data.base import SourceAdapter, check_lane_radius_m
-from teachers.data.lanes import LaneGraph, junction_lanes
-from teachers.data.schema import Scenario
-from teachers.data.shards import file_sha256
-from teachers.data.tfrecord import iter_records
-from teachers.data.timing import check_time_step, implied_time_step_s
-from teachers.data.womd_proto import enum_name, scenario_class
+from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.shards import file_sha256
+from teachers.data.sources.base import SourceAdapter, check_lane_radius_m
+from teachers.data.sources.timing import check_time_step, implied_time_step_s
+from teachers.data.sources.womd.proto import enum_name, scenario_class
+from teachers.data.sources.womd.tfrecord import iter_records
+from teachers.data.view.lanes import LaneGraph, junction_lanes
 from teachers.errors import (
     DanglingReferenceError,
     DuplicateIdError,
@@ -71,7 +71,8 @@ WOMD_TIME_STEP_TOLERANCE_S = 0.005
 WOMD_HISTORY_STEPS = 11
 WOMD_FUTURE_STEPS = 80
 
-#: ``Track.ObjectType`` number -> :data:`teachers.data.schema.OBJECT_TYPES` (0, unset, refused).
+#: ``Track.ObjectType`` number -> :data:`teachers.data.formats.scenario.OBJECT_TYPES` (0, unset,
+#: refused).
 WOMD_OBJECT_TYPES: dict[int, str] = {1: "vehicle", 2: "pedestrian", 3: "cyclist", 4: "unknown"}
 
 
@@ -253,7 +254,7 @@ class WomdTracks:
 
     Attributes:
         track_ids: ``A`` track ids as text, unique.
-        object_types: ``A`` entries of :data:`~teachers.data.schema.OBJECT_TYPES`.
+        object_types: ``A`` entries of :data:`~teachers.data.formats.scenario.OBJECT_TYPES`.
         xy_m: ``[A, W, 2]`` float64 box centres, metres (zeros where invalid).
         heading_rad: ``[A, W]`` float32.
         velocity_mps: ``[A, W, 2]`` float32.

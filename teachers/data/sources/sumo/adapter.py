@@ -1,7 +1,8 @@
 """Simulated traffic from Eclipse SUMO as scenarios: the embedded default dataset.
 
 :class:`SumoAdapter` runs one seeded simulation (network, random demand, IDM car following at a
-0.1 s step, smooth lane changes; see :mod:`teachers.data.sumo_sim`), turns SUMO's floating-car
+0.1 s step, smooth lane changes; see :mod:`teachers.data.sources.sumo.simulation`), turns SUMO's
+floating-car
 data into vehicle tracks and cuts forecasting windows from them:
 
 * FCD positions are front bumpers and angles are degrees clockwise from north; tracks hold the
@@ -9,7 +10,7 @@ data into vehicle tracks and cuts forecasting windows from them:
   radians counter-clockwise from +x (:func:`sumo_angle_to_heading`, :func:`front_to_center`).
 * A vehicle that disappears (a teleport out of a jam) or jumps is split into several tracks
   (:func:`segment_starts`); the second piece of vehicle ``42`` is track ``42~1``.
-* Windows (:class:`~teachers.data.base.WindowConfig`) are ``M + T + extra_steps`` steps long
+* Windows (:class:`~teachers.data.sources.base.WindowConfig`) are ``M + T + extra_steps`` steps long
   and start at multiples of ``stride_steps``; the focal vehicle is observed over the whole
   window; other vehicles observed at least once in the history and within ``agent_radius_m``
   of the focal vehicle are included; lanes within ``lane_radius_m`` of the focal vehicle's
@@ -34,17 +35,16 @@ from typing import Any
 
 import numpy as np
 
-from teachers.data.base import SourceAdapter, WindowConfig
-from teachers.data.lanes import LaneGraph
-from teachers.data.schema import Scenario
-from teachers.data.shards import config_hash, file_sha256
-from teachers.data.sumo_net import (
+from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.shards import config_hash, file_sha256
+from teachers.data.sources.base import SourceAdapter, WindowConfig
+from teachers.data.sources.sumo.network import (
     SumoNetwork,
     check_network_name,
     lane_edge_names,
     sumo_version,
 )
-from teachers.data.sumo_sim import (
+from teachers.data.sources.sumo.simulation import (
     STEP_LENGTH_S,
     VEHICLE_TYPES,
     FcdTable,
@@ -54,6 +54,7 @@ from teachers.data.sumo_sim import (
     route_demand,
     run_sumo,
 )
+from teachers.data.view.lanes import LaneGraph
 from teachers.errors import ConfigError, EmptyInputError, InvalidValueError
 
 #: Sample rate of every SUMO scenario.
@@ -77,7 +78,8 @@ class SumoConfig(WindowConfig):
         duration_s: Simulated seconds (departures happen in ``[0, duration_s)``), at least one
             window.
         network: ``grid``, ``spider``, ``random`` or ``osm:<name>``
-            (see :data:`teachers.data.sumo_net.OSM_NETWORKS`); ignored with ``net_file``.
+            (see :data:`teachers.data.sources.sumo.network.OSM_NETWORKS`); ignored with
+            ``net_file``.
         net_file: A user's own ``.net.xml`` (path as given), or None.
         lanechange_duration_s: Duration of a lane change (SUMO ``--lanechange.duration``);
             0 makes lane changes instantaneous jumps.

@@ -31,7 +31,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from teachers.data.sumo_net import (
+from teachers.data.sources.sumo.network import (
     GENERATED_NETWORKS,
     netgenerate_command,
     osm_network_path,
@@ -58,7 +58,7 @@ class VehicleType:
     Attributes:
         type_id: SUMO vType id (appears in the FCD ``type`` column).
         vclass: SUMO vehicle class.
-        object_type: Entry of :data:`teachers.data.schema.OBJECT_TYPES` it maps to.
+        object_type: Entry of :data:`teachers.data.formats.scenario.OBJECT_TYPES` it maps to.
         length_m: Bumper-to-bumper length (FCD positions are front bumpers).
         width_m: Width.
         max_speed_mps: Top speed.

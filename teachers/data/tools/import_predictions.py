@@ -2,8 +2,8 @@
 
 ``teachers predictions import`` reads one file of forecasts and writes a member directory
 ``PRED/<member_id>/`` that the cluster stage takes exactly like a trained member's (see
-:mod:`teachers.data.predictions`): prediction shard ``NNNNN`` holds the scenarios of scenario
-shard ``NNNNN`` in the same order, trajectories in each scenario's focal frame, plus a
+:mod:`teachers.data.formats.predictions`): prediction shard ``NNNNN`` holds the scenarios of
+scenario shard ``NNNNN`` in the same order, trajectories in each scenario's focal frame, plus a
 ``manifest.json``. Two layouts are read (one Parquet file, any writer: pyarrow, polars,
 pandas):
 
@@ -57,16 +57,15 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from teachers.data.features import to_frame
-from teachers.data.predictions import (
+from teachers.data.formats.predictions import (
     PREDICTIONS_VERSION,
     SCORE_SUM_ATOL,
     Predictions,
     first_unnormalised,
     write_prediction_shard,
 )
-from teachers.data.schema import Scenario, table_to_scenarios
-from teachers.data.shards import (
+from teachers.data.formats.scenario import Scenario, table_to_scenarios
+from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
     ShardSetWriter,
@@ -75,6 +74,7 @@ from teachers.data.shards import (
     read_shard_table,
     shard_paths,
 )
+from teachers.data.view.features import to_frame
 from teachers.errors import (
     ColumnTypeError,
     HorizonMismatchError,
@@ -161,7 +161,7 @@ class ScenarioFrame:
 def reference_frame(scenario: Scenario) -> tuple[np.ndarray, float]:
     """The focal frame of the reference window: ``[2]`` origin (float64) and rotation.
 
-    The same numbers :func:`~teachers.data.features.scenario_features` returns as
+    The same numbers :func:`~teachers.data.view.features.scenario_features` returns as
     ``origin_xy_m`` and ``rotation_rad``: the focal agent's position and heading at the last
     history step.
     """

@@ -9,7 +9,7 @@ The parquet is read with pyarrow and pivoted to ``[A, W]`` arrays with numpy ind
 (no per-row Python). Steps without a row are invalid; ``observed`` must agree with AV2's
 history split (True exactly for timesteps < 50). The focal track must be observed at the last
 history step and at every future step. AV2 object types map onto
-:data:`~teachers.data.schema.OBJECT_TYPES`; the four static kinds (static, background,
+:data:`~teachers.data.formats.scenario.OBJECT_TYPES`; the four static kinds (static, background,
 construction, riderless_bicycle) become ``static``.
 
 Test split. A scenario parquet of the test split holds only the 50 observed steps. It imports
@@ -44,10 +44,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from teachers.data.base import SourceAdapter, check_lane_radius_m
-from teachers.data.lanes import LaneGraph
-from teachers.data.schema import Scenario
-from teachers.data.shards import file_sha256
+from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.shards import file_sha256
+from teachers.data.sources.base import SourceAdapter, check_lane_radius_m
+from teachers.data.view.lanes import LaneGraph
 from teachers.errors import (
     ColumnTypeError,
     DanglingReferenceError,
@@ -72,7 +72,7 @@ def has_future(scenario: Scenario) -> bool:
     """Whether ``scenario`` has a ground-truth future (False for the AV2 test split)."""
     return scenario.source_ids.get(HAS_FUTURE_KEY, True) is not False
 
-#: AV2 object type -> :data:`teachers.data.schema.OBJECT_TYPES`.
+#: AV2 object type -> :data:`teachers.data.formats.scenario.OBJECT_TYPES`.
 AV2_OBJECT_TYPES: dict[str, str] = {
     "vehicle": "vehicle",
     "bus": "bus",
@@ -199,7 +199,7 @@ def av2_lane_graph(map_obj: Any, where: str) -> LaneGraph:
         where: The map file and scenario, for messages.
 
     Returns:
-        The checked graph (see :meth:`~teachers.data.lanes.LaneGraph.build`).
+        The checked graph (see :meth:`~teachers.data.view.lanes.LaneGraph.build`).
 
     Raises:
         InputFormatError: The document lacks ``lane_segments`` or a lane lacks a field.

@@ -13,8 +13,8 @@ Lanes come from the Argoverse 1 vector maps, ``pruned_argoverse_<CITY>_<id>_vect
 (OSM-like ``node`` elements with ``x``/``y`` and ``way`` elements with a ``lane_id``
 attribute, ``nd`` refs and ``tag`` k/v pairs), one per city, loaded once per city and cropped to
 ``lane_radius_m`` around the focal agent's last observed position. References follow the
-Argoverse 2 policy (see :mod:`teachers.data.argoverse2`): successors/predecessors outside the
-file are dropped and counted, an unknown neighbour id or node ref is an error. No real AV1 map
+Argoverse 2 policy (see :mod:`teachers.data.sources.argoverse2`): successors/predecessors outside
+the file are dropped and counted, an unknown neighbour id or node ref is an error. No real AV1 map
 was available to check that policy against. Without a map directory every scenario is
 lane-free and a warning says so.
 """
@@ -34,10 +34,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from teachers.data.base import SourceAdapter, check_lane_radius_m
-from teachers.data.lanes import LaneGraph
-from teachers.data.schema import LaneMap, Scenario
-from teachers.data.shards import file_sha256
+from teachers.data.formats.scenario import LaneMap, Scenario
+from teachers.data.formats.shards import file_sha256
+from teachers.data.sources.base import SourceAdapter, check_lane_radius_m
+from teachers.data.view.lanes import LaneGraph
 from teachers.errors import (
     ColumnTypeError,
     DanglingReferenceError,
@@ -56,7 +56,7 @@ AV1_HISTORY_STEPS = 20
 AV1_FUTURE_STEPS = 30
 AV1_FOCAL_TYPE = "AGENT"
 
-#: AV1 OBJECT_TYPE -> :data:`teachers.data.schema.OBJECT_TYPES`.
+#: AV1 OBJECT_TYPE -> :data:`teachers.data.formats.scenario.OBJECT_TYPES`.
 AV1_OBJECT_TYPES: dict[str, str] = {"AGENT": "vehicle", "AV": "vehicle", "OTHERS": "vehicle"}
 
 #: Column -> Arrow type the CSV reader converts it to.

@@ -7,7 +7,7 @@ Schema, version 2 (one Parquet row per scenario and target)::
     confidence     float32                     in [0, 1], sums to 1 over a scenario's targets
     trajectory_xy  fixed_size_list<float32>    T*2 values (x0, y0, x1, y1, ...), metres, in the
                                                focal agent frame of the scenario's reference
-                                               window (teachers.data.features), the frame the
+                                               window (teachers.data.view.features), the frame the
                                                model predicts in, so no transform is needed
     origin_x_m     float64 (null)              that frame's origin in the scenario's source
     origin_y_m     float64 (null)              (world) frame, as in prediction shards;
@@ -38,7 +38,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from teachers.data.shards import (
+from teachers.data.formats.shards import (
     atomic_write_parquet,
     check_header,
     read_manifest,

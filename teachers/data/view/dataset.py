@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from teachers.data.features import FeatureConfig, scenario_features
-from teachers.data.schema import Scenario
+from teachers.data.formats.scenario import Scenario
+from teachers.data.view.features import FeatureConfig, scenario_features
 from teachers.progress import track
 
 #: Keys holding xy coordinates in metres, which flips and scaling act on.
@@ -32,7 +32,7 @@ class FeatureStore:
 
     Attributes:
         scenario_ids: ``S`` scenario ids, in order.
-        arrays: Feature name -> ``[S, ...]`` array (names as in :mod:`teachers.data.features`).
+        arrays: Feature name -> ``[S, ...]`` array (names as in :mod:`teachers.data.view.features`).
         config: The feature config that made them.
     """
 

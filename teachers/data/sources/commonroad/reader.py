@@ -17,13 +17,14 @@ library is lenient where this package must not be:
 
 What the library warns while reading is collected per file (:attr:`CommonRoadFile.library_messages`,
 logged at DEBUG level) instead of printed. The stated ``timeStepSize`` is checked against the
-recorded motion (:mod:`teachers.data.timing`) and the tracks are resampled to the shard rate.
+recorded motion (:mod:`teachers.data.sources.timing`) and the tracks are resampled to the shard
+rate.
 
-Per file, ``L`` lanelets become a :class:`~teachers.data.lanes.LaneGraph` (centerline = mean of
+Per file, ``L`` lanelets become a :class:`~teachers.data.view.lanes.LaneGraph` (centerline = mean of
 left and right bound; successors, predecessors; a left/right neighbour only where it drives in
 the same direction; ``is_intersection`` from the 2020a lanelet type ``intersection`` or an
 ``intersection`` element; in files with neither, such as every 2018b file, derived from the
-geometry by :func:`~teachers.data.lanes.junction_lanes`: forks, merges and crossing
+geometry by :func:`~teachers.data.view.lanes.junction_lanes`: forks, merges and crossing
 centerlines); a reference that does not resolve within the file is a
 :class:`DanglingReferenceError`. Dynamic obstacles become tracks over the file's steps:
 position, orientation as heading, ``velocity`` (a speed in the state types recorded data uses)
@@ -44,9 +45,9 @@ from xml.etree import ElementTree
 
 import numpy as np
 
-from teachers.data.lanes import LaneGraph, junction_lanes
-from teachers.data.schema import MAX_ABS_HEADING_RAD, LaneMap, check_coordinates_m
-from teachers.data.timing import check_time_step, implied_time_step_s, resample_tracks
+from teachers.data.formats.scenario import MAX_ABS_HEADING_RAD, LaneMap, check_coordinates_m
+from teachers.data.sources.timing import check_time_step, implied_time_step_s, resample_tracks
+from teachers.data.view.lanes import LaneGraph, junction_lanes
 from teachers.errors import (
     DanglingReferenceError,
     DuplicateIdError,
@@ -62,7 +63,7 @@ logger = logging.getLogger(__name__)
 #: CommonRoad XML versions this module reads (through commonroad-io).
 SUPPORTED_VERSIONS: tuple[str, ...] = ("2018b", "2020a")
 
-#: CommonRoad obstacle type -> :data:`teachers.data.schema.OBJECT_TYPES`.
+#: CommonRoad obstacle type -> :data:`teachers.data.formats.scenario.OBJECT_TYPES`.
 COMMONROAD_OBJECT_TYPES: dict[str, str] = {
     "car": "vehicle",
     "taxi": "vehicle",
@@ -550,7 +551,7 @@ def read_commonroad_file(path: Path, time_step_s: float = 0.0,
     Args:
         path: The ``.xml`` file.
         time_step_s: Override of its ``timeStepSize`` (0: the file's, checked against the
-            recorded motion by :func:`teachers.data.timing.check_time_step`).
+            recorded motion by :func:`teachers.data.sources.timing.check_time_step`).
         sample_rate_hz: Resample the tracks to this rate (0: keep the file's).
 
     Returns:

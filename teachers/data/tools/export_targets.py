@@ -1,7 +1,7 @@
 """Teacher targets out: one Parquet file in the world frame, for any trainer.
 
 ``teachers targets export TARGETS --out FILE`` writes the targets of a target shard set
-(version 2: each row records its focal frame, see :mod:`teachers.data.targets`) in the
+(version 2: each row records its focal frame, see :mod:`teachers.data.formats.targets`) in the
 Argoverse 2 submission layout, one row per (scenario, target), so a trainer outside this
 package reads them with pyarrow alone::
 
@@ -28,8 +28,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from teachers.data.shards import atomic_write_parquet, read_shard_table, shard_paths
-from teachers.data.targets import FRAME_COLUMNS, read_targets_header
+from teachers.data.formats.shards import atomic_write_parquet, read_shard_table, shard_paths
+from teachers.data.formats.targets import FRAME_COLUMNS, read_targets_header
 from teachers.errors import (
     HorizonMismatchError,
     InputFormatError,

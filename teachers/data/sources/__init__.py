@@ -1,0 +1,1 @@
+"""Dataset readers and the traffic generator: each turns its source into scenarios."""

@@ -1,0 +1,1 @@
+"""CommonRoad XML recordings (NGSIM among them): the file reader and its windows."""

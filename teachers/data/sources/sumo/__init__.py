@@ -1,0 +1,1 @@
+"""Simulated traffic from Eclipse SUMO: networks, the simulation and its windows."""

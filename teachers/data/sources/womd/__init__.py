@@ -1,0 +1,1 @@
+"""Waymo Open Motion: TFRecord framing, the scenario protobuf and the windows."""

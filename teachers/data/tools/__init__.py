@@ -1,0 +1,1 @@
+"""Tools over shard sets: bring-your-own predictions, target export, set summaries."""
