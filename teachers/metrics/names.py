@@ -1,0 +1,46 @@
+"""The names under which every metric is recorded (``metrics.json``, ``result.json``, tables).
+
+One constant per reported key, so that validation, ``teachers evaluate``, the HTML report and
+the ablation read and write the same strings; :func:`min_ade_key` and its siblings build the key
+of any ``k`` (the metrics of :func:`teachers.metrics.displacement.summarize`).
+"""
+
+from __future__ import annotations
+
+
+def min_ade_key(k: int) -> str:
+    """``min_ade_<k>``: mean over scenarios of the best of the top-``k`` modes' ADE, metres."""
+    return f"min_ade_{k}"
+
+
+def min_fde_key(k: int) -> str:
+    """``min_fde_<k>``: mean over scenarios of the best of the top-``k`` modes' FDE, metres."""
+    return f"min_fde_{k}"
+
+
+def miss_rate_key(k: int) -> str:
+    """``mr_<k>``: share of scenarios whose top-``k`` minFDE exceeds the miss threshold."""
+    return f"mr_{k}"
+
+
+def brier_min_fde_key(k: int) -> str:
+    """``brier_min_fde_<k>``: minFDE of the top ``k`` plus ``(1 - p)^2`` of its best mode."""
+    return f"brier_min_fde_{k}"
+
+
+MIN_ADE_1 = min_ade_key(1)
+MIN_FDE_1 = min_fde_key(1)
+MR_1 = miss_rate_key(1)
+MIN_ADE_6 = min_ade_key(6)
+MIN_FDE_6 = min_fde_key(6)
+MR_6 = miss_rate_key(6)
+BRIER_MIN_FDE_6 = brier_min_fde_key(6)
+#: ``brier_min_fde_6 - min_fde_6``: the brier term ``(1 - p)^2`` alone, averaged.
+BRIER_MARGIN_6 = "brier_margin_6"
+
+#: The columns of every metric table at K = 1 and K = 6: (key, label).
+TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
+    (MIN_ADE_1, "minADE1"), (MIN_FDE_1, "minFDE1"), (MR_1, "MR1"),
+    (MIN_ADE_6, "minADE6"), (MIN_FDE_6, "minFDE6"), (MR_6, "MR6"),
+    (BRIER_MIN_FDE_6, "brier-minFDE6"), (BRIER_MARGIN_6, "brier\u2212minFDE6"),
+)
