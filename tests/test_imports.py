@@ -16,10 +16,14 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "teachers"
 
 #: Module-name prefix -> layer, most specific first (docs/ARCHITECTURE.md, "Dependencies").
-LAYERS: tuple[tuple[str, int], ...] = (
+#: Inside data/ (layer 1) the roles are ordered too: geometry, then the on-disk formats, then
+#: the model-facing view, then the sources and the tools on top.
+LAYERS: tuple[tuple[str, float], ...] = (
     ("teachers.errors", 0), ("teachers.config", 0), ("teachers.progress", 0),
     ("teachers.parallel", 0),
-    ("teachers.data", 1),
+    ("teachers.data.geometry", 1.0), ("teachers.data.formats", 1.1),
+    ("teachers.data.view", 1.2), ("teachers.data.sources", 1.3), ("teachers.data.tools", 1.3),
+    ("teachers.data", 1.0),
     ("teachers.metrics", 2), ("teachers.losses", 2),
     ("teachers.models", 3),
     ("teachers.train", 4),
@@ -29,7 +33,8 @@ LAYERS: tuple[tuple[str, int], ...] = (
     ("teachers.cli", 7), ("teachers.__main__", 7),
     ("teachers", 0),  # the package itself: only __version__
 )
-STAGE_LAYER = 5
+#: Layers whose packages never import each other: the stages, and data's sources and tools.
+SIBLING_FREE = {5: 2, 1.3: 3}  # layer -> how many name parts make one package
 
 
 def module_name(path: Path) -> str:
@@ -39,16 +44,16 @@ def module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def layer(module: str) -> int:
+def layer(module: str) -> float:
     for prefix, rank in LAYERS:
         if module == prefix or module.startswith(prefix + "."):
             return rank
     raise AssertionError(f"{module}: no layer in tests/test_imports.py LAYERS")
 
 
-def stage_package(module: str) -> str:
-    """``teachers.cluster.stage`` -> ``teachers.cluster``; ``teachers.evaluate`` as is."""
-    return ".".join(module.split(".")[:2])
+def sibling_package(module: str, parts: int) -> str:
+    """``teachers.cluster.stage`` -> ``teachers.cluster`` (2 parts); ``teachers.evaluate`` as is."""
+    return ".".join(module.split(".")[:parts])
 
 
 def imports_of(path: Path, modules: set[str]) -> set[str]:
@@ -127,6 +132,24 @@ def test_cycle_finder(graph: dict[str, set[str]], expected: list[list[str]]) -> 
     assert sorted(cycles(graph)) == expected
 
 
+@pytest.mark.parametrize(("module", "expected"), [
+    ("teachers.errors", 0), ("teachers.data", 1.0), ("teachers.data.geometry", 1.0),
+    ("teachers.data.formats.scenario", 1.1), ("teachers.data.view.features", 1.2),
+    ("teachers.data.sources.womd.adapter", 1.3), ("teachers.data.tools.summary", 1.3),
+    ("teachers.metrics.names", 2), ("teachers.evaluate", 5), ("teachers.cli.main", 7),
+])
+def test_layer_of_module(module: str, expected: float) -> None:
+    assert layer(module) == expected
+
+
+@pytest.mark.parametrize(("module", "parts", "expected"), [
+    ("teachers.cluster.stage", 2, "teachers.cluster"), ("teachers.evaluate", 2, "teachers.evaluate"),
+    ("teachers.data.sources.womd.adapter", 3, "teachers.data.sources"),
+])
+def test_sibling_package(module: str, parts: int, expected: str) -> None:
+    assert sibling_package(module, parts) == expected
+
+
 def test_checker_sees_lazy_imports(tmp_path: Path) -> None:
     source = tmp_path / "m.py"
     source.write_text("import os\n\ndef f():\n    from teachers.data.formats import shards\n"
@@ -147,7 +170,8 @@ def test_imports_point_down_the_layers() -> None:
             if layer(target) > layer(module):
                 upward.append(f"{module} (layer {layer(module)}) imports {target} "
                               f"(layer {layer(target)})")
-            elif layer(module) == layer(target) == STAGE_LAYER and \
-                    stage_package(module) != stage_package(target):
-                upward.append(f"{module} imports the sibling stage {target}")
+            elif layer(module) == layer(target) and layer(module) in SIBLING_FREE:
+                parts = SIBLING_FREE[layer(module)]
+                if sibling_package(module, parts) != sibling_package(target, parts):
+                    upward.append(f"{module} imports its sibling {target}")
     assert upward == []
