@@ -143,7 +143,8 @@ def test_layer_of_module(module: str, expected: float) -> None:
 
 
 @pytest.mark.parametrize(("module", "parts", "expected"), [
-    ("teachers.cluster.stage", 2, "teachers.cluster"), ("teachers.evaluate", 2, "teachers.evaluate"),
+    ("teachers.cluster.stage", 2, "teachers.cluster"),
+    ("teachers.evaluate", 2, "teachers.evaluate"),
     ("teachers.data.sources.womd.adapter", 3, "teachers.data.sources"),
 ])
 def test_sibling_package(module: str, parts: int, expected: str) -> None:
