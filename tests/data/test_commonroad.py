@@ -14,6 +14,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from teachers.data.formats.shards import load_scenarios
+from teachers.data.geometry import resample_polyline
 from teachers.data.sources.base import convert
 from teachers.data.sources.commonroad.adapter import (
     CommonRoadAdapter,
@@ -24,7 +25,7 @@ from teachers.data.sources.commonroad.adapter import (
     file_windows,
     window_starts,
 )
-from teachers.data.sources.commonroad.reader import read_commonroad_file, resample_polyline
+from teachers.data.sources.commonroad.reader import read_commonroad_file
 from teachers.data.view.lanes import polyline_distances_m
 from teachers.errors import (
     ConfigError,

@@ -4,12 +4,12 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from teachers.data.geometry import resample_polyline
 from teachers.data.sources.synthetic import straight_road_scenario
 from teachers.data.view.dataset import augment_batch, build_feature_store, collate_indices
 from teachers.data.view.features import (
     FeatureConfig,
     cut_polyline,
-    resample_polyline,
     scenario_features,
     to_frame,
     to_source,

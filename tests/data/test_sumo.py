@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from teachers.cli.main import cli
 from teachers.data.formats.shards import MANIFEST_NAME, load_scenarios
+from teachers.data.geometry import wrap_angle_rad
 from teachers.data.sources.base import convert
 from teachers.data.sources.sumo.adapter import (
     TURNS,
@@ -29,7 +30,6 @@ from teachers.data.sources.sumo.adapter import (
     plan_windows,
     segment_starts,
     sumo_angle_to_heading,
-    wrap_angle,
 )
 from teachers.data.sources.sumo.network import (
     OSM_NETWORKS,
@@ -131,7 +131,7 @@ def test_angle_round_trip(angle_deg: float) -> None:
 @given(st.floats(-10.0, 10.0, allow_nan=False))
 def test_heading_round_trip(heading_rad: float) -> None:
     back = sumo_angle_to_heading(heading_to_sumo_angle(np.array([heading_rad])))[0]
-    assert abs(wrap_angle(np.array([back - heading_rad]))[0]) < 1e-9
+    assert abs(wrap_angle_rad(np.array([back - heading_rad]))[0]) < 1e-9
     assert -math.pi <= back < math.pi
 
 
@@ -384,7 +384,7 @@ def test_tracks_follow_lanes(sim_scenarios: list) -> None:
     sc = next(s for s in sim_scenarios if np.linalg.norm(s.velocity_mps[0, 0]) > 5.0)
     step = np.diff(sc.xy_m[0, :2], axis=0)[0]
     motion = math.atan2(step[1], step[0])
-    assert abs(wrap_angle(np.array([motion - sc.heading_rad[0, 0]]))[0]) < 0.1
+    assert abs(wrap_angle_rad(np.array([motion - sc.heading_rad[0, 0]]))[0]) < 0.1
     dist = min(_distance_to_polyline(line, sc.xy_m[0, 0]) for line in sc.lanes.centerlines_m)
     assert dist < 0.5
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from teachers.data.formats.scenario import LaneMap, Scenario
+from teachers.data.geometry import heading_unit_vector
 
 
 def straight_road_scenario(
@@ -28,7 +29,7 @@ def straight_road_scenario(
     """
     rng = np.random.default_rng(seed)
     t = np.arange(num_steps) * 0.1
-    direction = np.array([np.cos(heading_rad), np.sin(heading_rad)])
+    direction = heading_unit_vector(heading_rad)
     normal = np.array([-direction[1], direction[0]])
     origin = np.asarray(origin_xy_m)
     xy = np.zeros((num_agents, num_steps, 2))

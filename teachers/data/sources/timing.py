@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from teachers.data.geometry import wrap_angle_rad
 from teachers.errors import InvalidValueError
 
 __all__ = ["DEFAULT_MIN_SPEED_MPS", "DEFAULT_TOLERANCE", "check_time_step",
@@ -119,9 +120,8 @@ def resample_tracks(xy_m: np.ndarray, heading_rad: np.ndarray, velocity_mps: np.
         f = frac[..., None] if a.ndim == 3 else frac
         return a[:, lo] * (1.0 - f) + a[:, hi] * f
 
-    turn = (heading_rad[:, hi] - heading_rad[:, lo] + np.pi) % (2.0 * np.pi) - np.pi
-    heading = heading_rad[:, lo] + frac * turn
-    heading = (heading + np.pi) % (2.0 * np.pi) - np.pi
+    turn = wrap_angle_rad(heading_rad[:, hi] - heading_rad[:, lo])
+    heading = wrap_angle_rad(heading_rad[:, lo] + frac * turn)
     xy = np.where(ok[..., None], lerp(xy_m), 0.0)
     velocity = np.where(ok[..., None], lerp(velocity_mps), 0.0)
     return xy, np.where(ok, heading, 0.0), velocity, ok

@@ -110,17 +110,6 @@ def to_source(xy_m: np.ndarray, origin_xy_m: np.ndarray, rotation_rad: float) ->
     return xy_m @ rotation_matrix(rotation_rad).T + origin_xy_m
 
 
-def resample_polyline(line_m: np.ndarray, num_points: int) -> np.ndarray:
-    """Resample a polyline ``[P, 2]`` to ``num_points`` points evenly spaced along arc length."""
-    seg = np.linalg.norm(np.diff(line_m, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    if arc[-1] <= 0:
-        return np.repeat(line_m[:1], num_points, axis=0)
-    target = np.linspace(0.0, arc[-1], num_points)
-    return np.stack([np.interp(target, arc, line_m[:, 0]), np.interp(target, arc, line_m[:, 1])],
-                    axis=1)
-
-
 def cut_polyline(line_m: np.ndarray, piece_m: float, num_points: int) -> np.ndarray:
     """Cut a polyline into pieces of at most ``piece_m`` arc length, ``num_points`` each.
 

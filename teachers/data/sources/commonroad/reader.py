@@ -46,6 +46,7 @@ from xml.etree import ElementTree
 import numpy as np
 
 from teachers.data.formats.scenario import MAX_ABS_HEADING_RAD, LaneMap, check_coordinates_m
+from teachers.data.geometry import resample_polyline, velocity_from_speed, wrap_angle_rad
 from teachers.data.sources.timing import check_time_step, implied_time_step_s, resample_tracks
 from teachers.data.view.lanes import LaneGraph, junction_lanes
 from teachers.errors import (
@@ -87,29 +88,6 @@ _OBSTACLE_TAGS = {"2018b": ("obstacle",),
                   "2020a": ("dynamicObstacle", "staticObstacle", "environmentObstacle",
                             "phantomObstacle")}
 _STATE_TAGS_REQUIRED = ("time", "position", "orientation", "velocity")
-
-
-def resample_polyline(points_m: np.ndarray, num_points: int) -> np.ndarray:
-    """Resample a polyline to ``num_points`` vertices evenly spaced by arc length.
-
-    Args:
-        points_m: ``[P, 2]`` float64 vertices, ``P >= 2``.
-        num_points: Vertices of the result, >= 2.
-
-    Returns:
-        ``[num_points, 2]`` float64; first and last vertex are kept.
-    """
-    seg = np.hypot(*np.diff(points_m, axis=0).T)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    if arc[-1] <= 0.0:
-        return np.repeat(points_m[:1], num_points, axis=0)
-    target = np.linspace(0.0, arc[-1], num_points)
-    return np.stack([np.interp(target, arc, points_m[:, 0]),
-                     np.interp(target, arc, points_m[:, 1])], axis=1)
-
-
-def _wrap_angle_rad(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
 @dataclass(frozen=True, eq=False)
@@ -603,9 +581,8 @@ def read_commonroad_file(path: Path, time_step_s: float = 0.0,
         if t.velocity_mps is not None:
             velocity[i, cols] = t.velocity_mps
         else:
-            velocity[i, cols] = t.speed_mps[:, None] * np.stack(
-                [np.cos(t.heading_rad), np.sin(t.heading_rad)], axis=1)
-    heading = np.where(valid, _wrap_angle_rad(heading), 0.0)
+            velocity[i, cols] = velocity_from_speed(t.speed_mps, t.heading_rad)
+    heading = np.where(valid, wrap_angle_rad(heading), 0.0)
     velocity += 0.0  # no -0.0 from a zero speed times a negative cosine
     if time_step_s > 0:
         dt_s = time_step_s

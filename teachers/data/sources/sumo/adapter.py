@@ -37,6 +37,12 @@ import numpy as np
 
 from teachers.data.formats.scenario import Scenario
 from teachers.data.formats.shards import config_hash, file_sha256
+from teachers.data.geometry import (
+    heading_unit_vector,
+    segment_lengths_m,
+    velocity_from_speed,
+    wrap_angle_rad,
+)
 from teachers.data.sources.base import SourceAdapter, WindowConfig
 from teachers.data.sources.sumo.network import (
     SumoNetwork,
@@ -187,14 +193,9 @@ class SimulationStats:
 # ----------------------------------------------------------------------------- pure conversions
 
 
-def wrap_angle(angle_rad: np.ndarray) -> np.ndarray:
-    """Angles wrapped into ``[-pi, pi)``."""
-    return np.mod(np.asarray(angle_rad, np.float64) + np.pi, 2.0 * np.pi) - np.pi
-
-
 def sumo_angle_to_heading(angle_deg: np.ndarray) -> np.ndarray:
     """SUMO angle (degrees clockwise from north) -> heading (radians CCW from +x, [-pi, pi))."""
-    return wrap_angle(np.pi / 2.0 - np.deg2rad(np.asarray(angle_deg, np.float64)))
+    return wrap_angle_rad(np.pi / 2.0 - np.deg2rad(np.asarray(angle_deg, np.float64)))
 
 
 def heading_to_sumo_angle(heading_rad: np.ndarray) -> np.ndarray:
@@ -215,8 +216,7 @@ def front_to_center(front_xy_m: np.ndarray, heading_rad: np.ndarray,
         ``[R, 2]`` centres, half a length behind the bumper along the heading.
     """
     half = 0.5 * np.asarray(length_m, np.float64)
-    direction = np.stack([np.cos(heading_rad), np.sin(heading_rad)], axis=-1)
-    return np.asarray(front_xy_m, np.float64) - half[..., None] * direction
+    return np.asarray(front_xy_m, np.float64) - half[..., None] * heading_unit_vector(heading_rad)
 
 
 def segment_starts(vehicle: np.ndarray, step: np.ndarray, front_xy_m: np.ndarray,
@@ -237,7 +237,7 @@ def segment_starts(vehicle: np.ndarray, step: np.ndarray, front_xy_m: np.ndarray
     """
     starts = np.ones(len(step), bool)
     if len(step) > 1:
-        jump = np.hypot(*np.diff(front_xy_m, axis=0).T)
+        jump = segment_lengths_m(front_xy_m)
         starts[1:] = (vehicle[1:] != vehicle[:-1]) | (step[1:] != step[:-1] + 1) | (
             jump > max_jump_m)
     return starts
@@ -245,7 +245,7 @@ def segment_starts(vehicle: np.ndarray, step: np.ndarray, front_xy_m: np.ndarray
 
 def classify_turns(heading_change_rad: np.ndarray) -> np.ndarray:
     """Turn label index into :data:`TURNS` per heading change (CCW positive: left)."""
-    change = wrap_angle(heading_change_rad)
+    change = wrap_angle_rad(heading_change_rad)
     labels = np.zeros(change.shape, np.int64)
     labels[change > _STRAIGHT_RAD] = TURNS.index("left")
     labels[change < -_STRAIGHT_RAD] = TURNS.index("right")
@@ -350,7 +350,7 @@ def build_tracks(fcd: FcdTable, vehicle_types: tuple[VehicleType, ...] = VEHICLE
         object_types=[type_object[t] for t in type_index[row_start].tolist()],
         xy_m=front_to_center(front, heading, type_length[type_index]),
         heading_rad=heading,
-        velocity_mps=speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1),
+        velocity_mps=velocity_from_speed(speed, heading),
         lane=fcd.lane[order],
         lane_names=fcd.lane_names,
     )
