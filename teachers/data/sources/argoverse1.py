@@ -36,7 +36,16 @@ import pyarrow.csv as pacsv
 
 from teachers.data.formats.scenario import LaneMap, Scenario
 from teachers.data.formats.shards import file_sha256
+from teachers.data.geometry import vector_length
 from teachers.data.sources.base import SourceAdapter, check_lane_radius_m
+from teachers.data.sources.pivot import (
+    check_finite,
+    check_focal_window,
+    encode_column,
+    num_steps_of,
+    pivot_rows,
+    track_codes,
+)
 from teachers.data.view.lanes import LaneGraph
 from teachers.errors import (
     ColumnTypeError,
@@ -125,7 +134,7 @@ def kinematics_from_positions(
     win_v = cum_v[:, width:] - cum_v[:, :-width]
     velocity = np.where(has[..., None], win_v / np.maximum(win_w, 1e-12)[..., None], 0.0)
 
-    moving = has & (np.hypot(velocity[..., 0], velocity[..., 1]) >= min_speed_mps)
+    moving = has & (vector_length(velocity) >= min_speed_mps)
     steps = np.broadcast_to(np.arange(num_steps), (num_tracks, num_steps))
     last = np.maximum.accumulate(np.where(moving, steps, -1), axis=1)
     first = np.argmax(moving, axis=1)
@@ -486,51 +495,25 @@ class Argoverse1Adapter(SourceAdapter):
         if len(cities) != 1:
             raise InvalidValueError(f"{where}: CITY_NAME holds {sorted(cities)}, expected one "
                                     "city per scenario")
-        tracks = pc.dictionary_encode(table.column("TRACK_ID").combine_chunks())
-        track_ids: list[str] = tracks.dictionary.to_pylist()
-        track_of_row = tracks.indices.to_numpy().astype(np.int64)
-        num_tracks = len(track_ids)
+        track_ids, track_of_row = encode_column(table.column("TRACK_ID").combine_chunks())
         xs = table.column("X").to_numpy()
         ys = table.column("Y").to_numpy()
         times = table.column("TIMESTAMP").to_numpy()
-        for name, vals in (("TIMESTAMP", times), ("X", xs), ("Y", ys)):
-            bad = ~np.isfinite(vals)
-            if bad.any():
-                row = int(np.argmax(bad))
-                raise InvalidValueError(f"{where}: track {track_ids[track_of_row[row]]} has "
-                                        f"{name}={vals[row]} in data row {row + 1}, expected a "
-                                        "finite number")
+        check_finite({"TIMESTAMP": times, "X": xs, "Y": ys}, track_of_row, track_ids, where,
+                     lambda row: f"in data row {row + 1}")
         step_of_row = np.rint((times - times.min()) * AV1_SAMPLE_RATE_HZ).astype(np.int64)
-        num_steps = int(step_of_row.max()) + 1
+        num_steps = num_steps_of(step_of_row, track_of_row, track_ids, where)
         if num_steps < hist + fut:
             raise TrackTooShortError(f"{where}: timestamps span {num_steps} steps at 10 Hz, "
                                      f"expected at least M + T = {hist + fut}")
-        cell = track_of_row * num_steps + step_of_row
-        counts = np.bincount(cell, minlength=num_tracks * num_steps)
-        if counts.max() > 1:
-            dup = int(np.argmax(counts > 1))
-            raise DuplicateIdError(f"{where}: track {track_ids[dup // num_steps]} has "
-                                   f"{int(counts[dup])} rows at step {dup % num_steps}, "
-                                   "expected one row per (track, 10 Hz step)")
+        valid, pivoted = pivot_rows(track_of_row, step_of_row, track_ids, num_steps,
+                                    {"xy": (np.stack([xs, ys], axis=1), np.float64)}, where,
+                                    cell_name="10 Hz step")
+        xy = pivoted["xy"]
 
-        types = pc.dictionary_encode(table.column("OBJECT_TYPE").combine_chunks())
-        type_of_row = types.indices.to_numpy().astype(np.int64)
-        type_names = types.dictionary.to_pylist()
-        first_row = np.zeros(num_tracks, np.int64)
-        first_row[track_of_row[::-1]] = np.arange(len(track_of_row) - 1, -1, -1)
-        type_of_track = type_of_row[first_row]
-        mixed = type_of_row != type_of_track[track_of_row]
-        if mixed.any():
-            row = int(np.argmax(mixed))
-            raise InvalidValueError(
-                f"{where}: track {track_ids[track_of_row[row]]} has OBJECT_TYPE "
-                f"{type_names[type_of_track[track_of_row[row]]]!r} and "
-                f"{type_names[type_of_row[row]]!r}, expected one per track")
-        for code, name in enumerate(type_names):
-            if name not in AV1_OBJECT_TYPES:
-                track = track_ids[int(np.argmax(type_of_track == code))]
-                raise InvalidValueError(f"{where}: track {track} has OBJECT_TYPE {name!r}, "
-                                        f"expected one of {sorted(AV1_OBJECT_TYPES)}")
+        type_names, type_of_row = encode_column(table.column("OBJECT_TYPE").combine_chunks())
+        type_of_track = track_codes(type_of_row, track_of_row, type_names, track_ids,
+                                    "OBJECT_TYPE", where, AV1_OBJECT_TYPES)
         focal_code = type_names.index(AV1_FOCAL_TYPE) if AV1_FOCAL_TYPE in type_names else -1
         focal_tracks = np.flatnonzero(type_of_track == focal_code)
         if len(focal_tracks) == 0:
@@ -540,22 +523,8 @@ class Argoverse1Adapter(SourceAdapter):
             raise DuplicateIdError(f"{where}: tracks {[track_ids[i] for i in focal_tracks]} all "
                                    "have OBJECT_TYPE AGENT, expected exactly one")
         focal = int(focal_tracks[0])
-
-        valid_flat = np.zeros(num_tracks * num_steps, np.bool_)
-        valid_flat[cell] = True
-        valid = valid_flat.reshape(num_tracks, num_steps)
-        xy_flat = np.zeros((num_tracks * num_steps, 2), np.float64)
-        xy_flat[cell, 0] = xs
-        xy_flat[cell, 1] = ys
-        xy = xy_flat.reshape(num_tracks, num_steps, 2)
-        if not valid[focal, hist - 1]:
-            raise TrackTooShortError(f"{where}: focal (AGENT) track {track_ids[focal]} has no "
-                                     f"row at the last history step {hist - 1}, expected one")
-        missing = np.flatnonzero(~valid[focal, hist:hist + fut])
-        if len(missing):
-            raise TrackTooShortError(f"{where}: focal (AGENT) track {track_ids[focal]} lacks "
-                                     f"{len(missing)} of its {fut} future steps (first: step "
-                                     f"{hist + int(missing[0])}), expected every future step")
+        check_focal_window(valid, focal, track_ids[focal], hist, fut, where,
+                           focal_name="focal (AGENT) track")
         velocity, heading = kinematics_from_positions(
             xy, valid, 1.0 / AV1_SAMPLE_RATE_HZ, self.cfg.smooth_steps, self.cfg.min_speed_mps)
         city = str(cities[0])

@@ -5,9 +5,10 @@ Input layout (the official one; ``DIR`` may be a split directory or any folder a
     DIR/<id>/scenario_<id>.parquet        one row per (track, timestep), 110 steps at 10 Hz
     DIR/<id>/log_map_archive_<id>.json    lane_segments keyed by lane id, plus areas we ignore
 
-The parquet is read with pyarrow and pivoted to ``[A, W]`` arrays with numpy index arithmetic
-(no per-row Python). Steps without a row are invalid; ``observed`` must agree with AV2's
-history split (True exactly for timesteps < 50). The focal track must be observed at the last
+The parquet is read with pyarrow and pivoted to ``[A, W]`` arrays by
+:mod:`teachers.data.sources.pivot` (numpy index arithmetic, no per-row Python). Steps without a
+row are invalid; ``observed`` must agree with AV2's history split (True exactly for timesteps
+< 50). The focal track must be observed at the last
 history step and at every future step. AV2 object types map onto
 :data:`~teachers.data.formats.scenario.OBJECT_TYPES`; the four static kinds (static, background,
 construction, riderless_bicycle) become ``static``.
@@ -47,11 +48,18 @@ import pyarrow.parquet as pq
 from teachers.data.formats.scenario import Scenario
 from teachers.data.formats.shards import file_sha256
 from teachers.data.sources.base import SourceAdapter, check_lane_radius_m
+from teachers.data.sources.pivot import (
+    check_finite,
+    check_focal_window,
+    encode_column,
+    num_steps_of,
+    pivot_rows,
+    track_codes,
+)
 from teachers.data.view.lanes import LaneGraph
 from teachers.errors import (
     ColumnTypeError,
     DanglingReferenceError,
-    DuplicateIdError,
     EmptyInputError,
     InputFormatError,
     InvalidValueError,
@@ -279,13 +287,6 @@ class Argoverse2Config:
     future_steps: int = AV2_FUTURE_STEPS
 
 
-def _first_rows(group: np.ndarray, num_groups: int) -> np.ndarray:
-    # Index of each group's first row: assigning in reverse leaves the earliest write.
-    first = np.zeros(num_groups, np.int64)
-    first[group[::-1]] = np.arange(len(group) - 1, -1, -1)
-    return first
-
-
 def read_av2_columns(path: Path, scenario_id: str) -> dict[str, pa.Array]:
     """Read the AV2 columns of a scenario parquet, checking names, types and nulls.
 
@@ -377,18 +378,11 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
     focal_id = _constant(cols["focal_track_id"], "focal_track_id", where)
     city = _constant(cols["city"], "city", where)
 
-    tracks = pc.dictionary_encode(cols["track_id"])
-    track_ids: list[str] = tracks.dictionary.to_pylist()
-    track_of_row = tracks.indices.to_numpy().astype(np.int64)
+    track_ids, track_of_row = encode_column(cols["track_id"])
     step_of_row = cols["timestep"].to_numpy().astype(np.int64)
-    num_tracks = len(track_ids)
     hist, fut = config.history_steps, config.future_steps
 
-    if step_of_row.min() < 0:
-        row = int(np.argmin(step_of_row))
-        raise InvalidValueError(f"{where}: track {track_ids[track_of_row[row]]} has timestep "
-                                f"{int(step_of_row[row])}, expected timesteps >= 0")
-    num_steps = int(step_of_row.max()) + 1
+    num_steps = num_steps_of(step_of_row, track_of_row, track_ids, where, "timestep")
     # The test split holds the observed steps only: no future to check, padded below.
     future = not (num_steps == AV2_HISTORY_STEPS and hist <= AV2_HISTORY_STEPS)
     if future and num_steps < hist + fut:
@@ -404,55 +398,24 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
                                 "expected observed exactly for the AV2 history timesteps "
                                 f"< {AV2_HISTORY_STEPS}")
 
-    cell = track_of_row * num_steps + step_of_row
-    counts = np.bincount(cell, minlength=num_tracks * num_steps)
-    if counts.max() > 1:
-        dup = int(np.argmax(counts > 1))
-        raise DuplicateIdError(f"{where}: track {track_ids[dup // num_steps]} has "
-                               f"{int(counts[dup])} rows at timestep {dup % num_steps}, expected "
-                               "one row per (track, timestep)")
-
     values = {name: cols[name].to_numpy().astype(np.float64, copy=False) for name in
               ("position_x", "position_y", "heading", "velocity_x", "velocity_y")}
-    for name, vals in values.items():
-        bad = ~np.isfinite(vals)
-        if bad.any():
-            row = int(np.argmax(bad))
-            raise InvalidValueError(f"{where}: track {track_ids[track_of_row[row]]} has "
-                                    f"{name}={vals[row]} at timestep {int(step_of_row[row])}, "
-                                    "expected a finite number")
+    valid, pivoted = pivot_rows(
+        track_of_row, step_of_row, track_ids, num_steps,
+        {"xy": (np.stack([values["position_x"], values["position_y"]], axis=1), np.float64),
+         "heading": (values["heading"], np.float32),
+         "velocity": (np.stack([values["velocity_x"], values["velocity_y"]], axis=1),
+                      np.float32)},
+        where, "timestep")
+    check_finite(values, track_of_row, track_ids, where,
+                 lambda row: f"at timestep {int(step_of_row[row])}")
 
-    type_codes = pc.dictionary_encode(cols["object_type"])
-    type_of_row = type_codes.indices.to_numpy().astype(np.int64)
-    type_names = type_codes.dictionary.to_pylist()
-    type_of_track = type_of_row[_first_rows(track_of_row, num_tracks)]
-    mixed = type_of_row != type_of_track[track_of_row]
-    if mixed.any():
-        row = int(np.argmax(mixed))
-        raise InvalidValueError(f"{where}: track {track_ids[track_of_row[row]]} has object types "
-                                f"{type_names[type_of_track[track_of_row[row]]]!r} and "
-                                f"{type_names[type_of_row[row]]!r}, expected one per track")
-    for code, name in enumerate(type_names):
-        if name not in AV2_OBJECT_TYPES:
-            track = track_ids[int(np.argmax(type_of_track == code))]
-            raise InvalidValueError(f"{where}: track {track} has object_type {name!r}, expected "
-                                    f"one of {sorted(AV2_OBJECT_TYPES)}")
+    type_names, type_of_row = encode_column(cols["object_type"])
+    type_of_track = track_codes(type_of_row, track_of_row, type_names, track_ids, "object_type",
+                                where, AV2_OBJECT_TYPES)
     object_types = [AV2_OBJECT_TYPES[type_names[c]] for c in type_of_track.tolist()]
 
-    valid_flat = np.zeros(num_tracks * num_steps, np.bool_)
-    valid_flat[cell] = True
-    xy_flat = np.zeros((num_tracks * num_steps, 2), np.float64)
-    xy_flat[cell, 0] = values["position_x"]
-    xy_flat[cell, 1] = values["position_y"]
-    velocity = np.zeros((num_tracks * num_steps, 2), np.float32)
-    velocity[cell, 0] = values["velocity_x"]
-    velocity[cell, 1] = values["velocity_y"]
-    heading = np.zeros(num_tracks * num_steps, np.float32)
-    heading[cell] = values["heading"]
-    valid = valid_flat.reshape(num_tracks, num_steps)
-    xy = xy_flat.reshape(num_tracks, num_steps, 2)
-    heading_steps = heading.reshape(num_tracks, num_steps)
-    velocity_steps = velocity.reshape(num_tracks, num_steps, 2)
+    xy, heading_steps, velocity_steps = pivoted["xy"], pivoted["heading"], pivoted["velocity"]
     if not future:
         pad = max(hist + fut - num_steps, 0)
         valid = np.pad(valid, ((0, 0), (0, pad)))
@@ -464,14 +427,8 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
         raise DanglingReferenceError(f"{where}: focal_track_id {focal_id} has no rows, expected "
                                      "the focal track among the tracks")
     focal = track_ids.index(focal_id)
-    if not valid[focal, hist - 1]:
-        raise TrackTooShortError(f"{where}: focal track {focal_id} is not observed at the last "
-                                 f"history step {hist - 1}, expected a row there")
-    missing = np.flatnonzero(~valid[focal, hist:hist + fut])
-    if future and len(missing):
-        raise TrackTooShortError(f"{where}: focal track {focal_id} lacks {len(missing)} of its "
-                                 f"{fut} future steps (first: timestep {hist + int(missing[0])}), "
-                                 "expected every future step")
+    check_focal_window(valid, focal, focal_id, hist, fut, where, step_name="timestep",
+                       with_future=future)
 
     map_where = f"{map_path}: scenario {scenario_id}"
     try:

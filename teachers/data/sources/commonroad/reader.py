@@ -47,6 +47,7 @@ import numpy as np
 
 from teachers.data.formats.scenario import MAX_ABS_HEADING_RAD, LaneMap, check_coordinates_m
 from teachers.data.geometry import resample_polyline, velocity_from_speed, wrap_angle_rad
+from teachers.data.sources.pivot import pivot_rows
 from teachers.data.sources.timing import check_time_step, implied_time_step_s, resample_tracks
 from teachers.data.view.lanes import LaneGraph, junction_lanes
 from teachers.errors import (
@@ -568,20 +569,19 @@ def read_commonroad_file(path: Path, time_step_s: float = 0.0,
     tracks = [_track(obstacle, path) for obstacle in obstacles]
     first = min(int(t.steps[0]) for t in tracks)
     num_steps = max(int(t.steps[-1]) for t in tracks) - first + 1
-    num = len(tracks)
-    xy = np.zeros((num, num_steps, 2), np.float64)
-    heading = np.zeros((num, num_steps), np.float64)
-    velocity = np.zeros((num, num_steps, 2), np.float64)
-    valid = np.zeros((num, num_steps), bool)
-    for i, t in enumerate(tracks):
-        cols = t.steps - first
-        xy[i, cols] = t.xy_m
-        heading[i, cols] = t.heading_rad
-        valid[i, cols] = True
-        if t.velocity_mps is not None:
-            velocity[i, cols] = t.velocity_mps
-        else:
-            velocity[i, cols] = velocity_from_speed(t.speed_mps, t.heading_rad)
+    rows = {
+        "xy": (np.concatenate([t.xy_m for t in tracks]), np.float64),
+        "heading": (np.concatenate([t.heading_rad for t in tracks]), np.float64),
+        "velocity": (np.concatenate([velocity_from_speed(t.speed_mps, t.heading_rad)
+                                     if t.velocity_mps is None else t.velocity_mps
+                                     for t in tracks]), np.float64),
+    }
+    # _track already refused two states at one time step, naming the obstacle.
+    valid, pivoted = pivot_rows(
+        np.repeat(np.arange(len(tracks), dtype=np.int64), [len(t.steps) for t in tracks]),
+        np.concatenate([t.steps for t in tracks]) - first,
+        [str(o.obstacle_id) for o in obstacles], num_steps, rows, str(path), "time step")
+    xy, heading, velocity = pivoted["xy"], pivoted["heading"], pivoted["velocity"]
     heading = np.where(valid, wrap_angle_rad(heading), 0.0)
     velocity += 0.0  # no -0.0 from a zero speed times a negative cosine
     if time_step_s > 0:

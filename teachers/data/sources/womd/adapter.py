@@ -47,6 +47,7 @@ from google.protobuf.message import DecodeError
 
 from teachers.data.formats.scenario import Scenario
 from teachers.data.formats.shards import file_sha256
+from teachers.data.geometry import vector_length
 from teachers.data.sources.base import SourceAdapter, check_lane_radius_m
 from teachers.data.sources.timing import check_time_step, implied_time_step_s
 from teachers.data.sources.womd.proto import enum_name, scenario_class
@@ -361,7 +362,7 @@ def womd_scenarios(proto: Any, path: Path, record_index: int, config: WomdConfig
         raise TrackTooShortError(f"{where}: {num_steps - history} steps after the current one "
                                  f"(index {current}), expected at least future_steps = {future}")
     _check_timestamps(np.array(proto.timestamps_seconds, np.float64), where)
-    speed = np.hypot(tracks.velocity_mps[..., 0], tracks.velocity_mps[..., 1])
+    speed = vector_length(tracks.velocity_mps)
     check_time_step(WOMD_TIME_STEP_S, implied_time_step_s(tracks.xy_m, tracks.valid, speed),
                     f"{where}: timestamps_seconds")
     if not proto.tracks_to_predict:
