@@ -200,12 +200,12 @@ def test_shipped_configs_load() -> None:
 def test_teacher_targets_are_augmented_with_the_scene(monkeypatch: pytest.MonkeyPatch) -> None:
     import torch
 
-    from teachers.ablate import _augment_teacher_targets
+    from teachers.ablate import augment_teacher_targets
     from teachers.data.view import dataset
 
     monkeypatch.setattr(dataset, "XY_KEYS", dataset.XY_KEYS)  # restored after the test
-    _augment_teacher_targets()
-    assert not _augment_teacher_targets()  # idempotent
+    augment_teacher_targets()
+    assert not augment_teacher_targets()  # idempotent
     future = torch.randn(8, 30, 2)
     batch = {"agent_xy_m": torch.randn(8, 4, 20, 2), "future_xy_m": future,
              "teacher_xy_m": future[:, None].repeat(1, 6, 1, 1)}
@@ -213,31 +213,6 @@ def test_teacher_targets_are_augmented_with_the_scene(monkeypatch: pytest.Monkey
     # A teacher equal to the ground truth stays equal to it after the flip and scaling.
     assert torch.allclose(out["teacher_xy_m"], out["future_xy_m"][:, None].expand(-1, 6, -1, -1))
     assert not torch.allclose(out["future_xy_m"], future)
-
-
-@pytest.mark.parametrize(("gain", "goal", "diff", "se", "word"), [
-    (0.10, 0.05, 0.2, 0.05, "**reproduces**"),
-    (0.10, 0.05, 0.2, 0.15, "**within noise**"),   # 0.2 <= 2 x 0.15
-    (0.02, 0.05, 0.04, 0.01, "**does not reproduce**"),
-    (0.10, 0.05, 0.2, 0.0, "(single runs, no error bar)"),
-])
-def test_judge_needs_twice_the_standard_error(gain: float, goal: float, diff: float, se: float,
-                                              word: str) -> None:
-    from teachers.ablate import _judge
-
-    assert word in _judge(gain, goal, diff, se)
-
-
-def test_significance_hand_worked() -> None:
-    from teachers.ablate import _significant
-
-    new = [{"metrics": {"m": v}} for v in (1.0, 2.0, 3.0)]   # mean 2, std 1
-    ref = [{"metrics": {"m": v}} for v in (3.0, 5.0)]        # mean 4, std sqrt(2)
-    diff, se = _significant(new, ref, "m")
-    assert diff == pytest.approx(2.0)
-    assert se == pytest.approx(math.sqrt(1 / 3 + 2 / 2))
-    one = [{"metrics": {"m": 4.0}}]
-    assert _significant(new, one, "m", ref_std=0.6)[1] == pytest.approx(math.sqrt(1 / 3 + 0.36))
 
 
 def test_member_offsets() -> None:
@@ -254,7 +229,7 @@ def test_member_offsets() -> None:
 
 def test_step_spans_come_from_the_current_stage_records(tmp_path: Path) -> None:
     """Wall time per step is the span of the stages whose outputs are current (hand-worked)."""
-    from teachers.ablate.report import current_step_spans
+    from teachers.ablate.results import current_step_spans
 
     records = tmp_path / ".pipeline"
     records.mkdir()
@@ -270,33 +245,3 @@ def test_step_spans_come_from_the_current_stage_records(tmp_path: Path) -> None:
                                             "ensemble-eval": (190.0, 195.0),
                                             "runs": (200.0, 230.0)}
     assert current_step_spans(tmp_path / "missing") == {}
-
-
-@pytest.mark.parametrize(("directions", "word"), [
-    ({"minFDE6": "better", "minFDE1": "better"}, "**reproduces**"),
-    ({"minFDE6": "better", "minFDE1": "within noise"}, "**partly** (better on minFDE6 only"),
-    ({"minFDE6": "within noise", "minFDE1": "within noise"}, "**within noise**"),
-    ({"minFDE6": "worse", "minFDE1": "within noise"}, "**does not reproduce** (worse on minFDE6)"),
-    ({"minFDE6": "better", "minFDE1": "worse"},
-     "**mixed** (better on minFDE6, worse on minFDE1)"),
-    ({"minFDE6": "better"}, "**reproduces**"),
-])
-def test_claim_verdict_table(directions: dict[str, str], word: str) -> None:
-    from teachers.ablate.report import claim_verdict
-
-    assert claim_verdict(directions).startswith(word)
-
-
-@pytest.mark.parametrize(("new", "ref", "direction"), [
-    ((1.0, 2.0, 3.0), (3.0, 5.0), "within noise"),   # diff 2, se sqrt(4/3) = 1.155: 2 <= 2.31
-    ((1.0, 1.1, 0.9), (3.0, 3.2), "better"),          # diff 2.05, se 0.13
-    ((3.0, 3.2), (1.0, 1.1, 0.9), "worse"),
-    ((2.0,), (3.0,), "better"),                        # single runs, no spread: the sign
-    ((2.0,), (2.0,), "within noise"),
-])
-def test_a_claim_counts_only_beyond_twice_the_standard_error(
-        new: tuple[float, ...], ref: tuple[float, ...], direction: str) -> None:
-    from teachers.ablate.report import _direction
-
-    rows = [{"metrics": {"m": v}} for v in new], [{"metrics": {"m": v}} for v in ref]
-    assert _direction(*rows, "m")[0] == direction

@@ -13,7 +13,11 @@ and the student trained with it.
   and ``teachers ablate CONFIG``: generate it, run it, report.
 - :mod:`~teachers.ablate.jobs`: what no generic command does (train + evaluate one run,
   evaluate a member or a teacher-target set on every split), behind internal subcommands.
-- :mod:`~teachers.ablate.report`: the Markdown report and figures, from the result files.
+- :mod:`~teachers.ablate.results`: what finished, read back from the result files (runs,
+  members, teacher targets, the hardware and sample rate they ran with, stale runs).
+- :mod:`~teachers.ablate.statistics`: means over seeds, differences and their standard
+  errors, and the verdict rules.
+- :mod:`~teachers.ablate.render`: the Markdown report (one spec per table) and its figures.
 
 The protocol: every choice (best epoch, by the trainer's ``select_metric``; the best member)
 is made on the val split; every table is on the *report split*, the test split when there is
@@ -32,20 +36,22 @@ from teachers.ablate.config import (
     EnsembleSpec,
     load_ablation_config,
 )
-from teachers.ablate.jobs import _augment_teacher_targets, split_metrics
+from teachers.ablate.jobs import augment_teacher_targets, split_metrics
 from teachers.ablate.plan import Recipe, Row, RunSpec, plan_runs, recipes, tables, targets_dir
-from teachers.ablate.report import (
-    Outcome,
-    _judge,
-    _significant,
-    collect,
-    render_report,
-    write_outputs,
-)
+from teachers.ablate.render import MetricTable, render_report, table_specs, write_outputs
+from teachers.ablate.results import Outcome, collect, stale_runs
 from teachers.ablate.stages import ablation_pipeline, command_line, run_ablation
+from teachers.ablate.statistics import (
+    claim_verdict,
+    direction,
+    judge_target,
+    mean_difference,
+    mean_std,
+)
 
-__all__ = ["DEFAULT_TARGETS", "AblationConfig", "DataSpec", "EnsembleSpec", "Outcome", "Recipe",
-           "Row", "RunSpec", "_augment_teacher_targets", "_judge", "_significant",
-           "ablation_pipeline", "collect", "command_line", "load_ablation_config", "plan_runs",
-           "recipes", "render_report", "run_ablation", "split_metrics", "tables", "targets_dir",
-           "write_outputs"]
+__all__ = ["DEFAULT_TARGETS", "AblationConfig", "DataSpec", "EnsembleSpec", "MetricTable",
+           "Outcome", "Recipe", "Row", "RunSpec", "ablation_pipeline", "augment_teacher_targets",
+           "claim_verdict", "collect", "command_line", "direction", "judge_target",
+           "load_ablation_config", "mean_difference", "mean_std", "plan_runs", "recipes",
+           "render_report", "run_ablation", "split_metrics", "stale_runs", "table_specs",
+           "tables", "targets_dir", "write_outputs"]

@@ -3,7 +3,7 @@
 What no generic command does: train-and-evaluate one run, evaluate a member or a
 teacher-target set on every split, cut an evenly spaced subset of a shard set.
 
-Each job writes its result JSON where :mod:`teachers.ablate.report` reads it: ``result.json``
+Each job writes its result JSON where :mod:`teachers.ablate.results` reads it: ``result.json``
 in a run or member directory, ``<targets>.result.json`` beside a teacher-target set.
 """
 
@@ -113,7 +113,7 @@ def _curves(run_dir: Path) -> dict[str, list[float]]:
     return {k: [float(r[k]) for r in rows if r.get(k)] for k in keys if rows and k in rows[0]}
 
 
-def _augment_teacher_targets() -> bool:
+def augment_teacher_targets() -> bool:
     """Make the trainer's flip/scale augmentation act on the teacher targets too.
 
     ``teachers.data.view.dataset.XY_KEYS`` (not this module's file) omits ``teacher_xy_m``, so with
@@ -154,7 +154,7 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
     from teachers.train.loop import run_config_matches, train
 
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
-    patched = _augment_teacher_targets()
+    patched = augment_teacher_targets()
     path = Path(run_dir)
     cfg = train_config_from_dict(copy.deepcopy(values))
     torch.set_num_threads(cfg.num_threads or 1)

@@ -21,6 +21,7 @@ fingerprints them as the stages' inputs, so a changed row re-runs that row only.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import shlex
 import sys
@@ -33,7 +34,8 @@ import yaml
 
 from teachers.ablate.config import AblationConfig
 from teachers.ablate.plan import plan_runs, run_order, targets_dir
-from teachers.ablate.report import STATE_NAME, STEPS, read_json, write_outputs
+from teachers.ablate.render import write_outputs
+from teachers.ablate.results import STATE_NAME, STEPS, read_json, this_machine
 from teachers.config import set_dotted
 from teachers.data.formats.shards import atomic_write_bytes, atomic_write_json
 
@@ -267,8 +269,8 @@ def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
     """Generate the study's pipeline, run what is not done (``jobs`` stages at once), report.
 
     The state file (``ablate-state.json``: command, sessions, step times, data paths and
-    counts, members) is kept here for the report; what ran and what is current is the
-    runner's alone.
+    counts, members, the machine) is kept here for the report; what ran and what is current
+    is the runner's alone.
 
     Returns:
         The report's Markdown.
@@ -285,7 +287,7 @@ def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
                   "sessions": [*state.get("sessions", []), {"start": time.time()}],
                   "train": str(paths["train"]), "val": str(paths["val"]),
                   "test": str(paths.get("test", "")), "report_split": cfg.report_split,
-                  "members": ids})
+                  "members": ids, "machine": dataclasses.asdict(this_machine())})
     spans: dict[str, list[float]] = {}
 
     def on_done(stage: Any, started: float, seconds: float) -> None:

@@ -228,7 +228,7 @@ def subset_command(source: Path, count: int, out_dir: Path) -> None:
 
 def _warn_stale(cfg: Any) -> None:
     """Say which finished runs were trained with a config that no longer matches."""
-    from teachers.ablate.report import stale_runs
+    from teachers.ablate import stale_runs
 
     stale = stale_runs(cfg, Path(cfg.workdir))
     if stale:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -69,27 +70,69 @@ def draw(make: Any, *args: Any, **kwargs: Any) -> bytes:
         return _png(make(*args, **kwargs))
 
 
-def training_curves(curves: Sequence[Any], colors: Mapping[str, str]) -> Any:
-    """Train loss terms and val minFDE1/6, brier-minFDE6 per epoch, one line per run."""
+@dataclass(frozen=True)
+class CurvePanel:
+    """One panel of :func:`training_curves`.
+
+    Attributes:
+        column: The ``metrics.csv`` column drawn (e.g. ``val_brier_min_fde_6``).
+        title: The panel's title.
+        ylabel: Its y axis label.
+    """
+
+    column: str
+    title: str
+    ylabel: str
+
+
+def curve_panels(curves: Sequence[Any]) -> list[CurvePanel]:
+    """The default panels: every train loss term, then val minFDE1/6 and brier-minFDE6."""
     columns = sorted({c for run in curves for c in run.columns if c.startswith("train_")})
     columns += [c for c in ("val_min_fde_1", "val_min_fde_6", "val_brier_min_fde_6")
                 if any(c in run.columns for run in curves)]
-    cols = 4
-    rows = max(1, -(-len(columns) // cols))
-    fig, axes = _figure(rows, cols, 11.0, 2.4 * rows)
-    for ax, column in zip(axes.flat, columns, strict=False):
+    return [CurvePanel(c, c.replace("_", " "), "m" if c.startswith("val_") else "loss")
+            for c in columns]
+
+
+def training_curves(curves: Sequence[Any], colors: Mapping[str, str],
+                    panels: Sequence[CurvePanel] | None = None,
+                    marks: Mapping[str, Sequence[int]] | None = None,
+                    panel_in: tuple[float, float] = (2.75, 2.4), per_row: int = 4) -> Any:
+    """Curves per epoch, one line per run, one panel per column, ``per_row`` panels a row.
+
+    Args:
+        curves: One run each (``name``, ``role``, ``epochs``, ``columns``, as
+            :class:`teachers.report.inputs.RunCurves`). ``role`` ``"student"``: a bold line with
+            dots; ``"mean"`` (a mean over runs): a plain line; else a thin line with dots.
+        colors: Run name -> colour.
+        panels: The panels (default :func:`curve_panels`: train loss terms and val metrics).
+        marks: Run name -> epochs (as in ``epochs``) to mark with a dot, e.g. best epochs.
+        panel_in: Width and height of one panel, inches.
+        per_row: Panels per row.
+    """
+    panels = curve_panels(curves) if panels is None else list(panels)
+    rows = max(1, -(-len(panels) // per_row))
+    fig, axes = _figure(rows, per_row, panel_in[0] * per_row, panel_in[1] * rows)
+    for ax, panel in zip(axes.flat, panels, strict=False):
         for run in curves:
-            if column not in run.columns:
+            if panel.column not in run.columns:
                 continue
             student = run.role == "student"
-            ax.plot(run.epochs, run.columns[column], "o-" if student else ".-",
-                    color=colors.get(run.name, "#444444"), lw=2.0 if student else 1.0,
+            color = colors.get(run.name, "#444444")
+            values = run.columns[panel.column]
+            style = "o-" if student else ("-" if run.role == "mean" else ".-")
+            ax.plot(run.epochs, values, style, color=color, lw=2.0 if student else 1.0,
                     ms=3, label=run.name)
-        ax.set_title(column.replace("_", " "))
+            marked = [i for i, epoch in enumerate(run.epochs)
+                      if epoch in (marks or {}).get(run.name, ())]
+            if marked:
+                ax.plot([run.epochs[i] for i in marked], [values[i] for i in marked], "o",
+                        color=color, ms=4)
+        ax.set_title(panel.title)
         ax.set_xlabel("epoch")
-        ax.set_ylabel("m" if column.startswith("val_") else "loss")
+        ax.set_ylabel(panel.ylabel)
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(columns):]:
+    for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     if curves:
         axes.flat[0].legend(fontsize=6)
@@ -192,8 +235,20 @@ def teacher_distributions(spread_m: np.ndarray, inertia_m2: np.ndarray | None,
     return fig
 
 
-def inconsistency(curves: Mapping[str, Mapping[int, float]], colors: Mapping[str, str]) -> Any:
-    """Fig. 4: temporal inconsistency (m) against the shift s, one line per model."""
+def inconsistency(curves: Mapping[str, Mapping[int, float]], colors: Mapping[str, str],
+                  spread: Mapping[str, Mapping[int, float]] | None = None,
+                  styles: Mapping[str, str] | None = None,
+                  title: str = "Fig. 4: inconsistency against the shift") -> Any:
+    """Fig. 4: temporal inconsistency (m) against the shift s, one line per model.
+
+    Args:
+        curves: Model -> shift s (frames) -> inconsistency, metres.
+        colors: Model -> colour.
+        spread: Model -> s -> its error bar (e.g. the std over seeds), metres; none drawn
+            without it.
+        styles: Model -> matplotlib format string (default ``"o-"``).
+        title: The figure's title.
+    """
     fig, axes = _figure(1, 1, 5.5, 3.8)
     ax = axes[0, 0]
     shifts: set[int] = set()
@@ -201,13 +256,18 @@ def inconsistency(curves: Mapping[str, Mapping[int, float]], colors: Mapping[str
         s = sorted(curve)
         shifts.update(s)
         color = colors.get(name, "#444444")
-        ax.plot(s, [curve[k] for k in s], "o-", ms=4, color=color,
-                lw=2.0 if color == STUDENT_COLOR else 1.2, label=name)
+        style = (styles or {}).get(name, "o-")
+        lw = 2.0 if color == STUDENT_COLOR else 1.2
+        if spread is None:
+            ax.plot(s, [curve[k] for k in s], style, ms=4, color=color, lw=lw, label=name)
+        else:
+            ax.errorbar(s, [curve[k] for k in s], yerr=[spread[name][k] for k in s],
+                        fmt=style, ms=4, color=color, lw=lw, capsize=3, label=name)
     ax.set_xticks(sorted(shifts))
     ax.set_xlabel("time shift s (frames)")
     ax.set_ylabel("temporal inconsistency, L2 (m)")
     ax.set_ylim(bottom=0)
-    ax.set_title("Fig. 4: inconsistency against the shift")
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6)
     return fig

@@ -1,0 +1,84 @@
+"""The report's tables from specs, and its figures (teachers.ablate.render)."""
+
+from pathlib import Path
+
+from teachers.ablate import AblationConfig, DataSpec, EnsembleSpec, Outcome, plan_runs
+from teachers.ablate.render import (
+    MetricTable,
+    TableRow,
+    plot_curves,
+    plot_inconsistency,
+    render_table,
+    table_specs,
+)
+from teachers.metrics.names import MIN_FDE_1, MIN_FDE_6
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _result(fde1: float, fde6: float, wall_s: float = 10.0) -> dict:
+    return {"metrics": {MIN_FDE_1: fde1, MIN_FDE_6: fde6}, "train_s": wall_s, "eval_s": 0.0}
+
+
+def test_a_table_renders_means_deltas_counts_and_unfinished_rows() -> None:
+    columns = ((MIN_FDE_1, "minFDE1"), (MIN_FDE_6, "minFDE6"))
+    ref = (_result(2.0, 1.0), _result(2.0, 1.0))
+    table = MetricTable(
+        "## T", ("row", "flag"),
+        (TableRow(("ref", "no"), ref, 2),
+         TableRow(("new", "yes"), (_result(1.0, 0.5, 20.0), _result(3.0, 0.5, 40.0)), 2),
+         TableRow(("gone", "yes"), (), 2)),
+        ref, notes="Reference row: ref.", footnote="That is all.", columns=columns,
+        count="seeds", wall=True)
+    assert render_table(table) == [
+        "## T", "", "Reference row: ref.", "",
+        "| row | flag | minFDE1 | minFDE6 | ΔminFDE1 | ΔminFDE6 | seeds | wall s/run |",
+        "|---|---|---|---|---|---|---|---|",
+        "| ref | no | 2.000 ± 0.000 | 1.000 ± 0.000 | +0.0% | +0.0% | 2/2 | 10 |",
+        "| new | yes | 2.000 ± 1.414 | 0.500 ± 0.000 | +0.0% | -50.0% | 2/2 | 30 |",
+        "| gone | yes | not finished | — | — | — | 0/2 | — |",
+        "", "That is all."]
+
+
+def test_a_table_without_counts_or_reference() -> None:
+    table = MetricTable("### U", ("model",), (TableRow(("one",), (_result(1.0, 2.0),)),
+                                              TableRow(("none",), ())), (),
+                        columns=((MIN_FDE_6, "minFDE6"),), deltas=((MIN_FDE_6, "Δ"),))
+    assert render_table(table)[2:] == ["| model | minFDE6 | Δ |", "|---|---|---|",
+                                       "| one | 2.000 | — |", "| none | not finished | — |"]
+
+
+def _small() -> AblationConfig:
+    return AblationConfig(data=DataSpec(train="t", val="v"), seeds=(0, 1, 2),
+                          ensemble=EnsembleSpec(seeds=(0, 1), lrs=(1e-3,), members=2),
+                          member_numbers=(1, 2), base={"model": {"backbone": "vectornet"}})
+
+
+def test_the_study_has_one_spec_per_table() -> None:
+    cfg = _small()
+    specs = table_specs(cfg, Outcome({}, {}, {}, {}, {}))
+    assert [s.heading.split(":")[0] for s in specs] == [
+        "## Table 3", "### Table 3 on the intersection windows alone", "## Table 4",
+        "## Teacher number J", "### Teacher number J on the intersection windows alone",
+        "## Ensemble size N (teachers used directly as predictions)",
+        "### Ensemble size N on the intersection windows alone",
+        "## Table 5", "## Ensemble vs its best member vs the student"]
+    assert all(not row.results for spec in specs for row in spec.rows)
+
+
+def test_figures_of_finished_runs(tmp_path: Path) -> None:
+    cfg = _small()
+    _, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    runs = {}
+    for (_, seed), run_id in index.items():
+        runs[run_id] = {"inconsistency": {"1": 0.5 + seed, "2": 0.7}, "best_epoch": seed % 2,
+                        "curves": {"val_brier_min_fde_6": [3.0, 2.0 + seed]}}
+    outcome = Outcome(runs, index, {}, {}, {})
+    assert plot_inconsistency(outcome, cfg, tmp_path / "a" / "fig4.png")
+    assert plot_curves(outcome, cfg, tmp_path / "a" / "curves.png")
+    assert (tmp_path / "a" / "fig4.png").read_bytes()[:8] == PNG
+    assert (tmp_path / "a" / "curves.png").read_bytes()[:8] == PNG
+    empty = Outcome({}, index, {}, {}, {})
+    assert not plot_inconsistency(empty, cfg, tmp_path / "b.png")
+    assert not plot_curves(empty, cfg, tmp_path / "c.png")
+    assert not (tmp_path / "b.png").exists() and not (tmp_path / "c.png").exists()

@@ -1,0 +1,124 @@
+"""Hand-worked cases of the study's statistics and verdict rules (teachers.ablate.statistics)."""
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from teachers.ablate.statistics import (
+    NOT_MEASURED,
+    claim_verdict,
+    direction,
+    improvement,
+    judge_target,
+    mean_difference,
+    mean_std,
+    metric_stats,
+    relative_change_pct,
+)
+
+
+def _rows(*values: float) -> list[dict[str, dict[str, float]]]:
+    return [{"metrics": {"m": v}} for v in values]
+
+
+@pytest.mark.parametrize(("values", "expected"), [
+    ((1.0, 2.0, 3.0), (2.0, 1.0, 3)),
+    ((3.0, 5.0), (4.0, math.sqrt(2.0), 2)),
+    ((4.0,), (4.0, 0.0, 1)),                  # one value: no spread
+], ids=["three", "two", "one"])
+def test_mean_std(values: tuple[float, ...], expected: tuple[float, float, int]) -> None:
+    mean, std, count = mean_std(values)
+    assert (mean, std, count) == (pytest.approx(expected[0]), pytest.approx(expected[1]),
+                                  expected[2])
+
+
+def test_mean_std_of_nothing_is_nan() -> None:
+    mean, std, count = mean_std([])
+    assert math.isnan(mean) and math.isnan(std) and count == 0
+
+
+def test_metric_stats_skips_results_without_the_metric_and_reads_the_subset() -> None:
+    results = [{"metrics": {"m": 1.0}, "intersection": {"m": 10.0}},
+               {"metrics": {"m": 3.0}, "intersection": {}},
+               {"metrics": {}}]
+    assert metric_stats(results, "m") == (2.0, pytest.approx(math.sqrt(2.0)), 2)
+    assert metric_stats(results, "m", "intersection") == (10.0, 0.0, 1)
+
+
+@pytest.mark.parametrize(("value", "ref", "pct"), [
+    (0.9, 1.0, -10.0), (1.5, 1.0, 50.0), (1.0, 0.0, math.nan), (math.nan, 1.0, math.nan),
+], ids=["better", "worse", "zero-ref", "nan"])
+def test_relative_change_pct(value: float, ref: float, pct: float) -> None:
+    got = relative_change_pct(value, ref)
+    assert math.isnan(got) if math.isnan(pct) else got == pytest.approx(pct)
+
+
+@pytest.mark.parametrize(("value", "ref", "gain"), [
+    (0.9, 1.0, 0.1), (1.2, 1.0, -0.2), (1.0, 0.0, math.nan), (1.0, math.nan, math.nan),
+], ids=["better", "worse", "zero-ref", "nan"])
+def test_improvement(value: float, ref: float, gain: float) -> None:
+    got = improvement(value, ref)
+    assert math.isnan(got) if math.isnan(gain) else got == pytest.approx(gain)
+
+
+def test_mean_difference_hand_worked() -> None:
+    new, ref = _rows(1.0, 2.0, 3.0), _rows(3.0, 5.0)  # mean 2, std 1; mean 4, std sqrt(2)
+    diff, se = mean_difference(new, ref, "m")
+    assert diff == pytest.approx(2.0)
+    assert se == pytest.approx(math.sqrt(1 / 3 + 2 / 2))
+    # A single reference run takes the given spread of its kind as its std.
+    assert mean_difference(new, _rows(4.0), "m", ref_std=0.6)[1] == \
+        pytest.approx(math.sqrt(1 / 3 + 0.36))
+    assert mean_difference(new, _rows(4.0), "m")[1] == pytest.approx(math.sqrt(1 / 3))
+
+
+@given(st.lists(st.floats(0.0, 100.0), min_size=1, max_size=6),
+       st.lists(st.floats(0.0, 100.0), min_size=1, max_size=6))
+def test_mean_difference_is_antisymmetric(a: list[float], b: list[float]) -> None:
+    ab, se_ab = mean_difference(_rows(*a), _rows(*b), "m")
+    ba, se_ba = mean_difference(_rows(*b), _rows(*a), "m")
+    assert ab == pytest.approx(-ba, abs=1e-9)
+    assert se_ab == pytest.approx(se_ba)
+
+
+@pytest.mark.parametrize(("gain", "goal", "diff", "se", "word"), [
+    (0.10, 0.05, 0.2, 0.05, "**reproduces**"),
+    (0.10, 0.05, 0.2, 0.15, "**within noise**"),   # 0.2 <= 2 x 0.15
+    (0.02, 0.05, 0.04, 0.01, "**does not reproduce**"),
+    (0.10, 0.05, 0.2, 0.0, "(single runs, no error bar)"),
+    (math.nan, 0.05, math.nan, 0.0, NOT_MEASURED),
+], ids=["met", "noise", "short", "single", "missing"])
+def test_judge_target_needs_twice_the_standard_error(gain: float, goal: float, diff: float,
+                                                     se: float, word: str) -> None:
+    assert word in judge_target(gain, goal, diff, se)
+
+
+@pytest.mark.parametrize(("new", "ref", "side"), [
+    ((1.0, 2.0, 3.0), (3.0, 5.0), "within noise"),   # diff 2, se sqrt(4/3) = 1.155: 2 <= 2.31
+    ((1.0, 1.1, 0.9), (3.0, 3.2), "better"),          # diff 2.05, se 0.13
+    ((3.0, 3.2), (1.0, 1.1, 0.9), "worse"),
+    ((2.0,), (3.0,), "better"),                        # single runs, no spread: the sign
+    ((2.0,), (2.0,), "within noise"),
+], ids=["noise", "better", "worse", "single", "equal"])
+def test_a_claim_counts_only_beyond_twice_the_standard_error(
+        new: tuple[float, ...], ref: tuple[float, ...], side: str) -> None:
+    assert direction(_rows(*new), _rows(*ref), "m")[0] == side
+
+
+def test_direction_of_nothing_is_within_noise() -> None:
+    assert direction([], _rows(1.0), "m")[0] == "within noise"
+
+
+@pytest.mark.parametrize(("directions", "word"), [
+    ({"minFDE6": "better", "minFDE1": "better"}, "**reproduces**"),
+    ({"minFDE6": "better", "minFDE1": "within noise"}, "**partly** (better on minFDE6 only"),
+    ({"minFDE6": "within noise", "minFDE1": "within noise"}, "**within noise**"),
+    ({"minFDE6": "worse", "minFDE1": "within noise"}, "**does not reproduce** (worse on minFDE6)"),
+    ({"minFDE6": "better", "minFDE1": "worse"},
+     "**mixed** (better on minFDE6, worse on minFDE1)"),
+    ({"minFDE6": "better"}, "**reproduces**"),
+], ids=["all", "partly", "noise", "worse", "mixed", "one"])
+def test_claim_verdict_table(directions: dict[str, str], word: str) -> None:
+    assert claim_verdict(directions).startswith(word)
