@@ -70,12 +70,12 @@ class OverlapConfig:
     min_overlap_s: float = 2.0
     max_scale_change: float = 0.1
     max_rmse_m: float = 0.1
-    max_relative_rmse: float = 0.1
+    max_relative_rmse: float = 0.003
     min_structure_m: float = 0.05
     min_path_m: float = 10.0
     min_speed_mps: float = 1.0
     min_speed_spread: float = 0.01
-    key_tolerance: float = 0.05
+    key_tolerance: float = 0.02
 
     def __post_init__(self) -> None:
         for name in ("min_overlap_s", "max_rmse_m", "max_relative_rmse", "key_tolerance"):
