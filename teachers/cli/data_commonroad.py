@@ -9,7 +9,14 @@ import click
 
 from teachers.cli.data_options import window_options
 from teachers.data.sources.base import WindowConfig, convert
-from teachers.data.sources.commonroad.adapter import CommonRoadAdapter, CommonRoadConfig, Split
+from teachers.data.formats.shards import load_scenarios
+from teachers.data.sources.commonroad.adapter import (
+    CommonRoadAdapter,
+    CommonRoadConfig,
+    Grouping,
+)
+from teachers.data.sources.splits import Split
+from teachers.report.makeup import format_makeup, split_makeup
 
 
 @click.command(name="commonroad")
@@ -26,7 +33,12 @@ from teachers.data.sources.commonroad.adapter import CommonRoadAdapter, CommonRo
               show_default=True, help="Fraction of groups held out as the test split (never "
               "used for a choice); 0: train/val only.")
 @click.option("--split-seed", type=int, default=0, show_default=True,
-              help="Seed of the group permutation.")
+              help="Seed of the group order.")
+@click.option("--grouping", type=click.Choice([g.value for g in Grouping]),
+              default=Grouping.VEHICLES.value, show_default=True,
+              help="What keeps files in one split: 'vehicles' joins files that share a vehicle "
+              "(found by its motion) and splits per site; 'name' groups by site and map number "
+              "only (earlier sets; leaks vehicles on NGSIM).")
 @window_options
 @click.option("--time-step-s", type=click.FloatRange(min=0.0, max=10.0), default=0.0,
               show_default=True, help="Override every file's timeStepSize, seconds (0: the "
@@ -41,14 +53,14 @@ from teachers.data.sources.commonroad.adapter import CommonRoadAdapter, CommonRo
 @click.option("--overwrite", is_flag=True, help="Replace a shard set made from other inputs "
               "or settings.")
 def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction: float,
-               test_fraction: float, split_seed: int, window: WindowConfig, time_step_s: float,
-               sample_rate_hz: float, shard_size: int, workers: int,
+               test_fraction: float, split_seed: int, grouping: str, window: WindowConfig,
+               time_step_s: float, sample_rate_hz: float, shard_size: int, workers: int,
                overwrite: bool) -> None:
     """Cut forecasting windows out of CommonRoad XML files or directories of them."""
     config = CommonRoadConfig(
         **dataclasses.asdict(window), split=Split(split), val_fraction=val_fraction,
-        test_fraction=test_fraction, split_seed=split_seed, time_step_s=time_step_s,
-        sample_rate_hz=sample_rate_hz)
+        test_fraction=test_fraction, split_seed=split_seed, grouping=Grouping(grouping),
+        time_step_s=time_step_s, sample_rate_hz=sample_rate_hz)
     adapter = CommonRoadAdapter(list(inputs), config, workers=workers)
     manifest = convert(adapter, out_dir, shard_size=shard_size, overwrite=overwrite)
     stats = adapter.stats
@@ -66,6 +78,15 @@ def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction
         click.echo(f"note: commonroad-io warned {stats.library_warnings} time(s) while reading "
                    f"{stats.library_files} file(s) (first: {stats.library_first}); the messages "
                    "are in the log at DEBUG level")
+    joined = [c for c in adapter.components if len(c.groups) > 1]
+    if joined:
+        click.echo(f"groups: {len(adapter.groups)} file group(s) in {len(adapter.components)} "
+                   f"split unit(s); {len(joined)} join groups that share vehicles "
+                   f"({sum(c.shared_tracks for c in joined)} shared track(s)):")
+        for c in joined:
+            click.echo(f"  {c.split.value:5s} {' + '.join(c.groups)} ({c.shared_tracks} shared, "
+                       f"{c.windows} windows)")
+    click.echo(format_makeup(split_makeup(load_scenarios(out_dir)), f"split {split}"))
     if stats.files_without_windows:
         click.echo(f"note: {len(stats.files_without_windows)} file(s) gave no window (tracks "
                    f"shorter than {config.window_steps} steps)")

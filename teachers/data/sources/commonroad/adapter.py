@@ -13,12 +13,17 @@ agent first, then by obstacle id. Lanes are those whose centerline passes within
 away are dropped.
 
 Splits. Files that share site and map number (``USA_US101-22`` of ``USA_US101-22_1_T-1.xml``)
-cut overlapping time windows of one recording, so train/val/test is split by that *group*: the
-sorted groups of all inputs are permuted with ``split_seed``, the first
-``round(val_fraction * groups)`` are validation, the next ``round(test_fraction * groups)`` are
-test (held out from every choice) and the rest train (at least one group in each split whose
-fraction is in (0, 1), where there are enough groups). The assignment depends on the set of
-input groups and is stored in the config.
+cut overlapping time windows of one recording, and files of other map numbers can be
+overlapping map sections of it that hold the same vehicles at the same moments. By default
+(``grouping`` vehicles) such files are joined into one group: name groups, plus every pair of
+files that share a vehicle by its motion (:mod:`teachers.data.sources.commonroad.groups`,
+reading all input files once, cached); the groups are split per site, each site giving each
+split its fraction of its windows (:func:`teachers.data.sources.splits.assign_stratified`,
+seeded by ``split_seed``). ``grouping`` name keeps the earlier split by name groups alone: the
+sorted groups are permuted with ``split_seed``, the first ``round(val_fraction * groups)`` are
+validation, the next ``round(test_fraction * groups)`` test, the rest train. Either way the
+assignment depends only on the input files and the settings, not on the split imported, and
+it is stored in the config (the manifest), with the joined groups and their shared tracks.
 
 A file without any dynamic obstacle of a focal type is an :class:`EmptyInputError`. A file
 whose vehicles are all shorter than a window gives no windows, which is common in real data
@@ -28,6 +33,7 @@ that gives no window at all is a :class:`TrackTooShortError`.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import functools
 import logging
@@ -42,6 +48,15 @@ import numpy as np
 from teachers.data.formats.scenario import OBJECT_TYPES, Scenario
 from teachers.data.sources.base import SourceAdapter, WindowConfig
 from teachers.data.sources.commonroad.reader import CommonRoadFile, read_commonroad_file
+from teachers.data.sources.commonroad.groups import (
+    Component,
+    analyse_files,
+    file_group,
+    file_groups,
+    window_starts,
+)
+from teachers.data.sources.overlap import OverlapConfig
+from teachers.data.sources.splits import Split
 from teachers.errors import (
     ConfigError,
     DuplicateIdError,
@@ -56,13 +71,17 @@ logger = logging.getLogger(__name__)
 FOCAL_OBJECT_TYPES: tuple[str, ...] = ("vehicle", "bus", "truck", "motorcyclist")
 
 
-class Split(enum.Enum):
-    """Which files an import converts."""
+class Grouping(enum.Enum):
+    """What keeps files together in one split.
 
-    ALL = "all"
-    TRAIN = "train"
-    VAL = "val"
-    TEST = "test"
+    ``VEHICLES`` (the default): files of one site and map number, joined with every file that
+    shares a vehicle with them (:mod:`teachers.data.sources.overlap`), split per site.
+    ``NAME``: site and map number only, one permutation of all groups (sets made before
+    shared vehicles were looked for; on NGSIM it puts the same vehicles into train and test).
+    """
+
+    VEHICLES = "vehicles"
+    NAME = "name"
 
 
 @dataclass(frozen=True)
@@ -75,6 +94,8 @@ class CommonRoadConfig(WindowConfig):
         test_fraction: Fraction of groups that form the held-out test split, in [0, 1]
             (0: no test split, the assignment made before test splits existed).
         split_seed: Seed of the group permutation.
+        grouping: What keeps files together in one split (:class:`Grouping`).
+        overlap: When two tracks of two files are one vehicle (``grouping`` vehicles).
         focal_types: Object types that can be focal (entries of ``OBJECT_TYPES``).
         time_step_s: Override of every file's stated ``timeStepSize``, seconds (0: the
             file's own, after checking it against the recorded motion, see
@@ -87,6 +108,8 @@ class CommonRoadConfig(WindowConfig):
     val_fraction: float = 0.2
     test_fraction: float = 0.0
     split_seed: int = 0
+    grouping: Grouping = Grouping.VEHICLES
+    overlap: OverlapConfig = OverlapConfig()
     focal_types: tuple[str, ...] = FOCAL_OBJECT_TYPES
     time_step_s: float = 0.0
     sample_rate_hz: float = 10.0
@@ -107,6 +130,9 @@ class CommonRoadConfig(WindowConfig):
         if not isinstance(self.split, Split):
             raise ConfigError(f"commonroad config: split={self.split!r}, expected one of "
                               f"{[s.value for s in Split]}")
+        if not isinstance(self.grouping, Grouping):
+            raise ConfigError(f"commonroad config: grouping={self.grouping!r}, expected one "
+                              f"of {[g.value for g in Grouping]}")
         if not (math.isfinite(self.time_step_s) and 0.0 <= self.time_step_s <= 10.0):
             raise ConfigError(f"commonroad config: time_step_s={self.time_step_s}, expected 0 "
                               "(the file's) or a time step in (0, 10] seconds")
@@ -120,15 +146,6 @@ class CommonRoadConfig(WindowConfig):
 
 
 # ----------------------------------------------------------------------------- pure helpers
-
-
-def file_group(path: Path) -> str:
-    """Site and map number of a CommonRoad file: its stem up to the second underscore.
-
-    ``USA_US101-22_1_T-1.xml`` -> ``USA_US101-22``; a stem with fewer underscores is its own
-    group.
-    """
-    return "_".join(path.stem.split("_")[:2])
 
 
 def assign_groups(groups: Iterable[str], val_fraction: float, seed: int,
@@ -164,26 +181,6 @@ def assign_groups(groups: Iterable[str], val_fraction: float, seed: int,
     return {g: Split.VAL if g in val else Split.TEST if g in test else Split.TRAIN
             for g in ordered}
 
-
-def window_starts(valid: np.ndarray, window_steps: int, stride_steps: int) -> np.ndarray:
-    """Start indices of the windows of one track.
-
-    Args:
-        valid: ``[W]`` bool observation mask.
-        window_steps: W, steps every window needs, all valid.
-        stride_steps: Steps between consecutive starts within one valid run.
-
-    Returns:
-        ``[K]`` int64 indices into ``valid``, ascending; each run of ``R >= W`` valid steps
-        starting at ``a`` contributes ``a, a + stride, ...`` while the window fits the run.
-    """
-    padded = np.concatenate([[False], np.asarray(valid, bool), [False]])
-    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
-    starts: list[np.ndarray] = []
-    for run_start, run_end in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
-        if run_end - run_start >= window_steps:
-            starts.append(np.arange(run_start, run_end - window_steps + 1, stride_steps))
-    return np.concatenate(starts).astype(np.int64) if starts else np.zeros(0, np.int64)
 
 def file_windows(record: CommonRoadFile, config: CommonRoadConfig) -> list[Scenario]:
     """Cut one file's forecasting windows.
@@ -344,9 +341,21 @@ class CommonRoadAdapter(SourceAdapter):
         self.workers = workers
         self.stats = ImportStats()
         self.all_files = discover_files(inputs)
-        self.groups = assign_groups((file_group(p) for p in self.all_files),
-                                    self.cfg.val_fraction, self.cfg.split_seed,
-                                    self.cfg.test_fraction)
+        #: Components of files kept in one split (``grouping`` vehicles and a split chosen).
+        self.components: list[Component] = []
+        if self.cfg.grouping is Grouping.NAME or self.cfg.split is Split.ALL:
+            self.groups = assign_groups((file_group(p) for p in self.all_files),
+                                        self.cfg.val_fraction, self.cfg.split_seed,
+                                        self.cfg.test_fraction)
+        else:
+            analysis = analyse_files(
+                self.all_files, time_step_s=self.cfg.time_step_s,
+                sample_rate_hz=self.cfg.sample_rate_hz, focal_types=self.cfg.focal_types,
+                window_steps=self.cfg.window_steps, stride_steps=self.cfg.stride_steps,
+                overlap=self.cfg.overlap, workers=workers)
+            self.components = file_groups(self.all_files, analysis, self.cfg.val_fraction,
+                                          self.cfg.test_fraction, self.cfg.split_seed)
+            self.groups = {g: c.split for c in self.components for g in c.groups}
         self._files = [p for p in self.all_files if self.cfg.split is Split.ALL
                        or self.groups[file_group(p)] is self.cfg.split]
         if not self._files:
@@ -379,6 +388,11 @@ class CommonRoadAdapter(SourceAdapter):
             **({"test_fraction": cfg.test_fraction,
                 "test_groups": sorted(g for g, s in self.groups.items() if s is Split.TEST)}
                if cfg.test_fraction > 0 else {}),
+            # shared vehicles join groups since 2026-12-23: the components and what joined them
+            **({"grouping": cfg.grouping.value,
+                "components": [c.to_json() for c in self.components if len(c.groups) > 1],
+                "overlap": dataclasses.asdict(cfg.overlap)}
+               if self.components else {}),
             # only where set, so sets made before these options existed stay up to date
             **({"time_step_s": cfg.time_step_s} if cfg.time_step_s > 0 else {}),
             **({"sample_rate_hz": cfg.sample_rate_hz} if cfg.sample_rate_hz != 10.0 else {}),
