@@ -25,28 +25,40 @@ from teachers.data.formats.shards import atomic_write_bytes, atomic_write_json
 from teachers.data.view.dataset import FeatureStore, build_feature_store
 from teachers.data.view.features import FeatureConfig, to_source
 from teachers.errors import NoFutureError
+from teachers.metrics import scoring
 from teachers.metrics.consistency import temporal_inconsistency
 from teachers.metrics.displacement import reported_top_ks
 from teachers.metrics.horizons import horizon_steps, metrics_at_horizons
+from teachers.metrics.names import (
+    BRIER_MIN_FDE_6,
+    MIN_ADE_1,
+    MIN_ADE_6,
+    MIN_FDE_1,
+    MIN_FDE_6,
+    MR_1,
+    MR_6,
+    inconsistency_key,
+)
 from teachers.models.inference import predict_store
 from teachers.models.misc import MISCModel
-from teachers.train.validate import displacement_metrics
+from teachers.train.val_metrics import metrics_of_predictions
 
-METRIC_ORDER = ("min_ade_1", "min_fde_1", "mr_1", "min_ade_6", "min_fde_6", "mr_6",
-                "brier_min_fde_6")
+METRIC_ORDER = (MIN_ADE_1, MIN_FDE_1, MR_1, MIN_ADE_6, MIN_FDE_6, MR_6, BRIER_MIN_FDE_6)
 #: Metrics shown per horizon (``min_fde_6@3s`` ...) in the Markdown table; metrics.json has all.
-HORIZON_COLUMNS = ("min_ade_6", "min_fde_6", "mr_6")
+HORIZON_COLUMNS = (MIN_ADE_6, MIN_FDE_6, MR_6)
 #: Waymo Open Motion's reporting horizons, seconds, used by default on WOMD scenarios.
 WOMD_HORIZONS_S = (3.0, 5.0, 8.0)
 
 
-def inconsistency_curve(model: MISCModel, scenarios: list[Scenario], features: FeatureConfig,
-                        max_shift: int, batch_size: int = 64,
-                        device: torch.device | str = "cpu") -> dict[int, float]:
-    """Temporal inconsistency (m) for shifts s = 1..max_shift (the paper's Fig. 4).
+def inconsistency_curve_of_model(model: MISCModel, scenarios: list[Scenario],
+                                 features: FeatureConfig, max_shift: int, batch_size: int = 64,
+                                 device: torch.device | str = "cpu") -> dict[int, float]:
+    """Temporal inconsistency (m) of ``model`` for shifts s = 1..max_shift (the paper's Fig. 4).
 
-    Scenarios whose shifted window is not observed at its last history step are skipped for
-    that s.
+    Runs the model on the reference window and on each shifted window of ``scenarios``;
+    scenarios whose shifted window is not observed at its last history step are skipped for
+    that s (the pure curve of given predictions is
+    :func:`teachers.metrics.consistency.inconsistency_curve_from_predictions`).
     """
     curve: dict[int, float] = {}
     ref_pred: np.ndarray | None = None
@@ -111,7 +123,7 @@ def targets_as_predictions(path: Path, store: FeatureStore, max_targets: int,
     steps = store.arrays["future_xy_m"].shape[1]
     targets = load_targets(path, store.scenario_ids, steps, max_targets)
     xy, conf, mask = targets.teacher_xy_m, targets.teacher_conf, targets.teacher_mask
-    best = np.argmax(np.where(mask, conf, -1.0), axis=1)
+    best = scoring.top_k_modes(conf, 1, mask)[:, 0]  # the most confident real target
     filler = xy[np.arange(len(xy)), best]
     xy = np.where(mask[:, :, None, None], xy, filler[:, None])
     conf = np.where(mask, conf, 0.0)
@@ -182,12 +194,12 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         model, cfg = model_from_checkpoint(path, device)
         store = build_feature_store(scenarios, cfg.features, total=len(scenarios))
         pred, probs = predict_store(model, store, device=device)
-        row = displacement_metrics(pred, probs, store)
+        row = metrics_of_predictions(pred, probs, store)
         row.update(at_horizons(pred, probs, store))
         if max_shift:
-            for shift, value in inconsistency_curve(model, scenarios, cfg.features, max_shift,
-                                                    device=device).items():
-                row[f"inconsistency_s{shift}"] = value
+            for shift, value in inconsistency_curve_of_model(model, scenarios, cfg.features,
+                                                             max_shift, device=device).items():
+                row[inconsistency_key(shift)] = value
         name = names[index] if names else (path.parent.name if path.name == "best.pt"
                                            else path.stem)
         rows[name if name not in rows else f"{name}-{index}"] = row
@@ -201,7 +213,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         xy, conf = targets_as_predictions(path, store, num_targets_of(path))
         index = len(checkpoints) + offset
         name = names[index] if names and index < len(names) else f"ensemble ({path.name})"
-        rows[name] = {**displacement_metrics(xy, conf, store), **at_horizons(xy, conf, store)}
+        rows[name] = {**metrics_of_predictions(xy, conf, store), **at_horizons(xy, conf, store)}
     return write_report(out_dir, rows, {"shards": str(shards), "num_scenarios": len(scenarios),
                                         "checkpoints": [str(p) for p in checkpoints],
                                         "targets": [str(p) for p in targets or []]})

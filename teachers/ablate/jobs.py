@@ -22,6 +22,7 @@ import numpy as np
 from teachers.config import build_dataclass
 from teachers.data.formats.shards import atomic_write_json, config_hash
 from teachers.errors import ConfigError
+from teachers.metrics.names import BRIER_MARGIN_6, BRIER_MIN_FDE_6, MIN_FDE_1, MIN_FDE_6
 
 RESULT_NAME = "result.json"
 
@@ -34,26 +35,25 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, 
     position or ground-truth future within
     :data:`~teachers.metrics.subsets.DEFAULT_INTERSECTION_RADIUS_M` of a junction lane.
     """
-    from teachers.metrics.displacement import reported_top_ks, summarize
+    from teachers.metrics.displacement import reported_metrics
+    from teachers.metrics.scoring import has_final_step
     from teachers.metrics.subsets import near_intersection
 
     arrays = store.arrays
-    gt = arrays["future_xy_m"].astype(np.float64)
+    gt = arrays["future_xy_m"]
     valid = arrays["future_valid"]
 
     def metrics(keep: np.ndarray) -> dict[str, float]:
-        top_ks = reported_top_ks(pred.shape[1])
-        out = {k: float(v) for k, v in summarize(
-            pred[keep].astype(np.float64), gt[keep], probs[keep].astype(np.float64),
-            valid[keep], top_ks=top_ks).items()}
-        if "brier_min_fde_6" in out:
-            out["brier_margin_6"] = out["brier_min_fde_6"] - out["min_fde_6"]
+        out = reported_metrics(pred[keep], gt[keep], probs[keep], valid[keep])
+        if BRIER_MIN_FDE_6 in out:
+            out[BRIER_MARGIN_6] = out[BRIER_MIN_FDE_6] - out[MIN_FDE_6]
         return out
 
     path = np.concatenate([arrays["agent_xy_m"][:, 0, -1:], arrays["future_xy_m"]], axis=1)
     path_valid = np.concatenate([arrays["agent_valid"][:, 0, -1:], valid], axis=1)
     inter = near_intersection(arrays["lane_xy_m"], arrays["lane_valid"],
-                              arrays["lane_is_intersection"], path, path_valid) & valid[:, -1]
+                              arrays["lane_is_intersection"], path, path_valid) & \
+        has_final_step(valid)
     result: dict[str, Any] = {"metrics": metrics(np.ones(len(gt), bool)),
                               "num_scenarios": len(gt), "num_intersection": int(inter.sum())}
     if inter.any():
@@ -76,7 +76,7 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
     """
     from teachers.data.formats.shards import load_scenarios
     from teachers.data.view.dataset import build_feature_store
-    from teachers.evaluate import inconsistency_curve
+    from teachers.evaluate import inconsistency_curve_of_model
     from teachers.models.inference import predict_store
     from teachers.train.checkpoint import model_from_checkpoint
 
@@ -91,7 +91,7 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
     curve: dict[int, float] = {}
     if max_shift:
         subset = scenarios[:incons_limit] if incons_limit else scenarios
-        curve = inconsistency_curve(model, subset, train_cfg.features, max_shift)
+        curve = inconsistency_curve_of_model(model, subset, train_cfg.features, max_shift)
     out["inconsistency"] = {str(k): v for k, v in curve.items()}
     out["inconsistency_split"] = splits[-1][0]
     return out
@@ -109,7 +109,7 @@ def _curves(run_dir: Path) -> dict[str, list[float]]:
     if not path.exists():
         return {}
     rows = list(csv.DictReader(path.open()))
-    keys = ("val_brier_min_fde_6", "val_min_fde_6", "val_min_fde_1", "train_total")
+    keys = (*(f"val_{key}" for key in (BRIER_MIN_FDE_6, MIN_FDE_6, MIN_FDE_1)), "train_total")
     return {k: [float(r[k]) for r in rows if r.get(k)] for k in keys if rows and k in rows[0]}
 
 

@@ -20,7 +20,7 @@ from teachers.losses.consistency import MATCHING_STRATEGIES, MatchingStrategy, m
 from teachers.losses.wta import Similarity
 
 __all__ = [
-    "inconsistency_curve",
+    "inconsistency_curve_from_predictions",
     "temporal_inconsistency",
     "temporal_inconsistency_per_scenario",
 ]
@@ -124,13 +124,17 @@ def temporal_inconsistency(
     )
 
 
-def inconsistency_curve(
+def inconsistency_curve_from_predictions(
     preds_by_shift: Mapping[int, np.ndarray],
     base_xy: np.ndarray,
     matching: MatchingStrategy = "bidirectional",
     similarity: Similarity = "fde",
 ) -> dict[int, float]:
-    """Temporal inconsistency as a function of the shift ``s`` (the paper's Fig. 4).
+    """Temporal inconsistency as a function of the shift ``s``, from given predictions (Fig. 4).
+
+    Pure: the predictions of every shifted window are given. The evaluation's curve, which
+    runs a model on each shifted window and skips scenarios unobserved at that shift, is
+    :func:`teachers.evaluate.inconsistency_curve_of_model`.
 
     Args:
         preds_by_shift: ``{s: [S, K, T, 2]}`` predictions of the window shifted by ``s``

@@ -3,10 +3,11 @@
 Shapes: ``S`` scenarios, ``K`` modes, ``T`` future steps, xy in metres; ``probs [S, K]`` are
 mode probabilities (non-negative, each row summing to 1).
 
-Argoverse conventions, followed throughout:
+Argoverse conventions, followed throughout; which modes count and which is best is decided by
+the scoring kernel :mod:`teachers.metrics.scoring` (its docstring states the tie-breaks):
 
-* The top ``k`` modes are the ``k`` most probable (stable sort: ties keep the given order);
-  without ``probs`` the modes are taken in their given order, assumed sorted by confidence.
+* The top ``k`` modes are the ``k`` most probable (ties keep the given order); without
+  ``probs`` the modes are taken in their given order, assumed sorted by confidence.
   ``top_k = 1`` therefore scores the most probable mode.
 * The best mode is the one with the lowest FDE among the top ``k`` (ties go to the more
   probable mode). minADE is, by default, the ADE **of that mode** (as in the Argoverse
@@ -28,9 +29,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from teachers.errors import MetricInputError
-
-PROB_SUM_ATOL = 1e-5
-"""Tolerance on ``|sum(probs) - 1|`` per scenario."""
+from teachers.metrics.names import brier_min_fde_key, min_ade_key, min_fde_key, miss_rate_key
+from teachers.metrics.scoring import (
+    best_mode,
+    brier_terms,
+    check_probs,
+    check_step_valid,
+    has_final_step,
+    top_k_modes,
+)
 
 ARGOVERSE_MISS_THRESHOLD_M = 2.0
 
@@ -39,19 +46,18 @@ def reported_top_ks(num_modes: int) -> tuple[int, ...]:
     """The Argoverse ``k`` values (1 and 6) that a model of ``num_modes`` modes can report."""
     return tuple(k for k in (1, 6) if k <= num_modes)
 
+
 __all__ = [
     "ARGOVERSE_MISS_THRESHOLD_M",
-    "PROB_SUM_ATOL",
     "ade",
     "brier_min_fde",
     "check_trajectories",
-    "check_valid_mask",
     "fde",
     "miss_rate",
     "min_ade_fde",
+    "reported_metrics",
+    "reported_top_ks",
     "summarize",
-    "top_k_modes",
-    "validate_probs",
 ]
 
 
@@ -87,75 +93,9 @@ def check_trajectories(pred_xy: np.ndarray, gt_xy: np.ndarray) -> tuple[np.ndarr
     return pred, gt
 
 
-def validate_probs(
-    probs: np.ndarray, num_scenarios: int, num_modes: int, atol: float = PROB_SUM_ATOL
-) -> np.ndarray:
-    """Check mode probabilities: shape ``[S, K]``, finite, >= 0, rows summing to 1.
-
-    Args:
-        probs: ``[S, K]`` mode probabilities.
-        num_scenarios: Expected ``S``.
-        num_modes: Expected ``K``.
-        atol: Allowed ``|row sum - 1|``.
-
-    Returns:
-        ``probs`` as float64.
-
-    Raises:
-        MetricInputError: Naming the first offending scenario, with expected versus actual.
-    """
-    arr = np.asarray(probs, dtype=np.float64)
-    if arr.shape != (num_scenarios, num_modes):
-        raise MetricInputError(
-            f"probs: expected shape [S, K] = {(num_scenarios, num_modes)}, got {arr.shape}"
-        )
-    finite = np.isfinite(arr).all(axis=1)
-    if not finite.all():
-        raise MetricInputError(f"probs: scenario {int(np.argmin(finite))} has NaN/inf")
-    negative = (arr < 0).any(axis=1)
-    if negative.any():
-        first = int(np.argmax(negative))
-        raise MetricInputError(
-            f"probs: expected values >= 0, scenario {first} has min {arr[first].min():.6g}"
-        )
-    sums = arr.sum(axis=1)
-    off = np.abs(sums - 1.0) > atol
-    if off.any():
-        first = int(np.argmax(off))
-        raise MetricInputError(
-            f"probs: expected each scenario to sum to 1 (within {atol:g}), "
-            f"scenario {first} sums to {sums[first]:.6g}"
-        )
-    return arr
-
-
-def check_valid_mask(valid_mask: np.ndarray, num_scenarios: int, num_steps: int) -> np.ndarray:
-    """Check a ground-truth validity mask.
-
-    Args:
-        valid_mask: ``[S, T]`` bool.
-        num_scenarios: Expected ``S``.
-        num_steps: Expected ``T``.
-
-    Returns:
-        ``valid_mask`` as a bool array.
-
-    Raises:
-        MetricInputError: On a wrong shape or a non-boolean dtype.
-    """
-    mask = np.asarray(valid_mask)
-    if mask.shape != (num_scenarios, num_steps):
-        raise MetricInputError(
-            f"valid_mask: expected shape [S, T] = {(num_scenarios, num_steps)}, got {mask.shape}"
-        )
-    if mask.dtype != np.bool_:
-        raise MetricInputError(f"valid_mask: expected dtype bool, got {mask.dtype}")
-    return mask
-
-
 def _require_final_valid(valid_mask: np.ndarray | None) -> None:
-    if valid_mask is not None and not valid_mask[:, -1].all():
-        first = int(np.argmin(valid_mask[:, -1]))
+    if valid_mask is not None and not has_final_step(valid_mask).all():
+        first = int(np.argmin(has_final_step(valid_mask)))
         raise MetricInputError(
             f"gt_xy: FDE needs a valid final step, scenario {first} has it masked "
             "(summarize() excludes such scenarios)"
@@ -187,7 +127,7 @@ def ade(
     dist = _distances(pred, gt)
     if valid_mask is None:
         return dist.mean(axis=-1)
-    mask = check_valid_mask(valid_mask, pred.shape[0], pred.shape[2])
+    mask = check_step_valid(valid_mask, pred.shape[0], pred.shape[2])
     count = mask.sum(axis=1)
     if (count == 0).any():
         raise MetricInputError(
@@ -214,34 +154,8 @@ def fde(
     """
     pred, gt = check_trajectories(pred_xy, gt_xy)
     if valid_mask is not None:
-        _require_final_valid(check_valid_mask(valid_mask, pred.shape[0], pred.shape[2]))
+        _require_final_valid(check_step_valid(valid_mask, pred.shape[0], pred.shape[2]))
     return np.linalg.norm(pred[:, :, -1] - gt[:, None, -1], axis=-1)
-
-
-def top_k_modes(
-    probs: np.ndarray | None, num_scenarios: int, num_modes: int, top_k: int
-) -> np.ndarray:
-    """Indices of the ``top_k`` most probable modes, most probable first.
-
-    Args:
-        probs: ``[S, K]`` validated probabilities, or None (modes in their given order).
-        num_scenarios: ``S``.
-        num_modes: ``K``.
-        top_k: Number of modes to keep, ``1 <= top_k <= K``.
-
-    Returns:
-        ``[S, top_k]`` int mode indices.
-
-    Raises:
-        MetricInputError: If ``top_k`` is out of range.
-    """
-    if isinstance(top_k, bool) or not isinstance(top_k, int | np.integer):
-        raise MetricInputError(f"top_k: expected an int, got {type(top_k).__name__}")
-    if not 1 <= top_k <= num_modes:
-        raise MetricInputError(f"top_k: expected 1 <= top_k <= K = {num_modes}, got {top_k}")
-    if probs is None:
-        return np.broadcast_to(np.arange(top_k), (num_scenarios, top_k))
-    return np.argsort(-probs, axis=1, kind="stable")[:, :top_k]
 
 
 def _best_of_top_k(
@@ -251,17 +165,15 @@ def _best_of_top_k(
     top_k: int,
     valid_mask: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Shared core: ``(ade [S, k], fde [S, k], top [S, k], best [S])`` over the top-k modes."""
+    """``(ade [S, K], fde [S, K], top [S, k], best [S])``: the kernel's top k and best by FDE."""
     pred, gt = check_trajectories(pred_xy, gt_xy)
     num, modes, _, _ = pred.shape
-    if probs is not None:
-        probs = validate_probs(probs, num, modes)
-    top = top_k_modes(probs, num, modes, top_k)
-    rows = np.arange(num)[:, None]
-    ade_top = ade(pred, gt, valid_mask)[rows, top]
-    fde_top = fde(pred, gt, valid_mask)[rows, top]
-    best = np.argmin(fde_top, axis=1)  # first minimum = the more probable mode on ties
-    return ade_top, fde_top, top, best
+    # without probabilities every mode is equally probable: the top k in their given order
+    order = np.zeros((num, modes)) if probs is None else check_probs(probs, num, modes)
+    top = top_k_modes(order, top_k)
+    ade_all = ade(pred, gt, valid_mask)
+    fde_all = fde(pred, gt, valid_mask)
+    return ade_all, fde_all, top, best_mode(fde_all, top)
 
 
 def min_ade_fde(
@@ -287,10 +199,11 @@ def min_ade_fde(
     Returns:
         ``(min_ade [S], min_fde [S])`` in metres.
     """
-    ade_top, fde_top, _, best = _best_of_top_k(pred_xy, gt_xy, probs, top_k, valid_mask)
-    rows = np.arange(ade_top.shape[0])
-    min_ade = ade_top[rows, best] if ade_of_best_fde else ade_top.min(axis=1)
-    return min_ade, fde_top[rows, best]
+    ade_all, fde_all, top, best = _best_of_top_k(pred_xy, gt_xy, probs, top_k, valid_mask)
+    rows = np.arange(ade_all.shape[0])
+    min_ade = (ade_all[rows, best] if ade_of_best_fde
+               else np.take_along_axis(ade_all, top, axis=1).min(axis=1))
+    return min_ade, fde_all[rows, best]
 
 
 def miss_rate(
@@ -346,12 +259,9 @@ def brier_min_fde(
     """
     if probs is None:
         raise MetricInputError("probs: brier_min_fde needs mode probabilities, got None")
-    _, fde_top, top, best = _best_of_top_k(pred_xy, gt_xy, probs, top_k, valid_mask)
-    rows = np.arange(top.shape[0])
-    probs_top = np.asarray(probs, dtype=np.float64)[rows[:, None], top]
-    # the most probable of K >= 1 normalised probabilities is >= 1/K, so the sum is > 0
-    p_best = probs_top[rows, best] / probs_top.sum(axis=1)
-    return fde_top[rows, best] + (1.0 - p_best) ** 2
+    _, fde_all, top, best = _best_of_top_k(pred_xy, gt_xy, probs, top_k, valid_mask)
+    _, penalty = brier_terms(np.asarray(probs, dtype=np.float64), top, best)
+    return fde_all[np.arange(top.shape[0]), best] + penalty
 
 
 def summarize(
@@ -386,12 +296,12 @@ def summarize(
     """
     pred, gt = check_trajectories(pred_xy, gt_xy)
     num, modes, steps, _ = pred.shape
-    prob_arr = None if probs is None else validate_probs(probs, num, modes)
+    prob_arr = None if probs is None else check_probs(probs, num, modes)
     keep = np.ones(num, dtype=bool)
     mask = None
     if valid_mask is not None:
-        mask = check_valid_mask(valid_mask, num, steps)
-        keep = mask[:, -1]
+        mask = check_step_valid(valid_mask, num, steps)
+        keep = has_final_step(mask)
     if not keep.any():
         raise MetricInputError(
             f"valid_mask: expected at least one scenario with a valid final step, got 0 of {num}"
@@ -402,13 +312,40 @@ def summarize(
     out: dict[str, float] = {}
     for k in top_ks:
         min_ade, min_fde = min_ade_fde(pred, gt, prob_arr, k, valid_mask=mask)
-        out[f"min_ade_{k}"] = float(min_ade.mean())
-        out[f"min_fde_{k}"] = float(min_fde.mean())
-        out[f"mr_{k}"] = float(np.mean(min_fde > miss_threshold_m))
+        out[min_ade_key(k)] = float(min_ade.mean())
+        out[min_fde_key(k)] = float(min_fde.mean())
+        out[miss_rate_key(k)] = float(np.mean(min_fde > miss_threshold_m))
         if prob_arr is not None and k > 1:
-            out[f"brier_min_fde_{k}"] = float(
+            out[brier_min_fde_key(k)] = float(
                 brier_min_fde(pred, gt, prob_arr, k, valid_mask=mask).mean()
             )
     out["num_scenarios"] = int(keep.sum())
     out["num_excluded"] = int(num - keep.sum())
     return out
+
+
+def reported_metrics(
+    pred_xy: np.ndarray,
+    gt_xy: np.ndarray,
+    probs: np.ndarray,
+    valid_mask: np.ndarray,
+) -> dict[str, float]:
+    """The metrics every stage records: :func:`summarize` at the :func:`reported_top_ks`.
+
+    What train validation (``metrics.csv``), ``teachers evaluate`` (``metrics.json``) and the
+    ablation (``result.json``) write: every value a float, the counts ``num_scenarios`` and
+    ``num_excluded`` included (they are recorded as ``12.0``).
+
+    Args:
+        pred_xy: ``[S, K, T, 2]`` predictions, metres (any float dtype; scored in float64).
+        gt_xy: ``[S, T, 2]`` ground truth, metres.
+        probs: ``[S, K]`` mode probabilities.
+        valid_mask: ``[S, T]`` bool valid ground-truth steps.
+
+    Returns:
+        Metric name (:mod:`teachers.metrics.names`) to value.
+    """
+    pred = np.asarray(pred_xy, np.float64)
+    metrics = summarize(pred, np.asarray(gt_xy, np.float64), np.asarray(probs, np.float64),
+                        valid_mask, top_ks=reported_top_ks(pred.shape[1]))
+    return {k: float(v) for k, v in metrics.items()}

@@ -44,3 +44,8 @@ TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
     (MIN_ADE_6, "minADE6"), (MIN_FDE_6, "minFDE6"), (MR_6, "MR6"),
     (BRIER_MIN_FDE_6, "brier-minFDE6"), (BRIER_MARGIN_6, "brier\u2212minFDE6"),
 )
+
+
+def inconsistency_key(shift_steps: int) -> str:
+    """``inconsistency_s<s>``: temporal inconsistency at a shift of ``s`` steps, metres."""
+    return f"inconsistency_s{shift_steps}"

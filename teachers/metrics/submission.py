@@ -35,7 +35,7 @@ from teachers.errors import (
     MissingColumnError,
     UnknownScenarioError,
 )
-from teachers.metrics.displacement import PROB_SUM_ATOL, validate_probs
+from teachers.metrics.scoring import PROB_SUM_ATOL, check_probs
 
 AV2_PRED_STEPS = 60
 """Future steps of an Argoverse 2 forecast (6 s at 10 Hz)."""
@@ -113,7 +113,7 @@ def submission_table(
     finite = np.isfinite(pred).reshape(num, -1).all(axis=1)
     if not finite.all():
         raise MetricInputError(f"pred_xy: scenario {int(np.argmin(finite))} has NaN/inf")
-    prob = validate_probs(probs, num, modes, prob_atol)
+    prob = check_probs(probs, num, modes, prob_atol)
     scenarios = _check_ids("scenario_ids", scenario_ids, num)
     tracks = _check_ids("track_ids", track_ids, num)
     seen: set[tuple[str, str]] = set()

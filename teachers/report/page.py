@@ -31,6 +31,9 @@ from typing import Any
 import numpy as np
 
 from teachers.data.formats.shards import atomic_write_bytes, make_output_dir
+from teachers.metrics import scoring
+from teachers.metrics.displacement import fde
+from teachers.metrics.names import BRIER_MARGIN_6, TABLE_COLUMNS, inconsistency_key
 from teachers.metrics.subsets import near_intersection
 from teachers.report import breakdown, calibration, figures, spread
 from teachers.report.inputs import ModelOutputs, ReportInputs
@@ -40,9 +43,7 @@ GALLERY_SIZE = 6
 #: Bins of the reliability diagram.
 RELIABILITY_BINS = 10
 #: Columns of the evaluation table, in order, with their headers.
-COLUMNS = {"min_ade_1": "minADE1", "min_fde_1": "minFDE1", "mr_1": "MR1",
-           "min_ade_6": "minADE6", "min_fde_6": "minFDE6", "mr_6": "MR6",
-           "brier_min_fde_6": "brier-minFDE6"}
+COLUMNS = {key: label for key, label in TABLE_COLUMNS if key != BRIER_MARGIN_6}
 _SHIFT_KEY = re.compile(r"^inconsistency_s(\d+)$")
 
 _PAGE = Template("""<!DOCTYPE html>
@@ -164,15 +165,21 @@ def model_colors(inputs: ReportInputs) -> dict[str, str]:
 class Scored:
     """One model's per-scenario numbers on the scenarios with an observed final step.
 
+    Every mode is picked by the scoring kernel (:mod:`teachers.metrics.scoring`), the one that
+    ``teachers evaluate`` scores with; "top 6" is the top ``min(6, K)`` valid modes.
+
     Attributes:
         model: The model.
         probs: ``[S', K]`` its mode probabilities on those scenarios.
         mode_valid: ``[S', K]`` its real modes.
-        fde_m: ``[S', K]`` FDE per mode.
-        min_fde_1_m: ``[S']`` FDE of the most probable mode.
-        min_fde_6_m: ``[S']`` minFDE over the six most probable modes.
-        best: ``[S']`` index of the lowest-FDE mode.
+        fde_m: ``[S', K]`` FDE per mode, metres.
+        min_fde_1_m: ``[S']`` FDE of the most probable mode, metres.
+        min_fde_6_m: ``[S']`` minFDE over the six most probable modes, metres.
+        best: ``[S']`` index of the lowest-FDE mode of all ``K`` (the reliability diagram's).
         best_prob: ``[S']`` its probability.
+        best_6_prob: ``[S']`` the renormalised probability of the best of the top six.
+        brier_penalty_6: ``[S']`` ``(1 - best_6_prob)^2``, brier-minFDE6 minus minFDE6.
+        num_top_6: ``[S']`` valid modes among the top six.
     """
 
     model: ModelOutputs
@@ -183,16 +190,24 @@ class Scored:
     min_fde_6_m: np.ndarray
     best: np.ndarray
     best_prob: np.ndarray
+    best_6_prob: np.ndarray
+    brier_penalty_6: np.ndarray
+    num_top_6: np.ndarray
 
 
 def score(model: ModelOutputs, gt_xy_m: np.ndarray, keep: np.ndarray) -> Scored:
     """Per-scenario FDE numbers of ``model`` on the scenarios ``keep`` ``[S]`` selects."""
     probs, valid = model.probs[keep], model.mode_valid[keep]
-    fde = calibration.final_displacement_m(model.pred_xy_m[keep], gt_xy_m[keep])
-    best = calibration.best_mode(fde, probs, valid)
-    return Scored(model, probs, valid, fde, calibration.min_fde_top_k_m(fde, probs, 1, valid),
-                  calibration.min_fde_top_k_m(fde, probs, 6, valid), best,
-                  probs[np.arange(len(best)), best])
+    fde_m = fde(model.pred_xy_m[keep], gt_xy_m[keep])
+    rows, modes = np.arange(len(probs)), probs.shape[1]
+    best = scoring.best_mode(fde_m, scoring.top_k_modes(probs, modes, valid), valid)
+    top_1 = scoring.top_k_modes(probs, 1, valid)
+    top_6 = scoring.top_k_modes(probs, min(6, modes), valid)
+    best_6 = scoring.best_mode(fde_m, top_6, valid)
+    best_6_prob, penalty_6 = scoring.brier_terms(probs, top_6, best_6, valid)
+    return Scored(model, probs, valid, fde_m, fde_m[rows, top_1[:, 0]], fde_m[rows, best_6],
+                  best, probs[rows, best], best_6_prob, penalty_6,
+                  np.take_along_axis(valid, top_6, axis=1).sum(axis=1))
 
 
 def scenario_groups(inputs: ReportInputs, keep: np.ndarray) -> dict[str, list[str | None]]:
@@ -233,7 +248,7 @@ def table_section(inputs: ReportInputs) -> Section:
     shifts = sorted({int(m.group(1)) for r in rows.values() for k in r
                      if (m := _SHIFT_KEY.match(k))})
     columns = {**{k: v for k, v in COLUMNS.items() if any(k in r for r in rows.values())},
-               **{f"inconsistency_s{s}": f"inconsistency s={s}" for s in shifts}}
+               **{inconsistency_key(s): f"inconsistency s={s}" for s in shifts}}
     names = list(inputs.row_roles)
     cells = [[_num(rows[n].get(c, float("nan"))) for c in columns] for n in names]
     best = []
@@ -284,11 +299,11 @@ def calibration_section(scored: Sequence[Scored], images: _Images,
         m = s.model
         table = calibration.reliability_table(s.probs, s.best, RELIABILITY_BINS, s.mode_valid)
         tables[m.name] = table
-        terms = calibration.brier_terms(s.fde_m, s.probs, 6, s.mode_valid)
+        uniform_penalty = (1.0 - 1.0 / s.num_top_6) ** 2  # equal scores over the top six
         rows.append([_esc(m.name), str(int(m.mode_valid.sum(axis=1).max())),
-                     _num(terms["min_fde_m"]), _num(terms["penalty_m"]),
-                     _num(terms["brier_min_fde_m"]), _num(terms["uniform_penalty_m"]),
-                     _num(terms["mean_best_prob"]),
+                     _num(float(s.min_fde_6_m.mean())), _num(float(s.brier_penalty_6.mean())),
+                     _num(float((s.min_fde_6_m + s.brier_penalty_6).mean())),
+                     _num(float(uniform_penalty.mean())), _num(float(s.best_6_prob.mean())),
                      _num(calibration.expected_calibration_error(table))])
     rel = images.add("reliability.png", figures.draw(figures.reliability, tables, colors))
     uniform = {s.model.name: 1.0 / float(s.model.mode_valid.sum(axis=1).mean()) for s in scored}

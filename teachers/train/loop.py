@@ -1,7 +1,7 @@
 """The MISC training loop: data, optimiser, schedule, checkpoints, resume and DDP.
 
 Thin plumbing around :class:`teachers.train.objective.MISCObjective` (the losses) and
-:func:`teachers.train.validate.evaluate_store` (validation). Determinism: parameters come from
+:func:`teachers.train.val_metrics.metrics_of_model` (validation). Determinism: parameters come from
 ``seed``; the batch order, augmentation and perturbation noise of epoch ``e`` come from
 generators seeded with ``(seed, e, rank)``, so a resumed run continues exactly as an
 uninterrupted one and the same seed on the CPU gives bit-identical checkpoints and metrics.
@@ -58,7 +58,7 @@ from teachers.train.checkpoint import (
 from teachers.train.config import Schedule, TrainConfig
 from teachers.train.objective import MISCObjective
 from teachers.train.tensorboard import EpochScalars
-from teachers.train.validate import evaluate_store
+from teachers.train.val_metrics import metrics_of_model
 
 log = logging.getLogger(__name__)
 
@@ -320,7 +320,7 @@ def record_epoch(run_dir: Path, cfg: TrainConfig, epoch: int, model: MISCModel,
         The best score so far.
     """
     if val_store is not None and len(val_store):
-        metrics = evaluate_store(model, val_store, batch_size=64, device=device)
+        metrics = metrics_of_model(model, val_store, batch_size=64, device=device)
         row.update({f"val_{k}": v for k, v in metrics.items()})
     history.append(row)
     score = row.get(f"val_{cfg.select_metric.value}", row.get("train_total", math.inf))

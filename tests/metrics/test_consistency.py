@@ -7,7 +7,7 @@ import torch
 from teachers.errors import MetricInputError
 from teachers.losses.consistency import MATCHING_STRATEGIES, match_trajectories
 from teachers.metrics.consistency import (
-    inconsistency_curve,
+    inconsistency_curve_from_predictions,
     temporal_inconsistency,
     temporal_inconsistency_per_scenario,
 )
@@ -81,7 +81,7 @@ def test_inconsistency_curve_grows_with_drift() -> None:
     full = _straight(9)[None, None]
     base = full[:, :, :6]
     preds = {s: full[:, :, s : s + 6] + np.array([0.0, 0.3 * s]) for s in (3, 1, 2)}
-    curve = inconsistency_curve(preds, base)
+    curve = inconsistency_curve_from_predictions(preds, base)
     assert list(curve) == [1, 2, 3]
     assert [curve[s] for s in (1, 2, 3)] == pytest.approx([0.3, 0.6, 0.9])
 
@@ -100,9 +100,9 @@ BAD_CALLS = [
                                     "greedy"), "matching"),  # type: ignore[arg-type]
     (lambda: temporal_inconsistency(np.zeros((1, 2, 4, 2)), np.zeros((1, 2, 4, 2)), 1,
                                     "forward", "iou"), "similarity"),  # type: ignore[arg-type]
-    (lambda: inconsistency_curve({}, np.zeros((1, 2, 4, 2))), "at least one"),
-    (lambda: inconsistency_curve({0: np.zeros((1, 2, 4, 2))}, np.zeros((1, 2, 4, 2))),
-     ">= 1"),
+    (lambda: inconsistency_curve_from_predictions({}, np.zeros((1, 2, 4, 2))), "at least one"),
+    (lambda: inconsistency_curve_from_predictions({0: np.zeros((1, 2, 4, 2))},
+                                                  np.zeros((1, 2, 4, 2))), ">= 1"),
 ]
 
 

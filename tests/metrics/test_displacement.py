@@ -15,8 +15,17 @@ from teachers.metrics.displacement import (
     fde,
     min_ade_fde,
     miss_rate,
+    reported_metrics,
     summarize,
-    validate_probs,
+)
+from teachers.metrics.names import (
+    BRIER_MIN_FDE_6,
+    MIN_ADE_1,
+    MIN_ADE_6,
+    MIN_FDE_1,
+    MIN_FDE_6,
+    MR_1,
+    MR_6,
 )
 
 T = 4
@@ -165,10 +174,17 @@ def test_bad_inputs_raise(call, match: str) -> None:
         call()
 
 
-def test_probability_error_names_expected_and_actual() -> None:
-    with pytest.raises(MetricInputError, match=r"scenario 1 sums to 0\.9"):
-        validate_probs(np.array([[0.5, 0.5], [0.45, 0.45]]), 2, 2)
-    validate_probs(np.array([[0.5, 0.5 + 1e-7]]), 1, 2)  # within tolerance
+def test_reported_metrics_are_floats_at_the_reported_k() -> None:
+    pred = np.stack([np.concatenate([MODES, MODES + 100]), np.concatenate([MODES, MODES]) + 5])
+    probs = np.full((2, 6), 1 / 6, np.float32)
+    gt, valid = np.zeros((2, T, 2), np.float32), np.ones((2, T), bool)
+    out = reported_metrics(pred.astype(np.float32), gt, probs, valid)
+    assert out == {k: float(v) for k, v in summarize(pred, gt, probs, valid).items()}
+    assert all(type(v) is float for v in out.values())
+    assert (out["num_scenarios"], out["num_excluded"]) == (2.0, 0.0)
+    assert set(reported_metrics(MODES[None], GT[None], np.full((1, 3), 1 / 3),
+                                np.ones((1, T), bool))) == {
+        MIN_ADE_1, MIN_FDE_1, MR_1, "num_scenarios", "num_excluded"}
 
 
 def test_summarize_keys_and_values() -> None:
@@ -176,8 +192,8 @@ def test_summarize_keys_and_values() -> None:
     probs = np.array([[0.1, 0.2, 0.3, 0.2, 0.1, 0.1], [0.1, 0.2, 0.3, 0.2, 0.1, 0.1]])
     gt = np.zeros((2, T, 2))
     out = summarize(pred, gt, probs)
-    assert set(out) == {"min_ade_1", "min_fde_1", "mr_1", "min_ade_6", "min_fde_6", "mr_6",
-                        "brier_min_fde_6", "num_scenarios", "num_excluded"}
+    assert set(out) == {MIN_ADE_1, MIN_FDE_1, MR_1, MIN_ADE_6, MIN_FDE_6, MR_6,
+                        BRIER_MIN_FDE_6, "num_scenarios", "num_excluded"}
     min_ade6, min_fde6 = min_ade_fde(pred, gt, probs, 6)
     assert out["min_fde_6"] == pytest.approx(min_fde6.mean())
     assert out["min_ade_6"] == pytest.approx(min_ade6.mean())

@@ -1,4 +1,4 @@
-"""Hand-worked tables for the report's pure computations (calibration, breakdown, spread)."""
+"""Hand-worked tables for the report's pure computations (scores, calibration, spread...)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,11 @@ import pytest
 from teachers.cluster.kmeans import weighted_inertia
 from teachers.errors import MetricInputError
 from teachers.metrics.displacement import summarize
+from teachers.metrics.names import BRIER_MIN_FDE_6, MIN_FDE_1, MIN_FDE_6
+from teachers.metrics.scoring import best_mode, top_k_modes
 from teachers.report import breakdown, calibration, spread
+from teachers.report.inputs import ModelOutputs
+from teachers.report.page import score
 
 # Two scenarios, two modes, both 0.75 / 0.25: scenario A's likely mode is right (FDE 1 vs 3),
 # scenario B's unlikely one is (FDE 4 vs 2).
@@ -17,7 +21,7 @@ PROBS_AB = np.array([[0.75, 0.25], [0.75, 0.25]])
 
 
 def test_reliability_table_of_two_scenarios_by_hand() -> None:
-    best = calibration.best_mode(FDE_AB, PROBS_AB)
+    best = best_mode(FDE_AB, top_k_modes(PROBS_AB, 2))
     assert best.tolist() == [0, 1]
     table = calibration.reliability_table(PROBS_AB, best, num_bins=2)
     # bin [0, 0.5): the two 0.25 modes, one of them best; bin [0.5, 1]: the two 0.75 modes.
@@ -36,43 +40,42 @@ def test_reliability_empty_bins_are_nan_and_p1_goes_to_the_last_bin() -> None:
     assert calibration.expected_calibration_error(table) == 0.0
 
 
-def test_brier_terms_spelled_out_by_hand() -> None:
-    terms = calibration.brier_terms(FDE_AB, PROBS_AB)
-    assert terms == pytest.approx({
-        "min_fde_m": (1.0 + 2.0) / 2, "penalty_m": (0.25 ** 2 + 0.75 ** 2) / 2,
-        "brier_min_fde_m": 1.5 + 0.3125, "uniform_penalty_m": 0.25, "mean_best_prob": 0.5})
-
-
-@pytest.mark.parametrize(("fde", "probs", "valid", "best", "top1", "top6"), [
-    ([[1.0, 3.0]], [[0.75, 0.25]], None, 0, 1.0, 1.0),
-    ([[4.0, 2.0]], [[0.75, 0.25]], None, 1, 4.0, 2.0),
-    ([[2.0, 2.0]], [[0.3, 0.7]], None, 1, 2.0, 2.0),               # tie: the more probable
-    ([[5.0, 0.0]], [[1.0, 0.0]], [[True, False]], 0, 5.0, 5.0),   # a padded slot is ignored
-], ids=["likely-right", "unlikely-right", "tie", "padded"])
-def test_best_mode_and_min_fde_table(fde: list[list[float]], probs: list[list[float]],
-                                     valid: list[list[bool]] | None, best: int, top1: float,
-                                     top6: float) -> None:
-    f, p = np.array(fde), np.array(probs)
-    v = None if valid is None else np.array(valid)
-    assert calibration.best_mode(f, p, v).tolist() == [best]
-    assert calibration.min_fde_top_k_m(f, p, 1, v).tolist() == [top1]
-    assert calibration.min_fde_top_k_m(f, p, 6, v).tolist() == [top6]
-
-
-def test_brier_terms_agree_with_the_metric() -> None:
+def test_report_scores_agree_with_the_metric() -> None:
+    """page.score picks modes with the kernel: its numbers are the evaluation's."""
     rng = np.random.default_rng(0)
     pred = rng.normal(size=(40, 6, 5, 2)) * 3
     gt = rng.normal(size=(40, 5, 2)) * 3
     probs = rng.dirichlet(np.ones(6), size=40)
-    terms = calibration.brier_terms(calibration.final_displacement_m(pred, gt), probs)
-    ref = summarize(pred, gt, probs, top_ks=(6,))
-    assert terms["min_fde_m"] == pytest.approx(ref["min_fde_6"])
-    assert terms["brier_min_fde_m"] == pytest.approx(ref["brier_min_fde_6"])
+    probs[:10] = 1 / 6  # uniform scores: every probability tied
+    model = ModelOutputs("m", "member", pred, probs, np.ones(probs.shape, bool))
+    scored = score(model, gt, np.ones(40, bool))
+    ref = summarize(pred, gt, probs, top_ks=(1, 6))
+    assert scored.min_fde_1_m.mean() == ref[MIN_FDE_1]
+    assert scored.min_fde_6_m.mean() == ref[MIN_FDE_6]
+    assert (scored.min_fde_6_m + scored.brier_penalty_6).mean() == ref[BRIER_MIN_FDE_6]
+    assert scored.num_top_6.tolist() == [6] * 40
+
+
+def test_report_scores_by_hand_with_a_padded_slot() -> None:
+    # scenario A: the likely mode is right (FDE 1 vs 3); B: the unlikely one is (FDE 4 vs 2);
+    # a third, padded slot ends on the ground truth and is never picked
+    pred = np.zeros((2, 3, 1, 2))
+    pred[:, :, 0, 0] = [[1.0, 3.0, 0.0], [4.0, 2.0, 0.0]]
+    probs = np.array([[0.75, 0.25, 0.0], [0.75, 0.25, 0.0]])
+    valid = np.array([[True, True, False]] * 2)
+    scored = score(ModelOutputs("t", "teachers", pred, probs, valid), np.zeros((2, 1, 2)),
+                   np.ones(2, bool))
+    assert scored.best.tolist() == [0, 1]
+    assert scored.min_fde_1_m.tolist() == [1.0, 4.0]
+    assert scored.min_fde_6_m.tolist() == [1.0, 2.0]
+    assert scored.best_prob.tolist() == [0.75, 0.25]
+    assert scored.brier_penalty_6.tolist() == [0.25 ** 2, 0.75 ** 2]
+    assert scored.num_top_6.tolist() == [2, 2]
 
 
 def test_shape_errors_are_named() -> None:
     with pytest.raises(MetricInputError, match="mode_valid"):
-        calibration.best_mode(FDE_AB, PROBS_AB, np.ones((2, 3), bool))
+        calibration.reliability_table(PROBS_AB, np.array([0, 1]), 2, np.ones((2, 3), bool))
     with pytest.raises(MetricInputError, match="num_bins"):
         calibration.reliability_table(PROBS_AB, np.array([0, 1]), num_bins=0)
 
