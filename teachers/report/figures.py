@@ -15,6 +15,7 @@ import numpy as np
 
 from teachers.data.formats.scenario import Scenario
 from teachers.data.view.features import to_frame
+from teachers.metrics.names import BRIER_MIN_FDE_6, MIN_FDE_1, MIN_FDE_6
 
 TEACHER_COLOR = "#6a0dad"
 STUDENT_COLOR = "#2ca02c"
@@ -72,7 +73,7 @@ def draw(make: Any, *args: Any, **kwargs: Any) -> bytes:
 def training_curves(curves: Sequence[Any], colors: Mapping[str, str]) -> Any:
     """Train loss terms and val minFDE1/6, brier-minFDE6 per epoch, one line per run."""
     columns = sorted({c for run in curves for c in run.columns if c.startswith("train_")})
-    columns += [c for c in ("val_min_fde_1", "val_min_fde_6", "val_brier_min_fde_6")
+    columns += [c for c in (f"val_{key}" for key in (MIN_FDE_1, MIN_FDE_6, BRIER_MIN_FDE_6))
                 if any(c in run.columns for run in curves)]
     cols = 4
     rows = max(1, -(-len(columns) // cols))

@@ -16,6 +16,7 @@ from typing import Any
 from teachers.config import apply_overrides, build_dataclass, dataclass_to_dict, load_config_file
 from teachers.data.view.features import FeatureConfig
 from teachers.errors import ConfigError
+from teachers.metrics import names
 from teachers.models.config import ModelConfig
 
 
@@ -50,13 +51,13 @@ class SelectMetric(enum.Enum):
     ``min_fde_6`` alone never looks at the scores.
     """
 
-    BRIER_MIN_FDE_6 = "brier_min_fde_6"
-    MIN_FDE_6 = "min_fde_6"
-    MIN_ADE_6 = "min_ade_6"
-    MR_6 = "mr_6"
-    MIN_FDE_1 = "min_fde_1"
-    MIN_ADE_1 = "min_ade_1"
-    MR_1 = "mr_1"
+    BRIER_MIN_FDE_6 = names.BRIER_MIN_FDE_6
+    MIN_FDE_6 = names.MIN_FDE_6
+    MIN_ADE_6 = names.MIN_ADE_6
+    MR_6 = names.MR_6
+    MIN_FDE_1 = names.MIN_FDE_1
+    MIN_ADE_1 = names.MIN_ADE_1
+    MR_1 = names.MR_1
 
     @property
     def top_k(self) -> int:
