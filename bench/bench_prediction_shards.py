@@ -31,9 +31,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from teachers.data.formats.predictions import (
+from teachers.data.formats.predictions import Predictions
+from teachers.data.formats.predictions_arrow import (
     FLOAT_COLUMNS,
-    Predictions,
     predictions_to_table,
     read_prediction_shard,
     write_prediction_shard,

@@ -106,7 +106,7 @@ def targets_as_predictions(path: Path, store: FeatureStore, max_targets: int,
     Empty target slots (fewer clusters than J) repeat the most confident target with
     probability 0, so they neither help nor hurt min-over-modes metrics.
     """
-    from teachers.data.formats.targets import load_targets
+    from teachers.data.formats.targets_arrow import load_targets
 
     steps = store.arrays["future_xy_m"].shape[1]
     targets = load_targets(path, store.scenario_ids, steps, max_targets)
@@ -157,7 +157,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
             8 s where every scenario is a WOMD one, else none.
     """
     from teachers.data.formats.shards import load_scenarios
-    from teachers.data.formats.targets import num_targets_of
+    from teachers.data.formats.targets_arrow import num_targets_of
     from teachers.metrics.submission import write_av2_submission
     from teachers.train.checkpoint import model_from_checkpoint
 

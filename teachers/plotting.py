@@ -27,9 +27,9 @@ def teacher_overlays(scenario: Scenario, predictions: Path | None, targets: Path
         targets: Teacher-target shard set, or None.
         checkpoint: Student checkpoint, or None.
     """
-    from teachers.data.formats.predictions import read_prediction_shard
+    from teachers.data.formats.predictions_arrow import read_prediction_shard
     from teachers.data.formats.shards import shard_paths
-    from teachers.data.formats.targets import load_targets, num_targets_of
+    from teachers.data.formats.targets_arrow import load_targets, num_targets_of
 
     extra: dict[str, Any] = {}
     features = FeatureConfig(future_steps=min(30, scenario.future_steps),

@@ -29,7 +29,8 @@ from examples.simple_forecaster.train import (
     loss_terms,
     train_run,
 )
-from teachers.data.formats.targets import TeacherTargets, write_targets
+from teachers.data.formats.targets import TeacherTargets
+from teachers.data.formats.targets_arrow import write_targets
 from teachers.data.sources.synthetic import straight_road_scenario
 from teachers.data.view.features import FeatureConfig, scenario_features
 from teachers.losses.teacher import teacher_target_loss

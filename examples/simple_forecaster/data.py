@@ -29,7 +29,7 @@ import numpy as np
 
 from teachers.data.formats.scenario import Scenario
 from teachers.data.formats.shards import MANIFEST_NAME, iter_scenarios
-from teachers.data.formats.targets import load_targets, num_targets_of
+from teachers.data.formats.targets_arrow import load_targets, num_targets_of
 
 ARRAY_FIELDS = ("hist_xy_m", "hist_vel_mps", "hist_valid", "lane_xy_m", "lane_dir",
                 "lane_valid", "future_xy_m", "future_valid", "origin_xy_m", "rotation_rad")

@@ -221,7 +221,7 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
                      ) -> dict[str, Any]:
     """Evaluate a teacher-target set of the report split as predictions (cached beside it)."""
     from teachers.data.formats.shards import load_scenarios, read_manifest
-    from teachers.data.formats.targets import num_targets_of
+    from teachers.data.formats.targets_arrow import num_targets_of
     from teachers.data.view.dataset import build_feature_store
     from teachers.data.view.features import FeatureConfig
     from teachers.evaluate import targets_as_predictions

@@ -61,7 +61,8 @@ import pyarrow.parquet as pq
 from teachers.cluster.aggregate import endpoint_nms
 from teachers.cluster.config import ClusterConfig, Method, Weighting
 from teachers.cluster.kmeans import ClusterResult, weighted_kmeans
-from teachers.data.formats.predictions import EnsembleChunk, read_prediction_shard, stack_members
+from teachers.data.formats.predictions import EnsembleChunk, stack_members
+from teachers.data.formats.predictions_arrow import read_prediction_shard
 from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
@@ -70,7 +71,8 @@ from teachers.data.formats.shards import (
     read_manifest,
     shard_paths,
 )
-from teachers.data.formats.targets import TARGETS_VERSION, TeacherTargets, write_targets
+from teachers.data.formats.targets import TeacherTargets
+from teachers.data.formats.targets_arrow import TARGETS_VERSION, write_targets
 from teachers.errors import (
     EmptyInputError,
     InputFormatError,

@@ -40,12 +40,9 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
-from teachers.data.formats.predictions import (
-    PREDICTIONS_VERSION,
-    Predictions,
-    write_prediction_shard,
-)
-from teachers.data.formats.scenario import table_to_scenarios
+from teachers.data.formats.predictions import Predictions
+from teachers.data.formats.predictions_arrow import PREDICTIONS_VERSION, write_prediction_shard
+from teachers.data.formats.scenario_arrow import table_to_scenarios
 from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,

@@ -22,7 +22,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from teachers.data.formats.predictions import read_prediction_shard
+from teachers.data.formats.predictions_arrow import read_prediction_shard
 from teachers.data.formats.shards import atomic_write_parquet, read_manifest, shard_paths
 from teachers.data.tools.export_targets import focal_tracks
 from teachers.data.tools.import_predictions import AV2_SUBMISSION_SCHEMA

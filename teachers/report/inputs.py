@@ -195,7 +195,7 @@ def member_outputs(pred_dir: Path, store: FeatureStore) -> list[ModelOutputs]:
         PredictionShardError: A member did not predict one of the scenarios, or predicts
             another horizon than the store's.
     """
-    from teachers.data.formats.predictions import read_prediction_shard
+    from teachers.data.formats.predictions_arrow import read_prediction_shard
     from teachers.data.formats.shards import shard_paths
 
     member_dirs = sorted(p for p in pred_dir.iterdir() if p.is_dir()) if pred_dir.is_dir() \
@@ -239,7 +239,7 @@ def member_outputs(pred_dir: Path, store: FeatureStore) -> list[ModelOutputs]:
 
 def teacher_outputs(targets: Path, store: FeatureStore, name: str = "teachers") -> ModelOutputs:
     """The teacher targets of ``store``'s scenarios as a model (padded slots invalid)."""
-    from teachers.data.formats.targets import load_targets, num_targets_of
+    from teachers.data.formats.targets_arrow import load_targets, num_targets_of
 
     steps = store.arrays["future_xy_m"].shape[1]
     loaded = load_targets(targets, store.scenario_ids, steps, num_targets_of(targets))

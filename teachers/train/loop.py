@@ -37,7 +37,7 @@ from teachers.data.formats.shards import (
     read_manifest,
     set_digest,
 )
-from teachers.data.formats.targets import load_targets
+from teachers.data.formats.targets_arrow import load_targets
 from teachers.data.view.dataset import (
     FeatureStore,
     augment_batch,
@@ -105,7 +105,7 @@ def attach_targets(store: FeatureStore, cfg: TrainConfig) -> FeatureStore:
         return store
     if not cfg.data.targets:
         raise ConfigError("loss.teacher is on but data.targets names no teacher-target shards")
-    from teachers.data.formats.targets import num_targets_of
+    from teachers.data.formats.targets_arrow import num_targets_of
 
     # J > K cannot be matched one-to-one to the student's modes: refuse before training.
     num_targets = num_targets_of(Path(cfg.data.targets))

@@ -16,7 +16,8 @@ from teachers.cli.main import cli
 from teachers.cluster import stage
 from teachers.cluster.kmeans import weighted_kmeans
 from teachers.cluster.stage import ClusterConfig, Method, cluster_targets, read_cluster_inputs
-from teachers.data.formats.predictions import Predictions, write_prediction_shard
+from teachers.data.formats.predictions import Predictions
+from teachers.data.formats.predictions_arrow import write_prediction_shard
 from teachers.data.formats.shards import (
     MANIFEST_NAME,
     PARTIAL_NAME,
@@ -25,7 +26,7 @@ from teachers.data.formats.shards import (
     file_sha256,
     read_manifest,
 )
-from teachers.data.formats.targets import load_targets
+from teachers.data.formats.targets_arrow import load_targets
 from teachers.errors import (
     ConfigError,
     EmptyInputError,

@@ -22,12 +22,8 @@ from click.testing import CliRunner, Result
 
 from teachers.cli.main import cli
 from teachers.cluster.stage import ClusterConfig, cluster_chunk, cluster_targets
-from teachers.data.formats.predictions import (
-    Predictions,
-    read_prediction_shard,
-    stack_members,
-    write_prediction_shard,
-)
+from teachers.data.formats.predictions import Predictions, stack_members
+from teachers.data.formats.predictions_arrow import read_prediction_shard, write_prediction_shard
 from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
@@ -35,8 +31,8 @@ from teachers.data.formats.shards import (
     file_sha256,
     load_scenarios,
 )
-from teachers.data.formats.targets import (
-    TeacherTargets,
+from teachers.data.formats.targets import TeacherTargets
+from teachers.data.formats.targets_arrow import (
     load_targets,
     num_targets_of,
     read_targets_header,

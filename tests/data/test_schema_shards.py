@@ -11,10 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from teachers.data.formats.scenario import (
+from teachers.data.formats.scenario import LaneMap, Scenario
+from teachers.data.formats.scenario_arrow import (
     SCENARIO_SCHEMA,
-    LaneMap,
-    Scenario,
     scenarios_to_table,
     table_to_scenarios,
 )

@@ -5,9 +5,11 @@ from click.testing import CliRunner
 from matplotlib.image import imread
 
 from teachers.cli.main import cli
-from teachers.data.formats.predictions import Predictions, write_prediction_shard
+from teachers.data.formats.predictions import Predictions
+from teachers.data.formats.predictions_arrow import write_prediction_shard
 from teachers.data.formats.shards import ShardSetSpec, load_scenarios, write_scenario_shards
-from teachers.data.formats.targets import TeacherTargets, write_targets
+from teachers.data.formats.targets import TeacherTargets
+from teachers.data.formats.targets_arrow import write_targets
 from teachers.data.sources.synthetic import straight_road_scenario
 from teachers.data.view.dataset import build_feature_store
 from teachers.data.view.features import FeatureConfig

@@ -10,11 +10,10 @@ import pytest
 from click.testing import CliRunner
 
 from teachers.cli.main import cli
-from teachers.data.formats.predictions import (
-    Predictions,
+from teachers.data.formats.predictions import Predictions, stack_members
+from teachers.data.formats.predictions_arrow import (
     predictions_to_table,
     read_prediction_shard,
-    stack_members,
     write_prediction_shard,
 )
 from teachers.data.formats.shards import MANIFEST_NAME, PARTIAL_NAME, file_sha256, iter_scenarios

@@ -23,14 +23,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from teachers.cluster.kmeans import weighted_kmeans
-from teachers.data.formats.predictions import (
-    Predictions,
-    read_prediction_shard,
-    write_prediction_shard,
-)
+from teachers.data.formats.predictions import Predictions
+from teachers.data.formats.predictions_arrow import read_prediction_shard, write_prediction_shard
 from teachers.data.formats.shards import ShardSetSpec, iter_scenarios, read_manifest
 from teachers.data.formats.shards import write_scenario_shards as write_shards
-from teachers.data.formats.targets import TeacherTargets, load_targets, write_targets
+from teachers.data.formats.targets import TeacherTargets
+from teachers.data.formats.targets_arrow import load_targets, write_targets
 from teachers.data.sources.argoverse2 import Argoverse2Adapter, Argoverse2Config
 from teachers.data.sources.base import convert
 from teachers.data.sources.commonroad.adapter import CommonRoadConfig, file_windows

@@ -38,9 +38,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from teachers import __version__
-from teachers.data.formats.scenario import (
+from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.scenario_arrow import (
     SCHEMA_VERSION,
-    Scenario,
     scenarios_to_table,
     table_to_scenarios,
 )

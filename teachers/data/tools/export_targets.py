@@ -1,9 +1,9 @@
 """Teacher targets out: one Parquet file in the world frame, for any trainer.
 
 ``teachers targets export TARGETS --out FILE`` writes the targets of a target shard set
-(version 2: each row records its focal frame, see :mod:`teachers.data.formats.targets`) in the
-Argoverse 2 submission layout, one row per (scenario, target), so a trainer outside this
-package reads them with pyarrow alone::
+(version 2: each row records its focal frame, see :mod:`teachers.data.formats.targets_arrow`)
+in the Argoverse 2 submission layout, one row per (scenario, target), so a trainer outside
+this package reads them with pyarrow alone::
 
     scenario_id             string
     track_id                string (null)   the focal track, where --shards names the scenarios
@@ -29,7 +29,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from teachers.data.formats.shards import atomic_write_parquet, read_shard_table, shard_paths
-from teachers.data.formats.targets import FRAME_COLUMNS, read_targets_header
+from teachers.data.formats.targets_arrow import FRAME_COLUMNS, read_targets_header
 from teachers.errors import (
     HorizonMismatchError,
     InputFormatError,

@@ -2,9 +2,9 @@
 
 ``teachers predictions import`` reads one file of forecasts and writes a member directory
 ``PRED/<member_id>/`` that the cluster stage takes exactly like a trained member's (see
-:mod:`teachers.data.formats.predictions`): prediction shard ``NNNNN`` holds the scenarios of
-scenario shard ``NNNNN`` in the same order, trajectories in each scenario's focal frame, plus a
-``manifest.json``. Two layouts are read (one Parquet file, any writer: pyarrow, polars,
+:mod:`teachers.data.formats.predictions_arrow`): prediction shard ``NNNNN`` holds the scenarios
+of scenario shard ``NNNNN`` in the same order, trajectories in each scenario's focal frame,
+plus a ``manifest.json``. Two layouts are read (one Parquet file, any writer: pyarrow, polars,
 pandas):
 
 Argoverse 2 submission (``av2``), the layout the devkit's ``ChallengeSubmission`` writes, one
@@ -57,14 +57,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from teachers.data.formats.predictions import (
-    PREDICTIONS_VERSION,
-    SCORE_SUM_ATOL,
-    Predictions,
-    first_unnormalised,
-    write_prediction_shard,
-)
-from teachers.data.formats.scenario import Scenario, table_to_scenarios
+from teachers.data.formats.predictions import SCORE_SUM_ATOL, Predictions, first_unnormalised
+from teachers.data.formats.predictions_arrow import PREDICTIONS_VERSION, write_prediction_shard
+from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.scenario_arrow import table_to_scenarios
 from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
