@@ -156,9 +156,9 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
             horizons beyond the models' T are left out). None: Waymo Open Motion's 3, 5 and
             8 s where every scenario is a WOMD one, else none.
     """
+    from teachers.data.formats.av2_submission import Av2Submission
     from teachers.data.formats.shards import load_scenarios
     from teachers.data.formats.targets_arrow import num_targets_of
-    from teachers.metrics.submission import write_av2_submission
     from teachers.train.checkpoint import model_from_checkpoint
 
     scenarios = load_scenarios(shards, limit)
@@ -192,9 +192,10 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
                                            else path.stem)
         rows[name if name not in rows else f"{name}-{index}"] = row
         if av2_submission is not None and index == 0:
-            write_av2_submission(av2_submission, [sc.scenario_id for sc in scenarios],
-                                 [sc.focal_track_id for sc in scenarios],
-                                 predictions_to_source(pred, store), probs.astype(np.float64))
+            Av2Submission([sc.scenario_id for sc in scenarios],
+                          [sc.focal_track_id for sc in scenarios],
+                          predictions_to_source(pred, store),
+                          probs.astype(np.float64)).to_parquet(av2_submission)
     for offset, path in enumerate(targets or []):
         features = cfg.features if checkpoints else FeatureConfig()
         store = build_feature_store(scenarios, features, total=len(scenarios))

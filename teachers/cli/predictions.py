@@ -55,7 +55,7 @@ def import_cmd(path: Path, fmt: str, shards: Path, out_dir: Path, member_id: str
               help="The Argoverse 2 submission Parquet file to write (world frame).")
 def export_cmd(member_dir: Path, shards: Path, out: Path) -> None:
     """Write MEMBER_DIR (PRED/<member_id>) as an Argoverse 2 submission file."""
-    from teachers.metrics.submission import export_av2_submission
+    from teachers.data.tools.export_submission import export_av2_submission
 
     count = export_av2_submission(member_dir, shards, out)
     click.echo(f"wrote {count} scenarios to {out}")

@@ -452,11 +452,12 @@ def test_shards_are_read_without_torch(sample: tuple[Path, Path], tmp_path: Path
         import json
         from pathlib import Path
         import teachers.data.formats.scenario, teachers.data.formats.shards
+        import teachers.data.formats.av2_submission
         import teachers.data.tools.export_targets, teachers.data.tools.import_predictions
-        import teachers.metrics.submission
-        from teachers.data.formats.predictions import read_prediction_shard
+        import teachers.data.tools.export_submission
+        from teachers.data.formats.predictions_arrow import read_prediction_shard
         from teachers.data.formats.shards import load_scenarios
-        from teachers.data.formats.targets import load_targets
+        from teachers.data.formats.targets_arrow import load_targets
         sc = load_scenarios(Path({str(shards)!r}))
         pred = read_prediction_shard(Path({str(tmp_path / 'pred/sub/shard-00000.parquet')!r}),
                                      60)

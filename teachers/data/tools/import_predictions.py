@@ -8,13 +8,9 @@ plus a ``manifest.json``. Two layouts are read (one Parquet file, any writer: py
 pandas):
 
 Argoverse 2 submission (``av2``), the layout the devkit's ``ChallengeSubmission`` writes, one
-row per (scenario, track, mode), world frame::
-
-    scenario_id             string
-    track_id                string          the scenario's focal track
-    probability             floating        the K probabilities of a scenario sum to 1
-    predicted_trajectory_x  list<floating>  T positions, metres, world (map) frame
-    predicted_trajectory_y  list<floating>
+row per (scenario, track, mode), world frame, read by
+:meth:`~teachers.data.formats.av2_submission.Av2Submission.from_parquet` (its module documents
+the columns); ``track_id`` must be the scenario's focal track and T the scenarios' T.
 
 Plain (``plain``), one row per (scenario, mode), any frame::
 
@@ -54,9 +50,14 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
+from teachers.data.formats.av2_submission import (
+    Av2Submission,
+    checked_column,
+    is_string_type,
+    read_table,
+    trajectory_rows,
+)
 from teachers.data.formats.predictions import SCORE_SUM_ATOL, Predictions, first_unnormalised
 from teachers.data.formats.predictions_arrow import PREDICTIONS_VERSION, write_prediction_shard
 from teachers.data.formats.scenario import Scenario
@@ -72,26 +73,14 @@ from teachers.data.formats.shards import (
 )
 from teachers.data.view.features import to_frame
 from teachers.errors import (
-    ColumnTypeError,
     HorizonMismatchError,
     InputFormatError,
     InvalidValueError,
-    MissingColumnError,
     PredictionShardError,
     ProbabilitySumError,
     UnknownScenarioError,
 )
 
-#: The Argoverse 2 submission layout (``av2.datasets.motion_forecasting.eval.submission``).
-AV2_SUBMISSION_SCHEMA = pa.schema(
-    [
-        pa.field("scenario_id", pa.string(), nullable=False),
-        pa.field("track_id", pa.string(), nullable=False),
-        pa.field("probability", pa.float64(), nullable=False),
-        pa.field("predicted_trajectory_x", pa.list_(pa.float64()), nullable=False),
-        pa.field("predicted_trajectory_y", pa.list_(pa.float64()), nullable=False),
-    ]
-)
 FRAMES = ("world", "focal")
 
 
@@ -102,12 +91,8 @@ class ImportFormat(enum.Enum):
     PLAIN = "plain"
 
 
-#: Format -> (scenario, probability, x, y) column names.
-_COLUMNS = {
-    ImportFormat.AV2: ("scenario_id", "probability", "predicted_trajectory_x",
-                       "predicted_trajectory_y"),
-    ImportFormat.PLAIN: ("scenario_id", "probability", "trajectory_x", "trajectory_y"),
-}
+#: The plain layout's (scenario, probability, x, y) column names.
+_PLAIN_COLUMNS = ("scenario_id", "probability", "trajectory_x", "trajectory_y")
 
 
 @dataclass(frozen=True)
@@ -194,7 +179,7 @@ def scenario_frames(shards: Path) -> tuple[dict[str, list[str]], dict[str, Scena
 
 @dataclass(frozen=True)
 class _Rows:
-    """The rows of an input file, as arrays (``R`` rows, ``T`` steps)."""
+    """The rows of a plain-layout file, as arrays (``R`` rows, ``T`` steps)."""
 
     scenario_ids: list[str]
     track_ids: list[str] | None
@@ -204,103 +189,65 @@ class _Rows:
     frames: list[str]
 
 
-def _column(table: pa.Table, name: str, path: Path, kind: str,
-            is_type: Any) -> pa.Array:
-    if name not in table.column_names:
-        raise MissingColumnError(f"{path}: missing column {name!r} ({kind}); the file has "
-                                 f"{table.column_names}")
-    col = table.column(name).combine_chunks()
-    if pa.types.is_dictionary(col.type):
-        col = col.dictionary_decode()
-    if not is_type(col.type):
-        raise ColumnTypeError(f"{path}: column {name!r} has type {col.type}, expected {kind}")
-    if col.null_count:
-        row = int(np.argmax(col.is_null().to_numpy(zero_copy_only=False)))
-        raise InvalidValueError(f"{path}: column {name!r} is null at row {row}, expected "
-                                "no nulls")
-    return col
+@dataclass(frozen=True)
+class _Forecasts:
+    """A file's forecasts by scenario: ``S`` scenarios, ``K`` modes, ``T`` steps.
+
+    Attributes:
+        scenario_ids: ``S`` scenario ids, in first-seen order.
+        track_ids: ``[S, K]`` the track each mode predicts (object), or None where the file
+            names none.
+        probs: ``[S, K]`` float64.
+        xy_m: ``[S, K, T, 2]`` float64, metres.
+        world: ``[S, K]`` bool, whether a mode is in the world frame (else the focal frame).
+    """
+
+    scenario_ids: list[str]
+    track_ids: np.ndarray | None
+    probs: np.ndarray
+    xy_m: np.ndarray
+    world: np.ndarray
+
+    @staticmethod
+    def of_submission(sub: Av2Submission) -> _Forecasts:
+        """An Argoverse 2 submission's forecasts (world frame)."""
+        k = sub.num_modes
+        tracks = np.repeat(np.asarray(sub.track_ids, dtype=object)[:, None], k, axis=1)
+        return _Forecasts(sub.scenario_ids, tracks, sub.probs, sub.pred_xy_m,
+                          np.ones(sub.probs.shape, bool))
 
 
-def _is_string(dtype: pa.DataType) -> bool:
-    return bool(pa.types.is_string(dtype) or pa.types.is_large_string(dtype))
-
-
-def _is_list_of_float(dtype: pa.DataType) -> bool:
-    return bool((pa.types.is_list(dtype) or pa.types.is_large_list(dtype)
-                 or pa.types.is_fixed_size_list(dtype))
-                and (pa.types.is_floating(dtype.value_type)
-                     or pa.types.is_integer(dtype.value_type)))
-
-
-def read_rows(path: Path, fmt: ImportFormat, future_steps: int | None = None) -> _Rows:
-    """Read and check the columns of an input file (no scenario shards needed yet).
+def read_plain_rows(path: Path, future_steps: int) -> _Rows:
+    """Read and check the columns of a plain-layout file (no scenario shards needed yet).
 
     Args:
         path: The Parquet file.
-        fmt: Its layout.
-        future_steps: T every trajectory must have (None: whatever the first row has, and
-            the same for all rows).
+        future_steps: T every trajectory must have.
 
     Raises:
         MissingColumnError, ColumnTypeError, InvalidValueError, HorizonMismatchError: See
             the module docstring; messages name the file, row and scenario.
     """
-    try:
-        table = pq.read_table(path)
-    except (pa.ArrowInvalid, OSError) as err:
-        raise InputFormatError(f"{path}: not a readable Parquet file ({err})") from err
-    sid_name, prob_name, x_name, y_name = _COLUMNS[fmt]
-    sids = _column(table, sid_name, path, "string", _is_string).to_pylist()
-    probs = _column(table, prob_name, path, "floating point",
-                    pa.types.is_floating).to_numpy(zero_copy_only=False).astype(np.float64)
-    coords = []
-    steps = future_steps
-    for name in (x_name, y_name):
-        lists = _column(table, name, path, "a list of floats", _is_list_of_float)
-        lengths = pc.list_value_length(lists).to_numpy(zero_copy_only=False)
-        if steps is None:
-            steps = int(lengths[0]) if len(lengths) else 0
-        wrong = lengths != steps
-        if wrong.any():
-            row = int(np.argmax(wrong))
-            raise HorizonMismatchError(f"{path}: row {row} (scenario {sids[row]}) has "
-                                       f"{int(lengths[row])} steps in {name!r}, expected "
-                                       f"T={steps}")
-        values = pc.list_flatten(lists).to_numpy(zero_copy_only=False).astype(np.float64)
-        coords.append(values.reshape(len(lengths), steps or 0))
-    xy = np.stack(coords, axis=-1)
-    bad = ~np.isfinite(xy).all(axis=(1, 2))
-    if bad.any():
-        row = int(np.argmax(bad))
-        raise InvalidValueError(f"{path}: row {row} (scenario {sids[row]}) trajectory holds "
-                                "NaN or inf, expected finite metres")
-    bad = ~np.isfinite(probs) | (probs < 0)
-    if bad.any():
-        row = int(np.argmax(bad))
-        raise InvalidValueError(f"{path}: row {row} (scenario {sids[row]}) has probability "
-                                f"{probs[row]}, expected a finite number >= 0")
+    table = read_table(path)
+    sids, probs, xy = trajectory_rows(table, path, _PLAIN_COLUMNS, future_steps)
     tracks: list[str] | None = None
     modes = None
-    if fmt is ImportFormat.AV2:
-        tracks = _column(table, "track_id", path, "string", _is_string).to_pylist()
-        frames = ["world"] * len(sids)
-    else:
-        if "track_id" in table.column_names:
-            tracks = _column(table, "track_id", path, "string", _is_string).to_pylist()
-        if "mode" in table.column_names:
-            modes = _column(table, "mode", path, "integer", pa.types.is_integer).to_numpy(
-                zero_copy_only=False).astype(np.int64)
-        frames = _column(table, "frame", path, "string", _is_string).to_pylist()
-        unknown = [i for i, f in enumerate(frames) if f not in FRAMES]
-        if unknown:
-            row = unknown[0]
-            raise InvalidValueError(f"{path}: row {row} (scenario {sids[row]}) has frame "
-                                    f"{frames[row]!r}, expected one of {list(FRAMES)}")
+    if "track_id" in table.column_names:
+        tracks = checked_column(table, "track_id", path, "string", is_string_type).to_pylist()
+    if "mode" in table.column_names:
+        modes = checked_column(table, "mode", path, "integer", pa.types.is_integer).to_numpy(
+            zero_copy_only=False).astype(np.int64)
+    frames = checked_column(table, "frame", path, "string", is_string_type).to_pylist()
+    unknown = [i for i, f in enumerate(frames) if f not in FRAMES]
+    if unknown:
+        row = unknown[0]
+        raise InvalidValueError(f"{path}: row {row} (scenario {sids[row]}) has frame "
+                                f"{frames[row]!r}, expected one of {list(FRAMES)}")
     return _Rows(sids, tracks, modes, probs, xy, frames)
 
 
-def _group(rows: _Rows, path: Path) -> tuple[list[str], np.ndarray, int]:
-    """Scenario ids in first-seen order, ``[S, K]`` row indices by mode, and K.
+def _group(rows: _Rows, path: Path) -> _Forecasts:
+    """The rows by scenario: ids in first-seen order, modes by ``mode`` or row order.
 
     Raises:
         InvalidValueError: Scenarios with different K, or modes not 0 .. K-1 once each.
@@ -334,7 +281,9 @@ def _group(rows: _Rows, path: Path) -> tuple[list[str], np.ndarray, int]:
         i = int(np.flatnonzero((index < 0).any(axis=1))[0])
         raise InvalidValueError(f"{path}: scenario {order[i]} has a mode twice, expected modes "
                                 f"0 .. {k - 1} once each")
-    return order, index, k
+    tracks = None if rows.track_ids is None else np.asarray(rows.track_ids, dtype=object)[index]
+    return _Forecasts(order, tracks, rows.probs[index], rows.xy_m[index],
+                      np.asarray([f == "world" for f in rows.frames], bool)[index])
 
 
 def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Path,
@@ -367,24 +316,27 @@ def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Pat
         raise HorizonMismatchError(f"{shards}: scenarios of several horizons T={sorted(steps)}, "
                                    "expected one")
     future_steps = steps.pop() if steps else 0
-    rows = read_rows(path, fmt, future_steps)
-    ids, index, k = _group(rows, path)
+    if fmt is ImportFormat.AV2:
+        forecasts = _Forecasts.of_submission(Av2Submission.from_parquet(path, future_steps))
+    else:
+        forecasts = _group(read_plain_rows(path, future_steps), path)
+    ids, k = forecasts.scenario_ids, forecasts.probs.shape[1]
     unknown = [sid for sid in ids if sid not in frames]
     if unknown:
         raise UnknownScenarioError(f"{path}: {len(unknown)} scenario id(s) not in {shards}, "
                                    f"e.g. {unknown[:3]}")
-    probs = rows.probs[index]
-    off = first_unnormalised(probs)
+    # An Argoverse 2 submission has checked this already, as a plain file has not.
+    off = first_unnormalised(forecasts.probs)
     if off is not None:
         raise ProbabilitySumError(f"{path}: probabilities of scenario {ids[off[0]]} sum to "
                                   f"{off[1]:.6f}, expected 1 (within {SCORE_SUM_ATOL})")
-    if rows.track_ids is not None:
-        for row, (sid, track) in enumerate(zip(rows.scenario_ids, rows.track_ids,
-                                               strict=True)):
-            if track != frames[sid].focal_track_id:
-                raise InvalidValueError(f"{path}: row {row} predicts track {track} of scenario "
-                                        f"{sid}, expected its focal track "
-                                        f"{frames[sid].focal_track_id}")
+    if forecasts.track_ids is not None:
+        for i, sid in enumerate(ids):
+            focal = frames[sid].focal_track_id
+            for mode, track in enumerate(forecasts.track_ids[i]):
+                if track != focal:
+                    raise InvalidValueError(f"{path}: scenario {sid} mode {mode} predicts track "
+                                            f"{track}, expected its focal track {focal}")
     position = {sid: i for i, sid in enumerate(ids)}
     missing = [sid for sid in frames if sid not in position]
     if missing and not allow_missing:
@@ -411,7 +363,7 @@ def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Pat
     for name, shard_ids in order.items():
         have = [sid for sid in shard_ids if sid in position]
         if writer.missing([name]):
-            write_prediction_shard(writer.path(name), _member_shard(rows, index, position,
+            write_prediction_shard(writer.path(name), _member_shard(forecasts, position,
                                                                     frames, have, member_id))
         entries.append({"name": name, "num_scenarios": len(have), "num_rows": len(have) * k})
     writer.finish(entries, num_scenarios=len(ids), member_id=member_id, num_modes=k,
@@ -421,24 +373,23 @@ def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Pat
     return summary
 
 
-def _member_shard(rows: _Rows, index: np.ndarray, position: dict[str, int],
+def _member_shard(forecasts: _Forecasts, position: dict[str, int],
                   frames: dict[str, ScenarioFrame], ids: list[str], member_id: str
                   ) -> Predictions:
     """One prediction shard: the forecasts of ``ids``, moved into their focal frames."""
-    k = index.shape[1]
-    t = rows.xy_m.shape[1]
+    k, t = forecasts.xy_m.shape[1:3]
     xy = np.zeros((len(ids), k, t, 2), np.float32)
     probs = np.zeros((len(ids), k), np.float32)
     origin = np.zeros((len(ids), 2), np.float64)
     rotation = np.zeros(len(ids), np.float64)
     for i, sid in enumerate(ids):
         frame = frames[sid]
-        rows_of = index[position[sid]]
-        for mode, row in enumerate(rows_of):
-            traj = rows.xy_m[row]
-            if rows.frames[row] == "world":
+        j = position[sid]
+        for mode in range(k):
+            traj = forecasts.xy_m[j, mode]
+            if forecasts.world[j, mode]:
                 traj = to_frame(traj, frame.origin_xy_m, frame.rotation_rad)
             xy[i, mode] = traj
-        probs[i] = rows.probs[rows_of]
+        probs[i] = forecasts.probs[j]
         origin[i], rotation[i] = frame.origin_xy_m, frame.rotation_rad
     return Predictions(member_id, ids, xy, probs, origin, rotation)
