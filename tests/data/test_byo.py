@@ -22,6 +22,7 @@ from click.testing import CliRunner, Result
 
 from teachers.cli.main import cli
 from teachers.cluster.stage import ClusterConfig, cluster_chunk, cluster_targets
+from teachers.data.formats.av2_submission import SUBMISSION_SCHEMA, Av2Submission
 from teachers.data.formats.predictions import Predictions, stack_members
 from teachers.data.formats.predictions_arrow import read_prediction_shard, write_prediction_shard
 from teachers.data.formats.shards import (
@@ -160,6 +161,25 @@ def test_submission_imports_clusters_with_a_trained_member_and_exports(
                      for r in rows])
     assert np.linalg.norm(ends - end, axis=1).min() < 10.0
     assert all(r["track_id"] == truth["track_id"] for r in rows)
+
+
+def test_evaluate_writes_a_submission_that_imports(sample: tuple[Path, Path], trained: Path,
+                                                  tmp_path: Path) -> None:
+    shards, _ = sample
+    out = tmp_path / "eval-submission.parquet"
+    (checkpoint,) = sorted(trained.glob("*/best.pt"))
+    run("evaluate", "--checkpoint", str(checkpoint), "--shards", str(shards), "--max-shift",
+        "0", "--out", str(tmp_path / "eval"), "--av2-submission", str(out))
+    written = Av2Submission.from_parquet(out)
+    (scenario,) = load_scenarios(shards)
+    assert written.scenario_ids == [SID] and written.track_ids == [scenario.focal_track_id]
+    assert written.pred_xy_m.shape == (1, 4, 60, 2)
+    assert pq.read_table(out).schema.equals(SUBMISSION_SCHEMA)
+    # Its bytes are the format object's: what the reader gives back, written again.
+    written.to_parquet(tmp_path / "again.parquet")
+    assert (tmp_path / "again.parquet").read_bytes() == out.read_bytes()
+    summary = import_predictions(out, ImportFormat.AV2, shards, tmp_path / "pred", "eval")
+    assert summary.num_modes == 4 and summary.num_scenarios == 1
 
 
 def test_a_submission_alone_round_trips_to_the_world_frame(sample: tuple[Path, Path],
