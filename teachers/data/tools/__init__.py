@@ -1,1 +1,1 @@
-"""Tools over shard sets: bring-your-own predictions, target export, set summaries."""
+"""Tools over shard sets: bring-your-own predictions, target and submission export, summaries."""
