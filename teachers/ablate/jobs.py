@@ -148,10 +148,10 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
     """
     import torch
 
-    from teachers.ensemble.members import is_finished
     from teachers.train.checkpoint import load_checkpoint
     from teachers.train.config import train_config_from_dict
-    from teachers.train.loop import run_config_matches, train
+    from teachers.train.loop import train
+    from teachers.train.run_dir import is_finished, run_config_matches
 
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
     patched = _augment_teacher_targets()

@@ -8,19 +8,19 @@ into ``[N, ...]`` tensors (:func:`torch.func.stack_module_state`) and one
 forward; the sum of the members' (independent) losses gives each member its own gradient in
 one backward. One feature store (built once) feeds them all.
 
-What each member keeps, read from :mod:`teachers.train.loop` rather than copied:
+What each member keeps, read from :mod:`teachers.train` rather than copied:
 
 * initialisation from its seed (:func:`~teachers.train.loop.init_model`), its own batch order
   and augmentation / perturbation generator per epoch (:func:`~teachers.train.loop.epoch_order`,
   :func:`~teachers.train.loop.epoch_generator`), drawn in the order a separate run draws them;
-* its learning rate and schedule at every step (:func:`~teachers.train.loop.lr_factor`), its
+* its learning rate and schedule at every step (:func:`~teachers.train.engine.lr_factor`), its
   weight decay and gradient clipping: AdamW over the stacked tensors (:class:`StackedMembers`)
   is the arithmetic of ``torch.optim.AdamW`` (single-tensor, the CPU default) per member, to
   the bit for equal gradients;
-* its run directory exactly as ``teachers train`` writes it
-  (:func:`~teachers.train.loop.record_epoch`): config, per-epoch checkpoints with the
-  member's own ``torch.optim.AdamW`` state (a member resumes or loads alone), ``best.pt``,
-  ``metrics.csv``, ``timing.csv``, ``train.log``.
+* its run directory exactly as ``teachers train`` writes it: the same epoch loop
+  (:func:`~teachers.train.engine.run_epochs`, driven here by :class:`StackedStepper`) writes
+  config, per-epoch checkpoints with the member's own ``torch.optim.AdamW`` state (a member
+  resumes or loads alone), ``best.pt``, ``metrics.csv``, ``timing.csv``, ``train.log``.
 
 Numerics: a batched member sees its batches padded to the feature store's full agent and lane
 counts (a separate run trims each batch to the agents and lanes it uses; masked everywhere, so
@@ -39,15 +39,13 @@ Not batched (trained as separate jobs, see :func:`unbatchable_reason`): ``model.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import logging
-import math
 import os
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -57,26 +55,22 @@ from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from teachers.data.formats.shards import config_hash, make_output_dir
 from teachers.data.view.dataset import XY_KEYS, FeatureStore, augment_batch
+from teachers.ensemble.members import LOG_NAME, member_logs
 from teachers.errors import CheckpointError, ConfigError, TeachersError
-from teachers.models.devices import check_amp
 from teachers.models.misc import MISCModel
-from teachers.progress import package_log_handlers, track
-from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
+from teachers.train.checkpoint import load_checkpoint
 from teachers.train.config import Matching, TrainConfig
+from teachers.train.engine import MemberRun, run_epochs
 from teachers.train.loop import (
-    check_run_dir,
     epoch_generator,
     epoch_order,
-    init_model,
-    load_store,
-    lr_factor,
-    new_optimizer,
-    record_epoch,
-    record_run,
-    train_device,
+    load_stores,
+    member_run,
+    run_device,
+    validation,
 )
 from teachers.train.objective import MISCObjective, draw_spatial
-from teachers.train.tensorboard import EpochScalars
+from teachers.train.run_dir import best_checkpoint, epoch_checkpoints, open_run, resume_point
 
 logger = logging.getLogger(__name__)
 
@@ -298,42 +292,6 @@ def batched_losses(objective: MISCObjective, params: Mapping[str, Tensor],
     return losses
 
 
-@contextlib.contextmanager
-def _members_log(logs: Mapping[str, Path]) -> Iterator[None]:
-    """Send the package's log records about each member (or about all) into its log file."""
-    ids = set(logs)
-    handlers: list[logging.Handler] = []
-    with contextlib.ExitStack() as stack:
-        for member, path in logs.items():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            handler = logging.StreamHandler(stack.enter_context(path.open("a", buffering=1)))
-
-            def keep(record: logging.LogRecord, member: str = member) -> bool:
-                tagged = getattr(record, "member", None)
-                if tagged is not None:
-                    return bool(tagged == member)
-                prefix = record.getMessage().split(":", 1)[0]
-                return prefix == member or prefix not in ids
-
-            handler.addFilter(keep)
-            handlers.append(handler)
-        with package_log_handlers(handlers):
-            yield
-
-
-def _resume_point(run_dirs: Sequence[Path]) -> tuple[int, list[Path | None]]:
-    """First epoch to train (after the last one every member finished) and what to load."""
-    finished = [dict(epoch_checkpoints(d)) for d in run_dirs]
-    start = min((max(f) + 1 if f else 0) for f in finished)
-    paths: list[Path | None] = []
-    for run_dir, done in zip(run_dirs, finished, strict=True):
-        if start and start - 1 not in done:
-            raise CheckpointError(f"{run_dir}: no checkpoint of epoch {start - 1}, which the "
-                                  "other members of its batch resume from")
-        paths.append(done[start - 1] if start else None)
-    return start, paths
-
-
 def resumes_batched(run_dir: Path) -> bool:
     """Whether ``run_dir``'s last finished epoch was trained batched (so it goes on batched)."""
     finished = epoch_checkpoints(run_dir)
@@ -369,8 +327,8 @@ def train_batched(member_ids: Sequence[str], configs: Sequence[TrainConfig], ens
     torch.set_num_threads(threads)
     started = time.perf_counter()
     try:
-        with _members_log({mid: d / "train.log" for mid, d in zip(member_ids, run_dirs,
-                                                                   strict=True)}):
+        with member_logs({mid: d / LOG_NAME for mid, d in zip(member_ids, run_dirs,
+                                                               strict=True)}):
             statuses = _train_group(member_ids, configs, run_dirs, device)
             logger.info("%s %s: finished in %.1f s (one batch)",
                         "member" if len(member_ids) == 1 else "members", ", ".join(member_ids),
@@ -385,6 +343,66 @@ def train_batched(member_ids: Sequence[str], configs: Sequence[TrainConfig], ens
     return [(status, seconds) for status in statuses]
 
 
+class StackedStepper:
+    """The :class:`~teachers.train.engine.Stepper` of members stacked into one model.
+
+    Every step trains each member on its own batch (its own order and generator) in one
+    vmapped forward (:func:`batched_losses`) and one AdamW step of the stacked parameters
+    (:class:`StackedMembers`); after an epoch the first ``recorded`` members' models and
+    optimizers get their weights and AdamW state back (:meth:`StackedMembers.unstack_into`).
+
+    Args:
+        members: The members' runs, their models loaded (a ghost copy included, see the
+            module docstring).
+        recorded: How many of ``members`` are recorded (the ghost is not).
+        store: The shared training store.
+        device: Where the group trains.
+    """
+
+    def __init__(self, members: Sequence[MemberRun], recorded: int, store: FeatureStore,
+                 device: torch.device) -> None:
+        self.members, self.recorded, self.store, self.device = members, recorded, store, device
+        self.configs: Sequence[TrainConfig] = [m.cfg for m in members]
+        self.progress_label = f", {len(members)} members"
+        self.checkpoint_extra: Mapping[str, Any] = {"batched": True}
+        self.stacked = StackedMembers([m.model for m in members],
+                                      [cast(torch.optim.AdamW, m.optimizer) for m in members])
+        cfg0 = members[0].cfg
+        self.objective = MISCObjective(copy.deepcopy(members[0].model), cfg0.loss,
+                                       cfg0.features.shift_steps, amp=cfg0.amp)
+        self.objective.train()
+        self.generators: list[torch.Generator] = []
+        self.orders: list[np.ndarray] = []
+
+    def begin_epoch(self, epoch: int) -> None:
+        """Draw every member's generator and batch order of ``epoch``."""
+        self.generators = [epoch_generator(cfg, epoch) for cfg in self.configs]
+        self.orders = [epoch_order(cfg, epoch, len(self.store)) for cfg in self.configs]
+
+    def step(self, step: int, lrs: Sequence[float]) -> list[dict[str, float]]:
+        """One batched AdamW step of every member on its batch ``step`` at its ``lrs[n]``."""
+        batch_size = self.configs[0].optim.batch_size
+        idx = [order[step * batch_size:(step + 1) * batch_size] for order in self.orders]
+        batch, draws = member_batches(self.store, self.configs, idx, self.generators)
+        batch = {k: v.to(self.device) for k, v in batch.items()}
+        draws = (draws[0].to(self.device), draws[1].to(self.device))
+        losses = batched_losses(self.objective, self.stacked.params, batch, draws)
+        self.stacked.zero_grad()
+        losses["total"].sum().backward()
+        self.stacked.clip_grad_norm([cfg.optim.grad_clip_norm for cfg in self.configs])
+        self.stacked.adamw_step(lrs, [cfg.optim.weight_decay for cfg in self.configs])
+        values = {key: value.detach().cpu().tolist() for key, value in losses.items()}
+        return [{key: per_member[n] for key, per_member in values.items()}
+                for n in range(len(self.configs))]
+
+    def end_epoch(self, lrs: Sequence[float]) -> None:
+        """Copy each recorded member's weights and AdamW state into its model and optimizer."""
+        for n in range(self.recorded):
+            member = self.members[n]
+            self.stacked.unstack_into(n, member.model,
+                                      cast(torch.optim.AdamW, member.optimizer), lrs[n])
+
+
 def _train_group(member_ids: Sequence[str], configs: Sequence[TrainConfig],
                  run_dirs: Sequence[Path], device_name: str | None = None) -> list[str]:
     """The body of :func:`train_batched`; returns each member's status."""
@@ -394,81 +412,21 @@ def _train_group(member_ids: Sequence[str], configs: Sequence[TrainConfig],
                     "computes otherwise)", member_ids[0])
         configs, run_dirs = [configs[0], configs[0]], [run_dirs[0], run_dirs[0]]
     cfg0 = configs[0]
-    device = torch.device(device_name) if device_name else train_device(cfg0)
-    check_amp(device, cfg0.amp)
-    torch.use_deterministic_algorithms(device.type == "cpu", warn_only=True)
+    device = run_device(cfg0, device_name)
     for run_dir, cfg in zip(run_dirs[:real], configs[:real], strict=True):
         make_output_dir(run_dir)
-        check_run_dir(run_dir, cfg, True, False)
-        record_run(run_dir, cfg)
-    start, resume_from = _resume_point(run_dirs)
+        open_run(run_dir, cfg, True, False)
+    start, resume_from = resume_point(run_dirs)
     for mid, cfg, path in zip(member_ids, configs[:real], resume_from[:real], strict=True):
         logger.info("member %s: %s in one batch of %d (from epoch %d of %d), config hash %s",
                     mid, "resuming" if path else "training", len(member_ids), start,
                     cfg.optim.epochs, config_hash(cfg.to_dict())[:12], extra={"member": mid})
-    train_store = load_store(cfg0.data.train, cfg0, cfg0.data.max_train_scenarios)
-    val_store = load_store(cfg0.data.val, cfg0, cfg0.data.max_val_scenarios) if cfg0.data.val \
-        else None
-    if len(train_store) == 0:
-        raise ConfigError(f"{cfg0.data.train}: no training scenarios")
-
-    models = [init_model(cfg, device) for cfg in configs]
-    optimizers = [new_optimizer(model, cfg) for model, cfg in zip(models, configs, strict=True)]
-    histories: list[list[dict[str, Any]]] = [[] for _ in configs]
-    bests = [math.inf for _ in configs]
-    for n, path in enumerate(resume_from):
-        if path is not None:
-            state = load_checkpoint(path)
-            models[n].load_state_dict(state["model"])
-            optimizers[n].load_state_dict(state["optimizer"])
-            histories[n] = list(state["history"])
-            bests[n] = float(state["best"])
-    statuses = ["resumed" if path else "trained" for path in resume_from[:real]]
-    stacked = StackedMembers(models, optimizers)
-    objective = MISCObjective(copy.deepcopy(models[0]), cfg0.loss, cfg0.features.shift_steps,
-                              amp=cfg0.amp)
-    objective.train()
-    scalars = [EpochScalars(d) if c.log_tensorboard and start < c.optim.epochs else None
-               for d, c in zip(run_dirs[:real], configs[:real], strict=True)]
-    batch_size = cfg0.optim.batch_size
-    steps_per_epoch = max(1, len(train_store) // batch_size)
-    for epoch in range(start, cfg0.optim.epochs):
-        generators = [epoch_generator(cfg, epoch) for cfg in configs]
-        orders = [epoch_order(cfg, epoch, len(train_store)) for cfg in configs]
-        sums: list[dict[str, float]] = [{} for _ in configs]
-        lrs = [cfg.optim.lr for cfg in configs]
-        began = time.perf_counter()
-        for step in track(range(steps_per_epoch), f"epoch {epoch + 1}/{cfg0.optim.epochs}, "
-                          f"{len(configs)} members"):
-            lrs = [cfg.optim.lr * lr_factor(epoch + step / steps_per_epoch, cfg)
-                   for cfg in configs]
-            idx = [order[step * batch_size:(step + 1) * batch_size] for order in orders]
-            batch, draws = member_batches(train_store, configs, idx, generators)
-            batch = {k: v.to(device) for k, v in batch.items()}
-            draws = (draws[0].to(device), draws[1].to(device))
-            losses = batched_losses(objective, stacked.params, batch, draws)
-            stacked.zero_grad()
-            losses["total"].sum().backward()
-            stacked.clip_grad_norm([cfg.optim.grad_clip_norm for cfg in configs])
-            stacked.adamw_step(lrs, [cfg.optim.weight_decay for cfg in configs])
-            values = {key: value.detach().cpu().tolist() for key, value in losses.items()}
-            for n, member_sums in enumerate(sums):
-                for key, per_member in values.items():
-                    member_sums[key] = member_sums.get(key, 0.0) + per_member[n]
-        elapsed = time.perf_counter() - began
-        timing = {"epoch": epoch, "epoch_s": elapsed,
-                  "train_samples_per_s": steps_per_epoch * batch_size / max(elapsed, 1e-9)}
-        for n, cfg in enumerate(configs[:real]):
-            stacked.unstack_into(n, models[n], optimizers[n], lrs[n])
-            row: dict[str, Any] = {"epoch": epoch, "lr": optimizers[n].param_groups[0]["lr"]}
-            row.update({f"train_{k}": v / steps_per_epoch for k, v in sums[n].items()})
-            bests[n] = record_epoch(run_dirs[n], cfg, epoch, models[n], optimizers[n],
-                                    histories[n], bests[n], row, dict(timing), val_store,
-                                    device, scalars[n], elapsed, {"batched": True})
-    for writer in scalars:
-        if writer is not None:
-            writer.close()
+    train_store, val_store = load_stores(cfg0)
+    members = [member_run(run_dir, cfg, device, path, start, recorded=n < real)
+               for n, (run_dir, cfg, path) in enumerate(zip(run_dirs, configs, resume_from,
+                                                            strict=True))]
+    run_epochs(StackedStepper(members, real, train_store, device), members[:real], start,
+               len(train_store), validation(val_store, device))
     for run_dir in run_dirs[:real]:
-        if not (run_dir / "best.pt").exists() and not epoch_checkpoints(run_dir):
-            raise CheckpointError(f"{run_dir}: training finished without a checkpoint")
-    return statuses
+        best_checkpoint(run_dir)  # raises where training left no checkpoint
+    return ["resumed" if path else "trained" for path in resume_from[:real]]

@@ -53,10 +53,19 @@ from teachers import __version__
 from teachers.config import apply_overrides, differing_keys, load_config_file, set_dotted
 from teachers.data.formats.shards import atomic_write_json, config_hash, make_output_dir
 from teachers.errors import ConfigError, StaleShardsError, TeachersError
+from teachers.metrics.names import MIN_FDE_6
 from teachers.parallel import Backend, ParallelConfig, run_parallel
 from teachers.progress import package_log_handlers
-from teachers.train.checkpoint import epoch_checkpoints
 from teachers.train.config import TrainConfig, train_config_from_dict
+from teachers.train.run_dir import (
+    CONFIG_NAME,
+    INPUTS_NAME,
+    METRICS_NAME,
+    changed_inputs,
+    clear_run,
+    epoch_checkpoints,
+    is_finished,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -302,26 +311,14 @@ def list_members(base_values: Mapping[str, Any], entries: Sequence[Mapping[str, 
     return _check_members(members)
 
 
-def is_finished(run_dir: Path, config: TrainConfig) -> bool:
-    """Whether a run of exactly ``config`` has ``best.pt`` and the checkpoint of its last epoch.
-
-    A run directory that holds another config (a field changed or added since) is not
-    finished: its checkpoints answer another question.
-    """
-    from teachers.train.loop import run_config_matches
-
-    finished = epoch_checkpoints(run_dir)
-    return (run_dir / "best.pt").is_file() and bool(finished) and \
-        finished[-1][0] >= config.optim.epochs - 1 and run_config_matches(run_dir, config)
-
-
 def _metrics_summary(run_dir: Path) -> tuple[int, float]:
-    path = run_dir / "metrics.csv"
+    path = run_dir / METRICS_NAME
     if not path.exists():
         return 0, math.nan
     with path.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
-    values = [float(r["val_min_fde_6"]) for r in rows if r.get("val_min_fde_6")]
+    key = f"val_{MIN_FDE_6}"
+    values = [float(r[key]) for r in rows if r.get(key)]
     return len(rows), min(values) if values else math.nan
 
 
@@ -331,13 +328,41 @@ def member_error(err: TeachersError, member_id: str) -> TeachersError:
 
 
 @contextlib.contextmanager
-def _member_log(path: Path) -> Iterator[logging.Logger]:
-    """Send the package's logging, stdout and stderr into ``path`` (appending), bars off."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a", buffering=1) as stream, \
-            package_log_handlers([logging.StreamHandler(stream)]), \
-            contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
-        yield logger
+def member_logs(logs: Mapping[str, Path], capture_output: bool = False) -> Iterator[None]:
+    """Send the package's log records about each member (or about all) into its log file.
+
+    A record tagged ``extra={"member": ID}`` goes to member ``ID``'s file only, an untagged
+    one whose message starts with ``ID:`` too; any other record goes to every file. Files are
+    appended to, progress bars are off.
+
+    Args:
+        logs: Member id -> its log file.
+        capture_output: Also send stdout and stderr into the file (of one member only).
+    """
+    if capture_output and len(logs) != 1:
+        raise ValueError(f"capture_output needs one member's log, got {len(logs)}")
+    ids = set(logs)
+    handlers: list[logging.Handler] = []
+    with contextlib.ExitStack() as stack:
+        for member, path in logs.items():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            stream = stack.enter_context(path.open("a", buffering=1))
+            handler = logging.StreamHandler(stream)
+
+            def keep(record: logging.LogRecord, member: str = member) -> bool:
+                tagged = getattr(record, "member", None)
+                if tagged is not None:
+                    return bool(tagged == member)
+                prefix = record.getMessage().split(":", 1)[0]
+                return prefix == member or prefix not in ids
+
+            handler.addFilter(keep)
+            handlers.append(handler)
+        stack.enter_context(package_log_handlers(handlers))
+        if capture_output:
+            stack.enter_context(contextlib.redirect_stdout(stream))
+            stack.enter_context(contextlib.redirect_stderr(stream))
+        yield
 
 
 def train_member(spec: MemberSpec, ens_dir: Path, device: str | None = None) -> MemberSummary:
@@ -366,17 +391,17 @@ def train_member(spec: MemberSpec, ens_dir: Path, device: str | None = None) -> 
     torch.set_num_threads(spec.config.num_threads or 1)
     started = time.perf_counter()
     try:
-        with _member_log(run_dir / LOG_NAME) as log:
-            log.info("member %s: %s in %s (from epoch %d of %d), config hash %s",
+        with member_logs({spec.member_id: run_dir / LOG_NAME}, capture_output=True):
+            logger.info("member %s: %s in %s (from epoch %d of %d), config hash %s",
                      spec.member_id, "resuming" if done else "training", run_dir,
                      done[-1][0] + 1 if done else 0, spec.config.optim.epochs,
                      config_hash(spec.config.to_dict())[:12])
             try:
                 result = train(spec.config, run_dir, resume=True, device=device)
             except BaseException:
-                log.exception("member %s failed", spec.member_id)
+                logger.exception("member %s failed", spec.member_id)
                 raise
-            log.info("member %s: finished in %.1f s, best checkpoint %s", spec.member_id,
+            logger.info("member %s: finished in %.1f s, best checkpoint %s", spec.member_id,
                      time.perf_counter() - started, result.best_checkpoint)
     except TeachersError as err:
         raise member_error(err, spec.member_id) from err
@@ -421,13 +446,11 @@ def record_members(ens_dir: Path, members: Sequence[MemberSpec],
     Raises:
         StaleShardsError: A member id exists with another config (without ``overwrite``).
     """
-    from teachers.train.loop import INPUTS_NAME, changed_inputs, clear_run
-
     entries = {e["member_id"]: e for e in read_ensemble(ens_dir)}
     for m in members:
         new = m.config.to_dict()
         old = entries.get(m.member_id, {}).get("config")
-        config_path = ens_dir / m.member_id / "config.json"
+        config_path = ens_dir / m.member_id / CONFIG_NAME
         if old is None and config_path.exists():
             old = json.loads(config_path.read_text())
         remade = changed_inputs(ens_dir / m.member_id, m.config) \
@@ -439,7 +462,7 @@ def record_members(ens_dir: Path, members: Sequence[MemberSpec],
                            else "another config (differs in "
                            f"{', '.join(differing_keys(old, new)[:6])})")
             clear_run(ens_dir / m.member_id)
-            for name in ("config.json", "result.json", INPUTS_NAME):
+            for name in (CONFIG_NAME, "result.json", INPUTS_NAME):
                 (ens_dir / m.member_id / name).unlink(missing_ok=True)
         elif old is not None and old != new:
             raise StaleShardsError(

@@ -57,7 +57,7 @@ from teachers.data.formats.shards import (
 )
 from teachers.data.view.dataset import FeatureStore, build_feature_store
 from teachers.data.view.features import FeatureConfig
-from teachers.ensemble.members import is_finished, member_error, read_ensemble
+from teachers.ensemble.members import member_error, read_ensemble
 from teachers.errors import (
     CheckpointError,
     ConfigError,
@@ -71,6 +71,7 @@ from teachers.models.misc import MISCModel
 from teachers.parallel import Backend, ParallelConfig, run_parallel
 from teachers.train.checkpoint import model_from_checkpoint
 from teachers.train.config import TrainConfig, train_config_from_dict
+from teachers.train.run_dir import is_finished
 
 
 @dataclass(frozen=True)

@@ -1,26 +1,17 @@
-"""Atomic checkpoints of a training run and the run directory layout.
+"""Atomic checkpoints of a training run: write, read (refusing code), rebuild the model.
 
 Checkpoints hold tensors and plain data only (dicts, lists, strings, numbers: the config is
 stored as plain data) and are read with ``torch.load(..., weights_only=True)``: a shared file
 whose pickle would call anything else (``os.system``, a class constructor) is refused with a
 :class:`~teachers.errors.CheckpointError` before any of it runs.
 
-A run directory holds::
-
-    config.json              the TrainConfig (a resumed run must match it)
-    checkpoints/epoch-NNN.pt one per finished epoch (model, optimiser, scheduler, history)
-    best.pt                  the epoch with the lowest validation ``select_metric``
-    metrics.csv              one row per finished epoch, rewritten atomically from the history
-                             (deterministic: same seed, same bytes)
-    timing.csv               wall time and throughput per epoch (appended; varies run to run)
+Where a run keeps them: :mod:`teachers.train.run_dir`.
 """
 
 from __future__ import annotations
 
-import csv
 import io
 import pickle
-import re
 from pathlib import Path
 from typing import Any
 
@@ -30,8 +21,6 @@ from teachers.data.formats.shards import atomic_write_bytes
 from teachers.errors import CheckpointError
 from teachers.models.misc import MISCModel
 from teachers.train.config import TrainConfig, train_config_from_dict
-
-_EPOCH_RE = re.compile(r"epoch-(\d{3,})\.pt$")
 
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
@@ -61,37 +50,6 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if not isinstance(state, dict) or "model" not in state or "config" not in state:
         raise CheckpointError(f"{path}: not a teachers checkpoint (no model/config entries)")
     return state
-
-
-def epoch_checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
-    """Finished epoch checkpoints of a run, in epoch order."""
-    found = []
-    for path in (run_dir / "checkpoints").glob("epoch-*.pt"):
-        match = _EPOCH_RE.search(path.name)
-        if match:
-            found.append((int(match.group(1)), path))
-    return sorted(found)
-
-
-def write_metrics_csv(path: Path, history: list[dict[str, Any]]) -> None:
-    """Write the per-epoch metric rows (union of their keys, sorted after ``epoch``)."""
-    keys = sorted({k for row in history for k in row} - {"epoch"})
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=["epoch", *keys], lineterminator="\n")
-    writer.writeheader()
-    for row in history:
-        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-    atomic_write_bytes(path, buffer.getvalue().encode())
-
-
-def append_timing(path: Path, row: dict[str, Any]) -> None:
-    """Append one row of per-epoch timings (header on first write)."""
-    new = not path.exists()
-    with open(path, "a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(row), lineterminator="\n")
-        if new:
-            writer.writeheader()
-        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
 
 
 def legacy_config(values: dict[str, Any]) -> dict[str, Any]:

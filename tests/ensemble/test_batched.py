@@ -20,10 +20,11 @@ from teachers.models import devices
 from teachers.models.misc import MISCModel
 from teachers.models.testing import make_synthetic_batch
 from teachers.parallel import Backend, ParallelConfig
-from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint, model_from_checkpoint
+from teachers.train.checkpoint import load_checkpoint, model_from_checkpoint
 from teachers.train.config import LossConfig, train_config_from_dict
 from teachers.train.loop import epoch_generator, epoch_order, init_model, load_store, new_optimizer
 from teachers.train.objective import MISCObjective, draw_spatial
+from teachers.train.run_dir import epoch_checkpoints
 from tests.train.conftest import TINY, write_synthetic
 
 SERIAL = ParallelConfig(Backend.SERIAL)

@@ -19,7 +19,8 @@ from click.testing import CliRunner
 from teachers.cli.main import cli
 from teachers.ensemble.members import grid_members, load_base_values, train_ensemble
 from teachers.parallel import Backend, ParallelConfig
-from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
+from teachers.train.checkpoint import load_checkpoint
+from teachers.train.run_dir import epoch_checkpoints
 from tests.train.conftest import TINY, write_synthetic
 
 MEMBERS = ["m00-seed0-lr1e-03", "m01-seed0-lr5e-04"]

@@ -12,7 +12,6 @@ from teachers.ensemble.members import (
     LOG_NAME,
     format_lr,
     grid_members,
-    is_finished,
     job_devices,
     list_members,
     load_base_values,
@@ -22,7 +21,8 @@ from teachers.ensemble.members import (
 )
 from teachers.errors import ConfigError, InputFormatError, StaleShardsError
 from teachers.parallel import Backend, ParallelConfig
-from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
+from teachers.train.checkpoint import load_checkpoint
+from teachers.train.run_dir import epoch_checkpoints, is_finished
 from tests.train.conftest import TINY, write_synthetic
 
 SERIAL = ParallelConfig(Backend.SERIAL)

@@ -11,9 +11,10 @@ from click.testing import CliRunner
 from teachers.cli.main import cli
 from teachers.errors import CheckpointError, ConfigError
 from teachers.models import devices
-from teachers.train.checkpoint import epoch_checkpoints, load_checkpoint
+from teachers.train.checkpoint import load_checkpoint
 from teachers.train.config import load_train_config
 from teachers.train.loop import train
+from teachers.train.run_dir import epoch_checkpoints
 
 from .conftest import TINY
 

@@ -11,13 +11,8 @@ import torch
 from teachers.errors import CheckpointError
 from teachers.train.checkpoint import load_checkpoint
 from teachers.train.config import load_train_config
-from teachers.train.loop import (
-    INPUTS_NAME,
-    changed_inputs,
-    run_config_matches,
-    run_inputs,
-    train,
-)
+from teachers.train.loop import train
+from teachers.train.run_dir import INPUTS_NAME, changed_inputs, run_config_matches, run_inputs
 
 from .conftest import TINY, write_synthetic
 
