@@ -55,7 +55,6 @@ from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from teachers.data.formats.shards import config_hash, make_output_dir
 from teachers.data.view.dataset import XY_KEYS, FeatureStore, augment_batch
-from teachers.ensemble.members import LOG_NAME, member_logs
 from teachers.errors import CheckpointError, ConfigError, TeachersError
 from teachers.models.misc import MISCModel
 from teachers.train.checkpoint import load_checkpoint
@@ -70,7 +69,14 @@ from teachers.train.loop import (
     validation,
 )
 from teachers.train.objective import MISCObjective, draw_spatial
-from teachers.train.run_dir import best_checkpoint, epoch_checkpoints, open_run, resume_point
+from teachers.train.run_dir import (
+    LOG_NAME,
+    best_checkpoint,
+    epoch_checkpoints,
+    open_run,
+    resume_point,
+    run_logs,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -327,8 +333,8 @@ def train_batched(member_ids: Sequence[str], configs: Sequence[TrainConfig], ens
     torch.set_num_threads(threads)
     started = time.perf_counter()
     try:
-        with member_logs({mid: d / LOG_NAME for mid, d in zip(member_ids, run_dirs,
-                                                               strict=True)}):
+        with run_logs({mid: d / LOG_NAME for mid, d in zip(member_ids, run_dirs,
+                                                            strict=True)}):
             statuses = _train_group(member_ids, configs, run_dirs, device)
             logger.info("%s %s: finished in %.1f s (one batch)",
                         "member" if len(member_ids) == 1 else "members", ", ".join(member_ids),

@@ -30,7 +30,6 @@ it replaces.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import csv
 import itertools
@@ -40,7 +39,7 @@ import math
 import os
 import re
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -55,22 +54,22 @@ from teachers.data.formats.shards import atomic_write_json, config_hash, make_ou
 from teachers.errors import ConfigError, StaleShardsError, TeachersError
 from teachers.metrics.names import MIN_FDE_6
 from teachers.parallel import Backend, ParallelConfig, run_parallel
-from teachers.progress import package_log_handlers
 from teachers.train.config import TrainConfig, train_config_from_dict
 from teachers.train.run_dir import (
     CONFIG_NAME,
     INPUTS_NAME,
+    LOG_NAME,
     METRICS_NAME,
     changed_inputs,
     clear_run,
     epoch_checkpoints,
     is_finished,
+    run_logs,
 )
 
 logger = logging.getLogger(__name__)
 
 ENSEMBLE_FILE = "ensemble.json"
-LOG_NAME = "train.log"
 ENSEMBLE_VERSION = 1
 #: Config keys whose relative paths are made absolute (jobs may run in another directory).
 _PATH_KEYS = ("train", "val", "targets")
@@ -327,44 +326,6 @@ def member_error(err: TeachersError, member_id: str) -> TeachersError:
     return type(err)(f"member {member_id}: {err}")
 
 
-@contextlib.contextmanager
-def member_logs(logs: Mapping[str, Path], capture_output: bool = False) -> Iterator[None]:
-    """Send the package's log records about each member (or about all) into its log file.
-
-    A record tagged ``extra={"member": ID}`` goes to member ``ID``'s file only, an untagged
-    one whose message starts with ``ID:`` too; any other record goes to every file. Files are
-    appended to, progress bars are off.
-
-    Args:
-        logs: Member id -> its log file.
-        capture_output: Also send stdout and stderr into the file (of one member only).
-    """
-    if capture_output and len(logs) != 1:
-        raise ValueError(f"capture_output needs one member's log, got {len(logs)}")
-    ids = set(logs)
-    handlers: list[logging.Handler] = []
-    with contextlib.ExitStack() as stack:
-        for member, path in logs.items():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            stream = stack.enter_context(path.open("a", buffering=1))
-            handler = logging.StreamHandler(stream)
-
-            def keep(record: logging.LogRecord, member: str = member) -> bool:
-                tagged = getattr(record, "member", None)
-                if tagged is not None:
-                    return bool(tagged == member)
-                prefix = record.getMessage().split(":", 1)[0]
-                return prefix == member or prefix not in ids
-
-            handler.addFilter(keep)
-            handlers.append(handler)
-        stack.enter_context(package_log_handlers(handlers))
-        if capture_output:
-            stack.enter_context(contextlib.redirect_stdout(stream))
-            stack.enter_context(contextlib.redirect_stderr(stream))
-        yield
-
-
 def train_member(spec: MemberSpec, ens_dir: Path, device: str | None = None) -> MemberSummary:
     """Train (or resume, or skip) one member in ``ens_dir / spec.member_id``: one parallel job.
 
@@ -391,7 +352,7 @@ def train_member(spec: MemberSpec, ens_dir: Path, device: str | None = None) -> 
     torch.set_num_threads(spec.config.num_threads or 1)
     started = time.perf_counter()
     try:
-        with member_logs({spec.member_id: run_dir / LOG_NAME}, capture_output=True):
+        with run_logs({spec.member_id: run_dir / LOG_NAME}, capture_output=True):
             logger.info("member %s: %s in %s (from epoch %d of %d), config hash %s",
                      spec.member_id, "resuming" if done else "training", run_dir,
                      done[-1][0] + 1 if done else 0, spec.config.optim.epochs,

@@ -9,6 +9,7 @@ A run directory (``teachers train --out``, one per ensemble member) holds::
     metrics.csv              one row per finished epoch, rewritten atomically from the history
                              (deterministic: same seed, same bytes)
     timing.csv               wall time and throughput per epoch (appended; varies run to run)
+    train.log                an ensemble member's training output (appended; varies)
 
 The epoch checkpoint is the last file an epoch writes: it marks the epoch finished, so that a
 killed run resumes after the last epoch whose checkpoint exists (:func:`resume_point`).
@@ -16,11 +17,13 @@ killed run resumes after the last epoch whose checkpoint exists (:func:`resume_p
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
+import logging
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +34,7 @@ from teachers.data.formats.shards import (
     set_digest,
 )
 from teachers.errors import CheckpointError
+from teachers.progress import package_log_handlers
 from teachers.train.config import TrainConfig
 
 CONFIG_NAME = "config.json"
@@ -45,6 +49,8 @@ TIMING_NAME = "timing.csv"
 """Wall time and throughput per epoch (not deterministic)."""
 CHECKPOINTS_DIR = "checkpoints"
 """The folder of the per-epoch checkpoints."""
+LOG_NAME = "train.log"
+"""An ensemble member's training output (appended on every run, see :func:`run_logs`)."""
 
 INPUT_KEYS = ("train", "val", "targets")
 """The keys of ``TrainConfig.data`` that name input shard sets (recorded in ``inputs.json``)."""
@@ -240,3 +246,42 @@ def best_checkpoint(run_dir: Path) -> Path:
     if not finished:
         raise CheckpointError(f"{run_dir}: training finished without a checkpoint")
     return finished[-1][1]
+
+
+@contextlib.contextmanager
+def run_logs(logs: Mapping[str, Path], capture_output: bool = False) -> Iterator[None]:
+    """Send the package's log records about each run (or about all) into its log file.
+
+    A run is named by its directory's name (an ensemble member's id). A record tagged
+    ``extra={"member": NAME}`` goes to run ``NAME``'s file only, an untagged one whose message
+    starts with ``NAME:`` (as :func:`~teachers.train.engine.record_epoch` writes them) too;
+    any other record goes to every file. Files are appended to, progress bars are off.
+
+    Args:
+        logs: Run name -> its log file (``RUN/train.log``, :data:`LOG_NAME`).
+        capture_output: Also send stdout and stderr into the file (of one run only).
+    """
+    if capture_output and len(logs) != 1:
+        raise ValueError(f"capture_output needs one run's log, got {len(logs)}")
+    ids = set(logs)
+    handlers: list[logging.Handler] = []
+    with contextlib.ExitStack() as stack:
+        for member, path in logs.items():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            stream = stack.enter_context(path.open("a", buffering=1))
+            handler = logging.StreamHandler(stream)
+
+            def keep(record: logging.LogRecord, member: str = member) -> bool:
+                tagged = getattr(record, "member", None)
+                if tagged is not None:
+                    return bool(tagged == member)
+                prefix = record.getMessage().split(":", 1)[0]
+                return prefix == member or prefix not in ids
+
+            handler.addFilter(keep)
+            handlers.append(handler)
+        stack.enter_context(package_log_handlers(handlers))
+        if capture_output:
+            stack.enter_context(contextlib.redirect_stdout(stream))
+            stack.enter_context(contextlib.redirect_stderr(stream))
+        yield

@@ -9,7 +9,6 @@ from click.testing import CliRunner
 from teachers.cli.main import cli
 from teachers.ensemble.members import (
     ENSEMBLE_FILE,
-    LOG_NAME,
     format_lr,
     grid_members,
     job_devices,
@@ -22,7 +21,7 @@ from teachers.ensemble.members import (
 from teachers.errors import ConfigError, InputFormatError, StaleShardsError
 from teachers.parallel import Backend, ParallelConfig
 from teachers.train.checkpoint import load_checkpoint
-from teachers.train.run_dir import epoch_checkpoints, is_finished
+from teachers.train.run_dir import LOG_NAME, epoch_checkpoints, is_finished
 from tests.train.conftest import TINY, write_synthetic
 
 SERIAL = ParallelConfig(Backend.SERIAL)
