@@ -40,12 +40,9 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
-from teachers.data.formats.predictions import (
-    PREDICTIONS_VERSION,
-    Predictions,
-    write_prediction_shard,
-)
-from teachers.data.formats.scenario import table_to_scenarios
+from teachers.data.formats.predictions import Predictions
+from teachers.data.formats.predictions_arrow import PREDICTIONS_VERSION, write_prediction_shard
+from teachers.data.formats.scenario_arrow import table_to_scenarios
 from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
@@ -57,7 +54,7 @@ from teachers.data.formats.shards import (
 )
 from teachers.data.view.dataset import FeatureStore, build_feature_store
 from teachers.data.view.features import FeatureConfig
-from teachers.ensemble.members import is_finished, member_error, read_ensemble
+from teachers.ensemble.members import member_error, read_ensemble
 from teachers.errors import (
     CheckpointError,
     ConfigError,
@@ -71,6 +68,7 @@ from teachers.models.misc import MISCModel
 from teachers.parallel import Backend, ParallelConfig, run_parallel
 from teachers.train.checkpoint import model_from_checkpoint
 from teachers.train.config import TrainConfig, train_config_from_dict
+from teachers.train.run_dir import is_finished
 
 
 @dataclass(frozen=True)

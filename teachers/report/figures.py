@@ -16,6 +16,7 @@ import numpy as np
 
 from teachers.data.formats.scenario import Scenario
 from teachers.data.view.features import to_frame
+from teachers.metrics.names import BRIER_MIN_FDE_6, MIN_FDE_1, MIN_FDE_6
 
 TEACHER_COLOR = "#6a0dad"
 STUDENT_COLOR = "#2ca02c"
@@ -88,7 +89,7 @@ class CurvePanel:
 def curve_panels(curves: Sequence[Any]) -> list[CurvePanel]:
     """The default panels: every train loss term, then val minFDE1/6 and brier-minFDE6."""
     columns = sorted({c for run in curves for c in run.columns if c.startswith("train_")})
-    columns += [c for c in ("val_min_fde_1", "val_min_fde_6", "val_brier_min_fde_6")
+    columns += [c for c in (f"val_{key}" for key in (MIN_FDE_1, MIN_FDE_6, BRIER_MIN_FDE_6))
                 if any(c in run.columns for run in curves)]
     return [CurvePanel(c, c.replace("_", " "), "m" if c.startswith("val_") else "loss")
             for c in columns]

@@ -22,12 +22,9 @@ from click.testing import CliRunner, Result
 
 from teachers.cli.main import cli
 from teachers.cluster.stage import ClusterConfig, cluster_chunk, cluster_targets
-from teachers.data.formats.predictions import (
-    Predictions,
-    read_prediction_shard,
-    stack_members,
-    write_prediction_shard,
-)
+from teachers.data.formats.av2_submission import SUBMISSION_SCHEMA, Av2Submission
+from teachers.data.formats.predictions import Predictions, stack_members
+from teachers.data.formats.predictions_arrow import read_prediction_shard, write_prediction_shard
 from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
@@ -35,8 +32,8 @@ from teachers.data.formats.shards import (
     file_sha256,
     load_scenarios,
 )
-from teachers.data.formats.targets import (
-    TeacherTargets,
+from teachers.data.formats.targets import TeacherTargets
+from teachers.data.formats.targets_arrow import (
     load_targets,
     num_targets_of,
     read_targets_header,
@@ -164,6 +161,25 @@ def test_submission_imports_clusters_with_a_trained_member_and_exports(
                      for r in rows])
     assert np.linalg.norm(ends - end, axis=1).min() < 10.0
     assert all(r["track_id"] == truth["track_id"] for r in rows)
+
+
+def test_evaluate_writes_a_submission_that_imports(sample: tuple[Path, Path], trained: Path,
+                                                  tmp_path: Path) -> None:
+    shards, _ = sample
+    out = tmp_path / "eval-submission.parquet"
+    (checkpoint,) = sorted(trained.glob("*/best.pt"))
+    run("evaluate", "--checkpoint", str(checkpoint), "--shards", str(shards), "--max-shift",
+        "0", "--out", str(tmp_path / "eval"), "--av2-submission", str(out))
+    written = Av2Submission.from_parquet(out)
+    (scenario,) = load_scenarios(shards)
+    assert written.scenario_ids == [SID] and written.track_ids == [scenario.focal_track_id]
+    assert written.pred_xy_m.shape == (1, 4, 60, 2)
+    assert pq.read_table(out).schema.equals(SUBMISSION_SCHEMA)
+    # Its bytes are the format object's: what the reader gives back, written again.
+    written.to_parquet(tmp_path / "again.parquet")
+    assert (tmp_path / "again.parquet").read_bytes() == out.read_bytes()
+    summary = import_predictions(out, ImportFormat.AV2, shards, tmp_path / "pred", "eval")
+    assert summary.num_modes == 4 and summary.num_scenarios == 1
 
 
 def test_a_submission_alone_round_trips_to_the_world_frame(sample: tuple[Path, Path],
@@ -456,11 +472,12 @@ def test_shards_are_read_without_torch(sample: tuple[Path, Path], tmp_path: Path
         import json
         from pathlib import Path
         import teachers.data.formats.scenario, teachers.data.formats.shards
+        import teachers.data.formats.av2_submission
         import teachers.data.tools.export_targets, teachers.data.tools.import_predictions
-        import teachers.metrics.submission
-        from teachers.data.formats.predictions import read_prediction_shard
+        import teachers.data.tools.export_submission
+        from teachers.data.formats.predictions_arrow import read_prediction_shard
         from teachers.data.formats.shards import load_scenarios
-        from teachers.data.formats.targets import load_targets
+        from teachers.data.formats.targets_arrow import load_targets
         sc = load_scenarios(Path({str(shards)!r}))
         pred = read_prediction_shard(Path({str(tmp_path / 'pred/sub/shard-00000.parquet')!r}),
                                      60)
