@@ -33,12 +33,9 @@ from joblib import Parallel, delayed
 
 from teachers.data.formats.shards import iter_scenarios
 from teachers.data.sources.base import convert
-from teachers.data.sources.commonroad.adapter import (
-    CommonRoadAdapter,
-    CommonRoadConfig,
-    Split,
-    file_group,
-)
+from teachers.data.sources.commonroad.adapter import CommonRoadAdapter, CommonRoadConfig
+from teachers.data.sources.commonroad.groups import file_group
+from teachers.data.sources.splits import Split
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO_ROOT / ".." / "shared" / "data" / "ngsim-commonroad"

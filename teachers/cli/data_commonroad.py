@@ -8,8 +8,8 @@ from pathlib import Path
 import click
 
 from teachers.cli.data_options import window_options
-from teachers.data.sources.base import WindowConfig, convert
 from teachers.data.formats.shards import load_scenarios
+from teachers.data.sources.base import WindowConfig, convert
 from teachers.data.sources.commonroad.adapter import (
     CommonRoadAdapter,
     CommonRoadConfig,

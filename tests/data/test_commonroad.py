@@ -19,13 +19,12 @@ from teachers.data.sources.base import convert
 from teachers.data.sources.commonroad.adapter import (
     CommonRoadAdapter,
     CommonRoadConfig,
-    Split,
     assign_groups,
-    file_group,
     file_windows,
-    window_starts,
 )
+from teachers.data.sources.commonroad.groups import file_group, window_starts
 from teachers.data.sources.commonroad.reader import read_commonroad_file
+from teachers.data.sources.splits import Split
 from teachers.data.view.lanes import polyline_distances_m
 from teachers.errors import (
     ConfigError,

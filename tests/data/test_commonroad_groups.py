@@ -57,7 +57,7 @@ def _vehicle_xml(oid: int, first_step: int, xy: np.ndarray) -> str:
 
 
 def _write(path: Path, vehicles: list[tuple[int, int, np.ndarray]]) -> Path:
-    body = _lanelet(1, 0.0, x0=-100.0, x1=400.0)
+    body = _lanelet(100, 0.0, x0=-100.0, x1=400.0)
     body += "".join(_vehicle_xml(oid, first, xy) for oid, first, xy in vehicles)
     path.write_text(_document(body, name=path.stem))
     return path
@@ -152,9 +152,9 @@ def test_import_records_the_components_and_prints_the_makeup(shared_files: list[
         args = ["data", "import", "commonroad", *map(str, shared_files), "--split", split,
                 "--val-fraction", "0.2", "--test-fraction", "0.2", "--history-steps", "20",
                 "--future-steps", "30", "--extra-steps", "0", "--out", str(out)]
-        result = CliRunner().invoke(cli, args, catch_exceptions=False)
-        if result.exit_code != 0:
-            assert "none in split" in result.output
+        result = CliRunner().invoke(cli, args)
+        if result.exit_code != 0:  # a split this small may be empty: named, not a leak
+            assert "none in split" in result.output + str(result.exception)
             continue
         outputs[split] = json.loads((out / "manifest.json").read_text())
         assert f"split {split}:" in result.output and "median focal speed" in result.output

@@ -43,8 +43,9 @@ def assign_stratified(site_of_group: Sequence[str], weight_of_group: Sequence[fl
         seed: Seed of the per-site group order.
 
     Returns:
-        ``G`` splits. Within a site, groups are visited in a seeded permutation; each goes to
-        the split of nonzero fraction whose weight stays furthest below
+        ``G`` splits. Within a site, groups are visited from the largest octave of weight
+        down, in a seeded permutation within an octave; each goes to the split of nonzero
+        fraction whose weight stays furthest below
         ``fraction * site weight`` with half the group counted (ties: train, val, test). A
         site of many groups of similar weight so reaches every split near its fraction; a
         site of one or two groups, or one dominated by a single group, cannot, and the
@@ -69,7 +70,11 @@ def assign_stratified(site_of_group: Sequence[str], weight_of_group: Sequence[fl
     rng = np.random.default_rng(seed)
     for site in sorted(set(site_of_group)):
         members = [g for g, s in enumerate(site_of_group) if s == site]
-        order = [members[i] for i in rng.permutation(len(members)).tolist()]
+        rank = rng.permutation(len(members)).tolist()
+        # Larger groups first (by octave of weight), in seeded order among similar ones: a
+        # group too large for val or test then lands in train before the small ones fill them.
+        order = [g for _, _, g in sorted(
+            (-int(np.log2(float(weights[g]) + 1.0)), rank[i], g) for i, g in enumerate(members))]
         total = float(weights[members].sum())
         filled = dict.fromkeys(_TIE_ORDER, 0.0)
         for g in order:

@@ -47,7 +47,6 @@ import numpy as np
 
 from teachers.data.formats.scenario import OBJECT_TYPES, Scenario
 from teachers.data.sources.base import SourceAdapter, WindowConfig
-from teachers.data.sources.commonroad.reader import CommonRoadFile, read_commonroad_file
 from teachers.data.sources.commonroad.groups import (
     Component,
     analyse_files,
@@ -55,6 +54,7 @@ from teachers.data.sources.commonroad.groups import (
     file_groups,
     window_starts,
 )
+from teachers.data.sources.commonroad.reader import CommonRoadFile, read_commonroad_file
 from teachers.data.sources.overlap import OverlapConfig
 from teachers.data.sources.splits import Split
 from teachers.errors import (
