@@ -37,8 +37,9 @@ from teachers.report.makeup import format_makeup, split_makeup
 @click.option("--grouping", type=click.Choice([g.value for g in Grouping]),
               default=Grouping.VEHICLES.value, show_default=True,
               help="What keeps files in one split: 'vehicles' joins files that share a vehicle "
-              "(found by its motion) and splits per site; 'name' groups by site and map number "
-              "only (earlier sets; leaks vehicles on NGSIM).")
+              "(found by its motion) and splits per site; 'name+vehicles' also joins files of "
+              "one site and map number; 'name' groups by site and map number only (earlier "
+              "sets; leaks vehicles on NGSIM).")
 @window_options
 @click.option("--time-step-s", type=click.FloatRange(min=0.0, max=10.0), default=0.0,
               show_default=True, help="Override every file's timeStepSize, seconds (0: the "
@@ -67,8 +68,8 @@ def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction
     if stats.files == 0:
         click.echo(f"{out_dir}: up to date ({manifest['num_rows']} scenarios)")
         return
-    groups = {s: sum(1 for g in adapter.groups.values() if g is s)
-              for s in (Split.TRAIN, Split.VAL, Split.TEST)}
+    splits = [c.split for c in adapter.components] or list(adapter.groups.values())
+    groups = {s: splits.count(s) for s in (Split.TRAIN, Split.VAL, Split.TEST)}
     test = f" / {groups[Split.TEST]} test" if test_fraction > 0 else ""
     click.echo(f"wrote {manifest['num_rows']} scenarios in {len(manifest['shards'])} shard(s) "
                f"to {out_dir}: split {split} ({groups[Split.TRAIN]} train / "
@@ -78,14 +79,14 @@ def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction
         click.echo(f"note: commonroad-io warned {stats.library_warnings} time(s) while reading "
                    f"{stats.library_files} file(s) (first: {stats.library_first}); the messages "
                    "are in the log at DEBUG level")
-    joined = [c for c in adapter.components if len(c.groups) > 1]
+    joined = [c for c in adapter.components if len(c.files) > 1]
     if joined:
-        click.echo(f"groups: {len(adapter.groups)} file group(s) in {len(adapter.components)} "
-                   f"split unit(s); {len(joined)} join groups that share vehicles "
-                   f"({sum(c.shared_tracks for c in joined)} shared track(s)):")
-        for c in joined:
-            click.echo(f"  {c.split.value:5s} {' + '.join(c.groups)} ({c.shared_tracks} shared, "
-                       f"{c.windows} windows)")
+        click.echo(f"groups: {len(adapter.all_files)} file(s) in {len(adapter.components)} "
+                   f"group(s); {len(joined)} of them join files that share vehicles "
+                   f"({sum(c.shared_tracks for c in joined)} shared track(s)); largest:")
+        for c in sorted(joined, key=lambda c: -c.windows)[:5]:
+            click.echo(f"  {c.split.value:5s} {len(c.files)} files of {' + '.join(c.groups)} "
+                       f"({c.shared_tracks} shared, {c.windows} windows)")
     click.echo(format_makeup(split_makeup(load_scenarios(out_dir)), f"split {split}"))
     if stats.files_without_windows:
         click.echo(f"note: {len(stats.files_without_windows)} file(s) gave no window (tracks "

@@ -9,25 +9,41 @@ import click
 
 from teachers.data.formats.shards import iter_scenarios, read_manifest
 from teachers.data.tools.summary import find_scenario, plot_scenario, summarize_scenarios
+from teachers.report.makeup import format_makeup, split_makeup
 
 
 @click.command()
 @click.argument("shards", type=click.Path(exists=True, path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def inspect(shards: Path, as_json: bool) -> None:
-    """Print counts and summary statistics of a shard set (directory) or one shard file."""
-    summary = summarize_scenarios(iter_scenarios(shards))
+    """Print counts and summary statistics of a shard set (directory) or one shard file.
+
+    Also the set's make-up (sites, median focal speed, turning and intersection shares) and,
+    for a split import, the file groups that shared vehicles joined.
+    """
+    scenarios = list(iter_scenarios(shards))
+    summary = summarize_scenarios(scenarios)
+    makeup = split_makeup(scenarios)
+    summary["makeup"] = makeup.to_json()
     manifest = read_manifest(shards) if shards.is_dir() else None
+    components: list[dict[str, object]] = []
     if manifest:
         summary["manifest"] = {k: manifest[k] for k in ("kind", "schema_version",
                                                         "config_hash", "package_version")}
         summary["manifest"]["num_shards"] = len(manifest["shards"])
+        components = list(manifest.get("config", {}).get("components", []))
+        if components:
+            summary["joined_groups"] = components
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
         return
     click.echo(f"{shards}: {summary['num_scenarios']} scenarios")
+    click.echo("  " + format_makeup(makeup, "make-up"))
+    for c in components:
+        click.echo(f"  joined ({c['split']}): {' + '.join(map(str, c['groups']))} "  # type: ignore[call-overload]
+                   f"({c['shared_tracks']} shared tracks, {c['windows']} windows)")
     for key, value in summary.items():
-        if key == "num_scenarios":
+        if key in ("num_scenarios", "makeup", "joined_groups"):
             continue
         if isinstance(value, dict) and {"mean", "min", "max"} <= set(value):
             click.echo(f"  {key:24s} mean {value['mean']:8.2f}  min {value['min']:8.2f}  "

@@ -19,6 +19,7 @@ from teachers.data.sources.base import convert
 from teachers.data.sources.commonroad.adapter import (
     CommonRoadAdapter,
     CommonRoadConfig,
+    Grouping,
     assign_groups,
     file_windows,
 )
@@ -193,10 +194,11 @@ def test_group_split_of_real_files_never_shares_a_group(ngsim_dir: Path) -> None
     # Deterministic, and independent of the order the groups arrive in.
     assert assign_groups(reversed([file_group(p) for p in files]), 0.2, 0) == groups
     assert assign_groups(groups, 0.2, 1) != groups
-    adapters = {s: CommonRoadAdapter([ngsim_dir], CommonRoadConfig(split=s)) for s in Split
-                if s is not Split.TEST}
+    by_name = Grouping.NAME  # the name-group split; tests/data/test_commonroad_groups.py: vehicles
+    adapters = {s: CommonRoadAdapter([ngsim_dir], CommonRoadConfig(split=s, grouping=by_name))
+                for s in Split if s is not Split.TEST}
     with pytest.raises(EmptyInputError, match="none in split test"):
-        CommonRoadAdapter([ngsim_dir], CommonRoadConfig(split=Split.TEST))
+        CommonRoadAdapter([ngsim_dir], CommonRoadConfig(split=Split.TEST, grouping=by_name))
     train_files = set(adapters[Split.TRAIN].input_files())
     val_files = set(adapters[Split.VAL].input_files())
     assert not train_files & val_files
@@ -215,7 +217,8 @@ def test_three_way_split_of_real_files(ngsim_dir: Path) -> None:
     # the validation groups do not move when a test split is carved out of train
     assert {g for g, s in three.items() if s is Split.VAL} == \
         {g for g, s in two.items() if s is Split.VAL}
-    adapters = {s: CommonRoadAdapter([ngsim_dir], CommonRoadConfig(split=s, test_fraction=0.2))
+    adapters = {s: CommonRoadAdapter([ngsim_dir], CommonRoadConfig(
+        split=s, test_fraction=0.2, grouping=Grouping.NAME))
                 for s in (Split.TRAIN, Split.VAL, Split.TEST)}
     file_sets = [set(a.input_files()) for a in adapters.values()]
     groups_of = [{file_group(p) for p in f} for f in file_sets]
@@ -227,7 +230,7 @@ def test_three_way_split_of_real_files(ngsim_dir: Path) -> None:
     assert cfg["test_groups"] == sorted(groups_of[2]) and cfg["test_fraction"] == 0.2
     # without a test split the config (and so the manifest) is what it was before
     assert "test_groups" not in CommonRoadAdapter([ngsim_dir], CommonRoadConfig(
-        split=Split.VAL)).config()
+        split=Split.VAL, grouping=Grouping.NAME)).config()
 
 
 @pytest.mark.parametrize(("groups", "val", "test", "expected"), [

@@ -72,7 +72,7 @@ def shared_files(tmp_path: Path) -> list[Path]:
       frame rotated by 0.7 rad and shifted by (500, -200) m; vehicle 8 of its own.
     - ``ZAM_Gamma-3``: vehicle 5 is the last 12 steps (1.2 s) of Alpha-1's vehicle 2 (too
       short to prove anything); vehicle 6 of its own.
-    - ``ZAM_Alpha-4``, ``ZAM_Beta-5``: vehicles of their own.
+    - ``ZAM_Alpha-1_2`` (the name group of Alpha-1), ``ZAM_Beta-5``: vehicles of their own.
     """
     shared, other = _track(90, 1), _track(80, 2)
     files = [
@@ -82,7 +82,7 @@ def shared_files(tmp_path: Path) -> list[Path]:
                                                     (8, 0, _track(100, 4))]),
         _write(tmp_path / "ZAM_Gamma-3_1_T-1.xml", [(5, 0, other[-12:] + 1.0),
                                                      (6, 0, _track(90, 5))]),
-        _write(tmp_path / "ZAM_Alpha-4_1_T-1.xml", [(1, 0, _track(90, 6))]),
+        _write(tmp_path / "ZAM_Alpha-1_2_T-1.xml", [(1, 0, _track(90, 6))]),
         _write(tmp_path / "ZAM_Beta-5_1_T-1.xml", [(1, 0, _track(90, 7))]),
     ]
     return sorted(files)
@@ -109,11 +109,16 @@ def test_one_shared_vehicle_under_a_new_id_joins_two_files(shared_files: list[Pa
         [("ZAM_Alpha-1_1_T-1.xml", "ZAM_Beta-2_1_T-1.xml", 25)]
     assert analysis.shared[0].rotation_rad == pytest.approx(0.7, abs=1e-4)
     components = file_groups(shared_files, analysis, 0.2, 0.2, 0)
-    joined = [c for c in components if len(c.groups) > 1]
+    joined = [c for c in components if len(c.files) > 1]
     assert [(c.groups, c.shared_tracks) for c in joined] == \
         [(("ZAM_Alpha-1", "ZAM_Beta-2"), 1)]
     # Gamma-3 touched Alpha-1 for 1.2 s only: it stays on its own.
     assert ("ZAM_Gamma-3",) in [c.groups for c in components]
+    # Alpha-1_2 shares no vehicle: its own group, unless name groups are joined too.
+    assert ("ZAM_Alpha-1_2_T-1.xml",) in [c.files for c in components]
+    by_name = file_groups(shared_files, analysis, 0.2, 0.2, 0, by_name=True)
+    assert ("ZAM_Alpha-1_1_T-1.xml", "ZAM_Alpha-1_2_T-1.xml", "ZAM_Beta-2_1_T-1.xml") in \
+        [c.files for c in by_name]
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -163,5 +168,6 @@ def test_import_records_the_components_and_prints_the_makeup(shared_files: list[
     configs = [m["config"] for m in outputs.values()]
     assert configs and all(c["grouping"] == "vehicles" for c in configs)
     assert all(c["components"] == configs[0]["components"] for c in configs)
-    assert configs[0]["components"][0]["groups"] == ["ZAM_Alpha-1", "ZAM_Beta-2"]
+    assert configs[0]["components"][0]["files"] == ["ZAM_Alpha-1_1_T-1.xml",
+                                                      "ZAM_Beta-2_1_T-1.xml"]
     assert configs[0]["components"][0]["shared_tracks"] == 1

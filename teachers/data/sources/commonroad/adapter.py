@@ -74,13 +74,16 @@ FOCAL_OBJECT_TYPES: tuple[str, ...] = ("vehicle", "bus", "truck", "motorcyclist"
 class Grouping(enum.Enum):
     """What keeps files together in one split.
 
-    ``VEHICLES`` (the default): files of one site and map number, joined with every file that
-    shares a vehicle with them (:mod:`teachers.data.sources.overlap`), split per site.
-    ``NAME``: site and map number only, one permutation of all groups (sets made before
-    shared vehicles were looked for; on NGSIM it puts the same vehicles into train and test).
+    ``VEHICLES`` (the default): files that share a vehicle (found by its motion,
+    :mod:`teachers.data.sources.overlap`) are one group, whatever their names; the groups are
+    split per site. ``NAME_AND_VEHICLES``: those groups joined further by site and map number
+    (coarser: on NGSIM all of a Lankershim map is then one group). ``NAME``: site and map
+    number only, one permutation of all groups (sets made before shared vehicles were looked
+    for; on NGSIM it puts the same vehicles into train and test).
     """
 
     VEHICLES = "vehicles"
+    NAME_AND_VEHICLES = "name+vehicles"
     NAME = "name"
 
 
@@ -353,11 +356,13 @@ class CommonRoadAdapter(SourceAdapter):
                 sample_rate_hz=self.cfg.sample_rate_hz, focal_types=self.cfg.focal_types,
                 window_steps=self.cfg.window_steps, stride_steps=self.cfg.stride_steps,
                 overlap=self.cfg.overlap, workers=workers)
-            self.components = file_groups(self.all_files, analysis, self.cfg.val_fraction,
-                                          self.cfg.test_fraction, self.cfg.split_seed)
-            self.groups = {g: c.split for c in self.components for g in c.groups}
+            self.components = file_groups(
+                self.all_files, analysis, self.cfg.val_fraction, self.cfg.test_fraction,
+                self.cfg.split_seed, by_name=self.cfg.grouping is Grouping.NAME_AND_VEHICLES)
+            self.groups = {f: c.split for c in self.components for f in c.files}
+        key = (lambda p: p.name) if self.components else file_group
         self._files = [p for p in self.all_files if self.cfg.split is Split.ALL
-                       or self.groups[file_group(p)] is self.cfg.split]
+                       or self.groups[key(p)] is self.cfg.split]
         if not self._files:
             raise EmptyInputError(f"{len(self.all_files)} CommonRoad file(s) in "
                                   f"{len(self.groups)} group(s), none in split "
@@ -382,6 +387,7 @@ class CommonRoadAdapter(SourceAdapter):
             "split": cfg.split.value,
             "val_fraction": cfg.val_fraction,
             "split_seed": cfg.split_seed,
+            # name groups, or with shared vehicles the file names of each split
             "val_groups": sorted(g for g, s in self.groups.items() if s is Split.VAL),
             "train_groups": sorted(g for g, s in self.groups.items() if s is Split.TRAIN),
             # only with a test split, so sets made before it existed stay up to date
@@ -390,7 +396,7 @@ class CommonRoadAdapter(SourceAdapter):
                if cfg.test_fraction > 0 else {}),
             # shared vehicles join groups since 2026-12-23: the components and what joined them
             **({"grouping": cfg.grouping.value,
-                "components": [c.to_json() for c in self.components if len(c.groups) > 1],
+                "components": [c.to_json() for c in self.components if len(c.files) > 1],
                 "overlap": dataclasses.asdict(cfg.overlap)}
                if self.components else {}),
             # only where set, so sets made before these options existed stay up to date

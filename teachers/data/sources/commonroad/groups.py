@@ -217,13 +217,15 @@ class Component:
     """Files that stay in one split.
 
     Attributes:
-        groups: The name groups (site and map number) it joins, sorted.
+        files: The file names it holds, sorted.
+        groups: The name groups (site and map number) of those files, sorted.
         site: Its site (of most of its windows).
         windows: Windows its files give.
         shared_tracks: Distinct track pairs of different files that joined it.
         split: The split it is assigned to.
     """
 
+    files: tuple[str, ...]
     groups: tuple[str, ...]
     site: str
     windows: int
@@ -232,13 +234,14 @@ class Component:
 
     def to_json(self) -> dict[str, Any]:
         """The form recorded in a shard set's manifest."""
-        return {"groups": list(self.groups), "site": self.site, "windows": self.windows,
+        return {"files": list(self.files), "groups": list(self.groups), "site": self.site,
+                "windows": self.windows,
                 "shared_tracks": self.shared_tracks, "split": self.split.value}
 
 
 def file_groups(files: Sequence[Path], analysis: FileAnalysis, val_fraction: float,
-                test_fraction: float, seed: int) -> list[Component]:
-    """Join files by name and by shared vehicles, and split the components per site.
+                test_fraction: float, seed: int, by_name: bool = False) -> list[Component]:
+    """Join files by shared vehicles (and by name), and split the components per site.
 
     Args:
         files: The files the analysis was made of, in its order.
@@ -246,12 +249,14 @@ def file_groups(files: Sequence[Path], analysis: FileAnalysis, val_fraction: flo
         val_fraction: Share of each site's windows for validation.
         test_fraction: Share for test.
         seed: Seed of the per-site order.
+        by_name: Also join files of one site and map number.
 
     Returns:
-        The components, sorted by their first group.
+        The components, sorted by their first file.
     """
-    by_name: dict[str, int] = {}
-    linked = [(by_name.setdefault(file_group(p), i), i) for i, p in enumerate(files)]
+    first_of: dict[str, int] = {}
+    linked = [(first_of.setdefault(file_group(p), i), i) for i, p in enumerate(files)] \
+        if by_name else []
     joined = group_files(len(files), analysis.shared, linked)
     count = len(joined.shared_tracks)
     members: list[list[int]] = [[] for _ in range(count)]
@@ -267,9 +272,10 @@ def file_groups(files: Sequence[Path], analysis: FileAnalysis, val_fraction: flo
         weights.append(sum(analysis.windows[i] for i in rows))
     # Components are numbered by their first file; order them by name so the assignment does
     # not depend on the order the files were given in.
-    order = sorted(range(count), key=lambda c: sorted(file_group(files[i]) for i in members[c]))
+    order = sorted(range(count), key=lambda c: sorted(files[i].name for i in members[c]))
     splits = assign_stratified([sites[c] for c in order], [weights[c] for c in order],
                                val_fraction, test_fraction, seed)
-    return [Component(tuple(sorted({file_group(files[i]) for i in members[c]})), sites[c],
+    return [Component(tuple(sorted(files[i].name for i in members[c])),
+                      tuple(sorted({file_group(files[i]) for i in members[c]})), sites[c],
                       weights[c], int(joined.shared_tracks[c]), split)
             for c, split in zip(order, splits, strict=True)]
