@@ -23,10 +23,11 @@ import torch
 from teachers.data.formats.scenario import Scenario
 from teachers.data.formats.shards import atomic_write_bytes, atomic_write_json
 from teachers.data.view.dataset import FeatureStore, build_feature_store
-from teachers.data.view.features import FeatureConfig, to_source
+from teachers.data.view.features import FeatureConfig, rotation_matrix, to_source
 from teachers.errors import NoFutureError
 from teachers.metrics import scoring
 from teachers.metrics.consistency import temporal_inconsistency
+from teachers.metrics.displacement import fde as fde_m
 from teachers.metrics.displacement import reported_top_ks
 from teachers.metrics.horizons import horizon_steps, metrics_at_horizons
 from teachers.metrics.names import (
@@ -38,6 +39,15 @@ from teachers.metrics.names import (
     MR_1,
     MR_6,
     inconsistency_key,
+)
+from teachers.models.baselines import (
+    DEFAULT_FAN,
+    FAN_GRID,
+    TurnRateFan,
+    best_mode_frequencies,
+    constant_velocity_xy,
+    start_state,
+    turn_rate_fan_xy,
 )
 from teachers.models.inference import predict_store
 from teachers.models.misc import MISCModel
@@ -91,10 +101,28 @@ def write_report(out_dir: Path, rows: dict[str, dict[str, float]], extra: dict[s
     columns += sorted({k for r in rows.values() for k in r if "@" in k and
                        k.split("@")[0] in HORIZON_COLUMNS},
                       key=lambda k: (float(k.split("@")[1].rstrip("s")), k))
-    table = markdown_table(rows, columns)
+    table = markdown_table(rows, columns) + worse_than_baselines(rows)
     atomic_write_json(out_dir / "metrics.json", {"rows": rows, **extra})
     atomic_write_bytes(out_dir / "metrics.md", table.encode())
     return table
+
+
+def worse_than_baselines(rows: dict[str, dict[str, float]]) -> str:
+    """Lines naming the rows worse than constant velocity (minFDE1) or the fan (minFDE6).
+
+    Empty where the table has no baseline rows.
+    """
+    lines = []
+    for baseline, metric in ((CV_ROW, MIN_FDE_1), (CV_FAN_ROW, MIN_FDE_6)):
+        if baseline not in rows or metric not in rows[baseline]:
+            continue
+        ref = rows[baseline][metric]
+        worse = [name for name, row in rows.items() if name not in (CV_ROW, CV_FAN_ROW)
+                 and metric in row and row[metric] > ref]
+        if worse:
+            lines.append(f"Worse than the {baseline} on {metric} ({ref:.3f} m), so nothing "
+                         f"learned there yet: {', '.join(worse)}.")
+    return "".join(f"\n{line}\n" for line in lines)
 
 
 def predictions_to_source(pred_xy: np.ndarray, store: FeatureStore) -> np.ndarray:
@@ -146,12 +174,96 @@ def refuse_without_future(scenarios: list[Scenario], shards: Path) -> None:
                             "`teachers predictions export --av2-submission` instead")
 
 
+#: Row names of the trivial baselines (``teachers evaluate --baseline cv``).
+CV_ROW = "constant velocity"
+CV_FAN_ROW = "constant-velocity fan"
+
+
+def _start_states(scenarios: list[Scenario], store: FeatureStore) -> tuple[np.ndarray,
+                                                                          np.ndarray]:
+    """``[S, 2]`` focal positions (the frame's origin: zeros) and velocities, focal frame."""
+    velocity = np.zeros((len(scenarios), 2))
+    for i, sc in enumerate(scenarios):
+        recorded = np.asarray(sc.velocity_mps[sc.focal_index, sc.history_steps - 1], np.float64)
+        velocity[i] = recorded @ rotation_matrix(float(store.arrays["rotation_rad"][i]))
+    history = store.arrays["agent_xy_m"][:, 0].astype(np.float64)
+    valid = store.arrays["agent_valid"][:, 0]
+    rate = scenarios[0].sample_rate_hz if scenarios else 10.0
+    return history[:, -1], start_state(history, valid, velocity, rate)
+
+
+def fan_on(scenarios: list[Scenario], store: FeatureStore, fan: TurnRateFan
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """``[S, K, T, 2]`` and ``[S, K]``: the fan's forecasts of the scenarios (focal frame)."""
+    start, velocity = _start_states(scenarios, store)
+    steps = store.arrays["future_xy_m"].shape[1]
+    rate = scenarios[0].sample_rate_hz if scenarios else 10.0
+    return turn_rate_fan_xy(start, velocity, steps, rate, fan)
+
+
+def choose_fan(scenarios: list[Scenario], store: FeatureStore,
+               grid: tuple[TurnRateFan, ...] = FAN_GRID) -> tuple[TurnRateFan, float]:
+    """The fan of ``grid`` with the lowest minFDE6 on these (validation) scenarios.
+
+    Its mode probabilities are how often each mode is best there (add-one smoothed), so its
+    brier-minFDE6 is earned on val too. Returns the fan and its val minFDE6.
+    """
+    gt, valid = store.arrays["future_xy_m"], store.arrays["future_valid"]
+    best: tuple[float, TurnRateFan] | None = None
+    for fan in grid:
+        xy, _ = fan_on(scenarios, store, fan)
+        fde = fde_m(xy, gt, valid)
+        fitted = TurnRateFan(fan.speed_factors, fan.yaw_rates_rad_s,
+                             tuple(best_mode_frequencies(fde).tolist()))
+        probs = np.broadcast_to(fitted.mode_probs(), fde.shape)
+        value = metrics_of_predictions(xy, probs, store)[MIN_FDE_6]
+        if best is None or value < best[0]:
+            best = (value, fitted)
+    assert best is not None
+    return best[1], best[0]
+
+
+def baseline_rows(scenarios: list[Scenario], features: FeatureConfig,
+                  val_scenarios: list[Scenario] | None = None) -> tuple[dict[str, dict[str,
+                                                                                       float]],
+                                                                       dict[str, Any]]:
+    """Metrics of constant velocity (K = 1) and of a turn-rate fan (K = 6).
+
+    Args:
+        scenarios: The windows to report on.
+        features: The feature settings the models' rows use (same frame, same horizon).
+        val_scenarios: Where the fan is chosen (:func:`choose_fan`); None: the fan of
+            :data:`DEFAULT_FAN` with uniform probabilities, and the report says so.
+
+    Returns:
+        Rows by name, and what was chosen (for the report's header).
+    """
+    store = build_feature_store(scenarios, features, total=len(scenarios))
+    start, velocity = _start_states(scenarios, store)
+    steps = store.arrays["future_xy_m"].shape[1]
+    rate = scenarios[0].sample_rate_hz if scenarios else 10.0
+    cv = constant_velocity_xy(start, velocity, steps, rate)
+    rows = {CV_ROW: metrics_of_predictions(cv, np.ones(cv.shape[:2]), store)}
+    if val_scenarios:
+        val_store = build_feature_store(val_scenarios, features, total=len(val_scenarios))
+        fan, val_fde = choose_fan(val_scenarios, val_store)
+        chosen = {"fan": fan.label(), "fan_probs": list(fan.probs), "fan_chosen_on": "val",
+                  "fan_val_min_fde_6": val_fde}
+    else:
+        fan = DEFAULT_FAN
+        chosen = {"fan": fan.label(), "fan_chosen_on": "nothing (default fan)"}
+    xy, probs = turn_rate_fan_xy(start, velocity, steps, rate, fan)
+    rows[CV_FAN_ROW] = metrics_of_predictions(xy, probs, store)
+    return rows, chosen
+
+
 def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
                          max_shift: int = 5, limit: int = 0,
                          av2_submission: Path | None = None,
                          device: str = "cpu", targets: list[Path] | None = None,
                          names: list[str] | None = None,
-                         horizons_s: tuple[float, ...] | None = None) -> str:
+                         horizons_s: tuple[float, ...] | None = None,
+                         baseline: bool = False, baseline_val: Path | None = None) -> str:
     """Evaluate checkpoints on a shard set; write the report; return its Markdown table.
 
     Args:
@@ -167,6 +279,9 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         horizons_s: Also report minADE/minFDE/MR at these horizons, seconds (``min_fde_6@3s``;
             horizons beyond the models' T are left out). None: Waymo Open Motion's 3, 5 and
             8 s where every scenario is a WOMD one, else none.
+        baseline: Also rows for constant velocity and a constant-velocity fan
+            (:func:`baseline_rows`), first in the table.
+        baseline_val: Validation shards the fan is chosen on (with ``baseline``).
     """
     from teachers.data.formats.av2_submission import Av2Submission
     from teachers.data.formats.shards import load_scenarios
@@ -190,6 +305,13 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
             sample_rate_hz=rate, top_ks=reported_top_ks(pred.shape[1]))
 
     rows: dict[str, dict[str, float]] = {}
+    header: dict[str, Any] = {}
+    if baseline:
+        features = model_from_checkpoint(checkpoints[0], device)[1].features if checkpoints \
+            else FeatureConfig()
+        val = load_scenarios(baseline_val) if baseline_val is not None else None
+        rows, header = baseline_rows(scenarios, features, val)
+        header = {"baseline": header}
     for index, path in enumerate(checkpoints):
         model, cfg = model_from_checkpoint(path, device)
         store = build_feature_store(scenarios, cfg.features, total=len(scenarios))
@@ -217,4 +339,4 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         rows[name] = {**metrics_of_predictions(xy, conf, store), **at_horizons(xy, conf, store)}
     return write_report(out_dir, rows, {"shards": str(shards), "num_scenarios": len(scenarios),
                                         "checkpoints": [str(p) for p in checkpoints],
-                                        "targets": [str(p) for p in targets or []]})
+                                        "targets": [str(p) for p in targets or []], **header})

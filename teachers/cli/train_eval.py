@@ -67,10 +67,16 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
 @click.option("--name", "names", multiple=True,
               help="Row names, in order: ensemble members, checkpoints, then targets.")
 @device_option()
+@click.option("--baseline", type=click.Choice(["cv"]), default=None,
+              help="Also rows for the trivial forecasters: constant velocity (K=1) and a fan "
+              "of constant turn rates (K=6); learned rows worse than them are named.")
+@click.option("--baseline-val", type=click.Path(exists=True, path_type=Path), default=None,
+              help="Validation shards the fan is chosen on (its spread and mode "
+              "probabilities); without it a default fan with uniform probabilities.")
 def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shift: int,
              limit: int, av2_submission: Path | None, targets: tuple[Path, ...],
              ensemble_dir: Path | None, horizons_s: tuple[float, ...], names: tuple[str, ...],
-             device: str) -> None:
+             device: str, baseline: str | None, baseline_val: Path | None) -> None:
     """Report minADE/minFDE/MR at K=1 and K=6, brier-minFDE6 and temporal inconsistency.
 
     Rows: each member of --ensemble, each --checkpoint, each --targets set (the clustered
@@ -82,14 +88,15 @@ def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shi
     if ensemble_dir is not None:
         members = sorted(p for p in ensemble_dir.glob("*/best.pt"))
         paths = members + paths
-    if not paths and not targets:
-        raise click.UsageError("give --checkpoint, --ensemble or --targets")
+    if not paths and not targets and not baseline:
+        raise click.UsageError("give --checkpoint, --ensemble, --targets or --baseline")
     if names and len(names) != len(paths) + len(targets):
         raise click.BadParameter(f"{len(names)} names for {len(paths) + len(targets)} rows",
                                  param_hint="--name")
     table = evaluate_checkpoints(paths, shards, out_dir, max_shift=max_shift,
                                  limit=limit, av2_submission=av2_submission, device=device,
                                  targets=list(targets), names=list(names) or None,
-                                 horizons_s=tuple(horizons_s) or None)
+                                 horizons_s=tuple(horizons_s) or None,
+                                 baseline=baseline == "cv", baseline_val=baseline_val)
     click.echo(table)
     click.echo(f"wrote {out_dir / 'metrics.json'} and {out_dir / 'metrics.md'}")

@@ -171,3 +171,56 @@ def test_import_records_the_components_and_prints_the_makeup(shared_files: list[
     assert configs[0]["components"][0]["files"] == ["ZAM_Alpha-1_1_T-1.xml",
                                                       "ZAM_Beta-2_1_T-1.xml"]
     assert configs[0]["components"][0]["shared_tracks"] == 1
+
+
+def _import_splits(files: list[Path], root: Path, grouping: str, seed: int
+                   ) -> dict[str, Path] | None:
+    out = {}
+    for split in ("train", "val", "test"):
+        out[split] = root / f"{grouping}-{seed}-{split}"
+        args = ["data", "import", "commonroad", *map(str, files), "--split", split,
+                "--grouping", grouping, "--split-seed", str(seed), "--val-fraction", "0.25",
+                "--test-fraction", "0.25", "--history-steps", "20", "--future-steps", "30",
+                "--extra-steps", "0", "--out", str(out[split])]
+        if CliRunner().invoke(cli, args).exit_code != 0:
+            return None
+    return out
+
+
+def test_the_independent_check_finds_the_name_split_leak_and_not_the_vehicle_split(
+        shared_files: list[Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    monkeypatch.setenv("TEACHERS_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[2] / "bench"))
+    check = __import__("check_split_leaks")
+    # One site, so the vehicle split can fill train, val and test from these few files.
+    (tmp_path / "one-site").mkdir()
+    names = {"ZAM_Alpha-1_1": "ZAM_Site-1_1", "ZAM_Beta-2_1": "ZAM_Site-2_1",
+             "ZAM_Gamma-3_1": "ZAM_Site-3_1", "ZAM_Alpha-1_2": "ZAM_Site-1_2",
+             "ZAM_Beta-5_1": "ZAM_Site-5_1"}
+    files = []
+    for path in shared_files:
+        stem = path.stem.rsplit("_", 1)[0]
+        files.append(tmp_path / "one-site" / f"{names[stem]}_T-1.xml")
+        files[-1].write_text(path.read_text())
+    shared_files = sorted(files)
+    leaked = clean = None
+    for seed in range(20):
+        sets = _import_splits(shared_files, tmp_path, "name", seed)
+        if sets is None:
+            continue
+        rc = check.main(["--train", str(sets["train"]), "--val", str(sets["val"]), "--test",
+                         str(sets["test"])])
+        if rc == 1:
+            leaked = seed
+            break
+    assert leaked is not None, "no seed put the shared vehicle into two splits by name"
+    for seed in range(20):
+        sets = _import_splits(shared_files, tmp_path, "vehicles", seed)
+        if sets is not None:
+            clean = check.main(["--train", str(sets["train"]), "--val", str(sets["val"]),
+                                "--test", str(sets["test"])])
+            break
+    assert clean == 0
+    sys.modules.pop("check_split_leaks", None)
