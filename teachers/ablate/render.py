@@ -40,11 +40,15 @@ from teachers.ablate.statistics import (
     NOT_MEASURED,
     claim_verdict,
     direction,
+    format_p,
     improvement,
     judge_target,
     mean_difference,
     metric_stats,
+    metric_values,
     relative_change_pct,
+    welch_p_from_stats,
+    welch_test,
 )
 from teachers.data.formats.shards import atomic_write_bytes
 from teachers.metrics.names import (
@@ -546,8 +550,9 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     base = results_of(outcome, "t3-baseline", seeds)
     misc = results_of(outcome, "t3-misc", seeds)
     lines = [f"Issue targets on the {split} split (relative improvements, means over seeds; a "
-             "target reproduces only where it is met and the difference exceeds twice its "
-             "standard error):", ""]
+             "target reproduces only where it is met and the difference is significant, "
+             "p < 0.05 two-sided by Welch's t-test over seeds; one run against one run "
+             "is untested):", ""]
     member_std = {m: metric_stats(list(outcome.members.values()), m)[1]
                   for m in (MIN_FDE_6, MIN_FDE_1, BRIER_MIN_FDE_6)}
 
@@ -560,10 +565,12 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         m_ref, s_ref, n_ref = metric_stats(ref, metric)
         gain = improvement(m_new, m_ref)
         diff, se = mean_difference(new, ref, metric, ref_std)
+        p, dof = welch_test(metric_values(new, metric), metric_values(ref, metric))
+        test = f"{format_p(p)}, Welch, {dof:.1f} dof" if not math.isnan(p) else format_p(p)
         lines.append(f"- {label}: measured {100 * gain:.1f}% (target >= {100 * goal:.0f}%; "
                      f"{metric} {m_ref:.3f} ± {s_ref:.3f} (n={n_ref}) -> {m_new:.3f} ± "
-                     f"{s_new:.3f} (n={n_new}); difference {diff:.3f} ± {se:.3f} SE): "
-                     f"{judge_target(gain, goal, diff, se)}.")
+                     f"{s_new:.3f} (n={n_new}); difference {diff:.3f} ± {se:.3f} SE, {test}): "
+                     f"{judge_target(gain, goal, p)}.")
 
     worst = []
     for row in (*tables(cfg)["table3"][1:], *tables(cfg)["tableJ"]):
@@ -587,14 +594,14 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         gain = improvement(with_t[1][0], no_t[1][0])
         n_no = len(results_of(outcome, "t3-goal-ref", seeds))
         n_with = len(results_of(outcome, "t3-temporal", seeds))
-        se = math.sqrt(no_t[2][0] ** 2 / max(n_no, 1) + with_t[2][0] ** 2 / max(n_with, 1))
-        diff = no_t[1][0] - with_t[1][0]
+        p = welch_p_from_stats(with_t[1][0], with_t[2][0], n_with, no_t[1][0], no_t[2][0],
+                               n_no)
         lines.append(f"- Temporal inconsistency at s=1, + temporal vs + refinement: measured "
                      f"{abs(100 * gain):.1f}% {'lower' if gain >= 0 else 'higher'} "
                      f"(target >= {100 * t['inconsistency_s1']:.0f}% lower; "
                      f"{no_t[1][0]:.3f} ± {no_t[2][0]:.3f} m -> {with_t[1][0]:.3f} ± "
-                     f"{with_t[2][0]:.3f} m): "
-                     f"{judge_target(gain, t['inconsistency_s1'], diff, se)}.")
+                     f"{with_t[2][0]:.3f} m, {format_p(p)}, Welch): "
+                     f"{judge_target(gain, t['inconsistency_s1'], p)}.")
     else:
         lines.append(f"- Temporal inconsistency at s=1: {NOT_MEASURED}.")
     best = best_member(outcome)
@@ -627,11 +634,11 @@ def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
             return
         parts, directions = [], {}
         for metric, label in ((MIN_FDE_6, "minFDE6"), (MIN_FDE_1, "minFDE1")):
-            side, diff, se = direction(new, ref, metric)
+            side, diff, se, p = direction(new, ref, metric)
             directions[label] = side
             m_new, m_ref = metric_stats(new, metric)[0], metric_stats(ref, metric)[0]
             parts.append(f"{label} {m_ref:.3f} -> {m_new:.3f} ({_rel(m_new, m_ref)}, "
-                         f"difference {diff:.3f} ± {se:.3f} SE)")
+                         f"difference {diff:.3f} ± {se:.3f} SE, {format_p(p)})")
         lines.append(f"- {text}: {', '.join(parts)}: {claim_verdict(directions)}.")
 
     claim("Goal prediction helps (baseline -> + goal)", "t3-goal", "t3-baseline")
@@ -661,31 +668,33 @@ def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
             second = min((k for k in means if k != paper), key=lambda k: means[k])
             side = direction(t4[paper], t4[second], MIN_FDE_6)[0]
             verdict = "**reproduces**" if side == "better" else \
-                f"**within noise** (the best, within 2 SE of {second})"
+                f"**within noise** (the best, not significantly better than {second})"
         else:
             side = direction(t4[paper], t4[best], MIN_FDE_6)[0]
             verdict = "**does not reproduce**" if side == "worse" else \
-                f"**within noise** (within 2 SE of the best, {best})"
+                f"**within noise** (not significantly worse than the best, {best})"
         lines.append(f"- Table 4, paper's best is bidirectional/FDE: the best here is {best} "
                      f"(minFDE6 {means[best]:.3f}; spread over the {len(t4)} of {planned} "
                      f"variants measured {spread:.3f} m, means over seeds): {verdict}.")
     js = [(j, runs(f"j{j}-ttc")) for j in sorted(cfg.teacher_numbers)]
     js = [(j, v) for j, v in js if v]
     if len(js) > 1:
-        side, diff, se = direction(js[-1][1], js[0][1], MIN_FDE_6)
+        side, diff, se, p = direction(js[-1][1], js[0][1], MIN_FDE_6)
         lines.append("- More teacher targets are better (minFDE6 " + ", ".join(
             f"J={j}: {metric_stats(v, MIN_FDE_6)[0]:.3f}" for j, v in js)
-            + f"; J={js[-1][0]} against J={js[0][0]}: difference {diff:.3f} ± {se:.3f} SE): "
+            + f"; J={js[-1][0]} against J={js[0][0]}: difference {diff:.3f} ± {se:.3f} SE, "
+            f"{format_p(p)}): "
             + claim_verdict({"minFDE6": side}) + ".")
     ns = [(n, outcome.teachers[n]) for n in sorted(cfg.member_numbers) if outcome.teachers.get(n)]
     if len(ns) > 1:
-        side, diff, se = direction(ns[-1][1], ns[0][1], MIN_FDE_6)
+        side, diff, se, p = direction(ns[-1][1], ns[0][1], MIN_FDE_6)
         lines.append("- Larger ensembles give better teachers (minFDE6 " + ", ".join(
             f"N={n}: {metric_stats(v, MIN_FDE_6)[0]:.3f}" for n, v in ns)
             + f"; N={ns[-1][0]} against N={ns[0][0]}, over {len(ns[0][1])} and "
-            f"{len(ns[-1][1])} draws: difference {diff:.3f} ± {se:.3f} SE): "
+            f"{len(ns[-1][1])} draws: difference {diff:.3f} ± {se:.3f} SE, {format_p(p)}): "
             + claim_verdict({"minFDE6": side}) + ".")
-    lines += ["", "Each claim compares the two rows' means over seeds: a metric counts as "
-              "better or worse only where the difference exceeds twice its standard error "
-              "(sqrt(s_a^2/n_a + s_b^2/n_b)), otherwise it is within noise."]
+    lines += ["", "Each claim compares the two rows' runs over seeds: a metric counts as "
+              "better or worse only where Welch's two-sided t-test (Welch-Satterthwaite degrees "
+              "of freedom) gives p < 0.05, otherwise it is within noise; the difference is "
+              "shown with its standard error (sqrt(s_a^2/n_a + s_b^2/n_b))."]
     return lines

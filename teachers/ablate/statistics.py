@@ -6,7 +6,9 @@ words of a verdict; nothing here reads files. Lower metric values are better thr
 
 A difference between two groups of runs (independent seeds) is ``ref mean - new mean`` with
 the standard error ``sqrt(s_new^2 / n_new + s_ref^2 / n_ref)`` (``s``: sample standard
-deviation); it counts only beyond twice that standard error.
+deviation); it counts as better or worse only where Welch's two-sided t-test (Welch-
+Satterthwaite degrees of freedom) gives p < 0.05, otherwise it is within noise. Models
+evaluated on the same windows are compared paired (:func:`paired_bootstrap_test`).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 #: The verdict of a comparison one of whose sides has no finished run.
 NOT_MEASURED = "**not measured** (runs missing)"
@@ -46,7 +49,13 @@ def metric_stats(results: Sequence[Mapping[str, Any]], metric: str,
         subset: Which metrics of a result: ``"metrics"`` (every window of the report split)
             or ``"intersection"`` (the intersection windows alone).
     """
-    return mean_std([float(r[subset][metric]) for r in results if metric in r.get(subset, {})])
+    return mean_std(metric_values(results, metric, subset))
+
+
+def metric_values(results: Sequence[Mapping[str, Any]], metric: str,
+                  subset: str = "metrics") -> list[float]:
+    """``metric`` of every result that has it (see :func:`metric_stats`)."""
+    return [float(r[subset][metric]) for r in results if metric in r.get(subset, {})]
 
 
 def relative_change_pct(value: float, ref: float) -> float:
@@ -78,42 +87,118 @@ def mean_difference(new: Sequence[Mapping[str, Any]], ref: Sequence[Mapping[str,
     return m_ref - m_new, se
 
 
-def judge_target(gain: float, goal: float, diff: float, se: float) -> str:
-    """The verdict on one of the issue's targets: met, and beyond twice the standard error.
+#: Two-sided significance level of every "better" or "worse".
+ALPHA = 0.05
+
+
+def welch_test(new_values: Sequence[float], ref_values: Sequence[float]
+               ) -> tuple[float, float]:
+    """Welch's two-sided t-test of two independent samples: ``(p, dof)``.
+
+    Degrees of freedom by Welch-Satterthwaite. NaN and NaN where a side has fewer than two
+    values or neither varies (no test is possible: single runs, identical seeds).
+    """
+    a = np.asarray(new_values, np.float64)
+    b = np.asarray(ref_values, np.float64)
+    if len(a) < 2 or len(b) < 2:
+        return math.nan, math.nan
+    return _welch(float(a.mean()), float(a.std(ddof=1)), len(a), float(b.mean()),
+                  float(b.std(ddof=1)), len(b))
+
+
+def _welch(mean_a: float, std_a: float, n_a: int, mean_b: float, std_b: float, n_b: int
+           ) -> tuple[float, float]:
+    va, vb = std_a ** 2 / n_a, std_b ** 2 / n_b
+    if va + vb == 0.0:
+        return math.nan, math.nan
+    dof = (va + vb) ** 2 / (va ** 2 / (n_a - 1) + vb ** 2 / (n_b - 1))
+    return float(2.0 * stats.t.sf(abs(mean_a - mean_b) / math.sqrt(va + vb), dof)), float(dof)
+
+
+def welch_p_from_stats(mean_a: float, std_a: float, n_a: int, mean_b: float, std_b: float,
+                       n_b: int) -> float:
+    """Welch's two-sided p from means, sample standard deviations and counts (NaN: no test)."""
+    if n_a < 2 or n_b < 2 or any(math.isnan(v) for v in (mean_a, std_a, mean_b, std_b)):
+        return math.nan
+    return _welch(mean_a, std_a, n_a, mean_b, std_b, n_b)[0]
+
+
+def paired_bootstrap_test(new_errors: np.ndarray, ref_errors: np.ndarray,
+                          resamples: int = 10_000, seed: int = 0) -> tuple[float, float]:
+    """Seeded paired bootstrap over windows: ``(mean difference ref - new, two-sided p)``.
+
+    Args:
+        new_errors: ``[S]`` per-window errors of one model (e.g. FDE of its best mode), metres.
+        ref_errors: ``[S]`` the other model's errors on the same windows.
+        resamples: Bootstrap resamples (>= 10,000 for a reported p).
+        seed: Seed of the resampling.
+
+    Returns:
+        The observed mean of ``ref - new`` and the p-value of "no difference": twice the share
+        of resampled means on the far side of zero from the observed one (at most 1; one
+        resample's worth at the least, ``1 / (resamples + 1)``).
+    """
+    diff = np.asarray(ref_errors, np.float64) - np.asarray(new_errors, np.float64)
+    if diff.ndim != 1 or diff.size == 0:
+        raise ValueError(f"paired_bootstrap_test: expected two [S] arrays, got {diff.shape}")
+    observed = float(diff.mean())
+    if np.all(diff == diff[0]):
+        return observed, (1.0 if observed == 0 else 1.0 / (resamples + 1))
+    rng = np.random.default_rng(seed)
+    means = np.empty(resamples)
+    for start in range(0, resamples, 1000):
+        stop = min(start + 1000, resamples)
+        idx = rng.integers(0, diff.size, (stop - start, diff.size))
+        means[start:stop] = diff[idx].mean(axis=1)
+    far = np.mean(means <= 0.0) if observed > 0 else np.mean(means >= 0.0)
+    return observed, float(min(1.0, max(2.0 * far, 1.0 / (resamples + 1))))
+
+
+def format_p(p: float) -> str:
+    """``p = 0.012``, ``p < 0.001``, or ``no test`` (NaN)."""
+    if math.isnan(p):
+        return "no test"
+    return "p < 0.001" if p < 0.001 else f"p = {p:.3f}"
+
+
+def judge_target(gain: float, goal: float, p: float) -> str:
+    """The verdict on one of the issue's targets: met, and significant (p < :data:`ALPHA`).
 
     Args:
         gain: Measured relative improvement (:func:`improvement`).
         goal: The target's relative improvement.
-        diff: The absolute difference behind ``gain`` (:func:`mean_difference`).
-        se: Its standard error (0: single runs, no error bar).
+        p: Two-sided p-value of the difference behind ``gain`` (NaN: no test possible).
     """
     if math.isnan(gain):
         return NOT_MEASURED
-    if se > 0 and abs(diff) <= 2 * se:
-        return "**within noise** (|difference| <= 2 SE)"
-    if gain >= goal:
-        return "**reproduces**" if se > 0 else "**reproduces** (single runs, no error bar)"
-    return "**does not reproduce**"
+    if math.isnan(p):
+        return ("**met on the means, untested**" if gain >= goal else
+                "**not met on the means, untested**") + " (one run or no spread on a side)"
+    if p >= ALPHA:
+        return f"**within noise** ({format_p(p)})"
+    return "**reproduces**" if gain >= goal else "**does not reproduce**"
 
 
 def direction(new: Sequence[Mapping[str, Any]], ref: Sequence[Mapping[str, Any]],
-              metric: str) -> tuple[str, float, float]:
-    """``("better" | "worse" | "within noise", diff, se)`` of ``new`` against ``ref``.
+              metric: str) -> tuple[str, float, float, float]:
+    """``("better" | "worse" | "within noise", diff, se, p)`` of ``new`` against ``ref``.
 
-    ``diff`` is ref mean - new mean (lower metric values are better); a side wins only beyond
-    twice the standard error. With no spread at all (single runs) the sign decides.
+    ``diff`` is ref mean - new mean (lower metric values are better); a side wins only where
+    Welch's two-sided test over the runs (seeds) gives p < :data:`ALPHA`. Without a test
+    (single runs, no spread) it is within noise.
     """
     diff, se = mean_difference(new, ref, metric)
-    if math.isnan(diff) or (se > 0 and abs(diff) <= 2 * se) or diff == 0:
-        return "within noise", diff, se
-    return ("better" if diff > 0 else "worse"), diff, se
+    p, _ = welch_test(metric_values(new, metric), metric_values(ref, metric))
+    if math.isnan(diff) or math.isnan(p) or p >= ALPHA:
+        return "within noise", diff, se, p
+    return ("better" if diff > 0 else "worse"), diff, se, p
 
 
 def claim_verdict(directions: Mapping[str, str]) -> str:
     """One claim's verdict from its per-metric directions (``better``/``worse``/noise).
 
-    Every metric better beyond 2 SE: reproduces; some better and none worse: partly; none
-    beyond 2 SE either way: within noise; some worse and none better: does not reproduce;
+    Every metric better (p < 0.05): reproduces; some better and none worse: partly; none
+    significant either way: within noise; some worse and none better: does not reproduce;
     better on some and worse on others: mixed.
     """
     better = [m for m, d in directions.items() if d == "better"]
@@ -125,4 +210,4 @@ def claim_verdict(directions: Mapping[str, str]) -> str:
             f"**partly** (better on {', '.join(better)} only; the rest within noise)"
     if worse:
         return f"**does not reproduce** (worse on {', '.join(worse)})"
-    return "**within noise** (|difference| <= 2 SE on every metric)"
+    return "**within noise** (p >= 0.05 on every metric)"

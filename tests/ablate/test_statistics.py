@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -10,12 +11,16 @@ from teachers.ablate.statistics import (
     NOT_MEASURED,
     claim_verdict,
     direction,
+    format_p,
     improvement,
     judge_target,
     mean_difference,
     mean_std,
     metric_stats,
+    paired_bootstrap_test,
     relative_change_pct,
+    welch_p_from_stats,
+    welch_test,
 )
 
 
@@ -83,28 +88,71 @@ def test_mean_difference_is_antisymmetric(a: list[float], b: list[float]) -> Non
     assert se_ab == pytest.approx(se_ba)
 
 
-@pytest.mark.parametrize(("gain", "goal", "diff", "se", "word"), [
-    (0.10, 0.05, 0.2, 0.05, "**reproduces**"),
-    (0.10, 0.05, 0.2, 0.15, "**within noise**"),   # 0.2 <= 2 x 0.15
-    (0.02, 0.05, 0.04, 0.01, "**does not reproduce**"),
-    (0.10, 0.05, 0.2, 0.0, "(single runs, no error bar)"),
-    (math.nan, 0.05, math.nan, 0.0, NOT_MEASURED),
-], ids=["met", "noise", "short", "single", "missing"])
-def test_judge_target_needs_twice_the_standard_error(gain: float, goal: float, diff: float,
-                                                     se: float, word: str) -> None:
-    assert word in judge_target(gain, goal, diff, se)
+@pytest.mark.parametrize(("gain", "goal", "p", "word"), [
+    (0.10, 0.05, 0.01, "**reproduces**"),
+    (0.10, 0.05, 0.20, "**within noise** (p = 0.200)"),
+    (0.02, 0.05, 0.01, "**does not reproduce**"),
+    (0.10, 0.05, math.nan, "**met on the means, untested**"),
+    (0.02, 0.05, math.nan, "**not met on the means, untested**"),
+    (math.nan, 0.05, math.nan, NOT_MEASURED),
+], ids=["met", "noise", "short", "single-met", "single-short", "missing"])
+def test_judge_target_needs_p_below_005(gain: float, goal: float, p: float, word: str) -> None:
+    assert word in judge_target(gain, goal, p)
 
 
 @pytest.mark.parametrize(("new", "ref", "side"), [
-    ((1.0, 2.0, 3.0), (3.0, 5.0), "within noise"),   # diff 2, se sqrt(4/3) = 1.155: 2 <= 2.31
-    ((1.0, 1.1, 0.9), (3.0, 3.2), "better"),          # diff 2.05, se 0.13
+    ((1.0, 2.0, 3.0), (3.0, 5.0), "within noise"),   # Welch p = 0.27
+    ((1.0, 1.1, 0.9), (3.0, 3.2), "better"),          # p = 0.03
     ((3.0, 3.2), (1.0, 1.1, 0.9), "worse"),
-    ((2.0,), (3.0,), "better"),                        # single runs, no spread: the sign
-    ((2.0,), (2.0,), "within noise"),
+    ((2.0,), (3.0,), "within noise"),                  # single runs: no test
+    ((2.0, 2.0), (2.0, 2.0), "within noise"),          # no spread: no test
 ], ids=["noise", "better", "worse", "single", "equal"])
-def test_a_claim_counts_only_beyond_twice_the_standard_error(
+def test_a_claim_counts_only_with_p_below_005(
         new: tuple[float, ...], ref: tuple[float, ...], side: str) -> None:
     assert direction(_rows(*new), _rows(*ref), "m")[0] == side
+
+
+@pytest.mark.parametrize(("a", "b"), [
+    ((1.0, 2.0, 3.0), (3.0, 5.0)), ((1.0, 1.1, 0.9), (3.0, 3.2)),
+    ((0.5, 0.7, 0.6, 0.9, 0.4), (0.8, 0.9, 1.1, 0.7, 1.0)),
+])
+def test_welch_matches_scipy(a: tuple[float, ...], b: tuple[float, ...]) -> None:
+    from scipy import stats as sp
+
+    p, dof = welch_test(a, b)
+    assert p == pytest.approx(sp.ttest_ind(a, b, equal_var=False).pvalue, rel=1e-9)
+    va, vb = np.var(a, ddof=1) / len(a), np.var(b, ddof=1) / len(b)
+    assert dof == pytest.approx((va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1)))
+    assert welch_p_from_stats(np.mean(a), np.std(a, ddof=1), len(a), np.mean(b),
+                              np.std(b, ddof=1), len(b)) == pytest.approx(p)
+
+
+def test_welch_without_a_test() -> None:
+    assert all(math.isnan(v) for v in welch_test([1.0], [2.0, 3.0]))
+    assert all(math.isnan(v) for v in welch_test([1.0, 1.0], [2.0, 2.0]))
+
+
+def test_paired_bootstrap_table() -> None:
+    rng = np.random.default_rng(0)
+    ref = rng.uniform(1, 3, 400)
+    same, p_same = paired_bootstrap_test(ref, ref, resamples=2000)
+    assert same == 0.0 and p_same == 1.0
+    shifted, p_shift = paired_bootstrap_test(ref - 0.5, ref, resamples=2000)
+    assert shifted == pytest.approx(0.5) and p_shift == pytest.approx(1 / 2001)
+    noisy = ref + rng.normal(0, 1, 400)
+    diff, p = paired_bootstrap_test(noisy, ref, resamples=2000, seed=3)
+    assert p > 0.05 and diff == pytest.approx(float(np.mean(ref - noisy)))
+    assert paired_bootstrap_test(noisy, ref, resamples=2000, seed=3) == (diff, p)  # seeded
+    better = ref - 0.2 + rng.normal(0, 0.3, 400)
+    assert paired_bootstrap_test(better, ref, resamples=2000)[1] < 0.01
+    with pytest.raises(ValueError):
+        paired_bootstrap_test(np.zeros(0), np.zeros(0))
+
+
+@pytest.mark.parametrize(("p", "text"), [(0.0123, "p = 0.012"), (0.0004, "p < 0.001"),
+                                         (math.nan, "no test")])
+def test_format_p(p: float, text: str) -> None:
+    assert format_p(p) == text
 
 
 def test_direction_of_nothing_is_within_noise() -> None:
