@@ -1,11 +1,11 @@
 """The cluster stage: every member's prediction shards in, teacher-target shards out.
 
-Input (see :mod:`teachers.data.formats.predictions`)::
+Input (see :mod:`teachers.data.formats.predictions_arrow`)::
 
     PRED/<member_id>/manifest.json          one finished prediction shard set per member
     PRED/<member_id>/shard-NNNNN.parquet    shard NNNNN of every member: the same scenarios
 
-Output (see :mod:`teachers.data.formats.targets`)::
+Output (see :mod:`teachers.data.formats.targets_arrow`)::
 
     TARGETS/shard-NNNNN.parquet             J targets per scenario of prediction shard NNNNN
     TARGETS/manifest.json                   kind "targets": config (J, method, seed, T,
@@ -14,8 +14,8 @@ Output (see :mod:`teachers.data.formats.targets`)::
                                             member_modes (member id -> K) beside them
 
 For every shard index the members' shards are read and validated
-(:func:`~teachers.data.formats.predictions.read_prediction_shard`: NaN, negative scores, scores
-not summing to 1, duplicate rows and schema drift raise its named errors), stacked, and each
+(:func:`~teachers.data.formats.predictions_arrow.read_prediction_shard`: NaN, negative scores,
+scores not summing to 1, duplicate rows and schema drift raise its named errors), stacked, and each
 trajectory gets the weight ``score / number of members that predicted the scenario``, so a
 scenario's weights sum to 1. Members may predict different numbers of modes (other
 backbones, imported submissions, see :mod:`teachers.data.tools.import_predictions`): their modes

@@ -4,7 +4,7 @@ For every member of an ensemble directory (see :mod:`teachers.ensemble.members`)
 scenario shard ``shard-NNNNN.parquet`` of a shard set, in manifest order, the member's best
 checkpoint predicts the reference window (K trajectories and their softmax probabilities, in
 the focal agent frame, with the frame's origin and rotation) and the result is written to
-``PRED/<member_id>/shard-NNNNN.parquet`` (:func:`~teachers.data.formats.predictions.
+``PRED/<member_id>/shard-NNNNN.parquet`` (:func:`~teachers.data.formats.predictions_arrow.
 write_prediction_shard`), so shard ``NNNNN`` of every member holds the same scenarios in the
 same order. Each member directory gets a ``manifest.json`` keyed by what made it: kind
 ``predictions``, the member id, batch size, device and format version as config, and the
