@@ -105,8 +105,13 @@ def structure_m(a: np.ndarray) -> float:
 
 
 def leaks(windows: list[np.ndarray], other_tracks: list[np.ndarray], min_points: int,
-          min_structure_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per window: found in any of the other tracks (>= min_points), and found whole."""
+          min_structure_m: float, details: list[tuple[int, int, int, int, float, float, float]]
+          | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per window: found in any of the other tracks (>= min_points), and found whole.
+
+    ``details`` (if given) gets one ``(window, track, lag, points, residual_m, structure_m,
+    scale)`` per match.
+    """
     length = min_points - 1
     parts, owner, start = [], [], []
     for i, track in enumerate(other_tracks):
@@ -137,6 +142,8 @@ def leaks(windows: list[np.ndarray], other_tracks: list[np.ndarray], min_points:
                     continue
                 err, scale = procrustes_residual_m(a, b)
                 if abs(scale - 1) <= 0.1 and err <= 0.01 * s:
+                    if details is not None and not found[w]:
+                        details.append((w, int(owner_a[hit]), lag, hi - lo, err, s, scale))
                     found[w] = True
                     whole[w] |= hi - lo == len(xy)
             if whole[w]:
@@ -151,18 +158,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test", type=Path)
     parser.add_argument("--min-overlap-s", type=float, default=2.0)
     parser.add_argument("--min-structure-m", type=float, default=0.05)
+    parser.add_argument("--details", action="store_true",
+                        help="Print each leaking window, where it was found and the fit.")
     args = parser.parse_args(argv)
     sets = {"train": read_windows(args.train), "val": read_windows(args.val)}
     if args.test:
         sets["test"] = read_windows(args.test)
     cache: dict[str, list[np.ndarray]] = {}
 
+    origin: list[str] = []
+
     def tracks_of(files: set[str]) -> list[np.ndarray]:
         out = []
+        origin.clear()
         for f in sorted(files):
             if f not in cache:
                 cache[f] = read_file_tracks(f)
             out += cache[f]
+            origin.extend([Path(f).name] * len(cache[f]))
         return out
 
     shared_files = [(a, b) for a in sets for b in sets if a < b and sets[a][2] & sets[b][2]]
@@ -173,9 +186,13 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|")
     bad = bool(shared_files)
     for split, other in pairs:
+        details: list[tuple[int, int, int, int, float, float, float]] = []
         found, whole = leaks(sets[split][1], tracks_of(sets[other][2]), min_points,
-                             args.min_structure_m)
+                             args.min_structure_m, details)
         print(f"| {split} | {other} | {len(found)} | {int(found.sum())} | {int(whole.sum())} |")
+        for w, track, lag, points, err, s, scale in details if args.details else []:
+            print(f"  {split} {sets[split][0][w]} in {origin[track]} (lag {lag}, {points} "
+                  f"points, residual {err:.2e} m, structure {s:.3f} m, scale {scale:.4f})")
         bad |= bool(found.any())
     for a, b in shared_files:
         print(f"{a} and {b} share source files: {sorted(sets[a][2] & sets[b][2])[:3]}")

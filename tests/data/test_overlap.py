@@ -199,3 +199,28 @@ def test_group_files(num: int, shared: list[SharedTrack], linked: list[tuple[int
 def test_group_files_refuses_unknown_file() -> None:
     with pytest.raises(InvalidValueError):
         group_files(2, [_hit(0, 5)])
+
+
+def test_a_copy_that_runs_on_into_another_vehicle_is_found_on_its_common_part() -> None:
+    shared = vehicle(40, 11)
+    other = vehicle(60, 12)
+    # File 1's track is the shared vehicle for 40 steps, then continues as another motion.
+    joined = np.concatenate([shared, shared[-1] + np.cumsum(np.diff(other, axis=0)[:30]
+                                                             * [1.0, -1.0], axis=0)])
+    file0 = file_of([(np.concatenate([shared, shared[-1] + np.cumsum(
+        np.diff(other, axis=0)[:30], axis=0)]), 0)], 70)
+    file1 = file_of([(transform(joined, 0.3, 1.0, np.array([5.0, 5.0])), 0)], 70)
+    found = find_shared_tracks([file0[0], file1[0]], [file0[1], file1[1]], DT_S)
+    assert [(s.track_a, s.track_b, s.lag_steps) for s in found] == [(0, 0, 0)]
+    assert 21 <= found[0].overlap_steps < 70
+
+
+def test_prove_shared_whole_or_parts() -> None:
+    from teachers.data.sources.overlap import prove_shared
+
+    track = vehicle(50, 3)
+    moved = transform(track, 1.0, 1.0, np.array([3.0, 4.0]))
+    fit, steps = prove_shared(track, moved, 21, OverlapConfig())
+    assert steps == 50 and fit.rmse_m < 1e-9
+    assert prove_shared(track, transform(vehicle(50, 4), 1.0, 1.0, np.zeros(2)), 21,
+                        OverlapConfig()) is None

@@ -20,7 +20,9 @@ near 1: :func:`similarity_fit`), at one time lag. Two steps find them:
    ``min_speed_mps`` (stop-and-wait profiles are alike for every queue) or a speed curve flatter
    than ``min_speed_spread`` (two cars cruising at one speed are alike too).
 2. **Shape (the proof).** Each candidate (track pair, lag) is fitted over the whole time both
-   tracks are valid under that lag; it is a shared vehicle when that stretch lasts
+   tracks are valid under that lag, and where that fails over each ``min_overlap_s`` part of
+   it (:func:`prove_shared`: a track that runs on past the copy, or whose ends one file
+   smoothed apart, is still caught); it is a shared vehicle when a stretch lasts
    ``min_overlap_s``, the vehicle travels ``min_path_m`` over it, the fitted scale is within
    ``1 +- max_scale_change`` and the RMS residual is at most ``max_rmse_m`` *and* a small part
    (``max_relative_rmse``) of the stretch's own *structure*: the RMS distance of the track from
@@ -59,6 +61,8 @@ class OverlapConfig:
         max_relative_rmse: Largest residual as a share of the stretch's structure (its RMS
             distance from uniform straight-line motion).
         min_structure_m: Least structure a stretch needs to prove anything, metres.
+        rounding_m: A residual this small is accepted whatever the structure (coordinates
+            stored rounded or re-projected: NGSIM copies fit to 1.6e-4 .. 1.9e-4 m).
         min_path_m: Least distance the vehicle travels over the common stretch, metres.
         min_speed_mps: A key window whose slowest step is slower than this gives no key.
         min_speed_spread: A key window whose log speeds vary by less than this (standard
@@ -72,6 +76,7 @@ class OverlapConfig:
     max_rmse_m: float = 0.1
     max_relative_rmse: float = 0.003
     min_structure_m: float = 0.05
+    rounding_m: float = 2e-4
     min_path_m: float = 10.0
     min_speed_mps: float = 1.0
     min_speed_spread: float = 0.01
@@ -83,7 +88,8 @@ class OverlapConfig:
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"overlap config: {name}={value!r}, expected a finite "
                                   "value > 0")
-        for name in ("min_path_m", "min_speed_mps", "min_speed_spread", "min_structure_m"):
+        for name in ("min_path_m", "min_speed_mps", "min_speed_spread", "min_structure_m",
+                     "rounding_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"overlap config: {name}={value!r}, expected a finite "
@@ -176,6 +182,47 @@ def similarity_fit(src_xy_m: np.ndarray, dst_xy_m: np.ndarray) -> SimilarityFit:
     shift = mean_b - z * mean_a
     rmse = math.sqrt(float((residual.real ** 2 + residual.imag ** 2).sum()) / len(za))
     return SimilarityFit(abs(z), rotation, np.array([shift.real, shift.imag]), rmse)
+
+
+def _proves(src: np.ndarray, dst: np.ndarray, cfg: OverlapConfig) -> SimilarityFit | None:
+    """The fit of one stretch where it proves one vehicle (see the module docstring)."""
+    if float(np.linalg.norm(np.diff(src, axis=0), axis=1).sum()) < cfg.min_path_m:
+        return None
+    structure_m = uniform_motion_residual_m(src)
+    if structure_m < cfg.min_structure_m:
+        return None
+    fit = similarity_fit(src, dst)
+    allowed = max(cfg.max_relative_rmse * structure_m, cfg.rounding_m)
+    if abs(fit.scale - 1.0) > cfg.max_scale_change or fit.rmse_m > cfg.max_rmse_m or \
+            fit.rmse_m > allowed:
+        return None
+    return fit
+
+
+def prove_shared(src_xy_m: np.ndarray, dst_xy_m: np.ndarray, min_points: int,
+                 cfg: OverlapConfig) -> tuple[SimilarityFit, int] | None:
+    """Whether two aligned stretches ``[P, 2]`` are one vehicle, and over how many steps.
+
+    The whole common stretch is tried first; where it fails (one file's track runs on into
+    another vehicle, or its ends were smoothed apart), every sub-stretch of ``min_points``
+    points, half of that apart, is tried on its own.
+
+    Returns:
+        The best passing fit and the steps the passing stretches cover, or None.
+    """
+    whole = _proves(src_xy_m, dst_xy_m, cfg)
+    if whole is not None:
+        return whole, len(src_xy_m)
+    best: SimilarityFit | None = None
+    covered = np.zeros(len(src_xy_m), bool)
+    for start in range(0, len(src_xy_m) - min_points + 1, max(min_points // 2, 1)):
+        stop = start + min_points
+        fit = _proves(src_xy_m[start:stop], dst_xy_m[start:stop], cfg)
+        if fit is not None:
+            covered[start:stop] = True
+            if best is None or fit.rmse_m < best.rmse_m:
+                best = fit
+    return (best, int(covered.sum())) if best is not None else None
 
 
 def uniform_motion_residual_m(xy_m: np.ndarray) -> float:
@@ -352,20 +399,14 @@ def find_shared_tracks(xy_m: Sequence[np.ndarray], valid: Sequence[np.ndarray], 
             continue
         src = np.asarray(xy_m[run_a.file], np.float64)[run_a.track, start:stop]
         dst = np.asarray(xy_m[run_b.file], np.float64)[run_b.track, start + lag:stop + lag]
-        path_m = float(np.linalg.norm(np.diff(src, axis=0), axis=1).sum())
-        if path_m < cfg.min_path_m:
+        proof = prove_shared(src, dst, min_points, cfg)
+        if proof is None:
             continue
-        structure_m = uniform_motion_residual_m(src)
-        if structure_m < cfg.min_structure_m:
-            continue
-        fit = similarity_fit(src, dst)
-        if abs(fit.scale - 1.0) > cfg.max_scale_change or fit.rmse_m > cfg.max_rmse_m or \
-                fit.rmse_m > cfg.max_relative_rmse * structure_m:
-            continue
+        fit, steps = proof
         previous = best.get((ra, rb))
         if previous is None or fit.rmse_m < previous.rmse_m:
             best[(ra, rb)] = SharedTrack(run_a.file, run_a.track, run_b.file, run_b.track, lag,
-                                         stop - start, fit.scale, fit.rotation_rad, fit.rmse_m)
+                                         steps, fit.scale, fit.rotation_rad, fit.rmse_m)
     return sorted(best.values(), key=lambda s: (s.file_a, s.track_a, s.file_b, s.track_b,
                                                 s.lag_steps))
 

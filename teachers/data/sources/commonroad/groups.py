@@ -44,7 +44,7 @@ from teachers.errors import InvalidValueError
 logger = logging.getLogger(__name__)
 
 #: Bumped when the analysis changes for the same inputs (invalidates cached analyses).
-ANALYSIS_VERSION = 1
+ANALYSIS_VERSION = 2
 
 
 def file_group(path: Path) -> str:
