@@ -120,7 +120,7 @@ def worse_than_baselines(rows: dict[str, dict[str, float]]) -> str:
         worse = [name for name, row in rows.items() if name not in (CV_ROW, CV_FAN_ROW)
                  and metric in row and row[metric] > ref]
         if worse:
-            lines.append(f"Worse than the {baseline} on {metric} ({ref:.3f} m), so nothing "
+            lines.append(f"Worse than {baseline} on {metric} ({ref:.3f} m), so nothing "
                          f"learned there yet: {', '.join(worse)}.")
     return "".join(f"\n{line}\n" for line in lines)
 
@@ -192,6 +192,13 @@ def _start_states(scenarios: list[Scenario], store: FeatureStore) -> tuple[np.nd
     return history[:, -1], start_state(history, valid, velocity, rate)
 
 
+def constant_velocity_on(scenarios: list[Scenario], store: FeatureStore) -> np.ndarray:
+    """``[S, 1, T, 2]`` constant-velocity forecasts of the scenarios (focal frame)."""
+    start, velocity = _start_states(scenarios, store)
+    rate = scenarios[0].sample_rate_hz if scenarios else 10.0
+    return constant_velocity_xy(start, velocity, store.arrays["future_xy_m"].shape[1], rate)
+
+
 def fan_on(scenarios: list[Scenario], store: FeatureStore, fan: TurnRateFan
            ) -> tuple[np.ndarray, np.ndarray]:
     """``[S, K, T, 2]`` and ``[S, K]``: the fan's forecasts of the scenarios (focal frame)."""
@@ -239,10 +246,7 @@ def baseline_rows(scenarios: list[Scenario], features: FeatureConfig,
         Rows by name, and what was chosen (for the report's header).
     """
     store = build_feature_store(scenarios, features, total=len(scenarios))
-    start, velocity = _start_states(scenarios, store)
-    steps = store.arrays["future_xy_m"].shape[1]
-    rate = scenarios[0].sample_rate_hz if scenarios else 10.0
-    cv = constant_velocity_xy(start, velocity, steps, rate)
+    cv = constant_velocity_on(scenarios, store)
     rows = {CV_ROW: metrics_of_predictions(cv, np.ones(cv.shape[:2]), store)}
     if val_scenarios:
         val_store = build_feature_store(val_scenarios, features, total=len(val_scenarios))
@@ -252,7 +256,7 @@ def baseline_rows(scenarios: list[Scenario], features: FeatureConfig,
     else:
         fan = DEFAULT_FAN
         chosen = {"fan": fan.label(), "fan_chosen_on": "nothing (default fan)"}
-    xy, probs = turn_rate_fan_xy(start, velocity, steps, rate, fan)
+    xy, probs = fan_on(scenarios, store, fan)
     rows[CV_FAN_ROW] = metrics_of_predictions(xy, probs, store)
     return rows, chosen
 

@@ -247,6 +247,55 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
 
 
 
+#: Where the trivial baselines' results go under the work directory, by row.
+BASELINE_DIRS = {"constant velocity": "cv", "constant-velocity fan": "cv-fan"}
+
+
+def baseline_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
+                      features: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Constant velocity and the turn-rate fan on every split; the fan chosen on ``val``.
+
+    Writes ``OUT/cv/result.json`` and ``OUT/cv-fan/result.json`` (the layout of a run's
+    result: ``{"splits": {name: split_metrics(...)}}``), skipped where both exist for these
+    splits and features.
+    """
+    from teachers.data.formats.shards import load_scenarios
+    from teachers.data.view.dataset import build_feature_store
+    from teachers.data.view.features import FeatureConfig
+    from teachers.evaluate import choose_fan, constant_velocity_on, fan_on
+
+    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    out = Path(out_dir)
+    stamp = config_hash({"splits": [list(s) for s in splits], "features": features,
+                         "version": 1})
+    paths = {name: out / sub / RESULT_NAME for name, sub in BASELINE_DIRS.items()}
+    old = {name: json.loads(p.read_text()) for name, p in paths.items() if p.exists()}
+    if len(old) == len(paths) and all(r.get("stamp") == stamp for r in old.values()):
+        return old
+    cfg = build_dataclass(FeatureConfig, features)
+    started = time.perf_counter()
+    stores = {}
+    for name, shards, limit in splits:
+        scenarios = load_scenarios(Path(shards), limit)
+        stores[name] = (scenarios, build_feature_store(scenarios, cfg, total=len(scenarios)))
+    fan, val_fde = choose_fan(*stores["val"])
+    results: dict[str, dict[str, Any]] = {
+        "constant velocity": {"splits": {}, "stamp": stamp},
+        "constant-velocity fan": {"splits": {}, "stamp": stamp, "fan": fan.label(),
+                                  "fan_probs": list(fan.probs), "fan_chosen_on": "val",
+                                  "fan_val_min_fde_6": val_fde}}
+    for name, (scenarios, store) in stores.items():
+        cv = constant_velocity_on(scenarios, store)
+        results["constant velocity"]["splits"][name] = split_metrics(
+            cv, np.ones(cv.shape[:2]), store)
+        xy, probs = fan_on(scenarios, store, fan)
+        results["constant-velocity fan"]["splits"][name] = split_metrics(xy, probs, store)
+    for name, result in results.items():
+        result["eval_s"] = time.perf_counter() - started
+        atomic_write_json(paths[name], result)
+    return results
+
+
 def subset_shards(source: Path, out: Path, count: int) -> Path:
     """Write an evenly spaced subset of ``count`` scenarios of a shard set to ``out``.
 

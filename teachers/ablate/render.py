@@ -167,7 +167,8 @@ def render_table(table: MetricTable) -> list[str]:
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     refs = {key: metric_stats(table.reference, key, table.subset)[0] for key, _ in table.deltas}
     for row in table.rows:
-        count = [f"{len(row.results)}/{row.planned}"] if table.count else []
+        count = ([f"{len(row.results)}/{row.planned}"] if row.planned is not None else ["—"]) \
+            if table.count else []
         if not row.results:
             cells = ["not finished"] + ["—"] * (len(table.columns) + len(table.deltas) - 1)
             cells += [f"0/{row.planned}"] if table.count else []
@@ -188,17 +189,48 @@ def render_table(table: MetricTable) -> list[str]:
     return lines
 
 
+def _baseline_rows(outcome: Outcome, width: int) -> tuple[TableRow, ...]:
+    """The trivial forecasters as the first rows of a table (``width`` leading cells)."""
+    return tuple(TableRow((name, *[""] * (width - 1)), (result,))
+                 for name, result in outcome.baselines.items())
+
+
+def worse_than_baselines(rows: Sequence[TableRow], outcome: Outcome, subset: str) -> str:
+    """The footnote naming the rows worse than constant velocity (minFDE1) or the fan (minFDE6).
+
+    Compares means; "" where no baseline was evaluated or no row is worse.
+    """
+    parts = []
+    for name, metric, label in (("constant velocity", MIN_FDE_1, "minFDE1"),
+                                ("constant-velocity fan", MIN_FDE_6, "minFDE6")):
+        base = outcome.baselines.get(name)
+        if base is None or metric not in base.get(subset, {}):
+            continue
+        ref = float(base[subset][metric])
+        worse = [row.cells[0] for row in rows if row.results and row.cells[0] not in
+                 outcome.baselines and metric_stats(row.results, metric, subset)[0] > ref]
+        if worse:
+            parts.append(f"worse than {name} on {label} ({ref:.3f} m), so nothing learned "
+                         f"there yet: {', '.join(worse)}")
+    return ("Marked against the trivial baselines (means): " + "; ".join(parts) + ".") \
+        if parts else ""
+
+
 def _run_table(cfg: AblationConfig, outcome: Outcome, heading: str, rows: str,
                flags: Sequence[str], reference: str, notes: str = "",
                subset: str = ALL_WINDOWS) -> MetricTable:
-    """A table of training runs: one row per recipe of ``tables(cfg)[rows]``, over seeds."""
+    """A table of training runs: one row per recipe of ``tables(cfg)[rows]``, over seeds.
+
+    The trivial baselines (where evaluated) come first, and the footnote names the learned
+    rows worse than them.
+    """
     first = "matching" if list(flags) == ["similarity"] else "row"
+    learned = tuple(TableRow((row.label, *row.flags), tuple(row_results(cfg, outcome, row.recipe)),
+                             len(row_seeds(cfg, row.recipe))) for row in tables(cfg)[rows])
     return MetricTable(
-        heading, (first, *flags),
-        tuple(TableRow((row.label, *row.flags), tuple(row_results(cfg, outcome, row.recipe)),
-                       len(row_seeds(cfg, row.recipe))) for row in tables(cfg)[rows]),
+        heading, (first, *flags), _baseline_rows(outcome, 1 + len(flags)) + learned,
         tuple(row_results(cfg, outcome, reference)), notes=notes, subset=subset,
-        count="seeds", wall=True)
+        count="seeds", wall=True, footnote=worse_than_baselines(learned, outcome, subset))
 
 
 def _teacher_table(cfg: AblationConfig, outcome: Outcome, heading: str, notes: str = "",
@@ -226,12 +258,15 @@ def _ensemble_table(cfg: AblationConfig, outcome: Outcome) -> MetricTable:
     members = ", ".join(f"{mid} {r['metrics'][MIN_FDE_6]:.3f} "
                         f"[{r['val_metrics'][MEMBER_SELECT_METRIC]:.3f}]"
                         for mid, r in sorted(outcome.members.items()))
+    learned = tuple(TableRow((name,), tuple(results)) for name, results in rows)
+    worse = worse_than_baselines(learned, outcome, ALL_WINDOWS)
     return MetricTable(
         "## Ensemble vs its best member vs the student", ("model",),
-        tuple(TableRow((name,), tuple(results)) for name, results in rows),
+        _baseline_rows(outcome, 1) + learned,
         (best[1],) if best else (), deltas=((MIN_FDE_6, "ΔminFDE6 vs best member"),),
         footnote=f"Members ({cfg.report_split}, minFDE6; val brier-minFDE6 in brackets, the "
-                 f"metric that picks the best member): {members or 'none finished'}.")
+                 f"metric that picks the best member): {members or 'none finished'}."
+                 + (f" {worse}" if worse else ""))
 
 
 def table_specs(cfg: AblationConfig, outcome: Outcome) -> list[MetricTable]:
@@ -451,6 +486,11 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
             for s in ("train", "val", "test") if s in counts or s != "test")
         + f"; {resolved.features.history_steps} observed / "
         f"{resolved.features.future_steps} predicted steps at {rate} Hz.",
+        *([f"- Trivial baselines, the first rows of every table: constant velocity (K=1, the "
+           f"recorded velocity at the last observed step) and a constant-velocity fan (K=6, "
+           f"{outcome.baselines['constant-velocity fan'].get('fan', '?')}, spread and mode "
+           f"probabilities chosen on val)."] if "constant-velocity fan" in outcome.baselines
+          else []),
         f"- **Protocol: every table is on the {split} split.** "
         + ("The test recording groups are never used for a choice: the best epoch of "
            "every run is picked by the trainer's `select_metric` on val, the best member "

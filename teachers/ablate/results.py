@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from teachers.ablate.config import AblationConfig
-from teachers.ablate.jobs import RESULT_NAME
+from teachers.ablate.jobs import BASELINE_DIRS, RESULT_NAME
 from teachers.ablate.plan import plan_runs, recipes, targets_dir
 from teachers.ablate.statistics import mean_std
 from teachers.metrics.names import BRIER_MIN_FDE_6
@@ -80,6 +80,8 @@ class Outcome:
         state: The driver's state file (command, counts, wall times).
         hardware: What the runs ran on (None: not read, e.g. an outcome built by hand).
         sample_rate_hz: The data's sample rate, Hz (None: unknown or mixed).
+        baselines: Row name -> result of the trivial forecasters on the report split
+            (constant velocity, the turn-rate fan); empty where not evaluated.
     """
 
     runs: dict[str, dict[str, Any]]
@@ -89,6 +91,7 @@ class Outcome:
     state: dict[str, Any]
     hardware: Hardware | None = field(default=None)
     sample_rate_hz: float | None = None
+    baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 def read_json(path: Path) -> dict[str, Any] | None:
@@ -133,7 +136,12 @@ def collect(cfg: AblationConfig, workdir: Path) -> Outcome:
     hardware = study_hardware(state, configs,
                               [workdir / "ensemble" / mid / "config.json" for mid in members])
     rate = data_sample_rate_hz([train, val])
-    return Outcome(runs, index, members, teachers, state, hardware, rate)
+    baselines = {}
+    for name, sub in BASELINE_DIRS.items():
+        result = _on_split(read_json(workdir / "baselines" / sub / RESULT_NAME), split)
+        if result is not None:
+            baselines[name] = result
+    return Outcome(runs, index, members, teachers, state, hardware, rate, baselines)
 
 
 def stale_runs(cfg: AblationConfig, workdir: Path) -> list[str]:

@@ -33,6 +33,7 @@ from typing import Any
 import yaml
 
 from teachers.ablate.config import AblationConfig
+from teachers.ablate.jobs import BASELINE_DIRS
 from teachers.ablate.plan import plan_runs, run_order, targets_dir
 from teachers.ablate.render import write_outputs
 from teachers.ablate.results import STATE_NAME, STEPS, read_json, this_machine
@@ -208,6 +209,12 @@ def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
                    "inputs": [f"{ens}/{{member}}/best.pt", *data_inputs[1:]],
                    "outputs": [f"{ens}/{{member}}/result.json"]})
     features = json.dumps(cfg.base.get("features", {}), sort_keys=True)
+    stages.append({"name": "eval-baselines",
+                   "run": ["ablate", "eval-baselines", "--out", "{workdir}/baselines",
+                           "--features", features, *split_args],
+                   "inputs": data_inputs,
+                   "outputs": [f"{{workdir}}/baselines/{sub}/result.json"
+                               for sub in BASELINE_DIRS.values()]})
     teachers = [targets_dir(Path("{workdir}"), cfg.report_split, n, cfg.ttc_j, off).name
                 for n in sorted(set(cfg.member_numbers)) for off in cfg.member_offsets(n)]
     stages.append({"name": "eval-teacher-{targets}", "sweep": {"targets": teachers},

@@ -183,6 +183,23 @@ def eval_member(member_dir: str, splits: list[tuple[str, str, int]]) -> None:
                                              for name, r in result["splits"].items()))
 
 
+@ablate.command(name="eval-baselines", hidden=True)
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Directory of the baselines' results (cv/, cv-fan/).")
+@click.option("--features", default="{}", show_default=True,
+              help="FeatureConfig values as JSON (the study's base features).")
+@_SPLITS
+def eval_baselines(out_dir: str, features: str, splits: list[tuple[str, str, int]]) -> None:
+    """Constant velocity and the turn-rate fan (chosen on val) on every split."""
+    from teachers.ablate.jobs import baseline_eval_job
+
+    results = baseline_eval_job(out_dir, splits, json.loads(features))
+    for name, result in results.items():
+        click.echo(f"{name}: " + ", ".join(
+            f"{split} minFDE1 {r['metrics']['min_fde_1']:.3f}"
+            for split, r in result["splits"].items()))
+
+
 @ablate.command(name="eval-teacher", hidden=True)
 @click.argument("targets", type=click.Path(exists=True, file_okay=False))
 @click.option("--shards", required=True, type=click.Path(exists=True, file_okay=False),

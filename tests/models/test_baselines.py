@@ -83,7 +83,8 @@ def test_rows_worse_than_the_baselines_are_named() -> None:
     rows = {CV_ROW: {"min_fde_1": 2.0}, CV_FAN_ROW: {"min_fde_6": 1.0},
             "model": {"min_fde_1": 2.5, "min_fde_6": 0.9}, "other": {"min_fde_1": 1.5}}
     text = worse_than_baselines(rows)
-    assert "min_fde_1 (2.000 m), so nothing learned there yet: model." in text
+    assert ("Worse than constant velocity on min_fde_1 (2.000 m), so nothing learned there "
+            "yet: model.") in text
     assert "min_fde_6" not in text
     assert worse_than_baselines({"model": {"min_fde_1": 2.5}}) == ""
 
