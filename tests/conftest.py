@@ -10,6 +10,12 @@ import pytest
 
 os.environ.setdefault("TEACHERS_NO_PROGRESS", "1")
 
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Caches the tests write (the CommonRoad file analysis) go to a temporary directory."""
+    os.environ["TEACHERS_CACHE_DIR"] = str(tmp_path_factory.mktemp("teachers-cache"))
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = (REPO_ROOT / ".." / "shared" / "data").resolve()
 
