@@ -177,6 +177,7 @@ def refuse_without_future(scenarios: list[Scenario], shards: Path) -> None:
 #: Row names of the trivial baselines (``teachers evaluate --baseline cv``).
 CV_ROW = "constant velocity"
 CV_FAN_ROW = "constant-velocity fan"
+BASELINE_ROWS = (CV_ROW, CV_FAN_ROW)
 
 
 def _start_states(scenarios: list[Scenario], store: FeatureStore) -> tuple[np.ndarray,

@@ -29,12 +29,18 @@ _RC: dict[str, Any] = {"svg.hashsalt": "teachers-report", "font.size": 8.0, "axe
        "figure.dpi": 100.0, "savefig.dpi": 100.0, "path.simplify": True}
 
 
+#: The trivial baselines (constant velocity, its fan) in every figure: grey.
+BASELINE_COLOR = "#7f7f7f"
+
+
 def model_color(role: str, index: int) -> str:
     """The colour of a model: a member's by its index, the teachers' and the student's fixed."""
     if role == "teachers":
         return TEACHER_COLOR
     if role == "student":
         return STUDENT_COLOR
+    if role == "baseline":
+        return BASELINE_COLOR
     return MEMBER_COLORS[index % len(MEMBER_COLORS)]
 
 

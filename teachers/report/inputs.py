@@ -26,6 +26,7 @@ from teachers.data.formats.scenario import Scenario
 from teachers.data.view.dataset import FeatureStore, build_feature_store
 from teachers.data.view.features import FeatureConfig, to_frame, to_source
 from teachers.errors import InputFormatError, MissingInputError, PredictionShardError
+from teachers.evaluate import BASELINE_ROWS
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,8 @@ class ReportInputs:
         scenarios: Its ``S`` scenarios, in order.
         store: Their features (ground truth ``future_xy_m [S, T, 2]``, lanes, frames).
         evaluation: The contents of ``metrics.json``.
-        row_roles: Evaluation row name -> ``"member"``, ``"student"`` or ``"teachers"``.
+        row_roles: Evaluation row name -> ``"baseline"``, ``"member"``, ``"student"`` or
+            ``"teachers"``.
         curves: Training curves of every run given.
         models: Members, then the teachers, then the student (those given).
     """
@@ -110,17 +112,20 @@ def read_evaluation(eval_dir: Path) -> dict[str, Any]:
 
 
 def row_roles(evaluation: dict[str, Any], student: Path | None) -> dict[str, str]:
-    """Role of every evaluation row, in table order: members, the student, then teachers.
+    """Role of every evaluation row, in order: baselines, members, the student, teachers.
+
+    The baselines are the trivial forecasters of ``teachers evaluate --baseline``.
 
     ``teachers evaluate`` names a checkpoint's row after its run directory (the student's:
     ``student``'s directory) and a target set's row ``ensemble (<dir>)``; a row renamed with
     ``--name`` is a teacher row where the unmatched rows are as many as the target sets, a
     member otherwise.
     """
-    rows = list(evaluation["rows"])
+    rows = [name for name in evaluation["rows"] if name not in BASELINE_ROWS]
     checkpoints = [Path(p) for p in evaluation.get("checkpoints", [])]
     targets = list(evaluation.get("targets", []))
-    ordered: dict[str, str] = {}
+    ordered: dict[str, str] = {name: "baseline" for name in evaluation["rows"]
+                               if name in BASELINE_ROWS}
     for path in checkpoints:
         name = path.parent.name if path.name == "best.pt" else path.stem
         if name in evaluation["rows"] and name not in ordered:
@@ -131,7 +136,7 @@ def row_roles(evaluation: dict[str, Any], student: Path | None) -> dict[str, str
         # evaluate's own name for a target set's row, or as many rows left as target sets
         is_teacher = name.startswith("ensemble (") or len(unmatched) == len(targets)
         ordered[name] = "teachers" if is_teacher and targets else "member"
-    order = {"member": 0, "student": 1, "teachers": 2}
+    order = {"baseline": 0, "member": 1, "student": 2, "teachers": 3}
     return dict(sorted(ordered.items(), key=lambda item: order[item[1]]))
 
 

@@ -258,8 +258,8 @@ def table_section(inputs: ReportInputs) -> Section:
             shown = [float(cells[r][j]) for r in range(len(names)) if cells[r][j]]
             marks.append(bool(cells[i][j]) and bool(shown) and float(cells[i][j]) == min(shown))
         best.append(marks)
-    role_label = {"member": "member", "student": "student",
-                  "teachers": "teachers (targets as predictions)"}
+    role_label = {"baseline": "trivial baseline (no learning)", "member": "member",
+                  "student": "student", "teachers": "teachers (targets as predictions)"}
     body_rows = [[_esc(n), *cells[i]] for i, n in enumerate(names)]
     header = ["model", *columns.values()]
     roles = [inputs.row_roles[n] for n in names]

@@ -134,10 +134,35 @@ def test_missing_inputs_are_named_errors(tmp_path: Path,
     (["a", "b", "teach"], ["x/a/best.pt", "x/b/best.pt"], ["t"],
      {"a": "member", "b": "member", "teach": "teachers"}),
     (["a", "b"], ["x/a/best.pt", "x/b/best.pt"], [], {"a": "member", "b": "member"}),
-], ids=["evaluate-names", "renamed-target-row", "members-only"])
+    (["constant velocity", "constant-velocity fan", "a", "teach"], ["x/a/best.pt"], ["t"],
+     {"constant velocity": "baseline", "constant-velocity fan": "baseline", "a": "member",
+      "teach": "teachers"}),
+], ids=["evaluate-names", "renamed-target-row", "members-only", "with-baselines"])
 def test_row_roles_table(rows: list[str], checkpoints: list[str], targets: list[str],
                          expected: dict[str, str]) -> None:
     evaluation = {"rows": {r: {} for r in rows}, "checkpoints": checkpoints, "targets": targets}
     student = Path("student") if "student" in rows else None
     assert row_roles(evaluation, student) == expected
     assert list(row_roles(evaluation, student)) == list(expected)
+
+
+def test_report_shows_the_trivial_baselines(pipeline_inputs: PipelineInputs,
+                                            tmp_path: Path) -> None:
+    run = pipeline_inputs.root / "first"
+    eval_dir = tmp_path / "eval"
+    done = CliRunner().invoke(cli, [
+        "evaluate", "--ensemble", str(run / "ens"), "--checkpoint", str(run / "student" /
+                                                                        "best.pt"),
+        "--targets", str(run / "targets"), "--shards", str(run / "sim"), "--baseline", "cv",
+        "--baseline-val", str(run / "sim"), "--max-shift", "2", "--out", str(eval_dir)],
+        catch_exceptions=False)
+    assert done.exit_code == 0, done.output
+    out = tmp_path / "page"
+    result = CliRunner().invoke(cli, [
+        "report", str(run / "ens"), "--student", str(run / "student"), "--eval", str(eval_dir),
+        "--shards", str(run / "sim"), "--predictions", str(run / "pred"), "--targets",
+        str(run / "targets"), "--out", str(out)], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    page = (out / "index.html").read_text()
+    assert "constant velocity = trivial baseline (no learning)" in page
+    assert "constant-velocity fan = trivial baseline (no learning)" in page
