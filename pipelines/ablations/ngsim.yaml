@@ -1,6 +1,7 @@
 # The paper's ablations (Table 3, Table 4, teacher number J, ensemble size N, Fig. 4) on
-# recorded traffic: NGSIM US-101 / Lankershim / Peachtree as CommonRoad XML, split by recording
-# group into train / val / test. Every choice (best epoch by val brier-minFDE6, best member) is
+# recorded traffic: NGSIM US-101 / Lankershim / Peachtree as CommonRoad XML, split into
+# train / val / test so that no vehicle sits in two splits (files that share a vehicle, found
+# by its motion, are one group; groups are split per site). Every choice (best epoch by val brier-minFDE6, best member) is
 # made on val; every table is on test. Run (resumable; re-run until it reports every row):
 #   teachers ablate pipelines/ablations/ngsim.yaml --workdir runs/ablate-ngsim --jobs 2
 #
@@ -18,13 +19,13 @@ figure: docs/fig4_inconsistency.png
 data:
   commonroad: ../shared/data/ngsim-commonroad
   workers: 2
-  val_fraction: 0.2         # of the 39 recording groups: 8 val
-  test_fraction: 0.2        # 8 test, never used for a choice; 23 train
-  # Chosen before any training, from window counts per group alone: the only seed of 0-199
-  # that keeps the largest recording (USA_Lanker-2, 47% of all windows) in train, puts every
-  # Peachtree window (252, an arterial with intersections) in test, and gives train >= 70%
-  # and val and test >= 14% of the windows each (6553 / 1369 / 1332). Seed 0 would put
-  # Lanker-2 in test (58% test, 24% train).
+  val_fraction: 0.2         # of each site's windows
+  test_fraction: 0.2        # never used for a choice
+  # Groups by shared vehicles (the import's default since 2026-12-23): 137 files in 59
+  # groups; 54 of the 80 US-101 files are one group (one recording cut into overlapping
+  # pieces), which goes to train. Measured at this seed: 7121 / 1179 / 954 windows, and
+  # bench/check_split_leaks.py finds no val or test focal vehicle in a train file. (The seed
+  # was chosen for the earlier split by file name, from window counts alone.)
   split_seed: 156
   train_scenarios: 0        # all windows of each split
   val_scenarios: 0
@@ -42,7 +43,7 @@ member_draws: 3
 matchings: [forward, bidirectional, hungarian]
 similarities: [fde]
 max_shift: 5                # Fig. 4: s = 1..5 (the import keeps 5 extra future steps)
-inconsistency_scenarios: 300
+inconsistency_scenarios: 0    # Fig. 4 on every test window
 cluster_restarts: 10
 base:                       # every run: this TrainConfig plus the row's overrides
   device: cpu               # cuda for a GPU run
