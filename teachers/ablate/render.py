@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -661,6 +661,17 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     return lines
 
 
+def _larger_is_better(text: str, letter: str,
+                      groups: Sequence[tuple[int, Sequence[Mapping[str, Any]]]],
+                      extra: str = "") -> str:
+    """The claim line "the largest of ``letter`` beats the smallest" on minFDE6."""
+    side, diff, se, p = direction(groups[-1][1], groups[0][1], MIN_FDE_6)
+    return (f"- {text} (minFDE6 " + ", ".join(
+        f"{letter}={k}: {metric_stats(v, MIN_FDE_6)[0]:.3f}" for k, v in groups)
+        + f"; {letter}={groups[-1][0]} against {letter}={groups[0][0]}{extra}: difference "
+        f"{diff:.3f} ± {se:.3f} SE, {format_p(p)}): " + claim_verdict({"minFDE6": side}) + ".")
+
+
 def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     lines: list[str] = []
 
@@ -719,20 +730,12 @@ def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     js = [(j, runs(f"j{j}-ttc")) for j in sorted(cfg.teacher_numbers)]
     js = [(j, v) for j, v in js if v]
     if len(js) > 1:
-        side, diff, se, p = direction(js[-1][1], js[0][1], MIN_FDE_6)
-        lines.append("- More teacher targets are better (minFDE6 " + ", ".join(
-            f"J={j}: {metric_stats(v, MIN_FDE_6)[0]:.3f}" for j, v in js)
-            + f"; J={js[-1][0]} against J={js[0][0]}: difference {diff:.3f} ± {se:.3f} SE, "
-            f"{format_p(p)}): "
-            + claim_verdict({"minFDE6": side}) + ".")
+        lines.append(_larger_is_better("More teacher targets are better", "J", js))
     ns = [(n, outcome.teachers[n]) for n in sorted(cfg.member_numbers) if outcome.teachers.get(n)]
     if len(ns) > 1:
-        side, diff, se, p = direction(ns[-1][1], ns[0][1], MIN_FDE_6)
-        lines.append("- Larger ensembles give better teachers (minFDE6 " + ", ".join(
-            f"N={n}: {metric_stats(v, MIN_FDE_6)[0]:.3f}" for n, v in ns)
-            + f"; N={ns[-1][0]} against N={ns[0][0]}, over {len(ns[0][1])} and "
-            f"{len(ns[-1][1])} draws: difference {diff:.3f} ± {se:.3f} SE, {format_p(p)}): "
-            + claim_verdict({"minFDE6": side}) + ".")
+        lines.append(_larger_is_better(
+            "Larger ensembles give better teachers", "N", ns,
+            f", over {len(ns[0][1])} and {len(ns[-1][1])} draws"))
     lines += ["", "Each claim compares the two rows' runs over seeds: a metric counts as "
               "better or worse only where Welch's two-sided t-test (Welch-Satterthwaite degrees "
               "of freedom) gives p < 0.05, otherwise it is within noise; the difference is "
