@@ -1,12 +1,13 @@
 # Two commands do all set-up on a fresh machine:
 #   make demo   -> creates .venv, runs pipelines/demo.yaml (SUMO data -> members -> teachers -> student -> table)
-#   make test   -> creates .venv, runs lint, type checks and the test suite
+#   make test   -> creates .venv, installs Chromium where absent, runs lint, type checks and
+#                  the test suite
 PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint venv clean bench
+.PHONY: demo test lint venv clean bench browser
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -24,7 +25,11 @@ lint: $(STAMP)
 	$(BIN)/ruff check teachers tests bench examples
 	$(BIN)/mypy
 
-test: lint
+# tests/report opens the report in headless Chromium: installed (Debian's package) where absent.
+browser:
+	./.ci/install-browser
+
+test: lint browser
 	$(BIN)/pytest
 
 bench: $(STAMP)
