@@ -31,8 +31,9 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, 
     """Metrics of predictions on one split, overall and on its intersection windows.
 
     Adds ``brier_margin_6`` (brier-minFDE6 - minFDE6 = mean ``(1 - p_best)^2``: 0.69 for
-    uniform scores over 6 modes). Intersection windows: the focal agent's last observed
-    position or ground-truth future within
+    uniform scores over 6 modes) and, where every window has its final step, ``windows``:
+    each window's minFDE1 / minFDE6 / brier-minFDE6 in window order (paired tests). Intersection
+    windows: the focal agent's last observed position or ground-truth future within
     :data:`~teachers.metrics.subsets.DEFAULT_INTERSECTION_RADIUS_M` of a junction lane.
     """
     from teachers.metrics.displacement import reported_metrics
@@ -54,8 +55,14 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, 
     inter = near_intersection(arrays["lane_xy_m"], arrays["lane_valid"],
                               arrays["lane_is_intersection"], path, path_valid) & \
         has_final_step(valid)
+    from teachers.metrics.displacement import per_window_errors
+
     result: dict[str, Any] = {"metrics": metrics(np.ones(len(gt), bool)),
                               "num_scenarios": len(gt), "num_intersection": int(inter.sum())}
+    if has_final_step(valid).all():
+        # per-window errors, for tests paired over the same windows
+        result["windows"] = {k: v.tolist() for k, v in
+                             per_window_errors(pred, gt, probs, valid).items()}
     if inter.any():
         result["intersection"] = metrics(inter)
     return result

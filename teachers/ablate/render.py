@@ -46,6 +46,7 @@ from teachers.ablate.statistics import (
     mean_difference,
     metric_stats,
     metric_values,
+    paired_windows_test,
     relative_change_pct,
     welch_p_from_stats,
     welch_test,
@@ -597,7 +598,8 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
                   for m in (MIN_FDE_6, MIN_FDE_1, BRIER_MIN_FDE_6)}
 
     def target(label: str, new: list[dict[str, Any]], ref: list[dict[str, Any]],
-               metric: str, goal: float, ref_std: float | None = None) -> None:
+               metric: str, goal: float, ref_std: float | None = None,
+               paired_ok: bool = False) -> None:
         if not new or not ref:
             lines.append(f"- {label}: {NOT_MEASURED}.")
             return
@@ -605,8 +607,13 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         m_ref, s_ref, n_ref = metric_stats(ref, metric)
         gain = improvement(m_new, m_ref)
         diff, se = mean_difference(new, ref, metric, ref_std)
-        p, dof = welch_test(metric_values(new, metric), metric_values(ref, metric))
-        test = f"{format_p(p)}, Welch, {dof:.1f} dof" if not math.isnan(p) else format_p(p)
+        paired = paired_windows_test(new, ref, metric) if paired_ok else None
+        if paired is not None:
+            p = paired[1]
+            test = f"{format_p(p)}, paired bootstrap over {paired[2]} windows"
+        else:
+            p, dof = welch_test(metric_values(new, metric), metric_values(ref, metric))
+            test = f"{format_p(p)}, Welch, {dof:.1f} dof" if not math.isnan(p) else format_p(p)
         lines.append(f"- {label}: measured {100 * gain:.1f}% (target >= {100 * goal:.0f}%; "
                      f"{metric} {m_ref:.3f} ± {s_ref:.3f} (n={n_ref}) -> {m_new:.3f} ± "
                      f"{s_new:.3f} (n={n_new}); difference {diff:.3f} ± {se:.3f} SE, {test}): "
@@ -651,10 +658,12 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     for metric in (MIN_FDE_6, BRIER_MIN_FDE_6):
         target(f"{top_n}-member teachers vs the best member (chosen on val), {metric}",
                teachers, best_list, metric,
-               t["ensemble_min_fde_6"] if metric == MIN_FDE_6 else 0.0, member_std[metric])
+               t["ensemble_min_fde_6"] if metric == MIN_FDE_6 else 0.0, member_std[metric],
+               paired_ok=True)
     for metric in (MIN_FDE_6, MIN_FDE_1, BRIER_MIN_FDE_6):
         target(f"Student (full MISC) vs the best member (chosen on val), {metric}", misc,
-               best_list, metric, t["student_vs_best_member"], member_std[metric])
+               best_list, metric, t["student_vs_best_member"], member_std[metric],
+               paired_ok=True)
     lines += ["", "The paper's other qualitative claims, checked on minFDE6 (K=6) and minFDE1:",
               ""]
     lines += _qualitative(cfg, outcome)

@@ -173,6 +173,7 @@ def _on_split(result: dict[str, Any] | None, split: str) -> dict[str, Any] | Non
         return None
     chosen = result["splits"][split]
     return {**result, "metrics": chosen["metrics"],
+            "windows": chosen.get("windows", {}),
             "intersection": chosen.get("intersection", {}),
             "num_intersection": chosen.get("num_intersection", 0),
             "val_metrics": result["splits"]["val"]["metrics"]}

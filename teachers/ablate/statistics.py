@@ -154,6 +154,27 @@ def paired_bootstrap_test(new_errors: np.ndarray, ref_errors: np.ndarray,
     return observed, float(min(1.0, max(2.0 * far, 1.0 / (resamples + 1))))
 
 
+def paired_windows_test(new: Sequence[Mapping[str, Any]], ref: Sequence[Mapping[str, Any]],
+                        metric: str, resamples: int = 10_000, seed: int = 0
+                        ) -> tuple[float, float, int] | None:
+    """Paired bootstrap of ``metric`` over the same windows: ``(ref - new, p, windows)``.
+
+    Each side's per-window errors (``result["windows"][metric]``) are averaged over its
+    results (seeds, draws) first. None where a side lacks them or the window counts differ
+    (then only :func:`welch_test` applies).
+    """
+    sides = []
+    for rows in (new, ref):
+        arrays = [np.asarray(r.get("windows", {}).get(metric, ()), np.float64) for r in rows]
+        if not arrays or any(a.size == 0 or a.shape != arrays[0].shape for a in arrays):
+            return None
+        sides.append(np.mean(arrays, axis=0))
+    if sides[0].shape != sides[1].shape:
+        return None
+    diff, p = paired_bootstrap_test(sides[0], sides[1], resamples, seed)
+    return diff, p, int(sides[0].size)
+
+
 def format_p(p: float) -> str:
     """``p = 0.012``, ``p < 0.001``, or ``no test`` (NaN)."""
     if math.isnan(p):

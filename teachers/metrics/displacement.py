@@ -29,7 +29,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from teachers.errors import MetricInputError
-from teachers.metrics.names import brier_min_fde_key, min_ade_key, min_fde_key, miss_rate_key
+from teachers.metrics.names import (
+    BRIER_MIN_FDE_6,
+    MIN_FDE_1,
+    MIN_FDE_6,
+    brier_min_fde_key,
+    min_ade_key,
+    min_fde_key,
+    miss_rate_key,
+)
 from teachers.metrics.scoring import (
     best_mode,
     brier_terms,
@@ -349,3 +357,32 @@ def reported_metrics(
     metrics = summarize(pred, np.asarray(gt_xy, np.float64), np.asarray(probs, np.float64),
                         valid_mask, top_ks=reported_top_ks(pred.shape[1]))
     return {k: float(v) for k, v in metrics.items()}
+
+
+def per_window_errors(pred_xy: np.ndarray, gt_xy: np.ndarray, probs: np.ndarray,
+                      valid_mask: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Each window's minFDE1, and where ``K >= 6`` its minFDE6 and brier-minFDE6, metres.
+
+    The per-window terms whose means :func:`summarize` reports (same top-k, best mode and
+    brier rules, :mod:`teachers.metrics.scoring`), for tests paired over windows.
+
+    Args:
+        pred_xy: ``[S, K, T, 2]`` predictions, metres.
+        gt_xy: ``[S, T, 2]`` ground truth, metres.
+        probs: ``[S, K]`` mode probabilities.
+        valid_mask: ``[S, T]`` bool, or None; the final step must be valid.
+
+    Returns:
+        Key (``min_fde_1``, ``min_fde_6``, ``brier_min_fde_6``) -> ``[S]`` float64.
+    """
+    fde_m = fde(pred_xy, gt_xy, valid_mask)
+    rows = np.arange(fde_m.shape[0])
+    top_1 = top_k_modes(probs, 1)
+    out = {MIN_FDE_1: fde_m[rows, top_1[:, 0]].astype(np.float64)}
+    if fde_m.shape[1] >= 6:
+        top_6 = top_k_modes(probs, 6)
+        best = best_mode(fde_m, top_6)
+        _, penalty = brier_terms(probs, top_6, best)
+        out[MIN_FDE_6] = fde_m[rows, best].astype(np.float64)
+        out[BRIER_MIN_FDE_6] = out[MIN_FDE_6] + penalty
+    return out

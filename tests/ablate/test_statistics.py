@@ -18,6 +18,7 @@ from teachers.ablate.statistics import (
     mean_std,
     metric_stats,
     paired_bootstrap_test,
+    paired_windows_test,
     relative_change_pct,
     welch_p_from_stats,
     welch_test,
@@ -170,3 +171,19 @@ def test_direction_of_nothing_is_within_noise() -> None:
 ], ids=["all", "partly", "noise", "worse", "mixed", "one"])
 def test_claim_verdict_table(directions: dict[str, str], word: str) -> None:
     assert claim_verdict(directions).startswith(word)
+
+
+def _windowed(*rows: list[float]) -> list[dict[str, object]]:
+    return [{"metrics": {"m": float(np.mean(r))}, "windows": {"m": list(r)}} for r in rows]
+
+
+def test_paired_windows_test_averages_each_side_then_pairs() -> None:
+    rng = np.random.default_rng(1)
+    ref = rng.uniform(1, 2, 300)
+    new = [list(ref - 0.3 + rng.normal(0, 0.05, 300)) for _ in range(3)]
+    diff, p, windows = paired_windows_test(_windowed(*new), _windowed(list(ref)), "m",
+                                           resamples=2000)
+    assert windows == 300 and diff == pytest.approx(0.3, abs=0.02) and p < 0.01
+    # No per-window errors on a side, or other windows: no paired test.
+    assert paired_windows_test(_rows(1.0), _windowed(list(ref)), "m") is None
+    assert paired_windows_test(_windowed(list(ref[:10])), _windowed(list(ref)), "m") is None

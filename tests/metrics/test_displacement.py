@@ -302,3 +302,19 @@ def test_near_intersection_hand_worked() -> None:
     assert not near_intersection(lane_xy, lane_valid, inter, path, valid, 5.0)[0]
     with pytest.raises(ValueError, match="radius_m"):
         near_intersection(lane_xy, lane_valid, inter, path, valid, 0.0)
+
+
+def test_per_window_errors_average_to_the_reported_means() -> None:
+    from teachers.metrics.displacement import per_window_errors, summarize
+
+    rng = np.random.default_rng(0)
+    pred = rng.normal(size=(20, 6, 30, 2))
+    gt = rng.normal(size=(20, 30, 2))
+    probs = rng.dirichlet(np.ones(6), 20)
+    windows = per_window_errors(pred, gt, probs)
+    means = summarize(pred, gt, probs)
+    assert set(windows) == {"min_fde_1", "min_fde_6", "brier_min_fde_6"}
+    for key, values in windows.items():
+        assert values.shape == (20,) and float(values.mean()) == pytest.approx(means[key])
+    # K < 6: minFDE1 only
+    assert set(per_window_errors(pred[:, :1], gt, np.ones((20, 1)))) == {"min_fde_1"}
