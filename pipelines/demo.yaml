@@ -3,7 +3,7 @@
 # baseline (members) vs ensemble (teacher targets as predictions) vs student.
 # Choices (every best epoch) are made on the val traffic; the table is on test traffic, a
 # third simulation seed that no stage looks at before `evaluate`.
-# Sized to finish in under 10 minutes on 2 CPU cores (542 s at stop 21 with the venv installed;
+# Sized to finish in under 10 minutes on 2 CPU cores (542 s on 2026-12-20 with the venv installed;
 # the README says how it was measured).
 name: demo
 workdir: runs/demo

@@ -68,10 +68,10 @@ notes:
     its last epoch minFDE1 2.53 / minFDE6 0.880 / brier-minFDE6 1.537 for `joint` against
     2.77 / 0.982 / 1.660 for `linear`; both put about 1/6 on the best mode (brier-minFDE6 -
     minFDE6 0.66 and 0.68)."
-  - "(Stop 17, superseded by the kinematic prior below.) Softmin temperature 5 m instead of 1 m: on this split's val windows (goal + refinement,
+  - "(An earlier 2026-12-16 study, superseded by the kinematic prior below.) Softmin temperature 5 m instead of 1 m: on this split's val windows (goal + refinement,
     seed 0, 6 epochs) minFDE1 2.78-2.95 m over the last three epochs against 3.15-3.68 m at
     1 m, minFDE6 0.97-1.01 against 1.05-1.28 m; brier-minFDE6 - minFDE6 0.67 either way."
-  - "(Stop 17, the study before the kinematic prior.) Why the scores sit at chance, measured after the members were trained, on val only:
+  - "(An earlier 2026-12-16 study, the study before the kinematic prior.) Why the scores sit at chance, measured after the members were trained, on val only:
     `python bench/probe_mode_scores.py --checkpoint runs/ablate-ngsim/ensemble/m02-seed1-lr2e-03/best.pt
     --fit runs/ablate-ngsim/data/train-full --eval runs/ablate-ngsim/data/val-full` (the best
     member by val brier-minFDE6; 4,000 fit / 1,369 val scenarios). At 5 m the softmin targets
@@ -110,24 +110,24 @@ notes:
     0.899 / 1.520 / 0.215; 0.25 0.900 / 1.539 / 0.189 (59% of the cut); 1 0.926 / 1.593 /
     0.171. Weight 1 cost 13% test minFDE6 in the previous study, and the members, trained with
     it, were the teachers' weak point."
-  - "After this run (stop 19), on val only: `pipelines/studies/temporal-weight.yaml` re-run
+  - "After this run (the 2026-12-16 study), on val only: `pipelines/studies/temporal-weight.yaml` re-run
     with this run's checkpoints for weights 0 and 0.25 and weight 1 trained beside them gives
     minFDE6 0.889 / 0.941 / 0.941 and inconsistency at s=1 0.204 / 0.297 ± 0.181 / 0.174. Seed
     2 of weight 0.25 picks its epoch 5 (val brier-minFDE6 1.541 against 1.544 at epoch 12) and
     is both worse and less consistent. By the rule above val would now pick weight 1: the
     choice of 0.25 did not hold up, and the next run of this study should take it again."
-  - "Stop 20, val only, 5 seeds (`pipelines/studies/temporal-weight.yaml` now trains seeds 3-4
+  - "2026-12-19, val only, 5 seeds (`pipelines/studies/temporal-weight.yaml` now trains seeds 3-4
     of weights 0 and 0.25 from pipelines/studies/ngsim-{goal-ref,temporal}.yaml beside this
     run's seeds 0-2): minFDE6 0.920 / 0.936 / 0.950, brier-minFDE6 1.524 / 1.545 / 1.604,
     inconsistency at s=1 0.210 / 0.257 ± 0.140 / 0.175 for weights 0 / 0.25 / 1. Weight 1
     cuts 0.035; half of that needs <= 0.193, and weight 0.25 has 0.188-0.205 on four seeds
     (median 0.196) and 0.507 on seed 2. So the rule picks weight 1, on any of these readings;
-    by brier-minFDE6 alone val picks weight 0. So this run (stop 20) uses weight 1: the
+    by brier-minFDE6 alone val picks weight 0. So this run (2026-12-19) uses weight 1: the
     members and every row with temporal consistency were trained again, and everything made
     from the members (predictions, targets, every TTC row); the 9 rows without temporal
     consistency or teachers were retrained too, because the unused weight is in their configs,
-    and gave the same numbers as at stop 19."
-  - "After this run (stop 21), on val only, the three parts of the teachers' loss that the
+    and gave the same numbers as at the 2026-12-16 study."
+  - "After this run (2026-12-20), on val only, the three parts of the teachers' loss that the
     issue asks about, each on the \"TTC alone\" row (this run's checkpoints) against the same
     config with one part changed, 3 seeds each, trained on this run's targets: the teacher
     classification term (`pipelines/studies/teacher-cls.yaml`; brier-minFDE6 1.516 ± 0.021

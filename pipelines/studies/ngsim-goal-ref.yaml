@@ -1,7 +1,7 @@
 # The "goal + refinement" row of pipelines/ablations/ngsim.yaml as one TrainConfig, at that
 # study's settings: VectorNet h32, joint scorer with the constant-velocity prior at 2 m,
 # cross-entropy to 1 m softmin targets, no consistency or teacher constraints, 12 epochs
-# (temporal_weight is unused here: 0.25 is the stop-19 study's value, kept so that the runs of
+# (temporal_weight is unused here: 0.25 is the 2026-12-16 study study's value, kept so that the runs of
 # the studies built on this file stay valid; the NGSIM study now has 1.0, which changes nothing
 # without temporal consistency: the same seed trains the same weights).
 # The study that varies its softmin temperature is pipelines/studies/cls-temperature.yaml.

@@ -1,7 +1,7 @@
 # The "TTC alone" row of pipelines/ablations/ngsim.yaml (goal + refinement + teacher targets of
 # all 10 members at J=6, no consistency) as one TrainConfig, at that study's settings:
 # VectorNet h32, joint scorer with the constant-velocity prior at 2 m, cross-entropy to 1 m
-# softmin targets, 12 epochs (temporal_weight unused: 0.25 is the stop-19 study's value, kept
+# softmin targets, 12 epochs (temporal_weight unused: 0.25 is the 2026-12-16 study study's value, kept
 # so that the runs built on this file stay valid; the NGSIM study now has 1.0, which changes
 # nothing without temporal consistency). The targets come from --targets.
 device: cpu

@@ -1,5 +1,5 @@
-# Issue 12: the weight of temporal consistency. Weight 1 cost 13% test minFDE6 in the stop-18
-# NGSIM study; stop 19 ran it at 0.25 (chosen on val over 3 seeds), and at 5 seeds (stop 20)
+# Issue 12: the weight of temporal consistency. Weight 1 cost 13% test minFDE6 in the 2026-12-16 study
+# NGSIM study; the 2026-12-16 study ran it at 0.25 (chosen on val over 3 seeds), and at 5 seeds (2026-12-19)
 # the rule in the notes of pipelines/ablations/ngsim.yaml picks weight 1, which the NGSIM study
 # now uses.
 # "w0" is goal + refinement (pipelines/studies/ngsim-goal-ref.yaml): seeds 0-2 are the NGSIM
