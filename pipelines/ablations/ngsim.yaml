@@ -5,9 +5,9 @@
 # made on val; every table is on test. Run (resumable; re-run until it reports every row):
 #   teachers ablate pipelines/ablations/ngsim.yaml --workdir runs/ablate-ngsim --jobs 2
 #
-# Sized for about 90 min of wall time on 2 CPU cores: vectornet hidden 32, 12 epochs, all
-# train windows (10 epochs took 72 min; at 10 most val curves still improved at the last
-# epoch). Table 5 (a second backbone, tpcn: ~4x the cost per run) is left out at this
+# Sized for 2 CPU cores: vectornet hidden 32, 12 epochs, all train windows; the 2026-12-20
+# run (33 training runs) spent 118 min computing (ensemble 50, ensemble-eval 11, runs 56),
+# and 43 runs (5 seeds for the headline rows) add about 20 min. Table 5 (a second backbone, tpcn: ~4x the cost per run) is left out at this
 # scale (other_backbone: ""), and Table 4 keeps the FDE similarity only.
 # A GPU-scale run: model.hidden_dim 128 and backbone tpcn, optim.epochs 36, other_backbone
 # vectornet, matchings/similarities as in the paper, base.device: cuda, num_threads: 0,
@@ -22,15 +22,21 @@ data:
   val_fraction: 0.2         # of each site's windows
   test_fraction: 0.2        # never used for a choice
   # Groups by shared vehicles (the import's default since 2026-12-23): 137 files in 59
-  # groups; 54 of the 80 US-101 files are one group (one recording cut into overlapping
-  # pieces), which goes to train. Measured at this seed: 7121 / 1179 / 954 windows, and
-  # bench/check_split_leaks.py finds no val or test focal vehicle in a train file. (The seed
-  # was chosen for the earlier split by file name, from window counts alone.)
+  # groups; 54 of the 80 US-101 files are one group (about 30 s of one recording cut into
+  # overlapping pieces), which goes to train. Of 64 stratified draws from the seed the import
+  # keeps the one whose splits look most alike on observed covariates (site shares, focal
+  # speed at the last history step, share under 2 m/s; since 2026-12-24). Measured at this
+  # seed: 7138 / 1191 / 925 windows; median focal speed 10.7 / 7.0 / 7.3 m/s, 32 / 42 / 35 %
+  # under 2 m/s; USA_Lanker 37 / 79 / 90 %; and bench/check_split_leaks.py finds no val or
+  # test focal vehicle in a train file and no test one in a val file. (The seed was chosen
+  # for the earlier split by file name, from window counts alone.)
   split_seed: 156
   train_scenarios: 0        # all windows of each split
   val_scenarios: 0
   test_scenarios: 0
 seeds: [0, 1, 2]            # every row of Tables 3, 4 and J
+headline_seeds: [3, 4]      # and the headline rows (baseline, + refinement, + spatial, TTC
+                            # alone, full MISC) over 5 seeds
 other_backbone: ""          # Table 5 left out at CPU scale (see above)
 ensemble:                   # the teachers: MISC without TTC (paper), seed x lr grid
   seeds: [0, 1, 2, 3, 4]

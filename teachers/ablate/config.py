@@ -102,6 +102,10 @@ class AblationConfig:
         data: Scenario shards.
         base: Nested TrainConfig values shared by every run (paths are filled in here).
         seeds: Seeds of every row of Tables 3, 4 and the J study (Table 5 uses the first).
+        headline_seeds: Further seeds of the headline rows (baseline, + refinement, TTC
+            alone, full MISC and + spatial, the teacher-free twin of full MISC; + refinement
+            is the twin of TTC alone and of the J rows), so their verdicts rest on
+            ``len(seeds) + len(headline_seeds)`` seeds.
         other_backbone: Backbone of Table 5 (the base's backbone is the main one); "" leaves
             Table 5 out.
         ensemble: The teacher ensemble.
@@ -130,6 +134,7 @@ class AblationConfig:
     data: DataSpec = field(default_factory=DataSpec)
     base: dict[str, Any] = field(default_factory=dict)
     seeds: tuple[int, ...] = (0, 1, 2)
+    headline_seeds: tuple[int, ...] = ()
     other_backbone: str = "tpcn"
     ensemble: EnsembleSpec = field(default_factory=EnsembleSpec)
     teacher_numbers: tuple[int, ...] = (1, 3, 6)
@@ -150,6 +155,10 @@ class AblationConfig:
                               "and val shard sets")
         if not self.seeds:
             raise ConfigError("seeds: need at least one")
+        if len(set(self.seeds) | set(self.headline_seeds)) != \
+                len(self.seeds) + len(self.headline_seeds):
+            raise ConfigError(f"seeds {list(self.seeds)} and headline_seeds "
+                              f"{list(self.headline_seeds)}: expected distinct seeds")
         if not self.teacher_numbers or min(self.teacher_numbers) < 1:
             raise ConfigError("teacher_numbers: need J values >= 1")
         if not self.member_numbers or not all(1 <= n <= self.ensemble.members

@@ -21,12 +21,15 @@ class Recipe:
         overrides: Dotted key -> value.
         targets_j: J of the teacher targets the row trains with (0: no TTC).
         headline: Repeated over every seed of the study.
+        more_seeds: A headline row of the verdicts: also over the study's
+            ``headline_seeds``.
     """
 
     key: str
     overrides: tuple[tuple[str, Any], ...]
     targets_j: int = 0
     headline: bool = False
+    more_seeds: bool = False
 
 
 @dataclass(frozen=True)
@@ -76,13 +79,14 @@ def recipes(cfg: AblationConfig) -> dict[str, Recipe]:
     """Every recipe of the study, by key."""
     j = cfg.ttc_j
     out = [
-        Recipe("t3-baseline", _NO_ARCH, headline=True),
+        Recipe("t3-baseline", _NO_ARCH, headline=True, more_seeds=True),
         Recipe("t3-goal", _GOAL, headline=True),
-        Recipe("t3-goal-ref", _GOAL_REF, headline=True),
+        Recipe("t3-goal-ref", _GOAL_REF, headline=True, more_seeds=True),
         Recipe("t3-temporal", _GOAL_REF + _TEMPORAL, headline=True),
-        Recipe("t3-spatial", _GOAL_REF + _TEMPORAL + _SPATIAL, headline=True),
-        Recipe("t3-ttc", _GOAL_REF + _TTC, targets_j=j, headline=True),
-        Recipe("t3-misc", _GOAL_REF + _TEMPORAL + _SPATIAL + _TTC, targets_j=j, headline=True),
+        Recipe("t3-spatial", _GOAL_REF + _TEMPORAL + _SPATIAL, headline=True, more_seeds=True),
+        Recipe("t3-ttc", _GOAL_REF + _TTC, targets_j=j, headline=True, more_seeds=True),
+        Recipe("t3-misc", _GOAL_REF + _TEMPORAL + _SPATIAL + _TTC, targets_j=j, headline=True,
+               more_seeds=True),
     ]
     for matching in cfg.matchings:
         for similarity in cfg.similarities:
@@ -101,6 +105,17 @@ def recipes(cfg: AblationConfig) -> dict[str, Recipe]:
         Recipe(f"t5-{cfg.other_backbone}-ttc", other + _GOAL_REF + _TTC, targets_j=j),
     ]
     return {r.key: r for r in out}
+
+
+def recipe_seeds(cfg: AblationConfig, recipe: Recipe) -> tuple[int, ...]:
+    """The seeds ``recipe`` runs over.
+
+    All of them for a headline row of the verdicts, the study's seeds for a repeated row,
+    else the first.
+    """
+    if recipe.more_seeds:
+        return tuple(cfg.seeds) + tuple(cfg.headline_seeds)
+    return tuple(cfg.seeds) if recipe.headline else tuple(cfg.seeds[:1])
 
 
 def tables(cfg: AblationConfig) -> dict[str, list[Row]]:
@@ -141,7 +156,7 @@ def plan_runs(cfg: AblationConfig, workdir: Path, train: Path, val: Path,
     by_hash: dict[str, str] = {}
     index: dict[tuple[str, int], str] = {}
     for recipe in recipes(cfg).values():
-        for seed in cfg.seeds if recipe.headline else cfg.seeds[:1]:
+        for seed in recipe_seeds(cfg, recipe):
             values = copy.deepcopy(cfg.base)
             for key, value in recipe.overrides:
                 set_dotted(values, key, value)

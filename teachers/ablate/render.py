@@ -249,7 +249,7 @@ def _ensemble_table(cfg: AblationConfig, outcome: Outcome) -> MetricTable:
     """The best member, all members, the ensemble's teachers and the student."""
     best = best_member(outcome)
     top = max(cfg.member_numbers)
-    student = results_of(outcome, "t3-misc", cfg.seeds)
+    student = results_of(outcome, "t3-misc", row_seeds(cfg, "t3-misc"))
     rows = [(f"best member ({best[0]}, chosen on val)" if best else "best member",
              [best[1]] if best else []),
             (f"all {len(outcome.members)} members (mean ± std)", list(outcome.members.values())),
@@ -509,8 +509,10 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         f"{resolved.loss.cls_temperature_m:g} m; "
         f"{resolved.optim.epochs} epochs, batch {resolved.optim.batch_size}, "
         f"lr {resolved.optim.lr}; best epoch by val `{resolved.select_metric.value}`.",
-        f"- Seeds: every row of Tables 3, 4 and the J study over seeds {list(cfg.seeds)}, "
-        "shown as mean ± sample std"
+        f"- Seeds: every row of Tables 3, 4 and the J study over seeds {list(cfg.seeds)}"
+        + (f", the headline rows (baseline, + refinement, + spatial, TTC alone, full MISC) "
+           f"also over {list(cfg.headline_seeds)}" if cfg.headline_seeds else "")
+        + ", shown as mean ± sample std"
         + (f"; Table 5 is one run at seed {cfg.seeds[0]}." if cfg.other_backbone else "."),
         f"- Teachers: {cfg.ensemble.members} members (seeds {list(cfg.ensemble.seeds)} x "
         f"lrs {list(cfg.ensemble.lrs)}, first {cfg.ensemble.members}; overrides "
@@ -586,10 +588,9 @@ def _void_section(workdir: Path) -> list[str]:
 
 def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     t = cfg.targets
-    seeds = cfg.seeds
     split = cfg.report_split
-    base = results_of(outcome, "t3-baseline", seeds)
-    misc = results_of(outcome, "t3-misc", seeds)
+    base = results_of(outcome, "t3-baseline", row_seeds(cfg, "t3-baseline"))
+    misc = results_of(outcome, "t3-misc", row_seeds(cfg, "t3-misc"))
     lines = [f"Issue targets on the {split} split (relative improvements, means over seeds; a "
              "target reproduces only where it is met and the difference is significant, "
              "p < 0.05 two-sided by Welch's t-test over seeds; one run against one run "
@@ -639,8 +640,8 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     with_t = inconsistency_curve(cfg, outcome, "t3-temporal")
     if no_t[0] and with_t[0] and no_t[0][0] == 1 and with_t[0][0] == 1:
         gain = improvement(with_t[1][0], no_t[1][0])
-        n_no = len(results_of(outcome, "t3-goal-ref", seeds))
-        n_with = len(results_of(outcome, "t3-temporal", seeds))
+        n_no = len(results_of(outcome, "t3-goal-ref", row_seeds(cfg, "t3-goal-ref")))
+        n_with = len(results_of(outcome, "t3-temporal", row_seeds(cfg, "t3-temporal")))
         p = welch_p_from_stats(with_t[1][0], with_t[2][0], n_with, no_t[1][0], no_t[2][0],
                                n_no)
         lines.append(f"- Temporal inconsistency at s=1, + temporal vs + refinement: measured "

@@ -20,7 +20,7 @@ from typing import Any
 
 from teachers.ablate.config import AblationConfig
 from teachers.ablate.jobs import BASELINE_DIRS, RESULT_NAME
-from teachers.ablate.plan import plan_runs, recipes, targets_dir
+from teachers.ablate.plan import plan_runs, recipe_seeds, recipes, targets_dir
 from teachers.ablate.statistics import mean_std
 from teachers.metrics.names import BRIER_MIN_FDE_6
 
@@ -180,8 +180,8 @@ def _on_split(result: dict[str, Any] | None, split: str) -> dict[str, Any] | Non
 
 
 def row_seeds(cfg: AblationConfig, recipe: str) -> Sequence[int]:
-    """The seeds a table row is run over: every seed for a headline recipe, else the first."""
-    return cfg.seeds if recipes(cfg)[recipe].headline else cfg.seeds[:1]
+    """The seeds a table row is run over (:func:`~teachers.ablate.plan.recipe_seeds`)."""
+    return recipe_seeds(cfg, recipes(cfg)[recipe])
 
 
 def results_of(outcome: Outcome, recipe: str, seeds: Sequence[int]) -> list[dict[str, Any]]:

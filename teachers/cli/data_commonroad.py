@@ -33,7 +33,11 @@ from teachers.report.makeup import format_makeup, split_makeup
               show_default=True, help="Fraction of groups held out as the test split (never "
               "used for a choice); 0: train/val only.")
 @click.option("--split-seed", type=int, default=0, show_default=True,
-              help="Seed of the group order.")
+              help="Seed of the group order (with --grouping vehicles: of the draws).")
+@click.option("--split-draws", type=click.IntRange(1, 100_000), default=64, show_default=True,
+              help="With --grouping vehicles: stratified assignments drawn from the seed; "
+              "the one whose splits look most alike (site shares, focal speed, share of slow "
+              "windows, all observed) is kept. 1: the stratified assignment at the seed.")
 @click.option("--grouping", type=click.Choice([g.value for g in Grouping]),
               default=Grouping.VEHICLES.value, show_default=True,
               help="What keeps files in one split: 'vehicles' joins files that share a vehicle "
@@ -54,13 +58,15 @@ from teachers.report.makeup import format_makeup, split_makeup
 @click.option("--overwrite", is_flag=True, help="Replace a shard set made from other inputs "
               "or settings.")
 def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction: float,
-               test_fraction: float, split_seed: int, grouping: str, window: WindowConfig,
+               test_fraction: float, split_seed: int, split_draws: int, grouping: str,
+               window: WindowConfig,
                time_step_s: float, sample_rate_hz: float, shard_size: int, workers: int,
                overwrite: bool) -> None:
     """Cut forecasting windows out of CommonRoad XML files or directories of them."""
     config = CommonRoadConfig(
         **dataclasses.asdict(window), split=Split(split), val_fraction=val_fraction,
-        test_fraction=test_fraction, split_seed=split_seed, grouping=Grouping(grouping),
+        test_fraction=test_fraction, split_seed=split_seed, split_draws=split_draws,
+        grouping=Grouping(grouping),
         time_step_s=time_step_s, sample_rate_hz=sample_rate_hz)
     adapter = CommonRoadAdapter(list(inputs), config, workers=workers)
     manifest = convert(adapter, out_dir, shard_size=shard_size, overwrite=overwrite)
@@ -87,6 +93,11 @@ def commonroad(inputs: tuple[Path, ...], out_dir: Path, split: str, val_fraction
         for c in sorted(joined, key=lambda c: -c.windows)[:5]:
             click.echo(f"  {c.split.value:5s} {len(c.files)} files of {' + '.join(c.groups)} "
                        f"({c.shared_tracks} shared, {c.windows} windows)")
+    if adapter.group_split is not None:
+        drawn = adapter.group_split
+        click.echo(f"split: draw {drawn.draw} of {drawn.draws} kept (imbalance "
+                   f"{drawn.balance.score:.3f}: the largest over splits of size + site + slow "
+                   "+ speed differences from the whole, observed steps only)")
     click.echo(format_makeup(split_makeup(load_scenarios(out_dir)), f"split {split}"))
     if stats.files_without_windows:
         click.echo(f"note: {len(stats.files_without_windows)} file(s) gave no window (tracks "

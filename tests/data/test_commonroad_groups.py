@@ -17,9 +17,11 @@ from teachers.data.sources.commonroad.adapter import (
     Grouping,
 )
 from teachers.data.sources.commonroad.groups import (
+    FileAnalysis,
     analyse_files,
     file_groups,
     file_site,
+    window_speeds,
 )
 from teachers.data.sources.overlap import OverlapConfig
 from teachers.data.sources.splits import Split
@@ -90,7 +92,8 @@ def shared_files(tmp_path: Path) -> list[Path]:
 
 def _analysis(files: list[Path]):  # type: ignore[no-untyped-def]
     return analyse_files(files, time_step_s=0.0, sample_rate_hz=10.0, focal_types=("vehicle",),
-                         window_steps=50, stride_steps=10, overlap=OverlapConfig(),
+                         window_steps=50, stride_steps=10, history_steps=20,
+                         overlap=OverlapConfig(),
                          use_cache=False)
 
 
@@ -108,7 +111,7 @@ def test_one_shared_vehicle_under_a_new_id_joins_two_files(shared_files: list[Pa
     assert [(names[s.file_a], names[s.file_b], s.lag_steps) for s in analysis.shared] == \
         [("ZAM_Alpha-1_1_T-1.xml", "ZAM_Beta-2_1_T-1.xml", 25)]
     assert analysis.shared[0].rotation_rad == pytest.approx(0.7, abs=1e-4)
-    components = file_groups(shared_files, analysis, 0.2, 0.2, 0)
+    components = file_groups(shared_files, analysis, 0.2, 0.2, 0).components
     joined = [c for c in components if len(c.files) > 1]
     assert [(c.groups, c.shared_tracks) for c in joined] == \
         [(("ZAM_Alpha-1", "ZAM_Beta-2"), 1)]
@@ -116,7 +119,7 @@ def test_one_shared_vehicle_under_a_new_id_joins_two_files(shared_files: list[Pa
     assert ("ZAM_Gamma-3",) in [c.groups for c in components]
     # Alpha-1_2 shares no vehicle: its own group, unless name groups are joined too.
     assert ("ZAM_Alpha-1_2_T-1.xml",) in [c.files for c in components]
-    by_name = file_groups(shared_files, analysis, 0.2, 0.2, 0, by_name=True)
+    by_name = file_groups(shared_files, analysis, 0.2, 0.2, 0, by_name=True).components
     assert ("ZAM_Alpha-1_1_T-1.xml", "ZAM_Alpha-1_2_T-1.xml", "ZAM_Beta-2_1_T-1.xml") in \
         [c.files for c in by_name]
 
@@ -224,3 +227,24 @@ def test_the_independent_check_finds_the_name_split_leak_and_not_the_vehicle_spl
             break
     assert clean == 0
     sys.modules.pop("check_split_leaks", None)
+
+
+@pytest.mark.parametrize(("xy", "starts", "history", "expected"), [
+    # 1 m per 0.1 s step along x: 10 m/s at every window
+    ([[float(i), 0.0] for i in range(10)], [0, 3], 4, [10.0, 10.0]),
+    # stopped, then 0.5 m per step: the speed is read at step start + M - 1 only
+    ([[0.0, 0.0]] * 4 + [[0.5 * i, 0.0] for i in range(1, 7)], [0, 2], 4, [0.0, 5.0]),
+    ([[0.0, 0.0], [3.0, 4.0], [3.0, 4.0]], [0], 2, [50.0]),  # 5 m diagonal step
+])
+def test_window_speeds(xy: list[list[float]], starts: list[int], history: int,
+                       expected: list[float]) -> None:
+    got = window_speeds(np.array(xy), np.array(starts), history, 0.1)
+    assert got == pytest.approx(expected)
+
+
+def test_analysis_records_a_speed_per_window(shared_files: list[Path]) -> None:
+    analysis = _analysis(shared_files)
+    assert [len(v) for v in analysis.speeds_mps] == list(analysis.windows)
+    assert all(6.0 < v < 12.5 for per_file in analysis.speeds_mps for v in per_file)
+    again = FileAnalysis.from_json(analysis.to_json(), "here")
+    assert again == analysis

@@ -49,6 +49,7 @@ from teachers.data.formats.scenario import OBJECT_TYPES, Scenario
 from teachers.data.sources.base import SourceAdapter, WindowConfig
 from teachers.data.sources.commonroad.groups import (
     Component,
+    GroupSplit,
     analyse_files,
     file_group,
     file_groups,
@@ -96,7 +97,11 @@ class CommonRoadConfig(WindowConfig):
         val_fraction: Fraction of groups that form the validation split, in [0, 1].
         test_fraction: Fraction of groups that form the held-out test split, in [0, 1]
             (0: no test split, the assignment made before test splits existed).
-        split_seed: Seed of the group permutation.
+        split_seed: Seed of the group permutation (``grouping`` vehicles: of the draws).
+        split_draws: Stratified assignments drawn with shared vehicles (``grouping``
+            vehicles): the one whose splits look most alike on site shares, focal speed and
+            slow share is kept (:func:`teachers.data.sources.splits.assign_balanced`); 1 keeps
+            the stratified assignment at ``split_seed``.
         grouping: What keeps files together in one split (:class:`Grouping`).
         overlap: When two tracks of two files are one vehicle (``grouping`` vehicles).
         focal_types: Object types that can be focal (entries of ``OBJECT_TYPES``).
@@ -111,6 +116,7 @@ class CommonRoadConfig(WindowConfig):
     val_fraction: float = 0.2
     test_fraction: float = 0.0
     split_seed: int = 0
+    split_draws: int = 64
     grouping: Grouping = Grouping.VEHICLES
     overlap: OverlapConfig = OverlapConfig()
     focal_types: tuple[str, ...] = FOCAL_OBJECT_TYPES
@@ -133,6 +139,9 @@ class CommonRoadConfig(WindowConfig):
         if not isinstance(self.split, Split):
             raise ConfigError(f"commonroad config: split={self.split!r}, expected one of "
                               f"{[s.value for s in Split]}")
+        if not (isinstance(self.split_draws, int) and 1 <= self.split_draws <= 100_000):
+            raise ConfigError(f"commonroad config: split_draws={self.split_draws!r}, expected "
+                              "an int in [1, 100000]")
         if not isinstance(self.grouping, Grouping):
             raise ConfigError(f"commonroad config: grouping={self.grouping!r}, expected one "
                               f"of {[g.value for g in Grouping]}")
@@ -346,6 +355,8 @@ class CommonRoadAdapter(SourceAdapter):
         self.all_files = discover_files(inputs)
         #: Components of files kept in one split (``grouping`` vehicles and a split chosen).
         self.components: list[Component] = []
+        #: The draw kept (``grouping`` vehicles and a split chosen), else None.
+        self.group_split: GroupSplit | None = None
         if self.cfg.grouping is Grouping.NAME or self.cfg.split is Split.ALL:
             self.groups = assign_groups((file_group(p) for p in self.all_files),
                                         self.cfg.val_fraction, self.cfg.split_seed,
@@ -355,10 +366,13 @@ class CommonRoadAdapter(SourceAdapter):
                 self.all_files, time_step_s=self.cfg.time_step_s,
                 sample_rate_hz=self.cfg.sample_rate_hz, focal_types=self.cfg.focal_types,
                 window_steps=self.cfg.window_steps, stride_steps=self.cfg.stride_steps,
-                overlap=self.cfg.overlap, workers=workers)
-            self.components = file_groups(
+                history_steps=self.cfg.history_steps, overlap=self.cfg.overlap,
+                workers=workers)
+            self.group_split = file_groups(
                 self.all_files, analysis, self.cfg.val_fraction, self.cfg.test_fraction,
-                self.cfg.split_seed, by_name=self.cfg.grouping is Grouping.NAME_AND_VEHICLES)
+                self.cfg.split_seed, by_name=self.cfg.grouping is Grouping.NAME_AND_VEHICLES,
+                draws=self.cfg.split_draws)
+            self.components = self.group_split.components
             self.groups = {f: c.split for c in self.components for f in c.files}
         key = (lambda p: p.name) if self.components else file_group
         self._files = [p for p in self.all_files if self.cfg.split is Split.ALL
@@ -397,6 +411,8 @@ class CommonRoadAdapter(SourceAdapter):
             # shared vehicles join groups since 2026-12-23: the components and what joined them
             **({"grouping": cfg.grouping.value,
                 "components": [c.to_json() for c in self.components if len(c.files) > 1],
+                # the balanced draw since 2026-12-24
+                **({"split_draws": self.group_split.to_json()} if self.group_split else {}),
                 "overlap": dataclasses.asdict(cfg.overlap)}
                if self.components else {}),
             # only where set, so sets made before these options existed stay up to date

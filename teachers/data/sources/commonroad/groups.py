@@ -7,7 +7,8 @@ and in other frames (on NGSIM US-101, e.g. 19 with 20 and 25). :func:`analyse_fi
 input file once, counts the windows each gives and finds the vehicles they share
 (:func:`teachers.data.sources.overlap.find_shared_tracks`); :func:`file_groups` joins the name
 groups that share a vehicle into one group each (connected components) and splits those per
-site (:func:`teachers.data.sources.splits.assign_stratified`).
+site, keeping the most alike of several stratified draws
+(:func:`teachers.data.sources.splits.assign_balanced`).
 
 The analysis depends only on the files' bytes and the settings that change what is read, so
 it is cached as JSON under ``$TEACHERS_CACHE_DIR`` (default ``~/.cache/teachers``), keyed by
@@ -38,13 +39,13 @@ from teachers.data.sources.overlap import (
     find_shared_tracks,
     group_files,
 )
-from teachers.data.sources.splits import Split, assign_stratified
+from teachers.data.sources.splits import Balance, Split, assign_balanced
 from teachers.errors import InvalidValueError
 
 logger = logging.getLogger(__name__)
 
 #: Bumped when the analysis changes for the same inputs (invalidates cached analyses).
-ANALYSIS_VERSION = 2
+ANALYSIS_VERSION = 3
 
 
 def file_group(path: Path) -> str:
@@ -92,17 +93,21 @@ class FileAnalysis:
         names: ``F`` file names, in input order.
         windows: ``F`` windows each file gives with the import's window settings.
         shared: Vehicles found in two files (indices into ``names``).
+        speeds_mps: ``F`` tuples, one per file: the focal speed at the last history step of
+            each of its windows, m/s (rounded to mm/s; ``len == windows[f]``).
     """
 
     names: tuple[str, ...]
     windows: tuple[int, ...]
     shared: tuple[SharedTrack, ...]
+    speeds_mps: tuple[tuple[float, ...], ...]
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-able form (:meth:`from_json` reads it back)."""
         return {"version": ANALYSIS_VERSION, "names": list(self.names),
                 "windows": list(self.windows),
-                "shared": [dataclasses.astuple(s) for s in self.shared]}
+                "shared": [dataclasses.astuple(s) for s in self.shared],
+                "speeds_mps": [list(v) for v in self.speeds_mps]}
 
     @classmethod
     def from_json(cls, obj: Any, where: str) -> FileAnalysis:
@@ -120,22 +125,47 @@ class FileAnalysis:
             shared = tuple(SharedTrack(int(a), int(ta), int(b), int(tb), int(lag), int(n),
                                        float(sc), float(rot), float(err))
                            for a, ta, b, tb, lag, n, sc, rot, err in obj["shared"])
+            speeds = tuple(tuple(float(x) for x in v) for v in obj["speeds_mps"])
         except (KeyError, TypeError, ValueError) as err:
             raise InvalidValueError(f"{where}: not a CommonRoad file analysis ({err})") from err
-        if len(windows) != len(names) or any(not (0 <= s.file_a < len(names) and
-                                                   0 <= s.file_b < len(names)) for s in shared):
+        sizes_ok = len(windows) == len(names) == len(speeds) and all(
+            len(v) == w for v, w in zip(speeds, windows, strict=True))
+        if not sizes_ok or any(not (0 <= s.file_a < len(names) and 0 <= s.file_b < len(names))
+                               for s in shared):
             raise InvalidValueError(f"{where}: inconsistent CommonRoad file analysis")
-        return cls(names, windows, shared)
+        return cls(names, windows, shared, speeds)
+
+
+def window_speeds(xy_m: np.ndarray, starts: np.ndarray, history_steps: int,
+                  dt_s: float) -> np.ndarray:
+    """Focal speed at the last history step of each window of one track, m/s.
+
+    Args:
+        xy_m: ``[W, 2]`` positions of the track, metres.
+        starts: ``[K]`` window starts (:func:`window_starts`).
+        history_steps: M >= 2; the last history step is ``start + M - 1``.
+        dt_s: Step, seconds.
+
+    Returns:
+        ``[K]`` float64 speeds from the last position difference (as the make-up measures).
+    """
+    last = np.asarray(starts, np.int64) + history_steps - 1
+    step = np.asarray(xy_m, np.float64)[last] - np.asarray(xy_m, np.float64)[last - 1]
+    return np.hypot(step[:, 0], step[:, 1]) / dt_s
 
 
 def _read_one(path: Path, time_step_s: float, sample_rate_hz: float, focal_types: tuple[str, ...],
-              window_steps: int, stride_steps: int) -> tuple[float, np.ndarray, np.ndarray, int]:
-    """One file's step, positions, valid mask and window count (a picklable worker)."""
+              window_steps: int, stride_steps: int, history_steps: int
+              ) -> tuple[float, np.ndarray, np.ndarray, tuple[float, ...]]:
+    """One file's step, positions, valid mask and window speeds (a picklable worker)."""
     record = read_commonroad_file(path, time_step_s=time_step_s, sample_rate_hz=sample_rate_hz)
     wanted = set(focal_types)
-    windows = sum(len(window_starts(record.valid[i], window_steps, stride_steps))
-                  for i, kind in enumerate(record.object_types) if kind in wanted)
-    return record.dt_s, record.xy_m, record.valid, windows
+    speeds = [window_speeds(record.xy_m[i], window_starts(record.valid[i], window_steps,
+                                                          stride_steps),
+                            history_steps, record.dt_s)
+              for i, kind in enumerate(record.object_types) if kind in wanted]
+    flat = np.concatenate(speeds) if speeds else np.zeros(0)
+    return record.dt_s, record.xy_m, record.valid, tuple(round(float(v), 3) for v in flat)
 
 
 def cache_dir() -> Path:
@@ -154,7 +184,8 @@ def analysis_key(files: Sequence[Path], settings: dict[str, Any]) -> str:
 
 def analyse_files(files: Sequence[Path], *, time_step_s: float, sample_rate_hz: float,
                   focal_types: tuple[str, ...], window_steps: int, stride_steps: int,
-                  overlap: OverlapConfig, workers: int = 1, use_cache: bool = True
+                  history_steps: int, overlap: OverlapConfig, workers: int = 1,
+                  use_cache: bool = True
                   ) -> FileAnalysis:
     """Read every file once: its window count and the vehicles it shares with the others.
 
@@ -165,6 +196,7 @@ def analyse_files(files: Sequence[Path], *, time_step_s: float, sample_rate_hz: 
         focal_types: Object types that can be focal (for the window counts).
         window_steps: Steps of one window.
         stride_steps: Steps between window starts.
+        history_steps: Observed steps of a window (the speed covariate is at its last).
         overlap: When two tracks are one vehicle.
         workers: Processes reading files (the result does not depend on it).
         use_cache: Read and write the analysis cache (:func:`cache_dir`).
@@ -174,7 +206,8 @@ def analyse_files(files: Sequence[Path], *, time_step_s: float, sample_rate_hz: 
     """
     settings = {"time_step_s": time_step_s, "sample_rate_hz": sample_rate_hz,
                 "focal_types": list(focal_types), "window_steps": window_steps,
-                "stride_steps": stride_steps, "overlap": dataclasses.asdict(overlap)}
+                "stride_steps": stride_steps, "history_steps": history_steps,
+                "overlap": dataclasses.asdict(overlap)}
     cached = cache_dir() / f"commonroad-groups-{analysis_key(files, settings)[:32]}.json"
     if use_cache and cached.is_file():
         try:
@@ -183,7 +216,7 @@ def analyse_files(files: Sequence[Path], *, time_step_s: float, sample_rate_hz: 
             logger.warning("%s: unreadable cached analysis (%s); recomputing it", cached, err)
     read = functools.partial(_read_one, time_step_s=time_step_s, sample_rate_hz=sample_rate_hz,
                              focal_types=focal_types, window_steps=window_steps,
-                             stride_steps=stride_steps)
+                             stride_steps=stride_steps, history_steps=history_steps)
     if workers > 1 and len(files) > 1:
         from joblib import Parallel, delayed
 
@@ -202,8 +235,8 @@ def analyse_files(files: Sequence[Path], *, time_step_s: float, sample_rate_hz: 
         shared += [dataclasses.replace(s, file_a=index[s.file_a], file_b=index[s.file_b])
                    for s in found]
     shared.sort(key=lambda s: (s.file_a, s.track_a, s.file_b, s.track_b, s.lag_steps))
-    analysis = FileAnalysis(tuple(p.name for p in files), tuple(r[3] for r in results),
-                            tuple(shared))
+    analysis = FileAnalysis(tuple(p.name for p in files), tuple(len(r[3]) for r in results),
+                            tuple(shared), tuple(r[3] for r in results))
     if use_cache:
         try:
             atomic_write_json(cached, analysis.to_json())
@@ -239,8 +272,31 @@ class Component:
                 "shared_tracks": self.shared_tracks, "split": self.split.value}
 
 
+@dataclass(frozen=True)
+class GroupSplit:
+    """The components of an input set and how they were split.
+
+    Attributes:
+        components: The components, sorted by their first file.
+        draws: Stratified assignments tried (:func:`~teachers.data.sources.splits.assign_balanced`).
+        draw: The one kept.
+        balance: Its balance (lower is more alike).
+    """
+
+    components: list[Component]
+    draws: int
+    draw: int
+    balance: Balance
+
+    def to_json(self) -> dict[str, Any]:
+        """What a manifest records of the draw (the components are recorded apart)."""
+        return {"draws": self.draws, "draw": self.draw,
+                "imbalance": round(self.balance.score, 6)}
+
+
 def file_groups(files: Sequence[Path], analysis: FileAnalysis, val_fraction: float,
-                test_fraction: float, seed: int, by_name: bool = False) -> list[Component]:
+                test_fraction: float, seed: int, by_name: bool = False, draws: int = 64
+                ) -> GroupSplit:
     """Join files by shared vehicles (and by name), and split the components per site.
 
     Args:
@@ -248,11 +304,13 @@ def file_groups(files: Sequence[Path], analysis: FileAnalysis, val_fraction: flo
         analysis: :func:`analyse_files` of them.
         val_fraction: Share of each site's windows for validation.
         test_fraction: Share for test.
-        seed: Seed of the per-site order.
+        seed: Seed of the draws.
         by_name: Also join files of one site and map number.
+        draws: Stratified assignments drawn; the one whose splits look most alike on site,
+            focal speed and slow share is kept (1: the stratified assignment at ``seed``).
 
     Returns:
-        The components, sorted by their first file.
+        The components and the draw kept.
     """
     first_of: dict[str, int] = {}
     linked = [(first_of.setdefault(file_group(p), i), i) for i, p in enumerate(files)] \
@@ -262,20 +320,22 @@ def file_groups(files: Sequence[Path], analysis: FileAnalysis, val_fraction: flo
     members: list[list[int]] = [[] for _ in range(count)]
     for i, label in enumerate(joined.labels.tolist()):
         members[label].append(i)
-    sites, weights = [], []
+    sites, speeds = [], []
     for rows in members:
         per_site: dict[str, int] = {}
         for i in rows:
             per_site[file_site(files[i])] = per_site.get(file_site(files[i]), 0) + \
                 analysis.windows[i]
         sites.append(max(sorted(per_site), key=lambda s: per_site[s]))
-        weights.append(sum(analysis.windows[i] for i in rows))
+        speeds.append(np.array([v for i in rows for v in analysis.speeds_mps[i]], np.float64))
     # Components are numbered by their first file; order them by name so the assignment does
     # not depend on the order the files were given in.
     order = sorted(range(count), key=lambda c: sorted(files[i].name for i in members[c]))
-    splits = assign_stratified([sites[c] for c in order], [weights[c] for c in order],
-                               val_fraction, test_fraction, seed)
-    return [Component(tuple(sorted(files[i].name for i in members[c])),
-                      tuple(sorted({file_group(files[i]) for i in members[c]})), sites[c],
-                      weights[c], int(joined.shared_tracks[c]), split)
-            for c, split in zip(order, splits, strict=True)]
+    splits, draw, balance = assign_balanced([sites[c] for c in order],
+                                            [speeds[c] for c in order], val_fraction,
+                                            test_fraction, seed, draws)
+    components = [Component(tuple(sorted(files[i].name for i in members[c])),
+                            tuple(sorted({file_group(files[i]) for i in members[c]})),
+                            sites[c], int(speeds[c].size), int(joined.shared_tracks[c]), split)
+                  for c, split in zip(order, splits, strict=True)]
+    return GroupSplit(components, draws, draw, balance)
