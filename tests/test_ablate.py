@@ -1,5 +1,6 @@
 import json
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -45,6 +46,8 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
     text = report.read_text()
+    if os.environ.get("TEACHERS_KEEP_REPORT"):
+        Path(os.environ["TEACHERS_KEEP_REPORT"]).write_text(text)
     for section in SECTIONS:
         assert section in text, section
     assert "| not finished" not in text
@@ -56,6 +59,12 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     assert "| baseline |" in text and "2/2" in text and "| forward | FDE |" in text
     # Tables are on the test split; the choices were made on val.
     assert "every table is on the test split" in text
+    # the trivial baselines head every table, each learned row is compared with them paired,
+    # and every Δ carries its p
+    assert text.count("| constant velocity |") >= 6
+    assert "| vs CV minFDE1 | vs CV fan minFDE6 |" in text
+    assert "Student (full MISC) vs its teachers" in text and "paired bootstrap" in text
+    assert "(p = " in text or "(p < 0.001)" in text
     for path in (tmp_path / "work" / "runs").glob("*/result.json"):
         result = json.loads(path.read_text())
         assert set(result["splits"]) == {"val", "test"}

@@ -38,7 +38,9 @@ from teachers.ablate.results import (
 )
 from teachers.ablate.statistics import (
     NOT_MEASURED,
+    change_with_p,
     claim_verdict,
+    compare_runs,
     direction,
     format_p,
     improvement,
@@ -48,6 +50,7 @@ from teachers.ablate.statistics import (
     metric_values,
     paired_windows_test,
     relative_change_pct,
+    side_of,
     welch_p_from_stats,
     welch_test,
 )
@@ -115,6 +118,8 @@ class MetricTable:
         subset: Which metrics of a result: :data:`ALL_WINDOWS` or :data:`INTERSECTION`.
         count: Name of the finished/planned column ("": none).
         wall: Whether to show the mean wall time (train + evaluate) per result.
+        versus: Columns comparing every learned row with a trivial baseline: (label, metric,
+            the baseline's result).
     """
 
     heading: str
@@ -128,6 +133,14 @@ class MetricTable:
     subset: str = ALL_WINDOWS
     count: str = ""
     wall: bool = False
+    versus: tuple[tuple[str, str, dict[str, Any]], ...] = ()
+
+
+#: What every Δ and "vs" cell's p is (the report's setup says it once).
+P_RULE = ("p beside every Δ: Welch's two-sided t-test over seeds where both rows have at least "
+          "two runs, else a seeded paired bootstrap over the same windows (10,000 resamples; "
+          "a single model on a side: the best member, the ensemble, a trivial baseline); a "
+          "difference is better or worse only at p < 0.05, else within noise")
 
 
 def write_outputs(cfg: AblationConfig, workdir: Path, report: Path | None = None,
@@ -162,7 +175,8 @@ def _rel(value: float, ref: float) -> str:
 def render_table(table: MetricTable) -> list[str]:
     """The Markdown lines of one table (heading, notes, header, rows, footnote)."""
     head = [*table.lead, *(label for _, label in table.columns),
-            *(label for _, label in table.deltas), *([table.count] if table.count else []),
+            *(label for _, label in table.deltas), *(label for label, _, _ in table.versus),
+            *([table.count] if table.count else []),
             *(["wall s/run"] if table.wall else [])]
     lines = [table.heading, ""] + ([table.notes, ""] if table.notes else [])
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -171,14 +185,23 @@ def render_table(table: MetricTable) -> list[str]:
         count = ([f"{len(row.results)}/{row.planned}"] if row.planned is not None else ["—"]) \
             if table.count else []
         if not row.results:
-            cells = ["not finished"] + ["—"] * (len(table.columns) + len(table.deltas) - 1)
+            cells = ["not finished"] + ["—"] * (len(table.columns) + len(table.deltas)
+                                                 + len(table.versus) - 1)
             cells += [f"0/{row.planned}"] if table.count else []
             cells += ["—"] if table.wall else []
         else:
             cells = [_fmt(*metric_stats(row.results, key, table.subset))
                      for key, _ in table.columns]
+            is_ref = list(row.results) == list(table.reference)
             cells += [_rel(metric_stats(row.results, key, table.subset)[0], refs[key])
+                      if is_ref else
+                      change_with_p(*compare_runs(row.results, table.reference, key,
+                                                  table.subset)[:2])
                       for key, _ in table.deltas]
+            is_baseline = any(list(row.results) == [base] for _, _, base in table.versus)
+            cells += ["—" if is_baseline else
+                      change_with_p(*compare_runs(row.results, (base,), key, table.subset)[:2])
+                      for _, key, base in table.versus]
             cells += count
             if table.wall:
                 wall = np.mean([r.get("train_s", 0.0) + r.get("eval_s", 0.0)
@@ -196,24 +219,50 @@ def _baseline_rows(outcome: Outcome, width: int) -> tuple[TableRow, ...]:
                  for name, result in outcome.baselines.items())
 
 
+#: The trivial baseline each learned row is compared with, per metric: (row, metric, label).
+VERSUS = (("constant velocity", MIN_FDE_1, "minFDE1"),
+          ("constant-velocity fan", MIN_FDE_6, "minFDE6"))
+#: The column heading of each :data:`VERSUS` comparison.
+_VERSUS_HEAD = {"constant velocity": "vs CV", "constant-velocity fan": "vs CV fan"}
+
+
+def versus_columns(outcome: Outcome) -> tuple[tuple[str, str, dict[str, Any]], ...]:
+    """The "vs constant velocity" columns of a table, for the baselines that were evaluated."""
+    return tuple((f"{_VERSUS_HEAD[name]} {label}", metric, outcome.baselines[name])
+                 for name, metric, label in VERSUS if name in outcome.baselines)
+
+
 def worse_than_baselines(rows: Sequence[TableRow], outcome: Outcome, subset: str) -> str:
     """The footnote naming the rows worse than constant velocity (minFDE1) or the fan (minFDE6).
 
-    Compares means; "" where no baseline was evaluated or no row is worse.
+    Worse means p < 0.05 by :func:`~teachers.ablate.statistics.compare_runs` (paired over the
+    windows on every window; on a subset, where no paired test is kept, on the means and so
+    marked); "" where no baseline was evaluated or no row is worse.
     """
     parts = []
-    for name, metric, label in (("constant velocity", MIN_FDE_1, "minFDE1"),
-                                ("constant-velocity fan", MIN_FDE_6, "minFDE6")):
+    for name, metric, label in VERSUS:
         base = outcome.baselines.get(name)
         if base is None or metric not in base.get(subset, {}):
             continue
         ref = float(base[subset][metric])
-        worse = [row.cells[0] for row in rows if row.results and row.cells[0] not in
-                 outcome.baselines and metric_stats(row.results, metric, subset)[0] > ref]
+        worse, level = [], []
+        for row in rows:
+            if not row.results or row.cells[0] in outcome.baselines:
+                continue
+            change, p, test, _ = compare_runs(row.results, (base,), metric, subset)
+            if side_of(change, p) == "worse":
+                worse.append(f"{row.cells[0]} {change:+.1f}%, {format_p(p)}")
+            elif math.isnan(p) and change > 0:
+                worse.append(f"{row.cells[0]} {change:+.1f}% (means only)")
+            elif change > 0:
+                level.append(f"{row.cells[0]} {change:+.1f}%, {format_p(p)}")
         if worse:
             parts.append(f"worse than {name} on {label} ({ref:.3f} m), so nothing learned "
-                         f"there yet: {', '.join(worse)}")
-    return ("Marked against the trivial baselines (means): " + "; ".join(parts) + ".") \
+                         f"there yet: {'; '.join(worse)}")
+        if level:
+            parts.append(f"within noise of {name} on {label} but above it: "
+                         f"{'; '.join(level)}")
+    return ("Marked against the trivial baselines: " + "; ".join(parts) + ".") \
         if parts else ""
 
 
@@ -231,18 +280,21 @@ def _run_table(cfg: AblationConfig, outcome: Outcome, heading: str, rows: str,
     return MetricTable(
         heading, (first, *flags), _baseline_rows(outcome, 1 + len(flags)) + learned,
         tuple(row_results(cfg, outcome, reference)), notes=notes, subset=subset,
-        count="seeds", wall=True, footnote=worse_than_baselines(learned, outcome, subset))
+        count="seeds", wall=True, footnote=worse_than_baselines(learned, outcome, subset),
+        versus=versus_columns(outcome) if subset == ALL_WINDOWS else ())
 
 
 def _teacher_table(cfg: AblationConfig, outcome: Outcome, heading: str, notes: str = "",
                    subset: str = ALL_WINDOWS) -> MetricTable:
     """The N study: teacher targets of N members as predictions, one row per N, over draws."""
+    learned = tuple(TableRow((str(num),), tuple(outcome.teachers.get(num, [])),
+                             len(cfg.member_offsets(num)))
+                    for num in sorted(set(cfg.member_numbers)))
     return MetricTable(
-        heading, ("N",),
-        tuple(TableRow((str(num),), tuple(outcome.teachers.get(num, [])),
-                       len(cfg.member_offsets(num))) for num in sorted(set(cfg.member_numbers))),
+        heading, ("N",), _baseline_rows(outcome, 1) + learned,
         tuple(outcome.teachers.get(min(cfg.member_numbers), [])), notes=notes, subset=subset,
-        count="draws")
+        count="draws", footnote=worse_than_baselines(learned, outcome, subset),
+        versus=versus_columns(outcome) if subset == ALL_WINDOWS else ())
 
 
 def _ensemble_table(cfg: AblationConfig, outcome: Outcome) -> MetricTable:
@@ -265,6 +317,7 @@ def _ensemble_table(cfg: AblationConfig, outcome: Outcome) -> MetricTable:
         "## Ensemble vs its best member vs the student", ("model",),
         _baseline_rows(outcome, 1) + learned,
         (best[1],) if best else (), deltas=((MIN_FDE_6, "ΔminFDE6 vs best member"),),
+        versus=versus_columns(outcome),
         footnote=f"Members ({cfg.report_split}, minFDE6; val brier-minFDE6 in brackets, the "
                  f"metric that picks the best member): {members or 'none finished'}."
                  + (f" {worse}" if worse else ""))
@@ -525,7 +578,7 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         *(["- Augmentation and TTC: the trainer's flip/scale augmentation did not act on "
            "the teacher targets (`teachers.data.view.dataset.XY_KEYS` lacks `teacher_xy_m`), "
            "so a mirrored scene kept unmirrored teachers; the TTC runs here were trained "
-           "with the key added by the driver (`teachers.ablate._augment_teacher_targets`)."]
+           "with the key added by the driver (`teachers.ablate.jobs.augment_teacher_targets`)."]
           if any(r.get("augment_patched") for r in outcome.runs.values()) else []),
         timing
         + (", ".join(f"{k} {v / 60:.1f} min" for k, v in steps.items()) or "none")
@@ -536,7 +589,8 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         "(K=1) and the best of six (K=6), miss rate (FDE > 2 m), brier-minFDE6, and "
         "brier−minFDE6 = mean (1 − p_best)² (0.69 when the scores are uniform over six "
         "modes, 0.25 at p_best = 0.5); Δ = relative change of minFDE against the table's "
-        "reference row (negative is better).",
+        "reference row (negative is better); \"vs CV\" columns: the same against constant "
+        "velocity (minFDE1) and the constant-velocity fan (minFDE6); " + P_RULE + ".",
         f"- Intersection windows: the focal agent's last observed position or ground-truth "
         f"future within 5 m of a junction lane (2018b maps carry no lanelet types: "
         f"junction lanes are derived from the lane graph, forks, merges and crossing "
@@ -665,6 +719,10 @@ def _verdict(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         target(f"Student (full MISC) vs the best member (chosen on val), {metric}", misc,
                best_list, metric, t["student_vs_best_member"], member_std[metric],
                paired_ok=True)
+    ttc_note = f"{top_n} members, J={cfg.ttc_j}, as predictions"
+    for metric in (MIN_FDE_6, MIN_FDE_1, BRIER_MIN_FDE_6):
+        target(f"Student (full MISC) vs its teachers ({ttc_note}), {metric}", misc, teachers,
+               metric, 0.0, paired_ok=True)
     lines += ["", "The paper's other qualitative claims, checked on minFDE6 (K=6) and minFDE1:",
               ""]
     lines += _qualitative(cfg, outcome)

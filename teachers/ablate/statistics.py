@@ -232,3 +232,56 @@ def claim_verdict(directions: Mapping[str, str]) -> str:
     if worse:
         return f"**does not reproduce** (worse on {', '.join(worse)})"
     return "**within noise** (p >= 0.05 on every metric)"
+
+
+#: How :func:`compare_runs` tested a difference.
+WELCH, PAIRED, NO_TEST = "Welch", "paired bootstrap", "no test"
+
+
+def compare_runs(new: Sequence[Mapping[str, Any]], ref: Sequence[Mapping[str, Any]],
+                 metric: str, subset: str = "metrics", resamples: int = 10_000
+                 ) -> tuple[float, float, str, float]:
+    """One comparison of the report: ``(relative change %, p, test, dof or windows)``.
+
+    Separately trained models with at least two runs on each side (seeds) are compared by
+    Welch's two-sided t-test; otherwise (a single model on a side: the best member, the
+    ensemble, a trivial baseline) by the seeded paired bootstrap over the same windows, each
+    side's per-window errors averaged over its runs (:func:`paired_windows_test`; every window
+    only, ``subset="metrics"``). Where neither applies: NaN and :data:`NO_TEST`.
+
+    Args:
+        new: Results of the row.
+        ref: Results it is compared with.
+        metric: Metric key (lower is better).
+        subset: Which metrics of a result (``"metrics"``: every window).
+        resamples: Bootstrap resamples.
+
+    Returns:
+        ``100 * (new - ref) / ref`` of the means (negative: better), the two-sided p, the
+        test's name and its degrees of freedom (Welch) or window count (paired).
+    """
+    m_new = metric_stats(new, metric, subset)[0]
+    m_ref = metric_stats(ref, metric, subset)[0]
+    change = relative_change_pct(m_new, m_ref)
+    if len(new) >= 2 and len(ref) >= 2:
+        p, dof = welch_test(metric_values(new, metric, subset), metric_values(ref, metric, subset))
+        return change, p, (WELCH if not math.isnan(p) else NO_TEST), dof
+    if subset == "metrics":
+        paired = paired_windows_test(new, ref, metric, resamples)
+        if paired is not None:
+            return change, paired[1], PAIRED, float(paired[2])
+    return change, math.nan, NO_TEST, math.nan
+
+
+def change_with_p(change_pct: float, p: float) -> str:
+    """A table cell: ``-17.0% (p < 0.001)``, ``+1.2% (p = 0.31)``, ``—`` without a change."""
+    if math.isnan(change_pct):
+        return "—"
+    return f"{change_pct:+.1f}%" + ("" if math.isnan(p) else f" ({format_p(p)})")
+
+
+def side_of(change_pct: float, p: float) -> str:
+    """``better`` / ``worse`` (p < :data:`ALPHA`) or ``within noise`` of a change."""
+    if math.isnan(change_pct) or math.isnan(p) or p >= ALPHA:
+        return "within noise"
+    return "better" if change_pct < 0 else "worse"

@@ -35,9 +35,31 @@ def test_a_table_renders_means_deltas_counts_and_unfinished_rows() -> None:
         "| row | flag | minFDE1 | minFDE6 | ΔminFDE1 | ΔminFDE6 | seeds | wall s/run |",
         "|---|---|---|---|---|---|---|---|",
         "| ref | no | 2.000 ± 0.000 | 1.000 ± 0.000 | +0.0% | +0.0% | 2/2 | 10 |",
-        "| new | yes | 2.000 ± 1.414 | 0.500 ± 0.000 | +0.0% | -50.0% | 2/2 | 30 |",
+        # Welch over the two seeds: equal means (p = 1); no spread on either side: no test
+        "| new | yes | 2.000 ± 1.414 | 0.500 ± 0.000 | +0.0% (p = 1.000) | -50.0% | 2/2 | 30 |",
         "| gone | yes | not finished | — | — | — | 0/2 | — |",
         "", "That is all."]
+
+
+def _windows(fde1: list[float]) -> dict:
+    return {"metrics": {MIN_FDE_1: sum(fde1) / len(fde1)}, "windows": {MIN_FDE_1: fde1}}
+
+
+def test_a_row_against_a_baseline_is_paired_over_windows() -> None:
+    # every window 1 m better than constant velocity: paired p at its floor, 1 / 10001
+    cv = _windows([3.0, 4.0, 5.0, 6.0])
+    better = _windows([2.0, 3.0, 4.0, 5.0])
+    mixed = _windows([2.0, 5.0, 4.0, 7.0])  # -1, +1, -1, +1: no difference
+    table = MetricTable("## V", ("row",),
+                        (TableRow(("constant velocity",), (cv,)),
+                         TableRow(("better",), (better,)), TableRow(("mixed",), (mixed,))),
+                        (cv,), columns=((MIN_FDE_1, "minFDE1"),), deltas=(),
+                        versus=(("vs CV minFDE1", MIN_FDE_1, cv),))
+    assert render_table(table)[2:] == [
+        "| row | minFDE1 | vs CV minFDE1 |", "|---|---|---|",
+        "| constant velocity | 4.500 | — |",
+        "| better | 3.500 | -22.2% (p < 0.001) |",
+        "| mixed | 4.500 | +0.0% (p = 1.000) |"]
 
 
 def test_a_table_without_counts_or_reference() -> None:

@@ -9,7 +9,9 @@ from hypothesis import strategies as st
 
 from teachers.ablate.statistics import (
     NOT_MEASURED,
+    change_with_p,
     claim_verdict,
+    compare_runs,
     direction,
     format_p,
     improvement,
@@ -20,6 +22,7 @@ from teachers.ablate.statistics import (
     paired_bootstrap_test,
     paired_windows_test,
     relative_change_pct,
+    side_of,
     welch_p_from_stats,
     welch_test,
 )
@@ -187,3 +190,32 @@ def test_paired_windows_test_averages_each_side_then_pairs() -> None:
     # No per-window errors on a side, or other windows: no paired test.
     assert paired_windows_test(_rows(1.0), _windowed(list(ref)), "m") is None
     assert paired_windows_test(_windowed(list(ref[:10])), _windowed(list(ref)), "m") is None
+
+
+@pytest.mark.parametrize(("new", "ref", "test", "change"), [
+    # two seeds a side: Welch
+    ([{"metrics": {"m": 1.0}}, {"metrics": {"m": 1.2}}],
+     [{"metrics": {"m": 2.0}}, {"metrics": {"m": 2.2}}], "Welch", -100 * 1.0 / 2.1),
+    # one model on a side with per-window errors: paired bootstrap
+    ([{"metrics": {"m": 1.0}, "windows": {"m": [1.0, 1.0]}}],
+     [{"metrics": {"m": 2.0}, "windows": {"m": [2.0, 2.0]}}], "paired bootstrap", -50.0),
+    # one model, no per-window errors: no test
+    ([{"metrics": {"m": 1.0}}], [{"metrics": {"m": 2.0}}], "no test", -50.0),
+])
+def test_compare_runs_picks_its_test(new: list, ref: list, test: str, change: float) -> None:
+    got_change, p, got_test, _ = compare_runs(new, ref, "m")
+    assert got_test == test
+    assert got_change == pytest.approx(change)
+    assert math.isnan(p) == (test == "no test")
+
+
+@pytest.mark.parametrize(("change", "p", "cell", "side"), [
+    (-17.04, 0.0004, "-17.0% (p < 0.001)", "better"),
+    (1.2, 0.31, "+1.2% (p = 0.310)", "within noise"),
+    (5.0, 0.01, "+5.0% (p = 0.010)", "worse"),
+    (5.0, math.nan, "+5.0%", "within noise"),
+    (math.nan, 0.01, "—", "within noise"),
+])
+def test_change_cells_and_sides(change: float, p: float, cell: str, side: str) -> None:
+    assert change_with_p(change, p) == cell
+    assert side_of(change, p) == side
