@@ -119,7 +119,8 @@ class AblationConfig:
         matchings: Matching strategies of Table 4.
         similarities: Similarities of Table 4.
         max_shift: Fig. 4 shifts s = 1 .. max_shift (each <= the data's extra steps).
-        inconsistency_scenarios: Val scenarios of the inconsistency curve (0: all).
+        inconsistency_scenarios: Scenarios of the report split in the inconsistency curve
+            (0: all).
         cluster_restarts: k-means restarts of the cluster stage.
         targets: Issue targets checked in the report's verdict (relative improvements).
         notes: Lines printed verbatim in the report's "Choices made before this run" section:

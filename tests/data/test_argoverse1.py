@@ -130,24 +130,34 @@ def _stop_after(steps: int, stop: int) -> np.ndarray:
     return xy
 
 
+def _first_zero(values: np.ndarray) -> np.ndarray:
+    """``values`` with step 0 zeroed: a track's first step has no earlier one."""
+    out = np.array(values, np.float64)
+    out[0] = 0.0
+    return out
+
+
 @pytest.mark.parametrize(
     ("xy", "valid", "velocity", "heading"),
     [
         (np.zeros((20, 2)), np.ones(20, bool), np.zeros((20, 2)), np.zeros(20)),
-        (_line(20, (3, 4), (10, 0)), np.ones(20, bool), np.tile([10.0, 0.0], (20, 1)),
-         np.zeros(20)),
-        (_line(20, (0, 0), (3, 4)), np.ones(20, bool), np.tile([3.0, 4.0], (20, 1)),
-         np.full(20, math.atan2(4, 3))),
-        (_line(20, (0, 0), (-2, 0)), np.arange(20) % 7 != 3, None, np.where(
-            np.arange(20) % 7 != 3, math.pi, 0.0)),
-        (_stop_after(30, 10), np.ones(30, bool), None, np.full(30, math.pi / 2)),
+        (_line(20, (3, 4), (10, 0)), np.ones(20, bool),
+         _first_zero(np.tile([10.0, 0.0], (20, 1))), np.zeros(20)),
+        (_line(20, (0, 0), (3, 4)), np.ones(20, bool), _first_zero(np.tile([3.0, 4.0], (20, 1))),
+         _first_zero(np.full(20, math.atan2(4, 3)))),
+        # steps 3, 10, 17 missing: 4, 11, 18 have no backward difference and hold pi
+        (_line(20, (0, 0), (-2, 0)), np.arange(20) % 7 != 3, None,
+         _first_zero(np.where(np.arange(20) % 7 != 3, math.pi, 0.0))),
+        (_stop_after(30, 10), np.ones(30, bool), None, _first_zero(np.full(30, math.pi / 2))),
+        # at rest for 10 steps, then south at 4 m/s: the trailing mean reaches 0.8 m/s at step
+        # 11; before it the heading is 0 (nothing earlier says where it points)
         (np.concatenate([np.zeros((10, 2)), _line(10, (0, 0), (0, -4))]), np.ones(20, bool),
-         None, np.full(20, -math.pi / 2)),
+         None, np.where(np.arange(20) >= 11, -math.pi / 2, 0.0)),
         (_line(5, (0, 0), (10, 0)), np.array([False, False, True, False, False]),
          np.zeros((5, 2)), np.zeros(5)),
     ],
     ids=["stationary", "straight-east", "diagonal", "gaps-west", "stop-holds-heading",
-         "start-from-rest-backfills", "isolated-step"],
+         "start-from-rest-causal", "isolated-step"],
 )
 def test_kinematics_table(xy: np.ndarray, valid: np.ndarray, velocity: np.ndarray | None,
                           heading: np.ndarray) -> None:
@@ -163,8 +173,24 @@ def test_kinematics_constant_velocity_exact_across_gaps() -> None:
     valid = np.ones(30, bool)
     valid[[4, 12, 13, 14]] = False
     vel, _ = kinematics_from_positions(xy[None], valid[None], 0.1)
-    has = valid.copy()  # step 0 and the steps beside gaps still have a one-sided difference
+    has = valid & np.roll(valid, 1)  # a backward difference: not step 0, not after a gap
+    has[0] = False
     np.testing.assert_allclose(vel[0][has], np.tile([6.0, -2.0], (has.sum(), 1)), atol=1e-9)
+    assert np.all(vel[0][~has] == 0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**16), cut=st.integers(1, 24), smooth=st.integers(1, 7))
+def test_kinematics_never_read_a_later_step(seed: int, cut: int, smooth: int) -> None:
+    rng = np.random.default_rng(seed)
+    xy = np.cumsum(rng.normal(0, 1.0, (3, 25, 2)), axis=1)
+    valid = rng.random((3, 25)) > 0.2
+    other = xy.copy()
+    other[:, cut:] += rng.normal(0, 5.0, (3, 25 - cut, 2))  # only steps >= cut change
+    vel, head = kinematics_from_positions(xy, valid, 0.1, smooth)
+    vel2, head2 = kinematics_from_positions(other, valid, 0.1, smooth)
+    assert vel[:, :cut].tobytes() == vel2[:, :cut].tobytes()
+    assert head[:, :cut].tobytes() == head2[:, :cut].tobytes()
 
 
 def test_kinematics_smoothing_reduces_noise() -> None:
@@ -213,8 +239,9 @@ def test_csv_with_map_round_trip(tmp_path: Path) -> None:
     assert sc.track_ids == [AGENT, AV, PARKED, GAPPY] and sc.focal_track_id == AGENT
     assert sc.object_types == ["vehicle"] * 4
     np.testing.assert_array_equal(sc.xy_m[0, :, 0], 100.0 + np.arange(50))
-    np.testing.assert_allclose(sc.velocity_mps[0], np.tile([10.0, 0.0], (50, 1)), atol=1e-4)
-    np.testing.assert_allclose(sc.heading_rad[1], math.pi / 2, atol=1e-6)
+    np.testing.assert_allclose(sc.velocity_mps[0, 1:], np.tile([10.0, 0.0], (49, 1)), atol=1e-4)
+    np.testing.assert_allclose(sc.heading_rad[1, 1:], math.pi / 2, atol=1e-6)
+    assert sc.heading_rad[1, 0] == 0.0  # nothing before a track's first step says where it points
     assert sc.valid[:3].all()
     expected_gappy = (np.arange(50) >= 10) & (np.arange(50) < 40)
     expected_gappy[20:25] = False
@@ -356,7 +383,7 @@ BAD_INPUTS: list[tuple[str, Writer, type[Exception], list[str]]] = [
     ("agent-missing-future", drop_steps(AGENT, {33, 34}), TrackTooShortError,
      [SCENE, f"track {AGENT}", "step 33"]),
     ("too-short", rows_changed(lambda rows: [r for r in rows if r[0] < T0 + 2.95]),
-     TrackTooShortError, [SCENE, "30 steps", "50"]),
+     TrackTooShortError, [SCENE, "30 distinct timestamps", "50"]),
     ("unknown-type", retype(PARKED, "ALIEN"), InvalidValueError,
      [SCENE, f"track {PARKED}", "'ALIEN'"]),
     ("mixed-city", set_cell(PARKED, 4, 5, "MIA"), InvalidValueError, [SCENE, "MIA", "PIT"]),
@@ -467,3 +494,62 @@ def test_city_map_crop_prefilter_is_exact(seed: int, radius: float) -> None:
     lanes = graph.crop(center, radius)
     assert lanes.lane_ids.tolist() == expected.tolist()
     lanes.validate("city")
+
+
+
+def test_steps_are_the_distinct_timestamps_as_recorded(tmp_path: Path) -> None:
+    # real AV1 sweeps are 0.09 .. 0.135 s apart: round((t - t0) * 10) would put two sweeps on
+    # one step or let 50 sweeps span 53 steps; the i-th distinct timestamp is step i
+    gaps = np.tile([0.09, 0.135, 0.1, 0.105], 13)[:49]
+    times = T0 + np.concatenate([[0.0], np.cumsum(gaps)])
+    rows = track_rows()
+    by_step = sorted({r[0] for r in rows})
+    remap = dict(zip(by_step, times.tolist(), strict=True))
+    write_csv(tmp_path / "csv", [[remap[r[0]], *r[1:]] for r in rows])
+    # rounding would have shifted the sweeps: the last one lands on step 56, not 49
+    assert round((times[49] - T0) * 10) != 49
+    (sc,) = list(Argoverse1Adapter(Argoverse1Config(root=tmp_path / "csv")).scenarios())
+    assert sc.num_steps == 50
+    np.testing.assert_array_equal(sc.xy_m[0, :, 0], 100.0 + np.arange(50))  # sweep i at step i
+    assert sc.xy_m[0, sc.history_steps - 1, 0] == 119.0  # the 20th sweep ends the history
+
+
+@pytest.mark.parametrize(("gap_s", "needle"), [(0.5, "0.5 s"), (100.0, "100 s"),
+                                               (0.001, "0.001 s")],
+                         ids=["2-hz", "milliseconds-as-seconds-x1000", "kHz"])
+def test_a_file_not_at_10_hz_is_refused(tmp_path: Path, gap_s: float, needle: str) -> None:
+    rows = track_rows()
+    by_step = sorted({r[0] for r in rows})
+    remap = {t: T0 + gap_s * i for i, t in enumerate(by_step)}
+    write_csv(tmp_path / "csv", [[remap[r[0]], *r[1:]] for r in rows])
+    with pytest.raises(InvalidValueError, match="median gap between distinct TIMESTAMPs") as info:
+        list(Argoverse1Adapter(Argoverse1Config(root=tmp_path / "csv")).scenarios())
+    assert "1234.csv" in str(info.value) and needle in str(info.value)
+
+
+def test_what_a_window_observes_does_not_depend_on_its_future(tmp_path: Path) -> None:
+    # bend only the AGENT's future rows into a turn: its observed arrays, its heading at the
+    # last observed step (the model's frame) and every model input stay byte-identical
+    from teachers.data.view.features import FeatureConfig, scenario_features
+
+    rows = track_rows()
+    write_csv(tmp_path / "a", rows)
+    by_step = sorted({r[0] for r in rows})
+    turned = []
+    for r in rows:
+        k = by_step.index(r[0])
+        if r[1] == AGENT and k >= 20:
+            r = [r[0], r[1], r[2], r[3] - 0.01 * (k - 19) ** 2, r[4] + 0.05 * (k - 19) ** 2, r[5]]
+        turned.append(r)
+    write_csv(tmp_path / "b", turned)
+    a, = list(Argoverse1Adapter(Argoverse1Config(root=tmp_path / "a")).scenarios())
+    b, = list(Argoverse1Adapter(Argoverse1Config(root=tmp_path / "b")).scenarios())
+    m = a.history_steps
+    assert not np.array_equal(a.xy_m[0, m:], b.xy_m[0, m:])
+    for name in ("xy_m", "heading_rad", "velocity_mps", "valid"):
+        assert getattr(a, name)[:, :m].tobytes() == getattr(b, name)[:, :m].tobytes(), name
+    cfg = FeatureConfig(shift_steps=0)
+    fa, fb = scenario_features(a, cfg), scenario_features(b, cfg)
+    for key in ("agent_xy_m", "agent_valid", "agent_type", "lane_xy_m", "lane_valid",
+                "origin_xy_m", "rotation_rad"):
+        assert fa[key].tobytes() == fb[key].tobytes(), key

@@ -1,13 +1,15 @@
 """Argoverse 1 forecasting adapter: one CSV per scenario, optional city vector maps.
 
-CSV columns ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME``, 50 steps at 10 Hz (history 20,
-future 30). Timestamps become step indices ``round((t - t0) * 10)`` with ``t0`` the scenario's
-first timestamp; a track without a row at a step is invalid there. ``OBJECT_TYPE`` ``AGENT``
+CSV columns ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME``, 50 sweeps at about 10 Hz
+(history 20, future 30). Step ``i`` is the file's ``i``-th distinct timestamp (as the official
+loader numbers them: real sweeps are 0.09 .. 0.135 s apart, not 0.1 s); a track without a row
+at a step is invalid there. ``OBJECT_TYPE`` ``AGENT``
 marks the focal track (exactly one); ``AGENT``, ``AV`` and ``OTHERS`` are all vehicles.
 
 AV1 gives positions only, so velocity and heading are derived by
-:func:`kinematics_from_positions` (finite differences over valid neighbours, a masked moving
-average, heading held where the agent is nearly still).
+:func:`kinematics_from_positions` from the current and earlier steps only (backward
+differences, a trailing moving average, heading held where the agent is nearly still): what a
+window observes never depends on its future.
 
 Lanes come from the Argoverse 1 vector maps, ``pruned_argoverse_<CITY>_<id>_vector_map.xml``
 (OSM-like ``node`` elements with ``x``/``y`` and ``way`` elements with a ``lane_id``
@@ -92,20 +94,21 @@ def kinematics_from_positions(
     smooth_steps: int = 5,
     min_speed_mps: float = 0.5,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Velocity and heading of ``A`` tracks from their positions alone.
+    """Velocity and heading of ``A`` tracks from their positions alone, causally.
 
-    Velocity at a step is the central difference where both neighbours are valid, the one-sided
-    difference where one is, and 0 for an isolated step; it is then averaged over a centred
-    window of ``smooth_steps`` steps, counting only steps that have a velocity. Heading is the
-    direction of the smoothed velocity where the speed reaches ``min_speed_mps``; elsewhere the
-    heading of the nearest earlier such step is held (the first such step's heading before it,
-    0 for a track that never moves).
+    Nothing at a step depends on a later step, so what a window observes never reads its
+    future: velocity at step ``t`` is the backward difference ``(xy[t] - xy[t-1]) / dt`` where
+    both steps are valid (a track's first step, and the first step after a gap, have none and
+    get 0), averaged over the trailing window of ``smooth_steps`` steps ``t - smooth + 1 .. t``
+    that have one. Heading is the direction of that velocity where the speed reaches
+    ``min_speed_mps``; elsewhere the heading of the nearest earlier such step is held, and 0
+    before a track's first such step.
 
     Args:
         xy_m: ``[A, W, 2]`` positions, metres; values at invalid steps are ignored.
         valid: ``[A, W]`` bool.
         dt_s: Time between steps, seconds.
-        smooth_steps: Odd window length, steps (1: no smoothing).
+        smooth_steps: Length of the trailing window, steps >= 1 (1: no smoothing).
         min_speed_mps: Speed below which heading is held, metres per second.
 
     Returns:
@@ -114,35 +117,60 @@ def kinematics_from_positions(
     """
     num_tracks, num_steps = valid.shape
     xy = np.where(valid[..., None], xy_m, 0.0)
-    step_ok = valid[:, 1:] & valid[:, :-1]                       # [A, W-1] pair (t, t+1)
-    diff = (xy[:, 1:] - xy[:, :-1]) / dt_s * step_ok[..., None]
-    total = np.zeros((num_tracks, num_steps, 2))
-    count = np.zeros((num_tracks, num_steps))
-    total[:, 1:] += diff                                          # backward difference at t
-    count[:, 1:] += step_ok
-    total[:, :-1] += diff                                         # forward difference at t
-    count[:, :-1] += step_ok
-    has = count > 0
-    raw = total / np.maximum(count, 1)[..., None]
+    has = np.zeros((num_tracks, num_steps), bool)
+    has[:, 1:] = valid[:, 1:] & valid[:, :-1]                    # step t has t - 1
+    raw = np.zeros((num_tracks, num_steps, 2))
+    raw[:, 1:] = (xy[:, 1:] - xy[:, :-1]) / dt_s
+    raw *= has[..., None]
 
-    half = max(smooth_steps, 1) // 2
-    weights = np.pad(has.astype(np.float64), ((0, 0), (half + 1, half)))
-    values = np.pad(raw * has[..., None], ((0, 0), (half + 1, half), (0, 0)))
-    cum_w, cum_v = np.cumsum(weights, axis=1), np.cumsum(values, axis=1)
-    width = 2 * half + 1
-    win_w = cum_w[:, width:] - cum_w[:, :-width]
+    width = max(int(smooth_steps), 1)
+    cum_w = np.cumsum(np.pad(has.astype(np.float64), ((0, 0), (width, 0))), axis=1)
+    cum_v = np.cumsum(np.pad(raw, ((0, 0), (width, 0), (0, 0))), axis=1)
+    win_w = cum_w[:, width:] - cum_w[:, :-width]                 # steps t - width + 1 .. t
     win_v = cum_v[:, width:] - cum_v[:, :-width]
     velocity = np.where(has[..., None], win_v / np.maximum(win_w, 1e-12)[..., None], 0.0)
 
     moving = has & (vector_length(velocity) >= min_speed_mps)
     steps = np.broadcast_to(np.arange(num_steps), (num_tracks, num_steps))
     last = np.maximum.accumulate(np.where(moving, steps, -1), axis=1)
-    first = np.argmax(moving, axis=1)
-    source = np.where(last >= 0, last, first[:, None])
     direction = np.arctan2(velocity[..., 1], velocity[..., 0])
-    heading = np.take_along_axis(direction, source, axis=1)
-    heading = np.where(valid & moving.any(axis=1, keepdims=True), heading, 0.0)
+    heading = np.take_along_axis(direction, np.maximum(last, 0), axis=1)
+    heading = np.where(valid & (last >= 0), heading, 0.0)
     return velocity, heading
+
+
+#: Sweeps of a real AV1 file are 0.09 .. 0.135 s apart; a file whose median gap between
+#: distinct timestamps leaves this range is not a 10 Hz recording (or is not in seconds).
+AV1_MEDIAN_GAP_RANGE_S = (0.05, 0.2)
+
+
+def steps_of_timestamps(times_s: np.ndarray, where: str) -> np.ndarray:
+    """Step of every row: the rank of its timestamp among the file's distinct timestamps.
+
+    Argoverse 1 sweeps are not stamped every 0.1 s exactly (gaps of 0.09 .. 0.135 s); the
+    official loader and AV1 forecasters number the distinct timestamps, the i-th being step i,
+    so the 20th sweep ends the history whatever the gaps.
+
+    Args:
+        times_s: ``[R]`` finite timestamps of the rows, seconds.
+        where: File and scenario, for the message.
+
+    Returns:
+        ``[R]`` int64 steps.
+
+    Raises:
+        InvalidValueError: The median gap between distinct timestamps is outside
+            :data:`AV1_MEDIAN_GAP_RANGE_S` (not a 10 Hz recording, or not seconds).
+    """
+    distinct, step_of_row = np.unique(np.asarray(times_s, np.float64), return_inverse=True)
+    if distinct.size >= 2:
+        gap = float(np.median(np.diff(distinct)))
+        low, high = AV1_MEDIAN_GAP_RANGE_S
+        if not low <= gap <= high:
+            raise InvalidValueError(
+                f"{where}: the median gap between distinct TIMESTAMPs is {gap:.3g} s, expected "
+                f"{low:g} .. {high:g} s (Argoverse 1 is recorded at 10 Hz, in seconds)")
+    return step_of_row.reshape(-1).astype(np.int64)
 
 
 # ----------------------------------------------------------------------------- vector maps
@@ -277,7 +305,7 @@ class Argoverse1Config:
             agent's last observed position, metres.
         history_steps: M, observed steps (20 in AV1).
         future_steps: T, steps to predict (30 in AV1).
-        smooth_steps: Odd window of the velocity moving average, steps.
+        smooth_steps: Trailing window of the velocity moving average, steps.
         min_speed_mps: Below this speed heading is held, metres per second.
     """
 
@@ -399,9 +427,8 @@ class Argoverse1Adapter(SourceAdapter):
         if config.history_steps < 1 or config.future_steps < 1:
             raise InvalidValueError(f"history_steps={config.history_steps}, future_steps="
                                     f"{config.future_steps}, expected both >= 1")
-        if config.smooth_steps < 1 or config.smooth_steps % 2 == 0:
-            raise InvalidValueError(f"smooth_steps={config.smooth_steps}, expected an odd "
-                                    "number >= 1")
+        if config.smooth_steps < 1:
+            raise InvalidValueError(f"smooth_steps={config.smooth_steps}, expected >= 1")
         self.cfg = config
         self.external_refs_pruned = 0
         self._files: list[Path] | None = None
@@ -449,6 +476,8 @@ class Argoverse1Adapter(SourceAdapter):
                 "future_steps": self.cfg.future_steps,
                 "smooth_steps": self.cfg.smooth_steps,
                 "min_speed_mps": self.cfg.min_speed_mps,
+                # since 2026-12-24: step i is the i-th distinct timestamp, kinematics causal
+                "steps": "distinct timestamps", "kinematics": "trailing",
                 "with_map": self.cfg.map_dir is not None}
 
     def expected_count(self) -> int:
@@ -501,11 +530,11 @@ class Argoverse1Adapter(SourceAdapter):
         times = table.column("TIMESTAMP").to_numpy()
         check_finite({"TIMESTAMP": times, "X": xs, "Y": ys}, track_of_row, track_ids, where,
                      lambda row: f"in data row {row + 1}")
-        step_of_row = np.rint((times - times.min()) * AV1_SAMPLE_RATE_HZ).astype(np.int64)
+        step_of_row = steps_of_timestamps(times, where)
         num_steps = num_steps_of(step_of_row, track_of_row, track_ids, where)
         if num_steps < hist + fut:
-            raise TrackTooShortError(f"{where}: timestamps span {num_steps} steps at 10 Hz, "
-                                     f"expected at least M + T = {hist + fut}")
+            raise TrackTooShortError(f"{where}: {num_steps} distinct timestamps, expected at "
+                                     f"least M + T = {hist + fut}")
         valid, pivoted = pivot_rows(track_of_row, step_of_row, track_ids, num_steps,
                                     {"xy": (np.stack([xs, ys], axis=1), np.float64)}, where,
                                     cell_name="10 Hz step")
