@@ -44,6 +44,8 @@ from teachers.errors import (
     TrackTooShortError,
 )
 
+from .causal import assert_future_does_not_leak
+
 SID = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 FOCAL = "138951"
 OTHER = "138902"  # a vehicle observed at steps 0..48
@@ -526,3 +528,21 @@ def test_main_turns_errors_into_one_line(tmp_path: Path, monkeypatch: pytest.Mon
     err = capsys.readouterr().err
     assert err.startswith("error: EmptyInputError:") and str(tmp_path / "empty") in err
     assert "Traceback" not in err
+
+
+def test_what_a_window_observes_does_not_depend_on_its_future(
+        sample_table: pa.Table, sample_map: dict[str, Any], tmp_path: Path) -> None:
+    # bend the focal track's future (positions, heading, velocity of timesteps >= 50)
+    step = sample_table["timestep"].to_numpy()
+    future = steps_of(sample_table, FOCAL) & (step >= 50)
+    table = sample_table
+    for name, delta in (("position_x", -3.0), ("position_y", 7.0), ("heading", 0.4),
+                        ("velocity_x", 1.5), ("velocity_y", -2.0)):
+        values = table[name].to_numpy().copy()
+        values[future] += delta * (step[future] - 49) / 60.0
+        table = set_column(table, name, values)
+    write_scenario(tmp_path / "a", sample_table, sample_map)
+    write_scenario(tmp_path / "b", table, sample_map)
+    (a,) = list(Argoverse2Adapter(Argoverse2Config(root=tmp_path / "a")).scenarios())
+    (b,) = list(Argoverse2Adapter(Argoverse2Config(root=tmp_path / "b")).scenarios())
+    assert_future_does_not_leak(a, b)

@@ -39,6 +39,8 @@ from teachers.errors import (
     UnsupportedVersionError,
 )
 
+from .causal import assert_future_does_not_leak
+
 # Small real files: 2 and 6 windows, and the one set-based (occupancy, no trajectory) file.
 REAL_SMALL = ("USA_US101-1_2_T-1.xml", "USA_Peach-4_6_T-1.xml")
 REAL_SET_BASED = "USA_US101-1_1_S-1.xml"
@@ -652,3 +654,39 @@ def test_library_warnings_are_counted_not_printed(ngsim_dir: Path, tmp_path: Pat
     assert len(notes) == 1 and "1 file(s)" in notes[0] and "illegal_cut_in" in notes[0]
     captured = capfd.readouterr()
     assert "Scenario tag" not in captured.err and "Scenario tag" not in captured.out
+
+
+def _bent_obstacle(oid: int, steps: int, dt_s: float, bend_after_s: float | None) -> str:
+    """A car east at 10 m/s whose path bends north after ``bend_after_s`` (None: never)."""
+    states = []
+    x = y = heading = 0.0
+    for k in range(steps):
+        if bend_after_s is not None and k * dt_s > bend_after_s + 1e-9:
+            heading += 0.3 * dt_s
+        if k:
+            x += 10.0 * dt_s * np.cos(heading)
+            y += 10.0 * dt_s * np.sin(heading)
+        states.append(_state(k, round(x, 5), round(1.75 + y, 5), round(heading, 6), 10.0,
+                             "initialState" if k == 0 else "state"))
+    shape = "<shape><rectangle><length>4.5</length><width>1.8</width></rectangle></shape>"
+    return (f'<obstacle id="{oid}"><role>dynamic</role><type>car</type>{shape}{states[0]}'
+            f"<trajectory>{''.join(states[1:])}</trajectory></obstacle>")
+
+
+@pytest.mark.parametrize("dt_s", [0.1, 0.04], ids=["10-hz", "25-hz-resampled"])
+def test_what_a_window_observes_does_not_depend_on_its_future(tmp_path: Path,
+                                                              dt_s: float) -> None:
+    # window 0 of the car observes 0 .. 1.9 s; bending its path only after 1.9 s must leave
+    # every observed array and model input of that window byte-identical
+    steps = int(round(7.5 / dt_s))
+    files = []
+    for name, bend in (("a", None), ("b", 1.9)):
+        body = _lanelet(1, 0.0, x1=400.0) + _bent_obstacle(10, steps, dt_s, bend)
+        text = _document(body).replace('timeStepSize="0.1"', f'timeStepSize="{dt_s}"')
+        (tmp_path / name).mkdir()
+        path = tmp_path / name / "ZAM_Test-1_1_T-1.xml"
+        path.write_text(text)
+        files.append(path)
+    first = [next(s for s in CommonRoadAdapter([p], CommonRoadConfig()).scenarios()
+                  if s.source_ids["start_step"] == 0) for p in files]
+    assert_future_does_not_leak(*first)

@@ -37,7 +37,10 @@ def straight_road_scenario(
         along = (speed_mps + a) * t + 5.0 * a
         xy[a] = origin + along[:, None] * direction + 3.5 * a * normal
         xy[a] += rng.normal(scale=0.02, size=(num_steps, 2))
-    vel = np.asarray(np.gradient(xy, 0.1, axis=1), np.float32)
+    # the generator's own velocity (as a simulator reports it): no step reads a later one
+    vel = np.broadcast_to(((speed_mps + np.arange(num_agents)) [:, None, None]
+                           * direction[None, None, :]),
+                          (num_agents, num_steps, 2)).astype(np.float32)
     heading = np.full((num_agents, num_steps), heading_rad, np.float32)
     lines = [origin - 50 * direction + 3.5 * a * normal + np.linspace(0, 200, 11)[:, None] *
              direction for a in range(num_agents)]

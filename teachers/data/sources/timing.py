@@ -79,8 +79,11 @@ def resample_tracks(xy_m: np.ndarray, heading_rad: np.ndarray, velocity_mps: np.
     """Tracks sampled every ``dt_in_s`` seconds, resampled to every ``dt_out_s`` seconds.
 
     An integer ratio keeps every k-th step (no value is computed); another ratio above 1
-    interpolates linearly between the two recorded steps around each output time (headings
-    along the shorter arc), valid only where both are valid. A coarser recording
+    extrapolates from the last recorded step at or before each output time, by the step from
+    the one before it (headings along the shorter arc; the recorded velocity where there is no
+    earlier step), and keeps that step's velocity: nothing at an output time reads a later
+    recording, so a window's history never depends on its future (interpolating would read
+    up to one input step ahead). Valid where that recorded step is. A coarser recording
     (``dt_in_s > dt_out_s``) is refused: every output step in between would be invented.
 
     Args:
@@ -111,17 +114,17 @@ def resample_tracks(xy_m: np.ndarray, heading_rad: np.ndarray, velocity_mps: np.
         k = int(round(ratio))
         return xy_m[:, ::k], heading_rad[:, ::k], velocity_mps[:, ::k], valid[:, ::k]
     t_out = np.arange(0.0, (steps - 1) + 1e-9, ratio)  # in input steps
-    lo = np.floor(t_out).astype(int)
-    hi = np.minimum(lo + 1, steps - 1)
-    frac = (t_out - lo)[None, :]
-    ok = valid[:, lo] & valid[:, hi]
-
-    def lerp(a: np.ndarray) -> np.ndarray:
-        f = frac[..., None] if a.ndim == 3 else frac
-        return a[:, lo] * (1.0 - f) + a[:, hi] * f
-
-    turn = wrap_angle_rad(heading_rad[:, hi] - heading_rad[:, lo])
+    lo = np.floor(t_out + 1e-9).astype(int)
+    prev = np.maximum(lo - 1, 0)
+    frac = np.maximum(t_out - lo, 0.0)[None, :]
+    ok = valid[:, lo]
+    # Causal: an output time reads the recorded step at or before it (and the one before that),
+    # never a later one, so nothing observed at the end of a history reads its future.
+    has_prev = valid[:, prev] & (lo > 0)[None, :]
+    step_xy = np.where(has_prev[..., None], xy_m[:, lo] - xy_m[:, prev],
+                       velocity_mps[:, lo] * dt_in_s)
+    xy = np.where(ok[..., None], xy_m[:, lo] + frac[..., None] * step_xy, 0.0)
+    turn = np.where(has_prev, wrap_angle_rad(heading_rad[:, lo] - heading_rad[:, prev]), 0.0)
     heading = wrap_angle_rad(heading_rad[:, lo] + frac * turn)
-    xy = np.where(ok[..., None], lerp(xy_m), 0.0)
-    velocity = np.where(ok[..., None], lerp(velocity_mps), 0.0)
+    velocity = np.where(ok[..., None], velocity_mps[:, lo], 0.0)
     return xy, np.where(ok, heading, 0.0), velocity, ok
