@@ -30,12 +30,15 @@ from teachers.metrics.consistency import temporal_inconsistency
 from teachers.metrics.displacement import fde as fde_m
 from teachers.metrics.displacement import reported_top_ks
 from teachers.metrics.horizons import horizon_steps, metrics_at_horizons
+from teachers.metrics.modes import mode_spread_summary
 from teachers.metrics.names import (
     BRIER_MIN_FDE_6,
     MIN_ADE_1,
     MIN_ADE_6,
     MIN_FDE_1,
     MIN_FDE_6,
+    MODE_SPREAD,
+    MODE_SPREAD_LATERAL,
     MR_1,
     MR_6,
     inconsistency_key,
@@ -53,7 +56,8 @@ from teachers.models.inference import predict_store
 from teachers.models.misc import MISCModel
 from teachers.train.val_metrics import metrics_of_predictions
 
-METRIC_ORDER = (MIN_ADE_1, MIN_FDE_1, MR_1, MIN_ADE_6, MIN_FDE_6, MR_6, BRIER_MIN_FDE_6)
+METRIC_ORDER = (MIN_ADE_1, MIN_FDE_1, MR_1, MIN_ADE_6, MIN_FDE_6, MR_6, BRIER_MIN_FDE_6,
+                MODE_SPREAD, MODE_SPREAD_LATERAL)
 #: Metrics shown per horizon (``min_fde_6@3s`` ...) in the Markdown table; metrics.json has all.
 HORIZON_COLUMNS = (MIN_ADE_6, MIN_FDE_6, MR_6)
 #: Waymo Open Motion's reporting horizons, seconds, used by default on WOMD scenarios.
@@ -258,7 +262,7 @@ def baseline_rows(scenarios: list[Scenario], features: FeatureConfig,
         fan = DEFAULT_FAN
         chosen = {"fan": fan.label(), "fan_chosen_on": "nothing (default fan)"}
     xy, probs = fan_on(scenarios, store, fan)
-    rows[CV_FAN_ROW] = metrics_of_predictions(xy, probs, store)
+    rows[CV_FAN_ROW] = {**metrics_of_predictions(xy, probs, store), **mode_spread_summary(xy)}
     return rows, chosen
 
 
@@ -322,6 +326,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         store = build_feature_store(scenarios, cfg.features, total=len(scenarios))
         pred, probs = predict_store(model, store, device=device)
         row = metrics_of_predictions(pred, probs, store)
+        row.update(mode_spread_summary(pred))
         row.update(at_horizons(pred, probs, store))
         if max_shift:
             for shift, value in inconsistency_curve_of_model(model, scenarios, cfg.features,
@@ -341,7 +346,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         xy, conf = targets_as_predictions(path, store, num_targets_of(path))
         index = len(checkpoints) + offset
         name = names[index] if names and index < len(names) else f"ensemble ({path.name})"
-        rows[name] = {**metrics_of_predictions(xy, conf, store), **at_horizons(xy, conf, store)}
+        rows[name] = {**metrics_of_predictions(xy, conf, store),
+                      **mode_spread_summary(xy, conf > 0), **at_horizons(xy, conf, store)}
     return write_report(out_dir, rows, {"shards": str(shards), "num_scenarios": len(scenarios),
                                         "checkpoints": [str(p) for p in checkpoints],
                                         "targets": [str(p) for p in targets or []], **header})

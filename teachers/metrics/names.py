@@ -38,6 +38,12 @@ BRIER_MIN_FDE_6 = brier_min_fde_key(6)
 #: ``brier_min_fde_6 - min_fde_6``: the brier term ``(1 - p)^2`` alone, averaged.
 BRIER_MARGIN_6 = "brier_margin_6"
 
+#: Mean pairwise distance between the modes' end points, metres
+#: (:func:`teachers.metrics.modes.mode_spread_m`).
+MODE_SPREAD = "mode_spread_m"
+#: ... its lateral part (agent frame ``y``), metres.
+MODE_SPREAD_LATERAL = "mode_spread_lateral_m"
+
 #: The columns of every metric table at K = 1 and K = 6: (key, label).
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
     (MIN_ADE_1, "minADE1"), (MIN_FDE_1, "minFDE1"), (MR_1, "MR1"),

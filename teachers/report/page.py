@@ -33,7 +33,13 @@ import numpy as np
 from teachers.data.formats.shards import atomic_write_bytes, make_output_dir
 from teachers.metrics import scoring
 from teachers.metrics.displacement import fde
-from teachers.metrics.names import BRIER_MARGIN_6, TABLE_COLUMNS, inconsistency_key
+from teachers.metrics.names import (
+    BRIER_MARGIN_6,
+    MODE_SPREAD,
+    MODE_SPREAD_LATERAL,
+    TABLE_COLUMNS,
+    inconsistency_key,
+)
 from teachers.metrics.subsets import near_intersection
 from teachers.report import breakdown, calibration, figures, spread
 from teachers.report.inputs import ModelOutputs, ReportInputs
@@ -43,7 +49,10 @@ GALLERY_SIZE = 6
 #: Bins of the reliability diagram.
 RELIABILITY_BINS = 10
 #: Columns of the evaluation table, in order, with their headers.
-COLUMNS = {key: label for key, label in TABLE_COLUMNS if key != BRIER_MARGIN_6}
+COLUMNS = {**{key: label for key, label in TABLE_COLUMNS if key != BRIER_MARGIN_6},
+           MODE_SPREAD: "mode spread", MODE_SPREAD_LATERAL: "lateral spread"}
+#: Columns without a "best" value (not set in bold).
+UNRANKED = frozenset({MODE_SPREAD, MODE_SPREAD_LATERAL})
 _SHIFT_KEY = re.compile(r"^inconsistency_s(\d+)$")
 
 _PAGE = Template("""<!DOCTYPE html>
@@ -254,7 +263,10 @@ def table_section(inputs: ReportInputs) -> Section:
     best = []
     for i in range(len(names)):
         marks = [False]
-        for j, _ in enumerate(columns):
+        for j, key in enumerate(columns):
+            if key in UNRANKED:  # no value of a spread is the best one
+                marks.append(False)
+                continue
             shown = [float(cells[r][j]) for r in range(len(names)) if cells[r][j]]
             marks.append(bool(cells[i][j]) and bool(shown) and float(cells[i][j]) == min(shown))
         best.append(marks)
@@ -267,7 +279,9 @@ def table_section(inputs: ReportInputs) -> Section:
             f"({int(inputs.evaluation.get('num_scenarios', len(inputs.scenarios)))} "
             "scenarios), from <code>metrics.json</code> of <code>teachers evaluate</code>; "
             "metres (MR: fraction), lower is better, the best value of each column in "
-            "bold.</p>\n" + _table(header, body_rows, roles, best) +
+            "bold; mode spread: the mean distance between two modes' end points (lateral: "
+            "across the focal heading), where neither lower nor higher is better.</p>\n"
+            + _table(header, body_rows, roles, best) +
             "\n<p class=\"note\">Rows: " + ", ".join(
                 f"{_esc(n)} = {role_label[r]}" for n, r in zip(names, roles, strict=True)) +
             ".</p>")

@@ -102,5 +102,10 @@ def test_evaluate_baseline_chooses_the_fan_on_val(tmp_path: Path) -> None:
     assert "min_fde_6" not in report["rows"][CV_ROW] and "min_fde_6" in report["rows"][CV_FAN_ROW]
     assert report["baseline"]["fan_chosen_on"] == "val"
     assert math.isclose(sum(report["baseline"]["fan_probs"]), 1.0)
+    # the fan's six modes spread (its lateral part no larger); one mode has no spread
+    fan = report["rows"][CV_FAN_ROW]
+    assert 0 < fan["mode_spread_lateral_m"] <= fan["mode_spread_m"]
+    assert "mode_spread_m" not in report["rows"][CV_ROW]
+    assert "mode_spread_m" in (out / "metrics.md").read_text()
     # synthetic vehicles drive straight at constant speed: constant velocity is near exact
     assert report["rows"][CV_ROW]["min_fde_1"] < 0.5
