@@ -46,6 +46,7 @@ from teachers.ablate.statistics import (
     improvement,
     judge_target,
     mean_difference,
+    mean_std,
     metric_stats,
     metric_values,
     paired_windows_test,
@@ -620,6 +621,7 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
         rel = os.path.relpath(figure.resolve(), report_path.resolve().parent)
         lines += [f"![temporal inconsistency vs s]({rel})", ""]
     lines += _fig4_table(cfg, outcome)
+    lines += diagnosis_section(cfg, outcome)
     lines += ["", "## Where the paper's effects reproduce", ""]
     lines += _verdict(cfg, outcome)
     lines += _void_section(Path(cfg.workdir))
@@ -634,6 +636,68 @@ def _void_section(workdir: Path) -> list[str]:
     return ["", "## Void runs (not in the tables)", "",
             "Trained before the teacher targets were augmented with their scene (see Setup); "
             "kept to show the size of that bug's effect:", "", *found]
+
+
+# ---------------------------------------------------------------------------------------------
+# Diagnosis on val
+
+#: Focal-speed bins of the diagnosis, m/s: (label, low, high).
+SPEED_BINS = (("< 2 m/s", 0.0, 2.0), ("2-8 m/s", 2.0, 8.0), ("≥ 8 m/s", 8.0, math.inf))
+#: Rows of the diagnosis: the trivial baselines, then these Table 3 recipes.
+DIAGNOSIS_RECIPES = (("baseline", "t3-baseline"), ("+ refinement", "t3-goal-ref"),
+                     ("+ temporal", "t3-temporal"), ("TTC alone", "t3-ttc"),
+                     ("full MISC", "t3-misc"))
+
+
+def window_groups(cov: Any) -> list[tuple[str, np.ndarray]]:
+    """The diagnosis columns: (label, ``[S]`` bool mask) by speed bin and manoeuvre."""
+    speed = np.asarray(cov.speed_mps)
+    groups = [(label, (speed >= low) & (speed < high)) for label, low, high in SPEED_BINS]
+    turning, junction = np.asarray(cov.turning, bool), np.asarray(cov.junction, bool)
+    return groups + [("turning", turning), ("straight", ~turning), ("junction", junction),
+                     ("elsewhere", ~junction)]
+
+
+def _group_means(results: Sequence[Mapping[str, Any]], metric: str, mask: np.ndarray
+                 ) -> list[float]:
+    """Per result, the mean of ``metric`` over the val windows in ``mask``."""
+    out = []
+    for r in results:
+        values = r.get("splits", {}).get("val", {}).get("windows", {}).get(metric)
+        if values is not None and len(values) == mask.size and mask.any():
+            out.append(float(np.asarray(values, np.float64)[mask].mean()))
+    return out
+
+
+def diagnosis_section(cfg: AblationConfig, outcome: Outcome) -> list[str]:
+    """Where the forecasters lose, on val: minFDE1 and minFDE6 by focal speed and manoeuvre.
+
+    Per row and group, the mean over the group's val windows of each run's per-window error,
+    then mean ± std over the row's seeds; the trivial baselines first. Val only, so nothing
+    chosen here reads test.
+    """
+    cov = outcome.val_windows
+    if cov is None or not len(cov.speed_mps):
+        return []
+    groups = window_groups(cov)
+    rows = [(name, [result]) for name, result in outcome.baselines.items()]
+    rows += [(label, row_results(cfg, outcome, recipe)) for label, recipe in DIAGNOSIS_RECIPES]
+    lines = ["", "## Diagnosis on val: where the error is", "",
+             "Mean error over the val windows of each group (focal speed at the last observed "
+             "step; turning: heading change > 30° over the future; junction: the intersection "
+             "windows' rule), mean ± std over seeds; val only, so nothing here reads test. "
+             "Window counts: " + ", ".join(f"{label} {int(mask.sum())}"
+                                            for label, mask in groups) + ".", ""]
+    for metric, label in ((MIN_FDE_1, "minFDE1"), (MIN_FDE_6, "minFDE6")):
+        head = ["row", *(g for g, _ in groups)]
+        lines += [f"{label} (m):", "", "| " + " | ".join(head) + " |",
+                  "|" + "---|" * len(head)]
+        for name, results in rows:
+            cells = [_fmt(*mean_std(_group_means(results, metric, mask)))
+                     for _, mask in groups]
+            lines.append("| " + " | ".join([name, *cells]) + " |")
+        lines.append("")
+    return lines
 
 
 # ---------------------------------------------------------------------------------------------

@@ -16,13 +16,16 @@ import platform
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from teachers.ablate.config import AblationConfig
 from teachers.ablate.jobs import BASELINE_DIRS, RESULT_NAME
 from teachers.ablate.plan import plan_runs, recipe_seeds, recipes, targets_dir
 from teachers.ablate.statistics import mean_std
 from teachers.metrics.names import BRIER_MIN_FDE_6
+
+if TYPE_CHECKING:
+    from teachers.report.makeup import WindowCovariates
 
 #: The driver's state file under the work directory.
 STATE_NAME = "ablate-state.json"
@@ -82,6 +85,9 @@ class Outcome:
         sample_rate_hz: The data's sample rate, Hz (None: unknown or mixed).
         baselines: Row name -> result of the trivial forecasters on the report split
             (constant velocity, the turn-rate fan); empty where not evaluated.
+        val_windows: Per-window covariates of the val split (focal speed, turning,
+            junction; :func:`teachers.report.makeup.window_covariates`), for the diagnosis
+            on val; None where the val shards are not there.
     """
 
     runs: dict[str, dict[str, Any]]
@@ -92,6 +98,7 @@ class Outcome:
     hardware: Hardware | None = field(default=None)
     sample_rate_hz: float | None = None
     baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
+    val_windows: WindowCovariates | None = None
 
 
 def read_json(path: Path) -> dict[str, Any] | None:
@@ -141,7 +148,18 @@ def collect(cfg: AblationConfig, workdir: Path) -> Outcome:
         result = _on_split(read_json(workdir / "baselines" / sub / RESULT_NAME), split)
         if result is not None:
             baselines[name] = result
-    return Outcome(runs, index, members, teachers, state, hardware, rate, baselines)
+    return Outcome(runs, index, members, teachers, state, hardware, rate, baselines,
+                   _val_covariates(val))
+
+
+def _val_covariates(val: Path) -> WindowCovariates | None:
+    """The val windows' covariates, or None where the val set is not finished."""
+    from teachers.data.formats.shards import load_scenarios, read_manifest
+    from teachers.report.makeup import window_covariates
+
+    if read_manifest(val) is None:
+        return None
+    return window_covariates(load_scenarios(val))
 
 
 def stale_runs(cfg: AblationConfig, workdir: Path) -> list[str]:

@@ -72,6 +72,50 @@ def heading_change_rad(heading_start_rad: np.ndarray, heading_end_rad: np.ndarra
     return np.abs(np.angle(np.exp(1j * change)))
 
 
+@dataclass(frozen=True)
+class WindowCovariates:
+    """What the make-up counts, per window (``S`` windows, in order).
+
+    Attributes:
+        sites: ``S`` sites (:func:`scenario_site`).
+        speed_mps: ``[S]`` focal speed at the last history step, m/s (0 without two steps).
+        turning: ``[S]`` bool, heading change over the future above 30 deg.
+        junction: ``[S]`` bool, an intersection window.
+    """
+
+    sites: tuple[str, ...]
+    speed_mps: np.ndarray
+    turning: np.ndarray
+    junction: np.ndarray
+
+
+def window_covariates(scenarios: Sequence[Scenario]) -> WindowCovariates:
+    """Site, focal speed, turning and junction flags of every window (module docstring)."""
+    count = len(scenarios)
+    speed = np.zeros(count)
+    turning = np.zeros(count, bool)
+    for i, sc in enumerate(scenarios):
+        f, e = sc.focal_index, sc.history_steps - 1
+        end = sc.history_steps + sc.future_steps - 1
+        if e >= 1 and sc.valid[f, e] and sc.valid[f, e - 1]:
+            speed[i] = float(np.linalg.norm(sc.xy_m[f, e] - sc.xy_m[f, e - 1])) * \
+                sc.sample_rate_hz
+        if sc.valid[f, e] and sc.valid[f, end]:
+            turning[i] = heading_change_rad(sc.heading_rad[f, e], sc.heading_rad[f, end]) > \
+                TURN_THRESHOLD_RAD
+    if count == 0:
+        return WindowCovariates((), speed, turning, np.zeros(0, bool))
+    arrays = build_feature_store(scenarios, FeatureConfig(
+        history_steps=scenarios[0].history_steps, future_steps=scenarios[0].future_steps)).arrays
+    path = np.concatenate([arrays["agent_xy_m"][:, 0, -1:], arrays["future_xy_m"]], axis=1)
+    path_valid = np.concatenate([arrays["agent_valid"][:, 0, -1:], arrays["future_valid"]],
+                                axis=1)
+    junction = near_intersection(arrays["lane_xy_m"], arrays["lane_valid"],
+                                 arrays["lane_is_intersection"], path, path_valid)
+    return WindowCovariates(tuple(scenario_site(sc) for sc in scenarios), speed, turning,
+                            np.asarray(junction, bool))
+
+
 def split_makeup(scenarios: Sequence[Scenario]) -> SplitMakeup:
     """The make-up of a set of windows (see the module docstring).
 
@@ -84,30 +128,14 @@ def split_makeup(scenarios: Sequence[Scenario]) -> SplitMakeup:
     count = len(scenarios)
     if count == 0:
         return SplitMakeup(0, {}, math.nan, math.nan, math.nan, math.nan)
+    cov = window_covariates(scenarios)
     sites: dict[str, int] = {}
-    speed = np.zeros(count)
-    turning = np.zeros(count, bool)
-    for i, sc in enumerate(scenarios):
-        site = scenario_site(sc)
+    for site in cov.sites:
         sites[site] = sites.get(site, 0) + 1
-        f, e = sc.focal_index, sc.history_steps - 1
-        end = sc.history_steps + sc.future_steps - 1
-        if e >= 1 and sc.valid[f, e] and sc.valid[f, e - 1]:
-            speed[i] = float(np.linalg.norm(sc.xy_m[f, e] - sc.xy_m[f, e - 1])) * \
-                sc.sample_rate_hz
-        if sc.valid[f, e] and sc.valid[f, end]:
-            turning[i] = heading_change_rad(sc.heading_rad[f, e], sc.heading_rad[f, end]) > \
-                TURN_THRESHOLD_RAD
-    arrays = build_feature_store(scenarios, FeatureConfig(
-        history_steps=scenarios[0].history_steps, future_steps=scenarios[0].future_steps)).arrays
-    path = np.concatenate([arrays["agent_xy_m"][:, 0, -1:], arrays["future_xy_m"]], axis=1)
-    path_valid = np.concatenate([arrays["agent_valid"][:, 0, -1:], arrays["future_valid"]],
-                                axis=1)
-    junction = near_intersection(arrays["lane_xy_m"], arrays["lane_valid"],
-                                 arrays["lane_is_intersection"], path, path_valid)
     shares = {s: n / count for s, n in sorted(sites.items(), key=lambda kv: (-kv[1], kv[0]))}
-    return SplitMakeup(count, shares, float(np.median(speed)), float(np.mean(speed < 2.0)),
-                       float(turning.mean()), float(junction.mean()))
+    return SplitMakeup(count, shares, float(np.median(cov.speed_mps)),
+                       float(np.mean(cov.speed_mps < 2.0)), float(cov.turning.mean()),
+                       float(cov.junction.mean()))
 
 
 def format_makeup(makeup: SplitMakeup, label: str) -> str:
