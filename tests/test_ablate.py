@@ -64,6 +64,7 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     assert text.count("| constant velocity |") >= 6
     assert "| vs CV minFDE1 | vs CV fan minFDE6 |" in text
     assert "Student (full MISC) vs its teachers" in text and "paired bootstrap" in text
+    assert "Make-up of each split" in text and "train: 32 windows" in text
     # the diagnosis on val: every row by focal-speed bin and manoeuvre
     assert "## Diagnosis on val" in text and "| row | < 2 m/s | 2-8 m/s | ≥ 8 m/s |" in text
     assert "(p = " in text or "(p < 0.001)" in text

@@ -137,6 +137,23 @@ def tables(cfg: AblationConfig) -> dict[str, list[Row]]:
     return {"table3": t3, "table4": t4, "tableJ": tj, "table5": t5 if bb else []}
 
 
+def data_paths(cfg: AblationConfig, workdir: Path) -> dict[str, Path]:
+    """Split -> the (absolute) shard set its models train or are evaluated on."""
+    data = cfg.data
+    names = ("train", "val", "test") if data.has_test else ("train", "val")
+    if data.train and data.val:
+        full = {"train": Path(data.train), "val": Path(data.val)}
+        if data.test:
+            full["test"] = Path(data.test)
+    else:
+        full = {split: workdir / "data" / f"{split}-full" for split in names}
+    limits = {"train": data.train_scenarios, "val": data.val_scenarios,
+              "test": data.test_scenarios}
+    return {split: (full[split] if not limits[split] else
+                    workdir / "data" / f"{split}-{limits[split]}").resolve()
+            for split in names}
+
+
 def targets_dir(workdir: Path, split: str, members: int, num_targets: int,
                 offset: int = 0) -> Path:
     """Teacher-target shard set of ``members`` members from index ``offset`` at J."""

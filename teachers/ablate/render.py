@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from teachers.ablate.config import AblationConfig
-from teachers.ablate.plan import plan_runs, tables
+from teachers.ablate.plan import data_paths, plan_runs, tables
 from teachers.ablate.results import (
     MEMBER_SELECT_METRIC,
     STEPS,
@@ -35,6 +35,7 @@ from teachers.ablate.results import (
     row_results,
     row_seeds,
     void_runs,
+    with_split_makeups,
 )
 from teachers.ablate.statistics import (
     NOT_MEASURED,
@@ -63,6 +64,7 @@ from teachers.metrics.names import (
     MIN_FDE_6,
     TABLE_COLUMNS,
 )
+from teachers.report.makeup import format_makeup
 
 if TYPE_CHECKING:
     from teachers.train.config import TrainConfig
@@ -147,7 +149,7 @@ P_RULE = ("p beside every Δ: Welch's two-sided t-test over seeds where both row
 def write_outputs(cfg: AblationConfig, workdir: Path, report: Path | None = None,
                   figure: Path | None = None) -> str:
     """Write the report and the Fig. 4 plot from what finished under ``workdir``."""
-    outcome = collect(cfg, workdir)
+    outcome = with_split_makeups(collect(cfg, workdir), data_paths(cfg, workdir))
     report = report or Path(cfg.report)
     figure = figure or Path(cfg.figure)
     plotted = plot_inconsistency(outcome, cfg, figure)
@@ -596,6 +598,9 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         f"future within 5 m of a junction lane (2018b maps carry no lanelet types: "
         f"junction lanes are derived from the lane graph, forks, merges and crossing "
         f"centerlines); {_intersection_count(outcome)} of the {split} windows.",
+        *([("- Make-up of each split (do val and test hold the same traffic?): "
+            + "; ".join(format_makeup(m, s) for s, m in outcome.makeups.items()) + ".")]
+          if outcome.makeups else []),
         ""]
 
 

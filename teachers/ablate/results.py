@@ -9,6 +9,7 @@ runner's records.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -23,6 +24,7 @@ from teachers.ablate.jobs import BASELINE_DIRS, RESULT_NAME
 from teachers.ablate.plan import plan_runs, recipe_seeds, recipes, targets_dir
 from teachers.ablate.statistics import mean_std
 from teachers.metrics.names import BRIER_MIN_FDE_6
+from teachers.report.makeup import SplitMakeup, makeup_of
 
 if TYPE_CHECKING:
     from teachers.report.makeup import WindowCovariates
@@ -88,6 +90,8 @@ class Outcome:
         val_windows: Per-window covariates of the val split (focal speed, turning,
             junction; :func:`teachers.report.makeup.window_covariates`), for the diagnosis
             on val; None where the val shards are not there.
+        makeups: Split -> its make-up (sites, speeds, turns, junctions), for the splits
+            whose shards are there.
     """
 
     runs: dict[str, dict[str, Any]]
@@ -99,6 +103,7 @@ class Outcome:
     sample_rate_hz: float | None = None
     baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
     val_windows: WindowCovariates | None = None
+    makeups: dict[str, SplitMakeup] = field(default_factory=dict)
 
 
 def read_json(path: Path) -> dict[str, Any] | None:
@@ -148,18 +153,23 @@ def collect(cfg: AblationConfig, workdir: Path) -> Outcome:
         result = _on_split(read_json(workdir / "baselines" / sub / RESULT_NAME), split)
         if result is not None:
             baselines[name] = result
-    return Outcome(runs, index, members, teachers, state, hardware, rate, baselines,
-                   _val_covariates(val))
+    return Outcome(runs, index, members, teachers, state, hardware, rate, baselines)
 
 
-def _val_covariates(val: Path) -> WindowCovariates | None:
-    """The val windows' covariates, or None where the val set is not finished."""
+def with_split_makeups(outcome: Outcome, paths: Mapping[str, Path]) -> Outcome:
+    """``outcome`` with the make-up of every finished split and the val windows' covariates.
+
+    Args:
+        outcome: What :func:`collect` read.
+        paths: Split -> its shard set (:func:`teachers.ablate.plan.data_paths`).
+    """
     from teachers.data.formats.shards import load_scenarios, read_manifest
     from teachers.report.makeup import window_covariates
 
-    if read_manifest(val) is None:
-        return None
-    return window_covariates(load_scenarios(val))
+    covariates = {split: window_covariates(load_scenarios(path))
+                  for split, path in paths.items() if read_manifest(path)}
+    return dataclasses.replace(outcome, val_windows=covariates.get("val"),
+                               makeups={s: makeup_of(c) for s, c in covariates.items()})
 
 
 def stale_runs(cfg: AblationConfig, workdir: Path) -> list[str]:

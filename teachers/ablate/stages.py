@@ -34,30 +34,13 @@ import yaml
 
 from teachers.ablate.config import AblationConfig
 from teachers.ablate.jobs import BASELINE_DIRS
-from teachers.ablate.plan import plan_runs, run_order, targets_dir
+from teachers.ablate.plan import data_paths, plan_runs, run_order, targets_dir
 from teachers.ablate.render import write_outputs
 from teachers.ablate.results import STATE_NAME, STEPS, read_json, this_machine
 from teachers.config import set_dotted
 from teachers.data.formats.shards import atomic_write_bytes, atomic_write_json
 
 PIPELINE_DIR = "ablate"
-
-
-def data_paths(cfg: AblationConfig, workdir: Path) -> dict[str, Path]:
-    """Split -> the (absolute) shard set its models train or are evaluated on."""
-    data = cfg.data
-    names = ("train", "val", "test") if data.has_test else ("train", "val")
-    if data.train and data.val:
-        full = {"train": Path(data.train), "val": Path(data.val)}
-        if data.test:
-            full["test"] = Path(data.test)
-    else:
-        full = {split: workdir / "data" / f"{split}-full" for split in names}
-    limits = {"train": data.train_scenarios, "val": data.val_scenarios,
-              "test": data.test_scenarios}
-    return {split: (full[split] if not limits[split] else
-                    workdir / "data" / f"{split}-{limits[split]}").resolve()
-            for split in names}
 
 
 def eval_splits(paths: dict[str, Path]) -> list[tuple[str, str, int]]:

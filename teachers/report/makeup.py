@@ -125,10 +125,14 @@ def split_makeup(scenarios: Sequence[Scenario]) -> SplitMakeup:
     Returns:
         Their make-up; shares are NaN for an empty set.
     """
-    count = len(scenarios)
+    return makeup_of(window_covariates(scenarios))
+
+
+def makeup_of(cov: WindowCovariates) -> SplitMakeup:
+    """The make-up of windows from their covariates (:func:`window_covariates`)."""
+    count = len(cov.sites)
     if count == 0:
         return SplitMakeup(0, {}, math.nan, math.nan, math.nan, math.nan)
-    cov = window_covariates(scenarios)
     sites: dict[str, int] = {}
     for site in cov.sites:
         sites[site] = sites.get(site, 0) + 1
