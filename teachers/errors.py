@@ -122,3 +122,7 @@ class ProbabilitySumError(InvalidValueError):
 
 class NoFutureError(InputFormatError):
     """A stage that needs ground truth got a scenario without a future (the AV2 test split)."""
+
+
+class PipelineRecordError(InputFormatError):
+    """A pipeline's stage record (``WORKDIR/.pipeline/<stage>.json``) is not one it wrote."""

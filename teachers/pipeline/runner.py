@@ -3,15 +3,27 @@
 The file format (stages, vars, sweeps, dependencies) is in :mod:`teachers.pipeline.spec`.
 
 Each stage runs ``python -m teachers <run...>`` in a subprocess (its output is shown and kept
-in ``{workdir}/logs/<stage>.log``); with ``jobs`` > 1, up to that many stages whose
-dependencies are done run at once, each in one of ``jobs`` reusable worker processes
-(:mod:`teachers.pipeline.worker`; output in the log file only), started in file order. After
-a stage succeeds, ``{workdir}/.pipeline/<stage>.json`` records the fingerprint of its command
-and inputs and of its outputs. A stage is skipped when its command+inputs fingerprint and its
-outputs' fingerprint both match the record; otherwise it runs again, and since every stage
-command is itself resumable (atomic shards, ``--resume`` for training), re-running after a
-crash finishes the work instead of starting over. A failed stage stops new starts; the
-running ones finish (and are recorded) before the error is raised.
+in ``{workdir}/logs/<stage>.log``, written to a temporary file beside it and renamed over it
+when the stage ends, so a symlink there is replaced, never written through); with ``jobs`` > 1,
+up to that many stages whose dependencies are done run at once, each in one of ``jobs``
+reusable worker processes (:mod:`teachers.pipeline.worker`; output in the log file only),
+started in file order. After a stage succeeds, ``{workdir}/.pipeline/<stage>.json`` records
+(atomically) the fingerprint of its command and inputs and of its outputs. A stage is skipped
+when its command+inputs fingerprint and its outputs' fingerprint both match the record;
+otherwise it runs again, and since every stage command is itself resumable (atomic shards,
+``--resume`` for training), re-running after a crash finishes the work instead of starting
+over. A failed stage stops new starts; the running ones finish (and are recorded) before the
+error is raised.
+
+Records: one this runner did not write (not valid JSON, not a JSON object with a string
+``key`` and an ``outputs`` mapping of paths to fingerprints, or a symlink) is a
+:class:`~teachers.errors.PipelineRecordError` telling the user to delete it, raised before
+any stage starts. Treating it as "not up to date" would re-run a stage whose outputs may be
+finished (a command without ``--resume`` would redo or overwrite that work); trusting it could
+skip a stage. The error does neither: deleting the record (or ``--force``) re-runs the stage
+by the user's choice. With ``force`` no record is read, and each is rewritten. Stage names are
+checked again here (:func:`~teachers.pipeline.spec.check_stage_name`) for pipelines not made by
+:func:`load_pipeline`.
 
 Fingerprints: a shard-set directory (one with ``manifest.json``) is its manifest's sha256; any
 other directory is the sha256 of its files' relative paths and contents, leaving out logs,
@@ -21,6 +33,7 @@ other directory is the sha256 of its files' relative paths and contents, leaving
 from __future__ import annotations
 
 import hashlib
+import heapq
 import json
 import multiprocessing
 import os
@@ -32,9 +45,16 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from pathlib import Path
 from typing import Any
 
-from teachers.data.formats.shards import atomic_write_json, file_sha256
-from teachers.errors import TeachersError
-from teachers.pipeline.spec import Pipeline, Stage, dependencies, load_pipeline
+from teachers.data.formats.shards import atomic_write_json, file_sha256, make_output_dir
+from teachers.errors import PipelineRecordError, TeachersError
+from teachers.pipeline.logfile import atomic_log
+from teachers.pipeline.spec import (
+    Pipeline,
+    Stage,
+    check_stage_name,
+    dependencies,
+    load_pipeline,
+)
 
 __all__ = ["Pipeline", "Stage", "StageFailedError", "fingerprint", "load_pipeline",
            "run_pipeline", "stage_is_current"]
@@ -79,12 +99,51 @@ def _outputs_key(stage: Stage) -> dict[str, str]:
     return {p: fingerprint(Path(p)) for p in stage.outputs}
 
 
+def _stage_file(directory: Path, stage: Stage, suffix: str) -> Path:
+    """``directory/<name><suffix>``, the name checked to be a plain file name."""
+    check_stage_name(stage.name, f"stage {stage.name!r}")
+    return directory / f"{stage.name}{suffix}"
+
+
+def _read_record(stage: Stage, record_dir: Path) -> dict[str, Any] | None:
+    """The stage's record (None: there is none); see the module docstring.
+
+    Raises:
+        PipelineRecordError: The record is a symlink, not JSON, or not of the runner's shape.
+    """
+    path = _stage_file(record_dir, stage, ".json")
+    remedy = (f"delete it to run stage {stage.name!r} again (or run with --force), after "
+              "checking its outputs")
+    if path.is_symlink():
+        raise PipelineRecordError(f"{path}: the record of stage {stage.name!r} is a symbolic "
+                                  f"link, not a record this runner wrote; {remedy}")
+    if not path.exists():
+        return None
+    try:
+        old = json.loads(path.read_bytes())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise PipelineRecordError(f"{path}: the record of stage {stage.name!r} is not valid "
+                                  f"JSON ({err}); {remedy}") from err
+    outputs = old.get("outputs") if isinstance(old, dict) else None
+    if not (isinstance(old, dict) and isinstance(old.get("key"), str)
+            and isinstance(outputs, dict)
+            and all(isinstance(v, str) for v in outputs.values())):
+        raise PipelineRecordError(f"{path}: the record of stage {stage.name!r} is "
+                                  f"{type(old).__name__} {str(old)[:60]!r}, expected a JSON "
+                                  "object with a string 'key' and an 'outputs' mapping of "
+                                  f"paths to fingerprints; {remedy}")
+    return old
+
+
 def stage_is_current(stage: Stage, record_dir: Path) -> bool:
-    """Whether the stage's record matches its current command, inputs and outputs."""
-    record = record_dir / f"{stage.name}.json"
-    if not record.exists():
+    """Whether the stage's record matches its current command, inputs and outputs.
+
+    Raises:
+        PipelineRecordError: The record is not one the runner wrote (module docstring).
+    """
+    old = _read_record(stage, record_dir)
+    if old is None:
         return False
-    old = json.loads(record.read_text())
     return bool(old.get("key") == _stage_key(stage) and old.get("outputs") == _outputs_key(stage)
                 and all(v != "missing" for v in old.get("outputs", {}).values()))
 
@@ -95,7 +154,7 @@ def _environment() -> dict[str, str]:
 
 def _run_streamed(stage: Stage, log_path: Path, echo: Callable[[str], Any]) -> int:
     """Run a stage in a fresh subprocess, its output echoed and logged; its exit status."""
-    with open(log_path, "w") as log:
+    with atomic_log(log_path) as log:
         proc = subprocess.Popen([sys.executable, "-m", "teachers", *stage.run],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 env=_environment())
@@ -108,7 +167,7 @@ def _run_streamed(stage: Stage, log_path: Path, echo: Callable[[str], Any]) -> i
 
 
 def _record(stage: Stage, record_dir: Path, started: float, seconds: float) -> None:
-    atomic_write_json(record_dir / f"{stage.name}.json",
+    atomic_write_json(_stage_file(record_dir, stage, ".json"),
                       {"key": _stage_key(stage), "outputs": _outputs_key(stage),
                        "run": list(stage.run), "started": started, "seconds": seconds})
 
@@ -129,11 +188,19 @@ def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print, job
 
     Raises:
         StageFailedError: A stage exited non-zero (its log file is named).
+        PipelineRecordError: A stage's record is not one the runner wrote (before any stage
+            starts).
+        ConfigError: A stage name is not a plain file name.
+        OutputPathError: The log directory cannot be made.
     """
     record_dir = pipeline.workdir / ".pipeline"
     log_dir = pipeline.workdir / "logs"
-    log_dir.mkdir(parents=True, exist_ok=True)
     stages = list(pipeline.stages)
+    for stage in stages:
+        check_stage_name(stage.name, f"pipeline {pipeline.name!r}: stage {stage.name!r}")
+        if not force:
+            _read_record(stage, record_dir)  # a bad record stops the run before it starts
+    make_output_dir(log_dir)
     number = {s.name: i for i, s in enumerate(stages, start=1)}
     deps = dependencies(stages)
 
@@ -141,7 +208,7 @@ def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print, job
         return f"[{number[stage.name]}/{len(stages)}] {stage.name}"
 
     def finished(stage: Stage, code: int, started: float, seconds: float) -> None:
-        log_path = log_dir / f"{stage.name}.log"
+        log_path = _stage_file(log_dir, stage, ".log")
         if code != 0:
             if jobs > 1 and log_path.exists():
                 for line in log_path.read_text().splitlines()[-_TAIL_LINES:]:
@@ -161,32 +228,43 @@ def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print, job
                 continue
             echo(f"{label(stage)}: teachers {' '.join(stage.run)}")
             started, t0 = time.time(), time.perf_counter()
-            code = _run_streamed(stage, log_dir / f"{stage.name}.log", echo)
+            code = _run_streamed(stage, _stage_file(log_dir, stage, ".log"), echo)
             finished(stage, code, started, time.perf_counter() - t0)
             ran.append(stage.name)
         return ran
 
     from teachers.pipeline.worker import run_in_worker
 
-    done: set[str] = set()
-    pending = list(stages)
+    # Ready stages by file position; a stage is ready once all it waits for are done.
+    waiting = {s.name: len(deps[s.name]) for s in stages}
+    dependents: dict[str, list[int]] = {}
+    for i, s in enumerate(stages):
+        for name in deps[s.name]:
+            dependents.setdefault(name, []).append(i)
+    ready_at = [i for i, s in enumerate(stages) if not waiting[s.name]]
+
+    def mark_done(name: str) -> None:
+        for i in dependents.get(name, ()):
+            waiting[stages[i].name] -= 1
+            if not waiting[stages[i].name]:
+                heapq.heappush(ready_at, i)
+
     running: dict[Future[int], tuple[Stage, float, float]] = {}
     failure: StageFailedError | None = None
     os.environ.setdefault("TEACHERS_NO_PROGRESS", "1")  # inherited by the workers
     with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         while True:
             while failure is None and len(running) < jobs:
-                ready = next((s for s in pending if deps[s.name] <= done), None)
-                if ready is None:
+                if not ready_at:
                     break
-                pending.remove(ready)
+                ready = stages[heapq.heappop(ready_at)]
                 if not force and stage_is_current(ready, record_dir):
                     echo(f"{label(ready)}: up to date, skipped")
-                    done.add(ready.name)
+                    mark_done(ready.name)
                     continue
                 echo(f"{label(ready)}: teachers {' '.join(ready.run)}")
                 future = pool.submit(run_in_worker, list(ready.run),
-                                     str(log_dir / f"{ready.name}.log"))
+                                     str(_stage_file(log_dir, ready, ".log")))
                 running[future] = (ready, time.time(), time.perf_counter())
             if not running:
                 break
@@ -203,7 +281,7 @@ def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print, job
                 except StageFailedError as err:
                     failure = failure or err
                     continue
-                done.add(stage.name)
+                mark_done(stage.name)
                 ran.append(stage.name)
     if failure is not None:
         raise failure

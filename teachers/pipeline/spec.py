@@ -27,13 +27,22 @@ the empty string is left out (a point can do without one).
 A stage runs after every earlier stage it depends on: one whose outputs hold (or are under, or
 contain) one of its inputs, and the stages named in its ``after`` (a stage name, or the name
 template of a sweep stage for every stage it expanded into).
+
+Checks, each a :class:`~teachers.errors.ConfigError` naming the file and the stage: a stage name
+(after substitution, so also every name a sweep or ``--var`` makes) names its log and record
+files, so it must be a plain file name (:func:`check_stage_name`); ``inputs``, ``outputs``,
+``after`` and ``summary`` are lists (a YAML string would be read character by character), ``vars``
+a mapping; the sweeps may make at most :data:`MAX_STAGES` stages, counted before anything is
+expanded.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
+import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +53,14 @@ from teachers.errors import ConfigError
 _PLACEHOLDER = re.compile(r"\{([a-zA-Z_][a-zA-Z0-9_]*)\}")
 _STAGE_KEYS = {"name", "run", "inputs", "outputs", "after", "sweep"}
 _GROUP_KEYS = {"sweep", "stages"}
+#: Keys of a stage holding a list of strings, and what the strings are (for messages).
+_LIST_KEYS = {"run": "arguments", "inputs": "paths", "outputs": "paths", "after": "stage names"}
+#: A stage name: a plain file name, as it names ``logs/<name>.log`` and ``.pipeline/<name>.json``.
+_STAGE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+#: Longest stage name (the record file adds ``.json``; file systems allow 255 bytes).
+MAX_NAME_LENGTH = 200
+#: Most stages a pipeline may expand into (a larger sweep is almost surely a mistake).
+MAX_STAGES = 10_000
 
 
 @dataclass(frozen=True)
@@ -51,7 +68,8 @@ class Stage:
     """One stage of a pipeline.
 
     Attributes:
-        name: Unique name (also the log and record file name).
+        name: Unique name (also the log and record file name, so a plain file name: see
+            :func:`check_stage_name`).
         run: The ``teachers`` arguments, placeholders substituted.
         inputs: Paths the stage reads.
         outputs: Paths the stage writes.
@@ -94,6 +112,84 @@ def _substitute(text: str, values: Mapping[str, str], where: str, strict: bool =
         return values[key]
 
     return _PLACEHOLDER.sub(repl, text)
+
+
+def check_stage_name(name: str, where: str) -> None:
+    """Refuse a stage name that is not a plain file name.
+
+    The name becomes ``logs/<name>.log`` and ``.pipeline/<name>.json`` under the workdir, so it
+    is letters, digits, ``.``, ``_`` and ``-``, starting with a letter or digit (no separator,
+    no ``..``, no NUL, no hidden file), at most :data:`MAX_NAME_LENGTH` characters.
+
+    Args:
+        name: The stage name (after substitution).
+        where: The pipeline file and stage, for the message.
+
+    Raises:
+        ConfigError: The name is not a plain file name.
+    """
+    if len(name) <= MAX_NAME_LENGTH and _STAGE_NAME.fullmatch(name) and ".." not in name:
+        return
+    shown = name if len(name) <= 60 else f"{name[:60]}... ({len(name)} characters)"
+    raise ConfigError(f"{where}: stage name {shown!r} is not a plain file name (it names the "
+                      "stage's log and record files): expected letters, digits, '.', '_' and "
+                      "'-', starting with a letter or digit, no '..', at most "
+                      f"{MAX_NAME_LENGTH} characters")
+
+
+def _check_list(item: Mapping[str, Any], key: str, where: str) -> None:
+    """Refuse a stage field that is neither absent/empty nor a list of scalars."""
+    value = item.get(key)
+    if value is None:
+        return
+    what = _LIST_KEYS[key]
+    if not isinstance(value, list):
+        shown = repr(value) if len(repr(value)) <= 60 else f"{repr(value)[:60]}..."
+        raise ConfigError(f"{where}: {key!r} must be a list of {what}, got "
+                          f"{type(value).__name__} {shown}")
+    for entry in value:
+        if isinstance(entry, (list, dict)):
+            raise ConfigError(f"{where}: {key!r} must be a list of {what}, got an entry "
+                              f"that is a {type(entry).__name__}: {entry!r}")
+
+
+def _sweep_size(sweep: Any) -> int:
+    """Points of a well-formed sweep, without making them (1 where malformed: see sweep_points)."""
+    if isinstance(sweep, Mapping) and sweep and all(isinstance(v, list) for v in sweep.values()):
+        return math.prod(len(v) for v in sweep.values())
+    if isinstance(sweep, list) and sweep:
+        return len(sweep)
+    return 1
+
+
+def _count_stages(items: Any) -> int:
+    """Stages ``items`` expands into, from the sweeps' sizes alone (malformed items count 1)."""
+    if not isinstance(items, list):
+        return 1
+    total = 0
+    for item in items:
+        points = _sweep_size(item.get("sweep")) if isinstance(item, dict) else 1
+        inner = _count_stages(item["stages"]) if isinstance(item, dict) and "stages" in item \
+            else 1
+        total += points * inner
+    return total
+
+
+def _check_size(items: list[Any], where: str) -> None:
+    """Refuse a pipeline whose sweeps would make more than :data:`MAX_STAGES` stages."""
+    counts = [_count_stages([item]) for item in items]
+    total = sum(counts)
+    if total <= MAX_STAGES:
+        return
+    i = max(range(len(counts)), key=counts.__getitem__)
+    item = items[i]
+    label = f"{item.get('name')!r}" if isinstance(item, dict) and "name" in item else "a group"
+    sweep = item.get("sweep") if isinstance(item, dict) else None
+    grid = (" (" + " x ".join(str(len(v)) for v in sweep.values()) + " grid)"
+            if isinstance(sweep, Mapping) and len(sweep) > 1 else "")
+    raise ConfigError(f"{where}: the sweeps would make {total:,} stages, more than the "
+                      f"{MAX_STAGES:,} a pipeline may have; stage {i} ({label}) alone makes "
+                      f"{counts[i]:,}{grid}")
 
 
 def sweep_points(sweep: Any, where: str) -> list[dict[str, str]]:
@@ -147,19 +243,22 @@ def _expand(items: Any, values: Mapping[str, str], where: str) -> list[Stage]:
         if not isinstance(item.get("run"), list) or not item["run"]:
             raise ConfigError(f"{here} ({template}): 'run' must be a non-empty list of "
                               "arguments")
+        for key in _LIST_KEYS:
+            _check_list(item, key, f"{here} ({template})")
         for point in points:
             local = {**values, **point}
             label = f"{here} ({template})"
+            name = _substitute(template, local, label)
+            check_stage_name(name, label)
 
             def subst(seq: Any, local: Mapping[str, str] = local, label: str = label,
                       keep_empty: bool = False, strict: bool = True) -> tuple[str, ...]:
                 out = (_substitute(str(v), local, label, strict) for v in (seq or []))
                 return tuple(v for v in out if keep_empty or v)
 
-            stages.append(Stage(_substitute(template, local, label),
-                                subst(item["run"], keep_empty=True), subst(item.get("inputs")),
-                                subst(item.get("outputs")), subst(item.get("after"), strict=False),
-                                template))
+            stages.append(Stage(name, subst(item["run"], keep_empty=True),
+                                subst(item.get("inputs")), subst(item.get("outputs")),
+                                subst(item.get("after"), strict=False), template))
     return stages
 
 
@@ -189,7 +288,10 @@ def load_pipeline(path: Path, workdir: Path | None = None,
 
     Raises:
         ConfigError: Unknown keys, missing fields, duplicate stage names, unknown placeholders,
-            malformed sweeps, ``after`` naming no earlier stage.
+            malformed sweeps, ``after`` naming no earlier stage, a stage name that is not a
+            plain file name, a list field (``inputs``, ``outputs``, ``after``, ``summary``)
+            that is not a list, ``vars`` that is not a mapping, more than :data:`MAX_STAGES`
+            stages.
     """
     raw = load_config_file(path)
     unknown = sorted(set(raw) - {"name", "workdir", "vars", "stages", "summary"})
@@ -197,6 +299,12 @@ def load_pipeline(path: Path, workdir: Path | None = None,
         raise ConfigError(f"{path}: unknown keys {unknown}")
     if not isinstance(raw.get("stages"), list) or not raw["stages"]:
         raise ConfigError(f"{path}: needs a non-empty list 'stages'")
+    for key, expected, kind in (("vars", Mapping, "a mapping of names to values"),
+                                ("summary", list, "a list of paths")):
+        if raw.get(key) is not None and not isinstance(raw[key], expected):
+            raise ConfigError(f"{path}: {key!r} must be {kind}, got "
+                              f"{type(raw[key]).__name__}")
+    _check_size(raw["stages"], str(path))
     values = {k: str(v) for k, v in (raw.get("vars") or {}).items()}
     values.update(overrides or {})
     wd = workdir or Path(str(raw.get("workdir", f"runs/{path.stem}")))
@@ -208,21 +316,51 @@ def load_pipeline(path: Path, workdir: Path | None = None,
     return Pipeline(str(raw.get("name", path.stem)), wd, tuple(stages), summary)
 
 
-def _overlaps(a: str, b: str) -> bool:
-    import os
+def _path_key(path: str) -> str:
+    """A path as :func:`os.path.abspath` spells it, every all-separator root spelled ``/``."""
+    full = os.path.abspath(path)
+    return os.sep if not full.strip(os.sep) else full
 
-    a, b = os.path.abspath(a), os.path.abspath(b)
-    return a == b or a.startswith(b.rstrip(os.sep) + os.sep) or \
-        b.startswith(a.rstrip(os.sep) + os.sep)
+
+def _ancestors(key: str) -> Iterator[str]:
+    """``key`` (from :func:`_path_key`), its parent, ..., the root."""
+    while True:
+        yield key
+        parent = os.path.dirname(key)
+        parent = os.sep if not parent.strip(os.sep) else parent
+        if parent == key:
+            return
+        key = parent
 
 
 def dependencies(stages: Sequence[Stage]) -> dict[str, set[str]]:
-    """Stage name -> names of the earlier stages it waits for (see the module docstring)."""
+    """Stage name -> names of the earlier stages it waits for (see the module docstring).
+
+    Linear in the stages (times the paths' depth): earlier stages are indexed by name, by
+    template, by each output path and by every directory above an output, so an input finds
+    the outputs equal to it or above it (its own ancestors) and those below it (one lookup).
+    """
     deps: dict[str, set[str]] = {}
-    for i, stage in enumerate(stages):
+    names: set[str] = set()
+    by_template: dict[str, list[str]] = {}
+    output_at: dict[str, set[str]] = {}  # output path -> earlier stages writing it
+    output_below: dict[str, set[str]] = {}  # directory -> earlier stages writing at or below it
+    for stage in stages:
         wanted = set(stage.after)
-        deps[stage.name] = {
-            earlier.name for earlier in stages[:i]
-            if earlier.name in wanted or earlier.template in wanted
-            or any(_overlaps(p, q) for p in stage.inputs for q in earlier.outputs)}
+        found = wanted & names
+        for name in wanted:
+            found.update(by_template.get(name, ()))
+        for path in stage.inputs:
+            key = _path_key(path)
+            found.update(output_below.get(key, ()))
+            for above in _ancestors(key):
+                found.update(output_at.get(above, ()))
+        deps[stage.name] = found
+        names.add(stage.name)
+        by_template.setdefault(stage.template, []).append(stage.name)
+        for path in stage.outputs:
+            key = _path_key(path)
+            output_at.setdefault(key, set()).add(stage.name)
+            for above in _ancestors(key):
+                output_below.setdefault(above, set()).add(stage.name)
     return deps

@@ -3,7 +3,8 @@
 A worker imports the package once and runs stage after stage in-process, as loky workers
 ran the jobs of ``teachers ablate`` before it was a pipeline: the process start and the
 imports (about 2 s each) are paid once per worker, not once per stage. While a stage runs,
-file descriptors 1 and 2 of the worker point at the stage's log file.
+file descriptors 1 and 2 of the worker point at the stage's log file (a temporary file beside
+it, renamed over it when the stage ends: :func:`teachers.pipeline.logfile.atomic_log`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ import runpy
 import sys
 import traceback
 from collections.abc import Sequence
+from pathlib import Path
+
+from teachers.pipeline.logfile import atomic_log
 
 
 def run_in_worker(args: Sequence[str], log_path: str) -> int:
@@ -25,9 +29,9 @@ def run_in_worker(args: Sequence[str], log_path: str) -> int:
     os.environ.setdefault("TEACHERS_NO_PROGRESS", "1")
     sys.stdout.flush()
     sys.stderr.flush()
-    saved = os.dup(1), os.dup(2)
     saved_argv = sys.argv
-    with open(log_path, "w") as log:
+    with atomic_log(Path(log_path)) as log:
+        saved = os.dup(1), os.dup(2)
         os.dup2(log.fileno(), 1)
         os.dup2(log.fileno(), 2)
         sys.argv = ["teachers", *args]
