@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.scenario import Scenario
 from teachers.data.formats.shards import atomic_write_bytes, atomic_write_json
 from teachers.data.view.dataset import FeatureStore, build_feature_store
@@ -287,12 +288,20 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         baseline: Also rows for constant velocity and a constant-velocity fan
             (:func:`baseline_rows`), first in the table.
         baseline_val: Validation shards the fan is chosen on (with ``baseline``).
+
+    Raises:
+        OutputPathError: ``av2_submission`` is, or lies inside, one of the inputs.
     """
     from teachers.data.formats.av2_submission import Av2Submission
     from teachers.data.formats.shards import load_scenarios
     from teachers.data.formats.targets_arrow import num_targets_of
     from teachers.train.checkpoint import model_from_checkpoint
 
+    if av2_submission is not None:
+        refuse_overlap(av2_submission, {
+            "scenario shard set": shards, "baseline validation set": baseline_val,
+            **{f"checkpoint {p}": p for p in checkpoints},
+            **{f"target set {p}": p for p in targets or []}}, "output file")
     scenarios = load_scenarios(shards, limit)
     refuse_without_future(scenarios, shards)
     if horizons_s is None:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from teachers.config import build_dataclass
+from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.shards import atomic_write_json, config_hash
 from teachers.errors import ConfigError
 from teachers.metrics.names import BRIER_MARGIN_6, BRIER_MIN_FDE_6, MIN_FDE_1, MIN_FDE_6
@@ -308,6 +309,9 @@ def subset_shards(source: Path, out: Path, count: int) -> Path:
 
     A ``count`` of at least the set's size keeps every scenario (a copy, so that the stages
     after it read one fixed path).
+
+    Raises:
+        OutputPathError: ``out`` is, lies inside or holds ``source``.
     """
     from teachers.data.formats.shards import (
         ShardSetSpec,
@@ -316,6 +320,7 @@ def subset_shards(source: Path, out: Path, count: int) -> Path:
         write_scenario_shards,
     )
 
+    refuse_overlap(out, {"source shard set": source}, "output directory")
     manifest = read_manifest(source)
     if manifest is None:
         raise ConfigError(f"{source}: not a finished shard set (no manifest.json)")
@@ -334,7 +339,12 @@ def link_members(pred_dir: Path, members: Sequence[str], out: Path) -> Path:
 
     The cluster stage takes every member folder of its predictions: this gives it the N
     members of one draw.
+
+    Raises:
+        OutputPathError: ``out`` is, lies inside or holds ``pred_dir`` (inside it, ``out``
+            would be one more member folder to the cluster stage).
     """
+    refuse_overlap(out, {"predictions directory": pred_dir}, "output directory")
     out.mkdir(parents=True, exist_ok=True)
     for mid in members:
         link = out / mid

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.shards import iter_scenarios, read_manifest
 from teachers.data.tools.summary import find_scenario, plot_scenario, summarize_scenarios
 from teachers.report.makeup import format_makeup, split_makeup
@@ -63,6 +64,7 @@ def inspect(shards: Path, as_json: bool) -> None:
               required=True, help="PNG file to write.")
 def plot(scenario_id: str, shards: Path, out_path: Path) -> None:
     """Draw a scenario's lanes, histories and future to a PNG ("auto": a turning one)."""
+    refuse_overlap(out_path, {"--shards": shards}, "output file")
     scenario = find_scenario(iter_scenarios(shards), scenario_id, str(shards))
     plot_scenario(scenario, out_path)
     click.echo(f"wrote {out_path}")
@@ -88,6 +90,8 @@ def plot_teachers(scenario_id: str, shards: Path, predictions: Path | None,
     """
     from teachers.plotting import teacher_overlays
 
+    refuse_overlap(out_path, {"--shards": shards, "--predictions": predictions,
+                              "--targets": targets, "--checkpoint": checkpoint}, "output file")
     scenario = find_scenario(iter_scenarios(shards), scenario_id, str(shards))
     extra = teacher_overlays(scenario, predictions, targets, checkpoint)
     plot_scenario(scenario, out_path, extra)

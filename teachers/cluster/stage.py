@@ -61,6 +61,7 @@ import pyarrow.parquet as pq
 from teachers.cluster.aggregate import endpoint_nms
 from teachers.cluster.config import ClusterConfig, Method, Weighting
 from teachers.cluster.kmeans import ClusterResult, weighted_kmeans
+from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.predictions import EnsembleChunk, stack_members
 from teachers.data.formats.predictions_arrow import read_prediction_shard
 from teachers.data.formats.shards import (
@@ -332,7 +333,9 @@ def cluster_targets(pred_dir: Path, out_dir: Path, config: ClusterConfig,
             ``allow_missing_members``), NaN trajectories, bad scores or duplicate rows.
         SchemaError: Schema drift (another version, horizon or column types).
         StaleShardsError: ``out_dir`` holds another set and ``overwrite`` is False.
+        OutputPathError: ``out_dir`` is, lies inside or holds ``pred_dir``.
     """
+    refuse_overlap(out_dir, {"predictions directory": pred_dir}, "output directory")
     parallel = parallel or ParallelConfig(backend=Backend.SERIAL)
     members, manifests = _members(pred_dir, config.allow_missing_members)
     first = [paths[0] for paths in members.values() if paths]

@@ -40,6 +40,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
+from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.predictions import Predictions
 from teachers.data.formats.predictions_arrow import PREDICTIONS_VERSION, write_prediction_shard
 from teachers.data.formats.scenario_arrow import table_to_scenarios
@@ -304,10 +305,13 @@ def predict_ensemble(ens_dir: Path, shards: Path, out_dir: Path,
         ConfigError: No ensemble there, or an unknown member id.
         CheckpointError: A member is not finished training.
         StaleShardsError: An existing prediction set of another spec (without ``overwrite``).
+        OutputPathError: ``out_dir`` is, lies inside or holds ``ens_dir`` or ``shards``.
     """
     check_amp(device, amp)
     ens_dir, shards = ens_dir.expanduser().resolve(), shards.expanduser().resolve()
     out_dir = out_dir.expanduser().resolve()
+    refuse_overlap(out_dir, {"ensemble": ens_dir, "scenario shard set": shards},
+                   "output directory")
     entries = {e["member_id"]: e for e in read_ensemble(ens_dir)}
     if not entries:
         raise ConfigError(f"{ens_dir}: no ensemble.json listing members; run "

@@ -604,11 +604,13 @@ def test_parallel_equals_serial(ngsim_dir: Path, tmp_path: Path) -> None:
 
 
 def test_parallel_error_keeps_its_type(tmp_path: Path) -> None:
-    good = tmp_path / "ZAM_Test-1_1_T-1.xml"
+    inputs = tmp_path / "in"  # beside the output: one inside its input is refused first
+    inputs.mkdir()
+    good = inputs / "ZAM_Test-1_1_T-1.xml"
     good.write_text(tiny_scenario_xml())
-    bad = tmp_path / "ZAM_Test-2_1_T-1.xml"
+    bad = inputs / "ZAM_Test-2_1_T-1.xml"
     bad.write_text(tiny_scenario_xml().replace('<successor ref="3"/>', '<successor ref="9"/>'))
-    adapter = CommonRoadAdapter([tmp_path], workers=2)
+    adapter = CommonRoadAdapter([inputs], workers=2)
     with pytest.raises(DanglingReferenceError, match="ZAM_Test-2_1_T-1.xml: lanelet 1"):
         convert(adapter, tmp_path / "out")
     assert not list((tmp_path / "out").glob("shard-*.parquet"))

@@ -243,8 +243,10 @@ def test_unknown_and_unfinished_members(tmp_path: Path, ensemble: tuple[Path, Pa
     (copy / MEMBERS[1] / "checkpoints/epoch-000.pt").unlink()
     with pytest.raises(CheckpointError, match=f"member {MEMBERS[1]} has not finished"):
         predict_ensemble(copy, scenarios, tmp_path / "P", parallel=SERIAL)
+    empty = tmp_path / "empty"  # beside the output: one inside its input is refused first
+    empty.mkdir()
     with pytest.raises(ConfigError, match="no ensemble.json"):
-        predict_ensemble(tmp_path, scenarios, tmp_path / "P", parallel=SERIAL)
+        predict_ensemble(empty, scenarios, tmp_path / "P", parallel=SERIAL)
 
 
 def test_cli_predict(tmp_path: Path, ensemble: tuple[Path, Path], predicted: Path) -> None:

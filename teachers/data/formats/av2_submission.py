@@ -17,7 +17,8 @@ dictionary-encoded strings) and names the file and row of every fault;
 given order. One error type per fault: :class:`~teachers.errors.MissingColumnError`,
 :class:`~teachers.errors.ColumnTypeError`, :class:`~teachers.errors.HorizonMismatchError` (a
 trajectory of another step count), :class:`~teachers.errors.InvalidValueError` (NaN/inf, nulls,
-negative probabilities, empty ids, tracks of differing K),
+positions beyond 1e7 m in a file read, negative probabilities, empty ids, tracks of differing
+K),
 :class:`~teachers.errors.ProbabilitySumError`, :class:`~teachers.errors.DuplicateIdError` and
 :class:`~teachers.errors.InputFormatError` (unreadable file, arrays of disagreeing shapes).
 
@@ -38,6 +39,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from teachers.data.formats.predictions import SCORE_SUM_ATOL, first_unnormalised
+from teachers.data.formats.scenario import MAX_ABS_COORDINATE_M
 from teachers.data.formats.shards import atomic_write_parquet
 from teachers.errors import (
     ColumnTypeError,
@@ -320,7 +322,9 @@ def trajectory_rows(table: pa.Table, path: Path, columns: Sequence[str], future_
     Raises:
         MissingColumnError, ColumnTypeError: A column is missing or of another type.
         HorizonMismatchError: A trajectory of another step count (names the row).
-        InvalidValueError: Nulls, NaN/inf positions, negative or non-finite probabilities.
+        InvalidValueError: Nulls, NaN/inf positions or ones beyond
+            :data:`~teachers.data.formats.scenario.MAX_ABS_COORDINATE_M`, negative or
+            non-finite probabilities.
     """
     sid_name, prob_name, x_name, y_name = columns
     sids = checked_column(table, sid_name, path, "string", is_string_type).to_pylist()
@@ -344,6 +348,16 @@ def trajectory_rows(table: pa.Table, path: Path, columns: Sequence[str], future_
         row = int(np.argmax(bad))
         raise InvalidValueError(f"{path}: row {row} (scenario {sids[row]}) trajectory holds "
                                 "NaN or inf, expected finite metres")
+    # Beyond 1e7 m is a unit or encoding error, and a k-means over it (or its float32 shard)
+    # would collapse or overflow.
+    reach = np.abs(xy).max(axis=(1, 2)) if len(xy) else np.zeros(0)
+    bad = reach > MAX_ABS_COORDINATE_M
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise InvalidValueError(f"{path}: row {row} (scenario {sids[row]}) trajectory reaches "
+                                f"|xy| = {reach[row]:.6g} m, expected at most "
+                                f"{MAX_ABS_COORDINATE_M:g} m (metres in a local or projected "
+                                "frame)")
     bad = ~np.isfinite(probs) | (probs < 0)
     if bad.any():
         row = int(np.argmax(bad))

@@ -40,6 +40,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from teachers.data.formats.scenario import MAX_ABS_COORDINATE_M
 from teachers.data.formats.shards import (
     atomic_write_parquet,
     check_header,
@@ -60,6 +61,27 @@ _VERSION_KEY = b"teachers.targets_version"
 _NUM_TARGETS_KEY = b"teachers.num_targets"
 _RATE_KEY = b"teachers.sample_rate_hz"
 _MODES_KEY = b"teachers.member_modes"
+
+
+def target_reach_m(trajectory_xy_m: np.ndarray, frame: np.ndarray | None) -> np.ndarray:
+    """``[R]`` the largest ``|x|`` or ``|y|`` of each target row, metres (NaN where one is NaN).
+
+    Bounded by :data:`~teachers.data.formats.scenario.MAX_ABS_COORDINATE_M` (1e7 m) in every
+    reader: beyond it is a unit or encoding error, one target at 1e30 m collapses every later
+    k-means or loss, and beyond float32's range a value becomes inf.
+
+    Args:
+        trajectory_xy_m: ``[R, T, 2]`` positions in the focal frame, metres.
+        frame: ``[R, 3]`` origin x, y (metres) and rotation, NaN where not recorded; or None.
+    """
+    rows = len(trajectory_xy_m)
+    flat = np.abs(trajectory_xy_m.reshape(rows, -1).astype(np.float64))
+    reach = flat.max(axis=1, initial=0.0)
+    reach[np.isnan(flat).any(axis=1)] = np.nan
+    if frame is not None:
+        origin = np.abs(frame[:, :2])
+        reach = np.maximum(reach, np.where(np.isnan(origin), 0.0, origin).max(axis=1))
+    return reach
 
 
 def targets_schema(future_steps: int, num_targets: int | None = None,
@@ -216,7 +238,8 @@ def load_targets(path: Path, scenario_ids: list[str], future_steps: int, num_tar
         The targets, in the order of ``scenario_ids``.
 
     Raises:
-        PredictionShardError: NaN trajectories, confidences outside [0, 1] or not summing to 1,
+        PredictionShardError: NaN trajectories or positions beyond 1e7 m (of a trajectory or
+            its frame origin), confidences outside [0, 1] or not summing to 1,
             duplicate (scenario, target) rows, more than J targets, or a scenario of
             ``scenario_ids`` with no targets.
         SchemaVersionError: A shard of another version, horizon or sample rate.
@@ -248,6 +271,7 @@ def load_targets(path: Path, scenario_ids: list[str], future_steps: int, num_tar
         if header.version >= 2:
             frame_cols = np.stack([table.column(c).to_numpy(zero_copy_only=False).astype(
                 np.float64) for c in FRAME_COLUMNS], axis=1)
+        reach = target_reach_m(traj, frame_cols)
         for row, sid in enumerate(ids):
             i = position.get(sid)
             if i is None:
@@ -260,6 +284,10 @@ def load_targets(path: Path, scenario_ids: list[str], future_steps: int, num_tar
                 raise PredictionShardError(f"{where}: duplicate row")
             if not np.isfinite(traj[row]).all():
                 raise PredictionShardError(f"{where}: trajectory holds NaN or inf")
+            if not reach[row] <= MAX_ABS_COORDINATE_M:
+                raise PredictionShardError(f"{where}: |xy| reaches {reach[row]:.6g} m (the "
+                                           "trajectory or its frame origin), expected at most "
+                                           f"{MAX_ABS_COORDINATE_M:g} m")
             if not 0.0 <= values[row] <= 1.0:
                 raise PredictionShardError(f"{where}: confidence {values[row]} outside [0, 1]")
             xy[i, j], conf[i, j], mask[i, j] = traj[row], values[row], True

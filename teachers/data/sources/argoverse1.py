@@ -463,6 +463,13 @@ class Argoverse1Adapter(SourceAdapter):
         """Every scenario CSV, then the vector maps."""
         return [*self.csv_files(), *self.map_files().values()]
 
+    def input_paths(self) -> dict[str, Path]:
+        """The root directory and, where given, the map directory."""
+        paths = {"root": self.cfg.root}
+        if self.cfg.map_dir is not None:
+            paths["map directory"] = self.cfg.map_dir
+        return paths
+
     def input_fingerprints(self) -> dict[str, str]:
         """Relative path -> sha256 (CSVs under their root, maps under ``map/``)."""
         out = {p.relative_to(self.cfg.root).as_posix(): file_sha256(p) for p in self.csv_files()}

@@ -530,6 +530,10 @@ class Argoverse2Adapter(SourceAdapter):
         """Every scenario parquet and map JSON, sorted."""
         return [p for pair in self.scenario_files() for p in pair]
 
+    def input_paths(self) -> dict[str, Path]:
+        """The root directory."""
+        return {"root": self.cfg.root}
+
     def input_fingerprints(self) -> dict[str, str]:
         """Path relative to the root -> sha256 (names alone may repeat across splits)."""
         return {p.relative_to(self.cfg.root).as_posix(): file_sha256(p)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.scenario import MAX_ABS_COORDINATE_M, Scenario
 from teachers.data.formats.shards import ShardSetSpec, file_sha256, write_scenario_shards
 from teachers.errors import ConfigError, InvalidValueError
@@ -132,6 +133,14 @@ class SourceAdapter(abc.ABC):
     def scenarios(self) -> Iterator[Scenario]:
         """Yield scenarios in a deterministic order, raising named errors on bad input."""
 
+    def input_paths(self) -> dict[str, Path]:
+        """What each input is -> the file or directory given, for the output path check.
+
+        The default names every input file; adapters that read a directory name it instead,
+        so that an output inside it is refused too.
+        """
+        return {f"file {p.name}": p for p in self.input_files()}
+
     def input_fingerprints(self) -> dict[str, str]:
         """Input name -> sha256; a simulator overrides this with its seed and versions."""
         return {p.name: file_sha256(p) for p in self.input_files()}
@@ -153,7 +162,13 @@ def convert(adapter: SourceAdapter, out_dir: Path, shard_size: int = 1000,
 
     Returns:
         The manifest written.
+
+    Raises:
+        OutputPathError: ``out_dir`` is, lies inside or holds one of the adapter's inputs.
     """
+    refuse_overlap(out_dir, {f"{adapter.name} {name}": path
+                             for name, path in adapter.input_paths().items()},
+                   "output directory")
     spec = ShardSetSpec(kind="scenarios", config={"source": adapter.name, **adapter.config()},
                         inputs=adapter.input_fingerprints(), shard_size=shard_size)
     stream = track(adapter.scenarios(), f"{adapter.name} -> {out_dir}",

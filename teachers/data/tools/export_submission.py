@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from teachers.data.formats.av2_submission import AV2_PRED_STEPS, Av2Submission
+from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.predictions_arrow import read_prediction_shard
 from teachers.data.formats.shards import read_manifest, shard_paths
 from teachers.data.tools.export_targets import focal_tracks
@@ -33,12 +34,15 @@ def export_av2_submission(member_dir: Path, shards: Path, out: Path) -> int:
         The number of scenarios written.
 
     Raises:
+        OutputPathError: ``out`` is, or lies inside, ``member_dir`` or ``shards``.
         InputFormatError: Not a finished prediction set, or one holding no predictions.
         HorizonMismatchError: The member predicts another T than 60.
         UnknownScenarioError: A predicted scenario is not in ``shards``.
         ProbabilitySumError: Probabilities off 1 by more than the devkit allows (from
             :meth:`~teachers.data.formats.av2_submission.Av2Submission.to_parquet`).
     """
+    refuse_overlap(out, {"member set": member_dir, "scenario shard set": shards},
+                   "output file")
     manifest = read_manifest(member_dir) if member_dir.is_dir() else None
     if manifest is None or manifest.get("kind") != "predictions":
         raise InputFormatError(f"{member_dir}: not a finished prediction shard set (expected "

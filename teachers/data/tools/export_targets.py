@@ -28,11 +28,18 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from teachers.data.formats.paths import refuse_overlap
+from teachers.data.formats.scenario import MAX_ABS_COORDINATE_M
 from teachers.data.formats.shards import atomic_write_parquet, read_shard_table, shard_paths
-from teachers.data.formats.targets_arrow import FRAME_COLUMNS, read_targets_header
+from teachers.data.formats.targets_arrow import (
+    FRAME_COLUMNS,
+    read_targets_header,
+    target_reach_m,
+)
 from teachers.errors import (
     HorizonMismatchError,
     InputFormatError,
+    PredictionShardError,
     SchemaVersionError,
     UnknownScenarioError,
 )
@@ -83,6 +90,8 @@ def targets_world_table(targets: Path, tracks: dict[str, str] | None = None) -> 
         SchemaVersionError: A version 1 shard (no frames) or one of another version.
         HorizonMismatchError: Shards of different T.
         InputFormatError: A target row without a frame.
+        PredictionShardError: A trajectory holding NaN or inf, or reaching beyond 1e7 m (it or
+            its frame origin).
         UnknownScenarioError: A scenario ``tracks`` does not hold.
     """
     parts = []
@@ -117,6 +126,17 @@ def targets_world_table(targets: Path, tracks: dict[str, str] | None = None) -> 
                                    "in the world frame")
         local = pc.list_flatten(table.column("trajectory_xy")).to_numpy().astype(
             np.float64).reshape(-1, t, 2)
+        reach = target_reach_m(local, frame)
+        bad = ~(reach <= MAX_ABS_COORDINATE_M)
+        if bad.any():
+            row = int(np.argmax(bad))
+            target = int(table.column("target_index")[row].as_py())
+            where = f"{shard}: scenario {ids[row]} target {target}"
+            if not np.isfinite(local[row]).all():
+                raise PredictionShardError(f"{where}: trajectory holds NaN or inf")
+            raise PredictionShardError(f"{where}: |xy| reaches {reach[row]:.6g} m (the "
+                                       "trajectory or its frame origin), expected at most "
+                                       f"{MAX_ABS_COORDINATE_M:g} m")
         c, s = np.cos(frame[:, 2])[:, None], np.sin(frame[:, 2])[:, None]
         # source = R(rotation) @ xy + origin, row by row.
         columns["x"].append(c * local[..., 0] - s * local[..., 1] + frame[:, :1])
@@ -156,7 +176,11 @@ def export_targets(targets: Path, out: Path, shards: Path | None = None) -> int:
         targets: A target shard set (version 2) or one shard file.
         out: The file to write (atomically).
         shards: The scenario shard set, for the focal track ids (optional).
+
+    Raises:
+        OutputPathError: ``out`` is, or lies inside, ``targets`` or ``shards``.
     """
+    refuse_overlap(out, {"target set": targets, "scenario shard set": shards}, "output file")
     table = targets_world_table(targets, focal_tracks(shards) if shards is not None else None)
     atomic_write_parquet(out, table)
     return table.num_rows

@@ -34,7 +34,13 @@ scenarios'), :class:`~teachers.errors.ProbabilitySumError`,
 frame, a track that is not the focal one), :class:`~teachers.errors.MissingColumnError` and
 :class:`~teachers.errors.ColumnTypeError`. A scenario of the shards with no prediction is a
 :class:`~teachers.errors.PredictionShardError` unless ``allow_missing`` (the cluster stage then
-needs ``--allow-missing-members``).
+needs ``--allow-missing-members``); a file of no rows is an
+:class:`~teachers.errors.EmptyInputError`, ``allow_missing`` or not (a member of no scenario
+would be one that cluster refuses). Positions beyond
+:data:`~teachers.data.formats.scenario.MAX_ABS_COORDINATE_M` (1e7 m) are an
+:class:`~teachers.errors.InvalidValueError` naming the row, scenario and value. The member
+directory must lie outside the file and the scenario shard set
+(:class:`~teachers.errors.OutputPathError`).
 
 The member's manifest is keyed by the file's and the scenario shards' sha256 and the import
 settings, so a re-run is a no-op and another file is refused unless ``overwrite``; it records
@@ -58,6 +64,7 @@ from teachers.data.formats.av2_submission import (
     read_table,
     trajectory_rows,
 )
+from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.predictions import SCORE_SUM_ATOL, Predictions, first_unnormalised
 from teachers.data.formats.predictions_arrow import PREDICTIONS_VERSION, write_prediction_shard
 from teachers.data.formats.scenario import Scenario
@@ -73,6 +80,7 @@ from teachers.data.formats.shards import (
 )
 from teachers.data.view.features import to_frame
 from teachers.errors import (
+    EmptyInputError,
     HorizonMismatchError,
     InputFormatError,
     InvalidValueError,
@@ -305,11 +313,14 @@ def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Pat
 
     Raises:
         UnknownScenarioError, HorizonMismatchError, ProbabilitySumError, InvalidValueError,
-        MissingColumnError, ColumnTypeError, PredictionShardError, StaleShardsError: See the
-            module docstring.
+        MissingColumnError, ColumnTypeError, PredictionShardError, StaleShardsError,
+        EmptyInputError, OutputPathError: See the module docstring.
     """
     if not member_id or Path(member_id).name != member_id or member_id.startswith("."):
         raise InvalidValueError(f"member id {member_id!r}: expected a plain directory name")
+    member_dir = out_dir / member_id
+    refuse_overlap(member_dir, {"forecast file": path, "scenario shard set": shards},
+                   "member directory")
     order, frames, manifest = scenario_frames(shards)
     steps = {f.future_steps for f in frames.values()}
     if len(steps) > 1:
@@ -321,6 +332,10 @@ def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Pat
     else:
         forecasts = _group(read_plain_rows(path, future_steps), path)
     ids, k = forecasts.scenario_ids, forecasts.probs.shape[1]
+    if not ids:
+        # A member of no scenario and K=0 is one that cluster refuses: refuse it here.
+        raise EmptyInputError(f"{path}: the file holds no forecast rows, expected one row per "
+                              f"(scenario, mode) for the scenarios of {shards}")
     unknown = [sid for sid in ids if sid not in frames]
     if unknown:
         raise UnknownScenarioError(f"{path}: {len(unknown)} scenario id(s) not in {shards}, "
@@ -342,7 +357,7 @@ def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Pat
     if missing and not allow_missing:
         raise PredictionShardError(f"{path}: no forecast for {len(missing)} scenario(s) of "
                                    f"{shards}, e.g. {missing[:3]}; pass --allow-missing to "
-                                   "import the others (and cluster with "
+                                   f"import the {len(ids)} it forecasts (and cluster with "
                                    "--allow-missing-members)")
     rates = {frames[sid].sample_rate_hz for sid in ids}
     spec = ShardSetSpec(
@@ -352,7 +367,6 @@ def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Pat
         {"file": file_sha256(path),
          **{f"scenarios/{s['name']}": s["sha256"] for s in manifest["shards"]}},
         int(manifest["shard_size"]))
-    member_dir = out_dir / member_id
     writer = ShardSetWriter(member_dir, spec, overwrite)
     finished = writer.prepare()
     summary = ImportSummary(member_dir, member_id, len(ids), k, future_steps, len(missing),

@@ -328,6 +328,7 @@ class CommonRoadAdapter(SourceAdapter):
 
     Attributes:
         cfg: The import settings.
+        inputs: The files and directories given, as given.
         workers: Processes reading files in parallel (joblib); the output does not depend on it.
         stats: Counts of the import, filled while :meth:`scenarios` runs.
     """
@@ -351,6 +352,7 @@ class CommonRoadAdapter(SourceAdapter):
             raise ConfigError(f"commonroad import: workers={workers}, expected an int >= 1")
         self.cfg = config or CommonRoadConfig()
         self.workers = workers
+        self.inputs = [Path(p) for p in inputs]
         self.stats = ImportStats()
         self.all_files = discover_files(inputs)
         #: Components of files kept in one split (``grouping`` vehicles and a split chosen).
@@ -387,6 +389,10 @@ class CommonRoadAdapter(SourceAdapter):
     def input_files(self) -> list[Path]:
         """The files of the chosen split, sorted by name."""
         return list(self._files)
+
+    def input_paths(self) -> dict[str, Path]:
+        """The files and directories given."""
+        return {f"input {i + 1}": path for i, path in enumerate(self.inputs)}
 
     def config(self) -> dict[str, Any]:
         """Every setting that changes the output, including the group assignment."""

@@ -508,6 +508,10 @@ class SumoAdapter(SourceAdapter):
         """No input files: the simulator makes its data (a user's network is fingerprinted)."""
         return []
 
+    def input_paths(self) -> dict[str, Path]:
+        """A user's network file, where given."""
+        return {"network file": Path(self.cfg.net_file)} if self.cfg.net_file else {}
+
     def config(self) -> dict[str, Any]:
         """The :class:`SumoConfig` as a dict."""
         return self.cfg.to_dict()

@@ -125,18 +125,24 @@ def find_tfrecords(root: Path) -> list[Path]:
 
     Raises:
         InputFormatError: ``root`` does not exist.
-        EmptyInputError: A directory holds no ``*.tfrecord*`` file.
+        EmptyInputError: A directory holds no ``*.tfrecord*`` file, or a file is of 0 bytes.
     """
     if root.is_file():
-        return [root]
-    if not root.is_dir():
+        files = [root]
+    elif not root.is_dir():
         raise InputFormatError(f"{root}: no such file or directory, expected a WOMD scenario "
                                "TFRecord file or a directory of them")
-    files = sorted(p for p in root.rglob("*.tfrecord*") if p.is_file())
+    else:
+        files = sorted(p for p in root.rglob("*.tfrecord*") if p.is_file())
     if not files:
         raise EmptyInputError(f"{root}: no *.tfrecord* files found (searched recursively), "
                               "expected WOMD scenario TFRecords such as "
                               "training.tfrecord-00000-of-01000")
+    # Any other byte count frames a record or fails the framing checks with a named error.
+    empty = [p for p in files if p.stat().st_size == 0]
+    if empty:
+        raise EmptyInputError(f"{empty[0]}: 0 bytes, no record, expected WOMD Scenario "
+                              "records (a file cut short or never written?)")
     return files
 
 
@@ -200,6 +206,11 @@ def womd_lane_graph(proto: Any, where: str, stats: WomdStats | None = None) -> L
     kept, lines = [], []
     for feature in lanes:
         points = np.array([(p.x, p.y) for p in feature.lane.polyline], np.float64).reshape(-1, 2)
+        bad = ~np.isfinite(points).all(axis=1)
+        if bad.any():
+            # Checked before the geometry, which would fail on it without naming the lane.
+            raise InvalidValueError(f"{where}: lane {feature.id} has NaN or inf at polyline "
+                                    f"point {int(np.argmax(bad))}, expected finite metres")
         if len(points) == 0:
             stats.empty_lanes += 1
             logger.debug("%s: lane %d has no polyline point, dropped", where, feature.id)
@@ -313,6 +324,13 @@ def womd_tracks(proto: Any, where: str) -> WomdTracks:
 
 
 def _check_timestamps(timestamps_s: np.ndarray, where: str) -> None:
+    # A NaN step passes the spacing test below (a comparison with NaN is False): refuse it first.
+    bad = ~np.isfinite(timestamps_s)
+    if bad.any():
+        first = int(np.argmax(bad))
+        raise InvalidValueError(f"{where}: timestamps_seconds[{first}] is "
+                                f"{timestamps_s[first]}, expected finite seconds "
+                                f"{WOMD_TIME_STEP_S} s apart")
     steps = np.diff(timestamps_s)
     off = np.abs(steps - WOMD_TIME_STEP_S) > WOMD_TIME_STEP_TOLERANCE_S
     if off.any():
@@ -449,6 +467,10 @@ class WomdAdapter(SourceAdapter):
             self._files = find_tfrecords(self.cfg.root)
         return self._files
 
+    def input_paths(self) -> dict[str, Path]:
+        """The TFRecord file or directory given."""
+        return {"input": self.cfg.root}
+
     def input_fingerprints(self) -> dict[str, str]:
         """Path relative to the root (the file name for a file root) -> sha256."""
         root = self.cfg.root
@@ -463,6 +485,7 @@ class WomdAdapter(SourceAdapter):
         """Yield the scenarios of every record of every file, in file and record order.
 
         Raises:
+            EmptyInputError: A file of 0 bytes (see :func:`find_tfrecords`).
             InputFormatError: Any of its subclasses on the first bad record.
         """
         for path in self.input_files():
