@@ -44,6 +44,15 @@ class UnsupportedVersionError(InputFormatError):
     """An input declares a format version this package cannot read."""
 
 
+class ShardIntegrityError(InputFormatError):
+    """A shard is not the file its set's manifest records, or not a regular file in the set.
+
+    Other bytes or another size (a shard of another set swapped in, a truncated or altered
+    file), a symbolic link that resolves outside the set's folder, or a FIFO, device or
+    directory in a shard's place.
+    """
+
+
 class SchemaError(TeachersError):
     """A shard does not follow the documented Arrow schema (missing field, wrong type)."""
 

@@ -69,6 +69,7 @@ from teachers.data.formats.shards import (
     ShardSetWriter,
     file_sha256,
     read_manifest,
+    read_shard_table,
     shard_paths,
 )
 from teachers.data.formats.targets import TeacherTargets
@@ -378,7 +379,7 @@ def _member_modes(manifests: dict[str, dict[str, Any]]) -> dict[str, int | None]
 
 def _shard_counts(path: Path, num_targets: int) -> dict[str, Any]:
     """Row counts of a target shard written by an earlier run."""
-    ids = pq.read_table(path, columns=["scenario_id"]).column("scenario_id").to_numpy(
+    ids = read_shard_table(path, columns=["scenario_id"]).column("scenario_id").to_numpy(
         zero_copy_only=False)
     _, per_scenario = np.unique(ids, return_counts=True)
     return {"name": path.name, "num_rows": len(ids), "num_scenarios": len(per_scenario),

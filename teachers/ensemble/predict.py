@@ -37,7 +37,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 import torch
 
 from teachers.data.formats.predictions import Predictions
@@ -59,7 +58,6 @@ from teachers.errors import (
     CheckpointError,
     ConfigError,
     InputFormatError,
-    StaleShardsError,
     TeachersError,
 )
 from teachers.models.devices import check_amp, member_devices
@@ -181,7 +179,7 @@ def scenario_sample_rate_hz(shards: Path, manifest: dict[str, Any]) -> float | N
     """
     rates: set[float] = set()
     for entry in manifest["shards"]:
-        column = pq.read_table(shards / entry["name"], columns=["sample_rate_hz"]).column(0)
+        column = read_shard_table(shards / entry["name"], columns=["sample_rate_hz"]).column(0)
         rates.update(float(r) for r in pc.unique(column).to_pylist())
     return rates.pop() if len(rates) == 1 else None
 
@@ -190,16 +188,15 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
     """Write ``job.shard`` of every member in ``job.members``; returns seconds per member.
 
     Raises:
-        StaleShardsError: The scenario shard changed since its manifest.
+        ShardIntegrityError: The scenario shard changed since its manifest.
         CheckpointError: Unreadable checkpoint.
         TeachersError: Any other of the package's errors; a member's own names the member.
     """
     started = time.perf_counter()
     source = job.scenarios / job.shard
-    if file_sha256(source) != job.sha256:
-        raise StaleShardsError(f"{source}: content differs from the sha256 in "
-                               f"{job.scenarios / MANIFEST_NAME}; rebuild the scenario shard set")
-    scenarios = table_to_scenarios(read_shard_table(source), where=str(source))
+    # Verified against the sha256 the plan was keyed by, in the one read of the shard.
+    table = read_shard_table(source, sha256=job.sha256)
+    scenarios = table_to_scenarios(table, where=str(source))
     read_s = time.perf_counter() - started
     saved_threads = torch.get_num_threads()
     torch.set_num_threads(job.num_threads)

@@ -26,6 +26,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
+from teachers.data.formats.shards import file_size_and_sha256
 from tests.data import test_argoverse1 as av1
 from tests.data import test_argoverse2 as av2
 from tests.data.test_commonroad import _edit, tiny_scenario_xml
@@ -160,9 +161,10 @@ def rewrite_parquet(name: str, change: Callable[[pa.Table], pa.Table],
                     manifest_counts: bool = True) -> Callable[[Path], None]:
     """Rewrite one Parquet file of a directory through ``change``, keeping schema metadata.
 
-    With ``manifest_counts`` the directory's manifest is given the file's new row count, as a
-    writer with a content bug would write it (so the content check is what fails); without,
-    the manifest keeps the old count (a file altered after the set was written).
+    With ``manifest_counts`` the directory's manifest is given the file's new row count, size
+    and sha256, as a writer with a content bug would write it (so the content check is what
+    fails); without, the manifest keeps the old ones (a file altered after the set was
+    written).
     """
     def apply(root: Path) -> None:
         table = change(pq.read_table(root / name))
@@ -174,6 +176,7 @@ def rewrite_parquet(name: str, change: Callable[[pa.Table], pa.Table],
                 if entry.get("name") == name:
                     manifest["num_rows"] += table.num_rows - entry["num_rows"]
                     entry["num_rows"] = table.num_rows
+                    entry["size_bytes"], entry["sha256"] = file_size_and_sha256(root / name)
             manifest_path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return apply
 
@@ -297,6 +300,26 @@ def _touch_changed_shard(root: Path) -> None:
     pq.write_table(table, root / SHARD, compression="snappy")
 
 
+def _swap_in_other_shard(root: Path) -> None:
+    # Same schema, other scenarios: the next shard of the set under the first one's name. (A
+    # FIFO in a shard's place is in test_shard_integrity.py, under a watchdog: the runner here
+    # has no timeout.)
+    shutil.copyfile(root / "shard-00001.parquet", root / SHARD)
+
+
+def _strip_sizes(manifest: dict[str, Any]) -> None:
+    # As written before manifests recorded sizes: the row count is checked before the sha256.
+    for entry in manifest["shards"]:
+        entry.pop("size_bytes", None)
+
+
+def _then(*changes: Callable[[Path], None]) -> Callable[[Path], None]:
+    def apply(root: Path) -> None:
+        for change in changes:
+            change(root)
+    return apply
+
+
 def _duplicate_listed_shard(root: Path) -> None:
     manifest = json.loads((root / "manifest.json").read_text())
     manifest["shards"][1] = dict(manifest["shards"][0])
@@ -360,7 +383,11 @@ CASES = [
          "DanglingReferenceError", (av1.MAP, "lane 1003", "5555")),
     # --- scenario shard sets
     Case("shard-truncated", scenario_case(lambda r: truncate_file(0.5)(r / SHARD)),
-         "InputFormatError", (f"{{tmp}}/sim/{SHARD}", "Parquet")),
+         "ShardIntegrityError", (f"{{tmp}}/sim/{SHARD}", "bytes", "sha256")),
+    Case("shard-swapped-for-another", scenario_case(_swap_in_other_shard),
+         "ShardIntegrityError", (f"{{tmp}}/sim/{SHARD}", "sha256", "replaced")),
+    Case("shard-swapped-for-another-train", scenario_case(_swap_in_other_shard, "train"),
+         "ShardIntegrityError", (f"{{tmp}}/sim/{SHARD}", "sha256", "replaced")),
     Case("shard-schema-version", scenario_case(edit_manifest(
         lambda m: m.__setitem__("schema_version", 999))),
          "SchemaVersionError", (f"{{tmp}}/sim/{MANIFEST}", "999")),
@@ -378,7 +405,7 @@ CASES = [
     Case("shard-set-unfinished", scenario_case(_remove_manifest_keep_partial),
          "InputFormatError", ("{tmp}/sim", "unfinished")),
     Case("shard-changed-after-manifest", scenario_case(_touch_changed_shard, "predict"),
-         "StaleShardsError", (f"{{tmp}}/sim/{SHARD}", "sha256")),
+         "ShardIntegrityError", (f"{{tmp}}/sim/{SHARD}", "sha256")),
     Case("shard-duplicate-scenarios", scenario_case(_duplicate_listed_shard),
          "DuplicateIdError", (f"{{tmp}}/sim/{SHARD}", "scenario id", "unique")),
     # --- prediction shards (cluster)
@@ -389,8 +416,12 @@ CASES = [
     Case("pred-missing-scenario", pred_case(rewrite_parquet(SHARD, _drop_scenario)),
          "PredictionShardError", (f"member {MEMBER}", "scenario")),
     Case("pred-rows-differ-from-manifest", pred_case(rewrite_parquet(
-        SHARD, _drop_scenario, manifest_counts=False)), "InputFormatError",
-         (f"{{tmp}}/pred/{MEMBER}/{SHARD}", "says 96")),
+        SHARD, _drop_scenario, manifest_counts=False)), "ShardIntegrityError",
+         (f"{{tmp}}/pred/{MEMBER}/{SHARD}", "bytes", "sha256")),
+    Case("pred-rows-differ-from-manifest-without-sizes", pred_case(_then(
+        edit_manifest(_strip_sizes), rewrite_parquet(SHARD, _drop_scenario,
+                                                     manifest_counts=False))),
+         "InputFormatError", (f"{{tmp}}/pred/{MEMBER}/{SHARD}", "says 96")),
     Case("pred-nan-trajectory", pred_case(rewrite_parquet(SHARD, traj_with_nan)),
          "PredictionShardError", (f"{{tmp}}/pred/{MEMBER}/{SHARD}", "NaN")),
     Case("pred-duplicate-rows", pred_case(rewrite_parquet(SHARD, _duplicate_rows)),
@@ -405,7 +436,9 @@ CASES = [
         SHARD, lambda t: t.drop_columns(["score"]))),
          "SchemaError", (f"{{tmp}}/pred/{MEMBER}/{SHARD}", "'score'")),
     Case("pred-truncated", pred_case(lambda r: truncate_file(0.5)(r / SHARD)),
-         "InputFormatError", (f"{{tmp}}/pred/{MEMBER}/{SHARD}", "Parquet")),
+         "ShardIntegrityError", (f"{{tmp}}/pred/{MEMBER}/{SHARD}", "bytes", "sha256")),
+    Case("pred-swapped-for-another", pred_case(_swap_in_other_shard),
+         "ShardIntegrityError", (f"{{tmp}}/pred/{MEMBER}/{SHARD}", "sha256")),
     # --- teacher-target shards (train --targets)
     Case("targets-nan", targets_case(rewrite_parquet(SHARD, traj_with_nan)),
          "PredictionShardError", (f"{{tmp}}/targets/{SHARD}", "NaN")),

@@ -20,6 +20,21 @@ not the ``0600`` of a bare temporary file, so a shared data directory stays read
 set starts. A manifest is checked when read: a ``shards`` list of plain file names inside the
 set (no ``..``, no separators) with integer row counts; :func:`shard_paths` also checks each
 shard's row count against its Parquet footer.
+
+Shards are checked against the manifest when read. The manifest records each shard's
+``size_bytes`` and ``sha256``; before anything opens a listed shard, it must resolve inside the
+set's folder (a symbolic link out of the set is refused), be a regular file (a FIFO or device
+is refused, so a read cannot block on one) and have the recorded size (:func:`shard_paths` does
+this for every shard before it reads their footers). :func:`read_shard_table`, which every
+reader of rows uses (scenarios, predictions, targets), reads the file's bytes once and parses
+the table from those bytes while a second thread hashes them, so verification costs no second
+read and overlaps the parse (``bench/bench_shard_verify.py`` measures it). A difference raises
+:class:`ShardIntegrityError` naming the shard and both sizes and digests. Sets written before
+sizes were recorded are checked by their sha256 alone; a hand-written manifest that records
+neither (``num_rows`` only) gets the checks above but no digest check. A shard file read on
+its own is checked against the manifest beside it where that lists it. Footer-only reads (a
+schema, the key-value metadata) are not hashed: they follow :func:`shard_paths`' checks and
+precede a verified read of the rows.
 """
 
 from __future__ import annotations
@@ -28,7 +43,9 @@ import hashlib
 import json
 import logging
 import os
+import stat
 import tempfile
+import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,12 +66,16 @@ from teachers.errors import (
     InputFormatError,
     OutputPathError,
     SchemaVersionError,
+    ShardIntegrityError,
     StaleShardsError,
 )
 
 MANIFEST_NAME = "manifest.json"
 PARTIAL_NAME = "manifest.partial.json"
 SHARD_PATTERN = "shard-{:05d}.parquet"
+#: Bytes read (and hashed) at a time.
+READ_BLOCK = 1 << 20
+_SHA256_HEX = frozenset("0123456789abcdef")
 
 log = logging.getLogger(__name__)
 
@@ -144,11 +165,18 @@ def atomic_write_parquet(path: Path, table: pa.Table, **kwargs: Any) -> None:
 
 def file_sha256(path: Path) -> str:
     """Hex sha256 of a file's bytes."""
+    return file_size_and_sha256(path)[1]
+
+
+def file_size_and_sha256(path: Path) -> tuple[int, str]:
+    """A file's size in bytes and hex sha256, in one pass."""
     digest = hashlib.sha256()
+    size = 0
     with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
+        for block in iter(lambda: handle.read(READ_BLOCK), b""):
             digest.update(block)
-    return digest.hexdigest()
+            size += len(block)
+    return size, digest.hexdigest()
 
 
 def naming_file(path: str | Path) -> Path | None:
@@ -264,6 +292,16 @@ def check_manifest(manifest: dict[str, Any], path: Path) -> None:
         if isinstance(rows, bool) or not isinstance(rows, int) or rows < 0:
             raise InputFormatError(f"{path}: shards[{i}] ({name}) has num_rows={rows!r}, "
                                    "expected an integer >= 0")
+        size = entry.get("size_bytes")
+        if size is not None and (isinstance(size, bool) or not isinstance(size, int) or
+                                 size < 0):
+            raise InputFormatError(f"{path}: shards[{i}] ({name}) has size_bytes={size!r}, "
+                                   "expected an integer >= 0")
+        sha = entry.get("sha256")
+        if sha is not None and (not isinstance(sha, str) or len(sha) != 64 or
+                                not set(sha) <= _SHA256_HEX):
+            raise InputFormatError(f"{path}: shards[{i}] ({name}) has sha256={sha!r}, "
+                                   "expected 64 lower-case hex digits")
 
 
 def prepare_output(out_dir: Path, spec: ShardSetSpec, overwrite: bool) -> bool:
@@ -366,11 +404,14 @@ class ShardSetWriter:
         """Write the manifest and end the write.
 
         Args:
-            entries: One per shard, with ``name`` and ``num_rows`` (its sha256 is added).
+            entries: One per shard, with ``name`` and ``num_rows`` (its ``size_bytes`` and
+                ``sha256`` are added).
             fields: Set-level fields added beside the header.
         """
-        shards = [{**entry, "sha256": file_sha256(self.path(entry["name"]))}
-                  for entry in entries]
+        shards = []
+        for entry in entries:
+            size, sha = file_size_and_sha256(self.path(entry["name"]))
+            shards.append({**entry, "size_bytes": size, "sha256": sha})
         manifest = {**self.spec.header(), **fields, "shards": shards,
                     "num_rows": sum(int(entry["num_rows"]) for entry in shards)}
         atomic_write_json(self.out_dir / MANIFEST_NAME, manifest)
@@ -378,17 +419,24 @@ class ShardSetWriter:
         return manifest
 
     def verify(self, manifest: dict[str, Any]) -> bool:
-        """Whether every shard ``manifest`` lists is there with its sha256.
+        """Whether every shard ``manifest`` lists is there with its size and sha256.
 
-        Shards whose sha256 differs are deleted, to be written again.
+        Shards that differ, links out of the set and non-regular files in a shard's place are
+        deleted (a link, not its target), to be written again.
         """
         ok = True
         for entry in manifest.get("shards", []):
             path = self.path(entry["name"])
-            if not path.exists():
+            if not os.path.lexists(path):
                 ok = False
-            elif file_sha256(path) != entry.get("sha256"):
-                log.warning("%s: sha256 differs from %s; rebuilding it", path, MANIFEST_NAME)
+                continue
+            try:
+                record = _record(path, self.out_dir / MANIFEST_NAME, entry)
+                check_shard_file(record)
+                if file_sha256(path) != entry.get("sha256"):
+                    raise ShardIntegrityError(f"{path}: sha256 differs from {MANIFEST_NAME}")
+            except InputFormatError as err:  # ShardIntegrityError, or a dangling link
+                log.warning("%s; rebuilding it", err)
                 path.unlink()
                 ok = False
         return ok
@@ -483,12 +531,17 @@ def write_scenario_shards(
 def shard_paths(path: Path) -> list[Path]:
     """The shard files of a shard set directory (from its manifest) or a single shard file.
 
+    Every listed shard is checked before its footer is read (:func:`check_shard_file`).
+
     Raises:
         InputFormatError: The path is missing, empty or its set is unfinished.
+        ShardIntegrityError: A shard is a link out of the set, not a regular file (a FIFO:
+            refused, not opened) or not of the size its manifest records.
     """
     if path.is_file():
         return [path]
     if not path.is_dir():
+        _refuse_irregular_if_there(path)
         raise InputFormatError(f"{path}: no such shard file or directory")
     manifest = read_manifest(path)
     if manifest is None:
@@ -501,8 +554,8 @@ def shard_paths(path: Path) -> list[Path]:
                                  f"{SCHEMA_VERSION}")
     paths = [path / s["name"] for s in manifest["shards"]]
     for p, entry in zip(paths, manifest["shards"], strict=True):
-        if not p.exists():
-            raise InputFormatError(f"{p}: listed in {path / MANIFEST_NAME} but missing")
+        # Before anything opens it: inside the set, a regular file, of the recorded size.
+        check_shard_file(_record(p, path / MANIFEST_NAME, entry))
         try:
             rows = pq.read_metadata(p).num_rows
         except (pa.ArrowInvalid, OSError) as err:
@@ -514,10 +567,218 @@ def shard_paths(path: Path) -> list[Path]:
     return paths
 
 
-def read_shard_table(path: Path) -> pa.Table:
-    """Read one shard file, naming the file in any error."""
+@dataclass(frozen=True)
+class ShardRecord:
+    """What a finished manifest records of one of its shards, to check the file against.
+
+    Attributes:
+        path: The shard file (the set's folder / its name).
+        manifest: The manifest that lists it.
+        num_rows: Rows recorded.
+        size_bytes: Bytes recorded; None in sets written before sizes were recorded.
+        sha256: Hex digest recorded; None where a hand-written manifest records none.
+    """
+
+    path: Path
+    manifest: Path
+    num_rows: int
+    size_bytes: int | None
+    sha256: str | None
+
+
+def _record(path: Path, manifest: Path, entry: dict[str, Any]) -> ShardRecord:
+    return ShardRecord(path, manifest, int(entry["num_rows"]), entry.get("size_bytes"),
+                       entry.get("sha256"))
+
+
+def shard_record(path: Path) -> ShardRecord | None:
+    """What the manifest beside shard file ``path`` records of it (None: no manifest lists it).
+
+    Raises:
+        InputFormatError: The manifest beside it is malformed (see :func:`check_manifest`).
+    """
+    manifest_path = path.parent / MANIFEST_NAME
     try:
-        return pq.read_table(path)
+        if not stat.S_ISREG(os.stat(manifest_path).st_mode):
+            return None
+    except OSError:
+        return None
+    manifest = _read_json_file(manifest_path)
+    check_manifest(manifest, manifest_path)
+    for entry in manifest["shards"]:
+        if entry["name"] == path.name:
+            return _record(path, manifest_path, entry)
+    return None
+
+
+def _file_kind(mode: int) -> str:
+    kinds = [(stat.S_ISDIR, "directory"), (stat.S_ISFIFO, "FIFO (named pipe)"),
+             (stat.S_ISCHR, "character device"), (stat.S_ISBLK, "block device"),
+             (stat.S_ISSOCK, "socket")]
+    return next((name for test, name in kinds if test(mode)), "special file")
+
+
+def _refuse_irregular(path: Path, mode: int) -> None:
+    if not stat.S_ISREG(mode):
+        raise ShardIntegrityError(f"{path}: is a {_file_kind(mode)}, expected a regular "
+                                  "Parquet file; refused without opening it")
+
+
+def _refuse_irregular_if_there(path: Path) -> None:
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return  # the reader names a missing or unreadable file
+    _refuse_irregular(path, mode)
+
+
+def _mismatch(record: ShardRecord, size: int, sha256: str, expected_sha256: str | None
+              ) -> ShardIntegrityError:
+    recorded = f"{record.size_bytes} bytes, " if record.size_bytes is not None else ""
+    return ShardIntegrityError(
+        f"{record.path}: {size} bytes, sha256 {sha256}; {record.manifest} records "
+        f"{recorded}sha256 {expected_sha256}: the shard was replaced or altered after the set "
+        "was written (a shard of another set?); re-run the stage that wrote the set with "
+        "--overwrite")
+
+
+def check_shard_file(record: ShardRecord) -> None:
+    """The checks made before any open of a listed shard (see the module docstring).
+
+    The shard must resolve inside its set's folder, be a regular file and, where the manifest
+    records a size, have it. A size that differs is reported with both digests (the file is
+    hashed for the message).
+
+    Raises:
+        InputFormatError: The shard is missing.
+        ShardIntegrityError: A link out of the set, not a regular file, or another size.
+    """
+    path = record.path
+    set_dir = path.parent.resolve()
+    real = path.resolve()
+    if not real.is_relative_to(set_dir):
+        raise ShardIntegrityError(f"{path}: resolves to {real}, outside its shard set "
+                                  f"{set_dir}; expected the file {record.manifest} lists "
+                                  "inside the set")
+    try:
+        info = os.stat(path)
+    except FileNotFoundError as err:
+        raise InputFormatError(f"{path}: listed in {record.manifest} but missing") from err
+    except OSError as err:
+        raise InputFormatError(f"{path}: cannot stat the shard ({err.strerror or err})"
+                               ) from err
+    _refuse_irregular(path, info.st_mode)
+    if record.size_bytes is not None and info.st_size != record.size_bytes:
+        raise _mismatch(record, *file_size_and_sha256(path), record.sha256)
+
+
+def _read_all(handle: Any, size: int) -> bytearray:
+    """All of an open file's bytes (``size`` expected; a file that shrank or grew: as is)."""
+    data = bytearray(size)
+    got = 0
+    with memoryview(data) as view:
+        while got < size:
+            n = handle.readinto(view[got:got + READ_BLOCK])
+            if not n:
+                break
+            got += n
+    del data[got:]
+    for block in iter(lambda: handle.read(READ_BLOCK), b""):  # grew after fstat
+        data += block
+    return data
+
+
+def read_listed_bytes(record: ShardRecord) -> bytearray:
+    """A listed shard's bytes, read once, after :func:`check_shard_file`'s checks.
+
+    Raises:
+        InputFormatError: The shard is missing or cannot be opened.
+        ShardIntegrityError: See :func:`check_shard_file`.
+    """
+    check_shard_file(record)
+    # O_NONBLOCK: a FIFO swapped in after the check cannot block the open either.
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(record.path, flags)
+    except OSError as err:
+        raise InputFormatError(f"{record.path}: cannot open the shard "
+                               f"({err.strerror or err})") from err
+    with open(fd, "rb", buffering=0) as handle:
+        info = os.fstat(fd)
+        _refuse_irregular(record.path, info.st_mode)
+        return _read_all(handle, info.st_size)
+
+
+class _Sha256Thread(threading.Thread):
+    """Hashes a buffer on its own thread (hashlib releases the GIL) while pyarrow parses it."""
+
+    def __init__(self, data: bytearray) -> None:
+        super().__init__(name="shard-sha256", daemon=True)
+        self.data = data
+        self.hexdigest = ""
+
+    def run(self) -> None:
+        self.hexdigest = hashlib.sha256(self.data).hexdigest()
+
+
+def _parse_verified(record: ShardRecord, data: bytearray, columns: list[str] | None,
+                    expected_sha256: str | None) -> pa.Table:
+    """The table in ``data``, once its size and sha256 are found to be the recorded ones.
+
+    The digest is computed while the bytes are parsed; a mismatch is raised in place of the
+    table or of any error the parse raised (the bytes are not the shard's, what they hold
+    does not matter).
+    """
+    hasher = _Sha256Thread(data)
+    hasher.start()
+    try:
+        table = pq.read_table(pa.BufferReader(pa.py_buffer(data)), columns=columns)
+    except Exception as err:
+        hasher.join()
+        _check_digest(record, len(data), hasher.hexdigest, expected_sha256, err)
+        raise
+    hasher.join()
+    _check_digest(record, len(data), hasher.hexdigest, expected_sha256)
+    return table
+
+
+def _check_digest(record: ShardRecord, size: int, actual: str, expected: str | None,
+                  cause: BaseException | None = None) -> None:
+    if (record.size_bytes is not None and size != record.size_bytes) or \
+            (expected is not None and actual != expected):
+        raise _mismatch(record, size, actual, expected) from cause
+
+
+def read_shard_table(path: Path, columns: list[str] | None = None,
+                     sha256: str | None = None) -> pa.Table:
+    """Read one shard file (all columns or ``columns``), naming the file in any error.
+
+    A shard its set's manifest lists is verified as it is read (see the module docstring):
+    its bytes are read once and hashed on a second thread while pyarrow parses the same
+    bytes. A file no manifest lists is read as it is.
+
+    Args:
+        path: The shard file.
+        columns: The columns to decode (the whole file is still read and hashed).
+        sha256: The digest the bytes must have, where the caller holds it from a manifest it
+            read earlier (default: what the manifest beside the file records now).
+
+    Raises:
+        ShardIntegrityError: The file is not what the manifest records.
+        InputFormatError: Not a readable Parquet file.
+    """
+    record = shard_record(path)
+    if record is None and sha256 is not None:
+        record = ShardRecord(path, path.parent / MANIFEST_NAME, 0, None, sha256)
+    try:
+        if record is None:
+            _refuse_irregular_if_there(path)
+            return pq.read_table(path, columns=columns)
+        if record.size_bytes is None and record.sha256 is None and sha256 is None:
+            check_shard_file(record)  # nothing recorded to verify the bytes against
+            return pq.read_table(path, columns=columns)
+        return _parse_verified(record, read_listed_bytes(record), columns,
+                               sha256 or record.sha256)
     except (pa.ArrowInvalid, OSError) as err:
         raise InputFormatError(f"{path}: not a readable Parquet file ({err})") from err
 

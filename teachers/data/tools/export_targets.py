@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from teachers.data.formats.shards import atomic_write_parquet, read_shard_table, shard_paths
 from teachers.data.formats.targets_arrow import FRAME_COLUMNS, read_targets_header
@@ -63,8 +62,8 @@ def focal_tracks(shards: Path) -> dict[str, str]:
     out: dict[str, str] = {}
     for path in shard_paths(shards):
         try:
-            table = pq.read_table(path, columns=["scenario_id", "focal_track_id"])
-        except (pa.ArrowInvalid, OSError, KeyError) as err:
+            table = read_shard_table(path, columns=["scenario_id", "focal_track_id"])
+        except (pa.ArrowInvalid, KeyError) as err:
             raise InputFormatError(f"{path}: not a scenario shard ({err})") from err
         out.update(zip(table.column("scenario_id").to_pylist(),
                        table.column("focal_track_id").to_pylist(), strict=True))
