@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from teachers.data.formats.shards import atomic_write_bytes
-from teachers.errors import CheckpointError
+from teachers.errors import CheckpointError, ConfigError
 from teachers.models.misc import MISCModel
 from teachers.train.config import TrainConfig, train_config_from_dict
 
@@ -65,6 +65,30 @@ def legacy_config(values: dict[str, Any]) -> dict[str, Any]:
     return {**values, "model": model}
 
 
+def check_weights_fit(path: Path, cfg: TrainConfig, weights: dict[str, Any]) -> None:
+    """Refuse weights that do not fit the model of ``cfg``, before that model is built.
+
+    The model is laid out on torch's ``meta`` device (shapes only, nothing allocated), so a
+    config asking for a model of 160 GB is refused by its shapes instead of exhausting memory.
+
+    Raises:
+        CheckpointError: A missing, unexpected or differently shaped tensor, naming it.
+    """
+    with torch.device("meta"):
+        expected = {k: tuple(v.shape) for k, v in MISCModel(cfg.model).state_dict().items()}
+    got = {k: tuple(v.shape) for k, v in weights.items() if isinstance(v, torch.Tensor)}
+    missing = sorted(set(expected) - set(got))
+    unexpected = sorted(set(got) - set(expected))
+    wrong = sorted(k for k in set(expected) & set(got) if expected[k] != got[k])
+    if missing or unexpected or wrong:
+        first = wrong[0] if wrong else None
+        detail = (f"{first}: {got[first]} in the file, {expected[first]} for the config"
+                  if first else f"missing {missing[:3]}, unexpected {unexpected[:3]}")
+        raise CheckpointError(f"{path}: weights do not fit the model of its config "
+                              f"({len(missing)} missing, {len(unexpected)} unexpected, "
+                              f"{len(wrong)} of another shape; e.g. {detail})")
+
+
 def model_from_checkpoint(path: Path, device: torch.device | str = "cpu",
                           ) -> tuple[MISCModel, TrainConfig]:
     """Rebuild the model and its training config from a checkpoint.
@@ -74,7 +98,15 @@ def model_from_checkpoint(path: Path, device: torch.device | str = "cpu",
             not fit the model of its config.
     """
     state = load_checkpoint(path)
-    cfg = train_config_from_dict(legacy_config(state["config"]))
+    if not isinstance(state.get("config"), dict) or not isinstance(state.get("model"), dict):
+        raise CheckpointError(f"{path}: expected a mapping 'config' and a mapping 'model' of "
+                              f"weights, got {type(state.get('config')).__name__} and "
+                              f"{type(state.get('model')).__name__}")
+    try:
+        cfg = train_config_from_dict(legacy_config(state["config"]))
+    except ConfigError as err:
+        raise CheckpointError(f"{path}: its config is not a training config ({err})") from err
+    check_weights_fit(path, cfg, state["model"])
     model = MISCModel(cfg.model)
     try:
         model.load_state_dict(state["model"])

@@ -441,6 +441,9 @@ BAD_FILES = [
      ("obstacle 10", "state 2", "'three'")),
     ("missing-initial-velocity", _edit(r"(<initialState>.*?)<velocity>.*?</velocity>", r"\1"),
      MissingElementError, ("obstacle 10", "<initialState>", "<velocity>")),
+    ("time-far-future", _edit(r"<time><exact>74</exact></time>",
+                              "<time><exact>999999999999</exact></time>"),
+     InvalidValueError, ("obstacle 10", "999999999999", "cells")),
     ("missing-state-time", _edit(r"(<state>.*?)<time><exact>5</exact></time>", r"\1"),
      InputFormatError, ("obstacle 10", "<time>")),
     ("empty-trajectory", _only("<obstacle id=\"10\"><role>dynamic</role><type>car</type>"

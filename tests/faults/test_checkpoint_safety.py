@@ -63,3 +63,59 @@ def test_plain_checkpoints_still_round_trip(tmp_path: Path) -> None:
     back = load_checkpoint(tmp_path / "ok.pt")
     assert back["history"] == state["history"] and back["config"] == state["config"]
     assert torch.equal(back["model"]["w"], state["model"]["w"])
+
+
+def _real_state() -> dict:
+    """A checkpoint state of a tiny real model (its config and its weights)."""
+    from teachers.models.misc import MISCModel
+    from teachers.train.config import train_config_from_dict
+
+    cfg = train_config_from_dict({"model": {"hidden_dim": 8, "num_heads": 2}})
+    return {"config": cfg.to_dict(), "model": MISCModel(cfg.model).state_dict()}
+
+
+def _with(change: str) -> dict:
+    state = _real_state()
+    if change == "config-string":
+        state["config"] = "hidden_dim=8"
+    elif change == "config-list":
+        state["config"] = [1, 2]
+    elif change == "model-int":
+        state["model"] = 3
+    elif change == "huge-hidden-dim":  # asks for a 160 GB model: refused by shapes alone
+        state["config"]["model"]["hidden_dim"] = 200_000
+    elif change == "unknown-config-key":
+        state["config"]["model"]["wings"] = 2
+    elif change == "missing-weight":
+        state["model"].pop(next(iter(state["model"])))
+    return state
+
+
+@pytest.mark.parametrize(("change", "fragments"), [
+    ("config-string", ("mapping 'config'", "str")),
+    ("config-list", ("mapping 'config'", "list")),
+    ("model-int", ("mapping 'model'", "int")),
+    ("huge-hidden-dim", ("weights do not fit", "of another shape", "200000")),
+    ("unknown-config-key", ("not a training config", "wings")),
+    ("missing-weight", ("weights do not fit", "1 missing")),
+], ids=lambda v: v if isinstance(v, str) else "")
+def test_bad_checkpoint_contents_are_one_named_error(tmp_path: Path, change: str,
+                                                     fragments: tuple[str, ...]) -> None:
+    from teachers.errors import CheckpointError
+    from teachers.train.checkpoint import model_from_checkpoint
+
+    path = tmp_path / "bad.pt"
+    save_checkpoint(path, _with(change))
+    with pytest.raises(CheckpointError) as info:
+        model_from_checkpoint(path)
+    message = str(info.value)
+    assert str(path) in message
+    for fragment in fragments:
+        assert fragment in message, (fragment, message)
+    model, _ = model_from_checkpoint(_saved(tmp_path / "ok.pt", _real_state()))
+    assert sum(p.numel() for p in model.parameters()) > 0
+
+
+def _saved(path: Path, state: dict) -> Path:
+    save_checkpoint(path, state)
+    return path

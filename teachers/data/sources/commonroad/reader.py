@@ -89,6 +89,9 @@ _OBSTACLE_TAGS = {"2018b": ("obstacle",),
                   "2020a": ("dynamicObstacle", "staticObstacle", "environmentObstacle",
                             "phantomObstacle")}
 _STATE_TAGS_REQUIRED = ("time", "position", "orientation", "velocity")
+#: Largest obstacles x time steps grid a file may make (50 M cells, about 2 GB of arrays):
+#: checked before anything is allocated, so a stray ``<time>`` cannot exhaust memory.
+MAX_GRID_CELLS = 50_000_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -569,6 +572,13 @@ def read_commonroad_file(path: Path, time_step_s: float = 0.0,
     tracks = [_track(obstacle, path) for obstacle in obstacles]
     first = min(int(t.steps[0]) for t in tracks)
     num_steps = max(int(t.steps[-1]) for t in tracks) - first + 1
+    if num_steps * len(tracks) > MAX_GRID_CELLS:
+        last = max(tracks, key=lambda t: int(t.steps[-1]))
+        late = obstacles[tracks.index(last)].obstacle_id
+        raise InvalidValueError(
+            f"{path}: time steps {first} .. {int(last.steps[-1])} (obstacle {late}) over "
+            f"{len(tracks)} obstacles make a {len(tracks)} x {num_steps} grid, expected at most "
+            f"{MAX_GRID_CELLS:,} cells (a recording of hours at most; is a <time> wrong?)")
     rows = {
         "xy": (np.concatenate([t.xy_m for t in tracks]), np.float64),
         "heading": (np.concatenate([t.heading_rad for t in tracks]), np.float64),
