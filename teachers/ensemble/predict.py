@@ -51,6 +51,7 @@ from teachers.data.formats.shards import (
     read_manifest,
     read_shard_table,
     shard_paths,
+    shard_size_of,
 )
 from teachers.data.view.dataset import FeatureStore, build_feature_store
 from teachers.data.view.features import FeatureConfig
@@ -155,7 +156,8 @@ def prediction_spec(member_id: str, checkpoint_sha256: str, scenario_manifest: d
         config["batched"] = True
     if amp:
         config["amp"] = True
-    return ShardSetSpec("predictions", config, inputs, int(scenario_manifest["shard_size"]))
+    return ShardSetSpec("predictions", config, inputs,
+                        shard_size_of(scenario_manifest, "the scenario shard set"))
 
 
 def scenario_manifest(shards: Path) -> dict[str, Any]:

@@ -158,3 +158,27 @@ def test_resume_with_another_spelling_records_one_source_file(tmp_path: Path,
     (out / MANIFEST_NAME).rename(out / PARTIAL_NAME)
     convert(CommonRoadAdapter([relative]), out, shard_size=50)
     assert {sc.source_file for sc in iter_scenarios(out)} == {str(absolute)}
+
+
+@pytest.mark.parametrize(("manifest_text", "fragment"), [
+    ("[" * 200_000 + "]" * 200_000, "nests too deeply"),
+    ('{"shards": [], "shard_size": NaN}', "shard_size=nan"),
+    ('{"shards": [], "shard_size": 0}', "shard_size=0"),
+    ('{"shards": [], "shard_size": "1000"}', "shard_size='1000'"),
+], ids=["nested-200k-deep", "shard-size-nan", "shard-size-zero", "shard-size-string"])
+def test_malformed_manifests_are_one_named_error(tmp_path: Path, manifest_text: str,
+                                                 fragment: str) -> None:
+    (tmp_path / "set").mkdir()
+    (tmp_path / "set" / MANIFEST_NAME).write_text(manifest_text)
+    with pytest.raises(InputFormatError) as info:
+        read_manifest(tmp_path / "set")
+    assert str(tmp_path / "set" / MANIFEST_NAME) in str(info.value)
+    assert fragment in str(info.value), str(info.value)
+
+
+def test_a_manifest_without_shard_size_is_named_where_it_is_needed() -> None:
+    from teachers.data.formats.shards import shard_size_of
+
+    with pytest.raises(InputFormatError, match="scenario set: manifest has shard_size=None"):
+        shard_size_of({"shards": []}, "scenario set")
+    assert shard_size_of({"shard_size": 7}, "x") == 7

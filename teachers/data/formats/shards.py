@@ -266,10 +266,26 @@ def _read_json_file(path: Path) -> dict[str, Any]:
                                "write? re-run the stage with --overwrite") from err
     except UnicodeDecodeError as err:
         raise InputFormatError(f"{path}: manifest is not UTF-8 text ({err})") from err
+    except RecursionError as err:
+        raise InputFormatError(f"{path}: manifest nests too deeply to be a manifest (a "
+                               "shard set's manifest is a few levels deep)") from err
     if not isinstance(data, dict):
         raise InputFormatError(f"{path}: manifest is a JSON {type(data).__name__}, expected "
                                "an object")
     return data
+
+
+def shard_size_of(manifest: dict[str, Any], where: str) -> int:
+    """The ``shard_size`` a finished manifest records (scenarios per shard).
+
+    Raises:
+        InputFormatError: Missing or not an integer >= 1, naming ``where``.
+    """
+    size = manifest.get("shard_size")
+    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+        raise InputFormatError(f"{where}: manifest has shard_size={size!r}, expected an "
+                               "integer >= 1 (scenarios per shard); written by hand?")
+    return size
 
 
 def check_manifest(manifest: dict[str, Any], path: Path) -> None:
@@ -278,6 +294,10 @@ def check_manifest(manifest: dict[str, Any], path: Path) -> None:
     Raises:
         InputFormatError: Naming the manifest and the offending entry.
     """
+    size = manifest.get("shard_size")
+    if size is not None and (isinstance(size, bool) or not isinstance(size, int) or size < 1):
+        raise InputFormatError(f"{path}: manifest has shard_size={size!r}, expected an integer "
+                               ">= 1 (scenarios per shard)")
     shards = manifest.get("shards")
     if not isinstance(shards, list):
         raise InputFormatError(f"{path}: manifest has no 'shards' list (got "

@@ -77,6 +77,7 @@ from teachers.data.formats.shards import (
     read_manifest,
     read_shard_table,
     shard_paths,
+    shard_size_of,
 )
 from teachers.data.view.features import to_frame
 from teachers.errors import (
@@ -366,7 +367,7 @@ def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Pat
          "allow_missing": allow_missing, "predictions_version": PREDICTIONS_VERSION},
         {"file": file_sha256(path),
          **{f"scenarios/{s['name']}": s["sha256"] for s in manifest["shards"]}},
-        int(manifest["shard_size"]))
+        shard_size_of(manifest, str(shards)))
     writer = ShardSetWriter(member_dir, spec, overwrite)
     finished = writer.prepare()
     summary = ImportSummary(member_dir, member_id, len(ids), k, future_steps, len(missing),
