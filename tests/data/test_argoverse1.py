@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -553,3 +554,14 @@ def test_what_a_window_observes_does_not_depend_on_its_future(tmp_path: Path) ->
     for key in ("agent_xy_m", "agent_valid", "agent_type", "lane_xy_m", "lane_valid",
                 "origin_xy_m", "rotation_rad"):
         assert fa[key].tobytes() == fb[key].tobytes(), key
+
+
+def test_a_file_name_that_is_not_utf8_is_a_named_error(tmp_path: Path) -> None:
+    # bytes that are not UTF-8 in a file name: Python decodes them with surrogates, which the
+    # shards (UTF-8 text) cannot store; the import names the file instead of a traceback
+    write_csv(tmp_path / "csv", track_rows(), name=os.fsdecode(b"scene-\xff"))
+    adapter = Argoverse1Adapter(Argoverse1Config(root=tmp_path / "csv"))
+    with pytest.raises(InvalidValueError, match="not valid UTF-8") as info:
+        convert(adapter, tmp_path / "out")
+    assert "scene-\\udcff" in str(info.value)
+    assert not (tmp_path / "out" / "manifest.json").exists()

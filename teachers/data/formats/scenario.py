@@ -199,6 +199,17 @@ class Scenario:
 
     def validate(self) -> None:
         """Check every invariant of the type; raise a named error naming file and ids."""
+        for label, text in (("source file", self.source_file),
+                            ("scenario id", self.scenario_id), *(("track id", t)
+                                                                  for t in self.track_ids)):
+            try:
+                str(text).encode("utf-8")
+            except UnicodeEncodeError as err:
+                # a file name of bytes that are not UTF-8 (decoded with surrogates): the shards
+                # store text as UTF-8, so say which name to change instead of failing later
+                raise InvalidValueError(f"{ascii(self.source_file)}: the {label} "
+                                        f"{ascii(text)} is not valid UTF-8 text ({err.reason}); "
+                                        "rename the file (shards store names as UTF-8)") from err
         where = f"{self.source_file}: scenario {self.scenario_id}"
         a = len(self.track_ids)
         if self.dataset not in DATASETS:

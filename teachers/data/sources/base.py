@@ -150,6 +150,23 @@ class SourceAdapter(abc.ABC):
         return None
 
 
+def check_utf8_name(name: str, source: str) -> None:
+    """Refuse an input name that is not UTF-8 text (shards and manifests store UTF-8).
+
+    A file name of bytes that are not UTF-8 reaches Python decoded with surrogates; it would
+    fail deep inside a reader or the manifest writer with a ``UnicodeEncodeError``.
+
+    Raises:
+        InvalidValueError: Naming the file (with its odd characters escaped).
+    """
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError as err:
+        raise InvalidValueError(f"{source} input {ascii(name)}: the file name is not valid "
+                                f"UTF-8 text ({err.reason}); rename it (shards store names "
+                                "as UTF-8)") from err
+
+
 def convert(adapter: SourceAdapter, out_dir: Path, shard_size: int = 1000,
             overwrite: bool = False) -> dict[str, Any]:
     """Run ``adapter`` and write its scenarios as a shard set under ``out_dir``.
@@ -169,8 +186,11 @@ def convert(adapter: SourceAdapter, out_dir: Path, shard_size: int = 1000,
     refuse_overlap(out_dir, {f"{adapter.name} {name}": path
                              for name, path in adapter.input_paths().items()},
                    "output directory")
+    fingerprints = adapter.input_fingerprints()
+    for name in fingerprints:
+        check_utf8_name(name, adapter.name)
     spec = ShardSetSpec(kind="scenarios", config={"source": adapter.name, **adapter.config()},
-                        inputs=adapter.input_fingerprints(), shard_size=shard_size)
+                        inputs=fingerprints, shard_size=shard_size)
     stream = track(adapter.scenarios(), f"{adapter.name} -> {out_dir}",
                    total=adapter.expected_count())
     return write_scenario_shards(stream, out_dir, spec, overwrite=overwrite)
