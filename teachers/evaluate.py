@@ -8,6 +8,10 @@ functions of :mod:`teachers.metrics`. Reported (Argoverse conventions):
 * ``brier_min_fde_6``: the official rule (top six renormalised, lowest-FDE mode plus (1-p)^2);
 * ``inconsistency_s{S}``: average L2 (m) between overlapping waypoints of the predictions for
   the reference window and the window shifted by s frames, per matched mode (paper Fig. 4).
+
+On an all-WOMD shard set also Waymo Open Motion's official ``womd_soft_map``, ``womd_map`` and
+``womd_mr`` (speed-scaled lateral/longitudinal miss) at 3, 5 and 8 s, per object type and
+averaged (:func:`womd_official_metrics`, the math in :mod:`teachers.metrics.womd`).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from teachers.metrics import scoring
 from teachers.metrics.consistency import temporal_inconsistency
 from teachers.metrics.displacement import fde as fde_m
 from teachers.metrics.displacement import reported_top_ks
-from teachers.metrics.horizons import horizon_steps, metrics_at_horizons
+from teachers.metrics.horizons import horizon_label, horizon_steps, metrics_at_horizons
 from teachers.metrics.modes import mode_spread_summary
 from teachers.metrics.names import (
     BRIER_MIN_FDE_6,
@@ -42,7 +46,20 @@ from teachers.metrics.names import (
     MODE_SPREAD_LATERAL,
     MR_1,
     MR_6,
+    WOMD_MAP,
+    WOMD_METRICS,
+    WOMD_MISS_RATE,
+    WOMD_SOFT_MAP,
     inconsistency_key,
+    womd_key,
+)
+from teachers.metrics.womd import (
+    CHALLENGE_STEPS,
+    REPORTED_OBJECT_TYPES,
+    WomdMetricsConfig,
+    WomdObjectType,
+    subsample_prediction,
+    womd_metrics,
 )
 from teachers.models.baselines import (
     DEFAULT_FAN,
@@ -60,7 +77,8 @@ from teachers.train.val_metrics import metrics_of_predictions
 METRIC_ORDER = (MIN_ADE_1, MIN_FDE_1, MR_1, MIN_ADE_6, MIN_FDE_6, MR_6, BRIER_MIN_FDE_6,
                 MODE_SPREAD, MODE_SPREAD_LATERAL)
 #: Metrics shown per horizon (``min_fde_6@3s`` ...) in the Markdown table; metrics.json has all.
-HORIZON_COLUMNS = (MIN_ADE_6, MIN_FDE_6, MR_6)
+#: The ``womd_*`` ones exist only for all-WOMD shard sets.
+HORIZON_COLUMNS = (MIN_ADE_6, MIN_FDE_6, MR_6, WOMD_SOFT_MAP, WOMD_MAP, WOMD_MISS_RATE)
 #: Waymo Open Motion's reporting horizons, seconds, used by default on WOMD scenarios.
 WOMD_HORIZONS_S = (3.0, 5.0, 8.0)
 
@@ -136,6 +154,72 @@ def predictions_to_source(pred_xy: np.ndarray, store: FeatureStore) -> np.ndarra
     for i in range(len(store)):
         out[i] = to_source(pred_xy[i].astype(np.float64), store.arrays["origin_xy_m"][i],
                            float(store.arrays["rotation_rad"][i]))
+    return out
+
+
+#: This package's object types -> the ``Track.ObjectType`` they came from (WOMD adapter).
+_WOMD_TYPE_OF = {"vehicle": WomdObjectType.VEHICLE, "pedestrian": WomdObjectType.PEDESTRIAN,
+                 "cyclist": WomdObjectType.CYCLIST}
+
+
+def womd_official_metrics(pred_xy: np.ndarray, probs: np.ndarray, store: FeatureStore,
+                          scenarios: list[Scenario]) -> dict[str, float]:
+    """Waymo Open Motion's official soft mAP, mAP and miss rate of focal-frame predictions.
+
+    Each scenario's focal track (history, current and future, source frame) is the ground
+    truth; the ``[S, K, T, 2]`` 10 Hz predictions go back to the source frame and are
+    subsampled to 2 Hz (:func:`teachers.metrics.womd.subsample_prediction`). The challenge's
+    steps (3, 5, 8 s) that the predictions and futures reach are reported, under
+    :func:`~teachers.metrics.names.womd_key` names: per object type, their mean over the
+    types present, and (no horizon) the mean over the steps. The overlap rate needs boxes the
+    scenarios do not store, so it is not reported.
+
+    Returns:
+        The metrics; empty unless every scenario is a 10 Hz WOMD one with the same history
+        length, in the order of ``store``.
+    """
+    if (not scenarios or any(sc.dataset != "womd" or sc.sample_rate_hz != 10.0
+                             or sc.history_steps != scenarios[0].history_steps
+                             for sc in scenarios)
+            or list(store.scenario_ids) != [sc.scenario_id for sc in scenarios]):
+        return {}
+    history = scenarios[0].history_steps
+    ratio = 10 // WomdMetricsConfig().prediction_steps_per_second
+    future = min(pred_xy.shape[2], *(sc.future_steps for sc in scenarios)) // ratio * ratio
+    steps = tuple(s for s in CHALLENGE_STEPS if s.measurement_step < future // ratio)
+    if not steps:
+        return {}
+    config = WomdMetricsConfig(track_history_samples=history - 1, track_future_samples=future,
+                               step_configurations=steps)
+    window = slice(0, history + future)
+    focal = [(sc, sc.focal_index) for sc in scenarios]
+    bundles = womd_metrics(
+        subsample_prediction(predictions_to_source(pred_xy[:, :, :future], store), config),
+        np.asarray(probs, dtype=np.float64),
+        np.stack([sc.xy_m[i, window] for sc, i in focal]),
+        np.stack([sc.heading_rad[i, window] for sc, i in focal]),
+        np.stack([sc.velocity_mps[i, window] for sc, i in focal]),
+        np.stack([sc.valid[i, window] for sc, i in focal]),
+        np.array([_WOMD_TYPE_OF.get(sc.object_types[i], WomdObjectType.OTHER)
+                  for sc, i in focal]), config)
+    out: dict[str, float] = {}
+    per_step: dict[str, list[float]] = {metric: [] for metric in WOMD_METRICS}
+    for step in steps:
+        label = horizon_label(round(config.step_time_s(step.measurement_step) * 10), 10.0)
+        present = [bundles[kind, step.measurement_step] for kind in REPORTED_OBJECT_TYPES
+                   if (kind, step.measurement_step) in bundles]
+        if not present:
+            continue
+        for metric, field in ((WOMD_SOFT_MAP, "soft_mean_average_precision"),
+                              (WOMD_MAP, "mean_average_precision"),
+                              (WOMD_MISS_RATE, "miss_rate")):
+            values = [float(getattr(bundle, field)) for bundle in present]
+            for bundle, value in zip(present, values, strict=True):
+                out[womd_key(metric, label, bundle.object_type.name.lower())] = value
+            out[womd_key(metric, label)] = float(np.mean(values))
+            per_step[metric].append(out[womd_key(metric, label)])
+    out.update({womd_key(metric): float(np.mean(values))
+                for metric, values in per_step.items() if values})
     return out
 
 
@@ -308,8 +392,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
             **{f"target set {p}": p for p in targets or []}}, "output file")
     scenarios = load_scenarios(shards, limit)
     refuse_without_future(scenarios, shards)
+    womd = bool(scenarios) and all(sc.dataset == "womd" for sc in scenarios)
     if horizons_s is None:
-        womd = bool(scenarios) and all(sc.dataset == "womd" for sc in scenarios)
         horizons_s = WOMD_HORIZONS_S if womd else ()
     rate = scenarios[0].sample_rate_hz if scenarios else 10.0
 
@@ -337,6 +421,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         row = metrics_of_predictions(pred, probs, store)
         row.update(mode_spread_summary(pred))
         row.update(at_horizons(pred, probs, store))
+        if womd:
+            row.update(womd_official_metrics(pred, probs, store, scenarios))
         if max_shift:
             for shift, value in inconsistency_curve_of_model(model, scenarios, cfg.features,
                                                              max_shift, device=device).items():
@@ -356,7 +442,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         index = len(checkpoints) + offset
         name = names[index] if names and index < len(names) else f"ensemble ({path.name})"
         rows[name] = {**metrics_of_predictions(xy, conf, store),
-                      **mode_spread_summary(xy, conf > 0), **at_horizons(xy, conf, store)}
+                      **mode_spread_summary(xy, conf > 0), **at_horizons(xy, conf, store),
+                      **(womd_official_metrics(xy, conf, store, scenarios) if womd else {})}
     return write_report(out_dir, rows, {"shards": str(shards), "num_scenarios": len(scenarios),
                                         "checkpoints": [str(p) for p in checkpoints],
                                         "targets": [str(p) for p in targets or []], **header})

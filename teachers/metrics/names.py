@@ -55,3 +55,22 @@ TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
 def inconsistency_key(shift_steps: int) -> str:
     """``inconsistency_s<s>``: temporal inconsistency at a shift of ``s`` steps, metres."""
     return f"inconsistency_s{shift_steps}"
+
+
+#: Waymo Open Motion's official mAP (:mod:`teachers.metrics.womd`): ``womd_map@3s`` is the mean
+#: over the object types present (vehicle, pedestrian, cyclist) at that step, ``womd_map`` the
+#: mean of those over the steps (the leaderboard's headline), ``womd_map_vehicle@3s`` one type.
+WOMD_MAP = "womd_map"
+#: ... soft mAP (later matching modes of an object ignored, not false positives).
+WOMD_SOFT_MAP = "womd_soft_map"
+#: ... miss rate with the speed-scaled lateral/longitudinal thresholds.
+WOMD_MISS_RATE = "womd_mr"
+#: The official metrics :func:`womd_key` names, in report order.
+WOMD_METRICS: tuple[str, ...] = (WOMD_SOFT_MAP, WOMD_MAP, WOMD_MISS_RATE)
+
+
+def womd_key(metric: str, horizon_label: str | None = None, object_type: str | None = None
+             ) -> str:
+    """``womd_map``, ``womd_map@3s`` or ``womd_map_vehicle@3s`` for one of :data:`WOMD_METRICS`."""
+    name = metric if object_type is None else f"{metric}_{object_type}"
+    return name if horizon_label is None else f"{name}@{horizon_label}"
