@@ -1,1 +1,2 @@
-"""Metrics as pure array functions: displacement errors and temporal inconsistency."""
+"""Metrics as pure array functions: displacement errors, temporal inconsistency, and the
+official Waymo Open Motion metrics (:mod:`teachers.metrics.womd`)."""
