@@ -1,2 +1,4 @@
-"""Metrics as pure array functions: displacement errors, temporal inconsistency, and the
-official Waymo Open Motion metrics (:mod:`teachers.metrics.womd`)."""
+"""Metrics as pure array functions: displacement errors, temporal inconsistency, WOMD's own.
+
+The official Waymo Open Motion metrics are in :mod:`teachers.metrics.womd`.
+"""
