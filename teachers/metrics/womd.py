@@ -165,10 +165,11 @@ class WomdMetricsConfig:
         if self.max_predictions < 1:
             raise ConfigError(f"WOMD metrics: max_predictions must be >= 1, got "
                               f"{self.max_predictions}")
+        # stricter than ValidateConfig, which lets measurement_step == T index past the end
         for step in self.step_configurations:
-            if not 0 <= step.measurement_step <= self.num_prediction_steps:
+            if not 0 <= step.measurement_step < self.num_prediction_steps:
                 raise ConfigError(f"WOMD metrics: measurement_step {step.measurement_step} "
-                                  f"outside [0, {self.num_prediction_steps}]")
+                                  f"outside [0, {self.num_prediction_steps - 1}]")
 
     @property
     def num_prediction_steps(self) -> int:

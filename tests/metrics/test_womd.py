@@ -460,6 +460,8 @@ def test_default_config_is_the_challenge_config() -> None:
     pytest.param({"max_predictions": 0}, id="no_predictions"),
     pytest.param({"step_configurations": (WomdStepConfig(17, 1.0, 2.0),)},
                  id="measurement_step_past_the_end"),
+    pytest.param({"step_configurations": (WomdStepConfig(16, 1.0, 2.0),)},
+                 id="measurement_step_one_past_the_last"),
 ])
 def test_bad_config_is_refused(changes: dict) -> None:
     with pytest.raises(ConfigError):
