@@ -164,7 +164,7 @@ def targets_as_predictions(path: Path, store: FeatureStore, max_targets: int,
 
 
 def refuse_without_future(scenarios: list[Scenario], shards: Path) -> None:
-    """Raise where a scenario has no ground-truth future (the Argoverse 2 test split).
+    """Raise where a scenario has no ground-truth future (a test split: AV2, WOMD).
 
     Raises:
         NoFutureError: Naming the shard set, how many and the first such scenario.
@@ -174,9 +174,10 @@ def refuse_without_future(scenarios: list[Scenario], shards: Path) -> None:
     blind = [sc.scenario_id for sc in scenarios if not has_future(sc)]
     if blind:
         raise NoFutureError(f"{shards}: {len(blind)} of {len(scenarios)} scenarios have no "
-                            f"future to evaluate against (e.g. {blind[0]}, an Argoverse 2 "
-                            "test scenario); predict them and write a submission with "
-                            "`teachers predictions export --av2-submission` instead")
+                            f"future to evaluate against (e.g. {blind[0]}, a test-split "
+                            "scenario); predict them and write a submission with "
+                            "`teachers predictions export --av2-submission` (Argoverse 2) or "
+                            "`--womd-submission` (Waymo Open Motion) instead")
 
 
 #: Row names of the trivial baselines (``teachers evaluate --baseline cv``).

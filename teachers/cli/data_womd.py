@@ -31,7 +31,8 @@ def import_womd(path: Path, out: Path, lane_radius_m: float, future_steps: int,
 
     PATH is a scenario TFRecord file or a directory searched recursively for *.tfrecord*
     (training.tfrecord-00000-of-01000, ...). Each track to predict becomes one scenario
-    <scenario_id>/<track_id>: 11 history steps, the future after them.
+    <scenario_id>/<track_id>: 11 history steps, the future after them. Test-split records
+    (history only) import as scenarios without a future (source_ids has_future: false).
     """
     adapter = WomdAdapter(WomdConfig(root=path, lane_radius_m=lane_radius_m,
                                      future_steps=future_steps))

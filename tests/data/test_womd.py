@@ -15,6 +15,7 @@ from click.testing import CliRunner
 from teachers.cli.main import cli
 from teachers.data.formats.scenario import Scenario
 from teachers.data.formats.shards import load_scenarios
+from teachers.data.sources.argoverse2 import has_future
 from teachers.data.sources.womd.adapter import (
     WOMD_OBJECT_TYPES,
     WomdAdapter,
@@ -428,6 +429,90 @@ def test_too_few_future_steps_and_bad_settings(sample_path: Path, tmp_path: Path
         find_tfrecords(tmp_path)
     with pytest.raises(InputFormatError, match="no such file"):
         find_tfrecords(tmp_path / "missing")
+
+
+# ----------------------------------------------------------------------------- test split
+
+
+def cut_to_history(sc: Any, steps: int = 11) -> None:
+    """Cut a Scenario message to its first ``steps`` steps, as a test-split record holds."""
+    del sc.timestamps_seconds[steps:]
+    del sc.dynamic_map_states[steps:]
+    for track in sc.tracks:
+        del track.states[steps:]
+
+
+def test_a_test_split_record_imports_without_a_future(small_proto: Any, tmp_path: Path) -> None:
+    full = _write(tmp_path / "full.tfrecord", record_bytes(small_proto.SerializeToString()))
+    cut = scenario_class()()
+    cut.CopyFrom(small_proto)
+    cut_to_history(cut)
+    path = _write(tmp_path / "testing.tfrecord-00000-of-00150",
+                  record_bytes(cut.SerializeToString()))
+    out = tmp_path / "shards"
+    result = CliRunner().invoke(cli, ["data", "import", "womd", str(path), "--out", str(out)],
+                                catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "wrote 3 scenarios" in result.output
+    shard = load_scenarios(out)
+    reference = list(WomdAdapter(WomdConfig(root=full)).scenarios())
+    assert [sc.scenario_id for sc in shard] == [sc.scenario_id for sc in reference]
+    for sc, ref in zip(shard, reference, strict=True):
+        assert not has_future(sc) and has_future(ref)
+        assert sc.source_ids == {**ref.source_ids, "has_future": False,
+                                 "num_dynamic_map_states": 11}
+        assert (sc.history_steps, sc.future_steps, sc.num_steps) == (11, 80, 91)
+        assert sc.focal_track_id == ref.focal_track_id
+        # The history is the full record's; the future is padding: invalid zeros.
+        np.testing.assert_array_equal(sc.valid[:, :11], ref.valid[:, :11])
+        np.testing.assert_array_equal(sc.xy_m[:, :11], ref.xy_m[:, :11])
+        np.testing.assert_array_equal(sc.velocity_mps[:, :11], ref.velocity_mps[:, :11])
+        assert not sc.valid[:, 11:].any()
+        assert not sc.xy_m[:, 11:].any() and not sc.heading_rad[:, 11:].any()
+        np.testing.assert_array_equal(sc.lanes.lane_ids, ref.lanes.lane_ids)
+    short = WomdAdapter(WomdConfig(root=path, future_steps=30))
+    assert {sc.future_steps for sc in short.scenarios()} == {30}
+
+
+def _partial_future(sc: Any) -> None:
+    cut_to_history(sc, 40)
+
+
+#: name -> (mutation of the cut (11-step) sample, error, text the message must hold): the
+#: test split gets the checks of every other record.
+TEST_SPLIT_CASES: dict[str, tuple[Callable[[Any], None], type[Exception], str]] = {
+    "unset-type": (_set_type, InvalidValueError, "track 1602 has object_type TYPE_UNSET"),
+    "state-count": (_drop_state, InputFormatError, "has 10 states, expected one per timestamp"),
+    "predict-index": (_bad_predict_index, DanglingReferenceError, "track index 83"),
+    "focal-invalid": (_focal_invalid, TrackTooShortError, "track to predict 1676 is not valid"),
+    "duplicate-track": (_duplicate_track, DuplicateIdError, "occurs twice"),
+    "current-index": (_bad_current, InvalidValueError, "current_time_index 91"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(TEST_SPLIT_CASES), ids=str)
+def test_bad_test_split_records_raise_the_same_named_errors(case: str, small_proto: Any,
+                                                            tmp_path: Path) -> None:
+    mutate, error, needle = TEST_SPLIT_CASES[case]
+    sc = scenario_class()()
+    sc.CopyFrom(small_proto)
+    cut_to_history(sc)
+    mutate(sc)
+    path = _write(tmp_path / "bad.tfrecord", record_bytes(sc.SerializeToString()))
+    with pytest.raises(error) as info:
+        list(WomdAdapter(WomdConfig(root=path)).scenarios())
+    assert f"{path}: record 0: scenario {SID}" in str(info.value)
+    assert needle in str(info.value)
+
+
+def test_a_record_with_part_of_its_future_is_still_too_short(small_proto: Any,
+                                                             tmp_path: Path) -> None:
+    sc = scenario_class()()
+    sc.CopyFrom(small_proto)
+    cut_to_history(sc, 40)
+    path = _write(tmp_path / "short.tfrecord", record_bytes(sc.SerializeToString()))
+    with pytest.raises(TrackTooShortError, match="29 steps after the current one"):
+        list(WomdAdapter(WomdConfig(root=path)).scenarios())
 
 
 # ----------------------------------------------------------------------------- a trained model

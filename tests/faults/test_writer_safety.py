@@ -35,6 +35,9 @@ from teachers.errors import OutputPathError
 FUTURE_STEPS = 60
 NGSIM_FILE = "USA_US101-1_2_T-1.xml"
 WOMD_FILE = "motion_data_one_scenario.tfrecord"
+#: The required header options of ``predictions export --womd-submission``.
+WOMD_HEADER = ("--account-name", "a@example.org", "--method-name", "m", "--author", "A",
+               "--affiliation", "L", "--num-model-parameters", "1M")
 
 
 def plain_forecasts(scenario_ids: list[str], future_steps: int) -> pa.Table:
@@ -151,6 +154,13 @@ CASES: dict[str, Case] = {
     "predictions-export-onto-a-scenario-shard": Case(
         ("predictions", "export", "{root}/P/m", "--shards", "{root}/S", "--av2-submission",
          "{root}/S/shard-00000.parquet"), "S", "S/shard-00000.parquet"),
+    # The header options are all given, so the refusal is the overlap's, not a usage error.
+    "predictions-export-womd-onto-its-manifest": Case(
+        ("predictions", "export", "{root}/P/m", "--shards", "{root}/S", "--womd-submission",
+         "{root}/P/m/manifest.json", *WOMD_HEADER), "P/m", "P/m/manifest.json"),
+    "predictions-export-womd-onto-a-scenario-shard": Case(
+        ("predictions", "export", "{root}/P/m", "--shards", "{root}/S", "--womd-submission",
+         "{root}/S/shard-00000.parquet", *WOMD_HEADER), "S", "S/shard-00000.parquet"),
     "data-plot-onto-a-scenario-shard": Case(
         ("data", "plot", "auto", "--shards", "{root}/S", "--out",
          "{root}/S/shard-00000.parquet"), "S", "S/shard-00000.parquet"),

@@ -77,7 +77,7 @@ HAS_FUTURE_KEY = "has_future"
 
 
 def has_future(scenario: Scenario) -> bool:
-    """Whether ``scenario`` has a ground-truth future (False for the AV2 test split)."""
+    """Whether ``scenario`` has a ground-truth future (False for the AV2 and WOMD test splits)."""
     return scenario.source_ids.get(HAS_FUTURE_KEY, True) is not False
 
 #: AV2 object type -> :data:`teachers.data.formats.scenario.OBJECT_TYPES`.

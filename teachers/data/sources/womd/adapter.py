@@ -11,6 +11,13 @@ steps after it are the future (80: 8 s at 10 Hz); ``future_steps`` may ask for f
 stay as extra ground truth). ``timestamps_seconds`` must be 0.1 s apart (within 5 ms), which
 the recorded motion must confirm (:func:`teachers.data.sources.timing.check_time_step`).
 
+Test split. A record of the test split holds the history only (11 steps, the current one last).
+It imports as scenarios *without a future*, as the Argoverse 2 test split does: the
+``future_steps`` steps after the history are padded as invalid (``valid`` False, values 0) and
+``source_ids`` holds ``"has_future": false``
+(:data:`~teachers.data.sources.argoverse2.HAS_FUTURE_KEY`). Every other check is the same. A
+record with some future steps, but fewer than ``future_steps``, is refused as before.
+
 Scenarios. Each entry of ``tracks_to_predict`` gives one scenario, id ``<scenario_id>/<track
 id>``, whose focal agent is that track (it must be valid at the current step) and whose agents
 are all tracks of the record, in record order, every state kept (invalid states are zeros).
@@ -48,6 +55,7 @@ from google.protobuf.message import DecodeError
 from teachers.data.formats.scenario import Scenario
 from teachers.data.formats.shards import file_sha256
 from teachers.data.geometry import vector_length
+from teachers.data.sources.argoverse2 import HAS_FUTURE_KEY
 from teachers.data.sources.base import SourceAdapter, check_lane_radius_m
 from teachers.data.sources.timing import check_time_step, implied_time_step_s
 from teachers.data.sources.womd.proto import enum_name, scenario_class
@@ -340,6 +348,17 @@ def _check_timestamps(timestamps_s: np.ndarray, where: str) -> None:
                                 f"(10 Hz) within {WOMD_TIME_STEP_TOLERANCE_S} s")
 
 
+def _pad_steps(tracks: WomdTracks, num_steps: int) -> WomdTracks:
+    """``tracks`` padded with invalid zero states up to ``num_steps`` steps (the test split)."""
+    pad = num_steps - tracks.valid.shape[1]
+    return WomdTracks(
+        track_ids=tracks.track_ids, object_types=tracks.object_types,
+        xy_m=np.pad(tracks.xy_m, ((0, 0), (0, pad), (0, 0))),
+        heading_rad=np.pad(tracks.heading_rad, ((0, 0), (0, pad))),
+        velocity_mps=np.pad(tracks.velocity_mps, ((0, 0), (0, pad), (0, 0))),
+        valid=np.pad(tracks.valid, ((0, 0), (0, pad))))
+
+
 def _signals_at(proto: Any, step: int) -> dict[str, str]:
     if step >= len(proto.dynamic_map_states):
         return {}
@@ -376,7 +395,9 @@ def womd_scenarios(proto: Any, path: Path, record_index: int, config: WomdConfig
         raise InvalidValueError(f"{where}: current_time_index {current}, expected in [1, "
                                 f"{num_steps - 1}] for {num_steps} timestamps")
     history, future = current + 1, config.future_steps
-    if num_steps - history < future:
+    # The test split holds the history only: no future to check, padded below.
+    with_future = num_steps > history
+    if with_future and num_steps - history < future:
         raise TrackTooShortError(f"{where}: {num_steps - history} steps after the current one "
                                  f"(index {current}), expected at least future_steps = {future}")
     _check_timestamps(np.array(proto.timestamps_seconds, np.float64), where)
@@ -386,6 +407,8 @@ def womd_scenarios(proto: Any, path: Path, record_index: int, config: WomdConfig
     if not proto.tracks_to_predict:
         logger.debug("%s: no tracks_to_predict, no scenario", where)
     graph = womd_lane_graph(proto, where, stats)
+    if not with_future:
+        tracks = _pad_steps(tracks, history + future)
     sdc = int(proto.sdc_track_index)
     common = {
         "scenario_id": scenario_id,
@@ -395,6 +418,7 @@ def womd_scenarios(proto: Any, path: Path, record_index: int, config: WomdConfig
         "objects_of_interest": [int(i) for i in proto.objects_of_interest],
         "num_dynamic_map_states": len(proto.dynamic_map_states),
         "signals_at_current": _signals_at(proto, current),
+        **({} if with_future else {HAS_FUTURE_KEY: False}),
     }
     scenarios, seen = [], set()
     for required in proto.tracks_to_predict:

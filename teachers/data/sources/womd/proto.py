@@ -17,6 +17,7 @@ the motion import never reads; they are declared ``bytes``, which has the same w
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -139,7 +140,7 @@ _SCALARS: dict[str, int] = {
 
 
 def _add_field(message: descriptor_pb2.DescriptorProto, spec: tuple[Any, ...],
-               oneofs: list[str]) -> None:
+               oneofs: list[str], package: str, enums: Mapping[str, Any]) -> None:
     name, number, kind = spec[:3]
     label, _, type_name = kind.rpartition(" ")
     field = message.field.add(name=name, number=number)
@@ -149,8 +150,8 @@ def _add_field(message: descriptor_pb2.DescriptorProto, spec: tuple[Any, ...],
     if type_name in _SCALARS:
         field.type = _SCALARS[type_name]
     else:
-        field.type = _FD.TYPE_ENUM if type_name in ENUMS else _FD.TYPE_MESSAGE
-        field.type_name = f".{PACKAGE}.{type_name}"
+        field.type = _FD.TYPE_ENUM if type_name in enums else _FD.TYPE_MESSAGE
+        field.type_name = f".{package}.{type_name}"
     if len(spec) > 3:
         if spec[3] not in oneofs:
             oneofs.append(spec[3])
@@ -158,35 +159,59 @@ def _add_field(message: descriptor_pb2.DescriptorProto, spec: tuple[Any, ...],
         field.oneof_index = oneofs.index(spec[3])
 
 
-def file_descriptor_proto() -> descriptor_pb2.FileDescriptorProto:
-    """The schema tables as one proto2 ``FileDescriptorProto``."""
-    proto = descriptor_pb2.FileDescriptorProto(name=FILE_NAME, package=PACKAGE, syntax="proto2")
-    messages = {}
-    for name, specs in MESSAGES.items():
+def build_file_descriptor(file_name: str, package: str,
+                          messages: Mapping[str, list[tuple[Any, ...]]],
+                          enums: Mapping[str, list[tuple[str, int]]]
+                          ) -> descriptor_pb2.FileDescriptorProto:
+    """Schema tables in the layout of :data:`MESSAGES` and :data:`ENUMS` as a proto2 file.
+
+    Args:
+        file_name: The file's name in its pool (one not used by any official file).
+        package: The proto package, e.g. ``waymo.open_dataset``.
+        messages: Message -> field specs, as :data:`MESSAGES`.
+        enums: ``"<Message>.<Enum>"`` -> values, as :data:`ENUMS`.
+
+    Returns:
+        The ``FileDescriptorProto``.
+    """
+    proto = descriptor_pb2.FileDescriptorProto(name=file_name, package=package, syntax="proto2")
+    built = {}
+    for name, specs in messages.items():
         message = proto.message_type.add(name=name)
-        messages[name] = message
+        built[name] = message
         oneofs: list[str] = []
         for spec in specs:
-            _add_field(message, spec, oneofs)
-    for full_name, values in ENUMS.items():
+            _add_field(message, spec, oneofs, package, enums)
+    for full_name, values in enums.items():
         owner, _, enum_name = full_name.partition(".")
-        enum = messages[owner].enum_type.add(name=enum_name)
+        enum = built[owner].enum_type.add(name=enum_name)
         for value_name, number in values:
             enum.value.add(name=value_name, number=number)
     return proto
 
 
-@functools.cache
-def message_classes() -> dict[str, Any]:
-    """Message name (``Scenario``, ``Track``, ...) -> its class, built once per process."""
+def build_message_classes(proto: descriptor_pb2.FileDescriptorProto) -> dict[str, Any]:
+    """Message name -> class of every top-level message of ``proto``, in a private pool."""
     pool = descriptor_pool.DescriptorPool()
-    pool.Add(file_descriptor_proto())
+    pool.Add(proto)
     # GetMessageClass since protobuf 4.22; MessageFactory.GetPrototype before (3.20.2 here).
     get_class = getattr(message_factory, "GetMessageClass", None)
     if get_class is None:
         get_class = message_factory.MessageFactory(pool).GetPrototype
-    return {name: get_class(pool.FindMessageTypeByName(f"{PACKAGE}.{name}"))
-            for name in MESSAGES}
+    return {message.name: get_class(pool.FindMessageTypeByName(f"{proto.package}."
+                                                               f"{message.name}"))
+            for message in proto.message_type}
+
+
+def file_descriptor_proto() -> descriptor_pb2.FileDescriptorProto:
+    """The schema tables as one proto2 ``FileDescriptorProto``."""
+    return build_file_descriptor(FILE_NAME, PACKAGE, MESSAGES, ENUMS)
+
+
+@functools.cache
+def message_classes() -> dict[str, Any]:
+    """Message name (``Scenario``, ``Track``, ...) -> its class, built once per process."""
+    return build_message_classes(file_descriptor_proto())
 
 
 def scenario_class() -> Any:
