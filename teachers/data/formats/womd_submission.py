@@ -40,12 +40,14 @@ from typing import Any
 import numpy as np
 from google.protobuf.message import DecodeError
 
-from teachers.data.formats.shards import atomic_write_bytes
-from teachers.data.sources.womd.proto import (
-    PACKAGE,
+from teachers.data.formats.protobuf_schema import (
+    WAYMO_PACKAGE as PACKAGE,
+)
+from teachers.data.formats.protobuf_schema import (
     build_file_descriptor,
     build_message_classes,
 )
+from teachers.data.formats.shards import atomic_write_bytes
 from teachers.errors import (
     DuplicateIdError,
     HorizonMismatchError,
@@ -67,6 +69,8 @@ WOMD_SUBMISSION_FUTURE_STEPS = 80
 WOMD_SUBMISSION_FUTURE_INDEX = np.arange(4, WOMD_SUBMISSION_FUTURE_STEPS, 5)
 #: The current_time_index those scenario steps assume.
 WOMD_SUBMISSION_CURRENT_INDEX = 10
+#: The rate of the tracks a submission samples, Hz (Waymo Open Motion records 10 Hz).
+WOMD_SUBMISSION_TRACK_RATE_HZ = 10.0
 MOTION_PREDICTION = 1
 
 _INT32 = (-(2**31), 2**31 - 1)

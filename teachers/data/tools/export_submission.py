@@ -34,10 +34,10 @@ from teachers.data.formats.womd_submission import (
     WOMD_SUBMISSION_FUTURE_INDEX,
     WOMD_SUBMISSION_FUTURE_STEPS,
     WOMD_SUBMISSION_MODES,
+    WOMD_SUBMISSION_TRACK_RATE_HZ,
     WomdSubmission,
     WomdSubmissionHeader,
 )
-from teachers.data.sources.womd.adapter import WOMD_SAMPLE_RATE_HZ
 from teachers.data.tools.export_targets import focal_tracks
 from teachers.data.view.features import to_source
 from teachers.errors import (
@@ -137,12 +137,12 @@ def womd_tracks_to_predict(shards: Path) -> dict[str, WomdTrackToPredict]:
                                        "submission needs womd scenarios")
             source_ids = json.loads(ids)
             current = source_ids.get("current_time_index")
-            if current != WOMD_SUBMISSION_CURRENT_INDEX or rate != WOMD_SAMPLE_RATE_HZ:
+            if current != WOMD_SUBMISSION_CURRENT_INDEX or rate != WOMD_SUBMISSION_TRACK_RATE_HZ:
                 raise InvalidValueError(f"{where}: current_time_index {current} at {rate} Hz, "
                                         "a WOMD submission needs index "
                                         f"{WOMD_SUBMISSION_CURRENT_INDEX} at "
-                                        f"{WOMD_SAMPLE_RATE_HZ:g} Hz (positions at steps 15, "
-                                        "20, ..., 90)")
+                                        f"{WOMD_SUBMISSION_TRACK_RATE_HZ:g} Hz (positions at "
+                                        "steps 15, 20, ..., 90)")
             try:
                 object_id = int(track)
             except (TypeError, ValueError):
