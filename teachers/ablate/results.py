@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 from teachers.ablate.config import AblationConfig
 from teachers.ablate.jobs import BASELINE_DIRS, RESULT_NAME
-from teachers.ablate.plan import plan_runs, recipe_seeds, recipes, targets_dir
+from teachers.ablate.plan import data_paths, plan_runs, recipe_seeds, recipes, targets_dir
 from teachers.ablate.statistics import mean_std
 from teachers.metrics.names import BRIER_MIN_FDE_6
 from teachers.report.makeup import SplitMakeup, makeup_of
@@ -115,15 +115,29 @@ def read_json(path: Path) -> dict[str, Any] | None:
     return data
 
 
-def _data_paths(state: Mapping[str, Any], workdir: Path) -> tuple[Path, Path]:
-    return (Path(state.get("train", workdir / "data" / "train")),
-            Path(state.get("val", workdir / "data" / "val")))
+def _data_paths(cfg: AblationConfig, state: Mapping[str, Any], workdir: Path
+                ) -> tuple[Path, Path]:
+    """Train and val sets: the state file's, else the config's.
+
+    A session cut off before it wrote its state so still reports what finished.
+    """
+    paths = data_paths(cfg, workdir)
+    return (Path(state.get("train", paths["train"])), Path(state.get("val", paths["val"])))
+
+
+def _member_ids(state: Mapping[str, Any], workdir: Path) -> list[str]:
+    """The members of the state file, else every evaluated member directory (grid order)."""
+    if "members" in state:
+        return list(state["members"])
+    folder = workdir / "ensemble"
+    return sorted(p.name for p in folder.iterdir() if (p / RESULT_NAME).is_file()) \
+        if folder.is_dir() else []
 
 
 def collect(cfg: AblationConfig, workdir: Path) -> Outcome:
     """Read every finished result under ``workdir`` (nothing is recomputed)."""
     state = read_json(workdir / STATE_NAME) or {}
-    train, val = _data_paths(state, workdir)
+    train, val = _data_paths(cfg, state, workdir)
     split = cfg.report_split
     runs_plan, index = plan_runs(cfg, workdir, train, val)
     runs = {}
@@ -133,7 +147,7 @@ def collect(cfg: AblationConfig, workdir: Path) -> Outcome:
         if result is not None and (result.get("teacher_xy_augmented") or not run.targets_j):
             runs[run.run_id] = result
     members = {}
-    for mid in state.get("members", []):
+    for mid in _member_ids(state, workdir):
         result = _on_split(read_json(workdir / "ensemble" / mid / RESULT_NAME), split)
         if result is not None:
             members[mid] = result
@@ -182,7 +196,7 @@ def stale_runs(cfg: AblationConfig, workdir: Path) -> list[str]:
     from teachers.train.config import train_config_from_dict
 
     state = read_json(workdir / STATE_NAME) or {}
-    train, val = _data_paths(state, workdir)
+    train, val = _data_paths(cfg, state, workdir)
     stale = []
     for run in plan_runs(cfg, workdir, train, val)[0]:
         result = read_json(workdir / "runs" / run.run_id / RESULT_NAME)

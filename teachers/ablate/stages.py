@@ -278,6 +278,9 @@ def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
                   "train": str(paths["train"]), "val": str(paths["val"]),
                   "test": str(paths.get("test", "")), "report_split": cfg.report_split,
                   "members": ids, "machine": dataclasses.asdict(this_machine())})
+    # written now too, so a session cut off (killed, out of time) still tells the report
+    # its data paths, members and command
+    atomic_write_json(state_path, state)
     spans: dict[str, list[float]] = {}
 
     def on_done(stage: Any, started: float, seconds: float) -> None:
