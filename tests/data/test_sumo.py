@@ -466,3 +466,22 @@ def test_tracks_independent_of_fcd_row_order(order: list[int]) -> None:
 
 def test_fcd_columns_documented() -> None:
     assert set(FCD_COLUMNS) == set(_good_fcd_columns())
+
+
+def test_observed_steps_do_not_depend_on_later_rows() -> None:
+    # the same vehicle, its rows after 0.4 s changed (faster, turning): every array of the
+    # steps up to 0.4 s is byte-identical, since each step is SUMO's own recorded state
+    def table(bend: bool) -> pa.Table:
+        times = [round(0.1 * k, 1) for k in range(10)]
+        x = [float(k) + (0.3 * (k - 4) ** 2 if bend and k > 4 else 0.0) for k in range(10)]
+        angle = [90.0 + (10.0 * (k - 4) if bend and k > 4 else 0.0) for k in range(10)]
+        speed = [10.0 + (5.0 if bend and k > 4 else 0.0) for k in range(10)]
+        return _fcd_table({"timestep_time": times, "vehicle_id": ["a"] * 10,
+                           "vehicle_x": x, "vehicle_y": [0.0] * 10, "vehicle_angle": angle,
+                           "vehicle_speed": speed, "vehicle_type": ["car"] * 10,
+                           "vehicle_lane": ["e_0"] * 10})
+    a = build_tracks(fcd_from_table(table(False), "a"))
+    b = build_tracks(fcd_from_table(table(True), "b"))
+    assert not np.array_equal(a.xy_m[5:], b.xy_m[5:])
+    for name in ("xy_m", "heading_rad", "velocity_mps", "lane"):
+        assert getattr(a, name)[:5].tobytes() == getattr(b, name)[:5].tobytes(), name

@@ -50,6 +50,8 @@ from teachers.metrics.horizons import (
 )
 from tests.train.conftest import TINY
 
+from .causal import assert_future_does_not_leak
+
 SID = "637f20cafde22ff8"
 #: tracks_to_predict of the sample: (track index, track id, difficulty).
 TO_PREDICT = [(72, "2320", "LEVEL_1"), (43, "1676", "LEVEL_1"), (42, "1675", "LEVEL_2")]
@@ -554,3 +556,23 @@ def test_a_tiny_model_trains_on_and_predicts_the_sample(sample_path: Path,
     for key in ("min_fde_6@3s", "min_ade_6@5s", "mr_6@8s", "num_scenarios@8s"):
         assert row[key] == pytest.approx(metrics[key]), key
     assert "min_fde_6@8s" in evaluation.output
+
+
+def test_what_a_window_observes_does_not_depend_on_its_future(small_proto: Any,
+                                                              tmp_path: Path) -> None:
+    # every track moves 2 m/s faster along x after the current step (positions and velocities
+    # consistent): each scenario's observed arrays and model inputs stay byte-identical
+    bent = scenario_class()()
+    bent.CopyFrom(small_proto)
+    now = bent.current_time_index
+    for track in bent.tracks:
+        for k, state in enumerate(track.states):
+            if k > now and state.valid:
+                state.center_x += 0.2 * (k - now)
+                state.velocity_x += 2.0
+    paths = [_write(tmp_path / f"{name}.tfrecord", record_bytes(sc.SerializeToString()))
+             for name, sc in (("a", small_proto), ("b", bent))]
+    a, b = (list(WomdAdapter(WomdConfig(root=p)).scenarios()) for p in paths)
+    assert len(a) == len(b) == 3
+    for one, other in zip(a, b, strict=True):
+        assert_future_does_not_leak(one, other)
