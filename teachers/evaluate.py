@@ -253,7 +253,7 @@ def refuse_without_future(scenarios: list[Scenario], shards: Path) -> None:
     Raises:
         NoFutureError: Naming the shard set, how many and the first such scenario.
     """
-    from teachers.data.sources.argoverse2 import has_future
+    from teachers.data.formats.scenario import has_future
 
     blind = [sc.scenario_id for sc in scenarios if not has_future(sc)]
     if blind:

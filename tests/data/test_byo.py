@@ -25,6 +25,7 @@ from teachers.cluster.stage import ClusterConfig, cluster_chunk, cluster_targets
 from teachers.data.formats.av2_submission import SUBMISSION_SCHEMA, Av2Submission
 from teachers.data.formats.predictions import Predictions, stack_members
 from teachers.data.formats.predictions_arrow import read_prediction_shard, write_prediction_shard
+from teachers.data.formats.scenario import has_future
 from teachers.data.formats.shards import (
     MANIFEST_NAME,
     ShardSetSpec,
@@ -39,7 +40,7 @@ from teachers.data.formats.targets_arrow import (
     read_targets_header,
     write_targets,
 )
-from teachers.data.sources.argoverse2 import Argoverse2Adapter, Argoverse2Config, has_future
+from teachers.data.sources.argoverse2 import Argoverse2Adapter, Argoverse2Config
 from teachers.data.sources.base import convert
 from teachers.data.tools.export_targets import export_targets
 from teachers.data.tools.import_predictions import (

@@ -13,9 +13,8 @@ import pytest
 from click.testing import CliRunner
 
 from teachers.cli.main import cli
-from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.scenario import Scenario, has_future
 from teachers.data.formats.shards import load_scenarios
-from teachers.data.sources.argoverse2 import has_future
 from teachers.data.sources.womd.adapter import (
     WOMD_OBJECT_TYPES,
     WomdAdapter,

@@ -287,3 +287,13 @@ def check_coordinates_m(points_m: np.ndarray, what: str) -> None:
                                 f"{float(np.abs(points_m).max()):.6g} m, expected at most "
                                 f"{MAX_ABS_COORDINATE_M:g} m (metres in a local or projected "
                                 "frame)")
+
+
+#: ``source_ids`` key set to False on a scenario without its future (a test split: AV2,
+#: WOMD); a scenario without the key has one.
+HAS_FUTURE_KEY = "has_future"
+
+
+def has_future(scenario: Scenario) -> bool:
+    """Whether ``scenario`` has a ground-truth future (False for the AV2 and WOMD test splits)."""
+    return scenario.source_ids.get(HAS_FUTURE_KEY, True) is not False

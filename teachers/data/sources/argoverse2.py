@@ -16,9 +16,10 @@ construction, riderless_bicycle) become ``static``.
 Test split. A scenario parquet of the test split holds only the 50 observed steps. It imports
 as a scenario *without a future*: its steps after the history are padded as unobserved
 (``valid`` False, values 0) up to M + T, and ``source_ids`` holds ``"has_future": false``
-(:data:`HAS_FUTURE_KEY`; :func:`has_future` reads it, and any scenario without the key has a
-future). ``teachers predict`` and ``teachers predictions export --av2-submission`` work on such
-scenarios; ``teachers evaluate`` refuses them with :class:`~teachers.errors.NoFutureError`.
+(:data:`teachers.data.formats.scenario.HAS_FUTURE_KEY`;
+:func:`~teachers.data.formats.scenario.has_future` reads it, and any scenario without the key
+has a future). ``teachers predict`` and ``teachers predictions export --av2-submission`` work
+on such scenarios; ``teachers evaluate`` refuses them with :class:`~teachers.errors.NoFutureError`.
 
 Lane references. A log map archive is a crop of the city map, and the real sample shows what
 that means: 8 of its 87 successor and 9 of its 88 predecessor references point at lanes outside
@@ -45,7 +46,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.scenario import HAS_FUTURE_KEY, Scenario
 from teachers.data.formats.shards import file_sha256
 from teachers.data.sources.base import SourceAdapter, check_lane_radius_m
 from teachers.data.sources.pivot import (
@@ -72,13 +73,6 @@ logger = logging.getLogger(__name__)
 AV2_SAMPLE_RATE_HZ = 10.0
 AV2_HISTORY_STEPS = 50
 AV2_FUTURE_STEPS = 60
-#: ``source_ids`` key marking a scenario without ground-truth future (value ``False``).
-HAS_FUTURE_KEY = "has_future"
-
-
-def has_future(scenario: Scenario) -> bool:
-    """Whether ``scenario`` has a ground-truth future (False for the AV2 and WOMD test splits)."""
-    return scenario.source_ids.get(HAS_FUTURE_KEY, True) is not False
 
 #: AV2 object type -> :data:`teachers.data.formats.scenario.OBJECT_TYPES`.
 AV2_OBJECT_TYPES: dict[str, str] = {

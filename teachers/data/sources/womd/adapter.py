@@ -15,7 +15,7 @@ Test split. A record of the test split holds the history only (11 steps, the cur
 It imports as scenarios *without a future*, as the Argoverse 2 test split does: the
 ``future_steps`` steps after the history are padded as invalid (``valid`` False, values 0) and
 ``source_ids`` holds ``"has_future": false``
-(:data:`~teachers.data.sources.argoverse2.HAS_FUTURE_KEY`). Every other check is the same. A
+(:data:`~teachers.data.formats.scenario.HAS_FUTURE_KEY`). Every other check is the same. A
 record with some future steps, but fewer than ``future_steps``, is refused as before.
 
 Scenarios. Each entry of ``tracks_to_predict`` gives one scenario, id ``<scenario_id>/<track
@@ -52,10 +52,9 @@ from typing import Any
 import numpy as np
 from google.protobuf.message import DecodeError
 
-from teachers.data.formats.scenario import Scenario
+from teachers.data.formats.scenario import HAS_FUTURE_KEY, Scenario
 from teachers.data.formats.shards import file_sha256
 from teachers.data.geometry import vector_length
-from teachers.data.sources.argoverse2 import HAS_FUTURE_KEY
 from teachers.data.sources.base import SourceAdapter, check_lane_radius_m
 from teachers.data.sources.timing import check_time_step, implied_time_step_s
 from teachers.data.sources.womd.proto import enum_name, scenario_class
