@@ -257,3 +257,16 @@ def test_step_spans_come_from_the_current_stage_records(tmp_path: Path) -> None:
                                             "ensemble-eval": (190.0, 195.0),
                                             "runs": (200.0, 230.0)}
     assert current_step_spans(tmp_path / "missing") == {}
+
+
+def test_a_claim_with_one_run_a_side_is_untested_not_within_noise() -> None:
+    cfg = AblationConfig(data=DataSpec(train="t", val="v"), seeds=(0,),
+                         ensemble=EnsembleSpec(seeds=(0, 1), lrs=(1e-3,), members=2),
+                         member_numbers=(1, 2), base={"model": {"backbone": "vectornet"}})
+    _, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    result = {"metrics": {"min_fde_6": 1.0, "min_fde_1": 2.0}}
+    better = {"metrics": {"min_fde_6": 0.5, "min_fde_1": 1.0}}
+    runs = {index[("t3-baseline", 0)]: result, index[("t3-goal", 0)]: better}
+    text = render_report(cfg, Outcome(runs, index, {}, {}, {}), None, Path("RESULTS.md"))
+    line = next(ln for ln in text.splitlines() if ln.startswith("- Goal prediction helps"))
+    assert "**untested**" in line and "within noise" not in line

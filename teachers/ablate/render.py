@@ -806,7 +806,12 @@ def _larger_is_better(text: str, letter: str,
     return (f"- {text} (minFDE6 " + ", ".join(
         f"{letter}={k}: {metric_stats(v, MIN_FDE_6)[0]:.3f}" for k, v in groups)
         + f"; {letter}={groups[-1][0]} against {letter}={groups[0][0]}{extra}: difference "
-        f"{diff:.3f} ± {se:.3f} SE, {format_p(p)}): " + claim_verdict({"minFDE6": side}) + ".")
+        f"{diff:.3f} ± {se:.3f} SE, {format_p(p)}): "
+        + (claim_verdict({"minFDE6": side}) if not math.isnan(p) else UNTESTED) + ".")
+
+
+#: The verdict of a claim no test could be made for (a side with one run, or no spread).
+UNTESTED = "**untested** (a side has one run or no spread: no test over seeds yet)"
 
 
 def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
@@ -820,14 +825,16 @@ def _qualitative(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         if not new or not ref:
             lines.append(f"- {text}: {NOT_MEASURED}.")
             return
-        parts, directions = [], {}
+        parts, directions, tested = [], {}, False
         for metric, label in ((MIN_FDE_6, "minFDE6"), (MIN_FDE_1, "minFDE1")):
             side, diff, se, p = direction(new, ref, metric)
             directions[label] = side
+            tested = tested or not math.isnan(p)
             m_new, m_ref = metric_stats(new, metric)[0], metric_stats(ref, metric)[0]
             parts.append(f"{label} {m_ref:.3f} -> {m_new:.3f} ({_rel(m_new, m_ref)}, "
                          f"difference {diff:.3f} ± {se:.3f} SE, {format_p(p)})")
-        lines.append(f"- {text}: {', '.join(parts)}: {claim_verdict(directions)}.")
+        verdict = claim_verdict(directions) if tested else UNTESTED
+        lines.append(f"- {text}: {', '.join(parts)}: {verdict}.")
 
     claim("Goal prediction helps (baseline -> + goal)", "t3-goal", "t3-baseline")
     claim("Refinement helps (+ goal -> + refinement)", "t3-goal-ref", "t3-goal")
