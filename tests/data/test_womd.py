@@ -403,9 +403,16 @@ RECORD_CASES: dict[str, tuple[Callable[[Any], None], type[Exception], str]] = {
 def test_bad_scenarios_name_file_record_scenario_and_track(case: str, small_proto: Any,
                                                            tmp_path: Path) -> None:
     mutate, error, needle = RECORD_CASES[case]
+    _assert_bad_record(small_proto, [mutate], error, needle, tmp_path)
+
+
+def _assert_bad_record(proto: Any, edits: list[Callable[[Any], None]], error: type[Exception],
+                       needle: str, tmp_path: Path) -> None:
+    """A copy of ``proto`` with ``edits`` applied imports to ``error`` naming its record."""
     sc = scenario_class()()
-    sc.CopyFrom(small_proto)
-    mutate(sc)
+    sc.CopyFrom(proto)
+    for edit in edits:
+        edit(sc)
     path = _write(tmp_path / "bad.tfrecord", record_bytes(sc.SerializeToString()))
     with pytest.raises(error) as info:
         list(WomdAdapter(WomdConfig(root=path)).scenarios())
@@ -495,15 +502,7 @@ TEST_SPLIT_CASES: dict[str, tuple[Callable[[Any], None], type[Exception], str]] 
 def test_bad_test_split_records_raise_the_same_named_errors(case: str, small_proto: Any,
                                                             tmp_path: Path) -> None:
     mutate, error, needle = TEST_SPLIT_CASES[case]
-    sc = scenario_class()()
-    sc.CopyFrom(small_proto)
-    cut_to_history(sc)
-    mutate(sc)
-    path = _write(tmp_path / "bad.tfrecord", record_bytes(sc.SerializeToString()))
-    with pytest.raises(error) as info:
-        list(WomdAdapter(WomdConfig(root=path)).scenarios())
-    assert f"{path}: record 0: scenario {SID}" in str(info.value)
-    assert needle in str(info.value)
+    _assert_bad_record(small_proto, [cut_to_history, mutate], error, needle, tmp_path)
 
 
 def test_a_record_with_part_of_its_future_is_still_too_short(small_proto: Any,

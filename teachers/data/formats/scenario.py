@@ -199,9 +199,8 @@ class Scenario:
 
     def validate(self) -> None:
         """Check every invariant of the type; raise a named error naming file and ids."""
-        for label, text in (("source file", self.source_file),
-                            ("scenario id", self.scenario_id), *(("track id", t)
-                                                                  for t in self.track_ids)):
+        # ids read from Arrow, CSV or XML are text already; a file name need not be
+        for label, text in (("source file", self.source_file), ("scenario id", self.scenario_id)):
             try:
                 str(text).encode("utf-8")
             except UnicodeEncodeError as err:
