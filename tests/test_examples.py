@@ -211,3 +211,133 @@ def test_study_chooses_the_teacher_weight_on_val_and_reads_test_for_it_alone(
     assert all(f"| {v} |" in val_part for v in variants)
     assert f"| {chosen} |" in test_part and f"| {chosen} − without" in test_part
     assert not any(f"| {v} |" in test_part for v in val_briers if v != chosen)
+
+
+# --- self-distillation: the forecaster's own ensemble as its teacher -------------------------
+
+
+@pytest.mark.parametrize("frame", ["world", "focal"])
+def test_a_dump_imports_as_the_runs_own_forecasts(shards: tuple[Path, Path], tmp_path: Path,
+                                                  frame: str) -> None:
+    from examples.simple_forecaster.predict import dump_predictions, load_run
+    from examples.simple_forecaster.train import predict
+    from teachers.data.formats.predictions_arrow import read_prediction_shard
+    from teachers.data.formats.shards import shard_paths
+    from teachers.data.tools.import_predictions import ImportFormat, import_predictions
+
+    train, val = shards
+    run = tmp_path / "run"
+    train_run(TrainConfig(train=train, val=val, out=run, **{**TINY, "epochs": 1}))
+    dump = tmp_path / "dump.parquet"
+    assert dump_predictions(run, train, dump, frame)
+    assert not dump_predictions(run, train, dump, frame)  # same run and shards: kept
+    summary = import_predictions(dump, ImportFormat.PLAIN, train, tmp_path / "pred", "m")
+    assert (summary.num_scenarios, summary.num_modes, summary.future_steps) == (32, 6, 30)
+    model, cfg = load_run(run)
+    inputs = load_inputs(train, cfg)
+    want_xy, want_probs = predict(model, inputs)
+    got = [read_prediction_shard(p, 30) for p in shard_paths(summary.member_dir)]
+    assert [sid for g in got for sid in g.scenario_ids] == inputs.scenario_ids
+    np.testing.assert_allclose(np.concatenate([g.pred_xy_m for g in got]), want_xy, atol=1e-3)
+    np.testing.assert_allclose(np.concatenate([g.probs for g in got]), want_probs, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("student", "baseline", "verdict", "has_p"),
+    [
+        ([1.0, 1.1, 0.9], [2.0, 2.1, 1.9], "better", True),
+        ([2.0, 2.1, 1.9], [1.0, 1.1, 0.9], "worse", True),
+        ([1.0, 2.0, 0.5], [1.1, 1.9, 0.6], "within noise", True),
+        ([1.0], [2.0, 2.1], "within noise", False),  # one seed: no test
+    ],
+    ids=["better", "worse", "noise", "one-seed"],
+)
+def test_student_against_baseline_is_welch_over_seeds(student: list[float],
+                                                      baseline: list[float], verdict: str,
+                                                      has_p: bool) -> None:
+    from examples.simple_forecaster.self_distill import compare_seeds
+
+    c = compare_seeds(student, baseline)
+    assert c["verdict"] == verdict
+    assert np.isfinite(c["p"]) == has_p
+    assert c["diff"] == pytest.approx(np.mean(student) - np.mean(baseline))
+    if verdict != "within noise":
+        assert c["p"] < 0.05
+
+
+def test_self_distillation_end_to_end(shards: tuple[Path, Path], tmp_path: Path) -> None:
+    import json
+
+    from examples.simple_forecaster.self_distill import (
+        BASELINE,
+        CV_ROWS,
+        ENSEMBLE_ROW,
+        STUDENT,
+        SelfDistillConfig,
+        ensemble_targets,
+        member_name,
+        run_study,
+    )
+    from teachers.data.formats.predictions_arrow import read_prediction_shard
+    from teachers.data.formats.shards import read_manifest, set_digest, shard_paths
+    from teachers.data.formats.targets_arrow import load_targets
+    from teachers.errors import InvalidValueError
+
+    train, val = shards
+    test = write_synthetic(tmp_path / "test", 10, 2)
+    cfg = SelfDistillConfig(train=train, val=val, test=test, out=tmp_path / "sd",
+                            member_seeds=(0, 1), member_lrs=(3e-3,), student_seeds=(0, 1),
+                            student_lr=3e-3, epochs=1, batch_size=8, hidden_dim=16)
+    summary = run_study(cfg)
+    members = [member_name(s, 3e-3) for s in (0, 1)]
+
+    # the targets: clustered from the two members' imported forecasts of the train split
+    targets = cfg.out / "targets" / "train"
+    manifest = read_manifest(targets)
+    assert manifest is not None and manifest["members"] == members
+    pred = {m: [read_prediction_shard(p, 30) for p in shard_paths(cfg.out / "pred/train" / m)]
+            for m in members}
+    ids = [sid for p in pred[members[0]] for sid in p.scenario_ids]
+    assert ids == load_inputs(train, InputConfig()).scenario_ids
+    pooled = np.concatenate([np.concatenate([p.pred_xy_m for p in pred[m]]) for m in members],
+                            axis=1)  # [S, 2K, T, 2]
+    loaded = load_targets(targets, ids, 30, 6)
+    assert loaded.teacher_mask.any(axis=1).all()
+    np.testing.assert_allclose(np.where(loaded.teacher_mask, loaded.teacher_conf, 0).sum(1), 1,
+                               atol=1e-5)
+    # each target is a confidence-weighted mean of member trajectories: inside their box
+    lo, hi = pooled.min(axis=1)[:, None], pooled.max(axis=1)[:, None]
+    xy = loaded.teacher_xy_m
+    inside = (xy >= lo - 1e-3) & (xy <= hi + 1e-3)
+    assert inside[loaded.teacher_mask].all()
+
+    # the rows: baselines are the members (same recipe), students trained on these targets
+    written = json.loads((cfg.out / "results.json").read_text())
+    assert written["runs"] == json.loads(json.dumps(summary["runs"]))
+    rows = {(r["variant"], r["seed"]): r for r in summary["runs"]}
+    assert set(rows) == {(v, s) for v in (BASELINE, STUDENT) for s in (0, 1)}
+    assert rows[(BASELINE, 1)]["dir"] == str(cfg.out / "members" / members[1])
+    assert not (cfg.out / "baselines").exists()
+    student = json.loads((cfg.out / "students/s0/result.json").read_text())
+    assert student["targets_manifest_sha256"] == set_digest(targets)
+    assert "train_teacher_reg" in student["epochs"][0]
+    for split in ("val", "test"):
+        for key in ("min_fde_6", "brier_min_fde_6"):
+            c = summary["comparison"][split][key]
+            assert (c["n_student"], c["n_baseline"]) == (2, 2) and 0 < c["p"] <= 1
+        assert list(summary["evaluation"][split]["rows"]) == [*CV_ROWS, ENSEMBLE_ROW]
+        assert (cfg.out / "targets" / split / "manifest.json").is_file()
+    table = (cfg.out / "results.md").read_text()
+    assert "Val split" in table and "Test split" in table and "| student − baseline |" in table
+
+    # resumable: a second call trains, dumps and clusters nothing again
+    stamps = {p: p.stat().st_mtime_ns for p in cfg.out.rglob("*") if p.is_file()
+              and p.name != "results.json" and p.name != "results.md"}
+    again = run_study(cfg)
+    assert again["runs"] == summary["runs"]
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+
+    # a member of another grid left in PRED would be pooled: refused
+    (cfg.out / "pred/train/s9-lr0.1").mkdir()
+    with pytest.raises(InvalidValueError, match="s9-lr0.1"):
+        ensemble_targets(cfg, "train", members)

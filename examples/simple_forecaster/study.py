@@ -58,7 +58,7 @@ def _uptime() -> str:
         return f"load average {os.getloadavg()}"
 
 
-def _run(cfg: TrainConfig) -> dict[str, Any]:
+def run_or_reuse(cfg: TrainConfig) -> dict[str, Any]:
     """The run's result: read back if finished with the same config, else trained now."""
     assert cfg.out is not None
     done = cfg.out / "result.json"
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> None:
                               out=a.out / f"{name}-s{seed}", cache_dir=a.cache_dir, seed=seed,
                               epochs=a.epochs,
                               teacher_weight=1.0 if weight is None else weight)
-            result = _run(cfg)
+            result = run_or_reuse(cfg)
             print(f"{name}-s{seed}: best epoch {result['best_epoch']}, val brier-minFDE6 "
                   f"{result['val']['brier_min_fde_6']:.3f}"
                   + ("" if len(weights) > 1 else ", test " + ", ".join(
