@@ -73,6 +73,10 @@ class ConfigError(TeachersError):
     """A configuration has an unknown key, a wrong type or an out-of-range value."""
 
 
+class WindowDurationError(ConfigError):
+    """A window duration, seconds, is not a whole number of steps at the source's rate."""
+
+
 class SimulationError(TeachersError):
     """The traffic simulator failed or produced unusable output."""
 

@@ -9,6 +9,12 @@ functions of :mod:`teachers.metrics`. Reported (Argoverse conventions):
 * ``inconsistency_s{S}``: average L2 (m) between overlapping waypoints of the predictions for
   the reference window and the window shifted by s frames, per matched mode (paper Fig. 4).
 
+The whole-future metrics are at the models' horizon T; ``metrics.json`` records it as
+``horizon_steps`` and, at the scenarios' ``sample_rate_hz``, ``horizon_s`` (30 steps at 10 Hz:
+3 s), and ``metrics.md`` opens with it (``Horizon 3 s (30 steps at 10 Hz) ...``); metrics at
+other horizons are keyed in seconds (``min_fde_6@5s``). The keys themselves name no horizon,
+so that a key means the same on every dataset.
+
 On an all-WOMD shard set also Waymo Open Motion's official ``womd_soft_map``, ``womd_map`` and
 ``womd_mr`` (speed-scaled lateral/longitudinal miss) at 3, 5 and 8 s, per object type and
 averaged (:func:`womd_official_metrics`, the math in :mod:`teachers.metrics.womd`).
@@ -34,7 +40,13 @@ from teachers.metrics import scoring
 from teachers.metrics.consistency import temporal_inconsistency
 from teachers.metrics.displacement import fde as fde_m
 from teachers.metrics.displacement import reported_top_ks
-from teachers.metrics.horizons import horizon_label, horizon_steps, metrics_at_horizons
+from teachers.metrics.horizons import (
+    horizon_caption,
+    horizon_fields,
+    horizon_label,
+    horizon_steps,
+    metrics_at_horizons,
+)
 from teachers.metrics.modes import mode_spread_summary
 from teachers.metrics.names import (
     BRIER_MIN_FDE_6,
@@ -117,15 +129,49 @@ def markdown_table(rows: dict[str, dict[str, float]], columns: Iterable[str]) ->
     return "\n".join(lines) + "\n"
 
 
-def write_report(out_dir: Path, rows: dict[str, dict[str, float]], extra: dict[str, Any]) -> str:
-    """Write ``metrics.json`` and ``metrics.md`` under ``out_dir``; return the Markdown."""
+def horizon_line(steps_by_row: dict[str, int], sample_rate_hz: float) -> str:
+    """The Markdown report's first line: the horizon of its whole-future metrics, in seconds.
+
+    ``Horizon 3 s (30 steps at 10 Hz): ...``, or one horizon per row where they differ; empty
+    for no row.
+    """
+    if not steps_by_row:
+        return ""
+    what = ("the whole-future metrics (min_ade_*, min_fde_*, mr_*, brier_*); a column named "
+            "@Xs scores the first X s")
+    if len(set(steps_by_row.values())) == 1:
+        steps = next(iter(steps_by_row.values()))
+        return f"Horizon {horizon_caption(steps, sample_rate_hz)} of {what}.\n\n"
+    per_row = "; ".join(f"{row}: {horizon_caption(steps, sample_rate_hz)}"
+                        for row, steps in steps_by_row.items())
+    return f"Horizon of {what}, per row: {per_row}.\n\n"
+
+
+def write_report(out_dir: Path, rows: dict[str, dict[str, float]], extra: dict[str, Any],
+                 steps_by_row: dict[str, int] | None = None,
+                 sample_rate_hz: float = 10.0) -> str:
+    """Write ``metrics.json`` and ``metrics.md`` under ``out_dir``; return the Markdown.
+
+    Args:
+        out_dir: The report directory.
+        rows: Row name -> metric key -> value.
+        extra: More top-level fields of ``metrics.json``.
+        steps_by_row: Row name -> T, the steps its whole-future metrics cover; with
+            ``sample_rate_hz`` they give ``metrics.json`` its ``sample_rate_hz``,
+            ``horizon_steps`` and ``horizon_s`` (:func:`~teachers.metrics.horizons.
+            horizon_fields`) and ``metrics.md`` its first line (:func:`horizon_line`).
+        sample_rate_hz: The scenarios' rate.
+    """
     columns = list(METRIC_ORDER) + sorted({k for r in rows.values() for k in r
                                            if k.startswith("inconsistency")})
     columns += sorted({k for r in rows.values() for k in r if "@" in k and
                        k.split("@")[0] in HORIZON_COLUMNS},
                       key=lambda k: (float(k.split("@")[1].rstrip("s")), k))
-    table = markdown_table(rows, columns) + worse_than_baselines(rows)
-    atomic_write_json(out_dir / "metrics.json", {"rows": rows, **extra})
+    steps_by_row = steps_by_row or {}
+    table = (horizon_line(steps_by_row, sample_rate_hz) + markdown_table(rows, columns)
+             + worse_than_baselines(rows))
+    atomic_write_json(out_dir / "metrics.json", {
+        "rows": rows, **extra, **horizon_fields(steps_by_row, sample_rate_hz)})
     atomic_write_bytes(out_dir / "metrics.md", table.encode())
     return table
 
@@ -409,12 +455,14 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
 
     rows: dict[str, dict[str, float]] = {}
     header: dict[str, Any] = {}
+    steps_by_row: dict[str, int] = {}
     if baseline:
         features = model_from_checkpoint(checkpoints[0], device)[1].features if checkpoints \
             else FeatureConfig()
         val = load_scenarios(baseline_val) if baseline_val is not None else None
         rows, header = baseline_rows(scenarios, features, val)
         header = {"baseline": header}
+        steps_by_row = {name: features.future_steps for name in rows}
     for index, path in enumerate(checkpoints):
         model, cfg = model_from_checkpoint(path, device)
         store = build_feature_store(scenarios, cfg.features, total=len(scenarios))
@@ -430,7 +478,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
                 row[inconsistency_key(shift)] = value
         name = names[index] if names else (path.parent.name if path.name == "best.pt"
                                            else path.stem)
-        rows[name if name not in rows else f"{name}-{index}"] = row
+        name = name if name not in rows else f"{name}-{index}"
+        rows[name], steps_by_row[name] = row, int(pred.shape[2])
         if av2_submission is not None and index == 0:
             Av2Submission([sc.scenario_id for sc in scenarios],
                           [sc.focal_track_id for sc in scenarios],
@@ -445,6 +494,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         rows[name] = {**metrics_of_predictions(xy, conf, store),
                       **mode_spread_summary(xy, conf > 0), **at_horizons(xy, conf, store),
                       **(womd_official_metrics(xy, conf, store, scenarios) if womd else {})}
+        steps_by_row[name] = int(xy.shape[2])
     return write_report(out_dir, rows, {"shards": str(shards), "num_scenarios": len(scenarios),
                                         "checkpoints": [str(p) for p in checkpoints],
-                                        "targets": [str(p) for p in targets or []], **header})
+                                        "targets": [str(p) for p in targets or []], **header},
+                        steps_by_row, rate)

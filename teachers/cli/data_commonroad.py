@@ -44,7 +44,7 @@ from teachers.report.makeup import format_makeup, split_makeup
               "(found by its motion) and splits per site; 'name+vehicles' also joins files of "
               "one site and map number; 'name' groups by site and map number only (earlier "
               "sets; leaks vehicles on NGSIM).")
-@window_options
+@window_options()
 @click.option("--time-step-s", type=click.FloatRange(min=0.0, max=10.0), default=0.0,
               show_default=True, help="Override every file's timeStepSize, seconds (0: the "
               "file's own, refused where the recorded motion contradicts it).")

@@ -9,7 +9,7 @@ import click
 
 from teachers.cli.data_options import window_options
 from teachers.data.sources.base import WindowConfig, convert
-from teachers.data.sources.sumo.adapter import SumoAdapter, SumoConfig
+from teachers.data.sources.sumo.adapter import SAMPLE_RATE_HZ, SumoAdapter, SumoConfig
 from teachers.data.sources.sumo.network import GENERATED_NETWORKS, OSM_NETWORKS, check_network_name
 from teachers.errors import ConfigError, UnknownNetworkError
 
@@ -44,7 +44,7 @@ def _network(ctx: click.Context, param: click.Parameter, value: str) -> str:
               type=click.FloatRange(min=0, min_open=True), default=None,
               help="Mean seconds between departures [default: sized to the network for "
                    "moderate traffic].")
-@window_options
+@window_options(SAMPLE_RATE_HZ)
 @click.option("--agent-radius", "agent_radius_m", type=click.FloatRange(min=0, min_open=True),
               default=80.0, show_default=True,
               help="Metres around the focal vehicle within which other vehicles are kept.")

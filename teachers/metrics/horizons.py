@@ -14,14 +14,16 @@ computed here.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from teachers.errors import MetricInputError
 from teachers.metrics.displacement import ARGOVERSE_MISS_THRESHOLD_M, check_trajectories, summarize
 
-__all__ = ["WOMD_HORIZONS_S", "horizon_label", "horizon_steps", "metrics_at_horizons"]
+__all__ = ["WOMD_HORIZONS_S", "horizon_caption", "horizon_fields", "horizon_label",
+           "horizon_steps", "metrics_at_horizons"]
 
 #: The horizons the Waymo Open Motion benchmark reports, seconds.
 WOMD_HORIZONS_S: tuple[float, ...] = (3.0, 5.0, 8.0)
@@ -49,6 +51,40 @@ def horizon_steps(horizons_s: Sequence[float], sample_rate_hz: float) -> tuple[i
 def horizon_label(steps: int, sample_rate_hz: float) -> str:
     """Suffix of a horizon's metric names: ``"3s"`` for 30 steps at 10 Hz."""
     return f"{steps / sample_rate_hz:g}s"
+
+
+def horizon_caption(steps: int, sample_rate_hz: float) -> str:
+    """A horizon for people: ``"3 s (30 steps at 10 Hz)"``; the metric keys keep ``@3s``."""
+    return f"{steps / sample_rate_hz:g} s ({steps} steps at {sample_rate_hz:g} Hz)"
+
+
+def horizon_fields(steps_by_row: Mapping[str, int], sample_rate_hz: float
+                   ) -> dict[str, Any]:
+    """The horizon a report's whole-future metrics (``min_fde_6`` ...) are at, in seconds.
+
+    Args:
+        steps_by_row: Row name -> T, the steps its predictions cover.
+        sample_rate_hz: The scenarios' rate.
+
+    Returns:
+        ``sample_rate_hz``, ``horizon_steps`` and ``horizon_s`` (T / rate): one number each
+        where every row has the same T, else ``{row: value}``; empty for no row. 30 steps at
+        10 Hz -> 3 s.
+
+    Raises:
+        MetricInputError: The rate is not positive.
+    """
+    if not sample_rate_hz > 0:
+        raise MetricInputError(f"sample_rate_hz: expected > 0, got {sample_rate_hz}")
+    if not steps_by_row:
+        return {}
+    seconds = {row: round(t / sample_rate_hz, 9) for row, t in steps_by_row.items()}
+    if len(set(steps_by_row.values())) == 1:
+        row = next(iter(steps_by_row))
+        return {"sample_rate_hz": float(sample_rate_hz), "horizon_steps": steps_by_row[row],
+                "horizon_s": seconds[row]}
+    return {"sample_rate_hz": float(sample_rate_hz), "horizon_steps": dict(steps_by_row),
+            "horizon_s": seconds}
 
 
 def metrics_at_horizons(

@@ -33,6 +33,7 @@ import numpy as np
 from teachers.data.formats.shards import atomic_write_bytes, make_output_dir
 from teachers.metrics import scoring
 from teachers.metrics.displacement import fde
+from teachers.metrics.horizons import horizon_caption
 from teachers.metrics.names import (
     BRIER_MARGIN_6,
     MODE_SPREAD,
@@ -251,6 +252,14 @@ def scenario_groups(inputs: ReportInputs, keep: np.ndarray) -> dict[str, list[st
 # Sections
 
 
+def _horizon_note(evaluation: Mapping[str, Any]) -> str:
+    """`` at a horizon of 3 s (30 steps at 10 Hz)`` from ``metrics.json``, where it says."""
+    steps, rate = evaluation.get("horizon_steps"), evaluation.get("sample_rate_hz")
+    if isinstance(steps, int) and isinstance(rate, int | float) and rate > 0:
+        return f" at a horizon of {_esc(horizon_caption(steps, float(rate)))}"
+    return ""
+
+
 def table_section(inputs: ReportInputs) -> Section:
     """The evaluation table, best (lowest) displayed value per column in bold."""
     rows = inputs.evaluation["rows"]
@@ -277,7 +286,8 @@ def table_section(inputs: ReportInputs) -> Section:
     roles = [inputs.row_roles[n] for n in names]
     body = (f"<p>Split <strong>{_esc(inputs.split)}</strong> "
             f"({int(inputs.evaluation.get('num_scenarios', len(inputs.scenarios)))} "
-            "scenarios), from <code>metrics.json</code> of <code>teachers evaluate</code>; "
+            "scenarios), from <code>metrics.json</code> of <code>teachers evaluate</code>"
+            f"{_horizon_note(inputs.evaluation)}; "
             "metres (MR: fraction), lower is better, the best value of each column in "
             "bold; mode spread: the mean distance between two modes' end points (lateral: "
             "across the focal heading), where neither lower nor higher is better.</p>\n"

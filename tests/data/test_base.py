@@ -55,7 +55,7 @@ def test_window_config_bounds(overrides: dict, message: str | None) -> None:
 
 
 @click.command()
-@window_options
+@window_options(sample_rate_hz=10.0)
 @click.option("--other", default=1)
 def _probe(window: WindowConfig, other: int) -> None:
     click.echo(f"{dataclasses.astuple(window)} {other}")

@@ -6,7 +6,8 @@ A shard set is a directory::
       shard-00000.parquet      scenarios 0 .. n-1 (SCENARIO_SCHEMA)
       shard-00001.parquet
       manifest.json            written last: schema version, config hash, input hashes,
-                               package version, shard names, row counts and sha256
+                               package version, shard names, row counts and sha256,
+                               the scenarios' rate and window (steps and seconds)
 
 Every file is written to a temporary name in the same directory and renamed into place, so a
 crash never leaves a partial file under a final name. While a set is being written a
@@ -507,6 +508,30 @@ def check_header(path: Path, metadata: dict[bytes, bytes] | None, kind: str, ver
                                  f"T={future_steps}")
 
 
+def window_fields(windows: Iterable[tuple[float, int, int]]) -> dict[str, Any]:
+    """The manifest's window fields of a scenario set, from each scenario's rate, M and T.
+
+    Args:
+        windows: ``(sample_rate_hz, history_steps, future_steps)`` per scenario.
+
+    Returns:
+        ``sample_rate_hz``, ``history_steps``, ``future_steps``, ``history_s`` (M / rate) and
+        ``future_s`` (T / rate): each one value where every scenario agrees, else the sorted
+        distinct values; empty for no scenario. 20 + 30 steps at 10 Hz -> 2 s + 3 s.
+    """
+    distinct = set(windows)
+    if not distinct:
+        return {}
+    columns: dict[str, list[Any]] = {
+        "sample_rate_hz": sorted({float(rate) for rate, _, _ in distinct}),
+        "history_steps": sorted({int(m) for _, m, _ in distinct}),
+        "future_steps": sorted({int(t) for _, _, t in distinct}),
+        "history_s": sorted({round(m / rate, 9) for rate, m, _ in distinct}),
+        "future_s": sorted({round(t / rate, 9) for rate, _, t in distinct}),
+    }
+    return {name: values[0] if len(values) == 1 else values for name, values in columns.items()}
+
+
 def write_scenario_shards(
     scenarios: Iterable[Scenario],
     out_dir: Path,
@@ -516,7 +541,9 @@ def write_scenario_shards(
     """Write scenarios as shards of ``spec.shard_size`` rows, then the manifest.
 
     Resumable: shards that already exist under their final name from the same spec are kept.
-    Scenario ids must be unique across the set.
+    Scenario ids must be unique across the set. The manifest records the scenarios' rate and
+    window (:func:`window_fields`) beside the header, so they do not change the set's identity
+    (a set written before keeps its manifest).
 
     Args:
         scenarios: Scenarios in a deterministic order.
@@ -533,19 +560,21 @@ def write_scenario_shards(
         return finished
     entries = []
     seen: set[str] = set()
+    windows: set[tuple[float, int, int]] = set()
     for index, chunk in enumerate(_chunks(scenarios, spec.shard_size)):
         for sc in chunk:
             if sc.scenario_id in seen:
                 raise DuplicateIdError(f"{sc.source_file}: scenario id {sc.scenario_id} occurs "
                                        "twice in the shard set, expected unique ids")
             seen.add(sc.scenario_id)
+            windows.add((sc.sample_rate_hz, sc.history_steps, sc.future_steps))
         name = SHARD_PATTERN.format(index)
         if writer.missing([name]):
             # Dictionary encoding of the float lists costs time and saves nothing.
             atomic_write_parquet(writer.path(name), scenarios_to_table(chunk),
                                  use_dictionary=["dataset", "source_file"])
         entries.append({"name": name, "num_rows": len(chunk)})
-    return writer.finish(entries)
+    return writer.finish(entries, **window_fields(windows))
 
 
 def shard_paths(path: Path) -> list[Path]:

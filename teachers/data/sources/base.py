@@ -19,7 +19,7 @@ from typing import Any
 from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.scenario import MAX_ABS_COORDINATE_M, Scenario
 from teachers.data.formats.shards import ShardSetSpec, file_sha256, write_scenario_shards
-from teachers.errors import ConfigError, InvalidValueError
+from teachers.errors import ConfigError, InvalidValueError, WindowDurationError
 from teachers.progress import track
 
 
@@ -53,6 +53,61 @@ def _window_field(default: float, bound: Bound) -> Any:
     return field(default=default, metadata={"bound": bound})
 
 
+#: Default window in seconds, converted at each source's rate: at 10 Hz these are the step
+#: defaults of :class:`WindowConfig` (20 + 30 steps, stride 10), so that shards made before
+#: windows were given in seconds keep their bytes. ``extra`` stays in steps (5): it serves the
+#: shift ``s`` of temporal consistency, which is counted in steps.
+DEFAULT_HISTORY_S = 2.0
+DEFAULT_FUTURE_S = 3.0
+DEFAULT_STRIDE_S = 1.0
+#: Lane crop radius at the default 3 s future, metres.
+DEFAULT_LANE_RADIUS_M = 80.0
+#: Speed the lane crop is sized for, m/s (90 km/h; see :class:`WindowConfig`).
+LANE_REACH_SPEED_MPS = 25.0
+#: Lane crop beyond the reach, metres (about a lane width and a half: the lane the end point
+#: lies on, not only its centre).
+LANE_REACH_MARGIN_M = 5.0
+#: Tolerance of an exact seconds -> steps conversion, steps.
+_STEP_TOLERANCE = 1e-6
+
+
+def duration_steps(seconds: float, sample_rate_hz: float, name: str) -> int:
+    """Steps of a duration at a rate, exactly: ``seconds * rate`` must be a whole number.
+
+    Args:
+        seconds: The duration, >= 0.
+        sample_rate_hz: Steps per second of the source, > 0.
+        name: Names the setting in the message (an option, ``--future-s``).
+
+    Returns:
+        ``round(seconds * sample_rate_hz)`` (2 s at 10 Hz -> 20, 3 s at 5 Hz -> 15).
+
+    Raises:
+        WindowDurationError: The duration or the rate is not finite and in range, or the
+            duration is not a whole number of steps within 1e-6 (2.05 s at 10 Hz).
+    """
+    if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
+        raise WindowDurationError(f"{name}: sample rate {sample_rate_hz!r} Hz, expected a "
+                                  "finite number > 0")
+    if not (math.isfinite(seconds) and seconds >= 0):
+        raise WindowDurationError(f"{name}={seconds!r} s, expected a finite duration >= 0")
+    exact = seconds * sample_rate_hz
+    if abs(exact - round(exact)) > _STEP_TOLERANCE:
+        raise WindowDurationError(
+            f"{name}={seconds:g} s is {exact:.6g} steps at {sample_rate_hz:g} Hz, expected a "
+            f"whole number of steps (a multiple of {1.0 / sample_rate_hz:g} s)")
+    return int(round(exact))
+
+
+def lane_radius_for_future_m(future_s: float) -> float:
+    """The lane crop radius, metres, for a future of ``future_s`` seconds (see WindowConfig).
+
+    ``max(80, 25 m/s * future_s + 5 m)``: 80 m up to the default 3 s future, then growing at
+    :data:`LANE_REACH_SPEED_MPS` (6 s -> 155 m, 8 s -> 205 m).
+    """
+    return max(DEFAULT_LANE_RADIUS_M, LANE_REACH_SPEED_MPS * future_s + LANE_REACH_MARGIN_M)
+
+
 @dataclass(frozen=True)
 class WindowConfig:
     """How a recording is cut into forecasting windows, and which lanes each window keeps.
@@ -60,7 +115,19 @@ class WindowConfig:
     A window is ``W = M + T + extra`` consecutive steps of its focal vehicle; a vehicle's
     windows start ``stride_steps`` apart. Each field's bound is its ``Bound`` in the field
     metadata (``dataclasses.fields(WindowConfig)``), which :meth:`__post_init__` checks and the
-    command-line options (:func:`teachers.cli.options.window_options`) read.
+    command-line options (:func:`teachers.cli.data_options.window_options`) read.
+
+    The fields are steps of the source's rate. The commands take them in seconds too
+    (``--history-s 2 --future-s 3 --stride-s 1`` by default, :data:`DEFAULT_HISTORY_S` ...,
+    converted exactly by :func:`duration_steps`: 20 + 30 steps at 10 Hz, 10 + 15 at 5 Hz).
+    Where the user gives no lane radius the commands size it to the future horizon
+    (:func:`lane_radius_for_future_m`): ``max(80 m, v * T_s + 5 m)`` with ``v`` = 25 m/s
+    (90 km/h; the fastest NGSIM focal vehicle covers 67.4 m in its 3 s future, 22.5 m/s, over
+    the 9,254 train + val + test windows of the 2026-12-24 study), so a vehicle at a plausible
+    speed keeps its ground truth inside the crop; that is 80 m at the default 3 s future (the
+    default radius before windows were given in seconds) and 155 m at 6 s. A radius given
+    explicitly is used as is, and so is this field's default where a WindowConfig is built in
+    code.
 
     Attributes:
         history_steps: M, observed steps per window, >= 2 (one step shows no motion, and the
@@ -77,7 +144,8 @@ class WindowConfig:
     future_steps: int = _window_field(30, Bound(1))
     extra_steps: int = _window_field(5, Bound(0))
     stride_steps: int = _window_field(10, Bound(1))
-    lane_radius_m: float = _window_field(80.0, Bound(0.0, MAX_ABS_COORDINATE_M, low_open=True))
+    lane_radius_m: float = _window_field(DEFAULT_LANE_RADIUS_M,
+                                         Bound(0.0, MAX_ABS_COORDINATE_M, low_open=True))
 
     def __post_init__(self) -> None:
         """Check every window field against its bound.
