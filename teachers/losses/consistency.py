@@ -10,6 +10,12 @@ applied to the refinement head's inputs; the caller runs the head on ``Z(inputs)
 the predicted offsets back with ``Z^{-1}``; :func:`spatial_consistency_loss` compares them with
 the offsets predicted for the clean inputs.
 
+Matchings: ``forward``, ``backward`` and ``bidirectional`` pair by nearest neighbour (many-to-one:
+several modes of one window may pull towards one mode of the other, and every mode is pulled,
+which collapses the modes onto each other); ``hungarian`` is one-to-one (a permutation);
+``winner`` pairs only the original window's WTA winner (the mode the regression trains on the
+ground truth) with its nearest shifted mode, so the other modes get no consistency gradient.
+
 Huber conventions and reductions are those of :mod:`teachers.losses.wta`.
 """
 
@@ -26,11 +32,18 @@ from torch import Tensor
 from teachers.errors import LossInputError
 from teachers.losses.wta import Reduction, Similarity, check_shape, huber_xy, reduce_items
 
+#: Matchings that pair the two windows from their predictions alone (the loss and the metric).
 MatchingStrategy = Literal["forward", "backward", "bidirectional", "hungarian"]
 MATCHING_STRATEGIES: tuple[str, ...] = ("forward", "backward", "bidirectional", "hungarian")
+#: The loss's matchings: those plus ``"winner"``, which also needs the original window's WTA
+#: winner (from the ground truth, so the inconsistency metric, which has none, cannot use it).
+LossMatching = Literal["forward", "backward", "bidirectional", "hungarian", "winner"]
+LOSS_MATCHINGS: tuple[str, ...] = (*MATCHING_STRATEGIES, "winner")
 
 __all__ = [
+    "LOSS_MATCHINGS",
     "MATCHING_STRATEGIES",
+    "LossMatching",
     "MatchingStrategy",
     "SpatialPerturbation",
     "TrajectoryPairs",
@@ -121,12 +134,28 @@ def overlap_cost(
     raise LossInputError(f"similarity: expected 'fde' or 'ade', got {similarity!r}")
 
 
+def _check_winner(winner: Tensor | None, batch_size: int) -> Tensor:
+    """Check the shape and dtype of ``winner [B]``.
+
+    Its range is left to ``torch.gather``, which raises on an index outside ``0..K-1``: a
+    data-dependent check would not run under :func:`torch.func.vmap` (batched members).
+    """
+    if winner is None:
+        raise LossInputError("strategy 'winner': needs winner [B], the original window's WTA "
+                             "winner (teachers.losses.wta.select_winner), got None")
+    check_shape("winner [B]", winner, (batch_size,))
+    if winner.dtype != torch.long:
+        raise LossInputError(f"winner [B]: expected dtype torch.int64, got {winner.dtype}")
+    return winner
+
+
 def match_trajectories(
     pred_xy: Tensor,
     shift_xy: Tensor,
     shift_steps: int,
-    strategy: MatchingStrategy = "bidirectional",
+    strategy: LossMatching = "bidirectional",
     similarity: Similarity = "fde",
+    winner: Tensor | None = None,
 ) -> TrajectoryPairs:
     """Pair the modes of the original and the shifted window on their overlap (no gradient).
 
@@ -138,7 +167,15 @@ def match_trajectories(
       backward (last ``K``) pairs. A pair found by both (mutual nearest neighbours) is kept
       once: its backward copy has ``pair_mask`` False.
     * ``"hungarian"`` (``P = K``): the one-to-one assignment of least total cost
-      (``scipy.optimize.linear_sum_assignment`` per item, on the CPU).
+      (``scipy.optimize.linear_sum_assignment`` per item, on the CPU): ``idx_a`` is
+      ``0..K-1`` and ``idx_b`` a permutation of it.
+    * ``"winner"`` (``P = 1``): only ``(winner, nearest shifted mode of the winner)``, the
+      forward pair of the winner's row. The partner is the nearest shifted mode, not the
+      shifted window's own winner: on the overlap both winners are the modes the WTA
+      regression pulls to the same ground-truth waypoints (the shifted window is a training
+      window too), so pairing them would mostly repeat the regression, while the nearest
+      mode is the shifted window's version of the winner's hypothesis. It needs no shifted
+      ground truth either, and ``winner`` differs from ``forward`` only in which rows enter.
 
     Ties in nearest-neighbour search go to the lowest mode index.
 
@@ -146,14 +183,17 @@ def match_trajectories(
         pred_xy: ``[B, K, T, 2]`` original window's trajectories, metres.
         shift_xy: ``[B, K, T, 2]`` shifted window's trajectories, same frame, metres.
         shift_steps: Shift ``s`` in steps, ``0 <= s < T``.
-        strategy: One of ``MATCHING_STRATEGIES``.
+        strategy: One of ``LOSS_MATCHINGS``.
         similarity: ``"fde"`` (paper's choice) or ``"ade"``, see :func:`overlap_cost`.
+        winner: ``[B]`` long, the original window's WTA winner per item
+            (:func:`teachers.losses.wta.select_winner`); needed by ``"winner"`` only.
 
     Returns:
         :class:`TrajectoryPairs` ``(idx_a [B, P], idx_b [B, P], pair_mask [B, P])``.
 
     Raises:
-        LossInputError: On an unknown strategy, or a non-finite cost for ``"hungarian"``.
+        LossInputError: On an unknown strategy, a non-finite cost for ``"hungarian"``, or a
+            missing or malformed ``winner`` for ``"winner"``.
     """
     cost = overlap_cost(pred_xy, shift_xy, shift_steps, similarity)  # [B, K, K]
     batch_size, num_modes, _ = cost.shape
@@ -182,17 +222,22 @@ def match_trajectories(
             cols[item] = linear_sum_assignment(item_cost)[1]  # rows come back as 0..K-1
         idx_b = torch.as_tensor(cols, device=cost.device)
         return TrajectoryPairs(modes, idx_b.long(), all_pairs)
-    raise LossInputError(f"strategy: expected one of {MATCHING_STRATEGIES}, got {strategy!r}")
+    if strategy == "winner":
+        row = _check_winner(winner, batch_size).to(cost.device)[:, None]  # [B, 1]
+        partner = torch.gather(cost, 1, row[:, :, None].expand(-1, -1, num_modes)).argmin(-1)
+        return TrajectoryPairs(row, partner, all_pairs[:, :1])
+    raise LossInputError(f"strategy: expected one of {LOSS_MATCHINGS}, got {strategy!r}")
 
 
 def temporal_consistency_loss(
     pred_xy: Tensor,
     shift_xy: Tensor,
     shift_steps: int,
-    strategy: MatchingStrategy = "bidirectional",
+    strategy: LossMatching = "bidirectional",
     similarity: Similarity = "fde",
     sample_mask: Tensor | None = None,
     *,
+    winner: Tensor | None = None,
     stop_grad_shifted: bool = False,
     beta: float = 1.0,
     reduction: Reduction = "mean",
@@ -203,7 +248,9 @@ def temporal_consistency_loss(
     over the ``T - s`` overlapping steps and the pairs of an item are averaged (ignoring masked
     duplicates), so the scale does not depend on ``K``, ``s`` or the strategy's pair count. The
     matching carries no gradient; by default the Huber term sends gradient to **both**
-    windows (both are predictions of the same network, neither is the reference).
+    windows (both are predictions of the same network, neither is the reference). Only the
+    modes of the pairs get gradient: under ``"winner"`` the one pair of the original window's
+    winner, so the other ``K - 1`` original modes (and every unmatched shifted mode) get none.
 
     Args:
         pred_xy: ``[B, K, T, 2]`` original window's trajectories, metres.
@@ -211,7 +258,10 @@ def temporal_consistency_loss(
         shift_steps: Shift ``s`` in steps, ``0 <= s < T``.
         strategy: Matching strategy, see :func:`match_trajectories`.
         similarity: Matching similarity, ``"fde"`` or ``"ade"``.
-        sample_mask: ``[B]`` bool, items that have a shifted window, or None (all).
+        sample_mask: ``[B]`` bool, items that have a shifted window, or None (all); under
+            ``"winner"`` also False where the item has no winner (no valid ground truth).
+        winner: ``[B]`` long WTA winner of the original window, for ``"winner"`` (see
+            :func:`match_trajectories`).
         stop_grad_shifted: Detach ``shift_xy`` so that only the original window learns.
         beta: Huber transition point, metres.
         reduction: See :mod:`teachers.losses.wta`.
@@ -219,7 +269,7 @@ def temporal_consistency_loss(
     Returns:
         Scalar loss (``[B]`` for ``reduction="none"``).
     """
-    pairs = match_trajectories(pred_xy, shift_xy, shift_steps, strategy, similarity)
+    pairs = match_trajectories(pred_xy, shift_xy, shift_steps, strategy, similarity, winner)
     shift_src = shift_xy.detach() if stop_grad_shifted else shift_xy
     pred_ov, shift_ov = overlap(pred_xy, shift_src, shift_steps)
     batch = torch.arange(pred_xy.shape[0], device=pred_xy.device)[:, None]

@@ -21,12 +21,18 @@ from teachers.models.config import ModelConfig
 
 
 class Matching(enum.Enum):
-    """Trajectory matching strategy of the temporal consistency (paper Table 4)."""
+    """Trajectory matching strategy of the temporal consistency (paper Table 4).
+
+    ``winner`` (not in the paper) pairs only the WTA winner of the ground truth with its
+    nearest shifted mode, so the other modes get no consistency gradient; see
+    :func:`teachers.losses.consistency.match_trajectories`.
+    """
 
     FORWARD = "forward"
     BACKWARD = "backward"
     BIDIRECTIONAL = "bidirectional"
     HUNGARIAN = "hungarian"
+    WINNER = "winner"
 
 
 class Similarity(enum.Enum):
@@ -114,7 +120,12 @@ class LossConfig:
             forward only): the shifted window has seen s more frames, the closer view of the
             future, as the paper's discussion of it as a teacher suggests; it also saves the
             second backward pass (see ``bench/bench_train.py``). False: both windows learn.
-        matching: Matching strategy of the temporal consistency.
+            (The third direction, only the shifted window learning from the current one, is
+            left out: the window that has seen less would be the target.)
+        matching: Matching strategy of the temporal consistency; ``winner`` picks its mode
+            as the WTA regression does (:func:`teachers.losses.wta.select_winner` by FDE
+            to the ground truth, on the refined trajectories) and matches it by
+            ``similarity``.
         similarity: Similarity of the matching.
         spatial: Spatial consistency in the refinement stage (flip + noise).
         spatial_weight: Its weight.

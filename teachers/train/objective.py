@@ -26,10 +26,15 @@ from teachers.losses.consistency import (
     temporal_consistency_loss,
 )
 from teachers.losses.teacher import teacher_target_loss
+from teachers.losses.wta import Similarity, select_winner
 from teachers.models.devices import autocast
 from teachers.models.layers import MapCache
 from teachers.models.misc import MISCModel, MISCOutput
-from teachers.train.config import LossConfig
+from teachers.train.config import LossConfig, Matching
+
+#: The WTA regression's winner criterion (:func:`teacher_target_loss`'s ``by``); the ``winner``
+#: matching of the temporal consistency picks its mode by the same.
+WTA_BY: Similarity = "fde"
 
 
 class MISCObjective(nn.Module):
@@ -105,13 +110,13 @@ class MISCObjective(nn.Module):
         stage1 = teacher_target_loss(out["traj_stage1_xy"], out["scores"], gt, valid,
                                      teacher_xy_m, teacher_conf, teacher_mask,
                                      goals_xy=out["goals_xy"] if model_cfg.use_goal else None,
-                                     temperature_m=cfg.cls_temperature_m,
+                                     by=WTA_BY, temperature_m=cfg.cls_temperature_m,
                                      cls_form=cfg.cls_loss.value,
                                      teacher_cls=cfg.teacher_cls)
         terms: dict[str, Tensor] = {"reg": stage1["reg"], "cls": stage1["cls"]}
         if model_cfg.use_refinement:
             final = teacher_target_loss(out["traj_xy"], out["scores"], gt, valid, teacher_xy_m,
-                                        teacher_conf, teacher_mask,
+                                        teacher_conf, teacher_mask, by=WTA_BY,
                                         temperature_m=cfg.cls_temperature_m,
                                         cls_form=cfg.cls_loss.value,
                                         teacher_cls=cfg.teacher_cls)
@@ -121,12 +126,20 @@ class MISCObjective(nn.Module):
             terms["goal"] = stage1["goal"]
         if cfg.temporal:
             cache = out["map_cache"] if self.share_map else None
+            # stop-grad: the shifted window's forward records no graph (and its output is
+            # detached in the loss, for a model that returns a leaf as it is)
             with torch.set_grad_enabled(not cfg.temporal_stop_grad and torch.is_grad_enabled()):
                 shifted = self._forward(batch, "shift", cache)
             has_window = batch["shift_agent_valid"][:, 0, -1]
+            winner = None
+            if cfg.matching is Matching.WINNER:
+                # the mode the regression of out["traj_xy"] trains on the ground truth
+                winner = select_winner(out["traj_xy"], gt, valid, WTA_BY)
+                has_window = has_window & valid.any(dim=-1)
             terms["temporal"] = temporal_consistency_loss(
                 out["traj_xy"], shifted["traj_xy"], self.shift_steps, cfg.matching.value,
-                cfg.similarity.value, has_window)
+                cfg.similarity.value, has_window, winner=winner,
+                stop_grad_shifted=cfg.temporal_stop_grad)
         if cfg.spatial and model_cfg.use_refinement:
             size = gt.shape[0]
             if spatial_draws is None:

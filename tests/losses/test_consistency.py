@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import itertools
+
 import pytest
 import torch
 from hypothesis import HealthCheck, assume, given, settings
@@ -8,7 +10,7 @@ from hypothesis.extra.numpy import arrays
 
 from teachers.errors import LossInputError
 from teachers.losses.consistency import (
-    MATCHING_STRATEGIES,
+    LOSS_MATCHINGS,
     SpatialPerturbation,
     flip_y,
     match_trajectories,
@@ -18,7 +20,7 @@ from teachers.losses.consistency import (
     temporal_consistency_loss,
     unperturb_offsets,
 )
-from teachers.losses.wta import huber_xy
+from teachers.losses.wta import huber_xy, select_winner
 
 
 def _windows(orig_end_x: list[float], shift_end_x: list[float]) -> tuple[torch.Tensor, ...]:
@@ -92,15 +94,16 @@ def test_no_gradient_through_matching() -> None:
     assert other.grad is not None
 
 
-@pytest.mark.parametrize("strategy", MATCHING_STRATEGIES)
+@pytest.mark.parametrize("strategy", LOSS_MATCHINGS)
 def test_temporal_gradient_equals_gradient_with_frozen_matching(strategy) -> None:
     gen = torch.Generator().manual_seed(0)
     pred = torch.randn(2, 3, 5, 2, generator=gen, dtype=torch.float64, requires_grad=True)
     shift = torch.randn(2, 3, 5, 2, generator=gen, dtype=torch.float64, requires_grad=True)
-    loss = temporal_consistency_loss(pred, shift, 2, strategy, "fde")
+    winner = torch.tensor([2, 0])  # used by "winner" only
+    loss = temporal_consistency_loss(pred, shift, 2, strategy, "fde", winner=winner)
     grad_pred, grad_shift = torch.autograd.grad(loss, (pred, shift))
 
-    pairs = match_trajectories(pred, shift, 2, strategy, "fde")
+    pairs = match_trajectories(pred, shift, 2, strategy, "fde", winner)
     rows = torch.arange(2)[:, None]
     per_pair = huber_xy(pred[:, :, 2:][rows, pairs.idx_a], shift[:, :, :3][rows, pairs.idx_b])
     mask = pairs.pair_mask.double()
@@ -139,6 +142,115 @@ def test_temporal_sample_mask_excludes_items() -> None:
     assert loss.item() == pytest.approx(0.125)
 
 
+# --- the winner matching: only the WTA winner's pair ---------------------------------------
+
+# _windows([0, 1, 10], [0.9, 1.2, 5]) (T = 2, s = 1): the winner by FDE is the original mode
+# whose step-1 x is nearest the ground truth's step-1 x; its partner is the shifted mode whose
+# step-0 x is nearest the winner's (cost rows: 0 -> [0.9, 1.2, 5], 1 -> [0.1, 0.2, 4],
+# 2 -> [9.1, 8.8, 5]); the loss is Huber(winner step 1, partner step 0), one pair, one step.
+WINNER_CASES = [
+    # (gt x at step 1, winner, partner, loss)
+    (9.0, 2, 2, 4.5),  # |10 - 5| = 5 -> 5 - 0.5
+    (1.4, 1, 0, 0.005),  # |1 - 0.9| = 0.1 -> 0.5 * 0.01
+    (0.2, 0, 0, 0.405),  # |0 - 0.9| = 0.9 -> 0.5 * 0.81
+    (0.5, 0, 0, 0.405),  # modes 0 and 1 both 0.5 away: the tie goes to mode 0
+]
+
+
+@pytest.mark.parametrize(
+    ("gt_x", "winner", "partner", "loss"), WINNER_CASES,
+    ids=["far-mode", "middle-mode", "first-mode", "tie-to-lowest"],
+)
+def test_winner_matching_hand_worked(gt_x, winner, partner, loss) -> None:
+    pred, shift = _windows([0.0, 1.0, 10.0], [0.9, 1.2, 5.0])
+    gt = torch.zeros(1, 2, 2, dtype=torch.float64)
+    gt[0, 1, 0] = gt_x
+    chosen = select_winner(pred, gt, torch.ones(1, 2, dtype=torch.bool))
+    assert chosen.tolist() == [winner]
+    pairs = match_trajectories(pred, shift, 1, "winner", "fde", chosen)
+    assert (pairs.idx_a.tolist(), pairs.idx_b.tolist(), pairs.pair_mask.tolist()) == (
+        [[winner]], [[partner]], [[True]])
+    value = temporal_consistency_loss(pred, shift, 1, "winner", "fde", winner=chosen)
+    assert value.item() == pytest.approx(loss)
+
+
+def test_winner_loss_averages_items_and_honours_the_sample_mask() -> None:
+    # two items of the far-mode and middle-mode cases: the mean of 4.5 and 0.005; masking the
+    # first leaves the second
+    pred, shift = _windows([0.0, 1.0, 10.0], [0.9, 1.2, 5.0])
+    pred, shift = pred.expand(2, -1, -1, -1), shift.expand(2, -1, -1, -1)
+    winner = torch.tensor([2, 1])
+    both = temporal_consistency_loss(pred, shift, 1, "winner", winner=winner)
+    assert both.item() == pytest.approx((4.5 + 0.005) / 2)
+    second = temporal_consistency_loss(pred, shift, 1, "winner", winner=winner,
+                                       sample_mask=torch.tensor([False, True]))
+    assert second.item() == pytest.approx(0.005)
+
+
+@pytest.mark.parametrize("stop_grad_shifted", [False, True], ids=["both-learn", "stop-grad"])
+def test_only_the_winner_gets_consistency_gradient(stop_grad_shifted) -> None:
+    gen = torch.Generator().manual_seed(4)
+    pred = torch.randn(3, 4, 6, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    shift = torch.randn(3, 4, 6, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    gt = torch.randn(3, 6, 2, generator=gen, dtype=torch.float64)
+    winner = select_winner(pred, gt, torch.ones(3, 6, dtype=torch.bool))
+    rows = torch.arange(3)
+    grads = {}
+    for strategy in ("winner", "forward"):
+        loss = temporal_consistency_loss(pred, shift, 2, strategy, winner=winner,
+                                         stop_grad_shifted=stop_grad_shifted)
+        grads[strategy] = torch.autograd.grad(loss, pred)[0].abs().sum(dim=(2, 3))  # [B, K]
+    is_winner = torch.zeros(3, 4, dtype=torch.bool)
+    is_winner[rows, winner] = True
+    assert (grads["winner"][is_winner] > 0).all()
+    assert (grads["winner"][~is_winner] == 0).all()  # the other modes get none
+    assert (grads["forward"] > 0).all()  # forward pulls every mode
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    pred=arrays("float64", st.tuples(st.integers(1, 3), st.integers(1, 5), st.just(4),
+                                     st.just(2)),
+                elements=st.floats(-30, 30, allow_nan=False, width=64)),
+    data=st.data(),
+)
+def test_winner_pair_is_the_forward_pair_of_its_row(pred, data) -> None:
+    pred_t = torch.from_numpy(pred)
+    shift_t = torch.from_numpy(data.draw(arrays("float64", pred.shape,
+                                                elements=st.floats(-30, 30, width=64))))
+    winner = torch.tensor(data.draw(st.lists(st.integers(0, pred.shape[1] - 1),
+                                             min_size=pred.shape[0], max_size=pred.shape[0])))
+    pairs = match_trajectories(pred_t, shift_t, 1, "winner", "ade", winner)
+    forward = match_trajectories(pred_t, shift_t, 1, "forward", "ade")
+    assert pairs.idx_a[:, 0].tolist() == winner.tolist()
+    assert pairs.idx_b[:, 0].tolist() == forward.idx_b[torch.arange(len(winner)), winner].tolist()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    pred=arrays("float64", st.tuples(st.integers(1, 3), st.integers(1, 5), st.just(4),
+                                     st.just(2)),
+                elements=st.floats(-30, 30, allow_nan=False, width=64)),
+    data=st.data(),
+    similarity=st.sampled_from(["fde", "ade"]),
+)
+def test_hungarian_is_a_permutation_of_least_cost(pred, data, similarity) -> None:
+    pred_t = torch.from_numpy(pred)
+    shift_t = torch.from_numpy(data.draw(arrays("float64", pred.shape,
+                                                elements=st.floats(-30, 30, width=64))))
+    pairs = match_trajectories(pred_t, shift_t, 1, "hungarian", similarity)
+    cost = overlap_cost(pred_t, shift_t, 1, similarity)
+    num_modes = pred.shape[1]
+    for item in range(pred.shape[0]):
+        assert pairs.idx_a[item].tolist() == list(range(num_modes))
+        assert sorted(pairs.idx_b[item].tolist()) == list(range(num_modes))  # one-to-one
+        total = cost[item, pairs.idx_a[item], pairs.idx_b[item]].sum().item()
+        best = min(sum(cost[item, m, n].item() for m, n in enumerate(perm))
+                   for perm in itertools.permutations(range(num_modes)))
+        assert total == pytest.approx(best, rel=1e-9, abs=1e-9)
+    assert pairs.pair_mask.all()
+
+
 @pytest.mark.parametrize(
     ("call", "match"),
     [
@@ -154,13 +266,20 @@ def test_temporal_sample_mask_excludes_items() -> None:
                                     "forward", "iou"), "similarity"),  # type: ignore[arg-type]
         (lambda: match_trajectories(torch.full((1, 2, 3, 2), float("nan")),
                                     torch.zeros(1, 2, 3, 2), 1, "hungarian"), "non-finite"),
+        (lambda: match_trajectories(torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, 3, 2), 1,
+                                    "winner"), "needs winner"),
+        (lambda: match_trajectories(torch.zeros(2, 2, 3, 2), torch.zeros(2, 2, 3, 2), 1,
+                                    "winner", winner=torch.tensor([0])), "winner"),
+        (lambda: match_trajectories(torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, 3, 2), 1,
+                                    "winner", winner=torch.tensor([0.0])), "int64"),
         (lambda: perturb_inputs(torch.zeros(1, 2, 3, 2), torch.zeros(1, 4, 2), True, -1.0),
          "noise_sigma_m"),
         (lambda: spatial_consistency_loss(torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, 4, 2)),
          "delta_perturbed_back_xy"),
     ],
     ids=["shift-too-large", "shift-negative", "mode-mismatch", "unknown-strategy",
-         "unknown-similarity", "hungarian-nan", "negative-sigma", "spatial-shape"],
+         "unknown-similarity", "hungarian-nan", "winner-missing", "winner-shape",
+         "winner-dtype", "negative-sigma", "spatial-shape"],
 )
 def test_bad_inputs_raise(call, match: str) -> None:
     with pytest.raises(LossInputError, match=match):
@@ -246,11 +365,12 @@ def test_spatial_loss_hand_value_mask_and_gradients() -> None:
         elements=st.floats(-50, 50, allow_nan=False, width=64),
     ),
     shift=st.integers(0, 2),
-    strategy=st.sampled_from(MATCHING_STRATEGIES),
+    strategy=st.sampled_from(LOSS_MATCHINGS),
     similarity=st.sampled_from(["fde", "ade"]),
+    winner_mode=st.integers(0, 2),
 )
 def test_temporal_loss_is_zero_for_identical_shifted_predictions(
-    full, shift, strategy, similarity
+    full, shift, strategy, similarity, winner_mode
 ) -> None:
     num_steps = 6 - 3
     full_t = torch.from_numpy(full)
@@ -260,7 +380,8 @@ def test_temporal_loss_is_zero_for_identical_shifted_predictions(
         # an endpoint shared by two different modes would make the FDE match ambiguous
         ends = pred[:, :, -1]
         assume(torch.cdist(ends, ends).add(torch.eye(ends.shape[1]) * 1e9).min() > 1e-9)
-    loss = temporal_consistency_loss(pred, shifted, shift, strategy, similarity)
+    winner = torch.full((pred.shape[0],), min(winner_mode, pred.shape[1] - 1))
+    loss = temporal_consistency_loss(pred, shifted, shift, strategy, similarity, winner=winner)
     assert loss.item() == pytest.approx(0.0, abs=1e-12)
 
 

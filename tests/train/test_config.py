@@ -16,6 +16,15 @@ def test_defaults_and_overrides() -> None:
     assert train_config_from_dict(cfg.to_dict()) == cfg
 
 
+def test_matching_choices_are_the_losses_and_winner_parses() -> None:
+    from teachers.losses.consistency import LOSS_MATCHINGS
+
+    assert sorted(m.value for m in Matching) == sorted(LOSS_MATCHINGS)
+    cfg = load_train_config(None, ["loss.temporal=true", "loss.matching=winner"])
+    assert cfg.loss.matching is Matching.WINNER
+    assert train_config_from_dict(cfg.to_dict()) == cfg
+
+
 @pytest.mark.parametrize(
     ("overrides", "needle"),
     [

@@ -114,3 +114,64 @@ def test_hand_worked_single_item() -> None:
     assert float(terms["goal"]) == pytest.approx(0.75)
     assert float(terms["cls"]) == pytest.approx(1.5 * np.log(2))
     assert float(terms["total"]) == pytest.approx(1.5 + 0.75 + 1.5 * np.log(2))
+
+
+class _TwoWindowModel(nn.Module):
+    """Stands in for MISCModel on both windows: each window's trajectories are a parameter."""
+
+    def __init__(self, ref_xy: torch.Tensor, shift_xy: torch.Tensor) -> None:
+        super().__init__()
+        self.config = ModelConfig(num_modes=ref_xy.shape[1], future_steps=ref_xy.shape[2],
+                                  use_goal=False, use_refinement=True)
+        self.ref_xy = nn.Parameter(ref_xy)
+        self.shift_xy = nn.Parameter(shift_xy)
+
+    def forward(self, batch: Any, window: str = "ref", map_cache: Any = None) -> Any:
+        traj = (self.ref_xy if window == "ref" else self.shift_xy) * 1.0  # an op, as a net has
+        return {"traj_stage1_xy": traj, "traj_xy": traj, "goals_xy": traj[:, :, -1],
+                "scores": torch.zeros(traj.shape[:2], dtype=traj.dtype), "map_cache": None}
+
+
+def _two_windows(seed: int) -> tuple[_TwoWindowModel, dict[str, torch.Tensor]]:
+    gen = torch.Generator().manual_seed(seed)
+    ref = torch.randn(B, K, T, 2, generator=gen, dtype=torch.float64)
+    shift = torch.randn(B, K, T, 2, generator=gen, dtype=torch.float64)
+    batch = {"future_xy_m": torch.randn(B, T, 2, generator=gen, dtype=torch.float64),
+             "future_valid": torch.ones(B, T, dtype=torch.bool),
+             "shift_agent_valid": torch.ones(B, 1, 5, dtype=torch.bool)}
+    return _TwoWindowModel(ref, shift), batch
+
+
+def test_winner_matching_in_the_objective_is_the_wta_winner_of_the_ground_truth() -> None:
+    from teachers.losses.consistency import temporal_consistency_loss
+    from teachers.losses.wta import select_winner
+    from teachers.train.config import Matching
+
+    model, batch = _two_windows(0)
+    batch["future_valid"][1] = False  # no ground truth: no winner, no consistency term
+    loss = LossConfig(temporal=True, matching=Matching.WINNER)
+    terms = MISCObjective(model, loss, shift_steps=1)(batch)  # type: ignore[arg-type]
+    winner = select_winner(model.ref_xy[:1], batch["future_xy_m"][:1],
+                           batch["future_valid"][:1])
+    want = temporal_consistency_loss(model.ref_xy[:1], model.shift_xy[:1], 1, "winner",
+                                     winner=winner)
+    assert terms["temporal"].item() == pytest.approx(want.item(), rel=1e-12)
+    grad = torch.autograd.grad(terms["temporal"], model.ref_xy)[0].abs().sum(dim=(2, 3))
+    assert grad[0, winner[0]] > 0
+    assert float(grad.sum() - grad[0, winner[0]]) == 0.0  # other modes, other item: none
+
+
+@pytest.mark.parametrize(("stop_grad", "shifted_learns"), [(True, False), (False, True)],
+                         ids=["current-window-learns", "both-windows-learn"])
+@pytest.mark.parametrize("matching", ["bidirectional", "winner"])
+def test_temporal_stop_grad_decides_which_window_learns(stop_grad: bool, shifted_learns: bool,
+                                                        matching: str) -> None:
+    from teachers.train.config import Matching
+
+    model, batch = _two_windows(1)
+    loss = LossConfig(temporal=True, temporal_stop_grad=stop_grad, matching=Matching(matching))
+    terms = MISCObjective(model, loss, shift_steps=1)(batch)  # type: ignore[arg-type]
+    grad_ref, grad_shift = torch.autograd.grad(terms["temporal"], (model.ref_xy, model.shift_xy),
+                                               allow_unused=True)
+    assert grad_ref is not None and grad_ref.abs().sum() > 0  # the current window always learns
+    assert (grad_shift is not None and bool(grad_shift.abs().sum() > 0)) is shifted_learns
