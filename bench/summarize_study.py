@@ -18,6 +18,13 @@ FRACTION of the cut in METRIC from variant FROM to variant TO on val (mean over 
 temporal-weight study chooses its weight: the lowest brier-minFDE6 among the weights that keep
 half of weight 1's cut in inconsistency (``inconsistency_s1:w0:w1:0.5``).
 
+``--keep-if-cuts METRIC:GUARD`` keeps, of the variants other than the baseline, those that cut
+METRIC against the baseline on val (lower mean, Welch two-sided p < 0.05) without costing GUARD
+(not higher with p < 0.05), and chooses the lowest mean ``--select`` among them (the baseline
+where none is left); it prints every variant's difference from the baseline with its Welch p.
+The temporal-consistency variants study keeps its variant so
+(``inconsistency_s1:min_fde_6``, pipelines/studies/tc-variants.yaml).
+
 With ``--val-only`` (a study that chooses nothing, e.g. whether a speed option changes what is
 learnt) it prints the val table, each variant's difference from the baseline with its verdict,
 and the training samples/s of the runs' ``timing.csv``, and reads no test runs.
@@ -34,8 +41,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 METRICS = ("min_fde_1", "min_fde_6", "brier_min_fde_6", "mr_6")
-#: Shown too where every run has it (``teachers evaluate --max-shift 1`` writes it).
-OPTIONAL = ("inconsistency_s1",)
+#: Shown too where every run has them (``teachers evaluate --max-shift 1`` writes the
+#: inconsistency; evaluate writes the mode spread since teachers/metrics/modes.py).
+OPTIONAL = ("inconsistency_s1", "mode_spread_m")
 _RUN = re.compile(r"^(?P<variant>.+)-s(?P<seed>\d+)$")
 
 
@@ -141,6 +149,62 @@ def keep_cut(val: dict[str, dict[int, dict[str, float]]], variants: Sequence[str
     return eligible, rule
 
 
+def welch_rows(split: dict[str, dict[int, dict[str, float]]], variants: Sequence[str],
+               baseline: str, cols: Sequence[str]) -> list[str]:
+    """Markdown rows of every variant's ``variant - baseline`` per metric, with Welch's p."""
+    from teachers.ablate.statistics import format_p, welch_test
+
+    lines = [f"| variant - {baseline} | " + " | ".join(cols) + " |",
+             "|---|" + "---|" * len(cols)]
+    for variant in (v for v in variants if v != baseline):
+        cells = []
+        for col in cols:
+            new_values = [r[col] for r in split[variant].values()]
+            ref_values = [r[col] for r in split[baseline].values()]
+            diff = stats(new_values)[0] - stats(ref_values)[0]
+            cells.append(f"{diff:+.3f} ({format_p(welch_test(new_values, ref_values)[0])})")
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def keep_if_cuts(val: dict[str, dict[int, dict[str, float]]], variants: Sequence[str],
+                 baseline: str, spec: str, select: str) -> tuple[list[str], str]:
+    """The variants (in ``variants``' order) that cut METRIC without costing GUARD, and the rule.
+
+    ``spec`` is ``METRIC:GUARD``. Against ``baseline`` on val, Welch's two-sided test: a
+    variant cuts METRIC where its mean is lower with p < ALPHA, and costs GUARD where its mean
+    is higher with p < ALPHA (p >= ALPHA, or no test, is no cost).
+    """
+    from teachers.ablate.statistics import ALPHA, welch_test
+
+    try:
+        metric, guard = spec.split(":")
+    except ValueError:
+        sys.exit(f"--keep-if-cuts {spec!r}: expected METRIC:GUARD")
+    lacking = sorted({f"{v}-s{seed}" for v in (*variants, baseline) for seed, row in val[v].items()
+                      if metric not in row or guard not in row})
+    if lacking:
+        sys.exit(f"--keep-if-cuts {spec!r}: val runs without {metric} or {guard}: {lacking}")
+
+    def side(variant: str, col: str) -> tuple[float, float]:
+        new_values = [r[col] for r in val[variant].values()]
+        ref_values = [r[col] for r in val[baseline].values()]
+        diff = stats(new_values)[0] - stats(ref_values)[0]
+        return diff, welch_test(new_values, ref_values)[0]
+
+    eligible = []
+    for variant in (v for v in variants if v != baseline):
+        cut, cut_p = side(variant, metric)
+        cost, cost_p = side(variant, guard)
+        if cut < 0 and cut_p < ALPHA and not (cost > 0 and cost_p < ALPHA):
+            eligible.append(variant)
+    rule = (f"the lowest mean {select} among the variants that cut {metric} against {baseline} "
+            f"on val (lower, Welch p < {ALPHA:g}) without costing {guard} (higher with "
+            f"p < {ALPHA:g}); eligible: "
+            f"{', '.join(sorted(eligible)) or f'no variant, so the baseline {baseline} stays'}")
+    return eligible or [baseline], rule
+
+
 def columns(*splits: dict[str, dict[int, dict[str, float]]]) -> tuple[str, ...]:
     """The metrics to show: :data:`METRICS`, the margin, and each optional one all runs have."""
     rows = [row for split in splits for runs in split.values() for row in runs.values()]
@@ -172,6 +236,10 @@ def main() -> int:
     parser.add_argument("--keep-cut", metavar="METRIC:FROM:TO:FRACTION",
                         help="Choose only among the variants that keep FRACTION of the val "
                         "cut in METRIC from FROM to TO.")
+    parser.add_argument("--keep-if-cuts", metavar="METRIC:GUARD",
+                        help="Choose only among the variants that cut METRIC against the "
+                        "baseline on val (Welch p < 0.05) without costing GUARD (higher with "
+                        "p < 0.05); the baseline where none does.")
     parser.add_argument("--val-only", action="store_true",
                         help="Compare every variant with the baseline on val; read no test.")
     args = parser.parse_args()
@@ -185,8 +253,13 @@ def main() -> int:
                  f"val: {short}")
     variants = sorted(val, key=lambda v: stats([r[args.select] for r in val[v].values()])[0])
     eligible, rule = variants, f"mean {args.select}"
+    if args.keep_cut and args.keep_if_cuts:
+        sys.exit("--keep-cut and --keep-if-cuts are two rules: give one")
     if args.keep_cut:
         eligible, rule = keep_cut(val, variants, args.keep_cut, args.select)
+    if args.keep_if_cuts:
+        eligible, rule = keep_if_cuts(val, variants, args.baseline, args.keep_if_cuts,
+                                      args.select)
     chosen = eligible[0]
     print(f"Generated by `python bench/summarize_study.py {' '.join(sys.argv[1:])}` from the "
           f"finished runs' metrics.json (`teachers evaluate`); metres, MR a fraction, margin = "
@@ -202,8 +275,14 @@ def main() -> int:
     print(f"## val ({args.study}): every variant, mean ± std over seeds\n")
     cols = columns(val, test)
     print("\n".join(table(val, variants, cols)))
+    if args.keep_if_cuts:
+        print(f"\n## val: each variant against the baseline {args.baseline} (mean difference, "
+              "Welch two-sided p)\n")
+        print("\n".join(welch_rows(val, variants, args.baseline, cols)))
+        if args.val_only:
+            print(f"\nKept on val by {rule}: **{chosen}**.")
     if args.val_only:
-        for variant in (v for v in variants if v != args.baseline):
+        for variant in (v for v in variants if v != args.baseline and not args.keep_if_cuts):
             print(f"\n{variant} against {args.baseline} on val:\n")
             print("\n".join(differences(val, variant, args.baseline, cols)))
         rates = train_rates(args.study)
