@@ -19,6 +19,22 @@ class Method(enum.Enum):
     NMS = "nms"
 
 
+class NmsFill(enum.Enum):
+    """What NMS does with the target slots its groups leave empty (fewer than ``J`` groups).
+
+    Attributes:
+        HEAVIEST: Fill them with the heaviest candidates left, one per distinct endpoint (NMS
+            at threshold 0 over the suppressed candidates, as MTR's ``batch_nms`` returns its
+            next-best modes); each takes its own weight out of the group that suppressed it,
+            so every candidate's weight counts once. Fewer than ``J`` only where fewer than
+            ``J`` distinct endpoints have weight.
+        NONE: Leave them empty (masked): a scenario gets as many targets as groups formed.
+    """
+
+    HEAVIEST = "heaviest"
+    NONE = "none"
+
+
 class Weighting(enum.Enum):
     """What a member's trajectory weighs in the clustering (and so in the confidences).
 
@@ -44,6 +60,7 @@ class ClusterConfig:
         max_iter: k-means Lloyd iterations at most.
         tol: k-means convergence threshold (relative inertia decrease).
         nms_threshold_m: NMS suppression radius around an endpoint, metres.
+        nms_fill: How NMS fills the target slots its groups leave empty (:class:`NmsFill`).
         chunk_size: Scenarios clustered at once: memory grows linearly with it; the targets
             do not depend on it (it still keys the set, conservatively).
         allow_missing_members: Cluster the members present where some are missing (logged)
@@ -59,6 +76,7 @@ class ClusterConfig:
     max_iter: int = 100
     tol: float = 1e-4
     nms_threshold_m: float = DEFAULT_NMS_THRESHOLD_M
+    nms_fill: NmsFill = NmsFill.HEAVIEST
     chunk_size: int = 4096
     allow_missing_members: bool = False
     weighting: Weighting = Weighting.SCORES
@@ -73,6 +91,9 @@ class ClusterConfig:
         if not isinstance(self.method, Method):
             raise ConfigError(f"method={self.method!r}: expected one of "
                               f"{[m.value for m in Method]}")
+        if not isinstance(self.nms_fill, NmsFill):
+            raise ConfigError(f"nms_fill={self.nms_fill!r}: expected one of "
+                              f"{[f.value for f in NmsFill]}")
         if not isinstance(self.weighting, Weighting):
             raise ConfigError(f"weighting={self.weighting!r}: expected one of "
                               f"{[w.value for w in Weighting]}")
@@ -81,9 +102,14 @@ class ClusterConfig:
         """The config as JSON-serialisable values (enums by name).
 
         The default weighting is left out, so target sets made before the field existed keep
-        their key (their weights were the scores).
+        their key (their weights were the scores); so is ``nms_fill`` for k-means, which does
+        not read it (an NMS set keeps it: sets made before it existed did not fill, so they
+        are made again).
         """
-        out = {**asdict(self), "method": self.method.value, "weighting": self.weighting.value}
+        out = {**asdict(self), "method": self.method.value, "weighting": self.weighting.value,
+               "nms_fill": self.nms_fill.value}
         if self.weighting is Weighting.SCORES:
             del out["weighting"]
+        if self.method is not Method.NMS:
+            del out["nms_fill"]
         return out

@@ -8,7 +8,9 @@ Input (see :mod:`teachers.data.formats.predictions_arrow`)::
 Output (see :mod:`teachers.data.formats.targets_arrow`)::
 
     TARGETS/shard-NNNNN.parquet             J targets per scenario of prediction shard NNNNN
-    TARGETS/manifest.json                   kind "targets": config (J, method, seed, T,
+    TARGETS/manifest.json                   kind "targets": config (J, method and its
+                                            parameters: seed, restarts, ... for kmeans,
+                                            nms_threshold_m and nms_fill for nms; T,
                                             targets version, ...), inputs = sha256 of every
                                             member's manifest; sample_rate_hz and
                                             member_modes (member id -> K) beside them
@@ -129,7 +131,7 @@ def cluster_chunk(traj_xy_m: np.ndarray, weights: np.ndarray, config: ClusterCon
     """Targets of ``[S, P, T, 2]`` trajectories with ``[S, P]`` weights by ``config.method``."""
     if config.method is Method.NMS:
         return endpoint_nms(traj_xy_m, weights, config.num_targets,
-                            threshold_m=config.nms_threshold_m)
+                            threshold_m=config.nms_threshold_m, fill=config.nms_fill)
     return weighted_kmeans(traj_xy_m, weights, config.num_targets, restarts=config.restarts,
                            max_iter=config.max_iter, tol=config.tol, seed=config.seed)
 

@@ -1,4 +1,4 @@
-"""Batched weighted k-means and endpoint NMS: hand-worked tables, laws, and sklearn."""
+"""Batched weighted k-means: hand-worked tables, laws, and sklearn (NMS: test_aggregate.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from sklearn.cluster import KMeans
 
-from teachers.cluster.aggregate import endpoint_nms
 from teachers.cluster.kmeans import ClusterResult, weighted_inertia, weighted_kmeans
 from teachers.errors import ConfigError, InvalidValueError
 
@@ -207,39 +206,3 @@ def test_inertia_not_worse_than_sklearn() -> None:
     ratio = ours / theirs
     assert ratio.mean() <= 1.0, f"mean inertia ratio {ratio.mean():.4f}"
     assert np.median(ratio) <= 1.0 + 1e-6
-
-
-# (trajectories, weights, J, expected taken endpoint x by confidence, confidences, labels)
-NMS_CASES = [
-    pytest.param(_traj(3, 4, 10, 3.5), _w(0.4, 0.3, 0.2, 0.1), 3, [3.0, 10.0], [0.8, 0.2],
-                 [0, 0, 1, 0], id="suppress-within-radius"),
-    pytest.param(_traj(0, 2.5, 2.6), _w(0.5, 0.3, 0.2), 3, [0.0, 2.6], [0.8, 0.2],
-                 [0, 0, 1], id="radius-inclusive"),
-    pytest.param(_traj(0, 10, 20), _w(0.5, 0.3, 0.2), 2, [0.0, 10.0], [0.625, 0.375],
-                 [0, 1, -1], id="J-caps-groups-renormalised"),
-    pytest.param(_traj(0, 10), _w(0.0, 1.0), 2, [10.0], [1.0], [-1, 0],
-                 id="zero-weight-never-taken"),
-    pytest.param(_traj(0, 1, 20), _w(0.1, 0.1, 0.8), 2, [20.0, 0.0], [0.8, 0.2], [1, 1, 0],
-                 id="heaviest-first-ties-first-index"),
-]
-
-
-@pytest.mark.parametrize("traj, weights, j, end_x, conf, labels", NMS_CASES)
-def test_endpoint_nms(traj: np.ndarray, weights: np.ndarray, j: int, end_x: list[float],
-                      conf: list[float], labels: list[int]) -> None:
-    res = endpoint_nms(traj, weights, j, threshold_m=2.5)
-    m = len(end_x)
-    assert res.mask[0].tolist() == [True] * m + [False] * (j - m)
-    np.testing.assert_allclose(res.centroids_xy_m[0, :m, -1, 0], end_x)
-    np.testing.assert_allclose(res.conf[0, :m], conf, rtol=1e-6)
-    assert res.labels[0].tolist() == labels
-    np.testing.assert_allclose(res.inertia_m2, weighted_inertia(
-        traj, weights, res.centroids_xy_m, res.mask), rtol=1e-9)
-
-
-def test_endpoint_nms_is_worse_or_equal_to_kmeans_on_average() -> None:
-    traj, weights = _ensemble(np.random.default_rng(5), 64)
-    km = weighted_kmeans(traj, weights, 6)
-    nms = endpoint_nms(traj, weights, 6)
-    assert np.isclose(nms.conf[nms.mask.any(axis=1)].sum(axis=1), 1, atol=1e-5).all()
-    assert km.inertia_m2.mean() <= nms.inertia_m2.mean()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import subprocess
 import sys
@@ -14,6 +15,8 @@ from click.testing import CliRunner
 
 from teachers.cli.main import cli
 from teachers.cluster import stage
+from teachers.cluster.aggregate import endpoint_nms
+from teachers.cluster.config import NmsFill
 from teachers.cluster.kmeans import weighted_kmeans
 from teachers.cluster.stage import ClusterConfig, Method, cluster_targets, read_cluster_inputs
 from teachers.data.formats.predictions import Predictions
@@ -123,11 +126,51 @@ def test_read_cluster_inputs_is_what_the_stage_clusters(pred_dir: Path) -> None:
 
 
 def test_nms_method(pred_dir: Path, tmp_path: Path) -> None:
-    cluster_targets(pred_dir, tmp_path / "t", ClusterConfig(num_targets=3, method=Method.NMS))
+    config = ClusterConfig(num_targets=3, method=Method.NMS, nms_threshold_m=1.5)
+    cluster_targets(pred_dir, tmp_path / "t", config)
     got = load_targets(tmp_path / "t", _ids(0), STEPS, 3)
     conf, mask = got.teacher_conf, got.teacher_mask
     np.testing.assert_allclose(conf.sum(axis=1), 1, atol=1e-5)
-    assert mask[:, 0].all()
+    assert mask.all()  # filled: 9 candidates of distinct endpoints per scenario
+    manifest = read_manifest(tmp_path / "t")
+    assert manifest is not None
+    assert {k: manifest["config"][k] for k in ("method", "nms_threshold_m", "nms_fill")} == {
+        "method": "nms", "nms_threshold_m": 1.5, "nms_fill": "heaviest"}
+    # Same numbers as NMS of the stacked members directly.
+    _, traj, weights = next(iter(read_cluster_inputs(pred_dir)))
+    direct = endpoint_nms(traj, weights, 3, threshold_m=1.5)
+    np.testing.assert_array_equal(got.teacher_xy_m, direct.centroids_xy_m)
+    # Resumes to the same bytes; another threshold or fill is another set.
+    expected = _bytes(tmp_path / "t")
+    (tmp_path / "t" / "shard-00000.parquet").unlink()
+    assert cluster_targets(pred_dir, tmp_path / "t", config).num_written == 1
+    assert _bytes(tmp_path / "t") == expected
+    for other in (dataclasses.replace(config, nms_threshold_m=2.0),
+                  dataclasses.replace(config, nms_fill=NmsFill.NONE)):
+        with pytest.raises(StaleShardsError, match="config"):
+            cluster_targets(pred_dir, tmp_path / "t", other)
+
+
+def test_kmeans_key_has_no_nms_fill() -> None:
+    """k-means reads no ``nms_fill``: sets made before it existed keep their key."""
+    assert "nms_fill" not in ClusterConfig().to_dict()
+    assert ClusterConfig(method=Method.NMS).to_dict()["nms_fill"] == "heaviest"
+
+
+def test_cli_nms(pred_dir: Path, tmp_path: Path) -> None:
+    base = ["cluster", "--predictions", str(pred_dir), "--J", "3", "--method", "nms"]
+    result = CliRunner().invoke(cli, [*base, "--nms-threshold-m", "1.5", "--nms-fill", "none",
+                                      "--out", str(tmp_path / "a")])
+    assert result.exit_code == 0, result.output
+    manifest = read_manifest(tmp_path / "a")
+    assert manifest is not None
+    assert (manifest["config"]["nms_threshold_m"], manifest["config"]["nms_fill"]) == (
+        1.5, "none")
+    # The older spelling of the option still works.
+    old = CliRunner().invoke(cli, [*base, "--nms-threshold", "1.5", "--nms-fill", "none",
+                                   "--out", str(tmp_path / "b")])
+    assert old.exit_code == 0, old.output
+    assert _bytes(tmp_path / "a") == _bytes(tmp_path / "b")
 
 
 def test_resume_gives_the_bytes_of_an_uninterrupted_run(pred_dir: Path, tmp_path: Path,
@@ -208,8 +251,9 @@ def test_missing_scenarios_and_unfinished_members(pred_dir: Path, tmp_path: Path
 
 @pytest.mark.parametrize("kwargs", [{"num_targets": 0}, {"restarts": 0}, {"chunk_size": 0},
                                     {"tol": -1.0}, {"nms_threshold_m": -2.0},
-                                    {"method": "kmeans"}],
-                         ids=["J", "restarts", "chunk", "tol", "nms-threshold", "method-str"])
+                                    {"method": "kmeans"}, {"nms_fill": "none"}],
+                         ids=["J", "restarts", "chunk", "tol", "nms-threshold", "method-str",
+                              "nms-fill-str"])
 def test_config_validates(kwargs: dict) -> None:
     with pytest.raises(ConfigError):
         ClusterConfig(**kwargs)
@@ -268,6 +312,8 @@ def test_schema_drift_between_members(pred_dir: Path, tmp_path: Path) -> None:
 CLI_ERRORS = [
     pytest.param(["--J", "0"], "--J", id="J-zero"),
     pytest.param(["--method", "mean"], "--method", id="unknown-method"),
+    pytest.param(["--nms-threshold-m", "-1"], "--nms-threshold-m", id="negative-nms-radius"),
+    pytest.param(["--nms-fill", "mean"], "--nms-fill", id="unknown-nms-fill"),
     pytest.param(["--jobs", "0"], "--jobs", id="jobs-zero"),
     pytest.param(["--scheduler", "tcp://h:1"], "needs --backend dask", id="scheduler-no-dask"),
     pytest.param(["--backend", "dask", "--scheduler", "h:1"], "scheduler", id="bad-address"),
