@@ -28,7 +28,8 @@ from teachers.metrics.names import BRIER_MARGIN_6, BRIER_MIN_FDE_6, MIN_FDE_1, M
 RESULT_NAME = "result.json"
 
 
-def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, Any]:
+def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any,
+                  scenarios: Sequence[Any] | None = None) -> dict[str, Any]:
     """Metrics of predictions on one split, overall and on its intersection windows.
 
     Adds ``brier_margin_6`` (brier-minFDE6 - minFDE6 = mean ``(1 - p_best)^2``: 0.69 for
@@ -36,6 +37,9 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, 
     each window's minFDE1 / minFDE6 / brier-minFDE6 in window order (paired tests). Intersection
     windows: the focal agent's last observed position or ground-truth future within
     :data:`~teachers.metrics.subsets.DEFAULT_INTERSECTION_RADIUS_M` of a junction lane.
+    Given the ``scenarios`` of ``store`` and all of them WOMD ones, ``metrics`` also holds the
+    official WOMD metrics (:func:`teachers.evaluate.womd_official_metrics`; every window
+    only); other data gets exactly the keys it always did.
     """
     from teachers.metrics.displacement import reported_metrics
     from teachers.metrics.scoring import has_final_step
@@ -60,6 +64,10 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any) -> dict[str, 
 
     result: dict[str, Any] = {"metrics": metrics(np.ones(len(gt), bool)),
                               "num_scenarios": len(gt), "num_intersection": int(inter.sum())}
+    if scenarios and all(sc.dataset == "womd" for sc in scenarios):
+        from teachers.evaluate import womd_official_metrics
+
+        result["metrics"].update(womd_official_metrics(pred, probs, store, list(scenarios)))
     if has_final_step(valid).all():
         # per-window errors, for tests paired over the same windows
         result["windows"] = {k: v.tolist() for k, v in
@@ -95,7 +103,7 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
         scenarios = load_scenarios(Path(path), limit)
         store = build_feature_store(scenarios, train_cfg.features, total=len(scenarios))
         pred, probs = predict_store(model, store)
-        out["splits"][name] = split_metrics(pred, probs, store)
+        out["splits"][name] = split_metrics(pred, probs, store, scenarios)
     curve: dict[int, float] = {}
     if max_shift:
         subset = scenarios[:incons_limit] if incons_limit else scenarios
@@ -248,7 +256,7 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
     store = build_feature_store(scenarios, build_dataclass(FeatureConfig, features),
                                 total=len(scenarios))
     xy, conf = targets_as_predictions(path, store, num_targets_of(path))
-    result = {**split_metrics(xy, conf, store), "manifest_hash": stamp,
+    result = {**split_metrics(xy, conf, store, scenarios), "manifest_hash": stamp,
               "eval_s": time.perf_counter() - started}
     atomic_write_json(result_path, result)
     return result

@@ -63,6 +63,9 @@ from teachers.metrics.names import (
     MIN_FDE_1,
     MIN_FDE_6,
     TABLE_COLUMNS,
+    WOMD_MAP,
+    WOMD_MISS_RATE,
+    WOMD_SOFT_MAP,
 )
 from teachers.report.makeup import format_makeup
 
@@ -82,6 +85,8 @@ FIG4 = (("t3-goal-ref", "goal + ref., no temporal consistency"),
         ("t3-misc", "full MISC (temporal + spatial + TTC)"))
 #: Fig. 4 line formats, in :data:`FIG4`'s order: dashed without temporal consistency.
 _FIG4_STYLES = ("o--", "o-", "s--", "s-")
+#: The official WOMD columns, shown on every-window tables where a result has them.
+WOMD_COLUMNS = ((WOMD_SOFT_MAP, "soft mAP"), (WOMD_MAP, "mAP"), (WOMD_MISS_RATE, "MR (WOMD)"))
 #: The training-curve column the report plots.
 _CURVE = "val_brier_min_fde_6"
 
@@ -269,6 +274,19 @@ def worse_than_baselines(rows: Sequence[TableRow], outcome: Outcome, subset: str
         if parts else ""
 
 
+def columns_of(outcome: Outcome, subset: str = ALL_WINDOWS) -> tuple[tuple[str, str], ...]:
+    """The metric columns of a table.
+
+    :data:`TABLE_COLUMNS`, plus :data:`WOMD_COLUMNS` on the every-window tables where some
+    result has the official WOMD metrics (WOMD data only, so every other study renders as
+    before).
+    """
+    results = [*outcome.runs.values(), *outcome.members.values(),
+               *(r for draws in outcome.teachers.values() for r in draws)]
+    womd = subset == ALL_WINDOWS and any(WOMD_MAP in r.get(ALL_WINDOWS, {}) for r in results)
+    return TABLE_COLUMNS + (WOMD_COLUMNS if womd else ())
+
+
 def _run_table(cfg: AblationConfig, outcome: Outcome, heading: str, rows: str,
                flags: Sequence[str], reference: str, notes: str = "",
                subset: str = ALL_WINDOWS) -> MetricTable:
@@ -283,6 +301,7 @@ def _run_table(cfg: AblationConfig, outcome: Outcome, heading: str, rows: str,
     return MetricTable(
         heading, (first, *flags), _baseline_rows(outcome, 1 + len(flags)) + learned,
         tuple(row_results(cfg, outcome, reference)), notes=notes, subset=subset,
+        columns=columns_of(outcome, subset),
         count="seeds", wall=True, footnote=worse_than_baselines(learned, outcome, subset),
         versus=versus_columns(outcome) if subset == ALL_WINDOWS else ())
 
@@ -296,7 +315,8 @@ def _teacher_table(cfg: AblationConfig, outcome: Outcome, heading: str, notes: s
     return MetricTable(
         heading, ("N",), _baseline_rows(outcome, 1) + learned,
         tuple(outcome.teachers.get(min(cfg.member_numbers), [])), notes=notes, subset=subset,
-        count="draws", footnote=worse_than_baselines(learned, outcome, subset),
+        columns=columns_of(outcome, subset), count="draws",
+        footnote=worse_than_baselines(learned, outcome, subset),
         versus=versus_columns(outcome) if subset == ALL_WINDOWS else ())
 
 
@@ -319,7 +339,8 @@ def _ensemble_table(cfg: AblationConfig, outcome: Outcome) -> MetricTable:
     return MetricTable(
         "## Ensemble vs its best member vs the student", ("model",),
         _baseline_rows(outcome, 1) + learned,
-        (best[1],) if best else (), deltas=((MIN_FDE_6, "ΔminFDE6 vs best member"),),
+        (best[1],) if best else (), columns=columns_of(outcome),
+        deltas=((MIN_FDE_6, "ΔminFDE6 vs best member"),),
         versus=versus_columns(outcome),
         footnote=f"Members ({cfg.report_split}, minFDE6; val brier-minFDE6 in brackets, the "
                  f"metric that picks the best member): {members or 'none finished'}."

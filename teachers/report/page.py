@@ -3,6 +3,8 @@
 Sections, each from the run's own files (:mod:`teachers.report.inputs`):
 
 1. the evaluation table (members, student, teachers as predictions), best value per column;
+   on WOMD data (``womd_*`` keys in ``metrics.json``) also the official Waymo Open Motion
+   metrics (soft mAP, mAP, miss rate; overall and at 3, 5 and 8 s), higher mAP best;
 2. training curves of every run;
 3. calibration of the mode scores (reliability, best-mode probability, brier - minFDE6);
 4. minFDE1/6 by manoeuvre, junction and history speed;
@@ -38,7 +40,12 @@ from teachers.metrics.names import (
     MODE_SPREAD,
     MODE_SPREAD_LATERAL,
     TABLE_COLUMNS,
+    WOMD_MAP,
+    WOMD_METRICS,
+    WOMD_MISS_RATE,
+    WOMD_SOFT_MAP,
     inconsistency_key,
+    womd_key,
 )
 from teachers.metrics.subsets import near_intersection
 from teachers.report import breakdown, calibration, figures, spread
@@ -54,6 +61,11 @@ COLUMNS = {**{key: label for key, label in TABLE_COLUMNS if key != BRIER_MARGIN_
 #: Columns without a "best" value (not set in bold).
 UNRANKED = frozenset({MODE_SPREAD, MODE_SPREAD_LATERAL})
 _SHIFT_KEY = re.compile(r"^inconsistency_s(\d+)$")
+#: Headers of the official WOMD metrics (:data:`WOMD_METRICS`); higher mAP is better.
+WOMD_LABELS = {WOMD_SOFT_MAP: "soft mAP", WOMD_MAP: "mAP", WOMD_MISS_RATE: "MR (WOMD)"}
+#: The WOMD metrics where higher is better.
+_HIGHER_BETTER = frozenset({WOMD_SOFT_MAP, WOMD_MAP})
+_WOMD_HORIZON_KEY = re.compile(r"^(womd_soft_map|womd_map|womd_mr)@([0-9.]+)s$")
 
 _PAGE = Template("""<!DOCTYPE html>
 <html lang="en">
@@ -285,7 +297,52 @@ def table_section(inputs: ReportInputs) -> Section:
             "\n<p class=\"note\">Rows: " + ", ".join(
                 f"{_esc(n)} = {role_label[r]}" for n, r in zip(names, roles, strict=True)) +
             ".</p>")
-    return Section("table", "1. Members, teachers and the student", body)
+    return Section("table", "1. Members, teachers and the student",
+                   body + womd_table(rows, names, roles))
+
+
+def womd_table(rows: Mapping[str, Mapping[str, float]], names: Sequence[str],
+               roles: Sequence[str]) -> str:
+    """The official Waymo Open Motion metrics of the rows that have them, as HTML.
+
+    Columns: soft mAP, mAP and miss rate averaged over the horizons, then at each horizon
+    (``womd_map@3s`` ...); the best value per column in bold (the highest mAP, the lowest
+    miss rate). Rows without any of them (the trivial baselines) are left out.
+
+    Returns:
+        The paragraph and table; "" where no row has a ``womd_*`` metric (every other dataset).
+    """
+    keep = [i for i, n in enumerate(names) if any(k.startswith("womd_") for k in rows[n])]
+    if not keep:
+        return ""
+    horizons = sorted({float(m.group(2)) for i in keep for k in rows[names[i]]
+                       if (m := _WOMD_HORIZON_KEY.match(k))})
+    columns: dict[str, tuple[str, str]] = {}
+    for label in [None, *(f"{h:g}s" for h in horizons)]:
+        for metric in WOMD_METRICS:
+            key = womd_key(metric, label)
+            if any(key in rows[names[i]] for i in keep):
+                columns[key] = (metric, WOMD_LABELS[metric] + (f" @{label}" if label else ""))
+    cells = [[_num(rows[names[i]].get(c, float("nan"))) for c in columns] for i in keep]
+    best = []
+    for r in range(len(keep)):
+        marks = [False]
+        for j, (metric, _) in enumerate(columns.values()):
+            shown = [float(row[j]) for row in cells if row[j]]
+            pick = max if metric in _HIGHER_BETTER else min
+            marks.append(bool(cells[r][j]) and float(cells[r][j]) == pick(shown))
+        best.append(marks)
+    body_rows = [[_esc(names[i]), *cells[r]] for r, i in enumerate(keep)]
+    return ("\n<h3>Waymo Open Motion metrics</h3>\n<p>The challenge's official metrics "
+            "(<code>teachers/metrics/womd.py</code>) of the same rows at 2 Hz: soft mAP and "
+            "mAP (higher is better) and the miss rate with speed-scaled lateral and "
+            "longitudinal thresholds (lower is better), the mean over the object types "
+            "present; without a horizon, the mean over the horizons. The best value of each "
+            "column in bold. mAP rewards confidences that rank the right mode first, which "
+            "minFDE does not see, so an aggregation of the teachers can win on one and lose "
+            "on the other.</p>\n"
+            + _table(["model", *(label for _, label in columns.values())], body_rows,
+                     [roles[i] for i in keep], best))
 
 
 def curves_section(inputs: ReportInputs, images: _Images, colors: Mapping[str, str]) -> Section:

@@ -104,3 +104,49 @@ def test_figures_of_finished_runs(tmp_path: Path) -> None:
     assert not plot_inconsistency(empty, cfg, tmp_path / "b.png")
     assert not plot_curves(empty, cfg, tmp_path / "c.png")
     assert not (tmp_path / "b.png").exists() and not (tmp_path / "c.png").exists()
+
+
+def test_womd_columns_only_where_a_result_has_them() -> None:
+    from teachers.ablate.render import WOMD_COLUMNS
+    from teachers.metrics.names import TABLE_COLUMNS, WOMD_MAP
+
+    cfg = _small()
+    _, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    run = index[("t3-baseline", 0)]
+    plain = table_specs(cfg, Outcome({run: _result(2.0, 1.0)}, index, {}, {}, {}))
+    assert all(spec.columns == TABLE_COLUMNS for spec in plain)
+    womd = {**_result(2.0, 1.0)}
+    womd["metrics"] = {**womd["metrics"], WOMD_MAP: 0.25}
+    specs = table_specs(cfg, Outcome({run: womd}, index, {}, {}, {}))
+    for spec in specs:
+        every_window = spec.subset == "metrics"
+        assert spec.columns == TABLE_COLUMNS + (WOMD_COLUMNS if every_window else ())
+    table3 = render_table(specs[0])
+    assert "| soft mAP | mAP | MR (WOMD) |" in table3[4]
+    assert any(line.startswith("| baseline ") and "| 0.250 |" in line for line in table3)
+
+
+def test_split_metrics_add_the_womd_metrics_on_womd_only() -> None:
+    import dataclasses
+
+    import numpy as np
+
+    from teachers.ablate.jobs import split_metrics
+    from teachers.data.sources.synthetic import straight_road_scenario
+    from teachers.data.view.dataset import build_feature_store
+    from teachers.data.view.features import FeatureConfig
+    from teachers.metrics.names import WOMD_MAP
+
+    features = FeatureConfig(history_steps=11, future_steps=80, shift_steps=0)
+    for dataset, expected in (("womd", 1.0), ("sumo", None)):
+        scenarios = [dataclasses.replace(
+            straight_road_scenario(f"w/{i}", num_agents=2, num_steps=91, history_steps=11,
+                                   future_steps=80, speed_mps=5.0 + i, seed=i),
+            dataset=dataset) for i in range(2)]
+        store = build_feature_store(scenarios, features)
+        pred = store.arrays["future_xy_m"][:, None].astype(np.float64)
+        got = split_metrics(pred, np.ones((2, 1)), store, scenarios)["metrics"]
+        assert got.get(WOMD_MAP) == expected
+        without = split_metrics(pred, np.ones((2, 1)), store)["metrics"]
+        assert WOMD_MAP not in without
+        assert {k: v for k, v in got.items() if not k.startswith("womd_")} == without

@@ -1,0 +1,42 @@
+"""The report's table of the official WOMD metrics: only where ``metrics.json`` has them."""
+
+from __future__ import annotations
+
+import re
+
+from teachers.report.page import womd_table
+
+ROWS = {
+    "constant velocity": {"min_fde_6": 9.0},
+    "m00": {"min_fde_6": 2.0, "womd_map": 0.30, "womd_soft_map": 0.32, "womd_mr": 0.40,
+            "womd_map@3s": 0.50, "womd_mr@3s": 0.20, "womd_map@8s": 0.10},
+    "teachers-kmeans": {"min_fde_6": 1.8, "womd_map": 0.25, "womd_soft_map": 0.35,
+                        "womd_mr": 0.30, "womd_map@3s": 0.40, "womd_map@8s": 0.20},
+}
+NAMES = list(ROWS)
+ROLES = ["baseline", "member", "teachers"]
+
+
+def _cells(html: str) -> list[list[str]]:
+    return [re.findall(r"<t[dh][^>]*>(.*?)</t[dh]>", row)
+            for row in re.findall(r"<tr[^>]*>(.*?)</tr>", html)]
+
+
+def test_no_womd_metrics_no_table() -> None:
+    assert womd_table({"a": {"min_fde_6": 1.0}}, ["a"], ["member"]) == ""
+
+
+def test_columns_rows_and_best_by_direction() -> None:
+    html = womd_table(ROWS, NAMES, ROLES)
+    header, *body = _cells(html)
+    # Columns only for the metrics some row has: overall, then by horizon.
+    assert header == ["model", "soft mAP", "mAP", "MR (WOMD)", "mAP @3s", "MR (WOMD) @3s",
+                      "mAP @8s"]
+    # The baseline has no WOMD metric, so no row; missing values are blank.
+    assert [row[0] for row in body] == ["m00", "teachers-kmeans"]
+    assert body[1][5] == ""
+    # Bold: the higher mAP (m00 overall, teachers at 8 s), the lower miss rate.
+    bold = re.findall(r'<td class="best">(.*?)</td>', html)
+    assert bold == ["0.300", "0.500", "0.200",  # m00: mAP, mAP@3s, MR@3s
+                    "0.350", "0.300", "0.200"]  # teachers: soft mAP, MR, mAP@8s
+    assert '<tr class="teachers">' in html
