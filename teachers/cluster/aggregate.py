@@ -17,8 +17,8 @@ taken ones) leaves slots empty; ``fill`` says what then happens (:class:`NmsFill
 ``heaviest`` (default) fills them with the heaviest candidates left whose endpoint differs from
 every target's (NMS at threshold 0 over the suppressed candidates), each taking its own weight
 (and that of exact endpoint copies) out of the group that had suppressed it; ``none`` leaves
-them masked. A scenario with fewer distinct positive-weight endpoints than ``J`` gets that many
-targets either way.
+them masked. A scenario with fewer than ``J`` distinct positive-weight endpoints gets one
+target per distinct endpoint with ``heaviest`` (as many as groups formed with ``none``).
 
 Ties in weight go to the first candidate in input order, so the result is invariant to the
 order of the candidates up to such ties. ``threshold_m = 0`` keeps the ``J`` heaviest distinct

@@ -254,6 +254,32 @@ def teacher_outputs(targets: Path, store: FeatureStore, name: str = "teachers") 
                         conf / conf.sum(axis=1, keepdims=True), mask)
 
 
+def features_without_student(scenarios: list[Scenario], predictions: Path | None,
+                             targets: Path | None) -> FeatureConfig:
+    """The features of a report without a student: the defaults, fitted to the inputs.
+
+    The history is cut to what every scenario holds and the horizon is the one the members
+    predicted (else the targets', else the defaults cut to the scenarios), so a WOMD run
+    (11 history steps, 80 to predict) gets a report too; inputs the defaults already fit keep
+    exactly the defaults.
+    """
+    from teachers.data.formats.shards import read_manifest, shard_paths
+
+    base = FeatureConfig()
+    history = min([base.history_steps, *(sc.history_steps for sc in scenarios)])
+    future = min([base.future_steps, *(sc.future_steps for sc in scenarios)])
+    member_dirs = sorted(p for p in predictions.iterdir() if p.is_dir()) \
+        if predictions is not None and predictions.is_dir() else []
+    shards = shard_paths(member_dirs[0]) if member_dirs else []
+    if shards:
+        future = _future_steps(shards[0])
+    elif targets is not None:
+        recorded = ((read_manifest(targets) or {}).get("config") or {}).get("future_steps")
+        future = int(recorded) if isinstance(recorded, int) and recorded > 0 else future
+    return FeatureConfig(**{**base.to_dict(), "history_steps": history,
+                            "future_steps": future})
+
+
 def load_student(run_dir: Path, device: str = "cpu") -> tuple[Any, FeatureConfig]:
     """The student model of a run directory (its ``best.pt``) and its feature config.
 
@@ -308,7 +334,7 @@ def load_inputs(eval_dir: Path, shards: Path, runs: list[Path], student: Path | 
                                "shard set the evaluation ran on")
     curves = [read_curves(r, "member") for r in run_dirs(runs)]
     model, features = (load_student(student, device) if student is not None
-                       else (None, FeatureConfig()))
+                       else (None, features_without_student(scenarios, predictions, targets)))
     if student is not None:
         curves.append(read_curves(student, "student"))
     store = build_feature_store(scenarios, features, total=len(scenarios))

@@ -1,9 +1,16 @@
-"""The report's table of the official WOMD metrics: only where ``metrics.json`` has them."""
+"""The report on WOMD: the official metrics' table (only where ``metrics.json`` has them) and
+features that fit WOMD's 11 history steps without a student."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import re
+from pathlib import Path
 
+from teachers.data.sources.synthetic import straight_road_scenario
+from teachers.data.view.features import FeatureConfig
+from teachers.report.inputs import features_without_student
 from teachers.report.page import womd_table
 
 ROWS = {
@@ -40,3 +47,24 @@ def test_columns_rows_and_best_by_direction() -> None:
     assert bold == ["0.300", "0.500", "0.200",  # m00: mAP, mAP@3s, MR@3s
                     "0.350", "0.300", "0.200"]  # teachers: soft mAP, MR, mAP@8s
     assert '<tr class="teachers">' in html
+
+
+def _scenarios(history: int, future: int) -> list:
+    return [dataclasses.replace(straight_road_scenario(
+        f"s/{i}", num_agents=2, num_steps=history + future, history_steps=history,
+        future_steps=future, seed=i), dataset="womd") for i in range(2)]
+
+
+def test_features_without_student(tmp_path: Path) -> None:
+    # Inputs the defaults fit keep exactly the defaults (the same report as before).
+    assert features_without_student(_scenarios(25, 40), None, None) == FeatureConfig()
+    womd = _scenarios(11, 80)
+    got = features_without_student(womd, None, None)
+    assert (got.history_steps, got.future_steps) == (11, 30)
+    # The targets' horizon where no predictions are given.
+    targets = tmp_path / "targets"
+    targets.mkdir()
+    (targets / "manifest.json").write_text(json.dumps({"shards": [],
+                                                       "config": {"future_steps": 80}}))
+    got = features_without_student(womd, None, targets)
+    assert (got.history_steps, got.future_steps) == (11, 80)
