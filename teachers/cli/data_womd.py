@@ -8,7 +8,12 @@ import click
 
 from teachers.cli.data_options import lane_radius_option
 from teachers.data.sources.base import convert
-from teachers.data.sources.womd.adapter import WOMD_FUTURE_STEPS, WomdAdapter, WomdConfig
+from teachers.data.sources.womd.adapter import (
+    WOMD_FUTURE_STEPS,
+    Decoder,
+    WomdAdapter,
+    WomdConfig,
+)
 
 _INPUT = click.Path(exists=True, file_okay=True, dir_okay=True, path_type=Path)
 _OUT = click.Path(file_okay=False, dir_okay=True, writable=True, path_type=Path)
@@ -24,9 +29,15 @@ _OUT = click.Path(file_okay=False, dir_okay=True, writable=True, path_type=Path)
                    "extra ground truth).")
 @click.option("--shard-size", type=click.IntRange(min=1), default=1000, show_default=True,
               help="Scenarios per shard.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Processes decoding records in parallel; the output does not depend on it.")
+@click.option("--decoder", type=click.Choice([d.value for d in Decoder]),
+              default=Decoder.WIRE.value, show_default=True,
+              help="'wire' decodes the protobuf wire format straight into arrays; 'protobuf' "
+              "uses protobuf's parser (slower, the reference). Both write the same shards.")
 @click.option("--overwrite", is_flag=True, help="Replace a shard set made from other inputs.")
 def import_womd(path: Path, out: Path, lane_radius_m: float, future_steps: int,
-                shard_size: int, overwrite: bool) -> None:
+                shard_size: int, workers: int, decoder: str, overwrite: bool) -> None:
     """Import Waymo Open Motion Dataset scenarios from PATH, without TensorFlow.
 
     PATH is a scenario TFRecord file or a directory searched recursively for *.tfrecord*
@@ -35,7 +46,8 @@ def import_womd(path: Path, out: Path, lane_radius_m: float, future_steps: int,
     (history only) import as scenarios without a future (source_ids has_future: false).
     """
     adapter = WomdAdapter(WomdConfig(root=path, lane_radius_m=lane_radius_m,
-                                     future_steps=future_steps))
+                                     future_steps=future_steps, decoder=Decoder(decoder)),
+                          workers=workers)
     manifest = convert(adapter, out, shard_size=shard_size, overwrite=overwrite)
     shards = manifest.get("shards")
     click.echo(f"wrote {manifest['num_rows']} scenarios in "

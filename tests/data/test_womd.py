@@ -30,6 +30,7 @@ from teachers.data.sources.womd.proto import (
     message_classes,
     scenario_class,
 )
+from teachers.data.sources.womd.record import record_from_message
 from teachers.data.sources.womd.tfrecord import crc32c, iter_records, masked_crc32c, record_bytes
 from teachers.data.view.lanes import polyline_distances_m
 from teachers.errors import (
@@ -211,7 +212,7 @@ def test_every_track_and_state_is_in_every_scenario(
 
 
 def test_every_lane_center_is_in_the_graph(sample_proto: Any) -> None:
-    graph = womd_lane_graph(sample_proto, "sample")
+    graph = womd_lane_graph(record_from_message(sample_proto), "sample")
     lanes = [f for f in sample_proto.map_features if f.WhichOneof("feature_data") == "lane"]
     assert graph.num_lanes == len(lanes) == 199
     assert graph.lane_ids.tolist() == [f.id for f in lanes]
@@ -237,7 +238,7 @@ def test_every_lane_center_is_in_the_graph(sample_proto: Any) -> None:
 
 def test_lanes_are_cropped_around_the_focal_agent(
         imported: tuple[WomdAdapter, list[Scenario]], sample_proto: Any) -> None:
-    graph = womd_lane_graph(sample_proto, "sample")
+    graph = womd_lane_graph(record_from_message(sample_proto), "sample")
     all_ids = set(graph.lane_ids.tolist())
     for sc in imported[1]:
         center = sc.xy_m[sc.focal_index, sc.history_steps - 1]

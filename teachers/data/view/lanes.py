@@ -133,7 +133,7 @@ def junction_lanes(lane_ids: np.ndarray, centerlines_m: list[np.ndarray],
     Returns:
         ``[L]`` bool.
     """
-    from shapely import LineString, STRtree
+    from shapely import STRtree, crosses, linestrings
 
     count = len(lane_ids)
     if count == 0:
@@ -154,12 +154,18 @@ def junction_lanes(lane_ids: np.ndarray, centerlines_m: list[np.ndarray],
                 flagged[members] = True
                 for a in members:
                     related[a].update(members)
-    lines = [LineString(np.asarray(c, np.float64)) for c in centerlines_m]
-    tree = STRtree(lines)
-    left, right = tree.query(lines, predicate="crosses")
-    for a, b in zip(left.tolist(), right.tolist(), strict=True):
-        if a != b and b not in related[a]:
-            flagged[a] = flagged[b] = True
+    sizes = np.array([len(c) for c in centerlines_m], np.int64)
+    lines = linestrings(np.concatenate([np.asarray(c, np.float64) for c in centerlines_m]),
+                        indices=np.repeat(np.arange(count), sizes))
+    # Pairs whose boxes meet, each once (crossing is symmetric), related ones dropped; then
+    # the exact test on what is left (STRtree's own predicate query tests every pair twice).
+    left, right = STRtree(lines).query(lines)
+    pairs = [(a, b) for a, b in zip(left.tolist(), right.tolist(), strict=True)
+             if a < b and b not in related[a]]
+    if pairs:
+        first, second = np.array(pairs, np.int64).T
+        crossing = crosses(lines[first], lines[second])
+        flagged[first[crossing]] = flagged[second[crossing]] = True
     return flagged
 
 

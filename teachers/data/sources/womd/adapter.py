@@ -2,9 +2,14 @@
 
 Input: ``.tfrecord`` files (the official ``training.tfrecord-00000-of-01000`` names too), one
 ``waymo.open_dataset.Scenario`` protocol buffer per record, read without TensorFlow: the
-framing and both CRCs by :mod:`teachers.data.sources.womd.tfrecord`, the message by the schema of
-:mod:`teachers.data.sources.womd.proto`. ``PATH`` is one file or a directory searched recursively
-for ``*.tfrecord*``.
+framing and both CRCs by :mod:`teachers.data.sources.womd.tfrecord`, the message's fields into a
+:class:`~teachers.data.sources.womd.record.WomdRecord` by one of two decoders
+(:class:`Decoder`): ``wire`` (the default) decodes the wire format straight into arrays
+(:mod:`teachers.data.sources.womd.wire`); ``protobuf`` parses a message with the schema of
+:mod:`teachers.data.sources.womd.proto` and copies its fields. Both give equal records, so the
+same shards. ``PATH`` is one file or a directory searched recursively for ``*.tfrecord*``.
+With ``workers`` > 1, records are decoded and cut into scenarios in parallel processes; the
+scenarios come back in file and record order, so the shards do not depend on it.
 
 Windows are the dataset's own: ``history_steps = current_time_index + 1`` (11: 1.1 s) and the
 steps after it are the future (80: 8 s at 10 Hz); ``future_steps`` may ask for fewer (the rest
@@ -43,9 +48,10 @@ carry them and, as ``signals_at_current``, each controlled lane's state at the c
 
 from __future__ import annotations
 
+import enum
 import logging
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -58,15 +64,25 @@ from teachers.data.geometry import vector_length
 from teachers.data.sources.base import SourceAdapter, check_lane_radius_m
 from teachers.data.sources.timing import check_time_step, implied_time_step_s
 from teachers.data.sources.womd.proto import enum_name, scenario_class
+from teachers.data.sources.womd.record import (
+    LANE_KIND,
+    MAP_FEATURE_KINDS,
+    WomdRecord,
+    record_from_message,
+)
 from teachers.data.sources.womd.tfrecord import iter_records
-from teachers.data.view.lanes import LaneGraph, junction_lanes
+from teachers.data.sources.womd.wire import decode_scenario
+from teachers.data.view.lanes import LaneGraph, junction_lanes, split_ranges
 from teachers.errors import (
+    ConfigError,
     DanglingReferenceError,
     DuplicateIdError,
     EmptyInputError,
     InputFormatError,
     InvalidValueError,
     ProtoDecodeError,
+    RecordFormatError,
+    TeachersError,
     TrackTooShortError,
 )
 
@@ -84,6 +100,17 @@ WOMD_FUTURE_STEPS = 80
 WOMD_OBJECT_TYPES: dict[int, str] = {1: "vehicle", 2: "pedestrian", 3: "cyclist", 4: "unknown"}
 
 
+class Decoder(enum.Enum):
+    """How a record's bytes become a :class:`~teachers.data.sources.womd.record.WomdRecord`.
+
+    ``wire``: the wire format straight into arrays (:mod:`teachers.data.sources.womd.wire`);
+    ``protobuf``: protobuf's parser, then the message's fields copied (the reference).
+    """
+
+    WIRE = "wire"
+    PROTOBUF = "protobuf"
+
+
 @dataclass(frozen=True)
 class WomdConfig:
     """Settings of the WOMD import.
@@ -93,11 +120,14 @@ class WomdConfig:
         lane_radius_m: Keep lanes whose centerline passes within this distance of the focal
             agent's current position, metres, > 0.
         future_steps: T, steps to predict, 1 .. the record's steps after the current one (80).
+        decoder: How records are decoded; both give the same shards, so it is not part of the
+            shard set's config.
     """
 
     root: Path
     lane_radius_m: float = 100.0
     future_steps: int = WOMD_FUTURE_STEPS
+    decoder: Decoder = Decoder.WIRE
 
 
 @dataclass
@@ -125,6 +155,14 @@ class WomdStats:
     empty_lanes: int = 0
     external_refs_pruned: int = 0
     other_map_features: dict[str, int] = field(default_factory=dict)
+
+    def add(self, other: WomdStats) -> None:
+        """Add the counts of ``other`` to these."""
+        for spec in fields(self):
+            if spec.name != "other_map_features":
+                setattr(self, spec.name, getattr(self, spec.name) + getattr(other, spec.name))
+        for name, count in other.other_map_features.items():
+            self.other_map_features[name] = self.other_map_features.get(name, 0) + count
 
 
 def find_tfrecords(root: Path) -> list[Path]:
@@ -171,24 +209,54 @@ def read_scenario_protos(path: Path) -> Iterator[tuple[int, Any]]:
         yield index, message
 
 
-def _neighbor_id(neighbors: Any, known: set[int]) -> tuple[int, int]:
+def decode_record(data: bytes, path: Path, index: int, decoder: Decoder) -> WomdRecord:
+    """The :class:`WomdRecord` of one record's bytes.
+
+    Args:
+        data: The record's bytes.
+        path: Its file, for messages.
+        index: Its record index in the file, for messages.
+        decoder: Which decoder reads it.
+
+    Raises:
+        ProtoDecodeError: The bytes are not a Scenario protocol buffer; names file and record.
+    """
+    try:
+        if decoder is Decoder.WIRE:
+            return decode_scenario(data)
+        return record_from_message(scenario_class().FromString(data))
+    except (ProtoDecodeError, DecodeError, RuntimeError, ValueError, TypeError,
+            IndexError) as err:
+        # The pure-Python parser can fail with any of these on garbage bytes.
+        raise ProtoDecodeError(f"{path}: record {index}: {len(data)} bytes that are not a "
+                               f"waymo.open_dataset.Scenario message ({err})") from err
+
+
+def _neighbor_id(rows: np.ndarray, known: set[int]) -> tuple[int, int]:
     # (chosen lane id or -1, references to lanes not in the record); longest self segment wins.
     best, best_len, missing = -1, -1, 0
-    for nb in neighbors:
-        if nb.feature_id not in known:
+    for feature_id, self_start, self_end in rows.tolist():
+        if feature_id not in known:
             missing += 1
             continue
-        length = nb.self_end_index - nb.self_start_index
+        length = self_end - self_start
         if length > best_len:
-            best, best_len = int(nb.feature_id), length
+            best, best_len = feature_id, length
     return best, missing
 
 
-def womd_lane_graph(proto: Any, where: str, stats: WomdStats | None = None) -> LaneGraph:
-    """Lane graph of every ``lane`` map feature of a Scenario message (see module docstring).
+def _split(flat: np.ndarray, counts: np.ndarray) -> list[np.ndarray]:
+    """``flat`` cut into consecutive pieces of ``counts`` (views)."""
+    offsets = np.zeros(len(counts) + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    return split_ranges(flat, offsets)
+
+
+def womd_lane_graph(record: WomdRecord, where: str, stats: WomdStats | None = None) -> LaneGraph:
+    """Lane graph of every ``lane`` map feature of a Scenario record (see module docstring).
 
     Args:
-        proto: The ``waymo.open_dataset.Scenario`` message.
+        record: The record's fields.
         where: File, record and scenario, for messages.
         stats: Counts to add to (lanes, padded and dropped lanes, pruned references).
 
@@ -201,48 +269,50 @@ def womd_lane_graph(proto: Any, where: str, stats: WomdStats | None = None) -> L
         InvalidValueError: A polyline holds NaN or inf.
     """
     stats = stats if stats is not None else WomdStats()
-    lanes = []
-    for feature in proto.map_features:
-        kind = feature.WhichOneof("feature_data")
-        if kind == "lane":
-            lanes.append(feature)
-        else:
-            name = kind or "unset"
+    for kind in record.feature_kinds.tolist():
+        if kind != LANE_KIND:
+            name = MAP_FEATURE_KINDS.get(kind, "unset")
             stats.other_map_features[name] = stats.other_map_features.get(name, 0) + 1
-    stats.lanes += len(lanes)
+    all_ids = record.lane_ids
+    point_counts = record.lane_point_counts
+    stats.lanes += len(all_ids)
+    bad = ~np.isfinite(record.lane_points_m[:, :2]).all(axis=1)
+    if bad.any():
+        # Checked before the geometry, which would fail on it without naming the lane.
+        first = int(np.argmax(bad))
+        lane = int(np.searchsorted(np.cumsum(point_counts), first, side="right"))
+        point = first - int(point_counts[:lane].sum())
+        raise InvalidValueError(f"{where}: lane {all_ids[lane]} has NaN or inf at polyline "
+                                f"point {point}, expected finite metres")
+    points = _split(record.lane_points_m[:, :2], point_counts)
+    entries = _split(record.lane_entry_ids, record.lane_entry_counts)
+    exits = _split(record.lane_exit_ids, record.lane_exit_counts)
+    lefts = _split(record.left_neighbors, record.left_neighbor_counts)
+    rights = _split(record.right_neighbors, record.right_neighbor_counts)
     kept, lines = [], []
-    for feature in lanes:
-        points = np.array([(p.x, p.y) for p in feature.lane.polyline], np.float64).reshape(-1, 2)
-        bad = ~np.isfinite(points).all(axis=1)
-        if bad.any():
-            # Checked before the geometry, which would fail on it without naming the lane.
-            raise InvalidValueError(f"{where}: lane {feature.id} has NaN or inf at polyline "
-                                    f"point {int(np.argmax(bad))}, expected finite metres")
-        if len(points) == 0:
+    for lane, line in enumerate(points):
+        if len(line) == 0:
             stats.empty_lanes += 1
-            logger.debug("%s: lane %d has no polyline point, dropped", where, feature.id)
+            logger.debug("%s: lane %d has no polyline point, dropped", where, all_ids[lane])
             continue
-        if len(points) == 1:
+        if len(line) == 1:
             stats.single_point_lanes += 1
-            points = np.repeat(points, 2, axis=0)
-        kept.append(feature)
-        lines.append(points)
-    lane_ids = np.array([f.id for f in kept], np.int64)
+            line = np.repeat(line, 2, axis=0)
+        kept.append(lane)
+        lines.append(np.ascontiguousarray(line))
+    lane_ids = all_ids[kept].astype(np.int64)
     known = set(lane_ids.tolist())
-    successors = [np.array(f.lane.exit_lanes, np.int64) for f in kept]
-    predecessors = [np.array(f.lane.entry_lanes, np.int64) for f in kept]
+    successors = [exits[k] for k in kept]
+    predecessors = [entries[k] for k in kept]
     left: list[int] = []
     right: list[int] = []
     missing = 0
-    for feature in kept:
-        for side, out in ((feature.lane.left_neighbors, left),
-                          (feature.lane.right_neighbors, right)):
-            lane_id, unknown = _neighbor_id(side, known)
+    for k in kept:
+        for rows, out in ((lefts[k], left), (rights[k], right)):
+            lane_id, unknown = _neighbor_id(rows, known)
             out.append(lane_id)
             missing += unknown
-    neighbors = [np.array([n.feature_id for n in (*f.lane.left_neighbors,
-                                                   *f.lane.right_neighbors)], np.int64)
-                 for f in kept]
+    neighbors = [np.concatenate([lefts[k][:, 0], rights[k][:, 0]]) for k in kept]
 
     def flat(arrays: list[np.ndarray], empty: np.ndarray) -> np.ndarray:
         return np.concatenate(arrays) if arrays else empty
@@ -288,8 +358,8 @@ class WomdTracks:
     valid: np.ndarray
 
 
-def womd_tracks(proto: Any, where: str) -> WomdTracks:
-    """Every track of a Scenario message, checked (ids, types, state counts, finite values).
+def womd_tracks(record: WomdRecord, where: str) -> WomdTracks:
+    """Every track of a Scenario record, checked (ids, types, state counts, finite values).
 
     Raises:
         EmptyInputError: No tracks or no timestamps.
@@ -297,28 +367,31 @@ def womd_tracks(proto: Any, where: str) -> WomdTracks:
         InvalidValueError: An unset or unknown object type, or a NaN/inf in a valid state.
         InputFormatError: A track's state count differs from the number of timestamps.
     """
-    num_steps = len(proto.timestamps_seconds)
-    if not proto.tracks or not num_steps:
-        raise EmptyInputError(f"{where}: {len(proto.tracks)} tracks and {num_steps} timestamps, "
+    num_steps = len(record.timestamps_s)
+    num_tracks = len(record.track_ids)
+    if not num_tracks or not num_steps:
+        raise EmptyInputError(f"{where}: {num_tracks} tracks and {num_steps} timestamps, "
                               "expected both > 0")
-    track_ids = [str(track.id) for track in proto.tracks]
+    track_ids = [str(track_id) for track_id in record.track_ids.tolist()]
     if len(set(track_ids)) != len(track_ids):
         dup = next(t for t in track_ids if track_ids.count(t) > 1)
         raise DuplicateIdError(f"{where}: track id {dup} occurs twice, expected unique ids")
     object_types = []
-    for track in proto.tracks:
-        if track.object_type not in WOMD_OBJECT_TYPES:
-            name = enum_name("Track", "ObjectType", track.object_type)
-            raise InvalidValueError(f"{where}: track {track.id} has object_type {name}, "
+    for track_id, object_type, count in zip(track_ids, record.object_types.tolist(),
+                                            record.state_counts.tolist(), strict=True):
+        if object_type not in WOMD_OBJECT_TYPES:
+            name = enum_name("Track", "ObjectType", object_type)
+            raise InvalidValueError(f"{where}: track {track_id} has object_type {name}, "
                                     "expected one of TYPE_VEHICLE, TYPE_PEDESTRIAN, "
                                     "TYPE_CYCLIST, TYPE_OTHER")
-        if len(track.states) != num_steps:
-            raise InputFormatError(f"{where}: track {track.id} has {len(track.states)} states, "
+        if count != num_steps:
+            raise InputFormatError(f"{where}: track {track_id} has {count} states, "
                                    f"expected one per timestamp ({num_steps})")
-        object_types.append(WOMD_OBJECT_TYPES[track.object_type])
-    values = np.array([[(s.center_x, s.center_y, s.heading, s.velocity_x, s.velocity_y)
-                        for s in track.states] for track in proto.tracks], np.float64)
-    valid = np.array([[s.valid for s in track.states] for track in proto.tracks], np.bool_)
+        object_types.append(WOMD_OBJECT_TYPES[object_type])
+    values = np.stack([record.center_x_m, record.center_y_m, record.heading_rad,
+                       record.velocity_x_mps, record.velocity_y_mps],
+                      axis=-1).astype(np.float64).reshape(num_tracks, num_steps, 5)
+    valid = record.valid.reshape(num_tracks, num_steps)
     values[~valid] = 0.0
     bad = ~np.isfinite(values).all(axis=-1)
     if bad.any():
@@ -358,19 +431,22 @@ def _pad_steps(tracks: WomdTracks, num_steps: int) -> WomdTracks:
         valid=np.pad(tracks.valid, ((0, 0), (0, pad))))
 
 
-def _signals_at(proto: Any, step: int) -> dict[str, str]:
-    if step >= len(proto.dynamic_map_states):
+def _signals_at(record: WomdRecord, step: int) -> dict[str, str]:
+    if step >= len(record.signal_counts):
         return {}
-    return {str(state.lane): enum_name("TrafficSignalLaneState", "State", state.state)
-            for state in proto.dynamic_map_states[step].lane_states}
+    first = int(record.signal_counts[:step].sum())
+    stop = first + int(record.signal_counts[step])
+    return {str(lane): enum_name("TrafficSignalLaneState", "State", state)
+            for lane, state in zip(record.signal_lane_ids[first:stop].tolist(),
+                                   record.signal_states[first:stop].tolist(), strict=True)}
 
 
-def womd_scenarios(proto: Any, path: Path, record_index: int, config: WomdConfig,
+def womd_scenarios(record: WomdRecord, path: Path, record_index: int, config: WomdConfig,
                    stats: WomdStats | None = None) -> list[Scenario]:
-    """The scenarios of one Scenario message: one per track to predict.
+    """The scenarios of one Scenario record: one per track to predict.
 
     Args:
-        proto: The ``waymo.open_dataset.Scenario`` message.
+        record: The record's fields (:func:`decode_record`).
         path: Its TFRecord file (stored as the scenarios' source file).
         record_index: Its record in the file.
         config: Future steps and lane radius.
@@ -383,13 +459,13 @@ def womd_scenarios(proto: Any, path: Path, record_index: int, config: WomdConfig
         InputFormatError: Any of its subclasses, naming file, record, scenario and track.
     """
     stats = stats if stats is not None else WomdStats()
-    scenario_id = proto.scenario_id
+    scenario_id = record.scenario_id
     where = f"{path}: record {record_index}: scenario {scenario_id or '<no id>'}"
     if not scenario_id:
         raise InputFormatError(f"{where}: the Scenario has no scenario_id, expected one")
-    tracks = womd_tracks(proto, where)
+    tracks = womd_tracks(record, where)
     num_tracks, num_steps = tracks.valid.shape
-    current = int(proto.current_time_index)
+    current = record.current_time_index
     if not 1 <= current < num_steps:
         raise InvalidValueError(f"{where}: current_time_index {current}, expected in [1, "
                                 f"{num_steps - 1}] for {num_steps} timestamps")
@@ -399,29 +475,30 @@ def womd_scenarios(proto: Any, path: Path, record_index: int, config: WomdConfig
     if with_future and num_steps - history < future:
         raise TrackTooShortError(f"{where}: {num_steps - history} steps after the current one "
                                  f"(index {current}), expected at least future_steps = {future}")
-    _check_timestamps(np.array(proto.timestamps_seconds, np.float64), where)
+    _check_timestamps(record.timestamps_s, where)
     speed = vector_length(tracks.velocity_mps)
     check_time_step(WOMD_TIME_STEP_S, implied_time_step_s(tracks.xy_m, tracks.valid, speed),
                     f"{where}: timestamps_seconds")
-    if not proto.tracks_to_predict:
+    if not len(record.predict_track_index):
         logger.debug("%s: no tracks_to_predict, no scenario", where)
-    graph = womd_lane_graph(proto, where, stats)
+    graph = womd_lane_graph(record, where, stats)
     if not with_future:
         tracks = _pad_steps(tracks, history + future)
-    sdc = int(proto.sdc_track_index)
+    sdc = record.sdc_track_index
     common = {
         "scenario_id": scenario_id,
         "record_index": record_index,
         "current_time_index": current,
         "sdc_track_id": tracks.track_ids[sdc] if 0 <= sdc < num_tracks else None,
-        "objects_of_interest": [int(i) for i in proto.objects_of_interest],
-        "num_dynamic_map_states": len(proto.dynamic_map_states),
-        "signals_at_current": _signals_at(proto, current),
+        "objects_of_interest": record.objects_of_interest.tolist(),
+        "num_dynamic_map_states": len(record.signal_counts),
+        "signals_at_current": _signals_at(record, current),
         **({} if with_future else {HAS_FUTURE_KEY: False}),
     }
     scenarios, seen = [], set()
-    for required in proto.tracks_to_predict:
-        index = int(required.track_index)
+    source_file = str(path.resolve())
+    for index, difficulty in zip(record.predict_track_index.tolist(),
+                                 record.predict_difficulty.tolist(), strict=True):
         if not 0 <= index < num_tracks:
             raise DanglingReferenceError(f"{where}: tracks_to_predict names track index {index}, "
                                          f"expected one of the {num_tracks} tracks")
@@ -436,10 +513,10 @@ def womd_scenarios(proto: Any, path: Path, record_index: int, config: WomdConfig
         scenarios.append(Scenario(
             scenario_id=f"{scenario_id}/{track_id}",
             dataset="womd",
-            source_file=str(path.resolve()),
+            source_file=source_file,
             source_ids={**common, "track_id": track_id, "track_index": index,
                         "difficulty": enum_name("RequiredPrediction", "DifficultyLevel",
-                                                required.difficulty)},
+                                                difficulty)},
             sample_rate_hz=WOMD_SAMPLE_RATE_HZ,
             history_steps=history,
             future_steps=future,
@@ -459,28 +536,54 @@ def womd_scenarios(proto: Any, path: Path, record_index: int, config: WomdConfig
     return scenarios
 
 
+def record_scenarios(data: bytes, path: Path, index: int, config: WomdConfig
+                     ) -> tuple[list[Scenario], WomdStats] | TeachersError:
+    """The scenarios and counts of one record's bytes, or the named error it raised.
+
+    The job a worker runs: errors come back as values, so the parent raises the first bad
+    record's error in record order, whatever order the workers finish in.
+    """
+    stats = WomdStats()
+    try:
+        record = decode_record(data, path, index, config.decoder)
+        return womd_scenarios(record, path, index, config, stats), stats
+    except TeachersError as err:
+        return err
+
+
+def _given(error: TeachersError) -> TeachersError:
+    return error
+
+
 class WomdAdapter(SourceAdapter):
     """Waymo Open Motion Dataset: one scenario per track to predict of every record.
 
     Attributes:
+        workers: Processes decoding records in parallel (joblib); the output does not depend
+            on it.
         stats: What the import read so far (see :class:`WomdStats`).
     """
 
     name = "womd"
 
-    def __init__(self, config: WomdConfig) -> None:
+    def __init__(self, config: WomdConfig, workers: int = 1) -> None:
         """Set up the adapter.
 
         Args:
             config: Input path and settings; checked here.
+            workers: Parallel processes, >= 1.
 
         Raises:
             InvalidValueError: A setting is out of range.
+            ConfigError: ``workers`` < 1.
         """
         check_lane_radius_m(config.lane_radius_m)
         if isinstance(config.future_steps, bool) or config.future_steps < 1:
             raise InvalidValueError(f"future_steps={config.future_steps}, expected >= 1")
+        if isinstance(workers, bool) or workers < 1:
+            raise ConfigError(f"womd import: workers={workers}, expected an int >= 1")
         self.cfg = config
+        self.workers = workers
         self.stats = WomdStats()
         self._files: list[Path] | None = None
 
@@ -511,12 +614,38 @@ class WomdAdapter(SourceAdapter):
             EmptyInputError: A file of 0 bytes (see :func:`find_tfrecords`).
             InputFormatError: Any of its subclasses on the first bad record.
         """
-        for path in self.input_files():
-            for index, proto in read_scenario_protos(path):
-                yield from womd_scenarios(proto, path, index, self.cfg, self.stats)
+        results = self._serial() if self.workers == 1 else self._parallel()
+        for result in results:
+            if isinstance(result, TeachersError):
+                raise result
+            scenarios, stats = result
+            self.stats.add(stats)
+            yield from scenarios
         if self.stats.records and not self.stats.scenarios:
             logger.warning("womd: %d record(s) without any track to predict",
                            self.stats.records)
         logger.info("womd: %d scenario(s) from %d record(s); %d lane(s), %d reference(s) to "
                     "lanes outside their record dropped", self.stats.scenarios,
                     self.stats.records, self.stats.lanes, self.stats.external_refs_pruned)
+
+    def _serial(self) -> Iterator[tuple[list[Scenario], WomdStats] | TeachersError]:
+        for path in self.input_files():
+            for index, data in enumerate(iter_records(path)):
+                yield record_scenarios(data, path, index, self.cfg)
+
+    def _parallel(self) -> Iterator[tuple[list[Scenario], WomdStats] | TeachersError]:
+        from joblib import Parallel, delayed
+
+        def jobs() -> Iterator[Any]:
+            # The parent reads and checks the framing; a bad frame becomes the last job.
+            for path in self.input_files():
+                try:
+                    for index, data in enumerate(iter_records(path)):
+                        yield delayed(record_scenarios)(data, path, index, self.cfg)
+                except RecordFormatError as err:
+                    yield delayed(_given)(err)
+                    return
+
+        # Results come back in job order, so the shards equal those of a serial run.
+        parallel = Parallel(n_jobs=self.workers, return_as="generator")
+        yield from parallel(jobs())
