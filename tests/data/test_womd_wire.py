@@ -221,6 +221,8 @@ VALID: dict[str, Callable[[], bytes]] = {
         track(9, 3, [state(float(i)) for i in range(30)]
               + [state(extra=f_len(40, bytes(300)))] * 3 + [f_varint(11, 0)] * 20),
         feature(8, (3, lane([point(float(i), 0.0) for i in range(300)])))),
+    "huge-field-numbers": lambda: scenario(tag(2**29 - 1, 0) + b"\x01",
+                                           varint((2**61 - 1) << 3 | 5) + bytes(4)),
     "templates-see-varint-lengths": _mixed_layouts,
     "templates-see-field-order": _reordered_states,
 }

@@ -108,6 +108,7 @@ def _error(offset: int, message: str, what: str) -> ProtoDecodeError:
 class _Rules:
     allowed: np.ndarray  # [max number + 1, 8] bool: wire types of each declared field
     declared: np.ndarray  # [max number + 1] bool
+    refused: np.ndarray  # [8 * (max number + 2)] bool by tag (number << 3 | wire)
     names: dict[int, str]
     types: dict[int, str]
 
@@ -127,7 +128,9 @@ def _rules(message: str) -> _Rules:
         if label in ("repeated", "packed") and natural != _LEN:
             allowed[number, _LEN] = True  # a repeated scalar may come packed or not
         names[number], types[number] = name, type_name
-    return _Rules(allowed, declared, names, types)
+    # One more row, all False, for every undeclared number above the declared ones.
+    refused = np.append((declared[:, None] & ~allowed).reshape(-1), np.zeros(8, np.bool_))
+    return _Rules(allowed, declared, refused, names, types)
 
 
 def _check_wires(table: FieldTable, message: str) -> None:
@@ -136,11 +139,10 @@ def _check_wires(table: FieldTable, message: str) -> None:
         at = int(table.start[np.argmin(table.number)])
         raise _error(at, message, "field number 0 (illegal)")
     rules = _rules(message)
-    known = np.flatnonzero(table.number < len(rules.declared))
-    numbers = table.number[known]
-    ok = rules.allowed[numbers, table.wire[known]] | ~rules.declared[numbers]
-    if not ok.all():
-        bad = int(known[np.argmin(ok)])
+    numbers = np.minimum(table.number, len(rules.declared))  # undeclared: the last row
+    refused = rules.refused[numbers * 8 + table.wire]
+    if refused.any():
+        bad = int(np.argmax(refused))
         number, wire = int(table.number[bad]), int(table.wire[bad])
         expected = " or ".join(_WIRE_NAMES[w] for w in np.flatnonzero(rules.allowed[number]))
         raise _error(int(table.start[bad]), message,
