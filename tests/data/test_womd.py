@@ -222,7 +222,7 @@ def test_every_lane_center_is_in_the_graph(sample_proto: Any) -> None:
         # The one single-point lane (id 529) is kept as a zero-length two-point lane.
         expected = np.repeat(points, 2, axis=0) if len(points) == 1 else points
         np.testing.assert_array_equal(line, expected)
-    succ = {int(graph.lane_ids[o]): [] for o in range(graph.num_lanes)}
+    succ: dict[int, list[int]] = {int(graph.lane_ids[o]): [] for o in range(graph.num_lanes)}
     for owner, target in zip(graph.succ_owner.tolist(), graph.succ_target.tolist(), strict=True):
         succ[int(graph.lane_ids[owner])].append(int(graph.lane_ids[target]))
     assert succ == {f.id: list(f.lane.exit_lanes) for f in lanes}
