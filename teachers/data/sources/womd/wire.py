@@ -6,17 +6,19 @@ without building a message object per state or map point, which is where protobu
 pure-Python parser (3.20.2, pinned by commonroad-io) spends its time.
 
 How. The fields of a batch of messages of one type become a :class:`FieldTable` (field number,
-wire type, value start and end offsets, owning message; wire order within each message), read in
-one of two ways:
+wire type, value start and end offsets, owning message; wire order within each message):
 
 * messages with many fields each (``Scenario``, ``Track``, ``MapFeature``, ``LaneCenter``,
-  ``DynamicMapState``) by a Python loop, one iteration per field (:func:`scan_messages`);
+  ``DynamicMapState``) by a Python loop, one iteration per field, where a run of one field at
+  one length (a track's states, a polyline's points) is one iteration (:func:`scan_messages`);
 * the many small messages (``ObjectState``, ``MapPoint``, ``LaneNeighbor``,
-  ``TrafficSignalLaneState``, ``RequiredPrediction``) in lock step, every message of the batch
-  at once, one numpy pass per field position (:func:`scan_messages_lockstep`).
+  ``TrafficSignalLaneState``, ``RequiredPrediction``) are read by :func:`decode_leaves`: those
+  of a length many share through the layout of the first of them, checked byte for byte where
+  a parse looks, the others in lock step, one numpy pass per field position
+  (:func:`scan_messages_lockstep`).
 
-Values are then read from a table with numpy: doubles and floats as little-endian views of their
-8 or 4 bytes, varints in a loop over their (at most 10) bytes.
+Values are read with numpy: doubles and floats as little-endian views of their 8 or 4 bytes,
+varints in a loop over their (at most 10) bytes.
 
 As protobuf parses (what the field-by-field test against it checks):
 
@@ -58,7 +60,8 @@ from teachers.data.sources.womd.proto import ENUMS, MESSAGES
 from teachers.data.sources.womd.record import LANE_KIND, MAP_FEATURE_KINDS, WomdRecord
 from teachers.errors import ProtoDecodeError
 
-__all__ = ["FieldTable", "decode_scenario", "scan_messages", "scan_messages_lockstep"]
+__all__ = ["FieldTable", "decode_leaves", "decode_scenario", "scan_messages",
+           "scan_messages_lockstep"]
 
 _VARINT, _FIXED64, _LEN, _START_GROUP, _END_GROUP, _FIXED32 = range(6)
 _NATURAL_WIRE = {"double": _FIXED64, "float": _FIXED32, "int32": _VARINT, "int64": _VARINT,
