@@ -5,9 +5,10 @@
 # made on val; every table is on test. Run (resumable; re-run until it reports every row):
 #   teachers ablate pipelines/ablations/ngsim.yaml --workdir runs/ablate-ngsim --jobs 2
 #
-# Sized for 2 CPU cores: vectornet hidden 32, 12 epochs, all train windows; the 2026-12-20
-# run (33 training runs) spent 118 min computing (ensemble 50, ensemble-eval 11, runs 56),
-# and 43 runs (5 seeds for the headline rows) add about 20 min. Table 5 (a second backbone, tpcn: ~4x the cost per run) is left out at this
+# Sized for 2 CPU cores: vectornet hidden 32, 12 epochs, all train windows; the 2026-12-24
+# run (43 training runs, 5 seeds for the headline rows) spent 230 min of stage time on 2
+# cores shared with other work (data 1.4, ensemble 53, ensemble-eval 11, runs 173 min; a run
+# took 300-380 s with little else running and up to 770 s while the cores were shared). Table 5 (a second backbone, tpcn: ~4x the cost per run) is left out at this
 # scale (other_backbone: ""), and Table 4 keeps the FDE similarity only.
 # A GPU-scale run: model.hidden_dim 128 and backbone tpcn, optim.epochs 36, other_backbone
 # vectornet, matchings/similarities as in the paper, base.device: cuda, num_threads: 0,
