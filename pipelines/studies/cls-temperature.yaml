@@ -1,4 +1,4 @@
-# Issue 12: do the mode scores learn more with a sharper or a softer classification target?
+# Do the mode scores learn more with a sharper or a softer classification target?
 # The scores are trained with cross-entropy against softmin(-FDE / temperature) over the modes.
 # The NGSIM study uses 1 m with the constant-velocity prior, chosen on val from one seed; here
 # the temperature sweeps over 5, 1 and 0.25 m (0.25 m is close to a one-hot winner) on its

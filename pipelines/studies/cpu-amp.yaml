@@ -1,4 +1,4 @@
-# Issue 11: does bfloat16 autocast on the CPU (TrainConfig.amp, where the CPU has native
+# Does bfloat16 autocast on the CPU (TrainConfig.amp, where the CPU has native
 # bfloat16) train the same model faster? The demo's member config (pipelines/train/member.yaml:
 # TPCN h64, whose step is bound by memory traffic) on the NGSIM split, 6 epochs, 1 thread per
 # run, float32 ("fp32") against amp ("amp"), 3 seeds each. Run with --jobs 2 so the two

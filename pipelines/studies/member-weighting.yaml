@@ -1,4 +1,4 @@
-# Issue 12, item 3: does weighting the k-means by the members' scores help the student?
+# Does weighting the k-means by the members' scores help the student?
 # "scores" is the NGSIM study's "TTC alone" row itself (targets weighted by member scores, the
 # paper's; its checkpoints, evaluated here again); "uniform" re-clusters the same train
 # predictions with every trajectory weighted equally (`teachers cluster --weighting uniform`:

@@ -1,4 +1,4 @@
-# Issue 26, item 3: temporal consistency that keeps the modes apart. Nearest-neighbour matching
+# Temporal consistency that keeps the modes apart. Nearest-neighbour matching
 # (forward, bidirectional) is many-to-one and is the only gradient the non-winning modes get;
 # this study asks which matching, gradient direction and weight cut val inconsistency at s=1
 # without costing minFDE6. Variants, 3 seeds each, all goal + refinement at the NGSIM study's

@@ -1,4 +1,4 @@
-# Issue 12, item 3: does the teachers' classification term help the student?
+# Does the teachers' classification term help the student?
 # With `loss.teacher_cls` (the paper's loop over all J + 1 targets) the scores are also trained
 # towards each teacher's softmin assignment, weighted by its confidence c_j; without it only the
 # ground truth trains the scores and the teachers act on the regression alone.

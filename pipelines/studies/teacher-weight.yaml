@@ -1,4 +1,4 @@
-# Issue 12, item 3: how much weight should the teachers get? The paper sums the ground truth
+# How much weight should the teachers get? The paper sums the ground truth
 # and the J teacher targets with weights 1 and c_j (teacher_weight 1); the BYO study
 # (docs/BYO.md) found that weight 1 pulls a student towards teachers weaker than itself.
 # "w1" is the NGSIM study's "TTC alone" row itself (its checkpoints, evaluated here again);

@@ -1,4 +1,4 @@
-# Issue 12: the weight of temporal consistency. Weight 1 cost 13% test minFDE6 in the 2026-12-16 study
+# The weight of temporal consistency. Weight 1 cost 13% test minFDE6 in the 2026-12-16 study
 # NGSIM study; the 2026-12-16 study ran it at 0.25 (chosen on val over 3 seeds), and at 5 seeds (2026-12-19)
 # the rule in the notes of pipelines/ablations/ngsim.yaml picks weight 1, which the NGSIM study
 # now uses.

@@ -1,4 +1,4 @@
-# Issue 28, item 2: k-means or NMS for the teachers, chosen on val by what the data is judged
+# K-means or NMS for the teachers, chosen on val by what the data is judged
 # by. The teachers are scored as predictions on val (`teachers evaluate --targets`, one row
 # per aggregation); on WOMD the rows carry the official mAP, soft mAP and miss rate beside
 # minFDE, and the choice is the higher val mAP (elsewhere the lower val brier-minFDE6):

@@ -3,7 +3,7 @@
 The teachers are judged as predictions (``teachers evaluate --targets``, one row per
 aggregation: ``kmeans``, ``nms``, ...). On WOMD the rule is the official mAP, higher is
 better: it rewards confidences that rank the right target first, which minFDE does not see
-(issue 28 cites a published WOMD ensemble distillation whose NMS aggregation raised mAP
+(a published WOMD ensemble distillation whose NMS aggregation raised mAP
 while its minFDE got worse), so minFDE alone can pick the wrong aggregation. Elsewhere
 (no mAP) it is brier-minFDE6, lower is better: minFDE6 plus the cost of the confidence given
 to the best target.
