@@ -171,10 +171,24 @@ def build_dataclass(cls: type[T], values: dict[str, Any], prefix: str = "") -> T
         raise ConfigError(f"{prefix.rstrip('.') or cls.__name__}: {err}") from err
 
 
+#: ``dataclasses.field(default=..., metadata=OMIT_AT_DEFAULT)``: a field that
+#: :func:`dataclass_to_dict` leaves out while it holds its default. For a field added after
+#: results exist whose default does exactly what the code did before it: configs that leave it
+#: at the default keep their dict, so their config hash and recorded ``config.json`` (and the
+#: runs they name) stay valid; ``build_dataclass`` gives the missing key its default back.
+#: Such a default must never change (a config that omits the field would change meaning).
+OMIT_AT_DEFAULT: Mapping[str, bool] = types.MappingProxyType({"teachers.omit_at_default": True})
+
+
 def dataclass_to_dict(obj: Any) -> Any:
-    """A (nested) dataclass as plain JSON-serialisable data (Enums by value)."""
+    """A (nested) dataclass as plain JSON-serialisable data (Enums by value).
+
+    Fields marked :data:`OMIT_AT_DEFAULT` are left out while they equal their default.
+    """
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: dataclass_to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: dataclass_to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not (f.metadata.get("teachers.omit_at_default")
+                        and getattr(obj, f.name) == f.default)}
     if isinstance(obj, enum.Enum):
         return obj.value
     if isinstance(obj, tuple | list):

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
-from teachers.config import build_dataclass, dataclass_to_dict
+from teachers.config import OMIT_AT_DEFAULT, build_dataclass, dataclass_to_dict
 from teachers.errors import ConfigError
 from teachers.models.scorer import ScorerKind
 
-__all__ = ["BackboneKind", "ModelConfig"]
+__all__ = ["BackboneKind", "ModelConfig", "MotionInput"]
 
 # A dense BEV grid larger than this per side would dominate CPU time and memory.
 _MAX_GRID_CELLS_PER_SIDE = 256
@@ -27,6 +27,21 @@ class BackboneKind(enum.StrEnum):
 
     TPCN = "tpcn"
     VECTORNET = "vectornet"
+
+
+class MotionInput(enum.StrEnum):
+    """What the backbones read of an agent's motion between consecutive history steps.
+
+    Attributes:
+        DISPLACEMENT: The step's displacement divided by ``position_scale_m`` (0.05 at 5 m/s
+            and 10 Hz with the 10 m default): what the backbones read before the option.
+        VELOCITY: The step's velocity, displacement / dt with dt = 1 / the batch's
+            ``sample_rate_hz``, in m/s divided by ``speed_scale_mps`` (1.0 at 10 m/s with the
+            default), so the same motion reads the same at any sample rate.
+    """
+
+    DISPLACEMENT = "displacement"
+    VELOCITY = "velocity"
 
 
 @dataclass(frozen=True)
@@ -72,6 +87,15 @@ class ModelConfig:
         vectornet_global_layers: Self-attention layers over all polylines.
         position_scale_m: Input positions are divided by, and regressed positions multiplied
             by, this length so activations stay of order one.
+        motion_input: Per-step motion of the agent nodes (VectorNet) and points and
+            multi-interval displacements (TPCN): ``displacement`` (default) or ``velocity``
+            (needs ``sample_rate_hz`` in the batch); see :class:`MotionInput`.
+        speed_scale_mps: Velocities (``motion_input: velocity``, ``focal_velocity_input``)
+            are divided by this speed, so that urban to highway speeds (0-30 m/s) read 0-3.
+        focal_velocity_input: Add a linear embedding of the focal agent's velocity at its
+            last observed step (m/s over ``speed_scale_mps``; needs ``sample_rate_hz`` in the
+            batch) to ``phi``, so every head reads it directly, not only through the
+            backbone's pooling.
         dropout: Dropout probability in MLPs and attention (0 keeps training deterministic
             given the seed and is the paper-independent default).
     """
@@ -98,9 +122,19 @@ class ModelConfig:
     vectornet_global_layers: int = 1
     position_scale_m: float = 10.0
     dropout: float = 0.0
+    # Added after the NGSIM study's runs: left out of to_dict() at their defaults (which do
+    # what the code did before them), so those runs' config hashes stay what they were.
+    motion_input: MotionInput = field(default=MotionInput.DISPLACEMENT, metadata=OMIT_AT_DEFAULT)
+    speed_scale_mps: float = field(default=10.0, metadata=OMIT_AT_DEFAULT)
+    focal_velocity_input: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
 
     def __post_init__(self) -> None:
         self.validate()
+
+    @property
+    def needs_sample_rate(self) -> bool:
+        """Whether the model reads ``sample_rate_hz`` of the batch (velocity inputs)."""
+        return self.motion_input is MotionInput.VELOCITY or self.focal_velocity_input
 
     @property
     def grid_cells(self) -> int:
@@ -143,6 +177,8 @@ class ModelConfig:
             ("vectornet_subgraph_layers", self.vectornet_subgraph_layers >= 1, ">= 1"),
             ("vectornet_global_layers", self.vectornet_global_layers >= 1, ">= 1"),
             ("position_scale_m", self.position_scale_m > 0, "> 0"),
+            ("speed_scale_mps", math.isfinite(self.speed_scale_mps) and self.speed_scale_mps > 0,
+             "finite and > 0"),
             ("dropout", 0.0 <= self.dropout < 1.0, "in [0, 1)"),
         ]
         for name, ok, expected in checks:
@@ -160,6 +196,9 @@ class ModelConfig:
         if not isinstance(self.scorer, ScorerKind):
             raise ConfigError(f"ModelConfig.scorer={self.scorer!r}: expected a ScorerKind "
                               f"(one of {[s.value for s in ScorerKind]})")
+        if not isinstance(self.motion_input, MotionInput):
+            raise ConfigError(f"ModelConfig.motion_input={self.motion_input!r}: expected a "
+                              f"MotionInput (one of {[m.value for m in MotionInput]})")
         for f in fields(self):
             value = getattr(self, f.name)
             if f.type == "int" and (isinstance(value, bool) or not isinstance(value, int)):

@@ -26,6 +26,7 @@ __all__ = [
     "masked_max",
     "masked_mean",
     "masked_sum",
+    "motion_features",
     "zero_invalid",
 ]
 
@@ -213,6 +214,30 @@ def fill_invalid_steps(xy_m: Tensor, valid: Tensor) -> Tensor:
     return filled
 
 
+def motion_features(disp_m: Tensor, position_scale_m: float, speed_scale_mps: float,
+                    velocity_rate_hz: Tensor | None, interval_steps: int = 1) -> Tensor:
+    """What a backbone reads of the motion between two history steps, in its input units.
+
+    Args:
+        disp_m: ``[B, ..., 2]`` displacements over ``interval_steps`` steps, metres (0 where
+            unknown).
+        position_scale_m: Unit of a displacement input (``motion_input: displacement``).
+        speed_scale_mps: Unit of a velocity input (``motion_input: velocity``).
+        velocity_rate_hz: ``[B]`` sample rate of each batch item, to read velocities; None
+            reads displacements.
+        interval_steps: Steps each displacement spans (a multi-interval stride).
+
+    Returns:
+        ``[B, ..., 2]``: ``disp_m / position_scale_m`` when ``velocity_rate_hz`` is None, else
+        the velocity ``disp_m / (interval_steps * dt)`` with ``dt = 1 / velocity_rate_hz``,
+        in m/s divided by ``speed_scale_mps``.
+    """
+    if velocity_rate_hz is None:
+        return disp_m / position_scale_m
+    per_m = velocity_rate_hz.to(disp_m.dtype) / (interval_steps * speed_scale_mps)
+    return disp_m * per_m.view(-1, *([1] * (disp_m.dim() - 1)))
+
+
 def focal_anchor_xy(agent_xy_m: Tensor, agent_valid: Tensor) -> Tensor:
     """Focal agent's last valid position, the origin predictions are made relative to.
 
@@ -285,10 +310,13 @@ class Backbone(nn.Module, abc.ABC):
     Attributes:
         name: Backbone name stored in the :class:`MapCache` it makes.
         out_dim: C, channels of ``phi``.
+        reads_velocity: Whether :meth:`encode` reads per-step velocities (and so needs the
+            batch's ``sample_rate_hz``) instead of displacements.
     """
 
     name: str = ""
     out_dim: int
+    reads_velocity: bool = False
 
     @abc.abstractmethod
     def encode_map(self, lane_xy_m: Tensor, lane_valid: Tensor,
@@ -306,7 +334,7 @@ class Backbone(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def encode(self, agent_xy_m: Tensor, agent_valid: Tensor, agent_type: Tensor,
-               map_cache: MapCache) -> Tensor:
+               map_cache: MapCache, sample_rate_hz: Tensor | None = None) -> Tensor:
         """Encode one window of agent histories against the cached map.
 
         Args:
@@ -314,10 +342,28 @@ class Backbone(nn.Module, abc.ABC):
             agent_valid: ``[B, A, M]`` per-step validity (padding agents all False).
             agent_type: ``[B, A]`` int64 index into ``schema.OBJECT_TYPES``.
             map_cache: Output of :meth:`encode_map` on the same batch.
+            sample_rate_hz: ``[B]`` steps per second of each item; read only by a backbone
+                that :attr:`reads_velocity` (which needs it).
 
         Returns:
             ``[B, C]`` focal agent feature ``phi``.
         """
+
+    def velocity_rate(self, sample_rate_hz: Tensor | None, batch_size: int) -> Tensor | None:
+        """The ``[B]`` rate to read velocities at; None for a backbone that reads displacements.
+
+        Raises:
+            ValueError: The backbone reads velocities and ``sample_rate_hz`` is missing or not
+                ``[B]``.
+        """
+        if not self.reads_velocity:
+            return None
+        if sample_rate_hz is None or tuple(sample_rate_hz.shape) != (batch_size,):
+            got = None if sample_rate_hz is None else tuple(sample_rate_hz.shape)
+            raise ValueError(f"backbone {self.name!r} reads velocities (motion_input: "
+                             f"velocity): needs sample_rate_hz of shape [{batch_size}], got "
+                             f"{got}")
+        return sample_rate_hz
 
     def check_cache(self, map_cache: MapCache, batch_size: int) -> None:
         """Reject a cache made by another backbone or for another batch size.
@@ -333,7 +379,8 @@ class Backbone(nn.Module, abc.ABC):
                              f"the agents {batch_size}")
 
     def forward(self, agent_xy_m: Tensor, agent_valid: Tensor, agent_type: Tensor,
-                lane_xy_m: Tensor, lane_valid: Tensor, lane_is_intersection: Tensor) -> Tensor:
+                lane_xy_m: Tensor, lane_valid: Tensor, lane_is_intersection: Tensor,
+                sample_rate_hz: Tensor | None = None) -> Tensor:
         """:meth:`encode` against a freshly computed :meth:`encode_map`; returns ``[B, C]``."""
         cache = self.encode_map(lane_xy_m, lane_valid, lane_is_intersection)
-        return self.encode(agent_xy_m, agent_valid, agent_type, cache)
+        return self.encode(agent_xy_m, agent_valid, agent_type, cache, sample_rate_hz)

@@ -10,6 +10,9 @@ Batch (all xy in metres in the focal agent's frame of the reference window)::
     lane_xy_m             [B, L, P, 2] float32  lane points in travel order
     lane_valid            [B, L, P]    bool
     lane_is_intersection  [B, L]       bool
+    sample_rate_hz        [B]          float32  steps per second; read only by velocity inputs
+                                                (``motion_input: velocity``,
+                                                ``focal_velocity_input``)
 
 Predictions are made relative to the focal agent's last valid position of the window (the
 anchor, ``agent_xy_m[:, 0, -1]`` when valid) and returned in frame coordinates.
@@ -27,7 +30,7 @@ from torch import Tensor, nn
 from teachers.errors import ConfigError
 from teachers.models.config import BackboneKind, ModelConfig
 from teachers.models.heads import CompletionHead, DirectRegressionHead, GoalHead, RefinementHead
-from teachers.models.layers import Backbone, MapCache, fill_invalid_steps
+from teachers.models.layers import Backbone, MapCache, fill_invalid_steps, motion_features
 from teachers.models.scorer import kinematic_prior_logits
 from teachers.models.tpcn import TPCNBackbone
 from teachers.models.vectornet import VectorNetBackbone
@@ -126,6 +129,9 @@ class MISCModel(nn.Module):
         self.kinematic_weight: nn.Parameter | None = None
         if config.kinematic_prior_m > 0:
             self.kinematic_weight = nn.Parameter(torch.ones(()))
+        self.focal_velocity: nn.Linear | None = None
+        if config.focal_velocity_input:
+            self.focal_velocity = nn.Linear(2, dim)
 
     def encode_map(self, batch: Mapping[str, Tensor]) -> MapCache:
         """Encode the batch's lanes once, for both windows.
@@ -161,11 +167,19 @@ class MISCModel(nn.Module):
         """
         xy_key, valid_key = _WINDOW_KEYS[_parse_window(window)]
         agent_xy, agent_valid = self._check_agents(batch, xy_key, valid_key)
+        rate = self._sample_rate(batch, agent_xy.shape[0])
         if map_cache is None:
             map_cache = self.encode_map(batch)
-        phi = self.backbone.encode(agent_xy, agent_valid, batch["agent_type"], map_cache)
+        phi = self.backbone.encode(agent_xy, agent_valid, batch["agent_type"], map_cache, rate)
         hist_xy = fill_invalid_steps(agent_xy[:, 0], agent_valid[:, 0])
         anchor = hist_xy[:, -1]
+        if self.focal_velocity is not None:
+            assert rate is not None
+            # The last observed step's velocity (as the kinematic prior reads it), m/s.
+            velocity = motion_features(hist_xy[:, -1] - hist_xy[:, -2],
+                                       self.config.position_scale_m,
+                                       self.config.speed_scale_mps, rate)
+            phi = phi + self.focal_velocity(velocity)
 
         goals_rel: Tensor
         stage1_scores: Tensor | None
@@ -263,6 +277,25 @@ class MISCModel(nn.Module):
             raise ValueError(f"{valid_key} {tuple(valid.shape)} and agent_type "
                              f"{tuple(types.shape)} do not match {xy_key} {tuple(xy.shape)}")
         return xy, valid
+
+    def _sample_rate(self, batch: Mapping[str, Tensor], batch_size: int) -> Tensor | None:
+        """The batch's ``sample_rate_hz [B]`` when the config reads velocities, else None.
+
+        Its values are not looked at here (that would synchronise a GPU every step): the data
+        layer (:func:`~teachers.data.view.features.scenario_features`) refuses a scenario
+        whose rate is not finite and positive.
+
+        Raises:
+            ValueError: Velocity inputs and a batch without a ``[B]`` ``sample_rate_hz``.
+        """
+        if not self.config.needs_sample_rate:
+            return None
+        _require(batch, ("sample_rate_hz",))
+        rate = batch["sample_rate_hz"]
+        if tuple(rate.shape) != (batch_size,):
+            raise ValueError(f"sample_rate_hz: expected shape [{batch_size}] (one rate per "
+                             f"batch item), got {tuple(rate.shape)}")
+        return rate
 
     def _check_map(self, batch: Mapping[str, Tensor]) -> None:
         """Check the lane tensors' keys and shapes."""

@@ -48,7 +48,8 @@ def make_synthetic_batch(batch_size: int, num_agents: int, num_lanes: int, M: in
         ``agent_xy_m [B, A, M, 2]``, ``agent_valid [B, A, M]``, ``agent_type [B, A]``,
         ``shift_agent_xy_m``, ``shift_agent_valid``, ``lane_xy_m [B, L, P, 2]``,
         ``lane_valid [B, L, P]``, ``lane_is_intersection [B, L]``, ``future_xy_m [B, T, 2]``,
-        ``future_valid [B, T]``, ``shift_future_xy_m``, ``shift_future_valid``.
+        ``future_valid [B, T]``, ``shift_future_xy_m``, ``shift_future_valid``,
+        ``sample_rate_hz [B]`` (10 Hz).
     """
     rng = np.random.default_rng(seed)
     a, s, steps = num_agents, shift_steps, M + shift_steps + T
@@ -65,6 +66,7 @@ def make_synthetic_batch(batch_size: int, num_agents: int, num_lanes: int, M: in
         "future_valid": np.ones((batch_size, T), bool),
         "shift_future_xy_m": np.zeros((batch_size, T, 2), np.float32),
         "shift_future_valid": np.ones((batch_size, T), bool),
+        "sample_rate_hz": np.full(batch_size, 1.0 / _DT_S, np.float32),
     }
     for b in range(batch_size):
         n_agents = int(rng.integers(1, a + 1))

@@ -13,6 +13,10 @@ The agent instance feature is the sum of the focal agent's point features (the p
 "gather all corresponding pointwise agent features and then sum"), followed by one attention
 step from the focal agent to the pooled agents and lanes.
 
+Motion: agent points and the multi-interval features also read the motion over each step or
+interval, its displacement over ``position_scale_m`` or (``motion_input: velocity``) its
+velocity in m/s over ``speed_scale_mps`` (:func:`~teachers.models.layers.motion_features`).
+
 Translation: every position enters relative to the focal agent's last valid position and the
 grid is centred there, so ``phi`` is unchanged when all inputs move together -- exactly, as
 long as float rounding of ``xy - anchor`` does not carry a point across a voxel boundary.
@@ -24,7 +28,7 @@ import torch
 from torch import Tensor, nn
 
 from teachers.data.formats.scenario import OBJECT_TYPES
-from teachers.models.config import ModelConfig
+from teachers.models.config import ModelConfig, MotionInput
 from teachers.models.layers import (
     MLP,
     AttentionBlock,
@@ -34,12 +38,13 @@ from teachers.models.layers import (
     lane_directions,
     masked_max,
     masked_sum,
+    motion_features,
     zero_invalid,
 )
 
 __all__ = ["BevGrid", "DualRepresentationBlock", "MultiIntervalTemporal", "TPCNBackbone"]
 
-# Agent point inputs: xy (2), displacement from the previous step (2), time (1), focal flag (1).
+# Agent point inputs: xy (2), motion since the previous step (2), time (1), focal flag (1).
 _AGENT_POINT_DIM = 6
 # Lane point inputs (anchor-free, cached): direction (2), intersection flag (1), index (1).
 _LANE_POINT_DIM = 4
@@ -119,34 +124,39 @@ class MultiIntervalTemporal(nn.Module):
     """Per-agent temporal features from the history subsampled at several strides.
 
     For stride ``s`` the steps ``M-1, M-1-s, M-1-2s, ...`` are kept; each kept point's feature
-    is concatenated with its displacement over the interval, passed through an MLP and
-    max-pooled over the kept valid steps. The per-stride agent features are merged by a
-    linear layer.
+    is concatenated with its motion over the interval (displacement, or velocity over the
+    ``s`` steps: :func:`motion_features`), passed through an MLP and max-pooled over the kept
+    valid steps. The per-stride agent features are merged by a linear layer.
 
     Args:
         dim: C, point feature channels.
         strides: Subsampling strides in steps.
         position_scale_m: Length displacements are divided by.
         dropout: Dropout probability in the MLPs.
+        speed_scale_mps: Speed velocities are divided by (when given a sample rate).
     """
 
     def __init__(self, dim: int, strides: tuple[int, ...], position_scale_m: float,
-                 dropout: float = 0.0) -> None:
+                 dropout: float = 0.0, speed_scale_mps: float = 10.0) -> None:
         super().__init__()
         self.strides = strides
         self.position_scale_m = position_scale_m
+        self.speed_scale_mps = speed_scale_mps
         self.interval_mlps = nn.ModuleList(
             MLP(dim + 2, dim, dim, num_layers=2, dropout=dropout) for _ in strides
         )
         self.merge = nn.Linear(len(strides) * dim, dim)
 
-    def forward(self, point_feat: Tensor, rel_xy_m: Tensor, valid: Tensor) -> Tensor:
+    def forward(self, point_feat: Tensor, rel_xy_m: Tensor, valid: Tensor,
+                velocity_rate_hz: Tensor | None = None) -> Tensor:
         """Agent temporal features.
 
         Args:
             point_feat: ``[B, A, M, C]`` agent point features.
             rel_xy_m: ``[B, A, M, 2]`` positions relative to the anchor (0 where invalid).
             valid: ``[B, A, M]`` step validity.
+            velocity_rate_hz: ``[B]`` sample rates to read velocities at; None reads
+                displacements.
 
         Returns:
             ``[B, A, C]`` one feature per agent (a constant for agents with no valid step,
@@ -161,7 +171,9 @@ class MultiIntervalTemporal(nn.Module):
             disp_ok = ok[:, :, 1:] & ok[:, :, :-1]
             disp = torch.cat([torch.zeros_like(disp[:, :, :1]), zero_invalid(disp, disp_ok)],
                              dim=2)
-            out = mlp(torch.cat([feat, disp / self.position_scale_m], dim=-1))
+            motion = motion_features(disp, self.position_scale_m, self.speed_scale_mps,
+                                     velocity_rate_hz, stride)
+            out = mlp(torch.cat([feat, motion], dim=-1))
             pooled.append(masked_max(out, ok))
         merged: Tensor = self.merge(torch.cat(pooled, dim=-1))
         return merged
@@ -183,7 +195,8 @@ class DualRepresentationBlock(nn.Module):
         dim, grid_dim = config.hidden_dim, config.grid_channels
         self.point_mlp = MLP(dim, dim, dim, num_layers=2, dropout=config.dropout)
         self.temporal = MultiIntervalTemporal(dim, config.temporal_strides,
-                                              config.position_scale_m, config.dropout)
+                                              config.position_scale_m, config.dropout,
+                                              config.speed_scale_mps)
         self.lane_pool = nn.Linear(dim, dim)
         self.to_grid = nn.Linear(dim, grid_dim)
         self.grid_conv = nn.Sequential(
@@ -197,7 +210,7 @@ class DualRepresentationBlock(nn.Module):
 
     def forward(self, points: Tensor, agent_rel_xy_m: Tensor, agent_valid: Tensor,
                 lane_valid: Tensor, instance_of_point: Tensor, grid: BevGrid,
-                cell: Tensor) -> Tensor:
+                cell: Tensor, velocity_rate_hz: Tensor | None = None) -> Tensor:
         """Update the point features.
 
         Args:
@@ -209,6 +222,8 @@ class DualRepresentationBlock(nn.Module):
                 (``A..A+L-1``) each point belongs to.
             grid: The BEV grid.
             cell: ``[B, A*M + L*P]`` grid cells of the points (:meth:`BevGrid.cell_index`).
+            velocity_rate_hz: ``[B]`` sample rates the temporal features read velocities
+                at; None: displacements.
 
         Returns:
             ``[B, A*M + L*P, C]`` updated point features.
@@ -221,7 +236,8 @@ class DualRepresentationBlock(nn.Module):
         points = points + self.point_mlp(points)
         agent_feat = points[:, : a * m].view(b, a, m, c)
         lane_feat = points[:, a * m:].view(b, num_lanes, p, c)
-        instance_ctx = torch.cat([self.temporal(agent_feat, agent_rel_xy_m, agent_valid),
+        instance_ctx = torch.cat([self.temporal(agent_feat, agent_rel_xy_m, agent_valid,
+                                                velocity_rate_hz),
                                   self.lane_pool(masked_max(lane_feat, lane_valid))], dim=1)
         points = points + instance_ctx.index_select(1, instance_of_point)
         # Voxel branch: points -> BEV cells -> 2D conv -> back to the points.
@@ -244,6 +260,8 @@ class TPCNBackbone(Backbone):
         dim = config.hidden_dim
         self.out_dim = dim
         self.position_scale_m = config.position_scale_m
+        self.speed_scale_mps = config.speed_scale_mps
+        self.reads_velocity = config.motion_input is MotionInput.VELOCITY
         self.grid = BevGrid(config.voxel_size_m, config.grid_extent_m, config.grid_cells)
         self.agent_embed = MLP(_AGENT_POINT_DIM, dim, dim, num_layers=2)
         self.type_embed = nn.Embedding(len(OBJECT_TYPES), dim)
@@ -274,11 +292,39 @@ class TPCNBackbone(Backbone):
             lane_valid=lane_valid,
         )
 
+    def agent_points(self, agent_rel_xy_m: Tensor, agent_valid: Tensor,
+                     velocity_rate_hz: Tensor | None) -> Tensor:
+        """Point inputs ``[B, A, M, 6]`` of the agent histories.
+
+        Args:
+            agent_rel_xy_m: ``[B, A, M, 2]`` positions relative to the anchor, 0 where invalid.
+            agent_valid: ``[B, A, M]`` validity.
+            velocity_rate_hz: ``[B]`` sample rates to read velocities at; None: displacements.
+
+        Returns:
+            xy over ``position_scale_m``, the motion since the previous step
+            (:func:`motion_features`; 0 at the first step and where either step is invalid),
+            time in [0, 1] and the focal flag.
+        """
+        b, a, m, _ = agent_rel_xy_m.shape
+        device = agent_rel_xy_m.device
+        scale = self.position_scale_m
+        step_disp = agent_rel_xy_m[:, :, 1:] - agent_rel_xy_m[:, :, :-1]
+        step_ok = agent_valid[:, :, 1:] & agent_valid[:, :, :-1]
+        disp = torch.cat([torch.zeros_like(step_disp[:, :, :1]),
+                          zero_invalid(step_disp, step_ok)], dim=2)
+        time = torch.linspace(0.0, 1.0, m, device=device).expand(b, a, m)
+        focal = (torch.arange(a, device=device) == 0).to(agent_rel_xy_m.dtype).expand(b, m, a)
+        return torch.cat([agent_rel_xy_m / scale,
+                          motion_features(disp, scale, self.speed_scale_mps, velocity_rate_hz),
+                          time.unsqueeze(-1), focal.transpose(1, 2).unsqueeze(-1)], dim=-1)
+
     def encode(self, agent_xy_m: Tensor, agent_valid: Tensor, agent_type: Tensor,
-               map_cache: MapCache) -> Tensor:
+               map_cache: MapCache, sample_rate_hz: Tensor | None = None) -> Tensor:
         """Focal agent feature ``phi [B, C]`` (see :meth:`Backbone.encode`)."""
         b, a, m, _ = agent_xy_m.shape
         self.check_cache(map_cache, b)
+        rate = self.velocity_rate(sample_rate_hz, b)
         scale = self.position_scale_m
         device = agent_xy_m.device
         # Inputs are zeroed where invalid once here, so every later feature is finite.
@@ -287,15 +333,7 @@ class TPCNBackbone(Backbone):
         lane_valid = map_cache.lane_valid
         num_lanes, p = lane_valid.shape[1:]
         lane_rel = zero_invalid(map_cache.lane_xy_m - anchor, lane_valid)
-
-        step_disp = agent_rel[:, :, 1:] - agent_rel[:, :, :-1]
-        step_ok = agent_valid[:, :, 1:] & agent_valid[:, :, :-1]
-        disp = torch.cat([torch.zeros_like(step_disp[:, :, :1]),
-                          zero_invalid(step_disp, step_ok)], dim=2)
-        time = torch.linspace(0.0, 1.0, m, device=device).expand(b, a, m)
-        focal = (torch.arange(a, device=device) == 0).to(agent_xy_m.dtype).expand(b, m, a)
-        agent_in = torch.cat([agent_rel / scale, disp / scale, time.unsqueeze(-1),
-                              focal.transpose(1, 2).unsqueeze(-1)], dim=-1)
+        agent_in = self.agent_points(agent_rel, agent_valid, rate)
         agent_any = agent_valid.any(dim=-1)
         safe_type = torch.where(agent_any, agent_type, torch.zeros_like(agent_type))
         agent_feat = self.agent_embed(agent_in) + self.type_embed(safe_type).unsqueeze(2)
@@ -313,7 +351,7 @@ class TPCNBackbone(Backbone):
         ])
         for block in self.blocks:
             points = block(points, agent_rel, agent_valid, lane_valid, instance_of_point,
-                           self.grid, cell)
+                           self.grid, cell, rate)
 
         agent_feat = points[:, : a * m].view(b, a, m, dim)
         lane_feat = points[:, a * m:].view(b, num_lanes, p, dim)

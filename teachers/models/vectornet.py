@@ -5,6 +5,10 @@ an MLP, max-pools over the polyline, concatenates the pooled feature to every no
 and max-pools once more into one polyline feature. Self-attention over all polylines follows;
 ``phi`` is the focal agent's polyline after it.
 
+Motion: each agent node also reads the step's motion, its displacement over
+``position_scale_m`` or (``motion_input: velocity``) its velocity in m/s over
+``speed_scale_mps`` (:func:`~teachers.models.layers.motion_features`).
+
 Translation: agent nodes are relative to the focal agent's last valid position; lane nodes
 are relative to the lane's own mean point (so the map cache is anchor-free) and the lane
 token gets an embedding of that mean point relative to the anchor. ``phi`` is therefore
@@ -17,7 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from teachers.data.formats.scenario import OBJECT_TYPES
-from teachers.models.config import ModelConfig
+from teachers.models.config import ModelConfig, MotionInput
 from teachers.models.layers import (
     MLP,
     AttentionBlock,
@@ -27,12 +31,13 @@ from teachers.models.layers import (
     lane_directions,
     masked_max,
     masked_mean,
+    motion_features,
     zero_invalid,
 )
 
 __all__ = ["PolylineSubgraph", "VectorNetBackbone"]
 
-# Agent node inputs: xy (2), displacement from the previous step (2), time (1).
+# Agent node inputs: xy (2), motion since the previous step (2), time (1).
 _AGENT_NODE_DIM = 5
 # Lane node inputs: xy relative to the lane's mean point (2), direction (2), intersection (1),
 # index along the lane (1).
@@ -93,6 +98,8 @@ class VectorNetBackbone(Backbone):
         dim = config.hidden_dim
         self.out_dim = dim
         self.position_scale_m = config.position_scale_m
+        self.speed_scale_mps = config.speed_scale_mps
+        self.reads_velocity = config.motion_input is MotionInput.VELOCITY
         self.agent_subgraph = PolylineSubgraph(_AGENT_NODE_DIM, dim,
                                                config.vectornet_subgraph_layers)
         self.lane_subgraph = PolylineSubgraph(_LANE_NODE_DIM, dim,
@@ -124,12 +131,23 @@ class VectorNetBackbone(Backbone):
         return MapCache(backbone=self.name, lane_feat=self.lane_subgraph(nodes, lane_valid),
                         lane_xy_m=xy, lane_valid=lane_valid)
 
-    def encode(self, agent_xy_m: Tensor, agent_valid: Tensor, agent_type: Tensor,
-               map_cache: MapCache) -> Tensor:
-        """Focal agent feature ``phi [B, C]`` (see :meth:`Backbone.encode`)."""
+    def agent_nodes(self, agent_xy_m: Tensor, agent_valid: Tensor,
+                    sample_rate_hz: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Node inputs of the agent polylines and the anchor they are relative to.
+
+        Args:
+            agent_xy_m: ``[B, A, M, 2]`` histories, metres.
+            agent_valid: ``[B, A, M]`` validity.
+            sample_rate_hz: ``[B]`` steps per second (needed when :attr:`reads_velocity`).
+
+        Returns:
+            ``nodes [B, A, M, 5]``: xy relative to the anchor over ``position_scale_m``, the
+            motion since the previous step (:func:`motion_features`; 0 at the first step and
+            where either step is invalid) and time in [0, 1]; and ``anchor [B, 2]``.
+        """
         b, a, m, _ = agent_xy_m.shape
-        self.check_cache(map_cache, b)
         scale = self.position_scale_m
+        rate = self.velocity_rate(sample_rate_hz, b)
         anchor = focal_anchor_xy(agent_xy_m, agent_valid)
         agent_rel = zero_invalid(agent_xy_m - anchor[:, None, None, :], agent_valid)
         step_disp = agent_rel[:, :, 1:] - agent_rel[:, :, :-1]
@@ -137,7 +155,18 @@ class VectorNetBackbone(Backbone):
         disp = torch.cat([torch.zeros_like(step_disp[:, :, :1]),
                           zero_invalid(step_disp, step_ok)], dim=2)
         time = torch.linspace(0.0, 1.0, m, device=agent_xy_m.device).expand(b, a, m)
-        nodes = torch.cat([agent_rel / scale, disp / scale, time.unsqueeze(-1)], dim=-1)
+        nodes = torch.cat([agent_rel / scale,
+                           motion_features(disp, scale, self.speed_scale_mps, rate),
+                           time.unsqueeze(-1)], dim=-1)
+        return nodes, anchor
+
+    def encode(self, agent_xy_m: Tensor, agent_valid: Tensor, agent_type: Tensor,
+               map_cache: MapCache, sample_rate_hz: Tensor | None = None) -> Tensor:
+        """Focal agent feature ``phi [B, C]`` (see :meth:`Backbone.encode`)."""
+        b, a, m, _ = agent_xy_m.shape
+        self.check_cache(map_cache, b)
+        scale = self.position_scale_m
+        nodes, anchor = self.agent_nodes(agent_xy_m, agent_valid, sample_rate_hz)
         agent_ok = agent_valid.any(dim=-1)
         safe_type = torch.where(agent_ok, agent_type, torch.zeros_like(agent_type))
         agent_tok = self.agent_subgraph(nodes, agent_valid) + self.type_embed(safe_type)

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -14,7 +16,7 @@ from teachers.data.view.features import (
     to_frame,
     to_source,
 )
-from teachers.errors import ConfigError, TrackTooShortError
+from teachers.errors import ConfigError, InvalidValueError, TrackTooShortError
 
 
 @pytest.mark.parametrize(
@@ -97,3 +99,20 @@ def test_augment_moves_teacher_targets_with_the_scene() -> None:
     aug = augment_batch(batch, torch.Generator().manual_seed(0), flip_prob=1.0,
                         scale_range=(1.5, 1.5))
     torch.testing.assert_close(aug["teacher_xy_m"][:, 0], aug["future_xy_m"])
+
+
+@pytest.mark.parametrize("rate_hz", [10.0, 5.0, 2.5])
+def test_sample_rate_reaches_the_batch(rate_hz: float) -> None:
+    # velocity inputs read dt = 1 / sample_rate_hz of each batch item
+    scs = [dataclasses.replace(straight_road_scenario(f"s{i}", seed=i), sample_rate_hz=rate_hz)
+           for i in range(2)]
+    batch = collate_indices(build_feature_store(scs, FeatureConfig()), np.array([1, 0]))
+    assert batch["sample_rate_hz"].dtype == torch.float32
+    assert batch["sample_rate_hz"].tolist() == [rate_hz, rate_hz]
+
+
+@pytest.mark.parametrize("rate_hz", [0.0, -10.0, float("nan"), float("inf")])
+def test_scenario_without_a_usable_sample_rate_is_refused(rate_hz: float) -> None:
+    sc = dataclasses.replace(straight_road_scenario(), sample_rate_hz=rate_hz)
+    with pytest.raises(InvalidValueError, match="synthetic/0.*sample_rate_hz"):
+        scenario_features(sc, FeatureConfig())

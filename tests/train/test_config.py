@@ -1,8 +1,15 @@
+import dataclasses
 from pathlib import Path
 
 import pytest
 
-from teachers.config import apply_overrides, load_config_file
+from teachers.config import (
+    OMIT_AT_DEFAULT,
+    apply_overrides,
+    build_dataclass,
+    dataclass_to_dict,
+    load_config_file,
+)
 from teachers.errors import ConfigError
 from teachers.train.config import Matching, load_train_config, train_config_from_dict
 
@@ -71,3 +78,28 @@ def test_differing_keys_hand_worked(old, new, expected) -> None:
     from teachers.config import differing_keys
 
     assert differing_keys(old, new) == expected
+
+
+@dataclasses.dataclass(frozen=True)
+class _Inner:
+    old: int = 1
+    added: float = dataclasses.field(default=2.0, metadata=OMIT_AT_DEFAULT)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Outer:
+    inner: _Inner = dataclasses.field(default_factory=_Inner)
+    flag: bool = dataclasses.field(default=False, metadata=OMIT_AT_DEFAULT)
+
+
+@pytest.mark.parametrize(("values", "expected"), [
+    ({}, {"inner": {"old": 1}}),
+    ({"flag": True}, {"inner": {"old": 1}, "flag": True}),
+    ({"inner": {"added": 3.0}}, {"inner": {"old": 1, "added": 3.0}}),
+    ({"inner": {"old": 5, "added": 2.0}}, {"inner": {"old": 5}}),
+], ids=["defaults", "flag-set", "nested-set", "set-to-its-default"])
+def test_fields_marked_omit_at_default_leave_the_dict_at_their_default(values, expected) -> None:
+    # a field added later leaves the dict (and so the config hash) of older configs as it was
+    cfg = build_dataclass(_Outer, values)
+    assert dataclass_to_dict(cfg) == expected
+    assert build_dataclass(_Outer, dataclass_to_dict(cfg)) == cfg

@@ -24,6 +24,7 @@ Per scenario, :func:`scenario_features` returns arrays (``A`` = ``max_agents``, 
     shift_future_valid    [T]       bool
     origin_xy_m           [2]       float64   frame origin in the source frame
     rotation_rad          []        float64   frame x axis angle in the source frame
+    sample_rate_hz        []        float32   the scenario's steps per second (dt = 1 / it)
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from teachers.data.formats.scenario import OBJECT_TYPE_INDEX, Scenario
-from teachers.errors import ConfigError, TrackTooShortError
+from teachers.errors import ConfigError, InvalidValueError, TrackTooShortError
 
 
 @dataclass(frozen=True)
@@ -138,9 +139,14 @@ def scenario_features(scenario: Scenario, cfg: FeatureConfig) -> dict[str, np.nd
 
     Raises:
         TrackTooShortError: The scenario has fewer history or future steps than ``cfg`` needs.
+        InvalidValueError: Its sample rate is not finite and positive (velocities divide by
+            the step's duration).
     """
     m, t, s = cfg.history_steps, cfg.future_steps, cfg.shift_steps
     where = f"{scenario.source_file}: scenario {scenario.scenario_id}"
+    if not (np.isfinite(scenario.sample_rate_hz) and scenario.sample_rate_hz > 0):
+        raise InvalidValueError(f"{where}: sample_rate_hz={scenario.sample_rate_hz!r}, "
+                                "expected a finite rate > 0")
     if m > scenario.history_steps or t > scenario.future_steps:
         raise TrackTooShortError(f"{where}: has M={scenario.history_steps}, "
                                  f"T={scenario.future_steps}; features need M={m}, T={t}")
@@ -207,4 +213,5 @@ def scenario_features(scenario: Scenario, cfg: FeatureConfig) -> dict[str, np.nd
     out["shift_future_valid"] = sfut_valid[f]
     out["origin_xy_m"] = origin
     out["rotation_rad"] = np.asarray(rotation, np.float64)
+    out["sample_rate_hz"] = np.asarray(scenario.sample_rate_hz, np.float32)
     return out
