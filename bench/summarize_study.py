@@ -19,8 +19,10 @@ temporal-weight study chooses its weight: the lowest brier-minFDE6 among the wei
 half of weight 1's cut in inconsistency (``inconsistency_s1:w0:w1:0.5``).
 
 With ``--val-only`` (a study that chooses nothing, e.g. whether a speed option changes what is
-learnt) it prints the val table, each variant's difference from the baseline with its verdict,
-and the training samples/s of the runs' ``timing.csv``, and reads no test runs.
+learnt, or one that chooses on val alone) it prints the val table, the variant val picks, each
+variant's difference from the baseline with its verdict, each run's best epoch (whether it lies
+in the last fifth of its schedule) and the training samples/s of the runs' ``timing.csv``, and
+reads no test runs.
 """
 
 from __future__ import annotations
@@ -101,6 +103,39 @@ def train_rates(study: Path) -> dict[str, list[float]]:
         rates = [float(line.split(",")[col]) for line in lines[1:]]
         out.setdefault(match["variant"], []).append(sum(rates) / len(rates))
     return out
+
+
+def best_epochs(study: Path, select: str) -> dict[str, list[tuple[int, int]]]:
+    """Variant -> each run's ``(best epoch, epochs)``, 1-based, seed order.
+
+    The best epoch is the one of the lowest ``val_<select>`` in ``runs/*/metrics.csv`` (the
+    first on ties, as ``best.pt`` keeps it); ``epochs`` is the run's schedule
+    (``config.json``'s ``optim.epochs``), so an unfinished run is not read as a short one.
+    """
+    found = []
+    for path in (study / "runs").glob("*/metrics.csv"):
+        match = _RUN.match(path.parent.name)
+        if match is not None:
+            found.append((match["variant"], int(match["seed"]), path))
+    out: dict[str, list[tuple[int, int]]] = {}
+    for variant, _, path in sorted(found):
+        config = path.parent / "config.json"
+        lines = path.read_text().splitlines()
+        if len(lines) < 2 or not config.is_file():
+            continue
+        header = lines[0].split(",")
+        if f"val_{select}" not in header:
+            continue
+        col = header.index(f"val_{select}")
+        values = [float(line.split(",")[col]) for line in lines[1:]]
+        epochs = int(json.loads(config.read_text())["optim"]["epochs"])
+        out.setdefault(variant, []).append((values.index(min(values)) + 1, epochs))
+    return out
+
+
+def in_last_fifth(epoch: int, epochs: int) -> bool:
+    """Whether 1-based ``epoch`` lies in the last fifth of ``epochs`` (``epoch > 0.8 epochs``)."""
+    return epoch > 0.8 * epochs
 
 
 def differences(split: dict[str, dict[int, dict[str, float]]], variant: str, baseline: str,
@@ -203,9 +238,21 @@ def main() -> int:
     cols = columns(val, test)
     print("\n".join(table(val, variants, cols)))
     if args.val_only:
+        print(f"\nVal picks **{chosen}** (by {rule}).")
         for variant in (v for v in variants if v != args.baseline):
             print(f"\n{variant} against {args.baseline} on val:\n")
             print("\n".join(differences(val, variant, args.baseline, cols)))
+        best = best_epochs(args.study, args.select)
+        if best:
+            print(f"\nBest epochs (1-based, the lowest val {args.select} of each run, seed "
+                  "order; * = in the last fifth of the schedule, epoch > 0.8 x epochs):\n\n"
+                  "| variant | best epoch / epochs | in the last fifth |\n|---|---|---|")
+            for variant in variants:
+                runs = best.get(variant, [])
+                cells = ", ".join(f"{e}/{n}{'*' if in_last_fifth(e, n) else ''}"
+                                  for e, n in runs)
+                late = sum(in_last_fifth(e, n) for e, n in runs)
+                print(f"| {variant} | {cells or '-'} | {late} of {len(runs)} |")
         rates = train_rates(args.study)
         if rates:
             print("\nTraining samples/s (timing.csv, mean over epochs; runs of one seed trained "

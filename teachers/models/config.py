@@ -95,7 +95,7 @@ class ModelConfig:
         focal_velocity_input: Add a linear embedding of the focal agent's velocity at its
             last observed step (m/s over ``speed_scale_mps``; needs ``sample_rate_hz`` in the
             batch) to ``phi``, so every head reads it directly, not only through the
-            backbone's pooling.
+            backbone's pooling. The embedding starts at zero.
         dropout: Dropout probability in MLPs and attention (0 keeps training deterministic
             given the seed and is the paper-independent default).
     """

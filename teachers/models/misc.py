@@ -131,7 +131,11 @@ class MISCModel(nn.Module):
             self.kinematic_weight = nn.Parameter(torch.ones(()))
         self.focal_velocity: nn.Linear | None = None
         if config.focal_velocity_input:
+            # Zero at first, as the refinement's Reg: the untrained option is the model without
+            # it, and phi (layer-normed) is not swamped by a random velocity term.
             self.focal_velocity = nn.Linear(2, dim)
+            nn.init.zeros_(self.focal_velocity.weight)
+            nn.init.zeros_(self.focal_velocity.bias)
 
     def encode_map(self, batch: Mapping[str, Tensor]) -> MapCache:
         """Encode the batch's lanes once, for both windows.

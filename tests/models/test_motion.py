@@ -6,7 +6,7 @@ import csv
 import json
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import pytest
 import torch
@@ -18,7 +18,7 @@ from teachers.models.config import BackboneKind, ModelConfig, MotionInput
 from teachers.models.layers import motion_features, zero_invalid
 from teachers.models.misc import MISCModel
 from teachers.models.testing import make_synthetic_batch
-from teachers.models.tpcn import TPCNBackbone
+from teachers.models.tpcn import DualRepresentationBlock, TPCNBackbone
 from teachers.models.vectornet import VectorNetBackbone
 from teachers.train.config import load_train_config
 from teachers.train.loop import train
@@ -148,7 +148,7 @@ def test_tpcn_reads_each_interval_as_a_velocity_over_its_span() -> None:
     rel = torch.stack([15.0 * t_s, -2.0 * t_s], dim=-1).view(1, 1, M, 2)
     rel = rel - rel[:, :, -1:]
     valid = torch.ones(1, 1, M, dtype=torch.bool)
-    temporal = tpcn.blocks[0].temporal
+    temporal = cast(DualRepresentationBlock, tpcn.blocks[0]).temporal
     seen: list[Tensor] = []
     hooks = [mlp.register_forward_pre_hook(lambda _, args: seen.append(args[0][..., -2:]))
              for mlp in temporal.interval_mlps]
@@ -214,8 +214,11 @@ def test_displacement_inputs_ignore_the_sample_rate(backbone: BackboneKind) -> N
 def test_velocity_outputs_depend_on_rate_over_speed_scale_only(backbone: BackboneKind) -> None:
     # Doubling both the rates and speed_scale_mps leaves every velocity input bitwise equal
     # (x * 2r / 2s == x * r / s in binary floats), so every output is the same.
-    opts = dict(backbone=backbone, motion_input=MotionInput.VELOCITY, focal_velocity_input=True)
+    opts: dict[str, Any] = dict(backbone=backbone, motion_input=MotionInput.VELOCITY,
+                                focal_velocity_input=True)
     model = tiny_model(**opts)
+    assert model.focal_velocity is not None
+    torch.nn.init.normal_(model.focal_velocity.weight)
     doubled = tiny_model(**opts, speed_scale_mps=20.0)
     doubled.load_state_dict(model.state_dict())
     batch = make_synthetic_batch(B, A, L, M, T, P, seed=2)
@@ -230,6 +233,8 @@ def test_velocity_outputs_change_with_an_items_rate_and_only_its_own(
         backbone: BackboneKind, focal: bool) -> None:
     model = tiny_model(backbone=backbone, motion_input=MotionInput.VELOCITY,
                        focal_velocity_input=focal)
+    if model.focal_velocity is not None:
+        torch.nn.init.normal_(model.focal_velocity.weight)
     batch = make_synthetic_batch(B, A, L, M, T, P, seed=3)
     with torch.no_grad():
         base = model(with_rates(batch, [10.0] * B))
@@ -241,14 +246,18 @@ def test_velocity_outputs_change_with_an_items_rate_and_only_its_own(
 
 def test_focal_velocity_input_alone_reads_the_rate_through_phi() -> None:
     # Displacement inputs in the backbone, the focal velocity added to phi: only phi's
-    # embedding sees the rate.
-    model = tiny_model(backbone=BackboneKind.VECTORNET, focal_velocity_input=True)
+    # embedding sees the rate. It starts at zero: the untrained option is the model without it.
     batch = make_synthetic_batch(B, A, L, M, T, P, seed=4)
+    model = tiny_model(backbone=BackboneKind.VECTORNET, focal_velocity_input=True)
+    without = tiny_model(backbone=BackboneKind.VECTORNET)
+    assert model.focal_velocity is not None
     with torch.no_grad():
+        assert torch.equal(model(with_rates(batch, [5.0] * B))["traj_xy"],
+                           without(batch)["traj_xy"])
+        torch.nn.init.normal_(model.focal_velocity.weight)
         slow, fast = model(with_rates(batch, [5.0] * B)), model(with_rates(batch, [10.0] * B))
         plain = model.backbone.encode(batch["agent_xy_m"], batch["agent_valid"],
                                       batch["agent_type"], model.encode_map(batch))
-    assert model.focal_velocity is not None
     velocity = (fast["hist_xy"][:, -1] - fast["hist_xy"][:, -2]) * 10.0 / 10.0
     torch.testing.assert_close(fast["phi"], plain + model.focal_velocity(velocity))
     assert not torch.allclose(slow["phi"], fast["phi"], atol=1e-4)
@@ -257,6 +266,8 @@ def test_focal_velocity_input_alone_reads_the_rate_through_phi() -> None:
 def test_vectornet_velocity_model_is_translation_equivariant() -> None:
     model = tiny_model(backbone=BackboneKind.VECTORNET, motion_input=MotionInput.VELOCITY,
                        focal_velocity_input=True)
+    assert model.focal_velocity is not None
+    torch.nn.init.normal_(model.focal_velocity.weight)
     batch = with_rates(make_synthetic_batch(B, A, L, M, T, P, seed=5), [10.0, 5.0, 10.0, 2.0])
     offset = torch.tensor([13.7, -5.21])
     moved = dict(batch)
