@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import math
 import subprocess
@@ -22,7 +23,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teachers.cli.main import cli
-from teachers.data.formats.scenario import OBJECT_TYPES
+from teachers.data.formats.scenario import OBJECT_TYPES, Scenario
 from teachers.data.formats.shards import load_scenarios
 from teachers.data.sources.argoverse2 import (
     AV2_OBJECT_TYPES,
@@ -299,6 +300,104 @@ def test_rerun_is_a_no_op_and_changed_config_is_stale(sample_table: pa.Table,
     assert convert(wider, tmp_path / "out", overwrite=True)["config"]["lane_radius_m"] == 150.0
 
 
+# ----------------------------------------------------------------------------- same output
+
+#: sha256 of every field of the sample's scenario but ``source_file`` (a path), per lane radius,
+#: as the reader of commit 2ef1749 imported it (string columns read as plain strings and hashed
+#: by pc.dictionary_encode, per-lane Python checks): the faster reader must give the same values.
+SAMPLE_DIGESTS = {
+    100.0: "b588baec32add5f9d793d6b9dae945cf484b050522e570755e90e726b2c6080d",
+    15.0: "d341b2af33e425cbb55e6a3ba92aa23f8a427ee14671044b4297e08c5f78f216",
+    1e6: "7fb565d04f1327b5256f595f8c15dc2da6ac7ffaee9d9572acaa6f0bce2d4e48",
+}
+
+
+def scenario_digest(sc: Scenario) -> str:
+    """sha256 of the scenario's fields (arrays with their dtype and shape), not its path."""
+    digest = hashlib.sha256()
+    lanes = sc.lanes
+    for value in (sc.scenario_id, sc.dataset, sc.source_ids, sc.sample_rate_hz,
+                  sc.history_steps, sc.future_steps, sc.track_ids, sc.object_types, sc.xy_m,
+                  sc.heading_rad, sc.velocity_mps, sc.valid, sc.focal_index, lanes.lane_ids,
+                  lanes.source_lane_ids, *lanes.centerlines_m, *lanes.successors,
+                  *lanes.predecessors, lanes.left_neighbor, lanes.right_neighbor,
+                  lanes.is_intersection):
+        if isinstance(value, np.ndarray):
+            digest.update(f"{value.dtype.str}{value.shape}".encode())
+            digest.update(np.ascontiguousarray(value).tobytes())
+        else:
+            digest.update(repr(value).encode())
+    return digest.hexdigest()
+
+
+@pytest.mark.parametrize("radius", sorted(SAMPLE_DIGESTS), ids=str)
+def test_sample_imports_to_the_reference_values(av2_sample_dir: Path, radius: float) -> None:
+    (sc,) = Argoverse2Adapter(Argoverse2Config(root=av2_sample_dir, lane_radius_m=radius)
+                              ).scenarios()
+    assert scenario_digest(sc) == SAMPLE_DIGESTS[radius]
+
+
+def _string_columns(table: pa.Table, change: Callable[[pa.ChunkedArray], pa.Array]) -> pa.Table:
+    for name in ("track_id", "object_type", "scenario_id", "focal_track_id", "city"):
+        table = table.set_column(table.schema.get_field_index(name), name, change(table[name]))
+    return table
+
+
+def _reordered_dictionary(column: pa.ChunkedArray) -> pa.DictionaryArray:
+    # Entries sorted backwards plus one no row uses: not the order of first appearance.
+    values = column.to_pylist()
+    entries = [*sorted(set(values), reverse=True), "unused"]
+    where = {v: i for i, v in enumerate(entries)}
+    return pa.DictionaryArray.from_arrays(pa.array([where[v] for v in values], pa.int32()),
+                                          pa.array(entries))
+
+
+#: Other ways to write the same scenario parquet: (table change, pq.write_table options).
+LAYOUTS: dict[str, tuple[Callable[[pa.Table], pa.Table], dict[str, Any]]] = {
+    "plain-strings": (lambda t: t, {"use_dictionary": False}),
+    "large-strings": (lambda t: _string_columns(t, lambda c: pc.cast(c, pa.large_string())),
+                      {}),
+    "row-groups": (lambda t: t, {"row_group_size": 500}),
+    "reordered-dictionaries": (lambda t: _string_columns(t, _reordered_dictionary), {}),
+}
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_parquet_layout_does_not_change_the_shards(layout: str, sample_table: pa.Table,
+                                                   sample_map: dict[str, Any],
+                                                   tmp_path: Path) -> None:
+    # One path for both files (the shards store it): the reference, then the layout over it.
+    parquet, _ = write_scenario(tmp_path / "in", sample_table, sample_map)
+    convert(Argoverse2Adapter(Argoverse2Config(root=tmp_path / "in")), tmp_path / "ref")
+    change, options = LAYOUTS[layout]
+    before = parquet.read_bytes()
+    pq.write_table(change(sample_table), parquet, **options)
+    assert parquet.read_bytes() != before
+    convert(Argoverse2Adapter(Argoverse2Config(root=tmp_path / "in")), tmp_path / "out")
+    assert ((tmp_path / "out" / "shard-00000.parquet").read_bytes()
+            == (tmp_path / "ref" / "shard-00000.parquet").read_bytes())
+    if layout == "reordered-dictionaries":  # the case where the codes must be renumbered
+        read = pq.ParquetFile(parquet, read_dictionary=["track_id"]).read(["track_id"])
+        assert read["track_id"].chunk(0).dictionary[0].as_py() != sample_table["track_id"][0]
+
+
+def test_lane_ids_of_an_int_subclass_are_ids(sample_map: dict[str, Any]) -> None:
+    """The exact-type fast checks of the lane fields fall back to isinstance, as before."""
+
+    class LaneId(int):
+        pass
+
+    obj = copy.deepcopy(sample_map)
+    for seg in obj["lane_segments"].values():
+        for side in ("left_neighbor_id", "right_neighbor_id"):
+            if seg[side] is not None:
+                seg[side] = LaneId(seg[side])
+    got, want = av2_lane_graph(obj, "sub"), av2_lane_graph(sample_map, "plain")
+    np.testing.assert_array_equal(got.left_index, want.left_index)
+    np.testing.assert_array_equal(got.right_index, want.right_index)
+    assert (got.left_index >= 0).any()
+
+
 # ----------------------------------------------------------------------------- bad inputs
 
 Mutation = Callable[[Path, pa.Table, dict[str, Any]], None]
@@ -363,6 +462,12 @@ BAD_INPUTS: list[tuple[str, Mutation, type[Exception], list[str]]] = [
     ("wrong-dtype", bad_table(lambda t: set_column(t, "position_x", pc.cast(t["position_x"],
                                                    pa.string()), pa.string())),
      ColumnTypeError, [SID, "'position_x'", "string", "floating point"]),
+    # a string column the dictionary read does not fit: the plain schema names its type
+    ("binary-track-id", bad_table(lambda t: set_column(t, "track_id", pc.cast(t["track_id"],
+                                                       pa.binary()), pa.binary())),
+     ColumnTypeError, [SID, "'track_id' has type binary,", "expected string"]),
+    ("missing-string-column", bad_table(lambda t: t.drop_columns(["city"])), MissingColumnError,
+     [SID, "'city'"]),
     ("wrong-dtype-timestep", bad_table(lambda t: set_column(
         t, "timestep", pc.cast(t["timestep"], pa.float64()), pa.float64())),
      ColumnTypeError, [SID, "'timestep'", "integer"]),

@@ -42,6 +42,45 @@ def test_encode_column_keeps_first_appearance_order() -> None:
     assert first_rows(codes, 2).tolist() == [0, 1]
 
 
+@pytest.mark.parametrize(
+    ("entries", "indices", "expected_ids", "expected_codes"),
+    [
+        (["b", "a"], [0, 1, 0, 1, 1], ["b", "a"], [0, 1, 0, 1, 1]),  # a writer's dictionary
+        (["a", "b"], [1, 0, 1, 0, 0], ["b", "a"], [0, 1, 0, 1, 1]),  # sorted, not first use
+        (["z", "a", "b"], [2, 1, 2, 1, 1], ["b", "a"], [0, 1, 0, 1, 1]),  # an unused entry
+        (["a", "b", "a"], [1, 2, 1, 0, 0], ["b", "a"], [0, 1, 0, 1, 1]),  # "a" twice
+        (["a"], [], [], []),
+    ],
+    ids=["in-order", "sorted", "unused-entry", "duplicate-entry", "no-rows"],
+)
+def test_encode_column_of_a_dictionary_array(entries: list[str], indices: list[int],
+                                              expected_ids: list[str],
+                                              expected_codes: list[int]) -> None:
+    column = pa.DictionaryArray.from_arrays(pa.array(indices, pa.int32()), pa.array(entries))
+    ids, codes = encode_column(column)
+    assert ids == expected_ids
+    assert codes.dtype == np.int64 and codes.tolist() == expected_codes
+
+
+@settings(max_examples=60, deadline=None)
+@given(values=st.lists(st.sampled_from(["a", "b", "c", "d", "AV", "1"]), max_size=30),
+       extra=st.lists(st.sampled_from(["a", "x", "y"]), max_size=3), seed=st.integers(0, 99))
+def test_encode_column_of_any_dictionary_equals_hashing_the_values(
+        values: list[str], extra: list[str], seed: int) -> None:
+    # The dictionary fast path (AV2 string columns read from Parquet as dictionaries) against
+    # pc.dictionary_encode of the plain strings: any entry order, unused and repeated entries.
+    rng = np.random.default_rng(seed)
+    entries = [*sorted(set(values)), *extra]
+    entries = [entries[i] for i in rng.permutation(len(entries))] if entries else ["unused"]
+    where = {v: i for i, v in enumerate(entries)}  # the last position of a repeated entry
+    column = pa.DictionaryArray.from_arrays(pa.array([where[v] for v in values], pa.int32()),
+                                            pa.array(entries))
+    ids, codes = encode_column(column)
+    want_ids, want_codes = encode_column(pa.array(values, pa.string()))
+    assert ids == want_ids and codes.tolist() == want_codes.tolist()
+    assert [ids[c] for c in codes.tolist()] == values
+
+
 def test_pivot_of_out_of_order_rows_with_a_missing_step() -> None:
     ids, track_of_row, step_of_row, x = table()
     xy = np.stack([x, -x], axis=1)

@@ -132,6 +132,10 @@ class LaneMap:
                                                 "NaN or inf")
                     check_coordinates_m(line, f"{where}: lane {lane_ids[i]} centerline")
         known = set(lane_ids)
+        if n and known.issuperset(np.concatenate(
+                [*self.successors, *self.predecessors, self.left_neighbor[self.left_neighbor >= 0],
+                 self.right_neighbor[self.right_neighbor >= 0]]).tolist()):
+            return  # every reference resolves; the loop below names the first that does not
         for i, lane_id in enumerate(lane_ids):
             refs = [*self.successors[i].tolist(), *self.predecessors[i].tolist()]
             refs += [r for r in (int(self.left_neighbor[i]), int(self.right_neighbor[i])) if r >= 0]
@@ -240,8 +244,10 @@ class Scenario:
             raise SchemaError(f"{where}: focal index {self.focal_index} outside [0, {a})")
         for name in ("xy_m", "heading_rad", "velocity_mps"):
             values = getattr(self, name)
-            mask = self.valid[..., None] if values.ndim == 3 else self.valid
-            bad = ~np.isfinite(values) & mask
+            finite = np.isfinite(values)
+            if finite.all():
+                continue
+            bad = ~finite & (self.valid[..., None] if values.ndim == 3 else self.valid)
             if np.any(bad):
                 track = int(np.argwhere(bad)[0][0])
                 raise InvalidValueError(f"{where}: track {self.track_ids[track]} has NaN or inf "
@@ -258,8 +264,9 @@ class Scenario:
         valid = self.valid
         speed = np.hypot(self.velocity_mps[..., 0], self.velocity_mps[..., 1])
         checks = (
-            ("xy_m", np.abs(self.xy_m).max(axis=-1), MAX_ABS_COORDINATE_M, "m",
-             "metres in a local or projected frame"),
+            # the larger |x|, |y| per step (max over an axis of 2 is slower in numpy)
+            ("xy_m", np.maximum(np.abs(self.xy_m[..., 0]), np.abs(self.xy_m[..., 1])),
+             MAX_ABS_COORDINATE_M, "m", "metres in a local or projected frame"),
             ("velocity_mps", speed, MAX_SPEED_MPS, "m/s", "a road user's speed"),
             ("heading_rad", np.abs(self.heading_rad), MAX_ABS_HEADING_RAD, "rad",
              "radians (degrees given?)"),

@@ -35,8 +35,11 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from itertools import chain
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -182,13 +185,17 @@ def _lane_format_error(segments: dict[str, Any], where: str) -> InputFormatError
     return InputFormatError(f"{where}: lane_segments do not follow the AV2 format")
 
 
+_POINT_XY = itemgetter("x", "y")
+
+
 def _int_array(values: list[Any], field: str, segments: dict[str, Any], where: str
                ) -> np.ndarray:
     if not values:
         return np.zeros(0, np.int64)
     arr = np.array(values)
-    # np.array turns [1, True] into ints and ["1", 2] into strings: both are format errors.
-    if arr.dtype.kind not in "iu" or any(isinstance(v, bool) for v in values):
+    # np.array turns [1, True] into ints and ["1", 2] into strings: both are format errors
+    # (bool cannot be subclassed, so its type among the values' types finds every bool).
+    if arr.dtype.kind not in "iu" or bool in set(map(type, values)):
         raise _lane_type_error(segments, field, where)
     return arr.astype(np.int64)
 
@@ -219,11 +226,12 @@ def av2_lane_graph(map_obj: Any, where: str) -> LaneGraph:
         keys = [seg["id"] for seg in segs]
         lines = [seg["centerline"] for seg in segs]
         n_points = [len(line) for line in lines]
-        coords = [c for line in lines for p in line for c in (p["x"], p["y"])]
+        # (x, y) of every point by C-level iteration, then flattened: x0, y0, x1, y1, ...
+        coords = list(chain.from_iterable(map(_POINT_XY, chain.from_iterable(lines))))
         succ_lists = [seg["successors"] for seg in segs]
         pred_lists = [seg["predecessors"] for seg in segs]
-        succ = [r for refs in succ_lists for r in refs]
-        pred = [r for refs in pred_lists for r in refs]
+        succ = list(chain.from_iterable(succ_lists))
+        pred = list(chain.from_iterable(pred_lists))
         n_succ = [len(refs) for refs in succ_lists]
         n_pred = [len(refs) for refs in pred_lists]
         left = [seg["left_neighbor_id"] for seg in segs]
@@ -241,9 +249,11 @@ def av2_lane_graph(map_obj: Any, where: str) -> LaneGraph:
                                "expected the key and the integer id to agree")
     lane_ids = _int_array(keys, "id", segments, where)
     for field, values in (("left_neighbor_id", left), ("right_neighbor_id", right)):
-        if not all(v is None or _is_int(v) for v in values):
+        # Exact types first (what a JSON decoder makes); the slow test admits int subclasses.
+        if not set(map(type, values)) <= {int, type(None)} and \
+                not all(v is None or _is_int(v) for v in values):
             raise _lane_type_error(segments, field, where)
-    if not all(isinstance(v, bool) for v in inter):
+    if not set(map(type, inter)) <= {bool}:
         raise _lane_type_error(segments, "is_intersection", where)
     return LaneGraph.build(
         where,
@@ -281,6 +291,35 @@ class Argoverse2Config:
     future_steps: int = AV2_FUTURE_STEPS
 
 
+#: The string columns, read as dictionary arrays: the parquet stores them dictionary-encoded,
+#: and its dictionary and indices are already the per-track codes the reader needs.
+AV2_STRING_COLUMNS = tuple(name for name, (what, _) in AV2_COLUMNS.items() if what == "string")
+
+
+def _av2_schema_fault(schema: pa.Schema, where: str) -> InputFormatError | None:
+    # The first column that is missing or of another type than AV2_COLUMNS prescribes.
+    names = set(schema.names)
+    for name, (expected, is_type) in AV2_COLUMNS.items():
+        if name not in names:
+            return MissingColumnError(f"{where}: missing column {name!r} ({expected}); the "
+                                      f"file has {schema.names}")
+        dtype = schema.field(name).type
+        value_type = dtype.value_type if pa.types.is_dictionary(dtype) else dtype
+        if not is_type(value_type):
+            return ColumnTypeError(f"{where}: column {name!r} has type {dtype}, expected "
+                                   f"{expected}")
+    return None
+
+
+def _open_parquet(path: Path, where: str, read_dictionary: tuple[str, ...] | None = None
+                  ) -> pq.ParquetFile:
+    # KeyError (not caught): read_dictionary names a column the file lacks.
+    try:
+        return pq.ParquetFile(path, pre_buffer=False, read_dictionary=read_dictionary)
+    except (pa.ArrowException, OSError) as err:
+        raise InputFormatError(f"{where}: not a readable Parquet file ({err})") from err
+
+
 def read_av2_columns(path: Path, scenario_id: str) -> dict[str, pa.Array]:
     """Read the AV2 columns of a scenario parquet, checking names, types and nulls.
 
@@ -289,8 +328,9 @@ def read_av2_columns(path: Path, scenario_id: str) -> dict[str, pa.Array]:
         scenario_id: The id in the file name, for messages.
 
     Returns:
-        Column name -> one contiguous array (dictionary columns decoded), for exactly the
-        columns of :data:`AV2_COLUMNS`.
+        Column name -> one contiguous array, for exactly the columns of :data:`AV2_COLUMNS`;
+        the string columns (:data:`AV2_STRING_COLUMNS`) as dictionary arrays of strings where
+        the file's schema allows it, plain string arrays otherwise.
 
     Raises:
         InputFormatError: The file is not readable Parquet.
@@ -299,21 +339,18 @@ def read_av2_columns(path: Path, scenario_id: str) -> dict[str, pa.Array]:
         InvalidValueError: A required column holds nulls.
     """
     where = f"{path}: scenario {scenario_id}"
+    # Fast path: strings read as dictionaries (no string array is built). Where the file does
+    # not fit it (a column missing or of another type), the plain schema names the fault.
     try:
-        parquet = pq.ParquetFile(path, pre_buffer=False)
-        schema = parquet.schema_arrow
-    except (pa.ArrowException, OSError) as err:
-        raise InputFormatError(f"{where}: not a readable Parquet file ({err})") from err
-    names = set(schema.names)
-    for name, (expected, is_type) in AV2_COLUMNS.items():
-        if name not in names:
-            raise MissingColumnError(f"{where}: missing column {name!r} ({expected}); the file "
-                                     f"has {schema.names}")
-        dtype = schema.field(name).type
-        value_type = dtype.value_type if pa.types.is_dictionary(dtype) else dtype
-        if not is_type(value_type):
-            raise ColumnTypeError(f"{where}: column {name!r} has type {dtype}, expected "
-                                  f"{expected}")
+        parquet = _open_parquet(path, where, AV2_STRING_COLUMNS)
+        fits = _av2_schema_fault(parquet.schema_arrow, where) is None
+    except KeyError:
+        fits = False
+    if not fits:
+        parquet = _open_parquet(path, where)
+        fault = _av2_schema_fault(parquet.schema_arrow, where)
+        if fault is not None:
+            raise fault
     try:
         table = parquet.read(columns=list(AV2_COLUMNS), use_threads=False)
     except (pa.ArrowException, OSError) as err:
@@ -321,7 +358,10 @@ def read_av2_columns(path: Path, scenario_id: str) -> dict[str, pa.Array]:
     cols = {}
     for name, chunked in zip(table.column_names, table.columns, strict=True):
         col = chunked.chunk(0) if chunked.num_chunks == 1 else chunked.combine_chunks()
-        cols[name] = col.dictionary_decode() if pa.types.is_dictionary(col.type) else col
+        if pa.types.is_dictionary(col.type) and (name not in AV2_STRING_COLUMNS
+                                                 or col.dictionary.null_count):
+            col = col.dictionary_decode()  # (a null in the dictionary: counted as a null row)
+        cols[name] = col
     for name, col in cols.items():
         if col.null_count:
             row = int(np.argmax(col.is_null().to_numpy(zero_copy_only=False)))
@@ -333,6 +373,10 @@ def read_av2_columns(path: Path, scenario_id: str) -> dict[str, pa.Array]:
 
 
 def _constant(col: pa.Array, name: str, where: str) -> str:
+    if pa.types.is_dictionary(col.type):
+        if len(col.dictionary) == 1:  # and no nulls (refused before): one value throughout
+            return str(col.dictionary[0].as_py())
+        col = col.dictionary_decode()
     value = col[0].as_py()
     # Equal to itself shifted by one row <=> one value throughout; 10x cheaper than pc.equal.
     if not col.slice(1).equals(col.slice(0, len(col) - 1)):
@@ -448,7 +492,7 @@ def load_av2_scenario(parquet_path: Path, map_path: Path, config: Argoverse2Conf
     scenario = Scenario(
         scenario_id=scenario_id,
         dataset="av2",
-        source_file=source_file if source_file is not None else str(parquet_path.resolve()),
+        source_file=source_file if source_file is not None else os.path.realpath(parquet_path),
         source_ids={"scenario_id": scenario_id, "city": city,
                     **({} if future else {HAS_FUTURE_KEY: False})},
         sample_rate_hz=AV2_SAMPLE_RATE_HZ,

@@ -27,13 +27,38 @@ def encode_column(column: pa.Array) -> tuple[list[str], np.ndarray]:
     """Distinct values of a column and each row's index into them.
 
     Args:
-        column: ``[R]`` values (a contiguous array, not a chunked one).
+        column: ``[R]`` values (a contiguous array, not a chunked one), or a dictionary array
+            of them (a string column read from Parquet as dictionary: no string is hashed).
 
     Returns:
         The distinct values in order of first appearance and ``[R]`` int64 indices.
     """
+    if pa.types.is_dictionary(column.type):
+        encoded = None if column.null_count else _first_appearance_codes(column)
+        if encoded is not None:
+            return encoded
+        column = column.dictionary_decode()
     encoded = pc.dictionary_encode(column)
     return encoded.dictionary.to_pylist(), encoded.indices.to_numpy().astype(np.int64)
+
+
+def _first_appearance_codes(column: pa.DictionaryArray) -> tuple[list[str], np.ndarray] | None:
+    # The dictionary's entries that occur, renumbered in order of first use; None where two
+    # of them hold one value (the caller then encodes the values themselves).
+    codes = column.indices.to_numpy().astype(np.int64)
+    entries = column.dictionary.to_pylist()
+    num_rows, size = len(codes), len(entries)
+    first = np.full(size, num_rows, np.int64)
+    first[codes[::-1]] = np.arange(num_rows - 1, -1, -1)  # reverse order: the earliest wins
+    used = np.flatnonzero(first < num_rows)
+    used = used[np.argsort(first[used], kind="stable")]
+    if len(set(entries)) != size:
+        return None
+    if len(used) == size and not np.any(used != np.arange(size)):
+        return entries, codes  # a Parquet writer's dictionary: already in order of first use
+    renumber = np.zeros(size, np.int64)
+    renumber[used] = np.arange(len(used))
+    return [entries[i] for i in used.tolist()], renumber[codes]
 
 
 def first_rows(group_of_row: np.ndarray, num_groups: int) -> np.ndarray:

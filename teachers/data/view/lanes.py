@@ -403,7 +403,9 @@ class LaneGraph:
             gap = np.maximum(np.maximum(box[:, :2] - center_xy_m, center_xy_m - box[:, 2:]), 0.0)
             candidates = np.flatnonzero(np.hypot(gap[:, 0], gap[:, 1]) <= radius_m)
         else:
-            candidates = np.arange(self.num_lanes)
+            # Every lane a candidate: measure the stored polylines in place, no gather.
+            dist = polyline_distances_m(self.points_m, self.point_offsets, center_xy_m)
+            return np.flatnonzero(dist <= radius_m)
         keep = np.zeros(self.num_lanes, np.bool_)
         if len(candidates):
             flat, offsets = _segment_ranges(self.point_offsets, candidates)
