@@ -1,18 +1,23 @@
 """Benchmark the Argoverse 2 import against raw reads of the same files, in one run.
 
 Makes ``--scenarios`` AV2-format scenarios by copying the real sample with a new scenario id and
-jittered positions (the map archive is copied byte for byte), then times
+jittered positions (the map archive is copied byte for byte), then times, alternately,
 
-* baseline: ``pyarrow.parquet.read_table`` + ``json.load`` of every file, nothing else;
+* baseline (the floor): ``pyarrow.parquet.read_table`` + ``json.load`` of every file, nothing
+  else;
 * import: ``teachers.data.sources.base.convert`` with :class:`Argoverse2Adapter` (discover, hash the
-  inputs, parse, validate, crop lanes, encode, write zstd shards and the manifest).
+  inputs, parse, validate, crop lanes, encode, write zstd shards and the manifest), the same
+  work as ``teachers data import av2``, in one process (the AV2 import has no ``--workers``).
 
-Arrow is pinned to one thread so that "per core" means one core; the table reports both
-wall-clock and CPU-time rates. Target: >= 200 scenarios/s per core for the import.
+Arrow is pinned to one thread so that "per core" means one core; of ``--repeats`` runs each
+keeps the one with the least CPU time, and the table gives wall-clock and CPU-time rates with
+the 1-minute load average (``os.getloadavg``) at the end of that run. On a busy machine the
+absolute rates fall with the load; the ratio to the baseline timed beside it is what compares
+across runs. Target: >= 200 scenarios/s per core of CPU time for the import.
 
 Usage::
 
-    .venv/bin/python bench/bench_av2_import.py --scenarios 1000
+    .venv/bin/python bench/bench_av2_import.py --scenarios 300
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import tempfile
 import time
 import uuid
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 os.environ.setdefault("TEACHERS_NO_PROGRESS", "1")
@@ -38,6 +44,8 @@ from teachers.data.sources.base import convert  # noqa: E402
 
 SAMPLE = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "av2-sample"
 TARGET_PER_CORE = 200.0
+BASELINE = "baseline: read_table + json.load"
+IMPORT = "teachers data import av2"
 
 
 def make_scenarios(sample_dir: Path, out_dir: Path, count: int, seed: int) -> list[Path]:
@@ -82,6 +90,11 @@ def baseline(paths: list[Path]) -> None:
             json.load(handle)
 
 
+def import_av2(root: Path, out: Path) -> None:
+    """What ``teachers data import av2 ROOT --out OUT`` runs."""
+    convert(Argoverse2Adapter(Argoverse2Config(root=root)), out)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", type=int, default=1000)
@@ -93,36 +106,42 @@ def main() -> None:
     pa.set_cpu_count(1)
     pa.set_io_thread_count(1)
 
+    load_start = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="bench_av2_") as tmp:
         root = Path(tmp) / "in"
         start = time.perf_counter()
         paths = make_scenarios(args.sample.resolve(), root, args.scenarios, args.seed)
         print(f"made {len(paths)} scenarios in {time.perf_counter() - start:.1f} s under {root}")
 
-        results: dict[str, tuple[float, float]] = {}
+        # stage -> (wall s, cpu s, 1-minute load average at its end) of its least-CPU run
+        results: dict[str, tuple[float, float, float]] = {}
         for repeat in range(args.repeats):
             runs: dict[str, Callable[[], object]] = {
-                "baseline: read_table + json.load": lambda: baseline(paths),
-                "teachers data import av2": lambda r=repeat: convert(
-                    Argoverse2Adapter(Argoverse2Config(root=root)), Path(tmp) / f"out{r}"),
+                BASELINE: partial(baseline, paths),
+                IMPORT: partial(import_av2, root, Path(tmp) / f"out{repeat}"),
             }
             for name, run in runs.items():
                 wall, cpu = timed(run)
                 best = results.get(name)
-                results[name] = (wall, cpu) if best is None or cpu < best[1] else best
+                if best is None or cpu < best[1]:
+                    results[name] = (wall, cpu, os.getloadavg()[0])
+    load_end = os.getloadavg()
 
     n = len(paths)
     print(f"\n{'stage':36} {'scenarios':>9} {'wall s':>8} {'cpu s':>8} {'scen/s':>8} "
-          f"{'scen/s/core':>12}")
-    for name, (wall, cpu) in results.items():
-        print(f"{name:36} {n:9d} {wall:8.2f} {cpu:8.2f} {n / wall:8.0f} {n / cpu:12.0f}")
-    base_cpu = results["baseline: read_table + json.load"][1]
-    ours_cpu = results["teachers data import av2"][1]
+          f"{'scen/s/core':>12} {'load 1m':>8}")
+    for name, (wall, cpu, load) in results.items():
+        print(f"{name:36} {n:9d} {wall:8.2f} {cpu:8.2f} {n / wall:8.0f} {n / cpu:12.0f} "
+              f"{load:8.2f}")
+    base_cpu, ours_cpu = results[BASELINE][1], results[IMPORT][1]
     per_core = n / ours_cpu
-    print(f"\nimport costs {ours_cpu / base_cpu:.2f}x the raw reads "
-          f"({1e3 * (ours_cpu - base_cpu) / n:.2f} ms/scenario of our own work); "
-          f"{per_core:.0f} scenarios/s per core vs target {TARGET_PER_CORE:.0f}: "
-          f"{'met' if per_core >= TARGET_PER_CORE else 'NOT met'}")
+    print(f"\nimport costs {ours_cpu / base_cpu:.2f}x the raw reads' CPU time "
+          f"({1e3 * (ours_cpu - base_cpu) / n:+.2f} ms/scenario of our own work); raw reads "
+          f"{n / base_cpu:.0f} scenarios/s per core, import {per_core:.0f} vs target "
+          f"{TARGET_PER_CORE:.0f}: {'met' if per_core >= TARGET_PER_CORE else 'NOT met'}")
+    print("load average (1, 5, 15 min): "
+          f"{' '.join(f'{v:.2f}' for v in load_start)} at the start, "
+          f"{' '.join(f'{v:.2f}' for v in load_end)} at the end, on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":
