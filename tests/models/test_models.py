@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
@@ -20,34 +19,11 @@ from teachers.models.config import BackboneKind, ModelConfig
 from teachers.models.layers import fill_invalid_steps, masked_max, masked_mean, masked_sum
 from teachers.models.misc import MISCModel
 from teachers.models.testing import make_synthetic_batch
+from tests.models.tiny import BACKBONES, A, B, K, L, M, P, T, tiny_config, tiny_model
 
-B, A, L, M, T, P, K = 4, 5, 6, 8, 6, 5, 3
 XY_KEYS = ("goals_xy", "traj_stage1_xy", "traj_xy", "hist_xy", "anchor_xy")
 INVARIANT_KEYS = ("delta_xy", "scores", "phi")
 TENSOR_KEYS = XY_KEYS + INVARIANT_KEYS
-BACKBONES = [pytest.param(b, id=b.value) for b in BackboneKind]
-
-
-@pytest.fixture(autouse=True)
-def one_thread() -> Iterator[None]:
-    """Tiny models run fastest on one thread; OpenMP threads stall on a busy shared CPU."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-def tiny_config(**overrides: Any) -> ModelConfig:
-    values: dict[str, Any] = dict(hidden_dim=32, num_modes=K, history_steps=M, future_steps=T,
-                                  lane_points=P, num_heads=2, grid_extent_m=16.0,
-                                  voxel_size_m=2.0, grid_channels=16, temporal_strides=(1, 2, 4))
-    values.update(overrides)
-    return ModelConfig(**values)
-
-
-def tiny_model(seed: int = 0, **overrides: Any) -> MISCModel:
-    torch.manual_seed(seed)
-    return MISCModel(tiny_config(**overrides))
 
 
 def tiny_batch(seed: int = 0, batch_size: int = B) -> dict[str, Tensor]:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, cast
 
@@ -22,32 +21,9 @@ from teachers.models.tpcn import DualRepresentationBlock, TPCNBackbone
 from teachers.models.vectornet import VectorNetBackbone
 from teachers.train.config import load_train_config
 from teachers.train.loop import train
+from tests.models.tiny import BACKBONES, A, B, L, M, P, T, tiny_config, tiny_model
 
-B, A, L, M, T, P, K = 4, 5, 6, 8, 6, 5, 3
-BACKBONES = [pytest.param(b, id=b.value) for b in BackboneKind]
 OUTPUT_KEYS = ("goals_xy", "traj_stage1_xy", "delta_xy", "traj_xy", "scores", "phi")
-
-
-@pytest.fixture(autouse=True)
-def one_thread() -> Iterator[None]:
-    """Tiny models run fastest on one thread; OpenMP threads stall on a busy shared CPU."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-def tiny_config(**overrides: Any) -> ModelConfig:
-    values: dict[str, Any] = dict(hidden_dim=32, num_modes=K, history_steps=M, future_steps=T,
-                                  lane_points=P, num_heads=2, grid_extent_m=16.0,
-                                  voxel_size_m=2.0, grid_channels=16, temporal_strides=(1, 2, 4))
-    values.update(overrides)
-    return ModelConfig(**values)
-
-
-def tiny_model(seed: int = 0, **overrides: Any) -> MISCModel:
-    torch.manual_seed(seed)
-    return MISCModel(tiny_config(**overrides))
 
 
 def with_rates(batch: dict[str, Tensor], rates_hz: list[float]) -> dict[str, Tensor]:
