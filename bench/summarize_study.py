@@ -92,10 +92,24 @@ def stats(values: Sequence[float]) -> tuple[float, float, float]:
     return mean, std, std / math.sqrt(n)
 
 
-def verdict(diff: float, se: float) -> str:
-    """``better``/``worse`` (lower is better) beyond 2 SE, else ``within noise``."""
-    if abs(diff) <= 2 * se:
+#: Metrics with no better direction: a change is "lower" or "higher", never better or worse.
+UNRANKED = ("mode_spread_m", "mode_spread_lateral_m")
+
+
+def verdict(diff: float, p: float | None, metric: str) -> str:
+    """Welch's verdict on ``diff = variant - baseline`` (lower is better unless unranked).
+
+    ``better``/``worse`` (``lower``/``higher`` for an UNRANKED metric) only at p < ALPHA,
+    else ``within noise``; ``untested`` where there is no test (fewer than 2 runs a side).
+    """
+    from teachers.ablate.statistics import ALPHA
+
+    if p is None or math.isnan(p):
+        return "untested"
+    if p >= ALPHA:
         return "within noise"
+    if metric in UNRANKED:
+        return "lower" if diff < 0 else "higher"
     return "better" if diff < 0 else "worse"
 
 
@@ -148,13 +162,16 @@ def in_last_fifth(epoch: int, epochs: int) -> bool:
 
 def differences(split: dict[str, dict[int, dict[str, float]]], variant: str, baseline: str,
                 cols: Sequence[str]) -> list[str]:
-    """Markdown rows of ``variant - baseline`` per metric, with 2 SE and the verdict."""
-    lines = [f"| metric | {variant} - {baseline} | 2 SE | verdict |", "|---|---|---|---|"]
+    """Markdown rows of ``variant - baseline`` per metric, with Welch's two-sided p and verdict."""
+    from teachers.ablate.statistics import format_p, welch_test
+
+    lines = [f"| metric | {variant} - {baseline} | Welch p | verdict |", "|---|---|---|---|"]
     for col in cols:
-        a = stats([r[col] for r in split[variant].values()])
-        b = stats([r[col] for r in split[baseline].values()])
-        diff, se = a[0] - b[0], math.sqrt(a[2] ** 2 + b[2] ** 2)
-        lines.append(f"| {col} | {diff:+.3f} | {2 * se:.3f} | {verdict(diff, se)} |")
+        new_values = [r[col] for r in split[variant].values()]
+        ref_values = [r[col] for r in split[baseline].values()]
+        diff = stats(new_values)[0] - stats(ref_values)[0]
+        p = welch_test(new_values, ref_values)[0]
+        lines.append(f"| {col} | {diff:+.3f} | {format_p(p)} | {verdict(diff, p, col)} |")
     return lines
 
 
