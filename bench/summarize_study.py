@@ -160,17 +160,24 @@ def in_last_fifth(epoch: int, epochs: int) -> bool:
     return epoch > 0.8 * epochs
 
 
+def welch_difference(split: dict[str, dict[int, dict[str, float]]], variant: str,
+                     baseline: str, col: str) -> tuple[float, float]:
+    """``mean(variant) - mean(baseline)`` of ``col`` over seeds and Welch's two-sided p."""
+    from teachers.ablate.statistics import welch_test
+
+    new_values = [r[col] for r in split[variant].values()]
+    ref_values = [r[col] for r in split[baseline].values()]
+    return stats(new_values)[0] - stats(ref_values)[0], welch_test(new_values, ref_values)[0]
+
+
 def differences(split: dict[str, dict[int, dict[str, float]]], variant: str, baseline: str,
                 cols: Sequence[str]) -> list[str]:
     """Markdown rows of ``variant - baseline`` per metric, with Welch's two-sided p and verdict."""
-    from teachers.ablate.statistics import format_p, welch_test
+    from teachers.ablate.statistics import format_p
 
     lines = [f"| metric | {variant} - {baseline} | Welch p | verdict |", "|---|---|---|---|"]
     for col in cols:
-        new_values = [r[col] for r in split[variant].values()]
-        ref_values = [r[col] for r in split[baseline].values()]
-        diff = stats(new_values)[0] - stats(ref_values)[0]
-        p = welch_test(new_values, ref_values)[0]
+        diff, p = welch_difference(split, variant, baseline, col)
         lines.append(f"| {col} | {diff:+.3f} | {format_p(p)} | {verdict(diff, p, col)} |")
     return lines
 
@@ -204,17 +211,15 @@ def keep_cut(val: dict[str, dict[int, dict[str, float]]], variants: Sequence[str
 def welch_rows(split: dict[str, dict[int, dict[str, float]]], variants: Sequence[str],
                baseline: str, cols: Sequence[str]) -> list[str]:
     """Markdown rows of every variant's ``variant - baseline`` per metric, with Welch's p."""
-    from teachers.ablate.statistics import format_p, welch_test
+    from teachers.ablate.statistics import format_p
 
     lines = [f"| variant - {baseline} | " + " | ".join(cols) + " |",
              "|---|" + "---|" * len(cols)]
     for variant in (v for v in variants if v != baseline):
         cells = []
         for col in cols:
-            new_values = [r[col] for r in split[variant].values()]
-            ref_values = [r[col] for r in split[baseline].values()]
-            diff = stats(new_values)[0] - stats(ref_values)[0]
-            cells.append(f"{diff:+.3f} ({format_p(welch_test(new_values, ref_values)[0])})")
+            diff, p = welch_difference(split, variant, baseline, col)
+            cells.append(f"{diff:+.3f} ({format_p(p)})")
         lines.append(f"| {variant} | " + " | ".join(cells) + " |")
     return lines
 
@@ -227,7 +232,7 @@ def keep_if_cuts(val: dict[str, dict[int, dict[str, float]]], variants: Sequence
     variant cuts METRIC where its mean is lower with p < ALPHA, and costs GUARD where its mean
     is higher with p < ALPHA (p >= ALPHA, or no test, is no cost).
     """
-    from teachers.ablate.statistics import ALPHA, welch_test
+    from teachers.ablate.statistics import ALPHA
 
     try:
         metric, guard = spec.split(":")
@@ -238,16 +243,10 @@ def keep_if_cuts(val: dict[str, dict[int, dict[str, float]]], variants: Sequence
     if lacking:
         sys.exit(f"--keep-if-cuts {spec!r}: val runs without {metric} or {guard}: {lacking}")
 
-    def side(variant: str, col: str) -> tuple[float, float]:
-        new_values = [r[col] for r in val[variant].values()]
-        ref_values = [r[col] for r in val[baseline].values()]
-        diff = stats(new_values)[0] - stats(ref_values)[0]
-        return diff, welch_test(new_values, ref_values)[0]
-
     eligible = []
     for variant in (v for v in variants if v != baseline):
-        cut, cut_p = side(variant, metric)
-        cost, cost_p = side(variant, guard)
+        cut, cut_p = welch_difference(val, variant, baseline, metric)
+        cost, cost_p = welch_difference(val, variant, baseline, guard)
         if cut < 0 and cut_p < ALPHA and not (cost > 0 and cost_p < ALPHA):
             eligible.append(variant)
     rule = (f"the lowest mean {select} among the variants that cut {metric} against {baseline} "
