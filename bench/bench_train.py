@@ -158,7 +158,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--backbone", default="tpcn", choices=["tpcn", "vectornet"])
+    parser.add_argument("--backbone", default="tpcn", choices=[b.value for b in BackboneKind])
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     parser.add_argument("--models", type=Path, metavar="STUDY",
                         help="Compare the model variants of this study file instead.")

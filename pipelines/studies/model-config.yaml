@@ -95,3 +95,22 @@ stages:
             inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
             outputs: ["{workdir}/runs/{variant}-s{seed}"]
           - *eval
+  # The MLP backbone (teachers/models/mlp.py: the focal history as one flat vector, beside
+  # pooled MLP codes of the neighbours and the lane points, under the same MISC heads), added
+  # on 2026-12-24 while the rows above were training and before any of their results was read.
+  # Velocity inputs, the longer schedule; hidden 64 and 128 (the example MLP's width).
+  - sweep: {seed: [0, 1, 2]}
+    stages:
+      - sweep:
+          - {variant: mlp-h64-e24, hidden: "64"}
+          - {variant: mlp-h128-e24, hidden: "128"}
+        stages:
+          - name: train-{variant}-s{seed}
+            run: [train, --config, "{base}", --set, "model.backbone=mlp", --set,
+                  "model.motion_input=velocity", --set, "model.hidden_dim={hidden}", --epochs,
+                  "{e_long}", --seed, "{seed}", --train, "{data}/train-full", --val,
+                  "{data}/val-full", --resume, --overwrite, --out,
+                  "{workdir}/runs/{variant}-s{seed}"]
+            inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
+            outputs: ["{workdir}/runs/{variant}-s{seed}"]
+          - *eval

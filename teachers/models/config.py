@@ -23,10 +23,13 @@ class BackboneKind(enum.StrEnum):
     Attributes:
         TPCN: Point-cloud backbone (point branch + BEV voxel branch, multi-interval history).
         VECTORNET: Polyline subgraphs followed by global self-attention over polylines.
+        MLP: The focal history as one flat vector through an MLP, beside max-pooled MLP codes
+            of the other agents and of the lane points (:mod:`teachers.models.mlp`).
     """
 
     TPCN = "tpcn"
     VECTORNET = "vectornet"
+    MLP = "mlp"
 
 
 class MotionInput(enum.StrEnum):

@@ -31,6 +31,7 @@ from teachers.errors import ConfigError
 from teachers.models.config import BackboneKind, ModelConfig
 from teachers.models.heads import CompletionHead, DirectRegressionHead, GoalHead, RefinementHead
 from teachers.models.layers import Backbone, MapCache, fill_invalid_steps, motion_features
+from teachers.models.mlp import MLPBackbone
 from teachers.models.scorer import kinematic_prior_logits
 from teachers.models.tpcn import TPCNBackbone
 from teachers.models.vectornet import VectorNetBackbone
@@ -88,6 +89,8 @@ def build_backbone(config: ModelConfig) -> Backbone:
     """The backbone named by ``config.backbone``."""
     if config.backbone is BackboneKind.TPCN:
         return TPCNBackbone(config)
+    if config.backbone is BackboneKind.MLP:
+        return MLPBackbone(config)
     return VectorNetBackbone(config)
 
 

@@ -188,6 +188,32 @@ def test_vectornet_is_translation_equivariant_for_any_offset(window: str) -> Non
 
 
 @pytest.mark.parametrize("window", ["ref", "shift"])
+def test_mlp_is_translation_equivariant_for_any_offset(window: str) -> None:
+    model = tiny_model(backbone=BackboneKind.MLP)
+    batch = tiny_batch()
+    offset = torch.tensor([-41.3, 8.06])
+    got = model(translate(batch, offset), window=window)
+    assert_translated(got, model(batch, window=window), offset, atol=2e-3)
+
+
+def test_mlp_reads_neighbours_and_works_without_them() -> None:
+    # The example MLP ignores the other agents; this backbone pools them: moving one
+    # neighbour changes phi, and a batch holding the focal agent alone still runs.
+    model = tiny_model(backbone=BackboneKind.MLP)
+    batch = tiny_batch()
+    moved = dict(batch)
+    moved["agent_xy_m"] = batch["agent_xy_m"].clone()
+    moved["agent_xy_m"][:, 1] += torch.tensor([0.0, 3.0])
+    with torch.no_grad():
+        assert not torch.allclose(model(moved)["phi"], model(batch)["phi"])
+        alone = {k: (v[:, :1] if k in ("agent_xy_m", "agent_valid", "agent_type",
+                                       "shift_agent_xy_m", "shift_agent_valid") else v)
+                 for k, v in batch.items()}
+        out = model(alone)
+    assert torch.isfinite(out["traj_xy"]).all()
+
+
+@pytest.mark.parametrize("window", ["ref", "shift"])
 def test_tpcn_is_translation_equivariant_when_voxels_do_not_flip(window: str) -> None:
     # The grid is centred on the anchor, so only float rounding of xy - anchor can move a
     # point across a voxel boundary; on a binary lattice that subtraction is exact and the

@@ -143,7 +143,7 @@ def test_tpcn_reads_each_interval_as_a_velocity_over_its_span() -> None:
 
 # ----------------------------------------------------------------------------- the model
 
-@pytest.mark.parametrize("backbone", BACKBONES)
+@pytest.mark.parametrize("backbone", [BackboneKind.TPCN, BackboneKind.VECTORNET])
 def test_default_outputs_are_those_of_the_code_before_the_option(backbone: BackboneKind) -> None:
     # Values printed by the code of commit 2ef1749 (before motion_input existed) for this
     # seed and batch; the default must reproduce them (bitwise, checked once against that
