@@ -15,8 +15,9 @@ The whole-future metrics are at the models' horizon T; ``metrics.json`` records 
 other horizons are keyed in seconds (``min_fde_6@5s``). The keys themselves name no horizon,
 so that a key means the same on every dataset.
 
-On an all-WOMD shard set also Waymo Open Motion's official ``womd_soft_map``, ``womd_map`` and
-``womd_mr`` (speed-scaled lateral/longitudinal miss) at 3, 5 and 8 s, per object type and
+On an all-WOMD shard set also Waymo Open Motion's official ``womd_soft_map``, ``womd_map``,
+``womd_mr`` (speed-scaled lateral/longitudinal miss) and, where every scenario holds box sizes
+(WOMD imports since 2026-12-24), ``womd_overlap_rate`` at 3, 5 and 8 s, per object type and
 averaged (:func:`womd_official_metrics`, the math in :mod:`teachers.metrics.womd`).
 """
 
@@ -61,6 +62,7 @@ from teachers.metrics.names import (
     WOMD_MAP,
     WOMD_METRICS,
     WOMD_MISS_RATE,
+    WOMD_OVERLAP_RATE,
     WOMD_SOFT_MAP,
     inconsistency_key,
     womd_key,
@@ -70,6 +72,7 @@ from teachers.metrics.womd import (
     REPORTED_OBJECT_TYPES,
     WomdMetricsConfig,
     WomdObjectType,
+    WomdScene,
     subsample_prediction,
     womd_metrics,
 )
@@ -90,7 +93,8 @@ METRIC_ORDER = (MIN_ADE_1, MIN_FDE_1, MR_1, MIN_ADE_6, MIN_FDE_6, MR_6, BRIER_MI
                 MODE_SPREAD, MODE_SPREAD_LATERAL)
 #: Metrics shown per horizon (``min_fde_6@3s`` ...) in the Markdown table; metrics.json has all.
 #: The ``womd_*`` ones exist only for all-WOMD shard sets.
-HORIZON_COLUMNS = (MIN_ADE_6, MIN_FDE_6, MR_6, WOMD_SOFT_MAP, WOMD_MAP, WOMD_MISS_RATE)
+HORIZON_COLUMNS = (MIN_ADE_6, MIN_FDE_6, MR_6, WOMD_SOFT_MAP, WOMD_MAP, WOMD_MISS_RATE,
+                   WOMD_OVERLAP_RATE)
 #: Waymo Open Motion's reporting horizons, seconds, used by default on WOMD scenarios.
 WOMD_HORIZONS_S = (3.0, 5.0, 8.0)
 
@@ -208,17 +212,56 @@ _WOMD_TYPE_OF = {"vehicle": WomdObjectType.VEHICLE, "pedestrian": WomdObjectType
                  "cyclist": WomdObjectType.CYCLIST}
 
 
+def womd_scene(scenarios: list[Scenario], num_steps: int) -> WomdScene | None:
+    """Every object's boxes of each scenario, for the official overlap rate.
+
+    Only the objects valid at the current step (the last history step) can count
+    (``ComputeOverlapRate``), so only they are kept, the focal one among them; scenarios with
+    fewer are padded with invalid objects.
+
+    Args:
+        scenarios: WOMD scenarios of one history length.
+        num_steps: ``T_all``, the steps kept from the first (history, current and future).
+
+    Returns:
+        ``[S, N, num_steps]`` arrays (``focal_index`` ``[S, 1]``), source frame; None unless
+        every scenario holds box sizes (:attr:`Scenario.has_boxes`).
+    """
+    if not scenarios or not all(sc.has_boxes for sc in scenarios):
+        return None
+    current = scenarios[0].history_steps - 1
+    kept = [np.flatnonzero(sc.valid[:, current]) for sc in scenarios]
+    count = max(len(k) for k in kept)
+    xy = np.zeros((len(scenarios), count, num_steps, 2))
+    heading, length, width = (np.zeros((len(scenarios), count, num_steps)) for _ in range(3))
+    valid = np.zeros((len(scenarios), count, num_steps), dtype=bool)
+    focal = np.zeros((len(scenarios), 1), dtype=np.int64)
+    for i, (sc, objects) in enumerate(zip(scenarios, kept, strict=True)):
+        n = len(objects)
+        assert sc.length_m is not None and sc.width_m is not None  # has_boxes
+        xy[i, :n] = sc.xy_m[objects, :num_steps]
+        heading[i, :n] = sc.heading_rad[objects, :num_steps]
+        length[i, :n] = sc.length_m[objects, :num_steps]
+        width[i, :n] = sc.width_m[objects, :num_steps]
+        valid[i, :n] = sc.valid[objects, :num_steps]
+        focal[i, 0] = int(np.searchsorted(objects, sc.focal_index))
+    return WomdScene(focal_index=focal, xy_m=xy, heading_rad=heading, length_m=length,
+                     width_m=width, valid=valid)
+
+
 def womd_official_metrics(pred_xy: np.ndarray, probs: np.ndarray, store: FeatureStore,
                           scenarios: list[Scenario]) -> dict[str, float]:
-    """Waymo Open Motion's official soft mAP, mAP and miss rate of focal-frame predictions.
+    """Waymo Open Motion's official soft mAP, mAP, miss rate and overlap rate of predictions.
 
     Each scenario's focal track (history, current and future, source frame) is the ground
-    truth; the ``[S, K, T, 2]`` 10 Hz predictions go back to the source frame and are
-    subsampled to 2 Hz (:func:`teachers.metrics.womd.subsample_prediction`). The challenge's
-    steps (3, 5, 8 s) that the predictions and futures reach are reported, under
+    truth; the ``[S, K, T, 2]`` focal-frame 10 Hz predictions go back to the source frame and
+    are subsampled to 2 Hz (:func:`teachers.metrics.womd.subsample_prediction`). The
+    challenge's steps (3, 5, 8 s) that the predictions and futures reach are reported, under
     :func:`~teachers.metrics.names.womd_key` names: per object type, their mean over the
-    types present, and (no horizon) the mean over the steps. The overlap rate needs boxes the
-    scenarios do not store, so it is not reported.
+    types present, and (no horizon) the mean over the steps. The overlap rate (the most
+    confident mode's boxes against every other object's, :func:`womd_scene`) is reported
+    only where every scenario holds box sizes: shards imported before they were kept have no
+    ``womd_overlap_rate`` keys (absent, never 0).
 
     Returns:
         The metrics; empty unless every scenario is a 10 Hz WOMD one with the same history
@@ -239,6 +282,7 @@ def womd_official_metrics(pred_xy: np.ndarray, probs: np.ndarray, store: Feature
                                step_configurations=steps)
     window = slice(0, history + future)
     focal = [(sc, sc.focal_index) for sc in scenarios]
+    scene = womd_scene(scenarios, history + future)
     bundles = womd_metrics(
         subsample_prediction(predictions_to_source(pred_xy[:, :, :future], store), config),
         np.asarray(probs, dtype=np.float64),
@@ -247,7 +291,7 @@ def womd_official_metrics(pred_xy: np.ndarray, probs: np.ndarray, store: Feature
         np.stack([sc.velocity_mps[i, window] for sc, i in focal]),
         np.stack([sc.valid[i, window] for sc, i in focal]),
         np.array([_WOMD_TYPE_OF.get(sc.object_types[i], WomdObjectType.OTHER)
-                  for sc, i in focal]), config)
+                  for sc, i in focal]), config, scene)
     out: dict[str, float] = {}
     per_step: dict[str, list[float]] = {metric: [] for metric in WOMD_METRICS}
     for step in steps:
@@ -258,7 +302,10 @@ def womd_official_metrics(pred_xy: np.ndarray, probs: np.ndarray, store: Feature
             continue
         for metric, field in ((WOMD_SOFT_MAP, "soft_mean_average_precision"),
                               (WOMD_MAP, "mean_average_precision"),
-                              (WOMD_MISS_RATE, "miss_rate")):
+                              (WOMD_MISS_RATE, "miss_rate"),
+                              (WOMD_OVERLAP_RATE, "overlap_rate")):
+            if metric == WOMD_OVERLAP_RATE and scene is None:
+                continue  # no boxes: absent, not 0
             values = [float(getattr(bundle, field)) for bundle in present]
             for bundle, value in zip(present, values, strict=True):
                 out[womd_key(metric, label, bundle.object_type.name.lower())] = value

@@ -65,6 +65,7 @@ from teachers.metrics.names import (
     TABLE_COLUMNS,
     WOMD_MAP,
     WOMD_MISS_RATE,
+    WOMD_OVERLAP_RATE,
     WOMD_SOFT_MAP,
 )
 from teachers.report.makeup import format_makeup
@@ -87,6 +88,8 @@ FIG4 = (("t3-goal-ref", "goal + ref., no temporal consistency"),
 _FIG4_STYLES = ("o--", "o-", "s--", "s-")
 #: The official WOMD columns, shown on every-window tables where a result has them.
 WOMD_COLUMNS = ((WOMD_SOFT_MAP, "soft mAP"), (WOMD_MAP, "mAP"), (WOMD_MISS_RATE, "MR (WOMD)"))
+#: ... and the overlap rate, where a result has it (scenarios with box sizes).
+WOMD_OVERLAP_COLUMN = ((WOMD_OVERLAP_RATE, "overlap rate"),)
 #: The training-curve column the report plots.
 _CURVE = "val_brier_min_fde_6"
 
@@ -279,12 +282,19 @@ def columns_of(outcome: Outcome, subset: str = ALL_WINDOWS) -> tuple[tuple[str, 
 
     :data:`TABLE_COLUMNS`, plus :data:`WOMD_COLUMNS` on the every-window tables where some
     result has the official WOMD metrics (WOMD data only, so every other study renders as
-    before).
+    before), and :data:`WOMD_OVERLAP_COLUMN` where some result also has the overlap rate.
     """
     results = [*outcome.runs.values(), *outcome.members.values(),
                *(r for draws in outcome.teachers.values() for r in draws)]
-    womd = subset == ALL_WINDOWS and any(WOMD_MAP in r.get(ALL_WINDOWS, {}) for r in results)
-    return TABLE_COLUMNS + (WOMD_COLUMNS if womd else ())
+    if subset != ALL_WINDOWS:
+        return TABLE_COLUMNS
+
+    def some_result_has(key: str) -> bool:
+        return any(key in r.get(ALL_WINDOWS, {}) for r in results)
+
+    womd = some_result_has(WOMD_MAP)
+    return (TABLE_COLUMNS + (WOMD_COLUMNS if womd else ())
+            + (WOMD_OVERLAP_COLUMN if womd and some_result_has(WOMD_OVERLAP_RATE) else ()))
 
 
 def _run_table(cfg: AblationConfig, outcome: Outcome, heading: str, rows: str,

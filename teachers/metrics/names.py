@@ -65,8 +65,11 @@ WOMD_MAP = "womd_map"
 WOMD_SOFT_MAP = "womd_soft_map"
 #: ... miss rate with the speed-scaled lateral/longitudinal thresholds.
 WOMD_MISS_RATE = "womd_mr"
+#: ... overlap rate: share of objects whose most confident mode's box overlaps another object's
+#: ground-truth box up to that step; only where the scenarios hold box sizes.
+WOMD_OVERLAP_RATE = "womd_overlap_rate"
 #: The official metrics :func:`womd_key` names, in report order.
-WOMD_METRICS: tuple[str, ...] = (WOMD_SOFT_MAP, WOMD_MAP, WOMD_MISS_RATE)
+WOMD_METRICS: tuple[str, ...] = (WOMD_SOFT_MAP, WOMD_MAP, WOMD_MISS_RATE, WOMD_OVERLAP_RATE)
 
 
 def womd_key(metric: str, horizon_label: str | None = None, object_type: str | None = None

@@ -599,7 +599,7 @@ def overlaps(pred_xy_m: np.ndarray, scores: np.ndarray, focal_index: np.ndarray,
              agents_xy_m: np.ndarray, agents_heading_rad: np.ndarray,
              agents_length_m: np.ndarray, agents_width_m: np.ndarray,
              agents_valid: np.ndarray, measurement_step: int,
-             config: WomdMetricsConfig) -> np.ndarray:
+             config: WomdMetricsConfig, block_size: int = 256) -> np.ndarray:
     """Whether the most confident mode overlaps another object (``ComputeOverlapRate``).
 
     The box of each predicted agent (heading from :func:`predicted_headings`, the agent's own
@@ -619,10 +619,28 @@ def overlaps(pred_xy_m: np.ndarray, scores: np.ndarray, focal_index: np.ndarray,
         agents_valid: ``[S, N, T_all]`` bool.
         measurement_step: Last prediction step tested.
         config: Steps and ``max_predictions``.
+        block_size: Objects tested at once (the same result for any; it bounds the
+            ``[block, A, N, T, 4, 2]`` corner arrays).
 
     Returns:
         ``[S]`` bool (one measurement per object, never missing).
     """
+    if block_size < 1:
+        raise MetricInputError(f"WOMD overlaps: block_size must be >= 1, got {block_size}")
+    arrays = [np.asarray(a) for a in (pred_xy_m, scores, focal_index, agents_xy_m,
+                                      agents_heading_rad, agents_length_m, agents_width_m,
+                                      agents_valid)]
+    blocks = [_overlaps_block(*(a[lo:lo + block_size] for a in arrays), measurement_step, config)
+              for lo in range(0, len(arrays[1]), block_size)]
+    return np.concatenate(blocks) if blocks else np.zeros(0, dtype=bool)
+
+
+def _overlaps_block(pred_xy_m: np.ndarray, scores: np.ndarray, focal_index: np.ndarray,
+                    agents_xy_m: np.ndarray, agents_heading_rad: np.ndarray,
+                    agents_length_m: np.ndarray, agents_width_m: np.ndarray,
+                    agents_valid: np.ndarray, measurement_step: int,
+                    config: WomdMetricsConfig) -> np.ndarray:
+    """:func:`overlaps` of one block of objects, all at once."""
     scores = np.asarray(scores, dtype=np.float64)[:, :config.max_predictions]
     total = scores.sum(axis=1, keepdims=True)
     normalized = np.where(total == 0, 1.0, scores / np.where(total == 0, 1.0, total))

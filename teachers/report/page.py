@@ -44,6 +44,7 @@ from teachers.metrics.names import (
     WOMD_MAP,
     WOMD_METRICS,
     WOMD_MISS_RATE,
+    WOMD_OVERLAP_RATE,
     WOMD_SOFT_MAP,
     inconsistency_key,
     womd_key,
@@ -63,10 +64,12 @@ COLUMNS = {**{key: label for key, label in TABLE_COLUMNS if key != BRIER_MARGIN_
 UNRANKED = frozenset({MODE_SPREAD, MODE_SPREAD_LATERAL})
 _SHIFT_KEY = re.compile(r"^inconsistency_s(\d+)$")
 #: Headers of the official WOMD metrics (:data:`WOMD_METRICS`); higher mAP is better.
-WOMD_LABELS = {WOMD_SOFT_MAP: "soft mAP", WOMD_MAP: "mAP", WOMD_MISS_RATE: "MR (WOMD)"}
+WOMD_LABELS = {WOMD_SOFT_MAP: "soft mAP", WOMD_MAP: "mAP", WOMD_MISS_RATE: "MR (WOMD)",
+               WOMD_OVERLAP_RATE: "overlap rate"}
 #: The WOMD metrics where higher is better.
 _HIGHER_BETTER = frozenset({WOMD_SOFT_MAP, WOMD_MAP})
-_WOMD_HORIZON_KEY = re.compile(r"^(womd_soft_map|womd_map|womd_mr)@([0-9.]+)s$")
+_WOMD_HORIZON_KEY = re.compile(r"^(womd_soft_map|womd_map|womd_mr|womd_overlap_rate)"
+                               r"@([0-9.]+)s$")
 
 _PAGE = Template("""<!DOCTYPE html>
 <html lang="en">
@@ -315,9 +318,10 @@ def womd_table(rows: Mapping[str, Mapping[str, float]], names: Sequence[str],
                roles: Sequence[str]) -> str:
     """The official Waymo Open Motion metrics of the rows that have them, as HTML.
 
-    Columns: soft mAP, mAP and miss rate averaged over the horizons, then at each horizon
-    (``womd_map@3s`` ...); the best value per column in bold (the highest mAP, the lowest
-    miss rate). Rows without any of them (the trivial baselines) are left out.
+    Columns: soft mAP, mAP, miss rate and overlap rate averaged over the horizons, then at
+    each horizon (``womd_map@3s`` ...); the best value per column in bold (the highest mAP, the
+    lowest miss and overlap rates). Rows without any of them (the trivial baselines) are left
+    out; the overlap rate's columns exist only where a row has it (scenarios with box sizes).
 
     Returns:
         The paragraph and table; "" where no row has a ``womd_*`` metric (every other dataset).
@@ -345,8 +349,10 @@ def womd_table(rows: Mapping[str, Mapping[str, float]], names: Sequence[str],
     body_rows = [[_esc(names[i]), *cells[r]] for r, i in enumerate(keep)]
     return ("\n<h3>Waymo Open Motion metrics</h3>\n<p>The challenge's official metrics "
             "(<code>teachers/metrics/womd.py</code>) of the same rows at 2 Hz: soft mAP and "
-            "mAP (higher is better) and the miss rate with speed-scaled lateral and "
-            "longitudinal thresholds (lower is better), the mean over the object types "
+            "mAP (higher is better), the miss rate with speed-scaled lateral and "
+            "longitudinal thresholds and, where the scenarios hold box sizes, the overlap "
+            "rate (the share of objects whose most confident mode's box overlaps another "
+            "object's recorded box; both lower is better), the mean over the object types "
             "present; without a horizon, the mean over the horizons. The best value of each "
             "column in bold. mAP rewards confidences that rank the right mode first, which "
             "minFDE does not see, so an aggregation of the teachers can win on one and lose "

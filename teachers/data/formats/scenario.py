@@ -47,6 +47,9 @@ DATASETS: tuple[str, ...] = ("av2", "av1", "commonroad", "sumo", "womd")
 MAX_ABS_COORDINATE_M = 1.0e7
 MAX_SPEED_MPS = 150.0
 MAX_ABS_HEADING_RAD = 8.0 * np.pi
+#: Largest box length or width, metres: longer than any road user (a road train is about 55 m),
+#: so a larger one is a unit error (millimetres given?).
+MAX_BOX_SIZE_M = 100.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,6 +168,10 @@ class Scenario:
         valid: ``[A, W]`` bool observation mask.
         focal_index: Index of the focal agent in the track arrays.
         lanes: The lane map near the focal agent.
+        length_m: ``[A, W]`` float32 box length (along the heading), metres, or None for a
+            source without boxes; given with ``width_m`` or not at all. WOMD records a box
+            per state, so the size may change from step to step.
+        width_m: ``[A, W]`` float32 box width (across the heading), metres, or None.
     """
 
     scenario_id: str
@@ -182,6 +189,8 @@ class Scenario:
     valid: np.ndarray
     focal_index: int
     lanes: LaneMap = field(default_factory=LaneMap.empty)
+    length_m: np.ndarray | None = None
+    width_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -195,6 +204,11 @@ class Scenario:
     def num_steps(self) -> int:
         """Number of timesteps W."""
         return int(self.valid.shape[1])
+
+    @property
+    def has_boxes(self) -> bool:
+        """Whether the scenario holds box sizes (``length_m`` and ``width_m``)."""
+        return self.length_m is not None
 
     @property
     def focal_track_id(self) -> str:
@@ -253,11 +267,38 @@ class Scenario:
                 raise InvalidValueError(f"{where}: track {self.track_ids[track]} has NaN or inf "
                                         f"in {name} at a valid step")
         self._check_physical_bounds(where)
+        self._check_boxes(where)
         if not self.valid[self.focal_index, self.history_steps - 1]:
             raise TrackTooShortError(f"{where}: focal track {self.focal_track_id} is not observed "
                                      f"at the last history step {self.history_steps - 1}")
         self.lanes.validate(where)
 
+
+    def _check_boxes(self, where: str) -> None:
+        """Box sizes: both or neither, ``[A, W]`` floats, finite and in [0, 100] m where valid."""
+        if (self.length_m is None) != (self.width_m is None):
+            given, missing = (("length_m", "width_m") if self.width_m is None
+                              else ("width_m", "length_m"))
+            raise SchemaError(f"{where}: {given} is given without {missing}, expected both box "
+                              "sizes or neither")
+        if self.length_m is None or self.width_m is None:
+            return
+        for name in ("length_m", "width_m"):
+            values = getattr(self, name)
+            if not isinstance(values, np.ndarray) or values.shape != self.valid.shape \
+                    or values.dtype.kind != "f":
+                shape = getattr(values, "shape", None)
+                dtype = getattr(values, "dtype", type(values).__name__)
+                raise SchemaError(f"{where}: {name} has shape {shape} dtype {dtype}, expected "
+                                  f"{list(self.valid.shape)} float (one size per track and step)")
+            with np.errstate(invalid="ignore"):
+                bad = ~((values >= 0) & (values <= MAX_BOX_SIZE_M)) & self.valid
+            if np.any(bad):
+                track, step = (int(v) for v in np.argwhere(bad)[0])
+                raise InvalidValueError(
+                    f"{where}: track {self.track_ids[track]} has {name} "
+                    f"{float(values[track, step]):.6g} at step {step}, expected finite metres in "
+                    f"[0, {MAX_BOX_SIZE_M:g}] (a box size; millimetres given?)")
 
     def _check_physical_bounds(self, where: str) -> None:
         """Positions, speeds and headings a real road user can have (see the bounds above)."""

@@ -31,6 +31,15 @@ Shard schema, version 1 (one Parquet row per scenario; readable by polars and du
         right_neighbor   int64 (null)   lane_id or null
         is_intersection  bool
 
+One optional column, written only in a shard that holds a scenario with box sizes (WOMD), so a
+shard of any other source has exactly the bytes it had before the column existed, and readers
+of this schema that check the columns above read it too::
+
+    boxes            list<struct>  (null for a scenario without boxes) one per track, in
+                                   ``tracks`` order:
+        length       list<float32> metres, the box's extent along the heading, W entries
+        width        list<float32> metres, across the heading, W entries
+
 Values of invalid steps are 0 and must be ignored. The schema version is stored in the Parquet
 key-value metadata under ``teachers.schema_version`` and in the shard set's manifest.
 """
@@ -74,6 +83,9 @@ _LANE_TYPE = pa.struct(
         ("is_intersection", pa.bool_()),
     ]
 )
+_BOX_TYPE = pa.struct([("length", pa.list_(pa.float32())), ("width", pa.list_(pa.float32()))])
+#: The optional box column (see the module docstring); not part of :data:`SCENARIO_SCHEMA`.
+BOXES_FIELD = pa.field("boxes", pa.list_(_BOX_TYPE))
 SCENARIO_SCHEMA = pa.schema(
     [
         ("scenario_id", pa.string()),
@@ -180,7 +192,27 @@ def scenarios_to_table(scenarios: list[Scenario]) -> pa.Table:
         tracks,
         lanes,
     ]
-    return pa.Table.from_arrays(columns, schema=SCENARIO_SCHEMA)
+    if not any(sc.has_boxes for sc in scenarios):
+        return pa.Table.from_arrays(columns, schema=SCENARIO_SCHEMA)
+    return pa.Table.from_arrays([*columns, _boxes_column(scenarios, n_tracks)],
+                                schema=SCENARIO_SCHEMA.append(BOXES_FIELD))
+
+
+def _boxes_column(scenarios: list[Scenario], n_tracks: np.ndarray) -> pa.ListArray:
+    """The ``boxes`` column: one list per scenario, null where a scenario has no boxes."""
+    boxed = [sc for sc in scenarios if sc.has_boxes]
+    step_len = np.concatenate([np.full(sc.num_agents, sc.num_steps, np.int64) for sc in boxed])
+
+    def sizes(name: str) -> pa.ListArray:
+        flat = _concat([np.asarray(getattr(sc, name), np.float32).reshape(-1) for sc in boxed],
+                       np.float32)
+        return _list_array(flat, step_len, pa.float32())
+
+    struct = pa.StructArray.from_arrays([sizes("length_m"), sizes("width_m")],
+                                        fields=list(_BOX_TYPE))
+    has = np.array([sc.has_boxes for sc in scenarios], np.bool_)
+    offsets = _offsets_of(np.where(has, n_tracks, 0))
+    return pa.ListArray.from_arrays(offsets, struct, mask=pa.array(~has))
 
 
 def check_schema(schema: pa.Schema, where: str) -> None:
@@ -209,6 +241,10 @@ def check_schema(schema: pa.Schema, where: str) -> None:
         if actual != expected.type:
             raise SchemaError(f"{where}: column {expected.name!r} has type {actual}, "
                               f"expected {expected.type}")
+    if BOXES_FIELD.name in schema.names and schema.field(BOXES_FIELD.name).type != \
+            BOXES_FIELD.type:
+        raise SchemaError(f"{where}: column {BOXES_FIELD.name!r} has type "
+                          f"{schema.field(BOXES_FIELD.name).type}, expected {BOXES_FIELD.type}")
 
 
 def _offsets(arr: pa.Array) -> np.ndarray:
@@ -265,6 +301,8 @@ def table_to_scenarios(table: pa.Table, where: str = "<table>") -> list[Scenario
     rows = {name: col[name].to_pylist() for name in (
         "scenario_id", "dataset", "source_file", "source_ids", "sample_rate_hz",
         "history_steps", "future_steps", "num_steps", "focal_track_id")}
+    boxes = _read_boxes(col.get(BOXES_FIELD.name), t_off, step_off, rows["scenario_id"],
+                        track_ids, where)
     out = []
     for r in range(table.num_rows):
         a0, a1 = int(t_off[r]), int(t_off[r + 1])
@@ -312,5 +350,61 @@ def table_to_scenarios(table: pa.Table, where: str = "<table>") -> list[Scenario
             valid=grab("valid", np.bool_),
             focal_index=ids.index(focal),
             lanes=lanes_map,
+            **_boxes_of_row(boxes, r, hi - lo, (a1 - a0, s)),
         ))
     return out
+
+
+#: Per row of a table: whether it has boxes, and where its first track's lengths and widths
+#: start in the flat arrays of every length and width (None for a table without the column).
+_Boxes = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None
+
+
+def _read_boxes(column: pa.ListArray | None, t_off: np.ndarray, step_off: np.ndarray,
+                scenario_ids: list[str], track_ids: list[str], where: str) -> _Boxes:
+    """The ``boxes`` column's arrays, checked to have W sizes for every track of a row.
+
+    Raises:
+        SchemaError: A row's boxes are not one per track, or a track's not one per step;
+            names the shard, scenario and track.
+    """
+    if column is None:
+        return None
+    has = ~np.asarray(column.is_null().to_numpy(zero_copy_only=False), np.bool_)
+    b_off = _offsets(column)
+    length, width = (_values(column).field(i) for i in range(2))
+    tracks_per_row = np.diff(t_off)
+    boxes_per_row = np.diff(b_off)
+    bad = has & (boxes_per_row != tracks_per_row)
+    if bad.any():
+        r = int(np.argmax(bad))
+        raise SchemaError(f"{where}: scenario {scenario_ids[r]} has {int(boxes_per_row[r])} "
+                          f"boxes for {int(tracks_per_row[r])} tracks, expected one per track")
+    boxed_tracks = np.flatnonzero(np.repeat(has, tracks_per_row))  # their indices in ``tracks``
+    steps = np.diff(step_off)[boxed_tracks]
+    for name, sizes in (("length", length), ("width", width)):
+        mismatch = (np.diff(_offsets(sizes)) != steps) | np.asarray(
+            sizes.is_null().to_numpy(zero_copy_only=False), np.bool_)
+        if mismatch.any():
+            i = int(np.argmax(mismatch))
+            track = int(boxed_tracks[i])
+            r = int(np.searchsorted(t_off, track, side="right")) - 1
+            raise SchemaError(f"{where}: scenario {scenario_ids[r]} track {track_ids[track]} "
+                              f"has {int(np.diff(_offsets(sizes))[i])} box {name}s (or null) "
+                              f"for {int(steps[i])} steps, expected one per step")
+    lengths = np.asarray(_values(length).to_numpy(zero_copy_only=False), np.float32)
+    widths = np.asarray(_values(width).to_numpy(zero_copy_only=False), np.float32)
+    return has, _offsets(length)[b_off], _offsets(width)[b_off], lengths, widths
+
+
+def _boxes_of_row(boxes: _Boxes, row: int, size: int, shape: tuple[int, int]
+                  ) -> dict[str, np.ndarray]:
+    """``length_m`` and ``width_m`` (``shape`` = ``[A, W]``, ``size`` = A W) of one row.
+
+    Empty where the row has none.
+    """
+    if boxes is None or not boxes[0][row]:
+        return {}
+    _, length_at, width_at, lengths, widths = boxes
+    return {"length_m": lengths[length_at[row]:length_at[row] + size].reshape(shape),
+            "width_m": widths[width_at[row]:width_at[row] + size].reshape(shape)}

@@ -27,7 +27,11 @@ Scenarios. Each entry of ``tracks_to_predict`` gives one scenario, id ``<scenari
 id>``, whose focal agent is that track (it must be valid at the current step) and whose agents
 are all tracks of the record, in record order, every state kept (invalid states are zeros).
 Object types map as TYPE_VEHICLE -> vehicle, TYPE_PEDESTRIAN -> pedestrian, TYPE_CYCLIST ->
-cyclist, TYPE_OTHER -> unknown; TYPE_UNSET (the proto calls it an error) is refused.
+cyclist, TYPE_OTHER -> unknown; TYPE_UNSET (the proto calls it an error) is refused. Every
+state's box ``length`` and ``width`` become the scenario's ``length_m`` / ``width_m`` (0 at
+invalid states, as every other value; the overlap rate of :mod:`teachers.metrics.womd` needs
+them); a valid state's must be finite metres in [0, 100]
+(:data:`~teachers.data.formats.scenario.MAX_BOX_SIZE_M`).
 
 Lanes are the ``lane`` map features (LaneCenter), lane id = feature id: polyline x/y in travel
 order, ``exit_lanes`` -> successors, ``entry_lanes`` -> predecessors (references to lanes not in
@@ -348,6 +352,8 @@ class WomdTracks:
         heading_rad: ``[A, W]`` float32.
         velocity_mps: ``[A, W, 2]`` float32.
         valid: ``[A, W]`` bool.
+        length_m: ``[A, W]`` float32 box lengths, metres (zeros where invalid).
+        width_m: ``[A, W]`` float32 box widths, metres (zeros where invalid).
     """
 
     track_ids: list[str]
@@ -356,6 +362,8 @@ class WomdTracks:
     heading_rad: np.ndarray
     velocity_mps: np.ndarray
     valid: np.ndarray
+    length_m: np.ndarray
+    width_m: np.ndarray
 
 
 def womd_tracks(record: WomdRecord, where: str) -> WomdTracks:
@@ -364,7 +372,8 @@ def womd_tracks(record: WomdRecord, where: str) -> WomdTracks:
     Raises:
         EmptyInputError: No tracks or no timestamps.
         DuplicateIdError: Two tracks share an id.
-        InvalidValueError: An unset or unknown object type, or a NaN/inf in a valid state.
+        InvalidValueError: An unset or unknown object type, or a NaN/inf in a valid state
+            (box sizes included).
         InputFormatError: A track's state count differs from the number of timestamps.
     """
     num_steps = len(record.timestamps_s)
@@ -389,8 +398,9 @@ def womd_tracks(record: WomdRecord, where: str) -> WomdTracks:
                                    f"expected one per timestamp ({num_steps})")
         object_types.append(WOMD_OBJECT_TYPES[object_type])
     values = np.stack([record.center_x_m, record.center_y_m, record.heading_rad,
-                       record.velocity_x_mps, record.velocity_y_mps],
-                      axis=-1).astype(np.float64).reshape(num_tracks, num_steps, 5)
+                       record.velocity_x_mps, record.velocity_y_mps, record.length_m,
+                       record.width_m],
+                      axis=-1).astype(np.float64).reshape(num_tracks, num_steps, 7)
     valid = record.valid.reshape(num_tracks, num_steps)
     values[~valid] = 0.0
     bad = ~np.isfinite(values).all(axis=-1)
@@ -400,7 +410,9 @@ def womd_tracks(record: WomdRecord, where: str) -> WomdTracks:
                                 f"at step {step}, expected finite values")
     return WomdTracks(track_ids=track_ids, object_types=object_types,
                       xy_m=values[..., :2].copy(), heading_rad=values[..., 2].astype(np.float32),
-                      velocity_mps=values[..., 3:5].astype(np.float32), valid=valid)
+                      velocity_mps=values[..., 3:5].astype(np.float32), valid=valid,
+                      length_m=values[..., 5].astype(np.float32),
+                      width_m=values[..., 6].astype(np.float32))
 
 
 def _check_timestamps(timestamps_s: np.ndarray, where: str) -> None:
@@ -428,7 +440,9 @@ def _pad_steps(tracks: WomdTracks, num_steps: int) -> WomdTracks:
         xy_m=np.pad(tracks.xy_m, ((0, 0), (0, pad), (0, 0))),
         heading_rad=np.pad(tracks.heading_rad, ((0, 0), (0, pad))),
         velocity_mps=np.pad(tracks.velocity_mps, ((0, 0), (0, pad), (0, 0))),
-        valid=np.pad(tracks.valid, ((0, 0), (0, pad))))
+        valid=np.pad(tracks.valid, ((0, 0), (0, pad))),
+        length_m=np.pad(tracks.length_m, ((0, 0), (0, pad))),
+        width_m=np.pad(tracks.width_m, ((0, 0), (0, pad))))
 
 
 def _signals_at(record: WomdRecord, step: int) -> dict[str, str]:
@@ -528,6 +542,8 @@ def womd_scenarios(record: WomdRecord, path: Path, record_index: int, config: Wo
             valid=tracks.valid,
             focal_index=index,
             lanes=graph.crop(tracks.xy_m[index, current], config.lane_radius_m),
+            length_m=tracks.length_m,
+            width_m=tracks.width_m,
         ))
     stats.records += 1
     stats.tracks += num_tracks
@@ -604,8 +620,13 @@ class WomdAdapter(SourceAdapter):
                 for p in self.input_files()}
 
     def config(self) -> dict[str, Any]:
-        """Settings that change the output (the root path does not)."""
-        return {"lane_radius_m": self.cfg.lane_radius_m, "future_steps": self.cfg.future_steps}
+        """Settings that change the output (the root path does not).
+
+        ``box_sizes`` marks sets that hold the states' box sizes, so a set imported before
+        they were kept is stale, not silently reused without them.
+        """
+        return {"lane_radius_m": self.cfg.lane_radius_m, "future_steps": self.cfg.future_steps,
+                "box_sizes": True}
 
     def scenarios(self) -> Iterator[Scenario]:
         """Yield the scenarios of every record of every file, in file and record order.
