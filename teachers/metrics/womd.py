@@ -630,17 +630,16 @@ def overlaps(pred_xy_m: np.ndarray, scores: np.ndarray, focal_index: np.ndarray,
     arrays = [np.asarray(a) for a in (pred_xy_m, scores, focal_index, agents_xy_m,
                                       agents_heading_rad, agents_length_m, agents_width_m,
                                       agents_valid)]
-    blocks = [_overlaps_block(*(a[lo:lo + block_size] for a in arrays), measurement_step, config)
+    blocks = [_overlaps_block([a[lo:lo + block_size] for a in arrays], measurement_step, config)
               for lo in range(0, len(arrays[1]), block_size)]
     return np.concatenate(blocks) if blocks else np.zeros(0, dtype=bool)
 
 
-def _overlaps_block(pred_xy_m: np.ndarray, scores: np.ndarray, focal_index: np.ndarray,
-                    agents_xy_m: np.ndarray, agents_heading_rad: np.ndarray,
-                    agents_length_m: np.ndarray, agents_width_m: np.ndarray,
-                    agents_valid: np.ndarray, measurement_step: int,
+def _overlaps_block(arrays: list[np.ndarray], measurement_step: int,
                     config: WomdMetricsConfig) -> np.ndarray:
-    """:func:`overlaps` of one block of objects, all at once."""
+    """:func:`overlaps` of one block of objects, all at once (its arrays, in its order)."""
+    (pred_xy_m, scores, focal_index, agents_xy_m, agents_heading_rad, agents_length_m,
+     agents_width_m, agents_valid) = arrays
     scores = np.asarray(scores, dtype=np.float64)[:, :config.max_predictions]
     total = scores.sum(axis=1, keepdims=True)
     normalized = np.where(total == 0, 1.0, scores / np.where(total == 0, 1.0, total))

@@ -124,6 +124,27 @@ def test_womd_columns_only_where_a_result_has_them() -> None:
     table3 = render_table(specs[0])
     assert "| soft mAP | mAP | MR (WOMD) |" in table3[4]
     assert any(line.startswith("| baseline ") and "| 0.250 |" in line for line in table3)
+    assert "overlap rate" not in table3[4]  # no result has it: the table as before
+
+
+def test_the_overlap_rate_column_only_where_a_result_has_it() -> None:
+    from teachers.ablate.render import WOMD_COLUMNS, WOMD_OVERLAP_COLUMN
+    from teachers.metrics.names import TABLE_COLUMNS, WOMD_MAP, WOMD_OVERLAP_RATE
+
+    cfg = _small()
+    _, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    run = index[("t3-baseline", 0)]
+    womd = {**_result(2.0, 1.0)}
+    womd["metrics"] = {**womd["metrics"], WOMD_MAP: 0.25, WOMD_OVERLAP_RATE: 0.125}
+    specs = table_specs(cfg, Outcome({run: womd}, index, {}, {}, {}))
+    for spec in specs:
+        every_window = spec.subset == "metrics"
+        assert spec.columns == TABLE_COLUMNS + (
+            WOMD_COLUMNS + WOMD_OVERLAP_COLUMN if every_window else ())
+    table3 = render_table(specs[0])
+    assert "| soft mAP | mAP | MR (WOMD) | overlap rate |" in table3[4]
+    assert any(line.startswith("| baseline ") and "| 0.250 |" in line and "| 0.125 |" in line
+               for line in table3)
 
 
 def test_split_metrics_add_the_womd_metrics_on_womd_only() -> None:

@@ -555,6 +555,10 @@ def test_a_tiny_model_trains_on_and_predicts_the_sample(sample_path: Path,
     for key in ("min_fde_6@3s", "min_ade_6@5s", "mr_6@8s", "num_scenarios@8s"):
         assert row[key] == pytest.approx(metrics[key]), key
     assert "min_fde_6@8s" in evaluation.output
+    # the official overlap rate too: the shards hold the records' box sizes
+    for label in ("3s", "5s", "8s"):
+        assert 0.0 <= row[f"womd_overlap_rate@{label}"] <= 1.0
+    assert "womd_overlap_rate@8s" in evaluation.output
 
 
 def test_what_a_window_observes_does_not_depend_on_its_future(small_proto: Any,

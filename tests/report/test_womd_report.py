@@ -68,3 +68,18 @@ def test_features_without_student(tmp_path: Path) -> None:
                                                        "config": {"future_steps": 80}}))
     got = features_without_student(womd, None, targets)
     assert (got.history_steps, got.future_steps) == (11, 80)
+
+
+def test_overlap_rate_columns_only_where_a_row_has_it() -> None:
+    rows = {name: dict(row) for name, row in ROWS.items()}
+    rows["m00"].update({"womd_overlap_rate": 0.10, "womd_overlap_rate@3s": 0.05})
+    rows["teachers-kmeans"].update({"womd_overlap_rate": 0.20, "womd_overlap_rate@3s": 0.02})
+    header, *body = _cells(womd_table(rows, NAMES, ROLES))
+    assert header == ["model", "soft mAP", "mAP", "MR (WOMD)", "overlap rate", "mAP @3s",
+                      "MR (WOMD) @3s", "overlap rate @3s", "mAP @8s"]
+    assert [row[4] for row in body] == ["0.100", "0.200"]
+    # lower overlap is better: m00's overall, the teachers' at 3 s
+    bold = re.findall(r'<td class="best">(.*?)</td>', womd_table(rows, NAMES, ROLES))
+    assert bold == ["0.300", "0.100", "0.500", "0.200",  # m00: mAP, overlap, mAP@3s, MR@3s
+                    "0.350", "0.300", "0.020",  # teachers: soft mAP, MR, overlap@3s,
+                    "0.200"]  # and mAP@8s
