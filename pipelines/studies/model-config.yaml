@@ -15,6 +15,9 @@
 # vel-h32, velfoc-h32, vel-h64 and vel-h32-deep. Width and depth are tried with velocity inputs
 # (the expected pick); if val picks displacement at 24 epochs, run them again with
 # motion=displacement before choosing a width or depth.
+# Added on 2026-12-24 while the first rows trained, before any result was read: the MLP
+# backbone (model.backbone=mlp) at hidden 64 and 128, velocity inputs, 24 epochs; they run
+# after the 12-epoch rows.
 # Rule (stated before any run): the default becomes the one val picks: the lowest mean val
 # brier-minFDE6 (the select metric) over the 3 seeds. Its best epochs (best.pt, the lowest val
 # brier-minFDE6 of each run; summarize_study prints them) must not lie in the last fifth of its
@@ -70,6 +73,25 @@ stages:
                   --out, "{workdir}/eval/val/{variant}-s{seed}"]
             inputs: ["{workdir}/runs/{variant}-s{seed}", "{data}/val-full"]
             outputs: ["{workdir}/eval/val/{variant}-s{seed}"]
+  # The MLP backbone (teachers/models/mlp.py: the focal history as one flat vector, beside
+  # pooled MLP codes of the neighbours and the lane points, under the same MISC heads), added
+  # on 2026-12-24 while the rows above were training and before any of their results was read.
+  # Velocity inputs, the longer schedule; hidden 64 and 128 (the example MLP's width).
+  - sweep: {seed: [0, 1, 2]}
+    stages:
+      - sweep:
+          - {variant: mlp-h64-e24, hidden: "64"}
+          - {variant: mlp-h128-e24, hidden: "128"}
+        stages:
+          - name: train-{variant}-s{seed}
+            run: [train, --config, "{base}", --set, "model.backbone=mlp", --set,
+                  "model.motion_input=velocity", --set, "model.hidden_dim={hidden}", --epochs,
+                  "{e_long}", --seed, "{seed}", --train, "{data}/train-full", --val,
+                  "{data}/val-full", --resume, --overwrite, --out,
+                  "{workdir}/runs/{variant}-s{seed}"]
+            inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
+            outputs: ["{workdir}/runs/{variant}-s{seed}"]
+          - *eval
   # the longer schedule: epochs {e_long} (the same stages, --epochs "{e_long}")
   - sweep: {seed: [0, 1, 2]}
     stages:
@@ -92,25 +114,6 @@ stages:
                   "model.vectornet_global_layers={glob}", --epochs, "{e_long}", --seed,
                   "{seed}", --train, "{data}/train-full", --val, "{data}/val-full", --resume,
                   --overwrite, --out, "{workdir}/runs/{variant}-s{seed}"]
-            inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
-            outputs: ["{workdir}/runs/{variant}-s{seed}"]
-          - *eval
-  # The MLP backbone (teachers/models/mlp.py: the focal history as one flat vector, beside
-  # pooled MLP codes of the neighbours and the lane points, under the same MISC heads), added
-  # on 2026-12-24 while the rows above were training and before any of their results was read.
-  # Velocity inputs, the longer schedule; hidden 64 and 128 (the example MLP's width).
-  - sweep: {seed: [0, 1, 2]}
-    stages:
-      - sweep:
-          - {variant: mlp-h64-e24, hidden: "64"}
-          - {variant: mlp-h128-e24, hidden: "128"}
-        stages:
-          - name: train-{variant}-s{seed}
-            run: [train, --config, "{base}", --set, "model.backbone=mlp", --set,
-                  "model.motion_input=velocity", --set, "model.hidden_dim={hidden}", --epochs,
-                  "{e_long}", --seed, "{seed}", --train, "{data}/train-full", --val,
-                  "{data}/val-full", --resume, --overwrite, --out,
-                  "{workdir}/runs/{variant}-s{seed}"]
             inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
             outputs: ["{workdir}/runs/{variant}-s{seed}"]
           - *eval
