@@ -238,6 +238,34 @@ def motion_features(disp_m: Tensor, position_scale_m: float, speed_scale_mps: fl
     return disp_m * per_m.view(-1, *([1] * (disp_m.dim() - 1)))
 
 
+def agent_step_motion(agent_xy_m: Tensor, agent_valid: Tensor, position_scale_m: float,
+                      speed_scale_mps: float, velocity_rate_hz: Tensor | None
+                      ) -> tuple[Tensor, Tensor, Tensor]:
+    """Per-step inputs of every agent history, relative to the focal agent's anchor.
+
+    Args:
+        agent_xy_m: ``[B, A, M, 2]`` histories, metres (index 0 = focal agent).
+        agent_valid: ``[B, A, M]`` validity.
+        position_scale_m: Unit of positions (and of displacement inputs).
+        speed_scale_mps: Unit of velocity inputs.
+        velocity_rate_hz: ``[B]`` sample rates to read velocities at; None reads
+            displacements (:func:`motion_features`).
+
+    Returns:
+        ``xy [B, A, M, 2]`` relative to the anchor over ``position_scale_m`` (0 where
+        invalid), ``motion [B, A, M, 2]`` since the previous step (:func:`motion_features`; 0
+        at the first step and where either step is invalid) and ``anchor [B, 2]``
+        (:func:`focal_anchor_xy`).
+    """
+    anchor = focal_anchor_xy(agent_xy_m, agent_valid)
+    rel = zero_invalid(agent_xy_m - anchor[:, None, None, :], agent_valid)
+    step = rel[:, :, 1:] - rel[:, :, :-1]
+    step_ok = agent_valid[:, :, 1:] & agent_valid[:, :, :-1]
+    disp = torch.cat([torch.zeros_like(step[:, :, :1]), zero_invalid(step, step_ok)], dim=2)
+    return (rel / position_scale_m,
+            motion_features(disp, position_scale_m, speed_scale_mps, velocity_rate_hz), anchor)
+
+
 def focal_anchor_xy(agent_xy_m: Tensor, agent_valid: Tensor) -> Tensor:
     """Focal agent's last valid position, the origin predictions are made relative to.
 

@@ -33,10 +33,9 @@ from teachers.models.layers import (
     MLP,
     Backbone,
     MapCache,
-    focal_anchor_xy,
+    agent_step_motion,
     lane_directions,
     masked_max,
-    motion_features,
     zero_invalid,
 )
 
@@ -102,15 +101,9 @@ class MLPBackbone(Backbone):
         """
         b, a, m, _ = agent_xy_m.shape
         rate = self.velocity_rate(sample_rate_hz, b)
-        anchor = focal_anchor_xy(agent_xy_m, agent_valid)
-        rel = zero_invalid(agent_xy_m - anchor[:, None, None, :], agent_valid)
-        step = rel[:, :, 1:] - rel[:, :, :-1]
-        step_ok = agent_valid[:, :, 1:] & agent_valid[:, :, :-1]
-        disp = torch.cat([torch.zeros_like(step[:, :, :1]), zero_invalid(step, step_ok)], dim=2)
-        steps = torch.cat([rel / self.position_scale_m,
-                           motion_features(disp, self.position_scale_m, self.speed_scale_mps,
-                                           rate),
-                           agent_valid.unsqueeze(-1).to(agent_xy_m.dtype)], dim=-1)
+        xy, motion, anchor = agent_step_motion(agent_xy_m, agent_valid, self.position_scale_m,
+                                               self.speed_scale_mps, rate)
+        steps = torch.cat([xy, motion, agent_valid.unsqueeze(-1).to(agent_xy_m.dtype)], dim=-1)
         return steps.reshape(b, a, m * _STEP_DIM), anchor
 
     def encode(self, agent_xy_m: Tensor, agent_valid: Tensor, agent_type: Tensor,

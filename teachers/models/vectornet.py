@@ -27,11 +27,10 @@ from teachers.models.layers import (
     AttentionBlock,
     Backbone,
     MapCache,
-    focal_anchor_xy,
+    agent_step_motion,
     lane_directions,
     masked_max,
     masked_mean,
-    motion_features,
     zero_invalid,
 )
 
@@ -146,18 +145,11 @@ class VectorNetBackbone(Backbone):
             where either step is invalid) and time in [0, 1]; and ``anchor [B, 2]``.
         """
         b, a, m, _ = agent_xy_m.shape
-        scale = self.position_scale_m
         rate = self.velocity_rate(sample_rate_hz, b)
-        anchor = focal_anchor_xy(agent_xy_m, agent_valid)
-        agent_rel = zero_invalid(agent_xy_m - anchor[:, None, None, :], agent_valid)
-        step_disp = agent_rel[:, :, 1:] - agent_rel[:, :, :-1]
-        step_ok = agent_valid[:, :, 1:] & agent_valid[:, :, :-1]
-        disp = torch.cat([torch.zeros_like(step_disp[:, :, :1]),
-                          zero_invalid(step_disp, step_ok)], dim=2)
+        xy, motion, anchor = agent_step_motion(agent_xy_m, agent_valid, self.position_scale_m,
+                                               self.speed_scale_mps, rate)
         time = torch.linspace(0.0, 1.0, m, device=agent_xy_m.device).expand(b, a, m)
-        nodes = torch.cat([agent_rel / scale,
-                           motion_features(disp, scale, self.speed_scale_mps, rate),
-                           time.unsqueeze(-1)], dim=-1)
+        nodes = torch.cat([xy, motion, time.unsqueeze(-1)], dim=-1)
         return nodes, anchor
 
     def encode(self, agent_xy_m: Tensor, agent_valid: Tensor, agent_type: Tensor,
