@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,6 +16,8 @@ from teachers.errors import ConfigError
 DEFAULT_TARGETS: dict[str, float] = {
     "misc_min_fde_6": 0.15, "misc_min_fde_1": 0.10, "inconsistency_s1": 0.30,
     "ensemble_min_fde_6": 0.05, "student_vs_best_member": 0.03, "brier_margin_max": 0.25}
+#: Splits an outside row may give forecasts of.
+OUTSIDE_SPLITS = ("train", "val", "test")
 #: Matching strategies and similarities of Table 4, in the paper's order.
 MATCHINGS = ("forward", "backward", "bidirectional", "hungarian")
 SIMILARITIES = ("ade", "fde")
@@ -126,6 +129,17 @@ class AblationConfig:
         notes: Lines printed verbatim in the report's "Choices made before this run" section:
             what was tried on val before the study (with its numbers and command), so the
             report says why the config is what it is.
+        outside_rows: Forecasts made by another model, shown as rows beside the study's own:
+            row label -> split (``train``, ``val``, ``test``) -> prediction shard sets (the
+            ``teachers predictions`` format, one member directory each), one per seed, in the
+            same seed order in every split. Each set must hold exactly the split's scenario
+            ids. Evaluated like the runs (:func:`~teachers.ablate.jobs.split_metrics`); the
+            report-split entry puts the row into Table 3, ``val`` into the diagnosis, ``train``
+            into the fit check. Empty: none (the study renders as without the field).
+        fit_check_scenarios: Train windows of the fit check (0: no fit check): each
+            diagnosis row's models (their ``best.pt``, nothing retrained), the trivial
+            baselines and the outside rows with a ``train`` entry are evaluated on this many
+            evenly spaced train windows and on val, to show under- or over-fitting.
     """
 
     name: str = "ablation"
@@ -149,6 +163,8 @@ class AblationConfig:
     cluster_restarts: int = 10
     targets: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_TARGETS))
     notes: tuple[str, ...] = ()
+    outside_rows: dict[str, dict[str, tuple[str, ...]]] = field(default_factory=dict)
+    fit_check_scenarios: int = 0
 
     def __post_init__(self) -> None:
         if not self.data.commonroad and not (self.data.train and self.data.val):
@@ -174,6 +190,11 @@ class AblationConfig:
             raise ConfigError("max_shift must be >= 1")
         if self.member_draws < 1:
             raise ConfigError("member_draws must be >= 1")
+        if self.fit_check_scenarios < 0:
+            raise ConfigError(f"fit_check_scenarios={self.fit_check_scenarios}: expected >= 0 "
+                              "(0: no fit check)")
+        object.__setattr__(self, "outside_rows", _outside_rows(self.outside_rows,
+                                                               self.data.has_test))
 
     @property
     def report_split(self) -> str:
@@ -198,6 +219,57 @@ class AblationConfig:
     def ttc_j(self) -> int:
         """J of every TTC row (the largest of ``teacher_numbers``)."""
         return max(self.teacher_numbers)
+
+
+def _outside_rows(rows: Any, has_test: bool) -> dict[str, dict[str, tuple[str, ...]]]:
+    """``outside_rows`` checked (labels, splits, one set per seed everywhere) as tuples.
+
+    Raises:
+        ConfigError: Not a mapping of label -> split -> list of paths, an unknown split (or
+            ``test`` without a test split), an empty list, or lists of different lengths.
+    """
+    if not isinstance(rows, Mapping):
+        raise ConfigError(f"outside_rows: expected a mapping of row label -> split -> list of "
+                          f"prediction shard sets, got {rows!r}")
+    allowed = OUTSIDE_SPLITS if has_test else OUTSIDE_SPLITS[:2]
+    out: dict[str, dict[str, tuple[str, ...]]] = {}
+    for label, splits in rows.items():
+        where = f"outside_rows.{label}"
+        if not isinstance(label, str) or not label or not isinstance(splits, Mapping) or \
+                not splits:
+            raise ConfigError(f"{where}: expected a row label with a mapping of split -> list "
+                              f"of prediction shard sets, got {splits!r}")
+        bad = sorted(str(s) for s in splits if s not in allowed)
+        if bad:
+            raise ConfigError(f"{where}: unknown split(s) {bad}; expected some of "
+                              f"{list(allowed)}")
+        sets = {}
+        for split, paths in splits.items():
+            if not isinstance(paths, list | tuple) or not paths or \
+                    not all(isinstance(p, str) and p for p in paths):
+                raise ConfigError(f"{where}.{split}: expected a non-empty list of prediction "
+                                  f"shard set paths (one per seed), got {paths!r}")
+            sets[split] = tuple(paths)
+        if "val" not in sets:
+            raise ConfigError(f"{where}: no val entry; every outside row needs its val "
+                              "forecasts (the diagnosis and the fit check are on val)")
+        counts = {split: len(paths) for split, paths in sets.items()}
+        if len(set(counts.values())) != 1:
+            raise ConfigError(f"{where}: {counts} prediction sets per split; expected one per "
+                              "seed, the same seeds in every split")
+        out[label] = sets
+    slugs: dict[str, str] = {}
+    for label in out:
+        other = slugs.setdefault(outside_slug(label), label)
+        if other != label:
+            raise ConfigError(f"outside_rows: labels {other!r} and {label!r} share the directory "
+                              f"name {outside_slug(label)!r}; rename one")
+    return out
+
+
+def outside_slug(label: str) -> str:
+    """The directory (and stage) name of an outside row: its label's letters and digits."""
+    return re.sub(r"[^a-z0-9]+", "-", label.lower()).strip("-")[:48] or "row"
 
 
 def load_ablation_config(path: Path, workdir: Path | None = None,

@@ -1,10 +1,14 @@
 """The study's own jobs, each behind a ``teachers ablate`` internal subcommand.
 
 What no generic command does: train-and-evaluate one run, evaluate a member or a
-teacher-target set on every split, cut an evenly spaced subset of a shard set.
+teacher-target set on every split, cut an evenly spaced subset of a shard set, evaluate
+another model's forecasts (an outside row) and a finished run on train windows (the fit
+check).
 
 Each job writes its result JSON where :mod:`teachers.ablate.results` reads it: ``result.json``
-in a run or member directory, ``<targets>.result.json`` beside a teacher-target set.
+in a run or member directory, ``<targets>.result.json`` beside a teacher-target set,
+``outside/<row>/s<i>/result.json`` and ``fit-check/runs/<run>.json`` under the work directory
+(:mod:`teachers.ablate.plan` names them).
 """
 
 from __future__ import annotations
@@ -21,19 +25,23 @@ import numpy as np
 
 from teachers.config import build_dataclass
 from teachers.data.formats.paths import refuse_overlap
-from teachers.data.formats.shards import atomic_write_json, config_hash
-from teachers.errors import ConfigError
+from teachers.data.formats.shards import atomic_write_json, config_hash, set_digest
+from teachers.errors import ConfigError, PredictionShardError
 from teachers.metrics.names import BRIER_MARGIN_6, BRIER_MIN_FDE_6, MIN_FDE_1, MIN_FDE_6
 
 RESULT_NAME = "result.json"
 
 
 def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any,
-                  scenarios: Sequence[Any] | None = None) -> dict[str, Any]:
+                  scenarios: Sequence[Any] | None = None,
+                  mode_valid: np.ndarray | None = None) -> dict[str, Any]:
     """Metrics of predictions on one split, overall and on its intersection windows.
 
     Adds ``brier_margin_6`` (brier-minFDE6 - minFDE6 = mean ``(1 - p_best)^2``: 0.69 for
-    uniform scores over 6 modes) and, where every window has its final step, ``windows``:
+    uniform scores over 6 modes), ``mode_spread`` where a window has two modes (the mean over
+    windows of the pairwise end-point distance of the ``mode_valid`` modes and its lateral
+    part, :func:`teachers.metrics.modes.mode_spread_summary`) and, where every window has its
+    final step, ``windows``:
     each window's minFDE1 / minFDE6 / brier-minFDE6 in window order (paired tests). Intersection
     windows: the focal agent's last observed position or ground-truth future within
     :data:`~teachers.metrics.subsets.DEFAULT_INTERSECTION_RADIUS_M` of a junction lane.
@@ -74,6 +82,11 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any,
                              per_window_errors(pred, gt, probs, valid).items()}
     if inter.any():
         result["intersection"] = metrics(inter)
+    from teachers.metrics.modes import mode_spread_summary
+
+    spread = mode_spread_summary(pred, mode_valid)
+    if spread:
+        result["mode_spread"] = spread
     return result
 
 
@@ -256,7 +269,7 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
     store = build_feature_store(scenarios, build_dataclass(FeatureConfig, features),
                                 total=len(scenarios))
     xy, conf = targets_as_predictions(path, store, num_targets_of(path))
-    result = {**split_metrics(xy, conf, store, scenarios), "manifest_hash": stamp,
+    result = {**split_metrics(xy, conf, store, scenarios, conf > 0), "manifest_hash": stamp,
               "eval_s": time.perf_counter() - started}
     atomic_write_json(result_path, result)
     return result
@@ -310,6 +323,168 @@ def baseline_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
         result["eval_s"] = time.perf_counter() - started
         atomic_write_json(paths[name], result)
     return results
+
+
+def split_scenario_ids(shards: Path) -> list[str]:
+    """The scenario ids of a scenario shard set, in order (its ``scenario_id`` column only)."""
+    from teachers.data.formats.shards import read_shard_table, shard_paths
+
+    return [str(sid) for shard in shard_paths(shards)
+            for sid in read_shard_table(shard, ["scenario_id"]).column("scenario_id").to_pylist()]
+
+
+def read_prediction_set(pred_dir: Path, store: Any, split: str, split_ids: Sequence[str],
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """One member's prediction shard set as ``store``'s forecasts, in ``store``'s frames.
+
+    Args:
+        pred_dir: The prediction shard set (``teachers predictions`` format, one member).
+        store: Feature store of the windows evaluated (``split_ids`` or a subset of them).
+        split: The split's name, for the messages.
+        split_ids: Every scenario id of the split; the set must predict exactly these.
+
+    Returns:
+        ``[S, K, T, 2]`` float64 trajectories in the store's focal frames (metres) and
+        ``[S, K]`` float64 mode probabilities, in the store's window order.
+
+    Raises:
+        PredictionShardError: No shard, a scenario of the split missing or one not in it,
+            a scenario predicted twice, or (from the reader) bad rows.
+        SchemaVersionError: Shards of another horizon than the store's.
+    """
+    from teachers.data.formats.predictions_arrow import read_prediction_shard
+    from teachers.data.formats.shards import shard_paths
+    from teachers.data.view.features import to_frame, to_source
+
+    shards = shard_paths(pred_dir) if pred_dir.is_dir() else []
+    if not shards:
+        raise PredictionShardError(f"{pred_dir}: no prediction shards (a shard set of the "
+                                   f"{split} split's forecasts, DIR/shard-*.parquet)")
+    steps = store.arrays["future_xy_m"].shape[1]
+    found: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, float]] = {}
+    for shard in shards:
+        pred = read_prediction_shard(shard, steps)
+        for row, sid in enumerate(pred.scenario_ids):
+            if sid in found:
+                raise PredictionShardError(f"{shard}: scenario {sid} predicted twice in "
+                                           f"{pred_dir}")
+            found[sid] = (pred.pred_xy_m[row], pred.probs[row], pred.origin_xy_m[row],
+                          float(pred.rotation_rad[row]))
+    wanted = set(split_ids)
+    missing = [sid for sid in split_ids if sid not in found]
+    extra = sorted(set(found) - wanted)
+    if missing or extra:
+        parts = ([f"{len(missing)} of its scenarios missing, e.g. {missing[0]}"] if missing
+                 else []) + ([f"{len(extra)} not in it, e.g. {extra[0]}"] if extra else [])
+        raise PredictionShardError(f"{pred_dir}: predicts {len(found)} scenarios, the {split} "
+                                   f"split has {len(wanted)}: " + "; ".join(parts)
+                                   + f"; expected exactly the {split} split's scenario ids")
+    ids = list(store.scenario_ids)
+    first = found[ids[0]] if ids else None
+    xy = np.empty((len(ids), *(first[0].shape if first else (0, steps, 2))), np.float64)
+    probs = np.empty((len(ids), first[1].shape[0] if first else 0), np.float64)
+    for i, sid in enumerate(ids):
+        traj, p, origin, rotation = found[sid]
+        # The model that made them may use another frame (another history): via the source.
+        source = to_source(traj.astype(np.float64), origin, rotation)
+        xy[i] = to_frame(source, store.arrays["origin_xy_m"][i],
+                         float(store.arrays["rotation_rad"][i]))
+        probs[i] = p
+    return xy, probs
+
+
+def outside_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
+                     predictions: Mapping[str, str], features: dict[str, Any],
+                     ids_from: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """Another model's forecasts (one prediction set per split) evaluated like a run.
+
+    Writes ``OUT/result.json`` (a run's layout: ``{"splits": {name: split_metrics(...)}}``
+    plus the prediction sets read), kept where it exists for the same splits, prediction sets
+    (by their manifests) and features.
+
+    Args:
+        out_dir: The result's directory.
+        splits: ``(name, scenario shard set, limit or 0)`` evaluated, val first.
+        predictions: Split name -> the prediction shard set of its forecasts.
+        features: FeatureConfig values (the study's base features: frames, horizon).
+        ids_from: Split name -> the shard set whose scenario ids the prediction set must hold
+            exactly, where that is not the evaluated set (the fit check's train windows are
+            a subset of the train split; default: the evaluated set).
+
+    Raises:
+        PredictionShardError: A set does not hold exactly its split's scenario ids (named),
+            or a split has no prediction set.
+    """
+    from teachers.data.formats.shards import load_scenarios
+    from teachers.data.view.dataset import build_feature_store
+    from teachers.data.view.features import FeatureConfig
+
+    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    ids_from = dict(ids_from or {})
+    lacking = [name for name, _, _ in splits if name not in predictions]
+    if lacking:
+        raise PredictionShardError(f"{out_dir}: no prediction set for split(s) {lacking}")
+    stamp = config_hash({
+        "splits": [[name, path, limit, set_digest(path)] for name, path, limit in splits],
+        "predictions": {name: [path, set_digest(path)] for name, path in predictions.items()},
+        "ids_from": {name: [path, set_digest(path)] for name, path in ids_from.items()},
+        "features": features, "version": 1})
+    path = Path(out_dir) / RESULT_NAME
+    if path.exists():
+        old = json.loads(path.read_text())
+        if old.get("stamp") == stamp:
+            return dict(old)
+    cfg = build_dataclass(FeatureConfig, features)
+    started = time.perf_counter()
+    result: dict[str, Any] = {"splits": {}, "predictions": dict(predictions), "stamp": stamp}
+    for name, shards, limit in splits:
+        scenarios = load_scenarios(Path(shards), limit)
+        store = build_feature_store(scenarios, cfg, total=len(scenarios))
+        ids = split_scenario_ids(Path(ids_from.get(name, shards)))
+        xy, probs = read_prediction_set(Path(predictions[name]), store, name, ids)
+        result["splits"][name] = split_metrics(xy, probs, store, scenarios)
+    result["eval_s"] = time.perf_counter() - started
+    atomic_write_json(path, result)
+    return result
+
+
+def fit_check_job(run_dir: str, out_path: str, splits: Sequence[tuple[str, str, int]],
+                  ) -> dict[str, Any]:
+    """A finished run's ``best.pt`` on the fit check's train windows and val (nothing trained).
+
+    Writes ``out_path`` (``{"splits": {name: split_metrics(...)}, "config_hash": the run's,
+    ...}``), kept where it exists for the same checkpoint and shard sets.
+
+    Raises:
+        MissingInputError: The run has no ``best.pt`` or ``result.json`` (not finished).
+    """
+    import torch
+
+    from teachers.data.formats.shards import file_sha256
+    from teachers.errors import MissingInputError
+
+    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    torch.set_num_threads(1)
+    run = Path(run_dir)
+    checkpoint, result_path = run / "best.pt", run / RESULT_NAME
+    if not checkpoint.is_file() or not result_path.is_file():
+        raise MissingInputError(f"{run}: no best.pt or result.json (the run has not finished; "
+                                "run the study first)")
+    sha = file_sha256(checkpoint)
+    stamp = config_hash({"checkpoint": sha, "version": 1,
+                         "splits": [[n, p, k, set_digest(p)] for n, p, k in splits]})
+    out = Path(out_path)
+    if out.exists():
+        old = json.loads(out.read_text())
+        if old.get("stamp") == stamp:
+            return dict(old)
+    started = time.perf_counter()
+    result = _evaluate_model(checkpoint, splits, 0, 0)
+    result.update({"stamp": stamp, "checkpoint_sha256": sha, "run": run.name,
+                   "config_hash": json.loads(result_path.read_text()).get("config_hash"),
+                   "eval_s": time.perf_counter() - started})
+    atomic_write_json(out, result)
+    return result
 
 
 def subset_shards(source: Path, out: Path, count: int) -> Path:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from teachers.ablate.config import AblationConfig
+from teachers.ablate.config import AblationConfig, outside_slug
 from teachers.config import set_dotted
 from teachers.data.formats.shards import config_hash
 
@@ -152,6 +152,45 @@ def data_paths(cfg: AblationConfig, workdir: Path) -> dict[str, Path]:
     return {split: (full[split] if not limits[split] else
                     workdir / "data" / f"{split}-{limits[split]}").resolve()
             for split in names}
+
+
+#: Rows of the val diagnosis, after the trivial baselines and the outside rows: (label,
+#: Table 3 recipe).
+DIAGNOSIS_RECIPES = (("baseline", "t3-baseline"), ("+ refinement", "t3-goal-ref"),
+                     ("+ temporal", "t3-temporal"), ("TTC alone", "t3-ttc"),
+                     ("full MISC", "t3-misc"))
+
+
+def outside_dir(workdir: Path, label: str, index: int) -> Path:
+    """Where the result of an outside row's ``index``-th prediction set (seed) goes."""
+    return workdir / "outside" / outside_slug(label) / f"s{index}"
+
+
+def fit_check_dir(workdir: Path) -> Path:
+    """The fit check's folder: its train windows, the baselines' and every run's results."""
+    return workdir / "fit-check"
+
+
+def fit_check_train(cfg: AblationConfig, workdir: Path) -> Path:
+    """The fit check's train windows: ``fit_check_scenarios`` evenly spaced train windows."""
+    return fit_check_dir(workdir) / f"train-{cfg.fit_check_scenarios}"
+
+
+def fit_check_path(workdir: Path, run_id: str) -> Path:
+    """A run's fit-check result (its ``best.pt`` on the fit check's train windows and val)."""
+    return fit_check_dir(workdir) / "runs" / f"{run_id}.json"
+
+
+def diagnosis_run_ids(cfg: AblationConfig, index: dict[tuple[str, int], str]) -> list[str]:
+    """The runs of the diagnosis rows (:data:`DIAGNOSIS_RECIPES` over their seeds), once each."""
+    recipe_of = recipes(cfg)
+    out: list[str] = []
+    for _, key in DIAGNOSIS_RECIPES:
+        for seed in recipe_seeds(cfg, recipe_of[key]):
+            run_id = index.get((key, seed))
+            if run_id is not None and run_id not in out:
+                out.append(run_id)
+    return out
 
 
 def targets_dir(workdir: Path, split: str, members: int, num_targets: int,

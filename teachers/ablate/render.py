@@ -20,7 +20,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from teachers.ablate.config import AblationConfig
-from teachers.ablate.plan import data_paths, plan_runs, tables
+from teachers.ablate.jobs import BASELINE_DIRS
+from teachers.ablate.plan import (
+    DIAGNOSIS_RECIPES,
+    data_paths,
+    fit_check_train,
+    plan_runs,
+    tables,
+)
 from teachers.ablate.results import (
     MEMBER_SELECT_METRIC,
     STEPS,
@@ -31,6 +38,7 @@ from teachers.ablate.results import (
     current_step_spans,
     elapsed_s,
     inconsistency_curve,
+    on_split,
     results_of,
     row_results,
     row_seeds,
@@ -62,6 +70,8 @@ from teachers.metrics.names import (
     BRIER_MIN_FDE_6,
     MIN_FDE_1,
     MIN_FDE_6,
+    MODE_SPREAD,
+    MODE_SPREAD_LATERAL,
     TABLE_COLUMNS,
     WOMD_MAP,
     WOMD_MISS_RATE,
@@ -102,11 +112,14 @@ class TableRow:
         cells: The leading cells (row label, flags).
         results: The finished results (seeds, draws, members) behind the row.
         planned: How many were planned (None: no count column).
+        timed: Whether the wall-time column shows its results' time (False: "—", for
+            forecasts made elsewhere, whose training time is not known here).
     """
 
     cells: tuple[str, ...]
     results: tuple[dict[str, Any], ...]
     planned: int | None = None
+    timed: bool = True
 
 
 @dataclass(frozen=True)
@@ -157,7 +170,8 @@ P_RULE = ("p beside every Δ: Welch's two-sided t-test over seeds where both row
 def write_outputs(cfg: AblationConfig, workdir: Path, report: Path | None = None,
                   figure: Path | None = None) -> str:
     """Write the report and the Fig. 4 plot from what finished under ``workdir``."""
-    outcome = with_split_makeups(collect(cfg, workdir), data_paths(cfg, workdir))
+    fit_train = fit_check_train(cfg, workdir) if cfg.fit_check_scenarios else None
+    outcome = with_split_makeups(collect(cfg, workdir), data_paths(cfg, workdir), fit_train)
     report = report or Path(cfg.report)
     figure = figure or Path(cfg.figure)
     plotted = plot_inconsistency(outcome, cfg, figure)
@@ -214,7 +228,9 @@ def render_table(table: MetricTable) -> list[str]:
                       change_with_p(*compare_runs(row.results, (base,), key, table.subset)[:2])
                       for _, key, base in table.versus]
             cells += count
-            if table.wall:
+            if table.wall and not row.timed:
+                cells.append("—")
+            elif table.wall:
                 wall = np.mean([r.get("train_s", 0.0) + r.get("eval_s", 0.0)
                                 for r in row.results])
                 cells.append(f"{wall:.0f}")
@@ -228,6 +244,32 @@ def _baseline_rows(outcome: Outcome, width: int) -> tuple[TableRow, ...]:
     """The trivial forecasters as the first rows of a table (``width`` leading cells)."""
     return tuple(TableRow((name, *[""] * (width - 1)), (result,))
                  for name, result in outcome.baselines.items())
+
+
+#: What marks an outside row (another model's forecasts, read from prediction shard sets).
+OUTSIDE_MARK = "(outside: predictions)"
+
+
+def outside_label(label: str) -> str:
+    """An outside row's label as the tables show it."""
+    return f"{label} {OUTSIDE_MARK}"
+
+
+def outside_rows(cfg: AblationConfig, outcome: Outcome, width: int) -> tuple[TableRow, ...]:
+    """The outside rows of a table on the report split (``width`` leading cells).
+
+    One result per seed, on the report split (rows without it are left out); no wall time:
+    the model was trained elsewhere.
+    """
+    rows = []
+    for label, sets in cfg.outside_rows.items():
+        if cfg.report_split not in sets:
+            continue
+        results = [on_split(r, cfg.report_split) for r in outcome.outside.get(label, [])]
+        rows.append(TableRow((outside_label(label), *[""] * (width - 1)),
+                             tuple(r for r in results if r is not None),
+                             len(sets[cfg.report_split]), timed=False))
+    return tuple(rows)
 
 
 #: The trivial baseline each learned row is compared with, per metric: (row, metric, label).
@@ -308,6 +350,9 @@ def _run_table(cfg: AblationConfig, outcome: Outcome, heading: str, rows: str,
     first = "matching" if list(flags) == ["similarity"] else "row"
     learned = tuple(TableRow((row.label, *row.flags), tuple(row_results(cfg, outcome, row.recipe)),
                              len(row_seeds(cfg, row.recipe))) for row in tables(cfg)[rows])
+    if rows == "table3" and subset == ALL_WINDOWS:
+        # the main table: other models' forecasts beside the learned rows
+        learned = outside_rows(cfg, outcome, 1 + len(flags)) + learned
     return MetricTable(
         heading, (first, *flags), _baseline_rows(outcome, 1 + len(flags)) + learned,
         tuple(row_results(cfg, outcome, reference)), notes=notes, subset=subset,
@@ -582,6 +627,14 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
            f"{outcome.baselines['constant-velocity fan'].get('fan', '?')}, spread and mode "
            f"probabilities chosen on val)."] if "constant-velocity fan" in outcome.baselines
           else []),
+        *([f"- Rows marked {OUTSIDE_MARK}: forecasts made by another model, read from its "
+           "prediction shard sets (every scenario id of the split, checked) and evaluated "
+           "here like the runs (the same metrics, per-window errors and tests); their "
+           "training is not this study's, so they have no wall time: "
+           + "; ".join(f"{label}: {len(sets['val'])} sets (seeds) of "
+                       + "/".join(s for s in ("train", "val", "test") if s in sets)
+                       for label, sets in cfg.outside_rows.items()) + "."]
+          if cfg.outside_rows else []),
         f"- **Protocol: every table is on the {split} split.** "
         + ("The test recording groups are never used for a choice: the best epoch of "
            "every run is picked by the trainer's `select_metric` on val, the best member "
@@ -682,12 +735,6 @@ def _void_section(workdir: Path) -> list[str]:
 
 #: Focal-speed bins of the diagnosis, m/s: (label, low, high).
 SPEED_BINS = (("< 2 m/s", 0.0, 2.0), ("2-8 m/s", 2.0, 8.0), ("≥ 8 m/s", 8.0, math.inf))
-#: Rows of the diagnosis: the trivial baselines, then these Table 3 recipes.
-DIAGNOSIS_RECIPES = (("baseline", "t3-baseline"), ("+ refinement", "t3-goal-ref"),
-                     ("+ temporal", "t3-temporal"), ("TTC alone", "t3-ttc"),
-                     ("full MISC", "t3-misc"))
-
-
 def window_groups(cov: Any) -> list[tuple[str, np.ndarray]]:
     """The diagnosis columns: (label, ``[S]`` bool mask) by speed bin and manoeuvre."""
     speed = np.asarray(cov.speed_mps)
@@ -708,19 +755,138 @@ def _group_means(results: Sequence[Mapping[str, Any]], metric: str, mask: np.nda
     return out
 
 
+@dataclass(frozen=True)
+class DiagnosisRow:
+    """One row of the diagnosis: its label, its val results and its fit checks.
+
+    Attributes:
+        label: The row label.
+        results: Results with ``splits.val`` (per-window errors, mode spread), one per seed.
+        fits: Fit-check results (``splits.train`` and ``splits.val``), one per seed.
+    """
+
+    label: str
+    results: tuple[Mapping[str, Any], ...]
+    fits: tuple[Mapping[str, Any], ...]
+
+
+def diagnosis_rows(cfg: AblationConfig, outcome: Outcome) -> list[DiagnosisRow]:
+    """The diagnosis rows: the trivial baselines, the outside rows, the Table 3 recipes."""
+    rows = []
+    for name in BASELINE_DIRS:
+        # the fit check's own val evaluation stands in where the study's is not there
+        fits = tuple([outcome.fit_checks[name]] if name in outcome.fit_checks else [])
+        results = (outcome.baselines[name],) if name in outcome.baselines else fits
+        if results:
+            rows.append(DiagnosisRow(name, results, fits))
+    rows += [DiagnosisRow(outside_label(label), tuple(results),
+                          tuple(r for r in results if "train" in r["splits"]))
+             for label, results in outcome.outside.items()]
+    for label, recipe in DIAGNOSIS_RECIPES:
+        ids = [run_id for seed in row_seeds(cfg, recipe)
+               if (run_id := outcome.index.get((recipe, seed))) in outcome.runs]
+        rows.append(DiagnosisRow(label, tuple(outcome.runs[i] for i in ids),
+                                 tuple(outcome.fit_checks[i] for i in ids
+                                       if i in outcome.fit_checks)))
+    return rows
+
+
+def _split_metric(result: Mapping[str, Any], split: str, metric: str) -> float:
+    """``metric`` of ``split`` in a result with ``splits`` (NaN where it has none)."""
+    return float(result.get("splits", {}).get(split, {}).get("metrics", {}).get(metric,
+                                                                               math.nan))
+
+
+def _cell(values: Sequence[float]) -> str:
+    """Mean ± std of the finite values (one value: the value; none: —)."""
+    return _fmt(*mean_std([v for v in values if math.isfinite(v)]))
+
+
+def fit_check_table(cfg: AblationConfig, outcome: Outcome, rows: Sequence[DiagnosisRow]
+                    ) -> list[str]:
+    """Train against val error per row: under- or over-fitting ([] without a fit check).
+
+    Per seed, the model's minFDE6 and minFDE1 on the fit check's train windows and on val and
+    their gap (val - train); mean ± std over seeds.
+    """
+    fitted = [row for row in rows if row.fits]
+    if cfg.fit_check_scenarios <= 0 or not fitted:
+        return []
+    counts = outcome.state.get("counts", {})
+    makeup = outcome.fit_train_makeup
+    val_makeup = outcome.makeups.get("val")
+    windows = makeup.windows if makeup is not None else cfg.fit_check_scenarios
+    lines = ["### Fit check: train against val", "",
+             f"Each row's models (the same best.pt as above; nothing retrained) on {windows} "
+             f"evenly spaced windows of the train split (of {counts.get('train', '?')}) and on "
+             f"all {counts.get('val', '?')} val windows; gap = val − train per seed, then mean "
+             "± std over seeds (positive: worse on val). Constant velocity fits nothing, so its "
+             "gap is what the two splits' windows alone make; a learned row's gap beyond it is "
+             "over-fitting, a learned row's train error near constant velocity's is "
+             "under-fitting."
+             + (" Make-up: " + format_makeup(makeup, "fit-check train") + "; "
+                + format_makeup(val_makeup, "val") + "." if makeup is not None
+                and val_makeup is not None else ""), ""]
+    head = ["row", "train minFDE6", "val minFDE6", "gap minFDE6 (val − train)",
+            "train minFDE1", "val minFDE1", "gap minFDE1 (val − train)", "seeds"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in fitted:
+        cells = []
+        for metric in (MIN_FDE_6, MIN_FDE_1):
+            train = [_split_metric(r, "train", metric) for r in row.fits]
+            val = [_split_metric(r, "val", metric) for r in row.fits]
+            cells += [_cell(train), _cell(val),
+                      _cell([v - t for t, v in zip(train, val, strict=True)])]
+        lines.append("| " + " | ".join([row.label, *cells, str(len(row.fits))]) + " |")
+    return [*lines, ""]
+
+
+def _val_spread(row: DiagnosisRow, key: str) -> list[float]:
+    """Per seed, a row's val mode spread: its results', else its fit checks'.
+
+    A run evaluated before the spread was recorded has none in its result; its fit check has.
+    """
+    for results in (row.results, row.fits):
+        found = [float(spread[key]) for r in results
+                 if key in (spread := r.get("splits", {}).get("val", {}).get("mode_spread")
+                            or {})]
+        if found:
+            return found
+    return []
+
+
+def mode_spread_table(rows: Sequence[DiagnosisRow]) -> list[str]:
+    """Mode spread on val per row ([] where no row has one)."""
+    spreads = [(row, _val_spread(row, MODE_SPREAD), _val_spread(row, MODE_SPREAD_LATERAL))
+               for row in rows]
+    spreads = [(row, a, b) for row, a, b in spreads if a]
+    if not spreads:
+        return []
+    lines = ["### Mode spread on val", "",
+             "How far apart each forecast's modes end: per val window the mean over pairs of "
+             "modes of the distance between their end points, and its lateral part (across "
+             "the focal heading at the last observed step), averaged over the windows; mean ± "
+             "std over seeds (`teachers.metrics.modes`). Six modes that end on one point score "
+             "minFDE6 like one mode.", "",
+             "| row | mode spread (m) | lateral (m) | seeds |", "|---|---|---|---|"]
+    for row, spread, lateral in spreads:
+        lines.append(f"| {row.label} | {_cell(spread)} | {_cell(lateral)} | {len(spread)} |")
+    return [*lines, ""]
+
+
 def diagnosis_section(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     """Where the forecasters lose, on val: minFDE1 and minFDE6 by focal speed and manoeuvre.
 
     Per row and group, the mean over the group's val windows of each run's per-window error,
-    then mean ± std over the row's seeds; the trivial baselines first. Val only, so nothing
-    chosen here reads test.
+    then mean ± std over the row's seeds; the trivial baselines first, then the outside rows.
+    Val only, so nothing chosen here reads test. Then the fit check (train against val, with
+    ``fit_check_scenarios``) and the mode spread on val, where measured.
     """
     cov = outcome.val_windows
     if cov is None or not len(cov.speed_mps):
         return []
     groups = window_groups(cov)
-    rows = [(name, [result]) for name, result in outcome.baselines.items()]
-    rows += [(label, row_results(cfg, outcome, recipe)) for label, recipe in DIAGNOSIS_RECIPES]
+    rows = diagnosis_rows(cfg, outcome)
     lines = ["", "## Diagnosis on val: where the error is", "",
              "Mean error over the val windows of each group (focal speed at the last observed "
              "step; turning: heading change > 30° over the future; junction: the intersection "
@@ -731,12 +897,12 @@ def diagnosis_section(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         head = ["row", *(g for g, _ in groups)]
         lines += [f"{label} (m):", "", "| " + " | ".join(head) + " |",
                   "|" + "---|" * len(head)]
-        for name, results in rows:
-            cells = [_fmt(*mean_std(_group_means(results, metric, mask)))
+        for row in rows:
+            cells = [_fmt(*mean_std(_group_means(row.results, metric, mask)))
                      for _, mask in groups]
-            lines.append("| " + " | ".join([name, *cells]) + " |")
+            lines.append("| " + " | ".join([row.label, *cells]) + " |")
         lines.append("")
-    return lines
+    return lines + fit_check_table(cfg, outcome, rows) + mode_spread_table(rows)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -21,7 +21,16 @@ from typing import TYPE_CHECKING, Any
 
 from teachers.ablate.config import AblationConfig
 from teachers.ablate.jobs import BASELINE_DIRS, RESULT_NAME
-from teachers.ablate.plan import data_paths, plan_runs, recipe_seeds, recipes, targets_dir
+from teachers.ablate.plan import (
+    data_paths,
+    fit_check_dir,
+    fit_check_path,
+    outside_dir,
+    plan_runs,
+    recipe_seeds,
+    recipes,
+    targets_dir,
+)
 from teachers.ablate.statistics import mean_std
 from teachers.metrics.names import BRIER_MIN_FDE_6
 from teachers.report.makeup import SplitMakeup, makeup_of
@@ -92,6 +101,13 @@ class Outcome:
             on val; None where the val shards are not there.
         makeups: Split -> its make-up (sites, speeds, turns, junctions), for the splits
             whose shards are there.
+        outside: Outside row label -> its evaluated prediction sets (one result per seed,
+            ``{"splits": {split: split_metrics(...)}}``, in the config's order); only rows
+            and seeds whose result matches the config's prediction sets.
+        fit_checks: Run id, or trivial baseline name -> its fit-check result (``splits``
+            ``train``: the fit check's train windows, and ``val``); only where it is of the
+            run's current result.
+        fit_train_makeup: The make-up of the fit check's train windows (None: not there).
     """
 
     runs: dict[str, dict[str, Any]]
@@ -104,6 +120,9 @@ class Outcome:
     baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
     val_windows: WindowCovariates | None = None
     makeups: dict[str, SplitMakeup] = field(default_factory=dict)
+    outside: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    fit_checks: dict[str, dict[str, Any]] = field(default_factory=dict)
+    fit_train_makeup: SplitMakeup | None = None
 
 
 def read_json(path: Path) -> dict[str, Any] | None:
@@ -142,13 +161,13 @@ def collect(cfg: AblationConfig, workdir: Path) -> Outcome:
     runs_plan, index = plan_runs(cfg, workdir, train, val)
     runs = {}
     for run in runs_plan:
-        result = _on_split(read_json(workdir / "runs" / run.run_id / RESULT_NAME), split)
+        result = on_split(read_json(workdir / "runs" / run.run_id / RESULT_NAME), split)
         # A TTC run trained before its teacher targets were augmented with the scene is void.
         if result is not None and (result.get("teacher_xy_augmented") or not run.targets_j):
             runs[run.run_id] = result
     members = {}
     for mid in _member_ids(state, workdir):
-        result = _on_split(read_json(workdir / "ensemble" / mid / RESULT_NAME), split)
+        result = on_split(read_json(workdir / "ensemble" / mid / RESULT_NAME), split)
         if result is not None:
             members[mid] = result
     teachers: dict[int, list[dict[str, Any]]] = {}
@@ -164,26 +183,71 @@ def collect(cfg: AblationConfig, workdir: Path) -> Outcome:
     rate = data_sample_rate_hz([train, val])
     baselines = {}
     for name, sub in BASELINE_DIRS.items():
-        result = _on_split(read_json(workdir / "baselines" / sub / RESULT_NAME), split)
+        result = on_split(read_json(workdir / "baselines" / sub / RESULT_NAME), split)
         if result is not None:
             baselines[name] = result
-    return Outcome(runs, index, members, teachers, state, hardware, rate, baselines)
+    return Outcome(runs, index, members, teachers, state, hardware, rate, baselines,
+                   outside=_outside_results(cfg, workdir),
+                   fit_checks=_fit_checks(cfg, workdir, runs))
 
 
-def with_split_makeups(outcome: Outcome, paths: Mapping[str, Path]) -> Outcome:
+def _outside_results(cfg: AblationConfig, workdir: Path) -> dict[str, list[dict[str, Any]]]:
+    """Every outside row's evaluated prediction sets that match the config (seed order)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for label, sets in cfg.outside_rows.items():
+        found = []
+        for index in range(len(sets["val"])):
+            result = read_json(outside_dir(workdir, label, index) / RESULT_NAME)
+            if result is None or "val" not in result.get("splits", {}):
+                continue
+            # a result of other prediction sets (the config changed since) is not this row's
+            if all(result.get("predictions", {}).get(name) == sets[name][index]
+                   for name in result["splits"] if name in sets):
+                found.append(result)
+        if found:
+            out[label] = found
+    return out
+
+
+def _fit_checks(cfg: AblationConfig, workdir: Path, runs: Mapping[str, Mapping[str, Any]]
+                ) -> dict[str, dict[str, Any]]:
+    """The fit-check results of the finished runs and of the trivial baselines."""
+    if cfg.fit_check_scenarios <= 0:
+        return {}
+    out: dict[str, dict[str, Any]] = {}
+    for name, sub in BASELINE_DIRS.items():
+        result = read_json(fit_check_dir(workdir) / "baselines" / sub / RESULT_NAME)
+        if result is not None and {"train", "val"} <= set(result.get("splits", {})):
+            out[name] = result
+    for run_id, run in runs.items():
+        result = read_json(fit_check_path(workdir, run_id))
+        # a fit check of a checkpoint since retrained is not this run's
+        if result is not None and result.get("config_hash") == run.get("config_hash") and \
+                {"train", "val"} <= set(result.get("splits", {})):
+            out[run_id] = result
+    return out
+
+
+def with_split_makeups(outcome: Outcome, paths: Mapping[str, Path],
+                       fit_train: Path | None = None) -> Outcome:
     """``outcome`` with the make-up of every finished split and the val windows' covariates.
 
     Args:
         outcome: What :func:`collect` read.
         paths: Split -> its shard set (:func:`teachers.ablate.plan.data_paths`).
+        fit_train: The fit check's train windows, whose make-up the fit check shows (None,
+            or not there: none).
     """
     from teachers.data.formats.shards import load_scenarios, read_manifest
-    from teachers.report.makeup import window_covariates
+    from teachers.report.makeup import split_makeup, window_covariates
 
     covariates = {split: window_covariates(load_scenarios(path))
                   for split, path in paths.items() if read_manifest(path)}
+    fit = split_makeup(load_scenarios(fit_train)) \
+        if fit_train is not None and read_manifest(fit_train) else None
     return dataclasses.replace(outcome, val_windows=covariates.get("val"),
-                               makeups={s: makeup_of(c) for s, c in covariates.items()})
+                               makeups={s: makeup_of(c) for s, c in covariates.items()},
+                               fit_train_makeup=fit)
 
 
 def stale_runs(cfg: AblationConfig, workdir: Path) -> list[str]:
@@ -206,7 +270,7 @@ def stale_runs(cfg: AblationConfig, workdir: Path) -> list[str]:
     return stale
 
 
-def _on_split(result: dict[str, Any] | None, split: str) -> dict[str, Any] | None:
+def on_split(result: dict[str, Any] | None, split: str) -> dict[str, Any] | None:
     """A result with ``metrics`` (and ``intersection``) of ``split``, ``val_metrics`` of val.
 
     Results evaluated before the split protocol (no ``splits``) count as not finished.

@@ -2,13 +2,16 @@
 
 A thin front to the pipeline runner: ``teachers ablate CONFIG`` (short for ``teachers ablate
 run CONFIG``) writes the study's pipeline file, runs it and writes the report;
-``teachers ablate report CONFIG`` writes the report alone. The hidden subcommands are the
-study's own stages (see :mod:`teachers.ablate.stages`).
+``teachers ablate report CONFIG`` writes the report alone; ``teachers ablate diagnose CONFIG``
+evaluates the outside rows and the fit check of a finished study (training nothing) and
+writes the report. The hidden subcommands are the study's own stages (see
+:mod:`teachers.ablate.stages`).
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -118,6 +121,29 @@ def report_command(config_path: Path, workdir: Path | None, train_shards: str | 
     _warn_stale(cfg)
 
 
+@ablate.command(name="diagnose")
+@_CONFIG
+@_study_options
+@click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
+              help="Stages at once (worker processes; one torch thread each).")
+@_report_options
+def diagnose_command(config_path: Path, workdir: Path | None, train_shards: str | None,
+                     val_shards: str | None, test_shards: str | None, jobs: int,
+                     report: Path | None, figure: Path | None) -> None:
+    """Evaluate the outside rows and the fit check of the finished runs, then report.
+
+    Runs only the diagnosis stages (WORKDIR/ablate/diagnosis.yaml: the config's
+    outside_rows and its fit_check_scenarios train windows for every finished run of the
+    diagnosis rows); nothing is trained, the study's own stages are not run.
+    """
+    from teachers.ablate.stages import run_diagnosis
+
+    cfg = _load(config_path, workdir, train_shards, val_shards, test_shards)
+    run_diagnosis(cfg, Path(cfg.workdir), jobs, echo=click.echo, report=report, figure=figure)
+    click.echo(f"report: {report or cfg.report}")
+    _warn_stale(cfg)
+
+
 @ablate.command(name="pipeline")
 @_CONFIG
 @_study_options
@@ -198,6 +224,54 @@ def eval_baselines(out_dir: str, features: str, splits: list[tuple[str, str, int
         click.echo(f"{name}: " + ", ".join(
             f"{split} minFDE1 {r['metrics']['min_fde_1']:.3f}"
             for split, r in result["splits"].items()))
+
+
+def _named_paths(ctx: click.Context, param: click.Parameter,
+                 value: tuple[str, ...]) -> dict[str, str]:
+    out = {}
+    for item in value:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise click.BadParameter(f"{item!r}: expected SPLIT=PATH")
+        out[name] = path
+    return out
+
+
+@ablate.command(name="eval-outside", hidden=True)
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Directory of the row's result (result.json).")
+@click.option("--features", default="{}", show_default=True,
+              help="FeatureConfig values as JSON (the study's base features).")
+@_SPLITS
+@click.option("--predictions", multiple=True, required=True, callback=_named_paths,
+              metavar="SPLIT=DIR", help="The prediction shard set of a split (repeatable).")
+@click.option("--ids-from", multiple=True, callback=_named_paths, metavar="SPLIT=SHARDS",
+              help="The shard set whose scenario ids a split's predictions must hold, where "
+              "the evaluated set is a subset of it.")
+def eval_outside(out_dir: str, features: str, splits: list[tuple[str, str, int]],
+                 predictions: dict[str, str], ids_from: dict[str, str]) -> None:
+    """Another model's forecasts on every split, evaluated like a run: OUT/result.json."""
+    from teachers.ablate.jobs import outside_eval_job
+
+    result = outside_eval_job(out_dir, splits, predictions, json.loads(features), ids_from)
+    click.echo(f"{out_dir}: " + ", ".join(
+        f"{name} minFDE6 {r['metrics'].get('min_fde_6', math.nan):.3f}"
+        for name, r in result["splits"].items()))
+
+
+@ablate.command(name="fit-check", hidden=True)
+@click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
+              help="The fit-check result (JSON).")
+@_SPLITS
+def fit_check(run_dir: str, out_path: str, splits: list[tuple[str, str, int]]) -> None:
+    """A finished run's best.pt on the fit check's train windows and val (nothing trained)."""
+    from teachers.ablate.jobs import fit_check_job
+
+    result = fit_check_job(run_dir, out_path, splits)
+    click.echo(f"{run_dir}: " + ", ".join(
+        f"{name} minFDE6 {r['metrics'].get('min_fde_6', math.nan):.3f}"
+        for name, r in result["splits"].items()))
 
 
 @ablate.command(name="eval-teacher", hidden=True)
