@@ -52,6 +52,35 @@ similarities: [fde]
 max_shift: 5                # Fig. 4: s = 1..5 (the import keeps 5 extra future steps)
 inconsistency_scenarios: 0    # Fig. 4 on every test window
 cluster_restarts: 10
+# The diagnosis (issue "A forecaster that beats constant velocity and the plain MLP", item 1;
+# `teachers ablate diagnose CONFIG` evaluates these for a finished study and trains nothing).
+# Outside rows: the plain MLP of examples/simple_forecaster, its forecasts of each split as
+# prediction shard sets, one per seed (seeds 0-4 at lr 0.002, the learning rate whose members
+# have the lower mean val brier-minFDE6 there: 1.264 against 1.280 at 0.001; made by
+#   python -m examples.simple_forecaster.self_distill \
+#       --out runs/examples/simple-forecaster/self-distill
+# on this study's data). Changing them changes no run of this study.
+outside_rows:
+  MLP (examples/simple_forecaster):
+    val:
+      - runs/examples/simple-forecaster/self-distill/pred/val/s0-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/val/s1-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/val/s2-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/val/s3-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/val/s4-lr0.002
+    test:
+      - runs/examples/simple-forecaster/self-distill/pred/test/s0-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/test/s1-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/test/s2-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/test/s3-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/test/s4-lr0.002
+    train:
+      - runs/examples/simple-forecaster/self-distill/pred/train/s0-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/train/s1-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/train/s2-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/train/s3-lr0.002
+      - runs/examples/simple-forecaster/self-distill/pred/train/s4-lr0.002
+fit_check_scenarios: 1191   # train windows of the fit check (evenly spaced; = the val size)
 base:                       # every run: this TrainConfig plus the row's overrides
   device: cpu               # cuda for a GPU run
   num_threads: 1            # one torch thread per job (--jobs jobs at once)
