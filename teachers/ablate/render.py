@@ -735,6 +735,8 @@ def _void_section(workdir: Path) -> list[str]:
 
 #: Focal-speed bins of the diagnosis, m/s: (label, low, high).
 SPEED_BINS = (("< 2 m/s", 0.0, 2.0), ("2-8 m/s", 2.0, 8.0), ("≥ 8 m/s", 8.0, math.inf))
+
+
 def window_groups(cov: Any) -> list[tuple[str, np.ndarray]]:
     """The diagnosis columns: (label, ``[S]`` bool mask) by speed bin and manoeuvre."""
     speed = np.asarray(cov.speed_mps)
@@ -821,9 +823,9 @@ def fit_check_table(cfg: AblationConfig, outcome: Outcome, rows: Sequence[Diagno
              f"evenly spaced windows of the train split (of {counts.get('train', '?')}) and on "
              f"all {counts.get('val', '?')} val windows; gap = val − train per seed, then mean "
              "± std over seeds (positive: worse on val). Constant velocity fits nothing, so its "
-             "gap is what the two splits' windows alone make; a learned row's gap beyond it is "
-             "over-fitting, a learned row's train error near constant velocity's is "
-             "under-fitting."
+             "gap is what the two splits' windows alone make: a learned row's gap beyond it is "
+             "over-fitting, and a learned row whose train error is not far below the trivial "
+             "baselines' learned little even on the windows it was trained on (under-fitting)."
              + (" Make-up: " + format_makeup(makeup, "fit-check train") + "; "
                 + format_makeup(val_makeup, "val") + "." if makeup is not None
                 and val_makeup is not None else ""), ""]
