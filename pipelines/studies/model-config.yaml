@@ -92,6 +92,24 @@ stages:
             inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
             outputs: ["{workdir}/runs/{variant}-s{seed}"]
           - *eval
+  # Augmentation (the paper's flip p=0.5 and global scale 0.8-1.25, on in every row above):
+  # kept only where val keeps it. Added on 2026-12-24 after the MLP rows' val results were
+  # read (the plain MLP of examples/, which trains without augmentation, still leads on val
+  # minFDE6); val only, as every row here.
+  - sweep: {seed: [0, 1, 2]}
+    stages:
+      - sweep:
+          - {variant: mlp-h64-noaug-e24, hidden: "64"}
+        stages:
+          - name: train-{variant}-s{seed}
+            run: [train, --config, "{base}", --set, "model.backbone=mlp", --set,
+                  "model.motion_input=velocity", --set, "model.hidden_dim={hidden}", --set,
+                  "augment.enabled=false", --epochs, "{e_long}", --seed, "{seed}", --train,
+                  "{data}/train-full", --val, "{data}/val-full", --resume, --overwrite, --out,
+                  "{workdir}/runs/{variant}-s{seed}"]
+            inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
+            outputs: ["{workdir}/runs/{variant}-s{seed}"]
+          - *eval
   # the longer schedule: epochs {e_long} (the same stages, --epochs "{e_long}")
   - sweep: {seed: [0, 1, 2]}
     stages:
