@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from teachers.models.config import ModelConfig, MotionInput
+
 __all__ = [
     "MLP",
     "AttentionBlock",
@@ -376,6 +378,18 @@ class Backbone(nn.Module, abc.ABC):
         Returns:
             ``[B, C]`` focal agent feature ``phi``.
         """
+
+    def read_units(self, config: ModelConfig) -> int:
+        """Set :attr:`out_dim`, the input units and :attr:`reads_velocity` from ``config``.
+
+        Returns:
+            C, ``config.hidden_dim`` (the backbone's width and :attr:`out_dim`).
+        """
+        self.out_dim = config.hidden_dim
+        self.position_scale_m = config.position_scale_m
+        self.speed_scale_mps = config.speed_scale_mps
+        self.reads_velocity = config.motion_input is MotionInput.VELOCITY
+        return config.hidden_dim
 
     def velocity_rate(self, sample_rate_hz: Tensor | None, batch_size: int) -> Tensor | None:
         """The ``[B]`` rate to read velocities at; None for a backbone that reads displacements.

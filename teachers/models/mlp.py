@@ -28,7 +28,7 @@ import torch
 from torch import Tensor, nn
 
 from teachers.data.formats.scenario import OBJECT_TYPES
-from teachers.models.config import ModelConfig, MotionInput
+from teachers.models.config import ModelConfig
 from teachers.models.layers import (
     MLP,
     Backbone,
@@ -58,11 +58,7 @@ class MLPBackbone(Backbone):
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
-        dim = config.hidden_dim
-        self.out_dim = dim
-        self.position_scale_m = config.position_scale_m
-        self.speed_scale_mps = config.speed_scale_mps
-        self.reads_velocity = config.motion_input is MotionInput.VELOCITY
+        dim = self.read_units(config)
         flat = _STEP_DIM * config.history_steps
         self.focal = MLP(flat, dim, dim, num_layers=3, dropout=config.dropout)
         self.neighbour = MLP(flat, dim, dim, num_layers=2, dropout=config.dropout)

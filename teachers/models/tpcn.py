@@ -28,7 +28,7 @@ import torch
 from torch import Tensor, nn
 
 from teachers.data.formats.scenario import OBJECT_TYPES
-from teachers.models.config import ModelConfig, MotionInput
+from teachers.models.config import ModelConfig
 from teachers.models.layers import (
     MLP,
     AttentionBlock,
@@ -257,11 +257,7 @@ class TPCNBackbone(Backbone):
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
-        dim = config.hidden_dim
-        self.out_dim = dim
-        self.position_scale_m = config.position_scale_m
-        self.speed_scale_mps = config.speed_scale_mps
-        self.reads_velocity = config.motion_input is MotionInput.VELOCITY
+        dim = self.read_units(config)
         self.grid = BevGrid(config.voxel_size_m, config.grid_extent_m, config.grid_cells)
         self.agent_embed = MLP(_AGENT_POINT_DIM, dim, dim, num_layers=2)
         self.type_embed = nn.Embedding(len(OBJECT_TYPES), dim)

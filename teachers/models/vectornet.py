@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from teachers.data.formats.scenario import OBJECT_TYPES
-from teachers.models.config import ModelConfig, MotionInput
+from teachers.models.config import ModelConfig
 from teachers.models.layers import (
     MLP,
     AttentionBlock,
@@ -94,11 +94,7 @@ class VectorNetBackbone(Backbone):
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
-        dim = config.hidden_dim
-        self.out_dim = dim
-        self.position_scale_m = config.position_scale_m
-        self.speed_scale_mps = config.speed_scale_mps
-        self.reads_velocity = config.motion_input is MotionInput.VELOCITY
+        dim = self.read_units(config)
         self.agent_subgraph = PolylineSubgraph(_AGENT_NODE_DIM, dim,
                                                config.vectornet_subgraph_layers)
         self.lane_subgraph = PolylineSubgraph(_LANE_NODE_DIM, dim,
