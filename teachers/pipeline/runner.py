@@ -15,6 +15,10 @@ otherwise it runs again, and since every stage command is itself resumable (atom
 over. A failed stage stops new starts; the running ones finish (and are recorded) before the
 error is raised.
 
+The runner's own directories, ``logs/`` and ``.pipeline/``, must be directories of the
+workdir itself: either one a symbolic link (or not a directory) is an
+:class:`~teachers.errors.OutputPathError` before any stage starts, never written through.
+
 Records: one this runner did not write (not valid JSON, not a JSON object with a string
 ``key`` and an ``outputs`` mapping of paths to fingerprints, or a symlink) is a
 :class:`~teachers.errors.PipelineRecordError` telling the user to delete it, raised before
@@ -46,7 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from teachers.data.formats.shards import atomic_write_json, file_sha256, make_output_dir
-from teachers.errors import PipelineRecordError, TeachersError
+from teachers.errors import OutputPathError, PipelineRecordError, TeachersError
 from teachers.pipeline.logfile import atomic_log
 from teachers.pipeline.spec import (
     Pipeline,
@@ -172,6 +176,25 @@ def _record(stage: Stage, record_dir: Path, started: float, seconds: float) -> N
                        "run": list(stage.run), "started": started, "seconds": seconds})
 
 
+def check_own_dir(path: Path) -> None:
+    """Refuse a ``logs`` or ``.pipeline`` path in the workdir that is a link or not a folder.
+
+    The runner writes there; a symbolic link (to a folder or not) would send the stage logs
+    and records into whatever it points at, so it is refused, never followed.
+
+    Raises:
+        OutputPathError: ``path`` is a symbolic link, or exists and is not a directory.
+    """
+    if path.is_symlink():
+        raise OutputPathError(f"{path}: is a symbolic link (to {os.readlink(path)}), expected "
+                              "a directory of the workdir itself: the runner writes stage "
+                              "logs and records there and never through a link; remove the "
+                              "link")
+    if path.exists() and not path.is_dir():
+        raise OutputPathError(f"{path}: exists and is not a directory, expected the "
+                              "directory where the runner keeps stage logs and records")
+
+
 def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print, jobs: int = 1,
                  on_done: Callable[[Stage, float, float], None] | None = None) -> list[str]:
     """Run every stage that is not up to date, after the stages it depends on.
@@ -191,10 +214,13 @@ def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print, job
         PipelineRecordError: A stage's record is not one the runner wrote (before any stage
             starts).
         ConfigError: A stage name is not a plain file name.
-        OutputPathError: The log directory cannot be made.
+        OutputPathError: The log directory cannot be made, or it or the record directory
+            is a symbolic link or not a directory (:func:`check_own_dir`).
     """
     record_dir = pipeline.workdir / ".pipeline"
     log_dir = pipeline.workdir / "logs"
+    for own in (record_dir, log_dir):
+        check_own_dir(own)
     stages = list(pipeline.stages)
     for stage in stages:
         check_stage_name(stage.name, f"pipeline {pipeline.name!r}: stage {stage.name!r}")

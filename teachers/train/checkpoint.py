@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 
+from teachers.config import differing_keys
 from teachers.data.formats.shards import atomic_write_bytes
 from teachers.errors import CheckpointError, ConfigError
 from teachers.models.misc import MISCModel
@@ -89,24 +90,67 @@ def check_weights_fit(path: Path, cfg: TrainConfig, weights: dict[str, Any]) -> 
                               f"{len(wrong)} of another shape; e.g. {detail})")
 
 
+def check_weights_finite(path: Path, weights: dict[str, Any]) -> None:
+    """Refuse weights holding NaN or an infinity, naming the file and the first such tensor.
+
+    Raises:
+        CheckpointError: A floating-point tensor with a non-finite value.
+    """
+    bad = [k for k, v in weights.items() if isinstance(v, torch.Tensor)
+           and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise CheckpointError(f"{path}: {len(bad)} weight tensor(s) hold NaN or inf (first: "
+                              f"{bad[0]}); expected finite weights (a run that diverged?)")
+
+
+def _mappings(path: Path, state: dict[str, Any]) -> None:
+    """Refuse a checkpoint whose ``config`` or ``model`` entry is not a mapping."""
+    if not isinstance(state.get("config"), dict) or not isinstance(state.get("model"), dict):
+        raise CheckpointError(f"{path}: expected a mapping 'config' and a mapping 'model' of "
+                              f"weights, got {type(state.get('config')).__name__} and "
+                              f"{type(state.get('model')).__name__}")
+
+
+def check_resumable(path: Path, state: dict[str, Any], cfg: TrainConfig) -> None:
+    """Refuse an epoch checkpoint that a run of ``cfg`` cannot go on from, naming the file.
+
+    It must hold the run's exact config (as its ``config.json`` does), weights that fit
+    ``cfg``'s model and are finite, an optimizer state, a history list and a best score.
+
+    Raises:
+        CheckpointError: Any of those missing, of another type or another value.
+    """
+    _mappings(path, state)
+    differ = differing_keys(state["config"], cfg.to_dict())
+    if differ:
+        raise CheckpointError(f"{path}: its config is not its run's config (differ: "
+                              f"{', '.join(differ[:5])}); expected the checkpoint of this run")
+    check_weights_fit(path, cfg, state["model"])
+    check_weights_finite(path, state["model"])
+    kinds = {"optimizer": dict, "history": list, "best": (int, float)}
+    for key, kind in kinds.items():
+        if not isinstance(state.get(key), kind) or isinstance(state.get(key), bool):
+            raise CheckpointError(f"{path}: expected an entry {key!r} of type "
+                                  f"{getattr(kind, '__name__', 'number')}, got "
+                                  f"{type(state.get(key)).__name__}")
+
+
 def model_from_checkpoint(path: Path, device: torch.device | str = "cpu",
                           ) -> tuple[MISCModel, TrainConfig]:
     """Rebuild the model and its training config from a checkpoint.
 
     Raises:
-        CheckpointError: Unreadable, refused (see the module docstring), or weights that do
-            not fit the model of its config.
+        CheckpointError: Unreadable, refused (see the module docstring), weights that do
+            not fit the model of its config, or non-finite weights.
     """
     state = load_checkpoint(path)
-    if not isinstance(state.get("config"), dict) or not isinstance(state.get("model"), dict):
-        raise CheckpointError(f"{path}: expected a mapping 'config' and a mapping 'model' of "
-                              f"weights, got {type(state.get('config')).__name__} and "
-                              f"{type(state.get('model')).__name__}")
+    _mappings(path, state)
     try:
         cfg = train_config_from_dict(legacy_config(state["config"]))
     except ConfigError as err:
         raise CheckpointError(f"{path}: its config is not a training config ({err})") from err
     check_weights_fit(path, cfg, state["model"])
+    check_weights_finite(path, state["model"])
     model = MISCModel(cfg.model)
     try:
         model.load_state_dict(state["model"])

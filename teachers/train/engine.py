@@ -29,9 +29,10 @@ from typing import Any, Protocol
 import torch
 import torch.distributed as dist
 
+from teachers.errors import CheckpointError
 from teachers.models.misc import MISCModel
 from teachers.progress import track
-from teachers.train.checkpoint import load_checkpoint, save_checkpoint
+from teachers.train.checkpoint import check_resumable, load_checkpoint, save_checkpoint
 from teachers.train.config import Schedule, TrainConfig
 from teachers.train.run_dir import (
     BEST_NAME,
@@ -147,11 +148,17 @@ def resume_run(run: MemberRun, checkpoint: Path) -> None:
     """Load ``run``'s model, optimizer, history and best score from an epoch checkpoint.
 
     Raises:
-        CheckpointError: Unreadable or refused checkpoint.
+        CheckpointError: Unreadable or refused checkpoint, or one the run cannot go on from
+            (:func:`~teachers.train.checkpoint.check_resumable`), naming it.
     """
     state = load_checkpoint(checkpoint)
+    check_resumable(checkpoint, state, run.cfg)
     run.model.load_state_dict(state["model"])
-    run.optimizer.load_state_dict(state["optimizer"])
+    try:
+        run.optimizer.load_state_dict(state["optimizer"])
+    except (ValueError, KeyError, TypeError, RuntimeError) as err:
+        raise CheckpointError(f"{checkpoint}: its optimizer state does not fit the run's "
+                              f"optimizer ({err})") from err
     run.history = list(state["history"])
     run.best = float(state["best"])
 

@@ -3,7 +3,9 @@ refused with a CheckpointError before any of their pickle runs (issue 15, item 1
 
 from __future__ import annotations
 
+import math
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -65,13 +67,20 @@ def test_plain_checkpoints_still_round_trip(tmp_path: Path) -> None:
     assert torch.equal(back["model"]["w"], state["model"]["w"])
 
 
-def _real_state() -> dict:
-    """A checkpoint state of a tiny real model (its config and its weights)."""
+def _model_state(config: dict) -> dict:
+    """The weights of a fresh model of ``config`` (a training config as a dict)."""
     from teachers.models.misc import MISCModel
     from teachers.train.config import train_config_from_dict
 
+    return MISCModel(train_config_from_dict(config).model).state_dict()
+
+
+def _real_state() -> dict:
+    """A checkpoint state of a tiny real model (its config and its weights)."""
+    from teachers.train.config import train_config_from_dict
+
     cfg = train_config_from_dict({"model": {"hidden_dim": 8, "num_heads": 2}})
-    return {"config": cfg.to_dict(), "model": MISCModel(cfg.model).state_dict()}
+    return {"config": cfg.to_dict(), "model": _model_state(cfg.to_dict())}
 
 
 def _with(change: str) -> dict:
@@ -88,6 +97,13 @@ def _with(change: str) -> dict:
         state["config"]["model"]["wings"] = 2
     elif change == "missing-weight":
         state["model"].pop(next(iter(state["model"])))
+    elif change in ("nan-weights", "inf-weights"):
+        name = sorted(state["model"])[-1]
+        state["model"][name] = state["model"][name].clone()
+        state["model"][name].view(-1)[0] = math.nan if change == "nan-weights" else math.inf
+    elif change == "other-k":  # weights of a K=8 model under a K=6 config
+        state["model"] = _model_state({"model": {"hidden_dim": 8, "num_heads": 2,
+                                                 "num_modes": 8}})
     return state
 
 
@@ -98,6 +114,9 @@ def _with(change: str) -> dict:
     ("huge-hidden-dim", ("weights do not fit", "of another shape", "200000")),
     ("unknown-config-key", ("not a training config", "wings")),
     ("missing-weight", ("weights do not fit", "1 missing")),
+    ("nan-weights", ("1 weight tensor(s) hold NaN or inf", "expected finite weights")),
+    ("inf-weights", ("hold NaN or inf",)),
+    ("other-k", ("weights do not fit", "of another shape", "for the config")),
 ], ids=lambda v: v if isinstance(v, str) else "")
 def test_bad_checkpoint_contents_are_one_named_error(tmp_path: Path, change: str,
                                                      fragments: tuple[str, ...]) -> None:
@@ -119,3 +138,90 @@ def test_bad_checkpoint_contents_are_one_named_error(tmp_path: Path, change: str
 def _saved(path: Path, state: dict) -> Path:
     save_checkpoint(path, state)
     return path
+
+
+# ------------------------------------------------------------------ resuming from a checkpoint
+
+
+@pytest.fixture(scope="module")
+def two_epoch_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+    """A finished 2-epoch run of a tiny model on 8 synthetic scenarios, and its config."""
+    from teachers.train.config import load_train_config
+    from teachers.train.loop import train
+    from tests.train.conftest import TINY
+
+    root = tmp_path_factory.mktemp("resume")
+    shards = write_synthetic(root / "train", 8, 0)
+    cfg = load_train_config(None, [*TINY, f"data.train={shards}"])
+    train(cfg, root / "run")
+    return root / "run", cfg
+
+
+def _resume_with(change: str, state: dict) -> dict:
+    """An epoch checkpoint's state with one change (see RESUME_CASES)."""
+    if change == "other-k":
+        # The weights of a K=8 model: its heads have other shapes than the run's K=6 model.
+        state["model"] = _model_state({**state["config"], "model": {
+            **state["config"]["model"], "num_modes": 8}})
+    elif change == "nan-weights":
+        name = sorted(state["model"])[0]
+        state["model"][name] = torch.full_like(state["model"][name], math.nan)
+    elif change == "unknown-config-key":
+        state["config"]["model"]["wings"] = 2
+    elif change == "other-config-value":
+        state["config"]["optim"]["lr"] = 0.5
+    elif change == "no-history":
+        del state["history"]
+    elif change == "best-string":
+        state["best"] = "low"
+    elif change == "optimizer-other-groups":
+        state["optimizer"] = {"state": {}, "param_groups": []}
+    return state
+
+
+#: change -> fragments of the CheckpointError (which also names the checkpoint). Each one was
+#: a traceback (KeyError, RuntimeError of load_state_dict, ValueError of the optimizer) or a
+#: silent resume from NaN weights or another run's config before the checks of resume_run.
+RESUME_CASES = {
+    "nan-weights": ("hold NaN or inf", "expected finite weights"),
+    "other-k": ("weights do not fit", "of another shape"),
+    "unknown-config-key": ("its config is not its run's config", "model.wings"),
+    "other-config-value": ("its config is not its run's config", "optim.lr"),
+    "no-history": ("expected an entry 'history' of type list", "NoneType"),
+    "best-string": ("expected an entry 'best'", "str"),
+    "optimizer-other-groups": ("optimizer state does not fit", "parameter groups"),
+}
+
+
+@pytest.mark.parametrize("change", sorted(RESUME_CASES), ids=str)
+def test_resume_from_a_bad_epoch_checkpoint_names_it(
+        tmp_path: Path, two_epoch_run: tuple[Path, object], change: str) -> None:
+    from teachers.train.checkpoint import load_checkpoint
+    from teachers.train.loop import train
+
+    source, cfg = two_epoch_run
+    run = tmp_path / "run"
+    shutil.copytree(source, run)
+    (run / "checkpoints" / "epoch-001.pt").unlink()  # a run killed in its second epoch
+    path = run / "checkpoints" / "epoch-000.pt"
+    save_checkpoint(path, _resume_with(change, load_checkpoint(path)))
+    with pytest.raises(CheckpointError) as info:
+        train(cfg, run, resume=True)  # type: ignore[arg-type]
+    message = str(info.value)
+    assert message.startswith(f"{path}: "), message
+    for fragment in RESUME_CASES[change]:
+        assert fragment in message, (fragment, message)
+    assert not (run / "checkpoints" / "epoch-001.pt").exists()
+
+
+def test_resume_from_a_good_epoch_checkpoint_still_works(
+        tmp_path: Path, two_epoch_run: tuple[Path, object]) -> None:
+    from teachers.train.loop import train
+
+    source, cfg = two_epoch_run
+    run = tmp_path / "run"
+    shutil.copytree(source, run)
+    (run / "checkpoints" / "epoch-001.pt").unlink()
+    train(cfg, run, resume=True)  # type: ignore[arg-type]
+    assert (run / "checkpoints" / "epoch-001.pt").read_bytes() == \
+        (source / "checkpoints" / "epoch-001.pt").read_bytes()

@@ -43,6 +43,7 @@ from teachers.errors import (
     InvalidValueError,
     PredictionShardError,
     TeachersError,
+    UnknownScenarioError,
 )
 from tests.faults.test_writer_safety import FUTURE_STEPS, WOMD_FILE, plain_forecasts
 
@@ -146,6 +147,55 @@ def test_an_empty_forecast_file_is_refused_by_the_cli(shards: Path, tmp_path: Pa
                                       "--allow-missing"])
     assert isinstance(result.exception, EmptyInputError), result.output
     assert str(path) in str(result.exception)
+    assert not (tmp_path / "P").exists()
+
+
+def _stray(rows: pa.Table, sid: str, modes: int, probability: float,
+           steps: int = FUTURE_STEPS, first: bool = False) -> pa.Table:
+    """``rows`` plus ``modes`` rows of scenario ``sid`` copied from row 0 (T = ``steps``),
+    after them (``first``: before them)."""
+    extra = []
+    for k in range(modes):
+        row = dict(rows.slice(0, 1).to_pylist()[0], scenario_id=sid, probability=probability)
+        for name in row:
+            if name.endswith("_x") or name.endswith("_y"):
+                row[name] = (row[name] * 2)[:steps]
+        if "mode" in row:
+            row["mode"] = k
+        extra.append(row)
+    stray = pa.Table.from_pylist(extra, schema=rows.schema)
+    return pa.concat_tables([stray, rows] if first else [rows, stray])
+
+
+#: name -> (format, file table of shards, needles). Each file names scenario "zz/9", which the
+#: shards lack, with rows that are also wrong in another way (another K, T or sum): the import
+#: used to blame those and never named the stray id.
+UNKNOWN_CASES: dict[str, tuple[ImportFormat, Callable[[Path], pa.Table], tuple[str, ...]]] = {
+    "plain-unknown-id-other-k": (ImportFormat.PLAIN, lambda s: _stray(_plain(0.0), "zz/9", 1,
+                                                                      1.0), ()),
+    "plain-unknown-id-other-t": (ImportFormat.PLAIN, lambda s: _stray(_plain(0.0), "zz/9", 2,
+                                                                      0.5, 10), ()),
+    "av2-unknown-id-other-k": (ImportFormat.AV2, lambda s: _stray(_av2(0.0, s), "zz/9", 3,
+                                                                  1 / 3), ()),
+    "av2-unknown-id-bad-sum": (ImportFormat.AV2, lambda s: _stray(_av2(0.0, s), "zz/9", 2,
+                                                                  0.1), ()),
+    "av2-unknown-id-first-rows": (ImportFormat.AV2, lambda s: _stray(
+        _av2(0.0, s), "zz/9", 1, 1.0, first=True), ("first at row 0",)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(UNKNOWN_CASES), ids=str)
+def test_an_unknown_scenario_id_is_named_before_other_faults(case: str, shards: Path,
+                                                             tmp_path: Path) -> None:
+    fmt, make, needles = UNKNOWN_CASES[case]
+    path = tmp_path / "forecasts.parquet"
+    pq.write_table(make(shards), path)
+    with pytest.raises(UnknownScenarioError) as info:
+        import_predictions(path, fmt, shards, tmp_path / "P", "m")
+    message = str(info.value)
+    assert message.startswith(f"{path}: 1 scenario id(s) not in the scenario shards "
+                              f"{shards}, e.g. ['zz/9']"), message
+    assert all(needle in message for needle in needles), message
     assert not (tmp_path / "P").exists()
 
 

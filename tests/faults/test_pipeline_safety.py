@@ -52,6 +52,16 @@ def _link(where: str) -> Callable[[Path], None]:
     return setup
 
 
+def _dir_link(where: str) -> Callable[[Path], None]:
+    """A symlink at ``WORKDIR/<where>`` pointing at the victim's directory."""
+
+    def setup(work: Path) -> None:
+        work.mkdir(parents=True)
+        (work / where).symlink_to(work.parent / "victim", target_is_directory=True)
+
+    return setup
+
+
 def _logs_is_a_file(work: Path) -> None:
     work.mkdir()
     (work / "logs").write_text("not a directory\n")
@@ -135,6 +145,18 @@ CASES = [
     Case("record-symlink", f"stages:\n  - {{name: a, run: {FAIL}}}\n", PipelineRecordError,
          ("{work}/.pipeline/a.json", "symbolic link", "delete it"),
          setup=_link(".pipeline/a.json")),
+    # The runner's own directories as links: the logs and records would land in the victim.
+    Case("logs-dir-symlink", "stages:\n  - {name: a, run: [--version]}\n", OutputPathError,
+         ("{work}/logs", "symbolic link", "@TMP@/victim", "remove the link"),
+         setup=_dir_link("logs")),
+    Case("logs-dir-symlink-by-worker", "stages:\n  - {name: a, run: [--version]}\n",
+         OutputPathError, ("{work}/logs", "symbolic link"), setup=_dir_link("logs"),
+         args=("--jobs", "2")),
+    Case("record-dir-symlink", "stages:\n  - {name: a, run: [--version]}\n", OutputPathError,
+         ("{work}/.pipeline", "symbolic link", "@TMP@/victim"), setup=_dir_link(".pipeline")),
+    Case("record-dir-symlink-forced", "stages:\n  - {name: a, run: [--version]}\n",
+         OutputPathError, ("{work}/.pipeline", "symbolic link"), setup=_dir_link(".pipeline"),
+         args=("--force",)),
     Case("logs-is-a-file", f"stages:\n  - {{name: a, run: {FAIL}}}\n", OutputPathError,
          ("{work}/logs",), setup=_logs_is_a_file),
     # 2. A string where a list belongs is read character by character.

@@ -175,7 +175,15 @@ class Av2Submission:
             ProbabilitySumError, InputFormatError: See the module docstring; messages name
                 the file, and the row where a row is at fault.
         """
-        table = read_table(path)
+        return cls.from_table(read_table(path), path, future_steps)
+
+    @classmethod
+    def from_table(cls, table: pa.Table, path: Path,
+                   future_steps: int = AV2_PRED_STEPS) -> Av2Submission:
+        """A submission from its file's table (read by :func:`read_table`).
+
+        Same checks and errors as :meth:`from_parquet`; ``path`` names the file in them.
+        """
         sids, probs, xy = trajectory_rows(
             table, path, ("scenario_id", "probability", "predicted_trajectory_x",
                           "predicted_trajectory_y"), future_steps)

@@ -50,6 +50,7 @@ settings, so a re-run is a no-op and another file is refused unless ``overwrite`
 from __future__ import annotations
 
 import enum
+from collections.abc import Container
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -226,18 +227,19 @@ class _Forecasts:
                           np.ones(sub.probs.shape, bool))
 
 
-def read_plain_rows(path: Path, future_steps: int) -> _Rows:
+def read_plain_rows(path: Path, future_steps: int, table: pa.Table | None = None) -> _Rows:
     """Read and check the columns of a plain-layout file (no scenario shards needed yet).
 
     Args:
         path: The Parquet file.
         future_steps: T every trajectory must have.
+        table: The file's table where it was read already (None: read it here).
 
     Raises:
         MissingColumnError, ColumnTypeError, InvalidValueError, HorizonMismatchError: See
             the module docstring; messages name the file, row and scenario.
     """
-    table = read_table(path)
+    table = read_table(path) if table is None else table
     sids, probs, xy = trajectory_rows(table, path, _PLAIN_COLUMNS, future_steps)
     tracks: list[str] | None = None
     modes = None
@@ -295,6 +297,25 @@ def _group(rows: _Rows, path: Path) -> _Forecasts:
                       np.asarray([f == "world" for f in rows.frames], bool)[index])
 
 
+def refuse_unknown_ids(table: pa.Table, path: Path, known: Container[str], shards: Path,
+                       ) -> None:
+    """Refuse a forecast file naming a scenario id that the scenario shards do not hold.
+
+    Raises:
+        UnknownScenarioError: Such ids (how many, the first three and the first one's row).
+        MissingColumnError, ColumnTypeError, InvalidValueError: No string ``scenario_id``
+            column without nulls.
+    """
+    sids = checked_column(table, "scenario_id", path, "string", is_string_type)
+    names = sids.unique().to_pylist()
+    unknown = [sid for sid in names if sid not in known]
+    if unknown:
+        row = sids.to_pylist().index(unknown[0])
+        raise UnknownScenarioError(f"{path}: {len(unknown)} scenario id(s) not in the "
+                                   f"scenario shards {shards}, e.g. {unknown[:3]} (first at "
+                                   f"row {row}); expected ids of that set")
+
+
 def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Path,
                        member_id: str, allow_missing: bool = False, overwrite: bool = False,
                        ) -> ImportSummary:
@@ -328,19 +349,19 @@ def import_predictions(path: Path, fmt: ImportFormat, shards: Path, out_dir: Pat
         raise HorizonMismatchError(f"{shards}: scenarios of several horizons T={sorted(steps)}, "
                                    "expected one")
     future_steps = steps.pop() if steps else 0
+    table = read_table(path)
+    # Ids first: a stray scenario's rows would otherwise be blamed on its K, T or sum.
+    refuse_unknown_ids(table, path, frames, shards)
     if fmt is ImportFormat.AV2:
-        forecasts = _Forecasts.of_submission(Av2Submission.from_parquet(path, future_steps))
+        forecasts = _Forecasts.of_submission(Av2Submission.from_table(table, path,
+                                                                      future_steps))
     else:
-        forecasts = _group(read_plain_rows(path, future_steps), path)
+        forecasts = _group(read_plain_rows(path, future_steps, table), path)
     ids, k = forecasts.scenario_ids, forecasts.probs.shape[1]
     if not ids:
         # A member of no scenario and K=0 is one that cluster refuses: refuse it here.
         raise EmptyInputError(f"{path}: the file holds no forecast rows, expected one row per "
                               f"(scenario, mode) for the scenarios of {shards}")
-    unknown = [sid for sid in ids if sid not in frames]
-    if unknown:
-        raise UnknownScenarioError(f"{path}: {len(unknown)} scenario id(s) not in {shards}, "
-                                   f"e.g. {unknown[:3]}")
     # An Argoverse 2 submission has checked this already, as a plain file has not.
     off = first_unnormalised(forecasts.probs)
     if off is not None:
