@@ -32,6 +32,18 @@ checked again here (:func:`~teachers.pipeline.spec.check_stage_name`) for pipeli
 Fingerprints: a shard-set directory (one with ``manifest.json``) is its manifest's sha256; any
 other directory is the sha256 of its files' relative paths and contents, leaving out logs,
 ``timing.csv`` and the runner's own records; a file is its sha256.
+
+Shards: a manifest's sha256 holds its shards' sha256, but a shard swapped for another set's
+shard leaves the manifest as it was. So every shard of a stage's input and output sets is
+checked against its manifest (:func:`~teachers.data.formats.shards.verify_listed_shards`:
+inside the set, a regular file, the recorded size and sha256) when the stage is recorded and
+whenever it would be skipped; a mismatch is a :class:`~teachers.errors.ShardIntegrityError`
+naming the shard and both digests, which stops the run (re-running the stage would not
+repair a set its writer holds finished). To keep the skip check cheap for large sets the
+record keeps, per set and shard, ``[size, mtime_ns, inode, sha256]`` as last verified
+(``shards``); a shard whose size, mtime or inode differs from it is hashed again, the others
+cost one ``stat``. A record written before this has every shard hashed once, then the entry
+written in.
 """
 
 from __future__ import annotations
@@ -49,7 +61,12 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from pathlib import Path
 from typing import Any
 
-from teachers.data.formats.shards import atomic_write_json, file_sha256, make_output_dir
+from teachers.data.formats.shards import (
+    atomic_write_json,
+    file_sha256,
+    make_output_dir,
+    verify_listed_shards,
+)
 from teachers.errors import OutputPathError, PipelineRecordError, TeachersError
 from teachers.pipeline.logfile import atomic_log
 from teachers.pipeline.spec import (
@@ -139,17 +156,48 @@ def _read_record(stage: Stage, record_dir: Path) -> dict[str, Any] | None:
     return old
 
 
+def _shard_sets(stage: Stage) -> list[str]:
+    """The stage's inputs and outputs that are shard sets (fingerprinted by their manifest)."""
+    paths = dict.fromkeys([*stage.inputs, *stage.outputs])
+    return [p for p in paths if Path(p).is_dir() and (Path(p) / "manifest.json").exists()]
+
+
+def _verified_shards(stage: Stage, known: Any) -> dict[str, dict[str, list[Any]]]:
+    """Every shard of the stage's shard sets checked against its manifest (module docstring).
+
+    ``known`` is a record's ``shards`` entry (anything else: hash every shard); returns the
+    entry to record.
+
+    Raises:
+        ShardIntegrityError: A shard is not the one its manifest records.
+        InputFormatError: A set's manifest is malformed, or a listed shard is missing.
+    """
+    known = known if isinstance(known, dict) else {}
+    return {p: verify_listed_shards(Path(p), known.get(p)) for p in _shard_sets(stage)}
+
+
 def stage_is_current(stage: Stage, record_dir: Path) -> bool:
     """Whether the stage's record matches its current command, inputs and outputs.
 
+    A stage found current also has its shard sets' shards checked against their manifests
+    (hashing only shards changed on disk since the record; module docstring); a record
+    without those checks (written before them) gets them written in.
+
     Raises:
         PipelineRecordError: The record is not one the runner wrote (module docstring).
+        ShardIntegrityError: A shard of an input or output set is not the one its manifest
+            records (a shard of another set swapped in).
     """
     old = _read_record(stage, record_dir)
     if old is None:
         return False
-    return bool(old.get("key") == _stage_key(stage) and old.get("outputs") == _outputs_key(stage)
-                and all(v != "missing" for v in old.get("outputs", {}).values()))
+    if not (old.get("key") == _stage_key(stage) and old.get("outputs") == _outputs_key(stage)
+            and all(v != "missing" for v in old.get("outputs", {}).values())):
+        return False
+    shards = _verified_shards(stage, old.get("shards"))
+    if shards != old.get("shards"):
+        atomic_write_json(_stage_file(record_dir, stage, ".json"), {**old, "shards": shards})
+    return True
 
 
 def _environment() -> dict[str, str]:
@@ -171,9 +219,14 @@ def _run_streamed(stage: Stage, log_path: Path, echo: Callable[[str], Any]) -> i
 
 
 def _record(stage: Stage, record_dir: Path, started: float, seconds: float) -> None:
-    atomic_write_json(_stage_file(record_dir, stage, ".json"),
-                      {"key": _stage_key(stage), "outputs": _outputs_key(stage),
-                       "run": list(stage.run), "started": started, "seconds": seconds})
+    path = _stage_file(record_dir, stage, ".json")
+    try:  # the shards the previous record verified need no second hash if unchanged
+        previous = json.loads(path.read_bytes()).get("shards") if path.is_file() else None
+    except (OSError, ValueError, AttributeError):
+        previous = None
+    atomic_write_json(path, {"key": _stage_key(stage), "outputs": _outputs_key(stage),
+                             "run": list(stage.run), "started": started, "seconds": seconds,
+                             "shards": _verified_shards(stage, previous)})
 
 
 def check_own_dir(path: Path) -> None:

@@ -387,3 +387,95 @@ def test_rewrite_of_a_set_replaces_a_linked_or_special_shard_without_opening_it(
     if outside.exists():
         assert outside.read_bytes() == want  # the link was removed, not its target
     assert len(list(iter_scenarios(root))) == PER_SHARD * NUM_SHARDS
+
+
+# ----------------------------------------------------------------------------- pipeline skips
+
+
+def _pipeline(tmp: Path, sets: Sets, kind: str, role: str) -> list[str]:
+    """``pipeline run`` of one stage (``teachers --version``) with set ``a`` of ``kind`` as
+    its input or its output (``role``)."""
+    path = tmp / "p.yaml"
+    listed = json.dumps([str(_set_of(sets, kind))])
+    path.write_text(f"stages:\n  - {{name: a, run: [--version], {role}: {listed}}}\n")
+    return ["pipeline", "run", str(path), "--workdir", str(tmp / "w")]
+
+
+#: (kind of set, its role in the stage): every kind as an input, scenarios as an output.
+SKIP_ROLES = [("scenarios", "inputs"), ("predictions", "inputs"), ("targets", "inputs"),
+              ("scenarios", "outputs")]
+
+
+@pytest.mark.parametrize(("kind", "role"), SKIP_ROLES, ids=[f"{k}-{r}" for k, r in SKIP_ROLES])
+@pytest.mark.parametrize("fault", FAULTS, ids=[f.id for f in FAULTS])
+def test_pipeline_skip_check_sees_a_faulted_shard(sets: Sets, tmp_path: Path, fault: FaultCase,
+                                                  kind: str, role: str) -> None:
+    """The skip check used to fingerprint the manifest alone: the stage stayed up to date."""
+    args = _pipeline(tmp_path, sets, kind, role)
+    first = CliRunner().invoke(cli, args)
+    assert first.exit_code == 0, first.output
+    again = CliRunner().invoke(cli, args)
+    assert "up to date, skipped" in again.output, again.output
+    shard = _set_of(sets, kind) / SHARD
+    expected_sha = json.loads((shard.parent / MANIFEST_NAME).read_text())["shards"][0]["sha256"]
+    fault.apply(shard, _set_of(sets, kind, "b") / SHARD, tmp_path / "outside" / SHARD)
+    actual_sha = file_sha256(shard) if fault.digests else None
+    holder: list[Any] = []
+    err = _bounded(lambda: holder.append(CliRunner().invoke(cli, args)),
+                   shard if fault.apply is fifo else None)
+    assert err is None, repr(err)
+    result = holder[0]
+    assert type(result.exception).__name__ == "ShardIntegrityError", result.output
+    message = str(result.exception)
+    assert str(shard) in message, message
+    if fault.digests:
+        assert expected_sha in message and actual_sha in message, message
+    for needle in fault.needles:
+        assert needle in message, message
+
+
+def _hashed_shards(monkeypatch: pytest.MonkeyPatch) -> list[Path]:
+    """Every shard file the package hashes from now on (manifests and others not counted)."""
+    import teachers.data.formats.shards as shards_module
+
+    hashed: list[Path] = []
+    real = shards_module.file_size_and_sha256
+
+    def counting(path: Path) -> tuple[int, str]:
+        if str(path).endswith(".parquet"):
+            hashed.append(Path(path))
+        return real(path)
+
+    monkeypatch.setattr(shards_module, "file_size_and_sha256", counting)
+    return hashed
+
+
+def test_pipeline_skip_check_hashes_only_shards_changed_on_disk(
+        sets: Sets, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    args = _pipeline(tmp_path, sets, "scenarios", "inputs")
+    root = sets.scenarios()
+    record = tmp_path / "w" / ".pipeline" / "a.json"
+    hashed = _hashed_shards(monkeypatch)
+    assert CliRunner().invoke(cli, args).exit_code == 0
+    assert sorted(p.name for p in hashed) == [SHARD, "shard-00001.parquet"]  # recorded once
+    entry = json.loads(record.read_text())["shards"][str(root)][SHARD]
+    info = (root / SHARD).stat()
+    assert entry[:3] == [info.st_size, info.st_mtime_ns, info.st_ino]
+    hashed.clear()
+    assert "skipped" in CliRunner().invoke(cli, args).output
+    assert hashed == []  # nothing changed on disk: one stat per shard
+    os.utime(root / SHARD, ns=(info.st_atime_ns, info.st_mtime_ns + 1_000_000))
+    assert "skipped" in CliRunner().invoke(cli, args).output
+    assert hashed == [root / SHARD]  # touched, same bytes: hashed again, still current
+    hashed.clear()
+    assert "skipped" in CliRunner().invoke(cli, args).output
+    assert hashed == []  # and the record holds its new mtime
+    # A record written before shards were recorded: every shard hashed once, then recorded.
+    old = json.loads(record.read_text())
+    del old["shards"]
+    record.write_text(json.dumps(old))
+    assert "skipped" in CliRunner().invoke(cli, args).output
+    assert len(hashed) == NUM_SHARDS and "shards" in json.loads(record.read_text())
+    hashed.clear()
+    assert "skipped" in CliRunner().invoke(cli, args).output
+    assert hashed == []

@@ -47,7 +47,7 @@ import os
 import stat
 import tempfile
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -719,6 +719,50 @@ def check_shard_file(record: ShardRecord) -> None:
     _refuse_irregular(path, info.st_mode)
     if record.size_bytes is not None and info.st_size != record.size_bytes:
         raise _mismatch(record, *file_size_and_sha256(path), record.sha256)
+
+
+def verify_listed_shards(set_dir: Path, known: Mapping[str, Any] | None = None,
+                         ) -> dict[str, list[Any]]:
+    """Check every shard a finished set lists against its recorded size and sha256.
+
+    For callers that hold a set as done without reading it (the pipeline's skip check). Each
+    shard gets :func:`check_shard_file`'s checks (inside the set, a regular file, the recorded
+    size); its sha256 is computed only where ``known`` (what an earlier call returned) does
+    not hold the file's current ``[size, mtime_ns, inode, sha256]`` with the manifest's
+    digest, so a set checked before costs one ``stat`` per shard. A shard copied, moved or
+    written over since gets another inode or mtime, and is hashed again.
+
+    Args:
+        set_dir: The shard set directory (with a finished manifest).
+        known: Shard name -> ``[size, mtime_ns, inode, sha256]`` from an earlier call (None,
+            or entries of another shape: hash every shard).
+
+    Returns:
+        Shard name -> ``[size, mtime_ns, inode, sha256]`` of every listed shard whose
+        manifest records a digest.
+
+    Raises:
+        InputFormatError: No finished manifest, a malformed one, or a listed shard missing.
+        ShardIntegrityError: A shard out of the set, not a regular file, or of another size
+            or sha256 than recorded (naming the shard and both digests).
+    """
+    manifest = read_manifest(set_dir)
+    if manifest is None:
+        raise InputFormatError(f"{set_dir}: no {MANIFEST_NAME}, not a finished shard set")
+    known = known if isinstance(known, Mapping) else {}
+    out: dict[str, list[Any]] = {}
+    for entry in manifest["shards"]:
+        record = _record(set_dir / entry["name"], set_dir / MANIFEST_NAME, entry)
+        check_shard_file(record)
+        if record.sha256 is None:
+            continue
+        info = os.stat(record.path)
+        seen = [info.st_size, info.st_mtime_ns, info.st_ino, record.sha256]
+        if known.get(entry["name"]) != seen:
+            size, actual = file_size_and_sha256(record.path)
+            _check_digest(record, size, actual, record.sha256)
+        out[entry["name"]] = seen
+    return out
 
 
 def _read_all(handle: Any, size: int) -> bytearray:
