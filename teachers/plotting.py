@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from teachers.data.formats.paths import check_utf8_path
 from teachers.data.formats.scenario import Scenario
 from teachers.data.view.dataset import build_feature_store
 from teachers.data.view.features import FeatureConfig, to_source
@@ -52,6 +53,7 @@ def teacher_overlays(scenario: Scenario, predictions: Path | None, targets: Path
     if predictions is not None:
         members = []
         for member_dir in sorted(p for p in predictions.iterdir() if p.is_dir()):
+            check_utf8_path(member_dir, "member folder")
             for shard in shard_paths(member_dir):
                 pred_set = read_prediction_shard(shard, features.future_steps)
                 if scenario.scenario_id in pred_set.scenario_ids:

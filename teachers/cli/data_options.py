@@ -4,7 +4,9 @@
 command (``teachers data import commonroad``, ``teachers data simulate``), in seconds or in
 steps of the source's rate, and hands it one ``window: WindowConfig``;
 :func:`lane_radius_option` is the lane-radius option alone, for the imports whose windows the
-dataset fixes (Argoverse, Waymo Open Motion).
+dataset fixes (Argoverse, Waymo Open Motion); :func:`future_option` is the future alone
+(``--future-s``/``--future-steps``, one of the two) for an import whose history the dataset
+fixes and whose future may be cut shorter (Waymo Open Motion: 1.1 s + 8 s at 10 Hz).
 """
 
 from __future__ import annotations
@@ -184,5 +186,45 @@ def window_options(sample_rate_hz: float | None = None
                 help=f"{option.what}, seconds: a whole number of steps at the source's "
                 f"rate.{default_s}")(decorated)
         return decorated
+
+    return decorate
+
+
+def future_option(sample_rate_hz: float, default_steps: int, max_steps: int, what: str,
+                  ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--future-s`` and ``--future-steps`` of a source with a fixed rate; one may be given.
+
+    The same rules as :func:`window_options`' future (both given: a usage error; seconds
+    converted exactly at the rate), for an import whose other window fields the dataset fixes.
+
+    Args:
+        sample_rate_hz: The source's rate (Waymo Open Motion: 10 Hz).
+        default_steps: T when neither option is given.
+        max_steps: The most steps the source has after its history.
+        what: What the future is, for the help.
+
+    Returns:
+        A decorator; the decorated command takes ``future_steps`` (an int) instead of the
+        two options.
+    """
+    option = _WindowOption("future_steps", "--future-s", ("--future-steps",), what,
+                           default_steps / sample_rate_hz)
+
+    def decorate(command: Callable[..., Any]) -> Callable[..., Any]:
+        @functools.wraps(command)
+        def run(*args: Any, **kwargs: Any) -> Any:
+            kwargs["future_steps"] = _steps_of(option, kwargs.pop(option.seconds_param),
+                                               kwargs.pop(option.steps_param), sample_rate_hz)
+            return command(*args, **kwargs)
+
+        decorated: Callable[..., Any] = click.option(
+            *option.steps_flags, option.steps_param, type=click.IntRange(min=1, max=max_steps),
+            default=None, help=f"The same in steps at {sample_rate_hz:g} Hz (instead of "
+            f"{option.seconds_flag}). [default: {default_steps}]")(run)
+        return click.option(
+            option.seconds_flag, option.seconds_param, default=None,
+            type=click.FloatRange(min=0.0, min_open=True, max=max_steps / sample_rate_hz),
+            help=f"{what}, seconds: a whole number of steps at {sample_rate_hz:g} Hz. "
+            f"[default: {default_steps / sample_rate_hz:g} s]")(decorated)
 
     return decorate

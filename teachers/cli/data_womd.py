@@ -6,10 +6,11 @@ from pathlib import Path
 
 import click
 
-from teachers.cli.data_options import lane_radius_option
+from teachers.cli.data_options import future_option, lane_radius_option
 from teachers.data.sources.base import convert
 from teachers.data.sources.womd.adapter import (
     WOMD_FUTURE_STEPS,
+    WOMD_SAMPLE_RATE_HZ,
     Decoder,
     WomdAdapter,
     WomdConfig,
@@ -23,10 +24,9 @@ _OUT = click.Path(file_okay=False, dir_okay=True, writable=True, path_type=Path)
 @click.argument("path", type=_INPUT)
 @click.option("--out", required=True, type=_OUT, help="Output shard-set directory.")
 @lane_radius_option(default_m=100.0)
-@click.option("--future-steps", type=click.IntRange(min=1, max=WOMD_FUTURE_STEPS),
-              default=WOMD_FUTURE_STEPS, show_default=True,
-              help="T, steps to predict at 10 Hz (80 = the 8 s horizon; fewer keep the rest as "
-                   "extra ground truth).")
+@future_option(WOMD_SAMPLE_RATE_HZ, WOMD_FUTURE_STEPS, WOMD_FUTURE_STEPS,
+               "T, the future to predict after the fixed 1.1 s history (8 s: the dataset's "
+               "horizon; less keeps the rest as extra ground truth)")
 @click.option("--shard-size", type=click.IntRange(min=1), default=1000, show_default=True,
               help="Scenarios per shard.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
@@ -42,7 +42,8 @@ def import_womd(path: Path, out: Path, lane_radius_m: float, future_steps: int,
 
     PATH is a scenario TFRecord file or a directory searched recursively for *.tfrecord*
     (training.tfrecord-00000-of-01000, ...). Each track to predict becomes one scenario
-    <scenario_id>/<track_id>: 11 history steps, the future after them. Test-split records
+    <scenario_id>/<track_id>: 11 history steps (1.1 s), the future after them (8 s, or
+    --future-s / --future-steps). Test-split records
     (history only) import as scenarios without a future (source_ids has_future: false).
     """
     adapter = WomdAdapter(WomdConfig(root=path, lane_radius_m=lane_radius_m,

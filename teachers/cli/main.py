@@ -7,6 +7,7 @@ groups. Each command parses its options into a config and calls one stage functi
 
 from __future__ import annotations
 
+import gc
 import sys
 
 import click
@@ -27,7 +28,7 @@ from teachers.cli import (
     targets,
     train_eval,
 )
-from teachers.errors import TeachersError
+from teachers.errors import InvalidValueError, TeachersError
 
 
 @click.group()
@@ -64,19 +65,52 @@ cli.add_command(predictions.predictions)
 cli.add_command(targets.targets)
 
 
+def check_text_arguments(args: list[str]) -> None:
+    """Refuse a command-line argument that is not UTF-8 text, naming it.
+
+    A file or folder name of bytes that are not UTF-8 reaches Python decoded with surrogates;
+    pyarrow, the shard manifests and every text column take UTF-8 only, so such a path would
+    fail deep inside a reader or writer with a ``UnicodeEncodeError``.
+
+    Raises:
+        InvalidValueError: The first such argument, escaped with :func:`ascii`.
+    """
+    for index, arg in enumerate(args, start=1):
+        try:
+            arg.encode("utf-8")
+        except UnicodeEncodeError as err:
+            raise InvalidValueError(
+                f"{ascii(arg)}: command-line argument {index} is not valid UTF-8 text "
+                f"({err.reason} at character {err.start}); expected UTF-8 names (shards, "
+                "manifests and Parquet paths are UTF-8): rename the file or folder") from err
+
+
 def main() -> None:
-    """Run the CLI, turning package errors into one-line messages."""
+    """Run the CLI, turning package errors into one-line messages.
+
+    Before it exits it runs the garbage collector: with torch imported, a Parquet table read
+    from an in-memory buffer (as :func:`~teachers.data.formats.shards.read_shard_table` reads
+    every shard) leaves garbage that only the cycle collector frees; freed during
+    interpreter shutdown, it aborted the process in about one run in five ("terminate called
+    without an active exception", exit 134: 9 of 40 runs of ``data inspect`` failing on a
+    shard's content), after the command's error line. Collecting it while everything is
+    still alive avoids that.
+    """
+    code = 0
     try:
+        check_text_arguments(sys.argv[1:])
         cli.main(standalone_mode=False)
     except click.exceptions.Abort:
         click.echo("aborted", err=True)
-        sys.exit(130)
+        code = 130
     except click.ClickException as err:
         err.show()
-        sys.exit(err.exit_code)
+        code = err.exit_code
     except TeachersError as err:
         # One line, whatever a wrapped foreign error (YAML, Arrow, torch) put in its text.
         message = " ".join(str(err).split())
         click.echo(f"error: {type(err).__name__}: {message}", err=True)
-        sys.exit(1)
-
+        code = 1
+    gc.collect()
+    if code:
+        sys.exit(code)

@@ -63,7 +63,7 @@ import pyarrow.parquet as pq
 from teachers.cluster.aggregate import endpoint_nms
 from teachers.cluster.config import ClusterConfig, Method, Weighting
 from teachers.cluster.kmeans import ClusterResult, weighted_kmeans
-from teachers.data.formats.paths import refuse_overlap
+from teachers.data.formats.paths import check_utf8_path, refuse_overlap
 from teachers.data.formats.predictions import EnsembleChunk, stack_members
 from teachers.data.formats.predictions_arrow import read_prediction_shard
 from teachers.data.formats.shards import (
@@ -260,6 +260,7 @@ def _members(pred_dir: Path, allow_missing: bool
     manifests: dict[str, dict[str, Any]] = {}
     for member_dir in sorted(p for p in pred_dir.iterdir()
                              if p.is_dir() and not p.name.startswith(".")):
+        check_utf8_path(member_dir, "member folder")
         manifest = read_manifest(member_dir)
         if manifest is None and allow_missing:
             log.warning("%s: no %s (unfinished member); skipping it", member_dir, MANIFEST_NAME)

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 
+from teachers.data.formats.paths import check_utf8_path
 from teachers.data.formats.scenario import Scenario
 from teachers.data.view.dataset import FeatureStore, build_feature_store
 from teachers.data.view.features import FeatureConfig, to_frame, to_source
@@ -205,6 +206,8 @@ def member_outputs(pred_dir: Path, store: FeatureStore) -> list[ModelOutputs]:
 
     member_dirs = sorted(p for p in pred_dir.iterdir() if p.is_dir()) if pred_dir.is_dir() \
         else []
+    for member_dir in member_dirs:
+        check_utf8_path(member_dir, "member folder")
     if not member_dirs:
         raise MissingInputError(f"{pred_dir}: no member prediction directories "
                                 "(PRED/<member>/shard-*.parquet)")
@@ -270,6 +273,8 @@ def features_without_student(scenarios: list[Scenario], predictions: Path | None
     future = min([base.future_steps, *(sc.future_steps for sc in scenarios)])
     member_dirs = sorted(p for p in predictions.iterdir() if p.is_dir()) \
         if predictions is not None and predictions.is_dir() else []
+    for member_dir in member_dirs:
+        check_utf8_path(member_dir, "member folder")
     shards = shard_paths(member_dirs[0]) if member_dirs else []
     if shards:
         future = _future_steps(shards[0])

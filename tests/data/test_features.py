@@ -113,6 +113,11 @@ def test_sample_rate_reaches_the_batch(rate_hz: float) -> None:
 
 @pytest.mark.parametrize("rate_hz", [0.0, -10.0, float("nan"), float("inf")])
 def test_scenario_without_a_usable_sample_rate_is_refused(rate_hz: float) -> None:
-    sc = dataclasses.replace(straight_road_scenario(), sample_rate_hz=rate_hz)
+    # By the type itself (every reader builds a Scenario), and by the features of a scenario
+    # changed after it was built.
+    with pytest.raises(InvalidValueError, match="synthetic/0.*sample_rate_hz"):
+        dataclasses.replace(straight_road_scenario(), sample_rate_hz=rate_hz)
+    sc = straight_road_scenario()
+    object.__setattr__(sc, "sample_rate_hz", rate_hz)
     with pytest.raises(InvalidValueError, match="synthetic/0.*sample_rate_hz"):
         scenario_features(sc, FeatureConfig())

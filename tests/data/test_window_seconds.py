@@ -285,3 +285,49 @@ FIELDS = [
                          ids=["empty", "ngsim", "womd", "two-futures", "two-rates"])
 def test_window_fields(windows: list[tuple[float, int, int]], expected: dict) -> None:
     assert window_fields(windows) == expected
+
+
+# ----------------------------------------------------------------------------- WOMD future
+
+
+def _shard_bytes(out: Path) -> list[bytes]:
+    return [p.read_bytes() for p in sorted(out.glob("shard-*.parquet"))]
+
+
+def test_womd_future_in_seconds_or_steps(shared_data: Path, tmp_path: Path) -> None:
+    """``--future-s`` converts at WOMD's 10 Hz; it and ``--future-steps`` give the same bytes,
+    and the default (8 s, 80 steps) keeps the bytes of an import that names neither."""
+    sample = str(shared_data / "womd-sample")
+
+    def run(name: str, *args: str) -> Path:
+        out = tmp_path / name
+        done = CliRunner().invoke(cli, ["data", "import", "womd", sample, "--out", str(out),
+                                        *args], catch_exceptions=False)
+        assert done.exit_code == 0, done.output
+        return out
+
+    default = run("default")
+    assert _shard_bytes(run("8s", "--future-s", "8")) == _shard_bytes(default)
+    seconds, steps = run("3s", "--future-s", "3"), run("30", "--future-steps", "30")
+    assert _shard_bytes(seconds) == _shard_bytes(steps) != _shard_bytes(default)
+    assert (seconds / "manifest.json").read_bytes() == (steps / "manifest.json").read_bytes()
+    manifest = json.loads((seconds / "manifest.json").read_text())
+    assert (manifest["history_s"], manifest["future_s"], manifest["future_steps"]) == \
+        (1.1, 3.0, 30)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--future-s", "3", "--future-steps", "30"], "--future-s and --future-steps both set"),
+    (["--future-s", "2.05"], "20.5 steps at 10 Hz"),
+    (["--future-s", "8.1"], "0.0<x<=8.0"),
+    (["--future-s", "0"], "0.0<x<=8.0"),
+    (["--future-steps", "81"], "1<=x<=80"),
+], ids=["both", "not-whole-steps", "past-8s", "zero", "81-steps"])
+def test_womd_future_options_refuse(shared_data: Path, tmp_path: Path, args: list[str],
+                                    message: str) -> None:
+    out = tmp_path / "out"
+    done = CliRunner().invoke(cli, ["data", "import", "womd", str(shared_data / "womd-sample"),
+                                    "--out", str(out), *args])
+    assert done.exit_code == 2, done.output
+    assert message in " ".join(done.output.split()), done.output
+    assert not out.exists()

@@ -6,6 +6,9 @@ or lies inside, one of its input files or shard sets; a shard-set writer (``clus
 ``predictions import``, ``data import``, ``predict``) must not write a directory that is,
 lies inside, or holds one of its inputs. Paths are compared after ``resolve()`` (symlinks,
 ``..`` and relative spellings), so ``S/../S`` and a link to ``S`` are ``S``.
+
+Names found by listing a folder (a predictions folder's member folders) are checked to be UTF-8
+text by :func:`check_utf8_path`; names given on the command line are checked by the CLI.
 """
 
 from __future__ import annotations
@@ -13,7 +16,28 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
-from teachers.errors import OutputPathError
+from teachers.errors import InvalidValueError, OutputPathError
+
+
+def check_utf8_path(path: Path, what: str) -> None:
+    """Refuse a path found on disk whose name is not UTF-8 text, naming it.
+
+    Such a name reaches Python decoded with surrogates; pyarrow and the manifests take UTF-8
+    only, so it would fail later with a ``UnicodeEncodeError``.
+
+    Args:
+        path: The path (its every part is checked).
+        what: What it is, for the message (``member folder``).
+
+    Raises:
+        InvalidValueError: Naming the path, escaped with :func:`ascii`.
+    """
+    try:
+        str(path).encode("utf-8")
+    except UnicodeEncodeError as err:
+        raise InvalidValueError(f"{ascii(str(path))}: the {what}'s name is not valid UTF-8 text "
+                                f"({err.reason}); rename it (shards and manifests name files "
+                                "in UTF-8)") from err
 
 
 def _resolved(path: Path) -> Path:

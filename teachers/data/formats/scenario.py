@@ -13,6 +13,7 @@ encoding, the form scenario shards take on disk, is :mod:`teachers.data.formats.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -154,7 +155,7 @@ class Scenario:
         dataset: One of :data:`DATASETS`.
         source_file: Input file the scenario came from.
         source_ids: Original ids (scenario, city, window start, ...), JSON-serialisable.
-        sample_rate_hz: Sampling rate, Hz.
+        sample_rate_hz: Sampling rate, Hz (finite and > 0, checked by :meth:`validate`).
         history_steps: M, observed steps.
         future_steps: T, steps to predict.
         track_ids: ``A`` original track ids, unique.
@@ -228,6 +229,12 @@ class Scenario:
                                   f"expected {shape}")
         if len(self.object_types) != a:
             raise SchemaError(f"{where}: {len(self.object_types)} object types for {a} tracks")
+        rate = self.sample_rate_hz
+        if isinstance(rate, bool) or not isinstance(rate, (int, float, np.floating)) or \
+                not (math.isfinite(rate) and rate > 0):
+            # velocities, seconds and horizons divide by the step duration 1 / rate
+            raise InvalidValueError(f"{where}: sample_rate_hz={rate!r}, expected a finite "
+                                    "rate > 0 (steps per second)")
         if self.history_steps < 1 or self.future_steps < 1:
             raise InvalidValueError(f"{where}: history_steps={self.history_steps}, "
                                     f"future_steps={self.future_steps}, expected both >= 1")

@@ -44,7 +44,12 @@ import numpy as np
 import pyarrow as pa
 
 from teachers.data.formats.scenario import LaneMap, Scenario
-from teachers.errors import DanglingReferenceError, SchemaError, SchemaVersionError
+from teachers.errors import (
+    DanglingReferenceError,
+    SchemaError,
+    SchemaVersionError,
+    TeachersError,
+)
 
 SCHEMA_VERSION = 1
 SCHEMA_VERSION_KEY = b"teachers.schema_version"
@@ -296,21 +301,26 @@ def table_to_scenarios(table: pa.Table, where: str = "<table>") -> list[Scenario
             right_neighbor=right[b0:b1].copy(),
             is_intersection=inter[b0:b1].copy(),
         )
-        out.append(Scenario(
-            scenario_id=rows["scenario_id"][r],
-            dataset=rows["dataset"][r],
-            source_file=rows["source_file"][r],
-            source_ids=json.loads(rows["source_ids"][r]),
-            sample_rate_hz=float(rows["sample_rate_hz"][r]),
-            history_steps=int(rows["history_steps"][r]),
-            future_steps=int(rows["future_steps"][r]),
-            track_ids=ids,
-            object_types=object_types[a0:a1],
-            xy_m=np.stack([grab("x", np.float64), grab("y", np.float64)], axis=-1),
-            heading_rad=grab("heading", np.float32),
-            velocity_mps=np.stack([grab("vx", np.float32), grab("vy", np.float32)], axis=-1),
-            valid=grab("valid", np.bool_),
-            focal_index=ids.index(focal),
-            lanes=lanes_map,
-        ))
+        try:
+            scenario = Scenario(
+                scenario_id=rows["scenario_id"][r],
+                dataset=rows["dataset"][r],
+                source_file=rows["source_file"][r],
+                source_ids=json.loads(rows["source_ids"][r]),
+                sample_rate_hz=float(rows["sample_rate_hz"][r]),
+                history_steps=int(rows["history_steps"][r]),
+                future_steps=int(rows["future_steps"][r]),
+                track_ids=ids,
+                object_types=object_types[a0:a1],
+                xy_m=np.stack([grab("x", np.float64), grab("y", np.float64)], axis=-1),
+                heading_rad=grab("heading", np.float32),
+                velocity_mps=np.stack([grab("vx", np.float32), grab("vy", np.float32)], axis=-1),
+                valid=grab("valid", np.bool_),
+                focal_index=ids.index(focal),
+                lanes=lanes_map,
+            )
+        except TeachersError as err:
+            # Scenario.validate names the scenario's source file: name the shard as well
+            raise type(err)(f"{where}: {err}") from err
+        out.append(scenario)
     return out
