@@ -15,6 +15,10 @@ otherwise it runs again, and since every stage command is itself resumable (atom
 over. A failed stage stops new starts; the running ones finish (and are recorded) before the
 error is raised.
 
+The runner's own directories, ``logs/`` and ``.pipeline/``, must be directories of the
+workdir itself: either one a symbolic link (or not a directory) is an
+:class:`~teachers.errors.OutputPathError` before any stage starts, never written through.
+
 Records: one this runner did not write (not valid JSON, not a JSON object with a string
 ``key`` and an ``outputs`` mapping of paths to fingerprints, or a symlink) is a
 :class:`~teachers.errors.PipelineRecordError` telling the user to delete it, raised before
@@ -28,6 +32,18 @@ checked again here (:func:`~teachers.pipeline.spec.check_stage_name`) for pipeli
 Fingerprints: a shard-set directory (one with ``manifest.json``) is its manifest's sha256; any
 other directory is the sha256 of its files' relative paths and contents, leaving out logs,
 ``timing.csv`` and the runner's own records; a file is its sha256.
+
+Shards: a manifest's sha256 holds its shards' sha256, but a shard swapped for another set's
+shard leaves the manifest as it was. So every shard of a stage's input and output sets is
+checked against its manifest (:func:`~teachers.data.formats.shards.verify_listed_shards`:
+inside the set, a regular file, the recorded size and sha256) when the stage is recorded and
+whenever it would be skipped; a mismatch is a :class:`~teachers.errors.ShardIntegrityError`
+naming the shard and both digests, which stops the run (re-running the stage would not
+repair a set its writer holds finished). To keep the skip check cheap for large sets the
+record keeps, per set and shard, ``[size, mtime_ns, inode, sha256]`` as last verified
+(``shards``); a shard whose size, mtime or inode differs from it is hashed again, the others
+cost one ``stat``. A record written before this has every shard hashed once, then the entry
+written in.
 """
 
 from __future__ import annotations
@@ -45,8 +61,13 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from pathlib import Path
 from typing import Any
 
-from teachers.data.formats.shards import atomic_write_json, file_sha256, make_output_dir
-from teachers.errors import PipelineRecordError, TeachersError
+from teachers.data.formats.shards import (
+    atomic_write_json,
+    file_sha256,
+    make_output_dir,
+    verify_listed_shards,
+)
+from teachers.errors import OutputPathError, PipelineRecordError, TeachersError
 from teachers.pipeline.logfile import atomic_log
 from teachers.pipeline.spec import (
     Pipeline,
@@ -135,17 +156,48 @@ def _read_record(stage: Stage, record_dir: Path) -> dict[str, Any] | None:
     return old
 
 
+def _shard_sets(stage: Stage) -> list[str]:
+    """The stage's inputs and outputs that are shard sets (fingerprinted by their manifest)."""
+    paths = dict.fromkeys([*stage.inputs, *stage.outputs])
+    return [p for p in paths if Path(p).is_dir() and (Path(p) / "manifest.json").exists()]
+
+
+def _verified_shards(stage: Stage, known: Any) -> dict[str, dict[str, list[Any]]]:
+    """Every shard of the stage's shard sets checked against its manifest (module docstring).
+
+    ``known`` is a record's ``shards`` entry (anything else: hash every shard); returns the
+    entry to record.
+
+    Raises:
+        ShardIntegrityError: A shard is not the one its manifest records.
+        InputFormatError: A set's manifest is malformed, or a listed shard is missing.
+    """
+    known = known if isinstance(known, dict) else {}
+    return {p: verify_listed_shards(Path(p), known.get(p)) for p in _shard_sets(stage)}
+
+
 def stage_is_current(stage: Stage, record_dir: Path) -> bool:
     """Whether the stage's record matches its current command, inputs and outputs.
 
+    A stage found current also has its shard sets' shards checked against their manifests
+    (hashing only shards changed on disk since the record; module docstring); a record
+    without those checks (written before them) gets them written in.
+
     Raises:
         PipelineRecordError: The record is not one the runner wrote (module docstring).
+        ShardIntegrityError: A shard of an input or output set is not the one its manifest
+            records (a shard of another set swapped in).
     """
     old = _read_record(stage, record_dir)
     if old is None:
         return False
-    return bool(old.get("key") == _stage_key(stage) and old.get("outputs") == _outputs_key(stage)
-                and all(v != "missing" for v in old.get("outputs", {}).values()))
+    if not (old.get("key") == _stage_key(stage) and old.get("outputs") == _outputs_key(stage)
+            and all(v != "missing" for v in old.get("outputs", {}).values())):
+        return False
+    shards = _verified_shards(stage, old.get("shards"))
+    if shards != old.get("shards"):
+        atomic_write_json(_stage_file(record_dir, stage, ".json"), {**old, "shards": shards})
+    return True
 
 
 def _environment() -> dict[str, str]:
@@ -167,9 +219,33 @@ def _run_streamed(stage: Stage, log_path: Path, echo: Callable[[str], Any]) -> i
 
 
 def _record(stage: Stage, record_dir: Path, started: float, seconds: float) -> None:
-    atomic_write_json(_stage_file(record_dir, stage, ".json"),
-                      {"key": _stage_key(stage), "outputs": _outputs_key(stage),
-                       "run": list(stage.run), "started": started, "seconds": seconds})
+    path = _stage_file(record_dir, stage, ".json")
+    try:  # the shards the previous record verified need no second hash if unchanged
+        previous = json.loads(path.read_bytes()).get("shards") if path.is_file() else None
+    except (OSError, ValueError, AttributeError):
+        previous = None
+    atomic_write_json(path, {"key": _stage_key(stage), "outputs": _outputs_key(stage),
+                             "run": list(stage.run), "started": started, "seconds": seconds,
+                             "shards": _verified_shards(stage, previous)})
+
+
+def check_own_dir(path: Path) -> None:
+    """Refuse a ``logs`` or ``.pipeline`` path in the workdir that is a link or not a folder.
+
+    The runner writes there; a symbolic link (to a folder or not) would send the stage logs
+    and records into whatever it points at, so it is refused, never followed.
+
+    Raises:
+        OutputPathError: ``path`` is a symbolic link, or exists and is not a directory.
+    """
+    if path.is_symlink():
+        raise OutputPathError(f"{path}: is a symbolic link (to {os.readlink(path)}), expected "
+                              "a directory of the workdir itself: the runner writes stage "
+                              "logs and records there and never through a link; remove the "
+                              "link")
+    if path.exists() and not path.is_dir():
+        raise OutputPathError(f"{path}: exists and is not a directory, expected the "
+                              "directory where the runner keeps stage logs and records")
 
 
 def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print, jobs: int = 1,
@@ -191,10 +267,13 @@ def run_pipeline(pipeline: Pipeline, force: bool = False, echo: Any = print, job
         PipelineRecordError: A stage's record is not one the runner wrote (before any stage
             starts).
         ConfigError: A stage name is not a plain file name.
-        OutputPathError: The log directory cannot be made.
+        OutputPathError: The log directory cannot be made, or it or the record directory
+            is a symbolic link or not a directory (:func:`check_own_dir`).
     """
     record_dir = pipeline.workdir / ".pipeline"
     log_dir = pipeline.workdir / "logs"
+    for own in (record_dir, log_dir):
+        check_own_dir(own)
     stages = list(pipeline.stages)
     for stage in stages:
         check_stage_name(stage.name, f"pipeline {pipeline.name!r}: stage {stage.name!r}")
