@@ -127,7 +127,8 @@ def check_resumable(path: Path, state: dict[str, Any], cfg: TrainConfig) -> None
                               f"{', '.join(differ[:5])}); expected the checkpoint of this run")
     check_weights_fit(path, cfg, state["model"])
     check_weights_finite(path, state["model"])
-    kinds = {"optimizer": dict, "history": list, "best": (int, float)}
+    kinds: dict[str, type | tuple[type, ...]] = {"optimizer": dict, "history": list,
+                                                 "best": (int, float)}
     for key, kind in kinds.items():
         if not isinstance(state.get(key), kind) or isinstance(state.get(key), bool):
             raise CheckpointError(f"{path}: expected an entry {key!r} of type "
