@@ -10,6 +10,9 @@ nothing written where the command would have written. Rows:
   folder's member). pyarrow took them as text and failed with a ``UnicodeEncodeError``
   traceback (an AV2 folder, a shard set to inspect or train on, a member folder), or a run
   wrote under the name (``train --out``).
+* a CommonRoad orientation of ``inf`` or ``1e12`` rad: commonroad-io brings it into
+  [-2 pi, 2 pi] by subtracting 2 pi in a loop, which never ends (or runs for hours) before
+  the reader's own bound (+-8 pi) is checked; these rows run as subprocesses with a timeout.
 * a shard whose ``sample_rate_hz`` is 0, negative, NaN or inf (written with a manifest that
   matches, as a writer with that bug would): only the features checked it, so ``data
   inspect`` summarised the set; now :meth:`Scenario.validate` refuses it for every reader,
@@ -48,7 +51,7 @@ from teachers.data.tools.import_predictions import ImportFormat, import_predicti
 from teachers.train.checkpoint import save_checkpoint
 from tests.data.test_argoverse2 import SID as AV2_SID
 from tests.data.test_commonroad import tiny_scenario_xml
-from tests.faults.killer import ForkingRunner, cli, fast_env
+from tests.faults.killer import ForkingRunner, cli, fast_env, run_once
 from tests.faults.test_bad_inputs import replace_column, rewrite_parquet
 from tests.faults.test_writer_safety import FUTURE_STEPS, WOMD_FILE, plain_forecasts
 
@@ -88,6 +91,8 @@ class Case:
         error: Expected exception name.
         needles: Fragments the error line must hold (``{tmp}``: the case's directory).
         absent: Paths under ``tmp`` that must not exist afterwards (outputs not written).
+        timeout_s: Run as a plain subprocess killed after this long (for inputs that used to
+            hang; the forking runner has no timeout); None: the forking runner.
     """
 
     id: str
@@ -95,6 +100,7 @@ class Case:
     error: str
     needles: tuple[str, ...]
     absent: tuple[str, ...] = ()
+    timeout_s: float | None = None
 
 
 # ----------------------------------------------------------------------------- setups
@@ -104,6 +110,18 @@ def commonroad_file_named_bad(tmp: Path, shared: Path) -> list[str]:
     path = tmp / f"ZAM_{BAD}-1_1_T-1.xml"
     path.write_text(tiny_scenario_xml("2018b"))
     return ["data", "import", "commonroad", str(path), "--out", str(tmp / "out")]
+
+
+def commonroad_orientation(text: str) -> Setup:
+    """The tiny CommonRoad file with obstacle 10's initial orientation set to ``text``."""
+    def setup(tmp: Path, shared: Path) -> list[str]:
+        xml = tiny_scenario_xml("2018b")
+        start = xml.index("<orientation><exact>", xml.index('<obstacle id="10">'))
+        end = xml.index("</orientation>", start)
+        path = tmp / "ZAM_Test-1_1_T-1.xml"
+        path.write_text(f"{xml[:start]}<orientation><exact>{text}</exact>{xml[end:]}")
+        return ["data", "import", "commonroad", str(path), "--out", str(tmp / "out")]
+    return setup
 
 
 def av2_folder_named_bad(tmp: Path, shared: Path) -> list[str]:
@@ -204,6 +222,13 @@ CASES = [
          (f"'{{tmp}}/run{BAD_SHOWN}'", "not valid UTF-8"), (f"run{BAD}",)),
     Case("utf8-member-folder", cluster_member_named_bad, "InvalidValueError",
          (f"'{{tmp}}/P/n{BAD_SHOWN}'", "member folder", "not valid UTF-8"), ("T",)),
+    # orientations commonroad-io reduces by 2 pi in a loop: inf never ended, 1e12 ran for hours
+    Case("cr-orientation-1e12", commonroad_orientation("999999999999"), "InvalidValueError",
+         ("{tmp}/ZAM_Test-1_1_T-1.xml", "obstacle 10 at time step 0", "orientation 1e+12 rad",
+          "within +-25.13"), ("out/manifest.json",), timeout_s=120.0),
+    Case("cr-orientation-inf", commonroad_orientation("inf"), "InvalidValueError",
+         ("{tmp}/ZAM_Test-1_1_T-1.xml", "obstacle 10", "orientation inf rad"),
+         ("out/manifest.json",), timeout_s=120.0),
     # sample rates every reader refuses, naming the shard
     Case("sample-rate-zero", sample_rate(0.0), "InvalidValueError",
          ("{tmp}/S/shard-00000.parquet", "scenario s/0", "sample_rate_hz=0.0",
@@ -235,7 +260,10 @@ def runner() -> ForkingRunner:
 def test_case_gives_one_named_error_line(case: Case, runner: ForkingRunner, tmp_path: Path,
                                          shared_data: Path) -> None:
     args = case.setup(tmp_path, shared_data)
-    done = runner.run(args, tmp_path)
+    if case.timeout_s is None:
+        done = runner.run(args, tmp_path)
+    else:  # a subprocess.TimeoutExpired here is the hang this row is about
+        done = run_once(cli(*args), tmp_path, fast_env(), timeout_s=case.timeout_s)
     lines = done.stderr.strip().splitlines()
     assert "Traceback" not in done.stderr, done.stderr
     assert done.returncode == 1, (done.returncode, done.stdout, done.stderr)

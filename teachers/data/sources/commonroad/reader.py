@@ -257,6 +257,36 @@ def _check_tree(root: ElementTree.Element, path: Path, version: str) -> None:
                     expected = ", ".join(f"<{t}>" for t in required)
                     raise MissingElementError(f"{path}: obstacle {obstacle_id} <initialState> "
                                               f"has no <{child}>, expected {expected}")
+            trajectory = obstacle.find("trajectory")
+            for state in [initial, *(trajectory.findall("state") if trajectory is not None
+                                     else [])]:
+                _check_orientation(state, path, obstacle_id)
+
+
+def _check_orientation(state: ElementTree.Element, path: Path, obstacle_id: int) -> None:
+    """Refuse an orientation beyond +-MAX_ABS_HEADING_RAD before commonroad-io reads it.
+
+    commonroad-io brings an orientation into [-2 pi, 2 pi] by subtracting 2 pi in a loop, so
+    ``inf`` never ends and ``1e12`` runs for hours; the message is the one :func:`_track`
+    gives such a heading. Text that is not a number is left to :func:`_diagnose`.
+    """
+    orientation = state.find("orientation")
+    if orientation is None:
+        return
+    exact = orientation.find("exact")
+    texts = [exact.text] if exact is not None else [orientation.findtext("intervalStart"),
+                                                    orientation.findtext("intervalEnd")]
+    for text in texts:
+        try:
+            value = float(text or "")
+        except ValueError:
+            continue
+        if abs(value) > MAX_ABS_HEADING_RAD:  # inf too; NaN is refused after the parse
+            step = (state.findtext("time/exact") or "?").strip()
+            raise InvalidValueError(f"{path}: obstacle {obstacle_id} at time step {step}: "
+                                    f"orientation {value:g} rad, expected radians within "
+                                    f"+-{MAX_ABS_HEADING_RAD:.4g} (heading_rad; degrees "
+                                    "given?)")
 
 
 def _problem_in_state(state: ElementTree.Element) -> str | None:
