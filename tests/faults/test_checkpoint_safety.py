@@ -95,6 +95,8 @@ def _with(change: str) -> dict:
         state["config"]["model"]["hidden_dim"] = 200_000
     elif change == "unknown-config-key":
         state["config"]["model"]["wings"] = 2
+    elif change == "huge-feature-buffers":  # weights fit; the feature store would ask 146 TiB
+        state["config"]["features"]["max_agents"] = 10**12
     elif change == "missing-weight":
         state["model"].pop(next(iter(state["model"])))
     elif change in ("nan-weights", "inf-weights"):
@@ -114,6 +116,7 @@ def _with(change: str) -> dict:
     ("huge-hidden-dim", ("weights do not fit", "of another shape", "200000")),
     ("unknown-config-key", ("not a training config", "wings")),
     ("missing-weight", ("weights do not fit", "1 missing")),
+    ("huge-feature-buffers", ("not a training config", "max_agents x", "at most 1,000,000")),
     ("nan-weights", ("1 weight tensor(s) hold NaN or inf", "expected finite weights")),
     ("inf-weights", ("hold NaN or inf",)),
     ("other-k", ("weights do not fit", "of another shape", "for the config")),

@@ -17,7 +17,9 @@ nothing written where the command would have written. Rows:
   matches, as a writer with that bug would): only the features checked it, so ``data
   inspect`` summarised the set; now :meth:`Scenario.validate` refuses it for every reader,
   and the message names the shard.
-* a checkpoint with NaN weights (``evaluate``: a ``MetricInputError`` naming no file), a
+* a checkpoint with NaN weights (``evaluate``: a ``MetricInputError`` naming no file) or
+  with a feature config whose buffers no machine holds (``features.max_agents=10**12``: a
+  numpy ``MemoryError`` traceback asking for 146 TiB), a
   forecast file naming a scenario the shards lack (blamed on its K), a pipeline whose
   ``logs/`` is a link to another folder (written through): the in-process tables of
   test_checkpoint_safety.py, test_import_values.py and test_pipeline_safety.py hold the
@@ -189,6 +191,18 @@ def evaluate_nan_weights(tmp: Path, shared: Path) -> list[str]:
             str(_scenarios(tmp / "S")), "--out", str(tmp / "eval")]
 
 
+def evaluate_huge_feature_buffers(tmp: Path, shared: Path) -> list[str]:
+    from teachers.models.misc import MISCModel
+    from teachers.train.config import train_config_from_dict
+
+    cfg = train_config_from_dict({"model": {"hidden_dim": 8, "num_heads": 2}})
+    config = cfg.to_dict()
+    config["features"]["max_agents"] = 10**12  # written by hand: no config would build
+    save_checkpoint(tmp / "big.pt", {"config": config, "model": MISCModel(cfg.model).state_dict()})
+    return ["evaluate", "--checkpoint", str(tmp / "big.pt"), "--shards",
+            str(_scenarios(tmp / "S")), "--out", str(tmp / "eval")]
+
+
 def import_unknown_scenario(tmp: Path, shared: Path) -> list[str]:
     rows = plain_forecasts(SIDS, FUTURE_STEPS).to_pylist()
     rows.append(dict(rows[0], scenario_id="zz/9", probability=1.0))  # one mode: another K
@@ -242,6 +256,8 @@ CASES = [
     # checkpoints, imports, pipelines
     Case("checkpoint-nan-weights", evaluate_nan_weights, "CheckpointError",
          ("{tmp}/nan.pt", "hold NaN or inf", "expected finite weights"), ("eval",)),
+    Case("checkpoint-huge-feature-buffers", evaluate_huge_feature_buffers, "CheckpointError",
+         ("{tmp}/big.pt", "max_agents x", "at most 1,000,000"), ("eval/metrics.json",)),
     Case("import-unknown-scenario", import_unknown_scenario, "UnknownScenarioError",
          ("{tmp}/F.parquet", "'zz/9'", "not in the scenario shards {tmp}/S"), ("P",)),
     Case("pipeline-logs-link", pipeline_logs_linked_out, "OutputPathError",

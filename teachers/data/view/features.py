@@ -38,6 +38,12 @@ from teachers.data.formats.scenario import OBJECT_TYPE_INDEX, Scenario
 from teachers.errors import ConfigError, InvalidValueError, TrackTooShortError
 
 
+#: Most agent steps (``max_agents x (M + T + s)``) and lane points (``max_lanes x P``) one
+#: scenario's features may hold: a config over it (one in a shared checkpoint) would have the
+#: feature store allocate terabytes before anything else failed. Defaults: 1,632 and 640.
+MAX_FEATURE_CELLS = 1_000_000
+
+
 @dataclass(frozen=True)
 class FeatureConfig:
     """How scenarios become model inputs.
@@ -79,6 +85,14 @@ class FeatureConfig:
         for name, ok in checks.items():
             if not ok:
                 raise ConfigError(f"FeatureConfig.{name}={getattr(self, name)!r} is out of range")
+        sizes = {"max_agents x (history_steps + future_steps + shift_steps)":
+                 self.max_agents * (self.history_steps + self.future_steps + self.shift_steps),
+                 "max_lanes x lane_points": self.max_lanes * self.lane_points}
+        for what, cells in sizes.items():
+            if cells > MAX_FEATURE_CELLS:
+                raise ConfigError(f"FeatureConfig: {what} = {cells:,} per scenario, expected at "
+                                  f"most {MAX_FEATURE_CELLS:,} (the feature store allocates it "
+                                  "for every scenario)")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of the fields."""
