@@ -127,11 +127,12 @@ def check_resumable(path: Path, state: dict[str, Any], cfg: TrainConfig) -> None
                               f"{', '.join(differ[:5])}); expected the checkpoint of this run")
     check_weights_fit(path, cfg, state["model"])
     check_weights_finite(path, state["model"])
-    kinds = {"optimizer": dict, "history": list, "best": (int, float)}
+    kinds: dict[str, tuple[type, ...]] = {"optimizer": (dict,), "history": (list,),
+                                          "best": (int, float)}
     for key, kind in kinds.items():
         if not isinstance(state.get(key), kind) or isinstance(state.get(key), bool):
             raise CheckpointError(f"{path}: expected an entry {key!r} of type "
-                                  f"{getattr(kind, '__name__', 'number')}, got "
+                                  f"{' or '.join(k.__name__ for k in kind)}, got "
                                   f"{type(state.get(key)).__name__}")
 
 

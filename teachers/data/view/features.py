@@ -37,7 +37,6 @@ import numpy as np
 from teachers.data.formats.scenario import OBJECT_TYPE_INDEX, Scenario
 from teachers.errors import ConfigError, InvalidValueError, TrackTooShortError
 
-
 #: Most agent steps (``max_agents x (M + T + s)``) and lane points (``max_lanes x P``) one
 #: scenario's features may hold: a config over it (one in a shared checkpoint) would have the
 #: feature store allocate terabytes before anything else failed. Defaults: 1,632 and 640.
