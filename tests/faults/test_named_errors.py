@@ -10,11 +10,16 @@ nothing written where the command would have written. Rows:
   folder's member). pyarrow took them as text and failed with a ``UnicodeEncodeError``
   traceback (an AV2 folder, a shard set to inspect or train on, a member folder), or a run
   wrote under the name (``train --out``).
+* a CommonRoad orientation of ``inf`` or ``1e12`` rad: commonroad-io brings it into
+  [-2 pi, 2 pi] by subtracting 2 pi in a loop, which never ends (or runs for hours) before
+  the reader's own bound (+-8 pi) is checked; these rows run as subprocesses with a timeout.
 * a shard whose ``sample_rate_hz`` is 0, negative, NaN or inf (written with a manifest that
   matches, as a writer with that bug would): only the features checked it, so ``data
   inspect`` summarised the set; now :meth:`Scenario.validate` refuses it for every reader,
   and the message names the shard.
-* a checkpoint with NaN weights (``evaluate``: a ``MetricInputError`` naming no file), a
+* a checkpoint with NaN weights (``evaluate``: a ``MetricInputError`` naming no file) or
+  with a feature config whose buffers no machine holds (``features.max_agents=10**12``: a
+  numpy ``MemoryError`` traceback asking for 146 TiB), a
   forecast file naming a scenario the shards lack (blamed on its K), a pipeline whose
   ``logs/`` is a link to another folder (written through): the in-process tables of
   test_checkpoint_safety.py, test_import_values.py and test_pipeline_safety.py hold the
@@ -48,7 +53,7 @@ from teachers.data.tools.import_predictions import ImportFormat, import_predicti
 from teachers.train.checkpoint import save_checkpoint
 from tests.data.test_argoverse2 import SID as AV2_SID
 from tests.data.test_commonroad import tiny_scenario_xml
-from tests.faults.killer import ForkingRunner, cli, fast_env
+from tests.faults.killer import ForkingRunner, cli, fast_env, run_once
 from tests.faults.test_bad_inputs import replace_column, rewrite_parquet
 from tests.faults.test_writer_safety import FUTURE_STEPS, WOMD_FILE, plain_forecasts
 
@@ -88,6 +93,8 @@ class Case:
         error: Expected exception name.
         needles: Fragments the error line must hold (``{tmp}``: the case's directory).
         absent: Paths under ``tmp`` that must not exist afterwards (outputs not written).
+        timeout_s: Run as a plain subprocess killed after this long (for inputs that used to
+            hang; the forking runner has no timeout); None: the forking runner.
     """
 
     id: str
@@ -95,6 +102,7 @@ class Case:
     error: str
     needles: tuple[str, ...]
     absent: tuple[str, ...] = ()
+    timeout_s: float | None = None
 
 
 # ----------------------------------------------------------------------------- setups
@@ -104,6 +112,18 @@ def commonroad_file_named_bad(tmp: Path, shared: Path) -> list[str]:
     path = tmp / f"ZAM_{BAD}-1_1_T-1.xml"
     path.write_text(tiny_scenario_xml("2018b"))
     return ["data", "import", "commonroad", str(path), "--out", str(tmp / "out")]
+
+
+def commonroad_orientation(text: str) -> Setup:
+    """The tiny CommonRoad file with obstacle 10's initial orientation set to ``text``."""
+    def setup(tmp: Path, shared: Path) -> list[str]:
+        xml = tiny_scenario_xml("2018b")
+        start = xml.index("<orientation><exact>", xml.index('<obstacle id="10">'))
+        end = xml.index("</orientation>", start)
+        path = tmp / "ZAM_Test-1_1_T-1.xml"
+        path.write_text(f"{xml[:start]}<orientation><exact>{text}</exact>{xml[end:]}")
+        return ["data", "import", "commonroad", str(path), "--out", str(tmp / "out")]
+    return setup
 
 
 def av2_folder_named_bad(tmp: Path, shared: Path) -> list[str]:
@@ -171,6 +191,18 @@ def evaluate_nan_weights(tmp: Path, shared: Path) -> list[str]:
             str(_scenarios(tmp / "S")), "--out", str(tmp / "eval")]
 
 
+def evaluate_huge_feature_buffers(tmp: Path, shared: Path) -> list[str]:
+    from teachers.models.misc import MISCModel
+    from teachers.train.config import train_config_from_dict
+
+    cfg = train_config_from_dict({"model": {"hidden_dim": 8, "num_heads": 2}})
+    config = cfg.to_dict()
+    config["features"]["max_agents"] = 10**12  # written by hand: no config would build
+    save_checkpoint(tmp / "big.pt", {"config": config, "model": MISCModel(cfg.model).state_dict()})
+    return ["evaluate", "--checkpoint", str(tmp / "big.pt"), "--shards",
+            str(_scenarios(tmp / "S")), "--out", str(tmp / "eval")]
+
+
 def import_unknown_scenario(tmp: Path, shared: Path) -> list[str]:
     rows = plain_forecasts(SIDS, FUTURE_STEPS).to_pylist()
     rows.append(dict(rows[0], scenario_id="zz/9", probability=1.0))  # one mode: another K
@@ -204,6 +236,13 @@ CASES = [
          (f"'{{tmp}}/run{BAD_SHOWN}'", "not valid UTF-8"), (f"run{BAD}",)),
     Case("utf8-member-folder", cluster_member_named_bad, "InvalidValueError",
          (f"'{{tmp}}/P/n{BAD_SHOWN}'", "member folder", "not valid UTF-8"), ("T",)),
+    # orientations commonroad-io reduces by 2 pi in a loop: inf never ended, 1e12 ran for hours
+    Case("cr-orientation-1e12", commonroad_orientation("999999999999"), "InvalidValueError",
+         ("{tmp}/ZAM_Test-1_1_T-1.xml", "obstacle 10 at time step 0", "orientation 1e+12 rad",
+          "within +-25.13"), ("out/manifest.json",), timeout_s=120.0),
+    Case("cr-orientation-inf", commonroad_orientation("inf"), "InvalidValueError",
+         ("{tmp}/ZAM_Test-1_1_T-1.xml", "obstacle 10", "orientation inf rad"),
+         ("out/manifest.json",), timeout_s=120.0),
     # sample rates every reader refuses, naming the shard
     Case("sample-rate-zero", sample_rate(0.0), "InvalidValueError",
          ("{tmp}/S/shard-00000.parquet", "scenario s/0", "sample_rate_hz=0.0",
@@ -217,6 +256,8 @@ CASES = [
     # checkpoints, imports, pipelines
     Case("checkpoint-nan-weights", evaluate_nan_weights, "CheckpointError",
          ("{tmp}/nan.pt", "hold NaN or inf", "expected finite weights"), ("eval",)),
+    Case("checkpoint-huge-feature-buffers", evaluate_huge_feature_buffers, "CheckpointError",
+         ("{tmp}/big.pt", "max_agents x", "at most 1,000,000"), ("eval/metrics.json",)),
     Case("import-unknown-scenario", import_unknown_scenario, "UnknownScenarioError",
          ("{tmp}/F.parquet", "'zz/9'", "not in the scenario shards {tmp}/S"), ("P",)),
     Case("pipeline-logs-link", pipeline_logs_linked_out, "OutputPathError",
@@ -235,7 +276,10 @@ def runner() -> ForkingRunner:
 def test_case_gives_one_named_error_line(case: Case, runner: ForkingRunner, tmp_path: Path,
                                          shared_data: Path) -> None:
     args = case.setup(tmp_path, shared_data)
-    done = runner.run(args, tmp_path)
+    if case.timeout_s is None:
+        done = runner.run(args, tmp_path)
+    else:  # a subprocess.TimeoutExpired here is the hang this row is about
+        done = run_once(cli(*args), tmp_path, fast_env(), timeout_s=case.timeout_s)
     lines = done.stderr.strip().splitlines()
     assert "Traceback" not in done.stderr, done.stderr
     assert done.returncode == 1, (done.returncode, done.stdout, done.stderr)
