@@ -26,7 +26,7 @@ import numpy as np
 from teachers.config import build_dataclass
 from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.shards import atomic_write_json, config_hash, set_digest
-from teachers.errors import ConfigError, PredictionShardError
+from teachers.errors import CheckpointError, ConfigError, PredictionShardError
 from teachers.metrics.names import BRIER_MARGIN_6, BRIER_MIN_FDE_6, MIN_FDE_1, MIN_FDE_6
 
 RESULT_NAME = "result.json"
@@ -207,7 +207,10 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
         atomic_write_json(timing_path, timing)
     started = time.perf_counter()
     result = _evaluate_model(path / "best.pt", splits, max_shift, incons_limit)
-    best_epoch = int(load_checkpoint(path / "best.pt")["epoch"])
+    best_epoch = load_checkpoint(path / "best.pt").get("epoch")
+    if isinstance(best_epoch, bool) or not isinstance(best_epoch, int):
+        raise CheckpointError(f"{path / 'best.pt'}: expected an integer entry 'epoch' (the "
+                              f"epoch it was saved at), got {best_epoch!r}; retrain the run")
     result.update({"config_hash": hash_, "seed": cfg.seed, "epochs": cfg.optim.epochs,
                    "best_epoch": best_epoch, "select_metric": cfg.select_metric.value,
                    "curves": _curves(path),

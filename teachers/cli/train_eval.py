@@ -86,7 +86,11 @@ def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shi
 
     paths = list(checkpoints)
     if ensemble_dir is not None:
+        from teachers.data.formats.paths import check_utf8_path
+
         members = sorted(p for p in ensemble_dir.glob("*/best.pt"))
+        for member in members:
+            check_utf8_path(member.parent, "member folder")
         paths = members + paths
     if not paths and not targets and not baseline:
         raise click.UsageError("give --checkpoint, --ensemble, --targets or --baseline")

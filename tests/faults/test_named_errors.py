@@ -203,6 +203,21 @@ def evaluate_huge_feature_buffers(tmp: Path, shared: Path) -> list[str]:
             str(_scenarios(tmp / "S")), "--out", str(tmp / "eval")]
 
 
+def evaluate_member_named_bad(tmp: Path, shared: Path) -> list[str]:
+    from teachers.models.misc import MISCModel
+    from teachers.train.config import train_config_from_dict
+
+    cfg = train_config_from_dict({"model": {"hidden_dim": 8, "num_heads": 2,
+                                            "future_steps": FUTURE_STEPS},
+                                  "features": {"future_steps": FUTURE_STEPS}})
+    member = tmp / "E" / f"m{BAD}"
+    member.mkdir(parents=True)
+    save_checkpoint(member / "best.pt", {"config": cfg.to_dict(),
+                                         "model": MISCModel(cfg.model).state_dict()})
+    return ["evaluate", "--ensemble", str(tmp / "E"), "--shards", str(_scenarios(tmp / "S")),
+            "--out", str(tmp / "eval")]
+
+
 def import_unknown_scenario(tmp: Path, shared: Path) -> list[str]:
     rows = plain_forecasts(SIDS, FUTURE_STEPS).to_pylist()
     rows.append(dict(rows[0], scenario_id="zz/9", probability=1.0))  # one mode: another K
@@ -236,6 +251,8 @@ CASES = [
          (f"'{{tmp}}/run{BAD_SHOWN}'", "not valid UTF-8"), (f"run{BAD}",)),
     Case("utf8-member-folder", cluster_member_named_bad, "InvalidValueError",
          (f"'{{tmp}}/P/n{BAD_SHOWN}'", "member folder", "not valid UTF-8"), ("T",)),
+    Case("utf8-evaluate-member", evaluate_member_named_bad, "InvalidValueError",
+         (f"'{{tmp}}/E/m{BAD_SHOWN}'", "member folder", "not valid UTF-8"), ("eval",)),
     # orientations commonroad-io reduces by 2 pi in a loop: inf never ended, 1e12 ran for hours
     Case("cr-orientation-1e12", commonroad_orientation("999999999999"), "InvalidValueError",
          ("{tmp}/ZAM_Test-1_1_T-1.xml", "obstacle 10 at time step 0", "orientation 1e+12 rad",
