@@ -206,7 +206,8 @@ def test_config_errors(tmp_path: Path, yaml_text: str, message: str) -> None:
 
 def test_shipped_configs_load() -> None:
     for path in sorted((ROOT / "pipelines" / "ablations").glob("*.yaml")):
-        load_ablation_config(path, data={"train": "t", "val": "v"})
+        # a test split too: a config may name outside rows on it (ngsim.yaml's MLP rows)
+        load_ablation_config(path, data={"train": "t", "val": "v", "test": "x"})
 
 
 def test_teacher_targets_are_augmented_with_the_scene(monkeypatch: pytest.MonkeyPatch) -> None:
