@@ -70,6 +70,11 @@ def _load(config_path: Path, workdir: Path | None, train_shards: str | None,
     return load_ablation_config(config_path, workdir, data)
 
 
+#: ``--jobs`` of the commands that run stages.
+_JOBS = click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
+                     help="Stages at once (worker processes; one torch thread each).")
+
+
 @click.group(cls=_DefaultRun)
 def ablate() -> None:
     """Run the paper's ablations from one config (``teachers ablate CONFIG``), or report them."""
@@ -78,8 +83,7 @@ def ablate() -> None:
 @ablate.command(name="run")
 @_CONFIG
 @_study_options
-@click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
-              help="Stages at once (worker processes; one torch thread each).")
+@_JOBS
 @_report_options
 @click.option("--report-only", is_flag=True,
               help="Train nothing: write the report from the runs finished so far.")
@@ -124,8 +128,7 @@ def report_command(config_path: Path, workdir: Path | None, train_shards: str | 
 @ablate.command(name="diagnose")
 @_CONFIG
 @_study_options
-@click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
-              help="Stages at once (worker processes; one torch thread each).")
+@_JOBS
 @_report_options
 def diagnose_command(config_path: Path, workdir: Path | None, train_shards: str | None,
                      val_shards: str | None, test_shards: str | None, jobs: int,
