@@ -111,19 +111,15 @@ stages:
             outputs: ["{workdir}/runs/{variant}-s{seed}"]
           - *eval
   # the longer schedule: epochs {e_long} (the same stages, --epochs "{e_long}")
+  # Cut on 2026-12-24 for compute, before any 24-epoch VectorNet result was read: only today's
+  # model trained longer (disp-h32-e24) stays; vel-h32, velfoc-h32, vel-h64 and vel-h32-deep at
+  # 24 epochs are dropped (velocity against displacement was within noise at 12 epochs). Width
+  # is chosen among the MLP rows (h64, h128).
   - sweep: {seed: [0, 1, 2]}
     stages:
       - sweep:
           - {variant: disp-h32-e24, motion: displacement, focal: "false", hidden: "32",
              sub: "2", glob: "1"}
-          - {variant: vel-h32-e24, motion: velocity, focal: "false", hidden: "32",
-             sub: "2", glob: "1"}
-          - {variant: velfoc-h32-e24, motion: velocity, focal: "true", hidden: "32",
-             sub: "2", glob: "1"}
-          - {variant: vel-h64-e24, motion: velocity, focal: "false", hidden: "64",
-             sub: "2", glob: "1"}
-          - {variant: vel-h32-deep-e24, motion: velocity, focal: "false", hidden: "32",
-             sub: "3", glob: "2"}
         stages:
           - name: train-{variant}-s{seed}
             run: [train, --config, "{base}", --set, "model.motion_input={motion}", --set,
@@ -132,6 +128,24 @@ stages:
                   "model.vectornet_global_layers={glob}", --epochs, "{e_long}", --seed,
                   "{seed}", --train, "{data}/train-full", --val, "{data}/val-full", --resume,
                   --overwrite, --out, "{workdir}/runs/{variant}-s{seed}"]
+            inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
+            outputs: ["{workdir}/runs/{variant}-s{seed}"]
+          - *eval
+  # The rule above, applied: the lowest mean val brier-minFDE6 so far is mlp-h128-e24, and its
+  # best epochs lie in the last fifth of 24 on 2 or more seeds, so it trains again at 36 epochs
+  # (added on 2026-12-24; the same stage as mlp-h128-e24 with --epochs 36). Its own best epochs
+  # are checked the same way before it becomes a default.
+  - sweep: {seed: [0, 1, 2]}
+    stages:
+      - sweep:
+          - {variant: mlp-h128-e36, hidden: "128"}
+        stages:
+          - name: train-{variant}-s{seed}
+            run: [train, --config, "{base}", --set, "model.backbone=mlp", --set,
+                  "model.motion_input=velocity", --set, "model.hidden_dim={hidden}", --epochs,
+                  "36", --seed, "{seed}", --train, "{data}/train-full", --val,
+                  "{data}/val-full", --resume, --overwrite, --out,
+                  "{workdir}/runs/{variant}-s{seed}"]
             inputs: ["{base}", "{data}/train-full", "{data}/val-full"]
             outputs: ["{workdir}/runs/{variant}-s{seed}"]
           - *eval
