@@ -99,6 +99,13 @@ class ModelConfig:
             last observed step (m/s over ``speed_scale_mps``; needs ``sample_rate_hz`` in the
             batch) to ``phi``, so every head reads it directly, not only through the
             backbone's pooling. The embedding starts at zero.
+        goal_anchored_completion: The completion's trajectory ends on its goal by
+            construction: ``tau^k[t] = s_t G^k + r^k[t] - s_t r^k[T-1]`` with ``s_t = (t+1)/T``
+            and ``r^k = MLP(concat(phi, G^k))``, a straight path to the goal plus a residual
+            that is zero at the end. False (default): the trajectory is the MLP's output alone
+            and need not pass near its goal; the goal and trajectory losses pick their winners
+            apart, and on NGSIM val a model could score lateral goals 10 m off its heading
+            while every trajectory kept within 0.1 m of it (docs/RESULTS.md).
         dropout: Dropout probability in MLPs and attention (0 keeps training deterministic
             given the seed and is the paper-independent default).
     """
@@ -130,6 +137,7 @@ class ModelConfig:
     motion_input: MotionInput = field(default=MotionInput.DISPLACEMENT, metadata=OMIT_AT_DEFAULT)
     speed_scale_mps: float = field(default=10.0, metadata=OMIT_AT_DEFAULT)
     focal_velocity_input: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
+    goal_anchored_completion: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -183,6 +191,8 @@ class ModelConfig:
             ("speed_scale_mps", math.isfinite(self.speed_scale_mps) and self.speed_scale_mps > 0,
              "finite and > 0"),
             ("dropout", 0.0 <= self.dropout < 1.0, "in [0, 1)"),
+            ("goal_anchored_completion", self.use_goal or not self.goal_anchored_completion,
+             "false when use_goal=false (there is no goal to anchor on)"),
         ]
         for name, ok, expected in checks:
             if not ok:

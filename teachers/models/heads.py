@@ -14,7 +14,8 @@ from torch import Tensor, nn
 from teachers.models.layers import MLP
 from teachers.models.scorer import JointModeScorer, ScorerKind
 
-__all__ = ["CompletionHead", "DirectRegressionHead", "GoalHead", "RefinementHead"]
+__all__ = ["CompletionHead", "DirectRegressionHead", "GoalHead", "RefinementHead",
+           "goal_anchored_path"]
 
 
 def _mode_scorers(kind: ScorerKind, mode_dim: int, phi_dim: int, future_steps: int,
@@ -94,10 +95,11 @@ class CompletionHead(nn.Module):
     def __init__(self, in_dim: int, future_steps: int, position_scale_m: float,
                  with_scores: bool, dropout: float = 0.0,
                  scorer: ScorerKind = ScorerKind.LINEAR, num_heads: int = 4,
-                 scorer_layers: int = 1) -> None:
+                 scorer_layers: int = 1, goal_anchored: bool = False) -> None:
         super().__init__()
         self.future_steps = future_steps
         self.position_scale_m = position_scale_m
+        self.goal_anchored = goal_anchored
         self.body = _hidden_stack(in_dim + 2, in_dim, dropout)
         self.reg = nn.Linear(in_dim, future_steps * 2)
         self.cls, self.scorer = _mode_scorers(scorer, in_dim, in_dim, future_steps, num_heads,
@@ -120,9 +122,28 @@ class CompletionHead(nn.Module):
                        goals_rel_m / self.position_scale_m], dim=-1)
         hidden = self.body(x)
         traj_units = self.reg(hidden).view(b, k, self.future_steps, 2)
+        if self.goal_anchored:
+            traj_units = goal_anchored_path(traj_units, goals_rel_m / self.position_scale_m)
         scores = None if self.cls is None and self.scorer is None else \
             _score(self.cls, self.scorer, hidden, traj_units, phi)
         return traj_units * self.position_scale_m, scores
+
+
+def goal_anchored_path(residual: Tensor, goals: Tensor) -> Tensor:
+    """A path that ends on its goal: the straight line to it plus a residual pinned at the end.
+
+    Args:
+        residual: ``[B, K, T, 2]`` free offsets ``r`` (any length unit).
+        goals: ``[B, K, 2]`` goals relative to the anchor, same unit.
+
+    Returns:
+        ``[B, K, T, 2]``: ``s_t G + r[t] - s_t r[T-1]`` with ``s_t = (t+1)/T``, so step ``T-1``
+        is exactly ``G`` and the path starts near the anchor (``s_0 = 1/T``).
+    """
+    steps = residual.shape[-2]
+    s = torch.arange(1, steps + 1, device=residual.device, dtype=residual.dtype) / steps
+    s = s[:, None]  # [T, 1]
+    return s * goals[:, :, None, :] + residual - s * residual[:, :, -1:, :]
 
 
 class DirectRegressionHead(nn.Module):

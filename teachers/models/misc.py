@@ -117,7 +117,8 @@ class MISCModel(nn.Module):
             self.goal_head = GoalHead(dim, config.num_modes, scale, drop)
             self.completion = CompletionHead(dim, config.future_steps, scale, stage1_scores, drop,
                                              config.scorer, config.num_heads,
-                                             config.scorer_layers)
+                                             config.scorer_layers,
+                                             config.goal_anchored_completion)
         else:
             self.direct = DirectRegressionHead(dim, config.num_modes, config.future_steps, scale,
                                                stage1_scores, drop)
