@@ -40,7 +40,7 @@ from teachers.errors import NoFutureError
 from teachers.metrics import scoring
 from teachers.metrics.consistency import temporal_inconsistency
 from teachers.metrics.displacement import fde as fde_m
-from teachers.metrics.displacement import reported_top_ks
+from teachers.metrics.displacement import per_window_errors, reported_top_ks
 from teachers.metrics.horizons import (
     horizon_caption,
     horizon_fields,
@@ -67,6 +67,7 @@ from teachers.metrics.names import (
     inconsistency_key,
     womd_key,
 )
+from teachers.metrics.paired import best_member, compare_rows, paired_markdown
 from teachers.metrics.womd import (
     CHALLENGE_STEPS,
     REPORTED_OBJECT_TYPES,
@@ -153,7 +154,7 @@ def horizon_line(steps_by_row: dict[str, int], sample_rate_hz: float) -> str:
 
 def write_report(out_dir: Path, rows: dict[str, dict[str, float]], extra: dict[str, Any],
                  steps_by_row: dict[str, int] | None = None,
-                 sample_rate_hz: float = 10.0) -> str:
+                 sample_rate_hz: float = 10.0, footer: str = "") -> str:
     """Write ``metrics.json`` and ``metrics.md`` under ``out_dir``; return the Markdown.
 
     Args:
@@ -165,6 +166,7 @@ def write_report(out_dir: Path, rows: dict[str, dict[str, float]], extra: dict[s
             ``horizon_steps`` and ``horizon_s`` (:func:`~teachers.metrics.horizons.
             horizon_fields`) and ``metrics.md`` its first line (:func:`horizon_line`).
         sample_rate_hz: The scenarios' rate.
+        footer: Markdown appended after the table and its notes (the paired comparisons).
     """
     columns = list(METRIC_ORDER) + sorted({k for r in rows.values() for k in r
                                            if k.startswith("inconsistency")})
@@ -173,11 +175,24 @@ def write_report(out_dir: Path, rows: dict[str, dict[str, float]], extra: dict[s
                       key=lambda k: (float(k.split("@")[1].rstrip("s")), k))
     steps_by_row = steps_by_row or {}
     table = (horizon_line(steps_by_row, sample_rate_hz) + markdown_table(rows, columns)
-             + worse_than_baselines(rows))
+             + worse_than_baselines(rows) + footer)
     atomic_write_json(out_dir / "metrics.json", {
         "rows": rows, **extra, **horizon_fields(steps_by_row, sample_rate_hz)})
     atomic_write_bytes(out_dir / "metrics.md", table.encode())
     return table
+
+
+def row_windows(pred_xy: np.ndarray, probs: np.ndarray, store: FeatureStore
+                ) -> dict[str, np.ndarray]:
+    """Per-window minFDE1 (and minFDE6, brier-minFDE6 where K >= 6) of one row, metres.
+
+    Empty where a window's last future step is not valid (its FDE is not defined; the table's
+    means leave such windows out, and a paired test over windows would not).
+    """
+    if not scoring.has_final_step(store.arrays["future_valid"]).all():
+        return {}
+    return per_window_errors(pred_xy, store.arrays["future_xy_m"], probs,
+                             store.arrays["future_valid"])
 
 
 def worse_than_baselines(rows: dict[str, dict[str, float]]) -> str:
@@ -451,7 +466,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
                          device: str = "cpu", targets: list[Path] | None = None,
                          names: list[str] | None = None,
                          horizons_s: tuple[float, ...] | None = None,
-                         baseline: bool = False, baseline_val: Path | None = None) -> str:
+                         baseline: bool = False, baseline_val: Path | None = None,
+                         members: int = 0) -> str:
     """Evaluate checkpoints on a shard set; write the report; return its Markdown table.
 
     Args:
@@ -470,6 +486,11 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         baseline: Also rows for constant velocity and a constant-velocity fan
             (:func:`baseline_rows`), first in the table.
         baseline_val: Validation shards the fan is chosen on (with ``baseline``).
+        members: The first ``members`` checkpoints are ensemble members: the other
+            checkpoints and the target sets are then also tested, paired over the windows,
+            against the best member (the lowest validation value its checkpoint records,
+            :mod:`teachers.metrics.paired`) on minFDE6 and brier-minFDE6; with ``baseline``
+            every learned row is tested against constant velocity on minFDE1 too.
 
     Raises:
         OutputPathError: ``av2_submission`` is, or lies inside, one of the inputs.
@@ -477,7 +498,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
     from teachers.data.formats.av2_submission import Av2Submission
     from teachers.data.formats.shards import load_scenarios
     from teachers.data.formats.targets_arrow import num_targets_of
-    from teachers.train.checkpoint import model_from_checkpoint
+    from teachers.train.checkpoint import load_checkpoint, model_from_checkpoint
 
     if av2_submission is not None:
         refuse_overlap(av2_submission, {
@@ -503,6 +524,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
     rows: dict[str, dict[str, float]] = {}
     header: dict[str, Any] = {}
     steps_by_row: dict[str, int] = {}
+    windows: dict[str, dict[str, np.ndarray]] = {}
+    member_scores: dict[str, tuple[str, float | None]] = {}
     if baseline:
         features = model_from_checkpoint(checkpoints[0], device)[1].features if checkpoints \
             else FeatureConfig()
@@ -510,6 +533,9 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         rows, header = baseline_rows(scenarios, features, val)
         header = {"baseline": header}
         steps_by_row = {name: features.future_steps for name in rows}
+        cv_store = build_feature_store(scenarios, features, total=len(scenarios))
+        cv_xy = constant_velocity_on(scenarios, cv_store)
+        windows[CV_ROW] = row_windows(cv_xy, np.ones(cv_xy.shape[:2]), cv_store)
     for index, path in enumerate(checkpoints):
         model, cfg = model_from_checkpoint(path, device)
         store = build_feature_store(scenarios, cfg.features, total=len(scenarios))
@@ -527,6 +553,12 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
                                            else path.stem)
         name = name if name not in rows else f"{name}-{index}"
         rows[name], steps_by_row[name] = row, int(pred.shape[2])
+        windows[name] = row_windows(pred, probs, store)
+        if index < members:
+            state = load_checkpoint(path)
+            best = state.get("best")
+            member_scores[name] = (str(getattr(cfg.select_metric, "value", cfg.select_metric)),
+                                   float(best) if isinstance(best, int | float) else None)
         if av2_submission is not None and index == 0:
             Av2Submission([sc.scenario_id for sc in scenarios],
                           [sc.focal_track_id for sc in scenarios],
@@ -542,7 +574,22 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
                       **mode_spread_summary(xy, conf > 0), **at_horizons(xy, conf, store),
                       **(womd_official_metrics(xy, conf, store, scenarios) if womd else {})}
         steps_by_row[name] = int(xy.shape[2])
+        windows[name] = row_windows(xy, conf, store)
+    learned = [name for name in rows if name not in (CV_ROW, CV_FAN_ROW)]
+    best = best_member(member_scores) if members else None
+    students = [name for name in learned if name not in member_scores]
+    comparisons = compare_rows(windows, CV_ROW if baseline else None, learned, best, students)
+    note = ""
+    if best is not None:
+        metric, best_val = member_scores[best]
+        note = (f"; best member {best}, lowest validation {metric} ({best_val or 0.0:.3f}) of "
+                "the members")
+    elif members:
+        note = "; no best member: the members' checkpoints do not record comparable validation"
     return write_report(out_dir, rows, {"shards": str(shards), "num_scenarios": len(scenarios),
                                         "checkpoints": [str(p) for p in checkpoints],
-                                        "targets": [str(p) for p in targets or []], **header},
-                        steps_by_row, rate)
+                                        "targets": [str(p) for p in targets or []], **header,
+                                        **({"paired": [c.to_dict() for c in comparisons],
+                                            "best_member": best} if comparisons or members
+                                           else {})},
+                        steps_by_row, rate, paired_markdown(comparisons, note))

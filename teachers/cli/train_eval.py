@@ -85,6 +85,7 @@ def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shi
     from teachers.evaluate import evaluate_checkpoints
 
     paths = list(checkpoints)
+    members: list[Path] = []
     if ensemble_dir is not None:
         from teachers.data.formats.paths import check_utf8_path
 
@@ -101,6 +102,7 @@ def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shi
                                  limit=limit, av2_submission=av2_submission, device=device,
                                  targets=list(targets), names=list(names) or None,
                                  horizons_s=tuple(horizons_s) or None,
-                                 baseline=baseline == "cv", baseline_val=baseline_val)
+                                 baseline=baseline == "cv", baseline_val=baseline_val,
+                                 members=len(members))
     click.echo(table)
     click.echo(f"wrote {out_dir / 'metrics.json'} and {out_dir / 'metrics.md'}")

@@ -1,0 +1,65 @@
+"""`teachers evaluate --ensemble --checkpoint --baseline cv`: the paired tests under the table."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from click.testing import CliRunner
+
+from teachers.cli.main import cli
+from tests.train.conftest import TINY
+
+
+def _train(runner: CliRunner, train_dir: Path, val_dir: Path, out: Path, seed: int) -> None:
+    args = ["train", "--train", str(train_dir), "--val", str(val_dir), "--out", str(out),
+            "--epochs", "1", "--seed", str(seed)]
+    for item in TINY:
+        args += ["--set", item]
+    result = runner.invoke(cli, args, catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+
+
+def test_student_is_tested_against_the_member_best_on_val(
+        tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
+    train_dir, val_dir = synthetic_shards
+    runner = CliRunner()
+    for seed in (0, 1):
+        _train(runner, train_dir, val_dir, tmp_path / f"ens/m{seed}", seed)
+    _train(runner, train_dir, val_dir, tmp_path / "student", 2)
+    # The member recorded as best on val is m1 whatever its numbers here: the choice reads
+    # the checkpoints' own validation values, never the evaluated windows.
+    for name, best in (("m0", 9.0), ("m1", 1.0)):
+        path = tmp_path / f"ens/{name}/best.pt"
+        state = torch.load(path, weights_only=True)
+        state["best"] = best
+        torch.save(state, path)
+    result = runner.invoke(cli, [
+        "evaluate", "--ensemble", str(tmp_path / "ens"), "--checkpoint",
+        str(tmp_path / "student/best.pt"), "--shards", str(val_dir), "--baseline", "cv",
+        "--max-shift", "0", "--out", str(tmp_path / "eval")], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "best member m1, lowest validation brier_min_fde_6 (1.000)" in result.output
+    report = json.loads((tmp_path / "eval/metrics.json").read_text())
+    assert report["best_member"] == "m1"
+    pairs = {(p["row"], p["against"], p["metric"]) for p in report["paired"]}
+    assert pairs == {("m0", "constant velocity", "min_fde_1"),
+                     ("m1", "constant velocity", "min_fde_1"),
+                     ("student", "constant velocity", "min_fde_1"),
+                     ("student", "m1", "min_fde_6"), ("student", "m1", "brier_min_fde_6")}
+    assert all(p["windows"] == 12 and 0 < p["p"] <= 1 for p in report["paired"])
+    assert "| student | m1 | min_fde_6 |" in (tmp_path / "eval/metrics.md").read_text()
+
+
+def test_plain_evaluate_has_no_paired_section(tmp_path: Path,
+                                              synthetic_shards: tuple[Path, Path]) -> None:
+    train_dir, val_dir = synthetic_shards
+    runner = CliRunner()
+    _train(runner, train_dir, val_dir, tmp_path / "run", 0)
+    result = runner.invoke(cli, ["evaluate", "--checkpoint", str(tmp_path / "run/best.pt"),
+                                 "--shards", str(val_dir), "--max-shift", "0", "--out",
+                                 str(tmp_path / "eval")], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "Paired" not in result.output
+    assert "paired" not in json.loads((tmp_path / "eval/metrics.json").read_text())
