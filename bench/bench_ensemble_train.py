@@ -12,7 +12,7 @@ the largest N.
 
     .venv/bin/python bench/bench_ensemble_train.py [--train DIR --val DIR] [--epochs 1]
         [--train-scenarios 320] [--val-scenarios 160] [--members 1,2,5,10] [--widths 32,64]
-        [--device cpu|cuda]
+        [--device cpu|cuda] [--set model.backbone=mlp --set model.motion_input=velocity]
 
 ``--device cuda`` trains every member there (``TrainConfig.device``; ``cuda`` spreads members
 or batched groups over the visible GPUs round robin).
@@ -64,6 +64,12 @@ def base_values(args: argparse.Namespace, hidden_dim: int) -> dict[str, Any]:
         section, leaf = key.split(".")
         values.setdefault(section, {})[leaf] = value
     values["model"]["hidden_dim"] = hidden_dim
+    for item in args.set:
+        key, sep, raw = item.partition("=")
+        section, _, leaf = key.partition(".")
+        if not sep or not leaf:
+            sys.exit(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        values.setdefault(section, {})[leaf] = yaml.safe_load(raw)
     values["device"] = args.device
     values["optim"]["epochs"] = args.epochs
     values["data"] = {"train": str(args.train.resolve()), "val": str(args.val.resolve()),
@@ -110,6 +116,8 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=1, help="loky jobs (1: serial backend)")
     parser.add_argument("--workdir", type=Path)
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (every member)")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="Override the member config (e.g. model.backbone=mlp; repeatable).")
     args = parser.parse_args()
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench-ensemble-"))
@@ -121,7 +129,9 @@ def main() -> None:
         ParallelConfig(Backend.LOKY, n_jobs=args.jobs)
     load = os.getloadavg()
     print(f"NGSIM {args.train} / {args.val}: {args.train_scenarios} train / "
-          f"{args.val_scenarios} val scenarios, {args.epochs} epoch(s), vectornet, "
+          f"{args.val_scenarios} val scenarios, {args.epochs} epoch(s), "
+          f"{base_values(args, widths[0])['model'].get('backbone', 'tpcn')} "
+          f"{' '.join(args.set)}, "
           f"{'serial' if args.jobs == 1 else f'loky x{args.jobs}'}, 1 torch thread per job, "
           f"device {args.device}; "
           f"load average before {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on "

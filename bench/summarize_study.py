@@ -18,6 +18,9 @@ FRACTION of the cut in METRIC from variant FROM to variant TO on val (mean over 
 temporal-weight study chooses its weight: the lowest brier-minFDE6 among the weights that keep
 half of weight 1's cut in inconsistency (``inconsistency_s1:w0:w1:0.5``).
 
+``--with STUDY:VARIANT`` also reads one variant from another study's directory: a baseline
+trained there with the same command, so that it is not trained twice (repeatable).
+
 ``--keep-if-cuts METRIC:GUARD`` keeps, of the variants other than the baseline, those that cut
 METRIC against the baseline on val (lower mean, Welch two-sided p < 0.05) without costing GUARD
 (not higher with p < 0.05), and chooses the lowest mean ``--select`` among them (the baseline
@@ -275,6 +278,35 @@ def table(split: dict[str, dict[int, dict[str, float]]], variants: Sequence[str]
     return lines
 
 
+def merged_view(study: Path, borrowed: Sequence[str]) -> Path:
+    """A temporary study directory of links: every run of ``study`` plus the borrowed ones.
+
+    Each ``STUDY:VARIANT`` adds ``STUDY/runs/VARIANT-s*`` and ``STUDY/eval/*/VARIANT-s*``; a
+    name that ``study`` already has is refused rather than shadowed.
+    """
+    import tempfile
+
+    view = Path(tempfile.mkdtemp(prefix="summarize-"))
+    sources: list[tuple[Path, str | None]] = [(study, None)]
+    for spec in borrowed:
+        other, _, variant = spec.rpartition(":")
+        if not other or not variant:
+            sys.exit(f"--with {spec!r}: expected STUDY:VARIANT")
+        sources.append((Path(other), variant))
+    for root, only in sources:
+        pattern = "*" if only is None else f"{only}-s*"
+        found = sorted(root.glob(f"runs/{pattern}")) + sorted(root.glob(f"eval/*/{pattern}"))
+        if only is not None and not found:
+            sys.exit(f"--with {root}:{only}: no runs/{pattern} or eval/*/{pattern} there")
+        for path in found:
+            link = view / path.relative_to(root)
+            if link.exists():
+                sys.exit(f"--with: {link.relative_to(view)} is in {study} already")
+            link.parent.mkdir(parents=True, exist_ok=True)
+            link.symlink_to(path.resolve())
+    return view
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -293,7 +325,13 @@ def main() -> int:
                         "p < 0.05); the baseline where none does.")
     parser.add_argument("--val-only", action="store_true",
                         help="Compare every variant with the baseline on val; read no test.")
+    parser.add_argument("--with", dest="borrow", action="append", default=[],
+                        metavar="STUDY:VARIANT", help="Also read VARIANT's runs and val/test "
+                        "evaluations from the study directory STUDY (a baseline trained there "
+                        "with the same command; repeatable).")
     args = parser.parse_args()
+    if args.borrow:
+        args.study = merged_view(args.study, args.borrow)
     val = read_split(args.study, "val")
     test = {} if args.val_only else read_split(args.study, "test")
     if args.baseline not in val:
