@@ -330,6 +330,7 @@ def main() -> int:
                         "evaluations from the study directory STUDY (a baseline trained there "
                         "with the same command; repeatable).")
     args = parser.parse_args()
+    named = f"{args.study}" + "".join(f" + {spec}" for spec in args.borrow)
     if args.borrow:
         args.study = merged_view(args.study, args.borrow)
     val = read_split(args.study, "val")
@@ -361,7 +362,7 @@ def main() -> int:
               "numbers below describe the code they were trained with, not today's; re-run the "
               "study (`teachers pipeline run FILE --force`) before drawing on them.\n")
         print(f"warning: {len(stale)} stale runs ({', '.join(keys)})", file=sys.stderr)
-    print(f"## val ({args.study}): every variant, mean ± std over seeds\n")
+    print(f"## val ({named}): every variant, mean ± std over seeds\n")
     cols = columns(val, test)
     print("\n".join(table(val, variants, cols)))
     if args.keep_if_cuts:

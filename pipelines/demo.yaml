@@ -12,8 +12,8 @@ vars:
   val_seconds: 40         # simulated seconds of validation traffic, another seed
   test_seconds: 40        # simulated seconds of held-out test traffic, a third seed
   members: 3
-  member_epochs: 6
-  student_epochs: 6
+  member_epochs: 24
+  student_epochs: 24
   J: 6
 stages:
   - name: simulate-train
@@ -29,8 +29,9 @@ stages:
           --out, "{workdir}/data/test"]
     outputs: ["{workdir}/data/test"]
   # --separate: 3 TPCN members on 2 cores train faster as 2 jobs than as one batched group on
-  # one core (measured idle: 110 s per epoch batched for the 3, against 38 s per member-epoch
-  # separately; the step is compute-bound). Batching pays where members outnumber the cores.
+  # one core (measured idle with the TPCN members used before 2026-12-24: 110 s per epoch
+  # batched for the 3, against 38 s per member-epoch separately; the step is compute-bound;
+  # not measured again for the MLP members). Batching pays where members outnumber the cores.
   - name: ensemble-train
     run: [ensemble-train, --config, pipelines/train/member.yaml, --members, "{members}",
           --seeds, "0,1,2,3,4", --lrs, "0.002", --train, "{workdir}/data/train",

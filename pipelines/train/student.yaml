@@ -1,4 +1,9 @@
-# The student: full MISC = Dual Consistency Constraints + Teacher-Target Constraints.
+# The student: the members' model (pipelines/train/member.yaml, chosen on NGSIM val) trained
+# with Teacher-Target Constraints: the ground truth plus the J weighted teacher targets.
+# Temporal and spatial consistency are off: on NGSIM val every temporal-consistency variant
+# cost minFDE6 or brier-minFDE6 (docs/studies/tc-variants.md) and spatial consistency was
+# within noise (docs/RESULTS.md); `--set loss.temporal=true --set loss.spatial=true` gives
+# the paper's full MISC.
 features:
   history_steps: 20
   future_steps: 30
@@ -6,27 +11,25 @@ features:
   max_agents: 16
   max_lanes: 48
 model:
-  backbone: tpcn
+  backbone: mlp
+  motion_input: velocity
   hidden_dim: 64
-# cross_entropy instead of the paper's Huber on probabilities (the code default): on the
-# demo's data (3 members, 4 epochs, same seeds) val minFDE1 5.95 m vs 8.17 m, minFDE6
-# 2.72 vs 2.75 m; see loss.cls_loss in teachers/train/config.py.
+  goal_anchored_completion: true
+  kinematic_prior_m: 2.0
 loss:
   cls_loss: cross_entropy
-  # softmin temperature 5 m: on NGSIM val (seed 0, 6 epochs) minFDE1 2.78-2.95 m over the
-  # last three epochs against 3.15-3.68 m at 1 m (see pipelines/ablations/ngsim.yaml)
-  cls_temperature_m: 5.0
-  temporal: true
+  cls_temperature_m: 1.0
+  temporal: false
   matching: bidirectional
   similarity: fde
-  spatial: true
+  spatial: false
   teacher: true
   # The teachers act on trajectories and goals only, scores learn from the ground truth
   # (the paper loops the classification over all J+1 targets too): on the demo's data,
   # seed 0, 4 epochs: val minFDE1 6.33 vs 7.50 m, minFDE6 2.72 vs 2.74 m.
   teacher_cls: false
 optim:
-  epochs: 3
+  epochs: 24
   batch_size: 32
   lr: 0.002
   warmup_epochs: 0.2
