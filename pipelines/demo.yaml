@@ -1,10 +1,12 @@
 # The README's main job (`make demo`): SUMO-simulated junction traffic, a handful of small
 # members, weighted k-means teacher targets, a MISC student, and one table of
 # baseline (members) vs ensemble (teacher targets as predictions) vs student.
-# Choices (every best epoch) are made on the val traffic; the table is on test traffic, a
-# third simulation seed that no stage looks at before `evaluate`.
-# Sized to finish in under 10 minutes on 2 CPU cores (542 s on 2026-12-20 with the venv installed;
-# the README says how it was measured).
+# Choices (every best epoch, the best member the student is tested against) are made on the
+# val traffic; the table is on test traffic, a third simulation seed that no stage looks at
+# before `evaluate`. The members' and the student's model is the one NGSIM val chose
+# (pipelines/train/member.yaml). Sized to finish in under 10 minutes on 2 CPU cores (591 s on
+# 2026-12-24 with the venv installed, 0.86x the 686 s of the TPCN demo before it on the same
+# machine; the README says how it was measured).
 name: demo
 workdir: runs/demo
 vars:
