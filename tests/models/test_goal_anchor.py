@@ -11,7 +11,7 @@ from teachers.errors import ConfigError
 from teachers.models.config import BackboneKind, ModelConfig
 from teachers.models.heads import goal_anchored_path
 from teachers.models.testing import make_synthetic_batch
-from tests.models.test_models import wta_loss
+from tests.models.test_models import fit_one_batch
 from tests.models.tiny import BACKBONES, A, L, M, P, T, tiny_model
 
 # residual [T=2 steps of (x, y)], goal (x, y) -> path, worked by hand with s_t = (t+1)/2:
@@ -65,14 +65,7 @@ def test_anchored_model_trains_and_gives_goals_the_trajectory_gradient() -> None
     grads = [p.grad for p in model.goal_head.parameters()]
     assert all(g is not None and g.abs().sum() > 0 for g in grads)
     model.zero_grad()
-    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
-    losses = []
-    for _ in range(100):
-        optimizer.zero_grad()
-        loss = wta_loss(dict(model(batch)), batch["future_xy_m"])
-        loss.backward()
-        optimizer.step()
-        losses.append(loss.item())
+    losses = fit_one_batch(model, batch)
     assert losses[-1] < 0.5 * losses[0], (losses[0], losses[-1])
 
 

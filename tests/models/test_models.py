@@ -309,18 +309,23 @@ def wta_loss(out: dict[str, Any], future_xy: Tensor) -> Tensor:
     return reg + reg1 + F.cross_entropy(out["scores"], best)
 
 
-@pytest.mark.parametrize("backbone", BACKBONES)
-def test_tiny_model_overfits_one_batch(backbone: BackboneKind) -> None:
-    model = tiny_model(backbone=backbone)
-    batch = make_synthetic_batch(8, A, L, M, T, P, seed=2)
+def fit_one_batch(model: MISCModel, batch: dict[str, Tensor], steps: int = 100) -> list[float]:
+    """The WTA loss of each of ``steps`` Adam steps (lr 3e-3) on the same batch."""
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     losses = []
-    for _ in range(100):
+    for _ in range(steps):
         optimizer.zero_grad()
         loss = wta_loss(dict(model(batch)), batch["future_xy_m"])
         loss.backward()
         optimizer.step()
         losses.append(loss.item())
+    return losses
+
+
+@pytest.mark.parametrize("backbone", BACKBONES)
+def test_tiny_model_overfits_one_batch(backbone: BackboneKind) -> None:
+    model = tiny_model(backbone=backbone)
+    losses = fit_one_batch(model, make_synthetic_batch(8, A, L, M, T, P, seed=2))
     assert losses[-1] < 0.5 * losses[0], (losses[0], losses[-1])
 
 
