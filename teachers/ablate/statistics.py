@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from teachers.metrics.paired import ALPHA, format_p, paired_bootstrap_test
+
 #: The verdict of a comparison one of whose sides has no finished run.
 NOT_MEASURED = "**not measured** (runs missing)"
 
@@ -87,10 +89,6 @@ def mean_difference(new: Sequence[Mapping[str, Any]], ref: Sequence[Mapping[str,
     return m_ref - m_new, se
 
 
-#: Two-sided significance level of every "better" or "worse".
-ALPHA = 0.05
-
-
 def welch_test(new_values: Sequence[float], ref_values: Sequence[float]
                ) -> tuple[float, float]:
     """Welch's two-sided t-test of two independent samples: ``(p, dof)``.
@@ -123,37 +121,6 @@ def welch_p_from_stats(mean_a: float, std_a: float, n_a: int, mean_b: float, std
     return _welch(mean_a, std_a, n_a, mean_b, std_b, n_b)[0]
 
 
-def paired_bootstrap_test(new_errors: np.ndarray, ref_errors: np.ndarray,
-                          resamples: int = 10_000, seed: int = 0) -> tuple[float, float]:
-    """Seeded paired bootstrap over windows: ``(mean difference ref - new, two-sided p)``.
-
-    Args:
-        new_errors: ``[S]`` per-window errors of one model (e.g. FDE of its best mode), metres.
-        ref_errors: ``[S]`` the other model's errors on the same windows.
-        resamples: Bootstrap resamples (>= 10,000 for a reported p).
-        seed: Seed of the resampling.
-
-    Returns:
-        The observed mean of ``ref - new`` and the p-value of "no difference": twice the share
-        of resampled means on the far side of zero from the observed one (at most 1; one
-        resample's worth at the least, ``1 / (resamples + 1)``).
-    """
-    diff = np.asarray(ref_errors, np.float64) - np.asarray(new_errors, np.float64)
-    if diff.ndim != 1 or diff.size == 0:
-        raise ValueError(f"paired_bootstrap_test: expected two [S] arrays, got {diff.shape}")
-    observed = float(diff.mean())
-    if np.all(diff == diff[0]):
-        return observed, (1.0 if observed == 0 else 1.0 / (resamples + 1))
-    rng = np.random.default_rng(seed)
-    means = np.empty(resamples)
-    for start in range(0, resamples, 1000):
-        stop = min(start + 1000, resamples)
-        idx = rng.integers(0, diff.size, (stop - start, diff.size))
-        means[start:stop] = diff[idx].mean(axis=1)
-    far = np.mean(means <= 0.0) if observed > 0 else np.mean(means >= 0.0)
-    return observed, float(min(1.0, max(2.0 * far, 1.0 / (resamples + 1))))
-
-
 def paired_windows_test(new: Sequence[Mapping[str, Any]], ref: Sequence[Mapping[str, Any]],
                         metric: str, resamples: int = 10_000, seed: int = 0
                         ) -> tuple[float, float, int] | None:
@@ -173,13 +140,6 @@ def paired_windows_test(new: Sequence[Mapping[str, Any]], ref: Sequence[Mapping[
         return None
     diff, p = paired_bootstrap_test(sides[0], sides[1], resamples, seed)
     return diff, p, int(sides[0].size)
-
-
-def format_p(p: float) -> str:
-    """``p = 0.012``, ``p < 0.001``, or ``no test`` (NaN)."""
-    if math.isnan(p):
-        return "no test"
-    return "p < 0.001" if p < 0.001 else f"p = {p:.3f}"
 
 
 def judge_target(gain: float, goal: float, p: float) -> str:

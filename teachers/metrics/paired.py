@@ -2,7 +2,7 @@
 
 A table of means cannot say "A beats B": every window is scored by both, so the test is paired
 over windows (a seeded bootstrap of the per-window differences,
-:func:`teachers.ablate.statistics.paired_bootstrap_test`). Two comparisons a reader of a
+:func:`paired_bootstrap_test`). Two comparisons a reader of a
 teacher-target report asks for:
 
 * each learned row against constant velocity on minFDE1 (has it learned anything?);
@@ -14,15 +14,60 @@ teacher-target report asks for:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from teachers.ablate.statistics import ALPHA, format_p, paired_bootstrap_test
 from teachers.metrics.names import BRIER_MIN_FDE_6, MIN_FDE_1, MIN_FDE_6
 
-__all__ = ["PairedComparison", "best_member", "compare_rows", "paired_markdown"]
+__all__ = ["ALPHA", "PairedComparison", "best_member", "compare_rows", "format_p",
+           "paired_bootstrap_test", "paired_markdown"]
+
+#: Two-sided significance level of every "better" or "worse".
+ALPHA = 0.05
+
+
+def paired_bootstrap_test(new_errors: np.ndarray, ref_errors: np.ndarray,
+                          resamples: int = 10_000, seed: int = 0) -> tuple[float, float]:
+    """Seeded paired bootstrap over windows: ``(mean difference ref - new, two-sided p)``.
+
+    Args:
+        new_errors: ``[S]`` per-window errors of one model (e.g. FDE of its best mode), metres.
+        ref_errors: ``[S]`` the other model's errors on the same windows.
+        resamples: Bootstrap resamples (>= 10,000 for a reported p).
+        seed: Seed of the resampling.
+
+    Returns:
+        The observed mean of ``ref - new`` and the p-value of "no difference": twice the share
+        of resampled means on the far side of zero from the observed one (at most 1; one
+        resample's worth at the least, ``1 / (resamples + 1)``).
+    """
+    diff = np.asarray(ref_errors, np.float64) - np.asarray(new_errors, np.float64)
+    if diff.ndim != 1 or diff.size == 0:
+        raise ValueError(f"paired_bootstrap_test: expected two [S] arrays, got {diff.shape}")
+    observed = float(diff.mean())
+    if np.all(diff == diff[0]):
+        return observed, (1.0 if observed == 0 else 1.0 / (resamples + 1))
+    rng = np.random.default_rng(seed)
+    means = np.empty(resamples)
+    for start in range(0, resamples, 1000):
+        stop = min(start + 1000, resamples)
+        idx = rng.integers(0, diff.size, (stop - start, diff.size))
+        means[start:stop] = diff[idx].mean(axis=1)
+    far = np.mean(means <= 0.0) if observed > 0 else np.mean(means >= 0.0)
+    return observed, float(min(1.0, max(2.0 * far, 1.0 / (resamples + 1))))
+
+
+
+def format_p(p: float) -> str:
+    """``p = 0.012``, ``p < 0.001``, or ``no test`` (NaN)."""
+    if math.isnan(p):
+        return "no test"
+    return "p < 0.001" if p < 0.001 else f"p = {p:.3f}"
+
+
 
 
 @dataclass(frozen=True)
