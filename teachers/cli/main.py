@@ -28,6 +28,7 @@ from teachers.cli import (
     targets,
     train_eval,
 )
+from teachers.data.formats.paths import not_utf8
 from teachers.errors import InvalidValueError, TeachersError
 
 
@@ -76,9 +77,7 @@ def check_text_arguments(args: list[str]) -> None:
         InvalidValueError: The first such argument, escaped with :func:`ascii`.
     """
     for index, arg in enumerate(args, start=1):
-        try:
-            arg.encode("utf-8")
-        except UnicodeEncodeError as err:
+        if (err := not_utf8(arg)) is not None:
             raise InvalidValueError(
                 f"{ascii(arg)}: command-line argument {index} is not valid UTF-8 text "
                 f"({err.reason} at character {err.start}); expected UTF-8 names (shards, "

@@ -32,12 +32,23 @@ def check_utf8_path(path: Path, what: str) -> None:
     Raises:
         InvalidValueError: Naming the path, escaped with :func:`ascii`.
     """
-    try:
-        str(path).encode("utf-8")
-    except UnicodeEncodeError as err:
+    if (err := not_utf8(str(path))) is not None:
         raise InvalidValueError(f"{ascii(str(path))}: the {what}'s name is not valid UTF-8 text "
                                 f"({err.reason}); rename it (shards and manifests name files "
                                 "in UTF-8)") from err
+
+
+def not_utf8(text: str) -> UnicodeEncodeError | None:
+    """The error encoding ``text`` as UTF-8 raises (a name decoded with surrogates), or None.
+
+    Every check that a name, id or argument is UTF-8 text asks this, then raises its own
+    :class:`~teachers.errors.InvalidValueError` naming what to rename.
+    """
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as err:
+        return err
+    return None
 
 
 def _resolved(path: Path) -> Path:

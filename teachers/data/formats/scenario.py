@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from teachers.data.formats.paths import not_utf8
 from teachers.errors import (
     DanglingReferenceError,
     DuplicateIdError,
@@ -220,9 +221,7 @@ class Scenario:
         """Check every invariant of the type; raise a named error naming file and ids."""
         # ids read from Arrow, CSV or XML are text already; a file name need not be
         for label, text in (("source file", self.source_file), ("scenario id", self.scenario_id)):
-            try:
-                str(text).encode("utf-8")
-            except UnicodeEncodeError as err:
+            if (err := not_utf8(str(text))) is not None:
                 # a file name of bytes that are not UTF-8 (decoded with surrogates): the shards
                 # store text as UTF-8, so say which name to change instead of failing later
                 raise InvalidValueError(f"{ascii(self.source_file)}: the {label} "

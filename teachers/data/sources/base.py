@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from teachers.data.formats.paths import refuse_overlap
+from teachers.data.formats.paths import not_utf8, refuse_overlap
 from teachers.data.formats.scenario import MAX_ABS_COORDINATE_M, Scenario
 from teachers.data.formats.shards import ShardSetSpec, file_sha256, write_scenario_shards
 from teachers.errors import ConfigError, InvalidValueError, WindowDurationError
@@ -227,9 +227,7 @@ def check_utf8_name(name: str, source: str) -> None:
     Raises:
         InvalidValueError: Naming the file (with its odd characters escaped).
     """
-    try:
-        name.encode("utf-8")
-    except UnicodeEncodeError as err:
+    if (err := not_utf8(name)) is not None:
         raise InvalidValueError(f"{source} input {ascii(name)}: the file name is not valid "
                                 f"UTF-8 text ({err.reason}); rename it (shards store names "
                                 "as UTF-8)") from err
