@@ -430,9 +430,8 @@ def choose_fan(scenarios: list[Scenario], store: FeatureStore,
 
 
 def baseline_rows(scenarios: list[Scenario], features: FeatureConfig,
-                  val_scenarios: list[Scenario] | None = None) -> tuple[dict[str, dict[str,
-                                                                                       float]],
-                                                                       dict[str, Any]]:
+                  val_scenarios: list[Scenario] | None = None
+                  ) -> tuple[dict[str, dict[str, float]], dict[str, Any], dict[str, np.ndarray]]:
     """Metrics of constant velocity (K = 1) and of a turn-rate fan (K = 6).
 
     Args:
@@ -442,7 +441,8 @@ def baseline_rows(scenarios: list[Scenario], features: FeatureConfig,
             :data:`DEFAULT_FAN` with uniform probabilities, and the report says so.
 
     Returns:
-        Rows by name, and what was chosen (for the report's header).
+        Rows by name, what was chosen (for the report's header), and constant velocity's
+        per-window errors (:func:`row_windows`).
     """
     store = build_feature_store(scenarios, features, total=len(scenarios))
     cv = constant_velocity_on(scenarios, store)
@@ -457,7 +457,7 @@ def baseline_rows(scenarios: list[Scenario], features: FeatureConfig,
         chosen = {"fan": fan.label(), "fan_chosen_on": "nothing (default fan)"}
     xy, probs = fan_on(scenarios, store, fan)
     rows[CV_FAN_ROW] = {**metrics_of_predictions(xy, probs, store), **mode_spread_summary(xy)}
-    return rows, chosen
+    return rows, chosen, row_windows(cv, np.ones(cv.shape[:2]), store)
 
 
 def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
@@ -530,12 +530,9 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         features = model_from_checkpoint(checkpoints[0], device)[1].features if checkpoints \
             else FeatureConfig()
         val = load_scenarios(baseline_val) if baseline_val is not None else None
-        rows, header = baseline_rows(scenarios, features, val)
+        rows, header, windows[CV_ROW] = baseline_rows(scenarios, features, val)
         header = {"baseline": header}
         steps_by_row = {name: features.future_steps for name in rows}
-        cv_store = build_feature_store(scenarios, features, total=len(scenarios))
-        cv_xy = constant_velocity_on(scenarios, cv_store)
-        windows[CV_ROW] = row_windows(cv_xy, np.ones(cv_xy.shape[:2]), cv_store)
     for index, path in enumerate(checkpoints):
         model, cfg = model_from_checkpoint(path, device)
         store = build_feature_store(scenarios, cfg.features, total=len(scenarios))
@@ -555,10 +552,9 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         rows[name], steps_by_row[name] = row, int(pred.shape[2])
         windows[name] = row_windows(pred, probs, store)
         if index < members:
-            state = load_checkpoint(path)
-            best = state.get("best")
+            recorded = load_checkpoint(path).get("best")
             member_scores[name] = (str(getattr(cfg.select_metric, "value", cfg.select_metric)),
-                                   float(best) if isinstance(best, int | float) else None)
+                                   float(recorded) if isinstance(recorded, int | float) else None)
         if av2_submission is not None and index == 0:
             Av2Submission([sc.scenario_id for sc in scenarios],
                           [sc.focal_track_id for sc in scenarios],
