@@ -5,11 +5,14 @@
 # made on val; every table is on test. Run (resumable; re-run until it reports every row):
 #   teachers ablate pipelines/ablations/ngsim.yaml --workdir runs/ablate-ngsim --jobs 2
 #
-# Sized for 2 CPU cores: vectornet hidden 32, 12 epochs, all train windows; the 2026-12-24
-# run (43 training runs, 5 seeds for the headline rows) spent 230 min of stage time on 2
-# cores shared with other work (data 1.4, ensemble 53, ensemble-eval 11, runs 173 min; a run
-# took 300-380 s with little else running and up to 770 s while the cores were shared). Table 5 (a second backbone, tpcn: ~4x the cost per run) is left out at this
-# scale (other_backbone: ""), and Table 4 keeps the FDE similarity only.
+# Sized for 2 CPU cores: the model NGSIM val picked on 2026-12-24 (the MISC heads on the MLP
+# backbone with velocity inputs, hidden 64, the completion ending on its goal, 24 epochs;
+# docs/studies/model-config.md and docs/studies/goal-anchor.md), all train windows, 43
+# training runs and 10 members. Cost, an ESTIMATE from those studies' runs (580-1,070 s of
+# training each on 2 shared cores, twice that with temporal consistency): 4-6 h of 2 cores.
+# The earlier run of this study (VectorNet h32, 12 epochs, 2026-12-24) spent 230 min of stage
+# time. Table 5 (a second backbone) is left out at this scale (other_backbone: ""), and
+# Table 4 keeps the FDE similarity only.
 # A GPU-scale run: model.hidden_dim 128 and backbone tpcn, optim.epochs 36, other_backbone
 # vectornet, matchings/similarities as in the paper, base.device: cuda, num_threads: 0,
 # inconsistency_scenarios: 0.
@@ -39,11 +42,13 @@ seeds: [0, 1, 2]            # every row of Tables 3, 4 and J
 headline_seeds: [3, 4]      # and the headline rows (baseline, + refinement, + spatial, TTC
                             # alone, full MISC) over 5 seeds
 other_backbone: ""          # Table 5 left out at CPU scale (see above)
-ensemble:                   # the teachers: MISC without TTC (paper), seed x lr grid
+ensemble:                   # the teachers: seed x lr grid of the base config
   seeds: [0, 1, 2, 3, 4]
   lrs: [0.002, 0.001]
   members: 10
-  overrides: {loss.temporal: true, loss.spatial: true}
+  # goal + refinement without consistency (the paper trains its members with temporal and
+  # spatial consistency): the recipe val picked, see notes
+  overrides: {}
 teacher_numbers: [1, 3, 6]  # J study; TTC rows use the largest
 member_numbers: [1, 3, 5, 10]
 member_draws: 3
@@ -89,14 +94,35 @@ base:                       # every run: this TrainConfig plus the row's overrid
              max_lanes: 48}
   # the constant-velocity prior on the mode scores (2 m) and softmin targets at 1 m: chosen on
   # val (goal + refinement, seed 0, 6 epochs), see notes
-  model: {backbone: vectornet, hidden_dim: 32, num_heads: 4, scorer: joint,
-          kinematic_prior_m: 2.0}
-  # temporal consistency at weight 1 (every row and member that has it): chosen on val by
-  # the rule in notes (pipelines/studies/temporal-weight.yaml, 5 seeds)
-  loss: {cls_loss: cross_entropy, cls_temperature_m: 1.0, temporal_weight: 1.0}
-  optim: {epochs: 12, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
+  # the MISC heads on the MLP backbone, velocity inputs, hidden 64, the completion ending on
+  # its goal: chosen on val (see notes)
+  model: {backbone: mlp, motion_input: velocity, hidden_dim: 64, num_heads: 4,
+          scorer: joint, kinematic_prior_m: 2.0, goal_anchored_completion: true}
+  # temporal consistency at weight 1 (every row that has it): chosen on val by the rule in
+  # notes (pipelines/studies/temporal-weight.yaml, 5 seeds); Hungarian matching: chosen on
+  # val (docs/studies/tc-variants.md)
+  loss: {cls_loss: cross_entropy, cls_temperature_m: 1.0, temporal_weight: 1.0,
+         matching: hungarian}
+  optim: {epochs: 24, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
   augment: {enabled: true}
 notes:
+  - "This run (2026-12-24) trains every row on the model NGSIM val picked (each choice on val,
+    3 seeds per variant, Welch p < 0.05 against the row before it; test not read). The MISC
+    heads on the MLP backbone with velocity inputs at hidden 64 and 24 epochs: val
+    brier-minFDE6 1.419 against 1.551 for the VectorNet h32 12-epoch model of the earlier run
+    (p = 0.027; hidden 128 within noise at 2.2x the step time, 36 epochs gained nothing,
+    docs/studies/model-config.md). The completion ending on its goal
+    (model.goal_anchored_completion): 1.298 against 1.419 (p = 0.034), mode spread 5.06
+    against 3.90 m (p = 0.006; docs/studies/goal-anchor.md); the baseline row has no goal and
+    so no anchor. Temporal consistency with Hungarian matching: of six variants, the one that
+    cut val inconsistency at s=1 (p = 0.003) without costing minFDE6 (p = 0.074;
+    docs/studies/tc-variants.md). The members are goal + refinement without consistency:
+    on val no temporal-consistency variant beat that row on minFDE6 or brier-minFDE6
+    (docs/studies/tc-variants.md) and spatial consistency was within noise of temporal alone
+    in the earlier run, whose paper-recipe members scored worse as predictions than one goal +
+    refinement model. The notes below are the earlier run's and chose what this run keeps
+    (the scorer, the kinematic prior, the softmin temperature, the temporal weight, the
+    teacher loss)."
   - "Mode scorer: `joint` (every mode attends over the scene feature and the other modes) is the
     design the issue asks for, not a pick from a sweep. An exploratory check made before this
     split existed (seed-0 train/val split, whose val groups USA_Peach-2, USA_US101-13 and
