@@ -103,7 +103,8 @@ base:                       # every run: this TrainConfig plus the row's overrid
   # val (docs/studies/tc-variants.md)
   loss: {cls_loss: cross_entropy, cls_temperature_m: 1.0, temporal_weight: 1.0,
          matching: hungarian}
-  optim: {epochs: 24, batch_size: 32, lr: 0.002, warmup_epochs: 0.2}
+  # learning rate 0.001: chosen on val from this study's own members (docs/studies/member-lr.md)
+  optim: {epochs: 24, batch_size: 32, lr: 0.001, warmup_epochs: 0.2}
   augment: {enabled: true}
 notes:
   - "This run (2026-12-24) trains every row on the model NGSIM val picked (each choice on val,
@@ -120,7 +121,13 @@ notes:
     on val no temporal-consistency variant beat that row on minFDE6 or brier-minFDE6
     (docs/studies/tc-variants.md) and spatial consistency was within noise of temporal alone
     in the earlier run, whose paper-recipe members scored worse as predictions than one goal +
-    refinement model. The notes below are the earlier run's and chose what this run keeps
+    refinement model. The learning rate of every row, 0.001, was read from this run's
+    members (seed x lr grid, goal + refinement) by a rule written before the last of them
+    finished: val brier-minFDE6 1.180 ± 0.038 at 0.001 against 1.315 ± 0.042 at 0.002 (5
+    members each, Welch p < 0.001; docs/studies/member-lr.md); the members keep their grid. At
+    0.001 the best epochs are 18-23 of 24 under the cosine schedule, so the val curve may
+    not have flattened: 36 epochs were within noise of 24 at 0.002 (docs/studies/
+    model-config.md) and were not tried at 0.001. The notes below are the earlier run's and chose what this run keeps
     (the scorer, the kinematic prior, the softmin temperature, the temporal weight, the
     teacher loss)."
   - "Mode scorer: `joint` (every mode attends over the scene feature and the other modes) is the
