@@ -1,3 +1,4 @@
+import copy
 import json
 import math
 import os
@@ -160,6 +161,22 @@ def test_plan_shares_runs_with_equal_configs() -> None:
                                                                   Path("v"))[0])
     assert "## Table 5" not in render_report(no_t5, Outcome({}, {}, {}, {}, {}), None,
                                              Path("RESULTS.md"))
+
+
+def test_goal_anchored_base_keeps_the_no_goal_baseline_valid() -> None:
+    from teachers.train.config import train_config_from_dict
+    base = {"model": {"backbone": "mlp", "goal_anchored_completion": True}}
+    cfg = AblationConfig(**{**_small().__dict__, "base": base})
+    runs, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    models = {r.run_id: train_config_from_dict(copy.deepcopy(r.values)).model for r in runs}
+    # the baseline has no goal, so no anchor; every row with a goal keeps it
+    assert not models[index[("t3-baseline", 0)]].goal_anchored_completion
+    assert all(m.goal_anchored_completion for i, m in models.items() if m.use_goal)
+    # without the anchor in the base, the baseline's config is what it was (default omitted)
+    plain, plain_index = plan_runs(_small(), Path("w"), Path("t"), Path("v"))
+    before = next(r for r in plain if r.run_id == plain_index[("t3-baseline", 0)])
+    assert "goal_anchored_completion" not in \
+        train_config_from_dict(copy.deepcopy(before.values)).to_dict()["model"]
 
 
 def test_ttc_overrides_reach_the_rows_with_teachers_only() -> None:

@@ -66,7 +66,10 @@ class RunSpec:
     targets_j: int
 
 
-_NO_ARCH = (("model.use_goal", False), ("model.use_refinement", False))
+# The baseline has no goal, so nothing to anchor its completion on (the default, so a
+# config without the anchor hashes as before).
+_NO_ARCH = (("model.use_goal", False), ("model.use_refinement", False),
+            ("model.goal_anchored_completion", False))
 _GOAL = (("model.use_goal", True), ("model.use_refinement", False))
 _GOAL_REF = (("model.use_goal", True), ("model.use_refinement", True))
 _TEMPORAL = (("loss.temporal", True),)
