@@ -15,7 +15,8 @@ from teachers.errors import ConfigError
 #: Issue targets of the verdict: relative improvements, except ``brier_margin_max`` (metres).
 DEFAULT_TARGETS: dict[str, float] = {
     "misc_min_fde_6": 0.15, "misc_min_fde_1": 0.10, "inconsistency_s1": 0.30,
-    "ensemble_min_fde_6": 0.05, "student_vs_best_member": 0.03, "brier_margin_max": 0.25}
+    "ensemble_min_fde_6": 0.05, "student_vs_best_member": 0.03, "brier_margin_max": 0.25,
+    "student_vs_ensemble_max": 0.03}
 #: Splits an outside row may give forecasts of.
 OUTSIDE_SPLITS = ("train", "val", "test")
 #: Matching strategies and similarities of Table 4, in the paper's order.

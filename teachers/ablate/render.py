@@ -64,6 +64,7 @@ from teachers.ablate.statistics import (
     welch_p_from_stats,
     welch_test,
 )
+from teachers.ablate.targets import forecaster_targets
 from teachers.data.formats.shards import atomic_write_bytes
 from teachers.metrics.names import (
     BRIER_MARGIN_6,
@@ -716,6 +717,9 @@ def render_report(cfg: AblationConfig, outcome: Outcome, figure: Path | None,
     lines += diagnosis_section(cfg, outcome)
     lines += ["", "## Where the paper's effects reproduce", ""]
     lines += _verdict(cfg, outcome)
+    lines += ["", "## Targets: a forecaster that beats constant velocity and the MLP, and "
+              "teachers that help", ""]
+    lines += forecaster_targets(cfg, outcome)
     lines += _void_section(Path(cfg.workdir))
     return "\n".join(lines) + "\n"
 
