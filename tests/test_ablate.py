@@ -17,6 +17,7 @@ from teachers.ablate import (
     render_report,
     tables,
 )
+from teachers.ablate.plan import run_order
 from teachers.cli.main import cli
 from teachers.errors import ConfigError
 
@@ -288,3 +289,19 @@ def test_a_claim_with_one_run_a_side_is_untested_not_within_noise() -> None:
     text = render_report(cfg, Outcome(runs, index, {}, {}, {}), None, Path("RESULTS.md"))
     line = next(ln for ln in text.splitlines() if ln.startswith("- Goal prediction helps"))
     assert "**untested**" in line and "within noise" not in line
+
+
+def test_run_order_finishes_table3_one_seed_at_a_time() -> None:
+    cfg = AblationConfig(**{**_small().__dict__, "headline_seeds": (3, 4)})
+    runs, _ = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    table3 = {row.recipe for row in tables(cfg)["table3"]}
+    ordered = run_order(runs, cfg)
+    assert sorted(r.run_id for r in ordered) == sorted(r.run_id for r in runs)
+    kinds = [r.recipe in table3 for r in ordered]
+    # every Table 3 run before any other table's run
+    assert kinds == sorted(kinds, reverse=True)
+    layers = [(0, 1, 2, 3, 4).index(r.seed) for r in ordered if r.recipe in table3]
+    assert layers == sorted(layers)
+    assert set(layers) == {0, 1, 2, 3, 4}
+    others = [r.seed for r in ordered if r.recipe not in table3]
+    assert others == sorted(others)

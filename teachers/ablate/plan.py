@@ -239,17 +239,20 @@ def plan_runs(cfg: AblationConfig, workdir: Path, train: Path, val: Path,
 def run_order(runs: list[RunSpec], cfg: AblationConfig) -> list[RunSpec]:
     """Runs in the order they are started.
 
-    Table 3 at the first seed goes first, then the headline rows' other seeds (their error
-    bars carry the verdict), then every other table's rows (a study cut short still has its
-    headline rows); within each group the slowest-looking runs first, for load balance.
+    Table 3 at the first seed goes first, then Table 3's other seeds one seed at a time (their
+    error bars carry the verdicts; a study cut short has every Table 3 row at the same number
+    of seeds), then every other table's rows, also a seed at a time; within each group the
+    slowest-looking runs first, for load balance.
     """
     other = cfg.other_backbone
     table3 = {row.recipe for row in tables(cfg)["table3"]}
+    seeds = list(cfg.seeds) + [s for s in cfg.headline_seeds if s not in cfg.seeds]
 
-    def group(run: RunSpec) -> int:
-        if run.seed == cfg.seeds[0]:
-            return 0 if run.recipe in table3 else 2
-        return 1
+    def group(run: RunSpec) -> tuple[int, int]:
+        layer = seeds.index(run.seed) if run.seed in seeds else len(seeds)
+        if run.recipe in table3:
+            return (0, layer)
+        return (1, layer)
 
     def cost(run: RunSpec) -> float:
         loss = run.values.get("loss", {})
