@@ -234,6 +234,16 @@ def _old_byte_scenarios(name: str, shared: Path) -> list[Scenario]:
             for sc in fixed_source(list(womd))]
 
 
+#: The pyarrow that wrote the digests above: another release writes other Parquet bytes for the
+#: same table (its name and version in every footer, and with 27.0.0 more than that), so the
+#: bytes are compared under this one only. pyproject.toml keeps installs below 27, so a fresh
+#: install (``make test``) has it.
+RECORDED_PYARROW = "26.0.1"
+
+
+@pytest.mark.skipif(pa.__version__ != RECORDED_PYARROW,
+                    reason=f"shard digests recorded with pyarrow {RECORDED_PYARROW}, "
+                           f"this is {pa.__version__}")
 @pytest.mark.parametrize("name", sorted(OLD_SHARD_DIGESTS), ids=str)
 def test_shards_without_boxes_keep_their_bytes(name: str, shared_data: Path,
                                                tmp_path: Path) -> None:
