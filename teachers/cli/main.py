@@ -8,7 +8,9 @@ groups. Each command parses its options into a config and calls one stage functi
 from __future__ import annotations
 
 import gc
+import signal
 import sys
+from types import FrameType
 
 import click
 
@@ -84,8 +86,28 @@ def check_text_arguments(args: list[str]) -> None:
                 "manifests and Parquet paths are UTF-8): rename the file or folder") from err
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived (a batch scheduler, ``docker stop``, ``timeout``, ``kill``).
+
+    A subclass of :class:`KeyboardInterrupt`, so the command unwinds exactly as on Ctrl-C:
+    every ``finally`` runs (atomic writers remove their temporary files, ``teachers ablate
+    run`` saves its run records and split counts) instead of the process dying where it stands.
+    """
+
+
+def _raise_terminated(signum: int, frame: FrameType | None) -> None:
+    raise Terminated(f"signal {signum}")
+
+
+def install_sigterm_handler() -> None:
+    """Make SIGTERM raise :class:`Terminated` in the main thread (the CLI's entry calls this)."""
+    signal.signal(signal.SIGTERM, _raise_terminated)
+
+
 def main() -> None:
     """Run the CLI, turning package errors into one-line messages.
+
+    SIGTERM unwinds the command like Ctrl-C (:class:`Terminated`) and exits with 143.
 
     Before it exits it runs the garbage collector: with torch imported, a Parquet table read
     from an in-memory buffer (as :func:`~teachers.data.formats.shards.read_shard_table` reads
@@ -96,12 +118,18 @@ def main() -> None:
     still alive avoids that.
     """
     code = 0
+    install_sigterm_handler()
     try:
         check_text_arguments(sys.argv[1:])
         cli.main(standalone_mode=False)
-    except click.exceptions.Abort:
-        click.echo("aborted", err=True)
-        code = 130
+    except Terminated:
+        click.echo("terminated", err=True)
+        code = 143
+    except click.exceptions.Abort as err:
+        # click turns a KeyboardInterrupt (and so Terminated) raised in a command into Abort.
+        terminated = isinstance(err.__cause__, Terminated)
+        click.echo("terminated" if terminated else "aborted", err=True)
+        code = 143 if terminated else 130
     except click.ClickException as err:
         err.show()
         code = err.exit_code
