@@ -13,26 +13,28 @@ first (the largest learning rate). Val only: nothing here reads test::
 from __future__ import annotations
 
 import argparse
-import csv
 import json
+import math
 from pathlib import Path
 
 from teachers.ablate.statistics import format_p, mean_std, welch_test
+from teachers.report.inputs import read_curves
 
 
 def member_best(run_dir: Path, metric: str) -> tuple[float, float, int, int] | None:
-    """``(lr, best metric, its epoch, epochs done)`` of a member; None before its first epoch."""
-    metrics = run_dir / "metrics.csv"
+    """``(lr, best metric, its epoch from 1, epochs done)`` of a member.
+
+    None before its first epoch; the first epoch on ties, as ``best.pt`` keeps it.
+    """
     config = run_dir / "config.json"
-    if not metrics.exists() or not config.exists():
+    if not (run_dir / "metrics.csv").exists() or not config.exists():
         return None
-    with metrics.open(newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r.get(metric)]
-    if not rows:
+    values = [v for v in read_curves(run_dir, "member").columns.get(metric, ())
+              if not math.isnan(v)]
+    if not values:
         return None
-    best = min(rows, key=lambda r: float(r[metric]))
     lr = float(json.loads(config.read_text())["optim"]["lr"])
-    return lr, float(best[metric]), int(best["epoch"]), len(rows)
+    return lr, min(values), values.index(min(values)) + 1, len(values)
 
 
 def main() -> None:
@@ -52,7 +54,7 @@ def main() -> None:
         raise SystemExit(f"{args.ensemble}: no member with {args.metric} in its metrics.csv")
     lrs = sorted(groups, reverse=True)
     ref = [v for _, v, _ in groups[lrs[0]]]
-    print(f"| lr | members | {args.metric} | best epochs | vs lr {lrs[0]:g} |")
+    print(f"| lr | members | {args.metric} | best epochs (from 1) | vs lr {lrs[0]:g} |")
     print("|---|---|---|---|---|")
     for lr in lrs:
         values = [v for _, v, _ in groups[lr]]

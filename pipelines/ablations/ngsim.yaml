@@ -125,7 +125,7 @@ notes:
     members (seed x lr grid, goal + refinement) by a rule written before the last of them
     finished: val brier-minFDE6 1.180 ± 0.038 at 0.001 against 1.315 ± 0.042 at 0.002 (5
     members each, Welch p < 0.001; docs/studies/member-lr.md); the members keep their grid. At
-    0.001 the best epochs are 18-23 of 24 under the cosine schedule, so the val curve may
+    0.001 the best epochs are 19-24 of 24 under the cosine schedule, so the val curve may
     not have flattened: 36 epochs were within noise of 24 at 0.002 (docs/studies/
     model-config.md) and were not tried at 0.001. The notes below are the earlier run's and chose what this run keeps
     (the scorer, the kinematic prior, the softmin temperature, the temporal weight, the
