@@ -12,11 +12,21 @@ renormalisation of the confidences, so the ground truth keeps weight 1 next to t
 target (a valid ground-truth step, or a present teacher with confidence > 0). With ``J = 0``
 the result equals :func:`~teachers.losses.wta.wta_regression_loss` and
 :func:`~teachers.losses.wta.softmin_classification_loss` on the ground truth.
+
+Which mode a teacher pulls (``assignment``): ``"wta"`` (the paper) lets every target pick its
+nearest mode, so several teachers can pull one mode and leave others without a target, as
+nearest-neighbour matching does in the temporal consistency; ``"hungarian"`` assigns the
+teachers of an item one-to-one to the modes with the least total displacement
+(:func:`assign_teachers`), while the ground truth keeps its WTA winner.
 """
 
 from __future__ import annotations
 
+from typing import Literal
+
+import numpy as np
 import torch
+from scipy.optimize import linear_sum_assignment
 from torch import Tensor
 
 from teachers.errors import LossInputError
@@ -24,12 +34,67 @@ from teachers.losses.wta import (
     ClsForm,
     Similarity,
     check_shape,
+    displacement,
     goal_loss,
     softmin_classification_loss,
     wta_regression_loss,
 )
 
-__all__ = ["teacher_target_loss"]
+__all__ = ["TeacherAssignment", "assign_teachers", "teacher_target_loss"]
+
+#: How teachers pick the mode they pull, see the module docstring.
+TeacherAssignment = Literal["wta", "hungarian"]
+
+
+def assign_teachers(
+    pred_xy: Tensor, teacher_xy_m: Tensor, present: Tensor, by: Similarity = "fde"
+) -> Tensor:
+    """One-to-one assignment of each item's present teachers to modes (no gradient).
+
+    Per item, the present teachers and the ``K`` modes are matched by
+    ``scipy.optimize.linear_sum_assignment`` on the displacement of every mode from every
+    teacher (``by``: FDE or ADE, metres), i.e. the matching of least total displacement;
+    with more present teachers than modes the ``K`` of least total cost get one.
+
+    Args:
+        pred_xy: ``[B, K, T, 2]`` predicted trajectories, metres.
+        teacher_xy_m: ``[B, J, T, 2]`` teacher trajectories, same frame, metres; every step of
+            a present teacher is valid.
+        present: ``[B, J]`` bool, teachers that take part.
+        by: ``"fde"`` or ``"ade"``.
+
+    Returns:
+        ``[B, J]`` long, the mode of each teacher; ``-1`` for an absent teacher and for one
+        left without a mode.
+
+    Raises:
+        LossInputError: On a non-finite displacement of a present teacher.
+    """
+    check_shape("pred_xy [B, K, T, 2]", pred_xy, (None, None, None, 2))
+    batch_size, _, num_steps, _ = pred_xy.shape
+    check_shape("teacher_xy_m [B, J, T, 2]", teacher_xy_m, (batch_size, None, num_steps, 2))
+    num_teachers = teacher_xy_m.shape[1]
+    check_shape("present [B, J]", present, (batch_size, num_teachers))
+    out = np.full((batch_size, num_teachers), -1, dtype=np.int64)
+    if num_teachers == 0:
+        return torch.as_tensor(out, device=pred_xy.device)
+    with torch.no_grad():
+        valid = torch.ones(batch_size, num_steps, dtype=torch.bool, device=pred_xy.device)
+        cost = torch.stack([displacement(pred_xy.detach(), teacher_xy_m[:, j].detach(), valid, by)
+                            for j in range(num_teachers)], dim=1)  # [B, J, K]
+    cost_np = cost.double().cpu().numpy()
+    present_np = present.bool().cpu().numpy()
+    for item in range(batch_size):
+        rows = np.flatnonzero(present_np[item])
+        if rows.size == 0:
+            continue
+        item_cost = cost_np[item, rows]
+        if not np.isfinite(item_cost).all():
+            raise LossInputError("assign_teachers: non-finite teacher displacement (NaN/inf) "
+                                 f"in batch item {item}")
+        picked, modes = linear_sum_assignment(item_cost)
+        out[item, rows[picked]] = modes
+    return torch.as_tensor(out, device=pred_xy.device)
 
 
 def teacher_target_loss(
@@ -47,6 +112,7 @@ def teacher_target_loss(
     beta: float = 1.0,
     cls_form: ClsForm = "huber",
     teacher_cls: bool = True,
+    assignment: TeacherAssignment = "wta",
 ) -> dict[str, Tensor]:
     """Confidence-weighted WTA losses summed over the ground truth and the teacher targets.
 
@@ -75,6 +141,10 @@ def teacher_target_loss(
         teacher_cls: Classification against every target (the paper's loop over ``J + 1``);
             False scores against the ground truth only, the teachers acting on the
             trajectories (regression, goals) alone.
+        assignment: ``"wta"`` (each teacher regresses its nearest mode and goal) or
+            ``"hungarian"`` (the teachers regress the modes and goals that
+            :func:`assign_teachers` gives them on ``pred_xy``); the ground truth is WTA
+            either way, and the classification term is the same.
 
     Returns:
         ``{"reg": scalar, "cls": scalar}`` (plus ``"goal"`` with ``goals_xy``).
@@ -99,22 +169,33 @@ def teacher_target_loss(
             f"{teacher_conf.min().item() if teacher_conf.numel() else 'n/a'}"
         )
 
+    if assignment not in ("wta", "hungarian"):
+        raise LossInputError(f"assignment: expected 'wta' or 'hungarian', got {assignment!r}")
+
+    present_all = teacher_mask.bool() & (teacher_conf > 0)  # [B, J]
+    assigned = (assign_teachers(pred_xy, teacher_xy_m, present_all, by)
+                if assignment == "hungarian" and num_teachers else None)
     gt_weight = torch.ones(batch_size, dtype=pred_xy.dtype, device=pred_xy.device)
-    targets = [(gt_xy, gt_valid.bool(), gt_weight)]
+    targets: list[tuple[Tensor, Tensor, Tensor, Tensor | None]] = [
+        (gt_xy, gt_valid.bool(), gt_weight, None)]
     for j in range(num_teachers):
-        present = teacher_mask[:, j].bool() & (teacher_conf[:, j] > 0)
+        present = present_all[:, j]
+        mode = None
+        if assigned is not None:
+            present = present & (assigned[:, j] >= 0)
+            mode = assigned[:, j].clamp(min=0)
         valid = present[:, None].expand(batch_size, num_steps)
         weight = teacher_conf[:, j].to(pred_xy.dtype) * present.to(pred_xy.dtype)
-        targets.append((teacher_xy_m[:, j], valid, weight))
+        targets.append((teacher_xy_m[:, j], valid, weight, mode))
 
     reg = pred_xy.new_zeros(batch_size)
     cls = pred_xy.new_zeros(batch_size)
     goal = pred_xy.new_zeros(batch_size)
     has_target = torch.zeros(batch_size, dtype=torch.bool, device=pred_xy.device)
-    for index, (target_xy, valid, weight) in enumerate(targets):
+    for index, (target_xy, valid, weight, mode) in enumerate(targets):
         has_target = has_target | valid.any(dim=-1)  # not |=: vmap (batched members)
         reg = reg + wta_regression_loss(
-            pred_xy, target_xy, valid, weight, by=by, beta=beta, reduction="none"
+            pred_xy, target_xy, valid, weight, by=by, beta=beta, reduction="none", winner=mode
         )
         if teacher_cls or index == 0:
             cls = cls + softmin_classification_loss(
@@ -124,7 +205,8 @@ def teacher_target_loss(
         if goals_xy is not None:
             # the goal is the final position: unknown when the final step is invalid
             goal = goal + goal_loss(
-                goals_xy, target_xy[:, -1], valid[:, -1], weight, beta=beta, reduction="none"
+                goals_xy, target_xy[:, -1], valid[:, -1], weight, beta=beta, reduction="none",
+                winner=mode,
             )
 
     count = has_target.sum().clamp(min=1).to(pred_xy.dtype)

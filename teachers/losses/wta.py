@@ -227,11 +227,12 @@ def wta_regression_loss(
     by: Similarity = "fde",
     beta: float = 1.0,
     reduction: Reduction = "mean",
+    winner: Tensor | None = None,
 ) -> Tensor:
     """Huber loss on the winner's waypoints (the paper's ``L_reg^j``).
 
     Per item: ``1/|valid| sum_{t valid} Huber(pred[k*, t], target[t])`` with ``k*`` from
-    :func:`select_winner`; only the winner receives gradient.
+    :func:`select_winner` (or the given ``winner``); only the winner receives gradient.
 
     Args:
         pred_xy: ``[B, K, T, 2]`` predicted trajectories, metres.
@@ -241,11 +242,17 @@ def wta_regression_loss(
         by: Winner criterion, ``"fde"`` or ``"ade"``.
         beta: Huber transition point, metres.
         reduction: See the module docstring.
+        winner: ``[B]`` long, the mode each item's target regresses (e.g. a one-to-one
+            assignment of several targets to the modes); None: the nearest by ``by``.
 
     Returns:
         Scalar loss (``[B]`` for ``reduction="none"``).
     """
-    winner = select_winner(pred_xy, target_xy, valid, by)
+    if winner is None:
+        winner = select_winner(pred_xy, target_xy, valid, by)
+    else:
+        _check_pred_target(pred_xy, target_xy, valid)
+        check_shape("winner [B]", winner, (pred_xy.shape[0],))
     batch = torch.arange(pred_xy.shape[0], device=pred_xy.device)
     per_step = huber_xy(pred_xy[batch, winner], target_xy, beta)  # [B, T]
     step_weight = valid.to(per_step.dtype)
@@ -262,6 +269,7 @@ def goal_loss(
     *,
     beta: float = 1.0,
     reduction: Reduction = "mean",
+    winner: Tensor | None = None,
 ) -> Tensor:
     """WTA Huber loss on predicted goals: only the goal nearest (L2) to the target learns.
 
@@ -272,6 +280,7 @@ def goal_loss(
         weight: ``[B]`` per-item weight, or None.
         beta: Huber transition point, metres.
         reduction: See the module docstring.
+        winner: ``[B]`` long, the goal each item's target regresses; None: the nearest.
 
     Returns:
         Scalar loss (``[B]`` for ``reduction="none"``).
@@ -280,9 +289,12 @@ def goal_loss(
     batch_size = goals_xy.shape[0]
     check_shape("target_goal_xy [B, 2]", target_goal_xy, (batch_size, 2))
     check_shape("goal_valid [B]", goal_valid, (batch_size,))
-    with torch.no_grad():
-        dist = torch.linalg.vector_norm(goals_xy.detach() - target_goal_xy[:, None], dim=-1)
-        winner = dist.argmin(dim=-1)
+    if winner is None:
+        with torch.no_grad():
+            dist = torch.linalg.vector_norm(goals_xy.detach() - target_goal_xy[:, None], dim=-1)
+            winner = dist.argmin(dim=-1)
+    else:
+        check_shape("winner [B]", winner, (batch_size,))
     batch = torch.arange(batch_size, device=goals_xy.device)
     item_loss = huber_xy(goals_xy[batch, winner], target_goal_xy, beta)  # [B]
     return reduce_items(item_loss, goal_valid.bool(), weight, reduction)

@@ -49,6 +49,17 @@ class ClsLoss(enum.Enum):
     CROSS_ENTROPY = "cross_entropy"
 
 
+class TeacherAssignment(enum.Enum):
+    """Which mode a teacher target pulls, see :mod:`teachers.losses.teacher`.
+
+    ``wta`` (the paper): its nearest mode, so several teachers may pull one mode;
+    ``hungarian``: the teachers of a window are assigned one-to-one to the modes.
+    """
+
+    WTA = "wta"
+    HUNGARIAN = "hungarian"
+
+
 class SelectMetric(enum.Enum):
     """Validation metric (lower is better) whose best epoch becomes ``best.pt``.
 
@@ -136,6 +147,9 @@ class LossConfig:
         teacher_cls: The teachers enter the classification loss too (the paper's loop over
             all ``J + 1`` targets); False keeps them to regression and goals, so the scores
             learn from the ground truth alone.
+        teacher_assignment: Which mode each teacher regresses: ``wta`` (its nearest, the
+            paper) or ``hungarian`` (one-to-one over the window's teachers); the ground truth
+            always takes its nearest.
     """
 
     reg_weight: float = 1.0
@@ -155,6 +169,7 @@ class LossConfig:
     teacher: bool = False
     teacher_weight: float = 1.0
     teacher_cls: bool = True
+    teacher_assignment: TeacherAssignment = TeacherAssignment.WTA
 
     def __post_init__(self) -> None:
         for name in ("reg_weight", "goal_weight", "cls_weight", "temporal_weight",

@@ -112,14 +112,16 @@ class MISCObjective(nn.Module):
                                      goals_xy=out["goals_xy"] if model_cfg.use_goal else None,
                                      by=WTA_BY, temperature_m=cfg.cls_temperature_m,
                                      cls_form=cfg.cls_loss.value,
-                                     teacher_cls=cfg.teacher_cls)
+                                     teacher_cls=cfg.teacher_cls,
+                                     assignment=cfg.teacher_assignment.value)
         terms: dict[str, Tensor] = {"reg": stage1["reg"], "cls": stage1["cls"]}
         if model_cfg.use_refinement:
             final = teacher_target_loss(out["traj_xy"], out["scores"], gt, valid, teacher_xy_m,
                                         teacher_conf, teacher_mask, by=WTA_BY,
                                         temperature_m=cfg.cls_temperature_m,
                                         cls_form=cfg.cls_loss.value,
-                                        teacher_cls=cfg.teacher_cls)
+                                        teacher_cls=cfg.teacher_cls,
+                                        assignment=cfg.teacher_assignment.value)
             terms["reg"] = terms["reg"] + final["reg"]
             terms["cls"] = final["cls"]
         if model_cfg.use_goal:

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from teachers.errors import LossInputError
-from teachers.losses.teacher import teacher_target_loss
+from teachers.losses.teacher import assign_teachers, teacher_target_loss
 from teachers.losses.wta import goal_loss, softmin_classification_loss, wta_regression_loss
 
 B, K, T = 3, 4, 5
@@ -145,3 +145,88 @@ def test_teacher_cls_off_scores_against_ground_truth_only(form: str) -> None:
     assert torch.allclose(off["cls"], gt_only["cls"])
     assert torch.allclose(off["reg"], on["reg"])  # the teachers still act on the trajectories
     assert not torch.allclose(on["cls"], gt_only["cls"])
+
+
+def _line(end_x: float, end_y: float, steps: int = 2) -> list[list[float]]:
+    """A straight path from the origin to (end_x, end_y), ``steps`` waypoints."""
+    return [[end_x * (t + 1) / steps, end_y * (t + 1) / steps] for t in range(steps)]
+
+
+# (mode endpoints, teacher endpoints, present, expected mode of each teacher); the cost of
+# teacher j on mode k is the distance of their endpoints (FDE), metres.
+ASSIGN_CASES = [
+    # teachers at x = 0 and x = 1, modes at x = 0.4 and x = 10: costs [[0.4, 10], [0.6, 9]];
+    # (0->0, 1->1) = 9.4 beats (0->1, 1->0) = 10.6, though both teachers are nearest mode 0
+    ([(0.4, 0.0), (10.0, 0.0)], [(0.0, 0.0), (1.0, 0.0)], [True, True], [0, 1]),
+    # an absent teacher gets -1 and takes no mode from the present one
+    ([(0.0, 0.0), (5.0, 0.0)], [(0.1, 0.0), (0.2, 0.0)], [False, True], [-1, 0]),
+    # three teachers, two modes: the teacher of largest cost is left without a mode
+    ([(0.0, 0.0), (5.0, 0.0)], [(0.0, 0.0), (50.0, 0.0), (5.0, 0.0)], [True, True, True],
+     [0, -1, 1]),
+]
+
+
+@pytest.mark.parametrize(("modes", "teachers", "present", "expected"), ASSIGN_CASES)
+def test_assign_teachers_hand_cases(modes, teachers, present, expected) -> None:
+    pred = torch.tensor([[_line(*m) for m in modes]], dtype=torch.float64)
+    teacher = torch.tensor([[_line(*t) for t in teachers]], dtype=torch.float64)
+    got = assign_teachers(pred, teacher, torch.tensor([present]))
+    assert got.tolist() == [expected]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_assign_teachers_is_one_to_one_and_optimal(seed: int) -> None:
+    """Property: distinct modes, and no permutation of K = 4 modes has a lower total FDE."""
+    import itertools
+
+    gen = torch.Generator().manual_seed(seed)
+    pred = torch.randn(2, K, T, 2, generator=gen, dtype=torch.float64) * 4
+    teacher = torch.randn(2, K, T, 2, generator=gen, dtype=torch.float64) * 4
+    got = assign_teachers(pred, teacher, torch.ones(2, K, dtype=torch.bool))
+    for item in range(2):
+        modes = got[item].tolist()
+        assert sorted(modes) == list(range(K))
+        fde = torch.linalg.vector_norm(pred[item, None, :, -1] - teacher[item, :, None, -1],
+                                       dim=-1)  # [J, K]
+        best = min(sum(fde[j, p[j]].item() for j in range(K))
+                   for p in itertools.permutations(range(K)))
+        assert sum(fde[j, modes[j]].item() for j in range(K)) == pytest.approx(best)
+
+
+def test_hungarian_assignment_pulls_the_assigned_mode_hand_values() -> None:
+    # K = 2, T = 1; both teachers sit nearest mode 0. WTA: both pull mode 0; one-to-one:
+    # teacher 0 (at the mode-0 point, cost 0) keeps mode 0, teacher 1 (0.5 m off mode 0,
+    # 2.5 m off mode 1) gets mode 1: total 0 + 2.5 against 0.5 + 3.0.
+    pred = torch.tensor([[[[0.0, 0.0]], [[3.0, 0.0]]]], dtype=torch.float64, requires_grad=True)
+    gt = torch.tensor([[[0.0, 0.0]]], dtype=torch.float64)
+    teacher = torch.tensor([[[[0.0, 0.0]], [[0.5, 0.0]]]], dtype=torch.float64)
+    args = (pred, torch.zeros(1, 2, dtype=torch.float64), gt, torch.ones(1, 1, dtype=torch.bool),
+            teacher, torch.tensor([[0.5, 0.5]], dtype=torch.float64), torch.tensor([[True, True]]))
+    wta = teacher_target_loss(*args)
+    one_to_one = teacher_target_loss(*args, assignment="hungarian")
+    # WTA: GT 0, teacher 0 0, teacher 1 0.5 * Huber(0.5) = 0.5 * 0.125
+    assert wta["reg"].item() == pytest.approx(0.0625)
+    # one-to-one: teacher 1 on mode 1, 2.5 m off: 0.5 * (2.5 - 0.5) = 1.0
+    assert one_to_one["reg"].item() == pytest.approx(1.0)
+    one_to_one["reg"].backward()
+    assert pred.grad is not None and pred.grad[0, 1].abs().sum() > 0
+
+
+def test_hungarian_assignment_equals_wta_when_teachers_pick_distinct_modes() -> None:
+    batch = _batch(3)
+    # each teacher is its mode plus a small offset, so nearest = assigned
+    teachers = {
+        "teacher_xy_m": batch["pred_xy"].detach() + 0.01,
+        "teacher_conf": torch.full((B, K), 1.0 / K, dtype=torch.float64),
+        "teacher_mask": torch.ones(B, K, dtype=torch.bool),
+    }
+    goals = batch["pred_xy"][:, :, -1].detach().clone()
+    wta = teacher_target_loss(**batch, **teachers, goals_xy=goals)
+    hung = teacher_target_loss(**batch, **teachers, goals_xy=goals, assignment="hungarian")
+    for key in ("reg", "cls", "goal"):
+        assert torch.allclose(wta[key], hung[key])
+
+
+def test_unknown_assignment_raises() -> None:
+    with pytest.raises(LossInputError, match="assignment"):
+        teacher_target_loss(**_batch(), **_no_teachers(), assignment="nearest")  # type: ignore[arg-type]

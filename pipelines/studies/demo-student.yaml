@@ -1,0 +1,68 @@
+# Which student recipe makes the demo's student better than its members? On the demo's val
+# traffic only (the demo's test traffic is read by `make demo` alone). The demo's student
+# (pipelines/train/student.yaml, teacher weight 1) is within noise of its best member on
+# val (+0.005 m minFDE6, p = 0.88, README); the teacher confidences c_j of a scenario sum
+# to 1, so at weight 1 the J teachers together weigh as much as the ground truth, each about
+# 1/J of it. "w3" and "w6" raise
+# `loss.teacher_weight`; "cls" puts the teachers into the classification term too (the
+# paper's loop over all J + 1 targets); "hung" assigns the teachers of a window one-to-one
+# to the modes (`loss.teacher_assignment: hungarian`) instead of each to its nearest.
+# "member" is the same model without teachers: the demo's 3 members (seeds 0, 1, 2,
+# lr 0.002), evaluated here again. 3 seeds each.
+#   teachers pipeline run pipelines/demo.yaml            # the members and teacher targets
+#   teachers pipeline run pipelines/studies/demo-student.yaml --jobs 2
+#   python bench/summarize_study.py runs/study-demo-student --baseline w1 --val-only
+name: demo-student
+workdir: runs/study-demo-student
+vars: {demo: runs/demo, base: pipelines/train/student.yaml}
+stages:
+  - sweep: {seed: [0, 1, 2]}
+    stages:
+      - sweep: {w: ["1", "3", "6"]}
+        stages:
+          - name: train-w{w}-s{seed}
+            run: [train, --config, "{base}", --set, "loss.teacher_weight={w}", --set,
+                  num_threads=1, --seed, "{seed}", --train, "{demo}/data/train",
+                  --val, "{demo}/data/val",
+                  --targets, "{demo}/targets/train", --resume, --overwrite,
+                  --out, "{workdir}/runs/w{w}-s{seed}"]
+            inputs: ["{base}", "{demo}/data/train", "{demo}/data/val", "{demo}/targets/train"]
+            outputs: ["{workdir}/runs/w{w}-s{seed}"]
+          - name: eval-val-w{w}-s{seed}
+            run: [evaluate, --checkpoint, "{workdir}/runs/w{w}-s{seed}/best.pt",
+                  --shards, "{demo}/data/val", --max-shift, "1", --name, "w{w}-s{seed}",
+                  --out, "{workdir}/eval/val/w{w}-s{seed}"]
+            inputs: ["{workdir}/runs/w{w}-s{seed}", "{demo}/data/val"]
+            outputs: ["{workdir}/eval/val/w{w}-s{seed}"]
+      - name: train-cls-s{seed}
+        run: [train, --config, "{base}", --set, "loss.teacher_cls=true", --set, num_threads=1,
+              --seed, "{seed}", --train, "{demo}/data/train", --val, "{demo}/data/val",
+              --targets, "{demo}/targets/train", --resume, --overwrite,
+              --out, "{workdir}/runs/cls-s{seed}"]
+        inputs: ["{base}", "{demo}/data/train", "{demo}/data/val", "{demo}/targets/train"]
+        outputs: ["{workdir}/runs/cls-s{seed}"]
+      - name: eval-val-cls-s{seed}
+        run: [evaluate, --checkpoint, "{workdir}/runs/cls-s{seed}/best.pt",
+              --shards, "{demo}/data/val", --max-shift, "1", --name, "cls-s{seed}",
+              --out, "{workdir}/eval/val/cls-s{seed}"]
+        inputs: ["{workdir}/runs/cls-s{seed}", "{demo}/data/val"]
+        outputs: ["{workdir}/eval/val/cls-s{seed}"]
+      - name: train-hung-s{seed}
+        run: [train, --config, "{base}", --set, "loss.teacher_assignment=hungarian", --set,
+              num_threads=1, --seed, "{seed}", --train, "{demo}/data/train", --val, "{demo}/data/val",
+              --targets, "{demo}/targets/train", --resume, --overwrite,
+              --out, "{workdir}/runs/hung-s{seed}"]
+        inputs: ["{base}", "{demo}/data/train", "{demo}/data/val", "{demo}/targets/train"]
+        outputs: ["{workdir}/runs/hung-s{seed}"]
+      - name: eval-val-hung-s{seed}
+        run: [evaluate, --checkpoint, "{workdir}/runs/hung-s{seed}/best.pt",
+              --shards, "{demo}/data/val", --max-shift, "1", --name, "hung-s{seed}",
+              --out, "{workdir}/eval/val/hung-s{seed}"]
+        inputs: ["{workdir}/runs/hung-s{seed}", "{demo}/data/val"]
+        outputs: ["{workdir}/eval/val/hung-s{seed}"]
+      - name: eval-val-member-s{seed}
+        run: [evaluate, --checkpoint, "{demo}/ensemble/m0{seed}-seed{seed}-lr2e-03/best.pt",
+              --shards, "{demo}/data/val", --max-shift, "1", --name, "member-s{seed}",
+              --out, "{workdir}/eval/val/member-s{seed}"]
+        inputs: ["{demo}/ensemble/m0{seed}-seed{seed}-lr2e-03/best.pt", "{demo}/data/val"]
+        outputs: ["{workdir}/eval/val/member-s{seed}"]
