@@ -13,7 +13,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from teachers.config import apply_overrides, build_dataclass, dataclass_to_dict, load_config_file
+from teachers.config import (
+    OMIT_AT_DEFAULT,
+    apply_overrides,
+    build_dataclass,
+    dataclass_to_dict,
+    load_config_file,
+)
 from teachers.data.view.features import FeatureConfig
 from teachers.errors import ConfigError
 from teachers.metrics import names
@@ -169,7 +175,8 @@ class LossConfig:
     teacher: bool = False
     teacher_weight: float = 1.0
     teacher_cls: bool = True
-    teacher_assignment: TeacherAssignment = TeacherAssignment.WTA
+    teacher_assignment: TeacherAssignment = field(default=TeacherAssignment.WTA,
+                                                  metadata=OMIT_AT_DEFAULT)
 
     def __post_init__(self) -> None:
         for name in ("reg_weight", "goal_weight", "cls_weight", "temporal_weight",
