@@ -112,3 +112,13 @@ def test_fields_marked_omit_at_default_leave_the_dict_at_their_default(values, e
     cfg = build_dataclass(_Outer, values)
     assert dataclass_to_dict(cfg) == expected
     assert build_dataclass(_Outer, dataclass_to_dict(cfg)) == cfg
+
+
+def test_teacher_assignment_leaves_the_dict_at_its_default() -> None:
+    """Runs trained before ``loss.teacher_assignment`` existed keep their config dict."""
+    default = load_train_config(None, [])
+    assert default.loss.teacher_assignment.value == "wta"
+    assert "teacher_assignment" not in default.to_dict()["loss"]
+    hung = load_train_config(None, ["loss.teacher_assignment=hungarian"])
+    assert hung.to_dict()["loss"]["teacher_assignment"] == "hungarian"
+    assert train_config_from_dict(hung.to_dict()) == hung
