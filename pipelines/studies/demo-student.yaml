@@ -6,9 +6,13 @@
 # 1/J of it. "w3" and "w6" raise
 # `loss.teacher_weight`; "cls" puts the teachers into the classification term too (the
 # paper's loop over all J + 1 targets); "hung" assigns the teachers of a window one-to-one
-# to the modes (`loss.teacher_assignment: hungarian`) instead of each to its nearest.
+# to the modes (`loss.teacher_assignment: hungarian`) instead of each to its nearest, and
+# "hung-cls" does both.
 # "member" is the same model without teachers: the demo's 3 members (seeds 0, 1, 2,
 # lr 0.002), evaluated here again. 3 seeds each.
+# Rule (written before the hung-cls runs finished): the demo's student takes, of the variants
+# that beat w1 (today's recipe) on val with Welch p < 0.05 on minFDE6 or brier-minFDE6 and
+# are worse (p < 0.05) on neither, the one of lowest mean val brier-minFDE6; none: w1 stays.
 #   teachers pipeline run pipelines/demo.yaml            # the members and teacher targets
 #   teachers pipeline run pipelines/studies/demo-student.yaml --jobs 2
 #   python bench/summarize_study.py runs/study-demo-student --baseline w1 --val-only
@@ -60,6 +64,20 @@ stages:
               --out, "{workdir}/eval/val/hung-s{seed}"]
         inputs: ["{workdir}/runs/hung-s{seed}", "{demo}/data/val"]
         outputs: ["{workdir}/eval/val/hung-s{seed}"]
+      - name: train-hung-cls-s{seed}
+        run: [train, --config, "{base}", --set, "loss.teacher_assignment=hungarian", --set,
+              "loss.teacher_cls=true", --set,
+              num_threads=1, --seed, "{seed}", --train, "{demo}/data/train", --val, "{demo}/data/val",
+              --targets, "{demo}/targets/train", --resume, --overwrite,
+              --out, "{workdir}/runs/hung-cls-s{seed}"]
+        inputs: ["{base}", "{demo}/data/train", "{demo}/data/val", "{demo}/targets/train"]
+        outputs: ["{workdir}/runs/hung-cls-s{seed}"]
+      - name: eval-val-hung-cls-s{seed}
+        run: [evaluate, --checkpoint, "{workdir}/runs/hung-cls-s{seed}/best.pt",
+              --shards, "{demo}/data/val", --max-shift, "1", --name, "hung-cls-s{seed}",
+              --out, "{workdir}/eval/val/hung-cls-s{seed}"]
+        inputs: ["{workdir}/runs/hung-cls-s{seed}", "{demo}/data/val"]
+        outputs: ["{workdir}/eval/val/hung-cls-s{seed}"]
       - name: eval-val-member-s{seed}
         run: [evaluate, --checkpoint, "{demo}/ensemble/m0{seed}-seed{seed}-lr2e-03/best.pt",
               --shards, "{demo}/data/val", --max-shift, "1", --name, "member-s{seed}",
