@@ -13,6 +13,10 @@
 # Rule (written before the hung-cls runs finished): the demo's student takes, of the variants
 # that beat w1 (today's recipe) on val with Welch p < 0.05 on minFDE6 or brier-minFDE6 and
 # are worse (p < 0.05) on neither, the one of lowest mean val brier-minFDE6; none: w1 stays.
+# The rule picked hung. Second round (written before its runs): the scores are less sure
+# with hung (brier-minFDE6 - minFDE6 0.488 against 0.347), so "hung-t0.5" and "hung-t2.0"
+# change the softmin temperature of the score targets (loss.cls_temperature_m, 1 m in
+# student.yaml); the same rule against hung picks among them, or keeps hung.
 #   teachers pipeline run pipelines/demo.yaml            # the members and teacher targets
 #   teachers pipeline run pipelines/studies/demo-student.yaml --jobs 2
 #   python bench/summarize_study.py runs/study-demo-student --baseline w1 --val-only
@@ -78,6 +82,22 @@ stages:
               --out, "{workdir}/eval/val/hung-cls-s{seed}"]
         inputs: ["{workdir}/runs/hung-cls-s{seed}", "{demo}/data/val"]
         outputs: ["{workdir}/eval/val/hung-cls-s{seed}"]
+      - sweep: {t: ["0.5", "2.0"]}
+        stages:
+          - name: train-hung-t{t}-s{seed}
+            run: [train, --config, "{base}", --set, "loss.teacher_assignment=hungarian",
+                  --set, "loss.cls_temperature_m={t}", --set, num_threads=1, --seed, "{seed}",
+                  --train, "{demo}/data/train", --val, "{demo}/data/val",
+                  --targets, "{demo}/targets/train", --resume, --overwrite,
+                  --out, "{workdir}/runs/hung-t{t}-s{seed}"]
+            inputs: ["{base}", "{demo}/data/train", "{demo}/data/val", "{demo}/targets/train"]
+            outputs: ["{workdir}/runs/hung-t{t}-s{seed}"]
+          - name: eval-val-hung-t{t}-s{seed}
+            run: [evaluate, --checkpoint, "{workdir}/runs/hung-t{t}-s{seed}/best.pt",
+                  --shards, "{demo}/data/val", --max-shift, "1", --name, "hung-t{t}-s{seed}",
+                  --out, "{workdir}/eval/val/hung-t{t}-s{seed}"]
+            inputs: ["{workdir}/runs/hung-t{t}-s{seed}", "{demo}/data/val"]
+            outputs: ["{workdir}/eval/val/hung-t{t}-s{seed}"]
       - name: eval-val-member-s{seed}
         run: [evaluate, --checkpoint, "{demo}/ensemble/m0{seed}-seed{seed}-lr2e-03/best.pt",
               --shards, "{demo}/data/val", --max-shift, "1", --name, "member-s{seed}",
