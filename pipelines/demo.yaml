@@ -4,9 +4,11 @@
 # Choices (every best epoch, the best member the student is tested against) are made on the
 # val traffic; the table is on test traffic, a third simulation seed that no stage looks at
 # before `evaluate`. The members' and the student's model is the one NGSIM val chose
-# (pipelines/train/member.yaml). Sized to finish in under 10 minutes on 2 CPU cores (591 s on
-# 2026-12-24 with the venv installed, 0.86x the 686 s of the TPCN demo before it on the same
-# machine; the README says how it was measured).
+# (pipelines/train/member.yaml); the student's teachers are assigned one-to-one to its modes
+# (pipelines/train/student.yaml). Sized to finish in under 10 minutes on 2 CPU cores (256 s
+# on 2026-12-24 with the venv installed, the same as the demo of the commit before that
+# assignment on the same machine, which took 591 s on a slower machine earlier that day; the
+# README says how it was measured).
 name: demo
 workdir: runs/demo
 vars:

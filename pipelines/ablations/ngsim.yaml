@@ -207,3 +207,15 @@ notes:
     paper's choice in all three, each within noise, so none of them hurts and this run
     keeps them; the pages are docs/studies/*.md, where test is read for the chosen variant
     only."
+  - "After this run (2026-12-24), on val only, on the \"TTC alone\" row of this run (its
+    checkpoints, and pipelines/studies/ngsim-ttc-mlp.yaml, the same config, trained on this
+    run's targets; 3 seeds each; `pipelines/studies/ngsim-teacher-weight.yaml`,
+    docs/studies/ngsim-teacher-weight.md): minFDE6 / brier-minFDE6 0.702 ± 0.010 /
+    1.208 ± 0.014 at teacher weight 1, 0.716 / 1.237 at 3 (within noise), 0.738 / 1.266 at 6
+    (brier worse, p = 0.035), and 0.690 / 1.199 with the teachers of a window assigned
+    one-to-one to the modes (`loss.teacher_assignment: hungarian`; within noise, p = 0.17 and
+    0.35); the same recipe without teachers (+ refinement) has 0.712 / 1.202. No change beats
+    weight 1 and the paper's assignment with p < 0.05, so this run keeps them. On the demo's
+    SUMO traffic, whose members' modes spread twice as far (10.9 m against 4.6 m here), the
+    one-to-one assignment cut the student's val minFDE6 by 20 % (docs/studies/
+    demo-student.md), and the demo's student uses it."

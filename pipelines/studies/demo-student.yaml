@@ -8,6 +8,7 @@
 # paper's loop over all J + 1 targets); "hung" assigns the teachers of a window one-to-one
 # to the modes (`loss.teacher_assignment: hungarian`) instead of each to its nearest, and
 # "hung-cls" does both.
+# Every variant sets its assignment, as student.yaml has hungarian since this study.
 # "member" is the same model without teachers: the demo's 3 members (seeds 0, 1, 2,
 # lr 0.002), evaluated here again. 3 seeds each.
 # Rule (written before the hung-cls runs finished): the demo's student takes, of the variants
@@ -30,6 +31,7 @@ stages:
         stages:
           - name: train-w{w}-s{seed}
             run: [train, --config, "{base}", --set, "loss.teacher_weight={w}", --set,
+                  "loss.teacher_assignment=wta", --set,
                   num_threads=1, --seed, "{seed}", --train, "{demo}/data/train",
                   --val, "{demo}/data/val",
                   --targets, "{demo}/targets/train", --resume, --overwrite,
@@ -43,7 +45,8 @@ stages:
             inputs: ["{workdir}/runs/w{w}-s{seed}", "{demo}/data/val"]
             outputs: ["{workdir}/eval/val/w{w}-s{seed}"]
       - name: train-cls-s{seed}
-        run: [train, --config, "{base}", --set, "loss.teacher_cls=true", --set, num_threads=1,
+        run: [train, --config, "{base}", --set, "loss.teacher_cls=true", --set,
+              "loss.teacher_assignment=wta", --set, num_threads=1,
               --seed, "{seed}", --train, "{demo}/data/train", --val, "{demo}/data/val",
               --targets, "{demo}/targets/train", --resume, --overwrite,
               --out, "{workdir}/runs/cls-s{seed}"]

@@ -4,6 +4,14 @@
 # cost minFDE6 or brier-minFDE6 (docs/studies/tc-variants.md) and spatial consistency was
 # within noise (docs/RESULTS.md); `--set loss.temporal=true --set loss.spatial=true` gives
 # the paper's full MISC.
+# The teachers of a window are assigned one-to-one to the modes (loss.teacher_assignment:
+# hungarian) instead of each pulling its nearest mode (the paper's): chosen on the demo's val
+# traffic (docs/studies/demo-student.md, 3 seeds, by the rule in
+# pipelines/studies/demo-student.yaml): minFDE6 0.693 ± 0.024 against 0.863 ± 0.027 at the
+# paper's assignment (Welch p = 0.001), brier-minFDE6 1.181 against 1.210 (within noise,
+# p = 0.38), the scores less sure (brier-minFDE6 - minFDE6 0.488 against 0.347, p = 0.005).
+# On NGSIM val it was within noise of the paper's (docs/studies/ngsim-teacher-weight.md), so
+# the NGSIM study keeps that one.
 features:
   history_steps: 20
   future_steps: 30
@@ -28,6 +36,7 @@ loss:
   # (the paper loops the classification over all J+1 targets too): on the demo's data,
   # seed 0, 4 epochs: val minFDE1 6.33 vs 7.50 m, minFDE6 2.72 vs 2.74 m.
   teacher_cls: false
+  teacher_assignment: hungarian
 optim:
   epochs: 24
   batch_size: 32
