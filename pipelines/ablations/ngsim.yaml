@@ -218,5 +218,5 @@ notes:
     weight 1 and the paper's assignment with p < 0.05, so this run keeps them. On the demo's
     SUMO traffic, whose members' modes spread twice as far on val (10.9 m against 4.6 m for
     + refinement here), the
-    one-to-one assignment cut the student's val minFDE6 by 20 % (docs/studies/
-    demo-student.md), and the demo's student uses it."
+    one-to-one assignment cut the student's val minFDE6 by 20 %
+    (docs/studies/demo-student.md), and the demo's student uses it."
