@@ -116,6 +116,38 @@ def test_hand_worked_single_item() -> None:
     assert float(terms["total"]) == pytest.approx(1.5 + 0.75 + 1.5 * np.log(2))
 
 
+@pytest.mark.parametrize(("assignment", "reg", "goal"), [
+    # both teachers pull mode 0 (at the origin): 0.5 * Huber(1, 0) + 0.5 * Huber(0, 1) per
+    # stage = 0.5, twice = 1.0; ground truth at the origin adds 0; goal 0.5 * 0.5 * 2 = 0.5
+    ("wta", 1.0, 0.5),
+    # one-to-one: teacher (1, 0) on mode 1 at (4, 0) and teacher (0, 1) on mode 0 cost
+    # 3 + 1 = 4 m, the other way 1 + sqrt 17 = 5.12 m; so 0.5 * Huber(3, 0) + 0.5 * Huber(0, 1)
+    # = 0.5 * 2.5 + 0.5 * 0.5 = 1.5 per stage, twice 3.0; goal as one stage, 1.5
+    ("hungarian", 3.0, 1.5),
+])
+def test_teacher_assignment_in_the_objective_hand_worked(assignment: str, reg: float,
+                                                         goal: float) -> None:
+    """One item, K=2, T=1: modes end at (0, 0) and (4, 0), ground truth at (0, 0), two
+    teachers at (1, 0) and (0, 1), each at confidence 0.5, both nearest mode 0."""
+    from teachers.train.config import TeacherAssignment
+
+    traj = torch.tensor([[[[0.0, 0.0]], [[4.0, 0.0]]]], dtype=torch.float64)
+    out = {"traj_stage1_xy": traj, "traj_xy": traj.clone(), "goals_xy": traj[:, :, -1].clone(),
+           "scores": torch.zeros(1, 2, dtype=torch.float64)}
+    batch = {"future_xy_m": torch.tensor([[[0.0, 0.0]]], dtype=torch.float64),
+             "future_valid": torch.ones(1, 1, dtype=torch.bool),
+             "teacher_xy_m": torch.tensor([[[[1.0, 0.0]], [[0.0, 1.0]]]], dtype=torch.float64),
+             "teacher_conf": torch.tensor([[0.5, 0.5]], dtype=torch.float64),
+             "teacher_mask": torch.ones(1, 2, dtype=torch.bool)}
+    model = _FixedModel(out)
+    model.config = ModelConfig(num_modes=2, future_steps=1, history_steps=2,
+                               temporal_strides=(1,))
+    loss = LossConfig(teacher=True, teacher_assignment=TeacherAssignment(assignment))
+    terms = MISCObjective(model, loss, shift_steps=1)(batch)  # type: ignore[arg-type]
+    assert float(terms["reg"]) == pytest.approx(reg)
+    assert float(terms["goal"]) == pytest.approx(goal)
+
+
 class _TwoWindowModel(nn.Module):
     """Stands in for MISCModel on both windows: each window's trajectories are a parameter."""
 
