@@ -17,7 +17,10 @@
 # The rule picked hung. Second round (written before its runs): the scores are less sure
 # with hung (brier-minFDE6 - minFDE6 0.488 against 0.347), so "hung-t0.5" and "hung-t2.0"
 # change the softmin temperature of the score targets (loss.cls_temperature_m, 1 m in
-# student.yaml); the same rule against hung picks among them, or keeps hung.
+# student.yaml); the same rule against hung picks among them, or keeps hung. Third round
+# (written before its runs; the second kept hung): "hung-conf" also trains the scores towards
+# the teachers' own confidences on their assigned modes (loss.teacher_conf_scores), by the
+# same rule against hung.
 #   teachers pipeline run pipelines/demo.yaml            # the members and teacher targets
 #   teachers pipeline run pipelines/studies/demo-student.yaml --jobs 2
 #   python bench/summarize_study.py runs/study-demo-student --baseline w1 --val-only
@@ -101,6 +104,20 @@ stages:
                   --out, "{workdir}/eval/val/hung-t{t}-s{seed}"]
             inputs: ["{workdir}/runs/hung-t{t}-s{seed}", "{demo}/data/val"]
             outputs: ["{workdir}/eval/val/hung-t{t}-s{seed}"]
+      - name: train-hung-conf-s{seed}
+        run: [train, --config, "{base}", --set, "loss.teacher_assignment=hungarian", --set,
+              "loss.teacher_conf_scores=true", --set, num_threads=1, --seed, "{seed}",
+              --train, "{demo}/data/train", --val, "{demo}/data/val",
+              --targets, "{demo}/targets/train", --resume, --overwrite,
+              --out, "{workdir}/runs/hung-conf-s{seed}"]
+        inputs: ["{base}", "{demo}/data/train", "{demo}/data/val", "{demo}/targets/train"]
+        outputs: ["{workdir}/runs/hung-conf-s{seed}"]
+      - name: eval-val-hung-conf-s{seed}
+        run: [evaluate, --checkpoint, "{workdir}/runs/hung-conf-s{seed}/best.pt",
+              --shards, "{demo}/data/val", --max-shift, "1", --name, "hung-conf-s{seed}",
+              --out, "{workdir}/eval/val/hung-conf-s{seed}"]
+        inputs: ["{workdir}/runs/hung-conf-s{seed}", "{demo}/data/val"]
+        outputs: ["{workdir}/eval/val/hung-conf-s{seed}"]
       - name: eval-val-member-s{seed}
         run: [evaluate, --checkpoint, "{demo}/ensemble/m0{seed}-seed{seed}-lr2e-03/best.pt",
               --shards, "{demo}/data/val", --max-shift, "1", --name, "member-s{seed}",

@@ -36,6 +36,7 @@ from teachers.losses.wta import (
     check_shape,
     displacement,
     goal_loss,
+    probability_loss,
     softmin_classification_loss,
     wta_regression_loss,
 )
@@ -113,6 +114,7 @@ def teacher_target_loss(
     cls_form: ClsForm = "huber",
     teacher_cls: bool = True,
     assignment: TeacherAssignment = "wta",
+    conf_scores: bool = False,
 ) -> dict[str, Tensor]:
     """Confidence-weighted WTA losses summed over the ground truth and the teacher targets.
 
@@ -145,6 +147,11 @@ def teacher_target_loss(
             ``"hungarian"`` (the teachers regress the modes and goals that
             :func:`assign_teachers` gives them on ``pred_xy``); the ground truth is WTA
             either way, and the classification term is the same.
+        conf_scores: With ``"hungarian"`` only: one more classification term, the scores
+            against the teachers' own confidences on the modes they were assigned
+            (``q_k = c_j / sum_j c_j`` for the teacher ``j`` of mode ``k``, 0 for a mode
+            without one), weighted by ``sum_j c_j``: the ensemble's probabilities distilled
+            into the scores. Same ``cls_form``.
 
     Returns:
         ``{"reg": scalar, "cls": scalar}`` (plus ``"goal"`` with ``goals_xy``).
@@ -171,6 +178,8 @@ def teacher_target_loss(
 
     if assignment not in ("wta", "hungarian"):
         raise LossInputError(f"assignment: expected 'wta' or 'hungarian', got {assignment!r}")
+    if conf_scores and assignment != "hungarian":
+        raise LossInputError("conf_scores needs assignment='hungarian' (a mode per teacher)")
 
     present_all = teacher_mask.bool() & (teacher_conf > 0)  # [B, J]
     assigned = (assign_teachers(pred_xy, teacher_xy_m, present_all, by)
@@ -209,6 +218,14 @@ def teacher_target_loss(
                 winner=mode,
             )
 
+    if conf_scores and assigned is not None:
+        taken = present_all & (assigned >= 0)  # [B, J]
+        conf = teacher_conf.to(pred_xy.dtype) * taken.to(pred_xy.dtype)
+        mode_conf = pred_xy.new_zeros(batch_size, num_modes).scatter_add(
+            1, assigned.clamp(min=0), conf)  # [B, K]
+        total = mode_conf.sum(-1)
+        target_prob = mode_conf / total.clamp(min=1e-12)[:, None]
+        cls = cls + total * probability_loss(scores, target_prob, form=cls_form, beta=beta)
     count = has_target.sum().clamp(min=1).to(pred_xy.dtype)
     out = {"reg": reg.sum() / count, "cls": cls.sum() / count}
     if goals_xy is not None:

@@ -40,6 +40,7 @@ __all__ = [
     "goal_loss",
     "huber_xy",
     "last_valid_index",
+    "probability_loss",
     "reduce_items",
     "select_winner",
     "softmin_classification_loss",
@@ -382,11 +383,33 @@ def softmin_classification_loss(
     """
     check_shape("scores [B, K]", scores, tuple(pred_xy.shape[:2]))
     target_prob = softmin_targets(pred_xy, target_xy, valid, temperature_m, by)
+    item_loss = probability_loss(scores, target_prob, form=form, beta=beta)
+    return reduce_items(item_loss, valid.any(dim=-1), weight, reduction)
+
+
+def probability_loss(scores: Tensor, target_prob: Tensor, *, form: ClsForm = "huber",
+                     beta: float = 1.0) -> Tensor:
+    """Per-item loss of the mode scores against a target distribution over the modes.
+
+    Args:
+        scores: ``[B, K]`` raw mode scores (logits).
+        target_prob: ``[B, K]`` target probabilities (rows summing to 1, or all 0 for an
+            item without a target), no gradient.
+        form: ``"huber"`` (``1/K sum_k Huber(softmax(scores)_k, q_k)``) or
+            ``"cross_entropy"`` (``-sum_k q_k log softmax(scores)_k``), see
+            :func:`softmin_classification_loss`.
+        beta: Huber transition point (in probability units).
+
+    Returns:
+        ``[B]`` unweighted loss per item.
+
+    Raises:
+        LossInputError: On mismatched shapes or an unknown ``form``.
+    """
+    check_shape("target_prob [B, K]", target_prob, tuple(scores.shape))
     if form == "huber":
         prob = torch.softmax(scores, dim=-1)
-        item_loss = F.smooth_l1_loss(prob, target_prob, reduction="none", beta=beta).mean(-1)
-    elif form == "cross_entropy":
-        item_loss = -(target_prob * torch.log_softmax(scores, dim=-1)).sum(-1)
-    else:
-        raise LossInputError(f"form: expected 'huber' or 'cross_entropy', got {form!r}")
-    return reduce_items(item_loss, valid.any(dim=-1), weight, reduction)
+        return F.smooth_l1_loss(prob, target_prob, reduction="none", beta=beta).mean(-1)
+    if form == "cross_entropy":
+        return -(target_prob * torch.log_softmax(scores, dim=-1)).sum(-1)
+    raise LossInputError(f"form: expected 'huber' or 'cross_entropy', got {form!r}")

@@ -156,6 +156,10 @@ class LossConfig:
         teacher_assignment: Which mode each teacher regresses: ``wta`` (its nearest, the
             paper) or ``hungarian`` (one-to-one over the window's teachers); the ground truth
             always takes its nearest.
+        teacher_conf_scores: With ``teacher_assignment: hungarian``: the scores also learn the
+            teachers' own confidences on the modes assigned to them (the ensemble's
+            probabilities; :func:`teachers.losses.teacher.teacher_target_loss`,
+            ``conf_scores``).
     """
 
     reg_weight: float = 1.0
@@ -177,6 +181,7 @@ class LossConfig:
     teacher_cls: bool = True
     teacher_assignment: TeacherAssignment = field(default=TeacherAssignment.WTA,
                                                   metadata=OMIT_AT_DEFAULT)
+    teacher_conf_scores: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
 
     def __post_init__(self) -> None:
         for name in ("reg_weight", "goal_weight", "cls_weight", "temporal_weight",
@@ -185,6 +190,9 @@ class LossConfig:
                 raise ConfigError(f"loss.{name}={getattr(self, name)} must be >= 0")
         if self.cls_temperature_m <= 0:
             raise ConfigError(f"loss.cls_temperature_m={self.cls_temperature_m} must be > 0")
+        if self.teacher_conf_scores and self.teacher_assignment is not TeacherAssignment.HUNGARIAN:
+            raise ConfigError("loss.teacher_conf_scores=true needs "
+                              "loss.teacher_assignment=hungarian (one mode per teacher)")
 
 
 @dataclass(frozen=True)

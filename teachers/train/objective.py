@@ -113,7 +113,8 @@ class MISCObjective(nn.Module):
                                      by=WTA_BY, temperature_m=cfg.cls_temperature_m,
                                      cls_form=cfg.cls_loss.value,
                                      teacher_cls=cfg.teacher_cls,
-                                     assignment=cfg.teacher_assignment.value)
+                                     assignment=cfg.teacher_assignment.value,
+                                     conf_scores=cfg.teacher_conf_scores)
         terms: dict[str, Tensor] = {"reg": stage1["reg"], "cls": stage1["cls"]}
         if model_cfg.use_refinement:
             final = teacher_target_loss(out["traj_xy"], out["scores"], gt, valid, teacher_xy_m,
@@ -121,7 +122,8 @@ class MISCObjective(nn.Module):
                                         temperature_m=cfg.cls_temperature_m,
                                         cls_form=cfg.cls_loss.value,
                                         teacher_cls=cfg.teacher_cls,
-                                        assignment=cfg.teacher_assignment.value)
+                                        assignment=cfg.teacher_assignment.value,
+                                        conf_scores=cfg.teacher_conf_scores)
             terms["reg"] = terms["reg"] + final["reg"]
             terms["cls"] = final["cls"]
         if model_cfg.use_goal:

@@ -230,3 +230,30 @@ def test_hungarian_assignment_equals_wta_when_teachers_pick_distinct_modes() -> 
 def test_unknown_assignment_raises() -> None:
     with pytest.raises(LossInputError, match="assignment"):
         teacher_target_loss(**_batch(), **_no_teachers(), assignment="nearest")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("form", ["cross_entropy", "huber"])
+def test_conf_scores_adds_the_teachers_confidences_as_score_target(form: str) -> None:
+    # K = 2, T = 1: modes at (0, 0) and (4, 0), each with a teacher on it (conf 0.25 and
+    # 0.75), so the one-to-one assignment is the identity and q = (0.25, 0.75), of total
+    # weight 1. Scores (0, log 3) give p = (0.25, 0.75): the cross-entropy is the entropy
+    # -(0.25 log 0.25 + 0.75 log 0.75) = 0.5623, the Huber form 0 (p = q).
+    import math
+
+    pred = torch.tensor([[[[0.0, 0.0]], [[4.0, 0.0]]]], dtype=torch.float64)
+    args = (pred, torch.tensor([[0.0, math.log(3.0)]], dtype=torch.float64),
+            torch.tensor([[[0.0, 0.0]]], dtype=torch.float64), torch.ones(1, 1, dtype=torch.bool),
+            pred.clone(), torch.tensor([[0.25, 0.75]], dtype=torch.float64),
+            torch.tensor([[True, True]]))
+    kwargs = {"cls_form": form, "teacher_cls": False, "assignment": "hungarian"}
+    without = teacher_target_loss(*args, **kwargs)  # type: ignore[arg-type]
+    with_conf = teacher_target_loss(*args, **kwargs, conf_scores=True)  # type: ignore[arg-type]
+    expected = -(0.25 * math.log(0.25) + 0.75 * math.log(0.75)) if form == "cross_entropy" \
+        else 0.0
+    assert (with_conf["cls"] - without["cls"]).item() == pytest.approx(expected)
+    assert with_conf["reg"].item() == pytest.approx(without["reg"].item())
+
+
+def test_conf_scores_needs_the_one_to_one_assignment() -> None:
+    with pytest.raises(LossInputError, match="hungarian"):
+        teacher_target_loss(**_batch(), **_no_teachers(), conf_scores=True)

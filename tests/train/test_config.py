@@ -44,9 +44,10 @@ def test_matching_choices_are_the_losses_and_winner_parses() -> None:
         (["device=tpu"], "tpu"),
         (["loss.temporal=true", "features.shift_steps=0"], "shift_steps"),
         (["no-equals-sign"], "key.sub=value"),
+        (["loss.teacher_conf_scores=true"], "teacher_assignment=hungarian"),
     ],
     ids=["unknown-key", "lr-range", "epochs", "enum", "bool-type", "model-range", "device",
-         "temporal-without-shift", "bad-override"],
+         "temporal-without-shift", "bad-override", "conf-scores-without-hungarian"],
 )
 def test_bad_configs_are_named(overrides: list[str], needle: str) -> None:
     with pytest.raises(ConfigError, match=needle):
@@ -119,6 +120,7 @@ def test_teacher_assignment_leaves_the_dict_at_its_default() -> None:
     default = load_train_config(None, [])
     assert default.loss.teacher_assignment.value == "wta"
     assert "teacher_assignment" not in default.to_dict()["loss"]
+    assert "teacher_conf_scores" not in default.to_dict()["loss"]
     hung = load_train_config(None, ["loss.teacher_assignment=hungarian"])
     assert hung.to_dict()["loss"]["teacher_assignment"] == "hungarian"
     assert train_config_from_dict(hung.to_dict()) == hung
