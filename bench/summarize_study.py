@@ -21,6 +21,9 @@ half of weight 1's cut in inconsistency (``inconsistency_s1:w0:w1:0.5``).
 ``--with STUDY:VARIANT`` also reads one variant from another study's directory: a baseline
 trained there with the same command, so that it is not trained twice (repeatable).
 
+``--variants A,B,...`` reads only those variants: a study run in rounds, each choosing among
+its own variants (pipelines/studies/demo-student.yaml).
+
 ``--keep-if-cuts METRIC:GUARD`` keeps, of the variants other than the baseline, those that cut
 METRIC against the baseline on val (lower mean, Welch two-sided p < 0.05) without costing GUARD
 (not higher with p < 0.05), and chooses the lowest mean ``--select`` among them (the baseline
@@ -323,6 +326,9 @@ def main() -> int:
                         help="Choose only among the variants that cut METRIC against the "
                         "baseline on val (Welch p < 0.05) without costing GUARD (higher with "
                         "p < 0.05); the baseline where none does.")
+    parser.add_argument("--variants", metavar="A,B,...",
+                        help="Read only these variants (a study run in rounds: each round's "
+                        "choice among its own variants).")
     parser.add_argument("--val-only", action="store_true",
                         help="Compare every variant with the baseline on val; read no test.")
     parser.add_argument("--with", dest="borrow", action="append", default=[],
@@ -335,6 +341,13 @@ def main() -> int:
         args.study = merged_view(args.study, args.borrow)
     val = read_split(args.study, "val")
     test = {} if args.val_only else read_split(args.study, "test")
+    if args.variants:
+        keep = [v.strip() for v in args.variants.split(",") if v.strip()]
+        missing = [v for v in keep if v not in val]
+        if missing:
+            sys.exit(f"{args.study}: --variants {missing} have no val runs")
+        val = {v: val[v] for v in keep}
+        test = {v: r for v, r in test.items() if v in keep}
     if args.baseline not in val:
         sys.exit(f"{args.study}: no val runs of the baseline {args.baseline!r}")
     short = {v: len(r) for v, r in val.items() if len(r) < args.min_seeds}
@@ -392,7 +405,7 @@ def main() -> int:
         if rates:
             print("\nTraining samples/s (timing.csv, mean over epochs; runs of one seed trained "
                   "side by side):\n\n| variant | runs | samples/s |\n|---|---|---|")
-            for variant in sorted(rates):
+            for variant in sorted(v for v in rates if v in val):
                 mean, std, _ = stats(rates[variant])
                 print(f"| {variant} | {len(rates[variant])} | {mean:.1f} ± {std:.1f} |")
         return 0

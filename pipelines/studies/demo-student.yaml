@@ -23,7 +23,11 @@
 # same rule against hung.
 #   teachers pipeline run pipelines/demo.yaml            # the members and teacher targets
 #   teachers pipeline run pipelines/studies/demo-student.yaml --jobs 2
-#   python bench/summarize_study.py runs/study-demo-student --baseline w1 --val-only
+#   python bench/summarize_study.py runs/study-demo-student --baseline w1 --val-only \
+#       --variants w1,w3,w6,cls,hung,hung-cls,member --keep-if-cuts min_fde_6:brier_min_fde_6
+#   python bench/summarize_study.py runs/study-demo-student --baseline hung --val-only \
+#       --variants hung,hung-t0.5,hung-t2.0,hung-conf --keep-if-cuts min_fde_6:brier_min_fde_6
+# (the rule above, for these runs: no variant cut brier-minFDE6 with p < 0.05)
 name: demo-student
 workdir: runs/study-demo-student
 vars: {demo: runs/demo, base: pipelines/train/student.yaml}
