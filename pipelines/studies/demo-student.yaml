@@ -20,13 +20,20 @@
 # student.yaml); the same rule against hung picks among them, or keeps hung. Third round
 # (written before its runs; the second kept hung): "hung-conf" also trains the scores towards
 # the teachers' own confidences on their assigned modes (loss.teacher_conf_scores), by the
-# same rule against hung.
+# same rule against hung. Fourth round (written before its runs; the third kept hung), for
+# the scores, which are what keeps brier-minFDE6 from beating the members: the kinematic
+# prior's scale at 1 and 4 m ("hung-k1.0", "hung-k4.0"; 2 m in member.yaml) and a learned
+# bias per mode slot ("hung-mp", model.mode_prior). Rule: of those that cut brier-minFDE6
+# against hung on val (Welch p < 0.05) without costing minFDE6, the lowest mean
+# brier-minFDE6; none: hung stays.
 #   teachers pipeline run pipelines/demo.yaml            # the members and teacher targets
 #   teachers pipeline run pipelines/studies/demo-student.yaml --jobs 2
 #   python bench/summarize_study.py runs/study-demo-student --baseline w1 --val-only \
 #       --variants w1,w3,w6,cls,hung,hung-cls,member --keep-if-cuts min_fde_6:brier_min_fde_6
 #   python bench/summarize_study.py runs/study-demo-student --baseline hung --val-only \
 #       --variants hung,hung-t0.5,hung-t2.0,hung-conf --keep-if-cuts min_fde_6:brier_min_fde_6
+#   python bench/summarize_study.py runs/study-demo-student --baseline hung --val-only \
+#       --variants hung,hung-k1.0,hung-k4.0,hung-mp --keep-if-cuts brier_min_fde_6:min_fde_6
 # (the rule above, for these runs: no variant cut brier-minFDE6 with p < 0.05)
 name: demo-student
 workdir: runs/study-demo-student
@@ -122,6 +129,36 @@ stages:
               --out, "{workdir}/eval/val/hung-conf-s{seed}"]
         inputs: ["{workdir}/runs/hung-conf-s{seed}", "{demo}/data/val"]
         outputs: ["{workdir}/eval/val/hung-conf-s{seed}"]
+      - sweep: {k: ["1.0", "4.0"]}
+        stages:
+          - name: train-hung-k{k}-s{seed}
+            run: [train, --config, "{base}", --set, "loss.teacher_assignment=hungarian",
+                  --set, "model.kinematic_prior_m={k}", --set, num_threads=1, --seed, "{seed}",
+                  --train, "{demo}/data/train", --val, "{demo}/data/val",
+                  --targets, "{demo}/targets/train", --resume, --overwrite,
+                  --out, "{workdir}/runs/hung-k{k}-s{seed}"]
+            inputs: ["{base}", "{demo}/data/train", "{demo}/data/val", "{demo}/targets/train"]
+            outputs: ["{workdir}/runs/hung-k{k}-s{seed}"]
+          - name: eval-val-hung-k{k}-s{seed}
+            run: [evaluate, --checkpoint, "{workdir}/runs/hung-k{k}-s{seed}/best.pt",
+                  --shards, "{demo}/data/val", --max-shift, "1", --name, "hung-k{k}-s{seed}",
+                  --out, "{workdir}/eval/val/hung-k{k}-s{seed}"]
+            inputs: ["{workdir}/runs/hung-k{k}-s{seed}", "{demo}/data/val"]
+            outputs: ["{workdir}/eval/val/hung-k{k}-s{seed}"]
+      - name: train-hung-mp-s{seed}
+        run: [train, --config, "{base}", --set, "loss.teacher_assignment=hungarian", --set,
+              "model.mode_prior=true", --set, num_threads=1, --seed, "{seed}",
+              --train, "{demo}/data/train", --val, "{demo}/data/val",
+              --targets, "{demo}/targets/train", --resume, --overwrite,
+              --out, "{workdir}/runs/hung-mp-s{seed}"]
+        inputs: ["{base}", "{demo}/data/train", "{demo}/data/val", "{demo}/targets/train"]
+        outputs: ["{workdir}/runs/hung-mp-s{seed}"]
+      - name: eval-val-hung-mp-s{seed}
+        run: [evaluate, --checkpoint, "{workdir}/runs/hung-mp-s{seed}/best.pt",
+              --shards, "{demo}/data/val", --max-shift, "1", --name, "hung-mp-s{seed}",
+              --out, "{workdir}/eval/val/hung-mp-s{seed}"]
+        inputs: ["{workdir}/runs/hung-mp-s{seed}", "{demo}/data/val"]
+        outputs: ["{workdir}/eval/val/hung-mp-s{seed}"]
       - name: eval-val-member-s{seed}
         run: [evaluate, --checkpoint, "{demo}/ensemble/m0{seed}-seed{seed}-lr2e-03/best.pt",
               --shards, "{demo}/data/val", --max-shift, "1", --name, "member-s{seed}",
