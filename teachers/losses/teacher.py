@@ -146,7 +146,8 @@ def teacher_target_loss(
         assignment: ``"wta"`` (each teacher regresses its nearest mode and goal) or
             ``"hungarian"`` (the teachers regress the modes and goals that
             :func:`assign_teachers` gives them on ``pred_xy``); the ground truth is WTA
-            either way, and the classification term is the same.
+            either way, and the classification term is the same (a teacher left without a
+            mode, where ``J > K``, drops out of every term).
         conf_scores: With ``"hungarian"`` only: one more classification term, the scores
             against the teachers' own confidences on the modes they were assigned
             (``q_k = c_j / sum_j c_j`` for the teacher ``j`` of mode ``k``, 0 for a mode
