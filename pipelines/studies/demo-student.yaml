@@ -35,6 +35,14 @@
 #   python bench/summarize_study.py runs/study-demo-student --baseline hung --val-only \
 #       --variants hung,hung-k1.0,hung-k4.0,hung-mp --keep-if-cuts brier_min_fde_6:min_fde_6
 # (the rule above, for these runs: no variant cut brier-minFDE6 with p < 0.05)
+# Fifth round (written 2026-12-24 before its runs; the fourth kept hung): the student's modes
+# spread less than its teachers' (val mode spread 5.8 m against the members' 8.7-12.2 m),
+# and the teachers' confidences sum to 1, so a far-out teacher of low confidence barely pulls
+# its assigned mode. "hung-w3" and "hung-w6" raise loss.teacher_weight under the one-to-one
+# assignment (rounds 1's w3 and w6 used the paper's). Rule: that of the first three rounds,
+# against hung.
+#   python bench/summarize_study.py runs/study-demo-student --baseline hung --val-only \
+#       --variants hung,hung-w3,hung-w6 --keep-if-cuts min_fde_6:brier_min_fde_6
 name: demo-student
 workdir: runs/study-demo-student
 vars: {demo: runs/demo, base: pipelines/train/student.yaml}
@@ -165,3 +173,19 @@ stages:
               --out, "{workdir}/eval/val/member-s{seed}"]
         inputs: ["{demo}/ensemble/m0{seed}-seed{seed}-lr2e-03/best.pt", "{demo}/data/val"]
         outputs: ["{workdir}/eval/val/member-s{seed}"]
+      - sweep: {hw: ["3", "6"]}
+        stages:
+          - name: train-hung-w{hw}-s{seed}
+            run: [train, --config, "{base}", --set, "loss.teacher_assignment=hungarian",
+                  --set, "loss.teacher_weight={hw}", --set, num_threads=1, --seed, "{seed}",
+                  --train, "{demo}/data/train", --val, "{demo}/data/val",
+                  --targets, "{demo}/targets/train", --resume, --overwrite,
+                  --out, "{workdir}/runs/hung-w{hw}-s{seed}"]
+            inputs: ["{base}", "{demo}/data/train", "{demo}/data/val", "{demo}/targets/train"]
+            outputs: ["{workdir}/runs/hung-w{hw}-s{seed}"]
+          - name: eval-val-hung-w{hw}-s{seed}
+            run: [evaluate, --checkpoint, "{workdir}/runs/hung-w{hw}-s{seed}/best.pt",
+                  --shards, "{demo}/data/val", --max-shift, "1", --name, "hung-w{hw}-s{seed}",
+                  --out, "{workdir}/eval/val/hung-w{hw}-s{seed}"]
+            inputs: ["{workdir}/runs/hung-w{hw}-s{seed}", "{demo}/data/val"]
+            outputs: ["{workdir}/eval/val/hung-w{hw}-s{seed}"]
