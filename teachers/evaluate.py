@@ -15,6 +15,10 @@ The whole-future metrics are at the models' horizon T; ``metrics.json`` records 
 other horizons are keyed in seconds (``min_fde_6@5s``). The keys themselves name no horizon,
 so that a key means the same on every dataset.
 
+With ``--calibrate-on VAL`` each checkpoint's row also has ``brier_min_fde_6_cal``: its
+mode probabilities tempered by the score temperature fitted on the VAL shards
+(:mod:`teachers.metrics.temperature`; ``score_temperature``), which moves only the brier term.
+
 On an all-WOMD shard set also Waymo Open Motion's official ``womd_soft_map``, ``womd_map``,
 ``womd_mr`` (speed-scaled lateral/longitudinal miss) and, where every scenario holds box sizes
 (WOMD imports since 2026-12-24), ``womd_overlap_rate`` at 3, 5 and 8 s, per object type and
@@ -51,6 +55,7 @@ from teachers.metrics.horizons import (
 from teachers.metrics.modes import mode_spread_summary
 from teachers.metrics.names import (
     BRIER_MIN_FDE_6,
+    BRIER_MIN_FDE_6_CAL,
     MIN_ADE_1,
     MIN_ADE_6,
     MIN_FDE_1,
@@ -59,6 +64,7 @@ from teachers.metrics.names import (
     MODE_SPREAD_LATERAL,
     MR_1,
     MR_6,
+    SCORE_TEMPERATURE,
     WOMD_MAP,
     WOMD_METRICS,
     WOMD_MISS_RATE,
@@ -68,6 +74,7 @@ from teachers.metrics.names import (
     womd_key,
 )
 from teachers.metrics.paired import best_member, compare_rows, paired_markdown
+from teachers.metrics.temperature import TemperatureFit, fit_score_temperature, temper_probs
 from teachers.metrics.womd import (
     CHALLENGE_STEPS,
     REPORTED_OBJECT_TYPES,
@@ -91,7 +98,7 @@ from teachers.models.misc import MISCModel
 from teachers.train.val_metrics import metrics_of_predictions
 
 METRIC_ORDER = (MIN_ADE_1, MIN_FDE_1, MR_1, MIN_ADE_6, MIN_FDE_6, MR_6, BRIER_MIN_FDE_6,
-                MODE_SPREAD, MODE_SPREAD_LATERAL)
+                BRIER_MIN_FDE_6_CAL, SCORE_TEMPERATURE, MODE_SPREAD, MODE_SPREAD_LATERAL)
 #: Metrics shown per horizon (``min_fde_6@3s`` ...) in the Markdown table; metrics.json has all.
 #: The ``womd_*`` ones exist only for all-WOMD shard sets.
 HORIZON_COLUMNS = (MIN_ADE_6, MIN_FDE_6, MR_6, WOMD_SOFT_MAP, WOMD_MAP, WOMD_MISS_RATE,
@@ -193,6 +200,22 @@ def row_windows(pred_xy: np.ndarray, probs: np.ndarray, store: FeatureStore
         return {}
     return per_window_errors(pred_xy, store.arrays["future_xy_m"], probs,
                              store.arrays["future_valid"])
+
+
+def fit_temperature_on(model: MISCModel, store: FeatureStore, name: str) -> TemperatureFit:
+    """The score temperature of ``model`` fitted on ``store`` (val).
+
+    Over the windows whose last future step is valid (the others have no FDE).
+
+    Raises:
+        NoFutureError: No window of ``store`` has a valid last step (``name`` names the row).
+    """
+    pred, probs = predict_store(model, store)
+    keep = scoring.has_final_step(store.arrays["future_valid"])
+    if not keep.any():
+        raise NoFutureError(f"{name}: no calibration window has a valid last future step")
+    return fit_score_temperature(pred[keep], store.arrays["future_xy_m"][keep], probs[keep],
+                                 store.arrays["future_valid"][keep])
 
 
 def worse_than_baselines(rows: dict[str, dict[str, float]]) -> str:
@@ -467,7 +490,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
                          names: list[str] | None = None,
                          horizons_s: tuple[float, ...] | None = None,
                          baseline: bool = False, baseline_val: Path | None = None,
-                         members: int = 0) -> str:
+                         members: int = 0, calibrate_on: Path | None = None) -> str:
     """Evaluate checkpoints on a shard set; write the report; return its Markdown table.
 
     Args:
@@ -491,6 +514,11 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
             against the best member (the lowest validation value its checkpoint records,
             :mod:`teachers.metrics.paired`) on minFDE6 and brier-minFDE6; with ``baseline``
             every learned row is tested against constant velocity on minFDE1 too.
+        calibrate_on: Validation shards on which each checkpoint's score temperature is
+            fitted (:func:`fit_temperature_on`); its row then also has
+            ``brier_min_fde_6_cal`` and ``score_temperature``, the paired tests against the
+            best member cover ``brier_min_fde_6_cal`` too, and ``av2_submission`` gets the
+            tempered probabilities. Target rows are not tempered.
 
     Raises:
         OutputPathError: ``av2_submission`` is, or lies inside, one of the inputs.
@@ -503,6 +531,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
     if av2_submission is not None:
         refuse_overlap(av2_submission, {
             "scenario shard set": shards, "baseline validation set": baseline_val,
+            "calibration set": calibrate_on,
             **{f"checkpoint {p}": p for p in checkpoints},
             **{f"target set {p}": p for p in targets or []}}, "output file")
     scenarios = load_scenarios(shards, limit)
@@ -526,6 +555,11 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
     steps_by_row: dict[str, int] = {}
     windows: dict[str, dict[str, np.ndarray]] = {}
     member_scores: dict[str, tuple[str, float | None]] = {}
+    calibration_set = None
+    if calibrate_on is not None:
+        calibration_set = load_scenarios(calibrate_on)
+        refuse_without_future(calibration_set, calibrate_on)
+    calibration: dict[str, dict[str, float]] = {}
     if baseline:
         features = model_from_checkpoint(checkpoints[0], device)[1].features if checkpoints \
             else FeatureConfig()
@@ -551,6 +585,18 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         name = name if name not in rows else f"{name}-{index}"
         rows[name], steps_by_row[name] = row, int(pred.shape[2])
         windows[name] = row_windows(pred, probs, store)
+        if calibration_set is not None and pred.shape[1] >= 6:
+            fit = fit_temperature_on(model, build_feature_store(
+                calibration_set, cfg.features, total=len(calibration_set)), name)
+            probs = temper_probs(probs, fit.temperature)
+            row[BRIER_MIN_FDE_6_CAL] = metrics_of_predictions(pred, probs, store)[BRIER_MIN_FDE_6]
+            row[SCORE_TEMPERATURE] = fit.temperature
+            calibrated = row_windows(pred, probs, store)
+            if BRIER_MIN_FDE_6 in calibrated:
+                windows[name][BRIER_MIN_FDE_6_CAL] = calibrated[BRIER_MIN_FDE_6]
+            calibration[name] = {"temperature": fit.temperature,
+                                 "val_penalty_before": fit.penalty_before,
+                                 "val_penalty_after": fit.penalty_after}
         if index < members:
             recorded = load_checkpoint(path).get("best")
             member_scores[name] = (str(getattr(cfg.select_metric, "value", cfg.select_metric)),
@@ -574,7 +620,10 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
     learned = [name for name in rows if name not in (CV_ROW, CV_FAN_ROW)]
     best = best_member(member_scores) if members else None
     students = [name for name in learned if name not in member_scores]
-    comparisons = compare_rows(windows, CV_ROW if baseline else None, learned, best, students)
+    comparisons = compare_rows(
+        windows, CV_ROW if baseline else None, learned, best, students,
+        student_metrics=(MIN_FDE_6, BRIER_MIN_FDE_6) + ((BRIER_MIN_FDE_6_CAL,)
+                                                        if calibration_set is not None else ()))
     note = ""
     if best is not None:
         metric, best_val = member_scores[best]
@@ -585,6 +634,9 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
     return write_report(out_dir, rows, {"shards": str(shards), "num_scenarios": len(scenarios),
                                         "checkpoints": [str(p) for p in checkpoints],
                                         "targets": [str(p) for p in targets or []], **header,
+                                        **({"calibration": {"shards": str(calibrate_on),
+                                                            "rows": calibration}}
+                                           if calibrate_on is not None else {}),
                                         **({"paired": [c.to_dict() for c in comparisons],
                                             "best_member": best} if comparisons or members
                                            else {})},

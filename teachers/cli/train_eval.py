@@ -73,10 +73,15 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
 @click.option("--baseline-val", type=click.Path(exists=True, path_type=Path), default=None,
               help="Validation shards the fan is chosen on (its spread and mode "
               "probabilities); without it a default fan with uniform probabilities.")
+@click.option("--calibrate-on", type=click.Path(exists=True, path_type=Path), default=None,
+              help="Validation shards on which each checkpoint's score temperature is fitted "
+              "(the brier-minFDE6 of its tempered probabilities is added as "
+              "brier_min_fde_6_cal, and --av2-submission gets them).")
 def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shift: int,
              limit: int, av2_submission: Path | None, targets: tuple[Path, ...],
              ensemble_dir: Path | None, horizons_s: tuple[float, ...], names: tuple[str, ...],
-             device: str, baseline: str | None, baseline_val: Path | None) -> None:
+             device: str, baseline: str | None, baseline_val: Path | None,
+             calibrate_on: Path | None) -> None:
     """Report minADE/minFDE/MR at K=1 and K=6, brier-minFDE6 and temporal inconsistency.
 
     Rows: each member of --ensemble, each --checkpoint, each --targets set (the clustered
@@ -103,6 +108,6 @@ def evaluate(checkpoints: tuple[Path, ...], shards: Path, out_dir: Path, max_shi
                                  targets=list(targets), names=list(names) or None,
                                  horizons_s=tuple(horizons_s) or None,
                                  baseline=baseline == "cv", baseline_val=baseline_val,
-                                 members=len(members))
+                                 members=len(members), calibrate_on=calibrate_on)
     click.echo(table)
     click.echo(f"wrote {out_dir / 'metrics.json'} and {out_dir / 'metrics.md'}")

@@ -37,6 +37,12 @@ MR_6 = miss_rate_key(6)
 BRIER_MIN_FDE_6 = brier_min_fde_key(6)
 #: ``brier_min_fde_6 - min_fde_6``: the brier term ``(1 - p)^2`` alone, averaged.
 BRIER_MARGIN_6 = "brier_margin_6"
+#: brier-minFDE6 with the mode probabilities tempered by the score temperature fitted on
+#: another split (val; :mod:`teachers.metrics.temperature`, ``teachers evaluate
+#: --calibrate-on``).
+BRIER_MIN_FDE_6_CAL = "brier_min_fde_6_cal"
+#: That temperature, unitless (< 1 sharpens the probabilities, > 1 flattens them).
+SCORE_TEMPERATURE = "score_temperature"
 
 #: Mean pairwise distance between the modes' end points, metres
 #: (:func:`teachers.metrics.modes.mode_spread_m`).

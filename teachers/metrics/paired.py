@@ -127,7 +127,9 @@ def best_member(val_scores: Mapping[str, tuple[str, float | None]]) -> str | Non
 
 def compare_rows(windows: Mapping[str, Mapping[str, np.ndarray]], cv_row: str | None,
                  learned: Sequence[str], best: str | None, students: Sequence[str],
-                 resamples: int = 10_000, seed: int = 0) -> list[PairedComparison]:
+                 resamples: int = 10_000, seed: int = 0,
+                 student_metrics: Sequence[str] = (MIN_FDE_6, BRIER_MIN_FDE_6),
+                 ) -> list[PairedComparison]:
     """The comparisons above, for the rows that have the per-window errors they need.
 
     Args:
@@ -139,6 +141,7 @@ def compare_rows(windows: Mapping[str, Mapping[str, np.ndarray]], cv_row: str | 
         students: Rows to test against ``best`` on minFDE6 and brier-minFDE6.
         resamples: Bootstrap resamples.
         seed: Bootstrap seed.
+        student_metrics: The metrics ``students`` are tested on against ``best``.
 
     Returns:
         One comparison per (row, reference, metric) that both rows carry.
@@ -148,7 +151,7 @@ def compare_rows(windows: Mapping[str, Mapping[str, np.ndarray]], cv_row: str | 
     """
     pairs = [(row, cv_row, MIN_FDE_1) for row in learned if cv_row is not None]
     pairs += [(row, best, metric) for row in students if best is not None and row != best
-              for metric in (MIN_FDE_6, BRIER_MIN_FDE_6)]
+              for metric in student_metrics]
     out = []
     for row, ref, metric in pairs:
         assert ref is not None
