@@ -75,7 +75,7 @@ stages:
     run: [evaluate, --ensemble, "{workdir}/ensemble", --checkpoint, "{workdir}/student/best.pt",
           --targets, "{workdir}/targets/test", --shards, "{workdir}/data/test",
           --baseline, cv, --baseline-val, "{workdir}/data/val",
-          --max-shift, "3", --out, "{workdir}/report"]
+          --calibrate-on, "{workdir}/data/val", --max-shift, "3", --out, "{workdir}/report"]
     inputs: ["{workdir}/ensemble", "{workdir}/student", "{workdir}/targets/test",
              "{workdir}/data/test", "{workdir}/data/val"]
     outputs: ["{workdir}/report/metrics.json"]
