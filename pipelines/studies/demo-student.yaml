@@ -43,6 +43,8 @@
 # against hung.
 #   python bench/summarize_study.py runs/study-demo-student --baseline hung --val-only \
 #       --variants hung,hung-w3,hung-w6 --keep-if-cuts min_fde_6:brier_min_fde_6
+# (for these runs: no variant beat hung; weight 3 and 6 were 0.03-0.05 worse on both, within
+# noise, and the mode spread did not move: 5.8-5.9 m)
 name: demo-student
 workdir: runs/study-demo-student
 vars: {demo: runs/demo, base: pipelines/train/student.yaml}
