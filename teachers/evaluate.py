@@ -560,6 +560,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         calibration_set = load_scenarios(calibrate_on)
         refuse_without_future(calibration_set, calibrate_on)
     calibration: dict[str, dict[str, float]] = {}
+    calibration_stores: dict[FeatureConfig, FeatureStore] = {}
     if baseline:
         features = model_from_checkpoint(checkpoints[0], device)[1].features if checkpoints \
             else FeatureConfig()
@@ -586,8 +587,10 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         rows[name], steps_by_row[name] = row, int(pred.shape[2])
         windows[name] = row_windows(pred, probs, store)
         if calibration_set is not None and pred.shape[1] >= 6:
-            fit = fit_temperature_on(model, build_feature_store(
-                calibration_set, cfg.features, total=len(calibration_set)), name)
+            if cfg.features not in calibration_stores:
+                calibration_stores[cfg.features] = build_feature_store(
+                    calibration_set, cfg.features, total=len(calibration_set))
+            fit = fit_temperature_on(model, calibration_stores[cfg.features], name)
             probs = temper_probs(probs, fit.temperature)
             row[BRIER_MIN_FDE_6_CAL] = metrics_of_predictions(pred, probs, store)[BRIER_MIN_FDE_6]
             row[SCORE_TEMPERATURE] = fit.temperature

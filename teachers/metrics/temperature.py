@@ -23,9 +23,10 @@ from teachers.metrics.scoring import best_mode, brier_terms, check_probs, top_k_
 
 __all__ = ["TEMPERATURE_GRID", "TemperatureFit", "fit_score_temperature", "temper_probs"]
 
-#: The temperatures tried by default: 81 log-spaced values from 0.05 to 20 (ratio 1.078),
+#: The temperatures tried by default: 121 log-spaced values from 0.01 to 100 (ratio 1.08),
 #: 1 among them exactly, so that a fit is never worse than no tempering on its own split.
-TEMPERATURE_GRID = np.exp(np.arange(-40, 41) * (np.log(20.0) / 40))
+#: (On NGSIM val, models trained with temporal consistency fit 0.05-0.1.)
+TEMPERATURE_GRID = np.exp(np.arange(-60, 61) * (np.log(100.0) / 60))
 
 
 def temper_probs(probs: np.ndarray, temperature: float) -> np.ndarray:

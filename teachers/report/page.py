@@ -38,8 +38,10 @@ from teachers.metrics.displacement import fde
 from teachers.metrics.horizons import horizon_caption
 from teachers.metrics.names import (
     BRIER_MARGIN_6,
+    BRIER_MIN_FDE_6_CAL,
     MODE_SPREAD,
     MODE_SPREAD_LATERAL,
+    SCORE_TEMPERATURE,
     TABLE_COLUMNS,
     WOMD_MAP,
     WOMD_METRICS,
@@ -59,9 +61,10 @@ GALLERY_SIZE = 6
 RELIABILITY_BINS = 10
 #: Columns of the evaluation table, in order, with their headers.
 COLUMNS = {**{key: label for key, label in TABLE_COLUMNS if key != BRIER_MARGIN_6},
+           BRIER_MIN_FDE_6_CAL: "brier-minFDE6, T from val", SCORE_TEMPERATURE: "score T",
            MODE_SPREAD: "mode spread", MODE_SPREAD_LATERAL: "lateral spread"}
 #: Columns without a "best" value (not set in bold).
-UNRANKED = frozenset({MODE_SPREAD, MODE_SPREAD_LATERAL})
+UNRANKED = frozenset({SCORE_TEMPERATURE, MODE_SPREAD, MODE_SPREAD_LATERAL})
 _SHIFT_KEY = re.compile(r"^inconsistency_s(\d+)$")
 #: Headers of the official WOMD metrics (:data:`WOMD_METRICS`); higher mAP is better.
 WOMD_LABELS = {WOMD_SOFT_MAP: "soft mAP", WOMD_MAP: "mAP", WOMD_MISS_RATE: "MR (WOMD)",

@@ -99,7 +99,8 @@ def test_bad_grid_and_empty_split_are_named():
         temper_probs(np.array([0.5, 0.5]), 1.0)
 
 
-def test_default_grid_holds_one_and_spans_0_05_to_20():
+def test_default_grid_holds_one_and_spans_0_01_to_100():
     from teachers.metrics.temperature import TEMPERATURE_GRID
     assert 1.0 in TEMPERATURE_GRID
-    assert TEMPERATURE_GRID[0] == pytest.approx(0.05) and TEMPERATURE_GRID[-1] == pytest.approx(20)
+    assert TEMPERATURE_GRID[0] == pytest.approx(0.01) and TEMPERATURE_GRID[-1] == pytest.approx(100)
+    assert np.all(np.diff(np.log(TEMPERATURE_GRID)) == pytest.approx(np.log(100) / 60))
