@@ -16,8 +16,8 @@ vars:
   val_seconds: 40         # simulated seconds of validation traffic, another seed
   test_seconds: 40        # simulated seconds of held-out test traffic, a third seed
   members: 3
-  member_epochs: 24
-  student_epochs: 24
+  member_epochs: 48      # chosen on val (pipelines/studies/demo-epochs.yaml): 24 and 36
+  student_epochs: 48     # stopped the members and students while val still fell
   J: 6
 stages:
   - name: simulate-train

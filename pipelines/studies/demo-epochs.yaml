@@ -14,7 +14,11 @@
 #   teachers pipeline run pipelines/studies/demo-epochs.yaml --jobs 2
 #   python bench/summarize_study.py runs/study-demo-epochs --baseline hung --val-only \
 #       --with runs/study-demo-student:hung --keep-if-cuts min_fde_6:brier_min_fde_6
-# ("hung" is 24 epochs.)
+# ("hung" is 24 epochs.) For these runs (docs/studies/demo-epochs.md) the rule picked 48:
+# student val minFDE6 0.553 ± 0.007 against 0.693 ± 0.024 at 24 (p = 0.006), brier-minFDE6
+# 1.051 ± 0.003 against 1.181 ± 0.026 (p = 0.012); 36 was between (0.631, 1.125). The best
+# epochs still lie in the last fifth (45-48 of 48): under the cosine schedule the learning
+# rate falls to 0 at the last epoch, so the last epochs are the best ones by construction.
 name: demo-epochs
 workdir: runs/study-demo-epochs
 vars: {demo: runs/demo, student: pipelines/train/student.yaml, member: pipelines/train/member.yaml}
