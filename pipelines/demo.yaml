@@ -5,10 +5,11 @@
 # val traffic; the table is on test traffic, a third simulation seed that no stage looks at
 # before `evaluate`. The members' and the student's model is the one NGSIM val chose
 # (pipelines/train/member.yaml); the student's teachers are assigned one-to-one to its modes
-# (pipelines/train/student.yaml). Sized to finish in under 10 minutes on 2 CPU cores (256 s
-# on 2026-12-24 with the venv installed, the same as the demo of the commit before that
-# assignment on the same machine, which took 591 s on a slower machine earlier that day; the
-# README says how it was measured).
+# (pipelines/train/student.yaml); members and student train 48 epochs, and each model's score
+# temperature is fitted on val (evaluate --calibrate-on), both chosen on val. Sized to finish
+# in under 10 minutes on 2 CPU cores: 501 s on 2026-12-24 with the venv installed, 1.73x the
+# 290 s of the 24-epoch demo of 12c1776 run right after it on the same machine (the README
+# says how it was measured).
 name: demo
 workdir: runs/demo
 vars:

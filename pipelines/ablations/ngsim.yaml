@@ -220,3 +220,15 @@ notes:
     + refinement here), the
     one-to-one assignment cut the student's val minFDE6 by 20 %
     (docs/studies/demo-student.md), and the demo's student uses it."
+  - "After this run (2026-12-24), trained nothing: every run's mode probabilities tempered
+    by a score temperature fitted on val (`teachers evaluate --calibrate-on`,
+    `pipelines/studies/ngsim-score-temperature.yaml`, docs/studies/ngsim-score-temperature.md;
+    tempering keeps the modes' ranks, so only brier-minFDE6 moves). Test brier-minFDE6, each
+    row against itself untempered, paired t over its seeds: TTC alone 1.271 -> 1.173,
+    + refinement 1.268 -> 1.190, full MISC 1.365 -> 1.233, baseline 1.418 -> 1.388 (5 seeds,
+    p < 0.001 each); the 10 members 1.234-1.322 -> 1.149-1.239. The rows trained with temporal
+    consistency fit the lowest temperatures (means 0.03-0.10: their scores are nearly
+    uniform) and gain 0.09-0.13; TTC alone gains 0.10, + refinement 0.08, the baseline 0.03. The margins brier-minFDE6 - minFDE6 fall to 0.42-0.55, still
+    above the target of 0.25. TTC alone against + refinement on the tempered brier-minFDE6:
+    1.173 ± 0.025 against 1.190 ± 0.036, within noise (Welch p = 0.41). The tables above are
+    untempered."
