@@ -77,8 +77,8 @@ def render(report: dict, source: str) -> str:
         p_text = "no test" if math.isnan(p) else ("p < 0.001" if p < 0.001 else f"p = {p:.3f}")
         lines.append(
             f"| {variant} | {len(seeds)} | {_mean_sd(fde6)} | {_mean_sd(raw)} | {_mean_sd(cal)} "
-            f"| {change:+.3f} | {p_text} | {_mean_sd([b - f for b, f in zip(raw, fde6)])} | "
-            f"{_mean_sd([c - f for c, f in zip(cal, fde6)])} | "
+            f"| {change:+.3f} | {p_text} | {_mean_sd(list(np.subtract(raw, fde6)))} | "
+            f"{_mean_sd(list(np.subtract(cal, fde6)))} | "
             f"{_mean_sd([r[FIT_KEY] for r in seeds])} |")
     if others:
         lines += ["", "The other rows, one by one:", "",
