@@ -21,13 +21,20 @@ def _train(runner: CliRunner, train_dir: Path, val_dir: Path, out: Path, seed: i
     assert result.exit_code == 0, result.output
 
 
-def test_student_is_tested_against_the_member_best_on_val(
-        tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
-    train_dir, val_dir = synthetic_shards
+def _two_members_and_a_student(tmp_path: Path, shards: tuple[Path, Path]) -> Path:
+    """Members ``ens/m0``, ``ens/m1`` and a ``student`` under ``tmp_path``; the val shards."""
+    train_dir, val_dir = shards
     runner = CliRunner()
     for seed in (0, 1):
         _train(runner, train_dir, val_dir, tmp_path / f"ens/m{seed}", seed)
     _train(runner, train_dir, val_dir, tmp_path / "student", 2)
+    return val_dir
+
+
+def test_student_is_tested_against_the_member_best_on_val(
+        tmp_path: Path, synthetic_shards: tuple[Path, Path]) -> None:
+    val_dir = _two_members_and_a_student(tmp_path, synthetic_shards)
+    runner = CliRunner()
     # The member recorded as best on val is m1 whatever its numbers here: the choice reads
     # the checkpoints' own validation values, never the evaluated windows.
     for name, best in (("m0", 9.0), ("m1", 1.0)):
@@ -73,11 +80,8 @@ def test_calibrate_on_fits_a_temperature_per_checkpoint(
     from teachers.models.inference import predict_store
     from teachers.train.checkpoint import model_from_checkpoint
 
-    train_dir, val_dir = synthetic_shards
+    val_dir = _two_members_and_a_student(tmp_path, synthetic_shards)
     runner = CliRunner()
-    for seed in (0, 1):
-        _train(runner, train_dir, val_dir, tmp_path / f"ens/m{seed}", seed)
-    _train(runner, train_dir, val_dir, tmp_path / "student", 2)
     # calibrated on the evaluated windows themselves: T = 1 is on the grid, so the tempered
     # brier-minFDE6 can only be lower or equal, and minFDE6 does not move
     result = runner.invoke(cli, [
