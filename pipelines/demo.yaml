@@ -7,8 +7,8 @@
 # (pipelines/train/member.yaml); the student's teachers are assigned one-to-one to its modes
 # (pipelines/train/student.yaml); members and student train 48 epochs, and each model's score
 # temperature is fitted on val (evaluate --calibrate-on), both chosen on val. Sized to finish
-# in under 10 minutes on 2 CPU cores: 501 s on 2026-12-24 with the venv installed, 1.73x the
-# 290 s of the 24-epoch demo of 12c1776 run right after it on the same machine (the README
+# in under 10 minutes on 2 CPU cores: 373 s on 2026-12-24 with the venv installed, 1.52x the
+# 246 s of the 24-epoch demo of 12c1776 run right after it on the same machine (the README
 # says how it was measured).
 name: demo
 workdir: runs/demo
@@ -37,10 +37,15 @@ stages:
   # one core (measured idle with the TPCN members used before 2026-12-24: 110 s per epoch
   # batched for the 3, against 38 s per member-epoch separately; the step is compute-bound;
   # not measured again for the MLP members). Batching pays where members outnumber the cores.
+  # --jobs 3, one job per member although the machine has 2 cores: the third member does not
+  # wait for a free core alone at the end, and each member trains on one thread either way,
+  # so the weights are the same bytes (checked 2026-12-24, 48 epochs: 209 s at 3 jobs against
+  # 262 s at 2, one after the other on the same machine, 0.80x). The 3 MLP members batched in
+  # one process were slower still (32 of 48 epochs in about 6.5 min).
   - name: ensemble-train
     run: [ensemble-train, --config, pipelines/train/member.yaml, --members, "{members}",
           --seeds, "0,1,2,3,4", --lrs, "0.002", --train, "{workdir}/data/train",
-          --val, "{workdir}/data/val", --out, "{workdir}/ensemble", --jobs, "2", --separate,
+          --val, "{workdir}/data/val", --out, "{workdir}/ensemble", --jobs, "3", --separate,
           --set, "optim.epochs={member_epochs}"]
     inputs: [pipelines/train/member.yaml, "{workdir}/data/train", "{workdir}/data/val"]
     outputs: ["{workdir}/ensemble"]
