@@ -539,3 +539,33 @@ def test_test_split_predicts_and_exports_a_submission(test_split: Path, trained:
     back = read_prediction_shard(tmp_path / "again/back/shard-00000.parquet", 60)
     np.testing.assert_allclose(back.pred_xy_m, first.pred_xy_m, atol=1e-3)
     np.testing.assert_allclose(back.probs, first.probs, atol=1e-7)
+
+
+def test_calibrated_evaluate_writes_tempered_probabilities(sample: tuple[Path, Path],
+                                                           tmp_path: Path) -> None:
+    from teachers.data.view.dataset import build_feature_store
+    from teachers.metrics.temperature import temper_probs
+    from teachers.models.inference import predict_store
+    from teachers.train.checkpoint import model_from_checkpoint
+
+    shards, _ = sample
+    sets = [arg for item in MEMBER_SETS if item != "model.num_modes=4"
+            for arg in ("--set", item)]
+    run("train", *sets, "--set", "model.num_modes=6", "--train", str(shards), "--val",
+        str(shards), "--epochs", "1", "--out", str(tmp_path / "run"))
+    checkpoint = tmp_path / "run/best.pt"
+    out = tmp_path / "sub.parquet"
+    run("evaluate", "--checkpoint", str(checkpoint), "--shards", str(shards), "--max-shift",
+        "0", "--calibrate-on", str(shards), "--out", str(tmp_path / "eval"),
+        "--av2-submission", str(out))
+    temperature = json.loads((tmp_path / "eval/metrics.json").read_text()
+                             )["rows"]["run"]["score_temperature"]
+    model, cfg = model_from_checkpoint(checkpoint, "cpu")
+    scenarios = load_scenarios(shards)
+    _, probs = predict_store(model, build_feature_store(scenarios, cfg.features))
+    # fitted on its one scenario the temperature is not 1 (the test would prove nothing
+    # otherwise), so tempered and raw probabilities differ
+    assert temperature != 1.0
+    written = Av2Submission.from_parquet(out)
+    np.testing.assert_allclose(written.probs, temper_probs(probs, temperature), atol=1e-6)
+    assert not np.allclose(written.probs, probs, atol=1e-3)
