@@ -23,14 +23,16 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from teachers.ablate.statistics import mean_std
+from teachers.metrics.paired import format_p
+
 _RUN = re.compile(r"^(?P<variant>.+)-s(?P<seed>\d+)$")
 FIT_KEY = "score_temperature"
 
 
 def _mean_sd(values: list[float]) -> str:
-    arr = np.asarray(values, np.float64)
-    sd = float(arr.std(ddof=1)) if arr.size > 1 else math.nan
-    return f"{arr.mean():.3f}" + ("" if math.isnan(sd) else f" ± {sd:.3f}")
+    mean, sd, count = mean_std(values)
+    return f"{mean:.3f}" + (f" ± {sd:.3f}" if count > 1 else "")
 
 
 def paired_p(before: list[float], after: list[float]) -> float:
@@ -74,7 +76,7 @@ def render(report: dict, source: str) -> str:
         cal = [r["brier_min_fde_6_cal"] for r in seeds]
         change = float(np.mean(cal) - np.mean(raw))
         p = paired_p(raw, cal)
-        p_text = "no test" if math.isnan(p) else ("p < 0.001" if p < 0.001 else f"p = {p:.3f}")
+        p_text = format_p(p)
         lines.append(
             f"| {variant} | {len(seeds)} | {_mean_sd(fde6)} | {_mean_sd(raw)} | {_mean_sd(cal)} "
             f"| {change:+.3f} | {p_text} | {_mean_sd(list(np.subtract(raw, fde6)))} | "

@@ -45,12 +45,21 @@ def temper_probs(probs: np.ndarray, temperature: float) -> np.ndarray:
     prob = np.asarray(probs, np.float64)
     if prob.ndim != 2:
         raise MetricInputError(f"probs: expected shape [S, K], got {prob.shape}")
-    prob = check_probs(prob, *prob.shape)
+    return _tempered(_log_probs(check_probs(prob, *prob.shape)), temperature)
+
+
+def _log_probs(prob: np.ndarray) -> np.ndarray:
+    """``[S, K]`` log of checked probabilities, ``-inf`` where a probability is 0."""
     positive = prob > 0
-    # in log space, shifted by each row's maximum, so that small T cannot underflow every mode
-    log_p = np.where(positive, np.log(np.where(positive, prob, 1.0)), -np.inf) / temperature
-    log_p -= log_p.max(axis=1, keepdims=True)
-    out = np.exp(log_p)
+    return np.where(positive, np.log(np.where(positive, prob, 1.0)), -np.inf)
+
+
+def _tempered(log_p: np.ndarray, temperature: float) -> np.ndarray:
+    """``[S, K]`` probabilities of ``exp(log_p / T)``, renormalised per row."""
+    # shifted by each row's maximum, so that a small T cannot underflow every mode
+    scaled = log_p / temperature
+    scaled -= scaled.max(axis=1, keepdims=True)
+    out = np.exp(scaled)
     return out / out.sum(axis=1, keepdims=True)
 
 
@@ -104,7 +113,8 @@ def fit_score_temperature(pred_xy: np.ndarray, gt_xy: np.ndarray, probs: np.ndar
     prob = check_probs(np.asarray(probs, np.float64), *error_m.shape)
     top = top_k_modes(prob, top_k)
     best = best_mode(error_m, top)
-    penalty = np.array([brier_terms(temper_probs(prob, t), top, best)[1].mean() for t in grid])
+    log_p = _log_probs(prob)
+    penalty = np.array([brier_terms(_tempered(log_p, t), top, best)[1].mean() for t in grid])
     index = int(np.argmin(penalty))
     before = float(brier_terms(prob, top, best)[1].mean())
     return TemperatureFit(float(grid[index]), before, float(penalty[index]), grid, penalty)
