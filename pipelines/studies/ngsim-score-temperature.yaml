@@ -2,10 +2,12 @@
 # each run's mode probabilities tempered by the temperature fitted on the study's val split,
 # scored on its test split. Trains nothing; the runs are those of
 # `teachers ablate pipelines/ablations/ngsim.yaml --workdir runs/ablate-ngsim` (the 10
-# members, Table 3, the J study, Table 4). Why: on the demo's val traffic (two halves, each fitted on the other) the
-# temperature cut every model's brier-minFDE6 by 0.076-0.081, and on NGSIM val (seed 0 of the
-# baseline, goal + refinement, TTC alone and full MISC rows, the same two-half check) by
-# 0.045-0.171. Nothing here chooses anything: the temperature is fitted on val, test only reports.
+# members, Table 3, the J study, Table 4). Why, on val only (`python
+# bench/temperature_holdout.py --shards VAL CHECKPOINTS`: val in two seeded halves, each
+# tempered by the temperature fitted on the other): on the demo's val traffic (the 24-epoch
+# demo's 3 members and student) brier-minFDE6 fell by 0.070-0.080, and on NGSIM val (seed 0
+# of the baseline, goal + refinement, TTC alone and full MISC) by 0.051-0.167. Nothing here
+# chooses anything: the temperature is fitted on val, test only reports.
 #   teachers pipeline run pipelines/studies/ngsim-score-temperature.yaml
 #   python bench/summarize_calibration.py runs/score-temperature/ngsim/metrics.json
 name: ngsim-score-temperature
