@@ -2,21 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from bench.temperature_holdout import holdout
-
-
-def _windows(best_modes: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One-step windows, modes ending at x = 0 and 10 m with probabilities 0.8 / 0.2; the
-    ground truth ends on mode ``best_modes[i]`` (FDE 0 there)."""
-    num = len(best_modes)
-    pred = np.zeros((num, 2, 1, 2))
-    pred[:, 1, 0, 0] = 10.0
-    gt = np.zeros((num, 1, 2))
-    gt[:, 0, 0] = 10.0 * np.asarray(best_modes, np.float64)
-    return pred, gt, np.tile([0.8, 0.2], (num, 1))
+from tests.metrics.test_temperature import _two_mode_windows as _windows
 
 
 def test_likely_mode_always_right_sharpens_both_halves():
