@@ -106,6 +106,14 @@ class ModelConfig:
             and need not pass near its goal; the goal and trajectory losses pick their winners
             apart, and on NGSIM val a model could score lateral goals 10 m off its heading
             while every trajectory kept within 0.1 m of it (docs/RESULTS.md).
+        constant_velocity_offsets: Every stage-1 output is an offset from the constant-
+            velocity path of the focal agent (the per-step displacement of its last observed
+            step held for T steps, :func:`~teachers.models.scorer.constant_velocity_path`):
+            the goal head predicts ``cv_end + g``, the direct regression (the goal-free
+            baseline) and a free completion ``cv_path + tau``; an anchored completion already
+            ends on the shifted goal. A zero network output is the constant-velocity
+            forecast, which the field's K=1 baseline is. False (default): outputs are
+            offsets from the last observed position.
         dropout: Dropout probability in MLPs and attention (0 keeps training deterministic
             given the seed and is the paper-independent default).
     """
@@ -138,6 +146,7 @@ class ModelConfig:
     speed_scale_mps: float = field(default=10.0, metadata=OMIT_AT_DEFAULT)
     focal_velocity_input: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
     goal_anchored_completion: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
+    constant_velocity_offsets: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
 
     def __post_init__(self) -> None:
         self.validate()

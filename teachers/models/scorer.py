@@ -108,6 +108,24 @@ class JointModeScorer(nn.Module):
         return scores
 
 
+def constant_velocity_path(hist_xy: Tensor, steps: int) -> Tensor:
+    """Where the focal agent goes at the per-step displacement of its last observed step.
+
+    Args:
+        hist_xy: ``[B, M, 2]`` focal history (M >= 2, no invalid steps), frame coordinates.
+        steps: T, future steps.
+
+    Returns:
+        ``[B, T, 2]`` offsets from the last observed position, ``(t + 1) * (h[-1] - h[-2])``
+        for ``t = 0 .. T-1``, in the history's unit.
+    """
+    if hist_xy.dim() != 3 or hist_xy.shape[1] < 2 or hist_xy.shape[-1] != 2:
+        raise ValueError(f"hist_xy: expected shape [B, M >= 2, 2], got {tuple(hist_xy.shape)}")
+    step = hist_xy[:, -1] - hist_xy[:, -2]
+    t = torch.arange(1, steps + 1, device=hist_xy.device, dtype=hist_xy.dtype)
+    return t[None, :, None] * step[:, None, :]
+
+
 def kinematic_prior_logits(traj_xy_m: Tensor, hist_xy_m: Tensor, scale_m: float) -> Tensor:
     """Logits of a constant-velocity prior over the modes: ``-|end_k - cv_end| / scale_m``.
 
@@ -123,9 +141,7 @@ def kinematic_prior_logits(traj_xy_m: Tensor, hist_xy_m: Tensor, scale_m: float)
     Returns:
         ``[B, K]`` logits (<= 0).
     """
-    steps = traj_xy_m.shape[2]
-    last = hist_xy_m[:, -1]
-    cv_end = last + steps * (last - hist_xy_m[:, -2])
+    cv_end = hist_xy_m[:, -1] + constant_velocity_path(hist_xy_m, traj_xy_m.shape[2])[:, -1]
     dist = torch.linalg.vector_norm(traj_xy_m.detach()[:, :, -1] - cv_end.detach()[:, None],
                                     dim=-1)
     return -dist / scale_m
