@@ -23,6 +23,7 @@ from examples.simple_forecaster.loss import wta_loss
 from examples.simple_forecaster.model import ModelConfig, SimpleForecaster
 from examples.simple_forecaster.study import compare
 from examples.simple_forecaster.train import (
+    MODEL_INPUTS,
     TrainConfig,
     arrays_of,
     batch_of,
@@ -341,3 +342,44 @@ def test_self_distillation_end_to_end(shards: tuple[Path, Path], tmp_path: Path)
     (cfg.out / "pred/train/s9-lr0.1").mkdir()
     with pytest.raises(InvalidValueError, match="s9-lr0.1"):
         ensemble_targets(cfg, "train", members)
+
+
+# history [M=3 steps of (x, y)], validity, T -> the constant-velocity path, by hand:
+# (t + 1) * (h[-1] - h[-2]), zero unless both of the last two steps are observed
+CV_CASES = [
+    pytest.param([[-4, 0], [-2, 1], [0, 0]], [1, 1, 1], 2, [[2, -1], [4, -2]], id="moving"),
+    pytest.param([[-4, 0], [0, 0], [0, 0]], [1, 0, 1], 2, [[0, 0], [0, 0]], id="gap-before-last"),
+    pytest.param([[-1, 0], [0, 0], [0, 0]], [1, 1, 0], 1, [[0, 0]], id="last-unobserved"),
+]
+
+
+@pytest.mark.parametrize(("hist", "valid", "steps", "want"), CV_CASES)
+def test_constant_velocity_path_by_hand(hist: list[list[float]], valid: list[int], steps: int,
+                                        want: list[list[float]]) -> None:
+    from examples.simple_forecaster.model import constant_velocity_path
+    got = constant_velocity_path(torch.tensor(hist, dtype=torch.float64)[None],
+                                 torch.tensor(valid, dtype=torch.bool)[None], steps)
+    torch.testing.assert_close(got[0], torch.tensor(want, dtype=torch.float64))
+
+
+def test_cv_offsets_add_the_path_to_the_same_weights(shards: tuple[Path, Path]) -> None:
+    from examples.simple_forecaster.model import constant_velocity_path
+    inputs = load_inputs(shards[0], InputConfig())
+    batch = batch_of({name: getattr(inputs, name) for name in MODEL_INPUTS}, np.arange(4))
+    torch.manual_seed(0)
+    plain = SimpleForecaster(ModelConfig(hidden_dim=16))
+    offset = SimpleForecaster(ModelConfig(hidden_dim=16, cv_offsets=True))
+    offset.load_state_dict(plain.state_dict())
+    args = [batch[name] for name in MODEL_INPUTS]
+    (xy_plain, s_plain), (xy_offset, s_offset) = plain(*args), offset(*args)
+    cv = constant_velocity_path(batch["hist_xy_m"], batch["hist_valid"], 30)
+    assert cv.abs().max() > 1.0  # the synthetic focal agents move
+    torch.testing.assert_close(xy_offset, xy_plain + cv[:, None])
+    torch.testing.assert_close(s_offset, s_plain)
+
+
+def test_cv_offsets_are_recorded_only_when_set(shards: tuple[Path, Path]) -> None:
+    from examples.simple_forecaster.train import config_record
+    train, val = shards
+    assert "cv_offsets" not in config_record(TrainConfig(train=train, val=val))
+    assert config_record(TrainConfig(train=train, val=val, cv_offsets=True))["cv_offsets"]

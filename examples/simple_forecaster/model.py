@@ -28,6 +28,9 @@ class ModelConfig:
         num_modes: K.
         lane_points: P.
         hidden_dim: Width of every hidden layer.
+        cv_offsets: The head's trajectories are offsets from the constant-velocity path (the
+            displacement of the last observed step held for T steps), so that a zero output
+            is the constant-velocity forecast. False: offsets from the origin.
     """
 
     history_steps: int = 20
@@ -35,6 +38,7 @@ class ModelConfig:
     num_modes: int = 6
     lane_points: int = 48
     hidden_dim: int = 128
+    cv_offsets: bool = False
 
 
 def _mlp(sizes: list[int]) -> nn.Sequential:
@@ -84,4 +88,20 @@ class SimpleForecaster(nn.Module):
         out = self.head(torch.cat([h_code, l_code], dim=-1))
         k, t = self.cfg.num_modes, self.cfg.future_steps
         pred_xy = out[:, : k * t * 2].reshape(b, k, t, 2) * POSITION_SCALE_M
+        if self.cfg.cv_offsets:
+            pred_xy = pred_xy + constant_velocity_path(hist_xy_m, hist_valid, t)[:, None]
         return pred_xy, out[:, k * t * 2:]
+
+
+def constant_velocity_path(hist_xy_m: Tensor, hist_valid: Tensor, steps: int) -> Tensor:
+    """``[B, T, 2]``: ``(t + 1) * (h[-1] - h[-2])``, metres; zero unless both steps are observed.
+
+    Args:
+        hist_xy_m: ``[B, M, 2]`` focal history, metres, focal frame (M >= 2).
+        hist_valid: ``[B, M]`` bool.
+        steps: T.
+    """
+    both = (hist_valid[:, -1] & hist_valid[:, -2]).to(hist_xy_m.dtype)[:, None]
+    step = (hist_xy_m[:, -1] - hist_xy_m[:, -2]) * both
+    t = torch.arange(1, steps + 1, dtype=hist_xy_m.dtype, device=hist_xy_m.device)
+    return t[None, :, None] * step[:, None, :]

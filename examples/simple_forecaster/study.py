@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from examples.simple_forecaster.train import TrainConfig, targets_digest, train_run
+from examples.simple_forecaster.train import TrainConfig, config_record, targets_digest, train_run
 
 METRICS = (("min_ade_6", "minADE6"), ("min_fde_6", "minFDE6"), ("min_fde_1", "minFDE1"),
            ("mr_6", "MR6"), ("brier_min_fde_6", "brier-minFDE6"))
@@ -62,7 +62,7 @@ def run_or_reuse(cfg: TrainConfig) -> dict[str, Any]:
     """The run's result: read back if finished with the same config, else trained now."""
     assert cfg.out is not None
     done = cfg.out / "result.json"
-    want = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()}
+    want = config_record(cfg)
     if done.is_file():
         result = json.loads(done.read_text())
         if result.get("config") == want and \

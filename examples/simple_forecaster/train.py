@@ -63,6 +63,8 @@ class TrainConfig:
         teacher_weight: Multiplies the teacher terms (1: the paper's weighting).
         temperature_m: Softmin temperature of the score targets (own and teacher), metres.
         hidden_dim: Width of the model.
+        cv_offsets: Trajectories as offsets from the constant-velocity path
+            (:class:`~examples.simple_forecaster.model.ModelConfig`).
         select_metric: Val metric that picks the epoch (lower is better).
         train_limit: Train on the first ``train_limit`` scenarios only (0: all).
         max_steps: Stop after this many optimiser steps (0: no limit; tests).
@@ -83,6 +85,7 @@ class TrainConfig:
     teacher_weight: float = 1.0
     temperature_m: float = 1.0
     hidden_dim: int = 128
+    cv_offsets: bool = False
     select_metric: str = "brier_min_fde_6"
     train_limit: int = 0
     max_steps: int = 0
@@ -184,7 +187,8 @@ def train_run(cfg: TrainConfig, data: InputConfig | None = None) -> dict[str, ob
         arrays.update(load_teacher_arrays(cfg.targets, train))
     model = SimpleForecaster(ModelConfig(data.history_steps, data.future_steps,
                                          lane_points=data.lane_points,
-                                         hidden_dim=cfg.hidden_dim))
+                                         hidden_dim=cfg.hidden_dim,
+                                         cv_offsets=cfg.cv_offsets))
     optim = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = -(-len(train) // cfg.batch_size)
     total_steps = cfg.epochs * steps_per_epoch
@@ -229,7 +233,7 @@ def train_run(cfg: TrainConfig, data: InputConfig | None = None) -> dict[str, ob
     if cfg.test is not None:
         test = evaluate(model, load_inputs(cfg.test, data, cfg.cache_dir))
     result: dict[str, object] = {
-        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+        "config": config_record(cfg),
         "targets_manifest_sha256": targets_digest(cfg.targets),
         "inputs": asdict(data),
         "best_epoch": best[1],
@@ -275,6 +279,8 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     p.add_argument("--teacher-weight", type=float, default=1.0)
     p.add_argument("--temperature-m", type=float, default=1.0)
     p.add_argument("--hidden-dim", type=int, default=128)
+    p.add_argument("--cv-offsets", action="store_true",
+                   help="trajectories as offsets from the constant-velocity path")
     p.add_argument("--select-metric", choices=SELECT_METRICS, default="brier_min_fde_6")
     p.add_argument("--num-threads", type=int, default=1)
     a = p.parse_args(argv)
@@ -282,7 +288,20 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
                        cache_dir=a.cache_dir, seed=a.seed, epochs=a.epochs,
                        batch_size=a.batch_size, lr=a.lr, teacher_weight=a.teacher_weight,
                        temperature_m=a.temperature_m, hidden_dim=a.hidden_dim,
+                       cv_offsets=a.cv_offsets,
                        select_metric=a.select_metric, num_threads=a.num_threads)
+
+
+def config_record(cfg: TrainConfig) -> dict[str, object]:
+    """The config as ``result.json`` records it.
+
+    Paths become strings; ``cv_offsets`` is kept only when set, so that runs made before the
+    option existed are still the same config.
+    """
+    record = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+    if not cfg.cv_offsets:
+        del record["cv_offsets"]
+    return record
 
 
 def targets_digest(targets: Path | None) -> str | None:
