@@ -26,8 +26,14 @@ import numpy as np
 from teachers.config import build_dataclass
 from teachers.data.formats.paths import refuse_overlap
 from teachers.data.formats.shards import atomic_write_json, config_hash, set_digest
-from teachers.errors import CheckpointError, ConfigError, PredictionShardError
-from teachers.metrics.names import BRIER_MARGIN_6, BRIER_MIN_FDE_6, MIN_FDE_1, MIN_FDE_6
+from teachers.errors import CheckpointError, ConfigError, NoFutureError, PredictionShardError
+from teachers.metrics.names import (
+    BRIER_MARGIN_6,
+    BRIER_MIN_FDE_6,
+    BRIER_MIN_FDE_6_CAL,
+    MIN_FDE_1,
+    MIN_FDE_6,
+)
 
 RESULT_NAME = "result.json"
 
@@ -91,7 +97,7 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any,
 
 
 def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], max_shift: int,
-                    incons_limit: int) -> dict[str, Any]:
+                    incons_limit: int, calibrate_on: str = "") -> dict[str, Any]:
     """Metrics of a checkpoint on every split, and its inconsistency curve on the last.
 
     Args:
@@ -99,9 +105,12 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
         splits: ``(name, shard set, scenario limit or 0)``; the last is the report split.
         max_shift: Curve s = 1..max_shift (0: no curve).
         incons_limit: Scenarios of the curve (0: all).
+        calibrate_on: A split of ``splits`` to fit the score temperature on
+            (:func:`add_tempered_brier`); empty: none.
 
     Returns:
-        ``{"splits": {name: split_metrics(...)}, "inconsistency": {s: m}, ...}``.
+        ``{"splits": {name: split_metrics(...)}, "inconsistency": {s: m}, ...}``, and
+        ``calibration`` with ``calibrate_on``.
     """
     from teachers.data.formats.shards import load_scenarios
     from teachers.data.view.dataset import build_feature_store
@@ -112,11 +121,15 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
     model, train_cfg = model_from_checkpoint(checkpoint)
     out: dict[str, Any] = {"splits": {}}
     scenarios: list[Any] = []
+    predicted: dict[str, tuple[np.ndarray, np.ndarray, Any]] = {}
     for name, path, limit in splits:
         scenarios = load_scenarios(Path(path), limit)
         store = build_feature_store(scenarios, train_cfg.features, total=len(scenarios))
         pred, probs = predict_store(model, store)
         out["splits"][name] = split_metrics(pred, probs, store, scenarios)
+        predicted[name] = (pred, probs, store)
+    if calibrate_on:
+        out["calibration"] = add_tempered_brier(out["splits"], predicted, calibrate_on)
     curve: dict[int, float] = {}
     if max_shift:
         subset = scenarios[:incons_limit] if incons_limit else scenarios
@@ -126,7 +139,63 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
     return out
 
 
-def _has_splits(result: Mapping[str, Any], splits: Sequence[tuple[str, str, int]]) -> bool:
+def add_tempered_brier(results: dict[str, dict[str, Any]],
+                       predicted: Mapping[str, tuple[np.ndarray, np.ndarray, Any]],
+                       calibrate_on: str) -> dict[str, Any]:
+    """Fit the score temperature on one split and add the tempered brier to every split.
+
+    As ``teachers evaluate --calibrate-on`` does: ``T`` is fitted on the windows of
+    ``calibrate_on`` whose last future step is valid
+    (:func:`teachers.metrics.temperature.fit_score_temperature`); each split's ``metrics`` (and
+    ``intersection``, and the per-window ``windows``) gain ``brier_min_fde_6_cal``, the
+    brier-minFDE6 of its probabilities tempered by that ``T``. Ranks do not change, so no other
+    metric moves.
+
+    Args:
+        results: ``split -> split_metrics(...)``, updated in place.
+        predicted: ``split -> (pred [S, K, T, 2], probs [S, K], store)``.
+        calibrate_on: The split to fit on (val).
+
+    Returns:
+        ``{"split", "temperature", "penalty_before", "penalty_after"}`` (the fit's mean
+        ``(1 - p_best)^2`` on ``calibrate_on`` before and after tempering); a model of fewer
+        than six modes has no brier-minFDE6: ``{"split", "temperature": None}``.
+
+    Raises:
+        ConfigError: ``calibrate_on`` is not a split here.
+        NoFutureError: None of its windows has a valid last future step.
+    """
+    from teachers.metrics.scoring import has_final_step
+    from teachers.metrics.temperature import fit_score_temperature, temper_probs
+
+    if calibrate_on not in predicted:
+        raise ConfigError(f"calibrate_on={calibrate_on!r}: not one of the evaluated splits "
+                            f"{sorted(predicted)}")
+    pred, probs, store = predicted[calibrate_on]
+    if pred.shape[1] < 6:  # no brier-minFDE6 below six modes, so nothing to temper
+        return {"split": calibrate_on, "temperature": None}
+    keep = has_final_step(store.arrays["future_valid"])
+    if not keep.any():
+        raise NoFutureError(f"{calibrate_on}: no window has a valid last future step to fit "
+                            "the score temperature on")
+    fit = fit_score_temperature(pred[keep], store.arrays["future_xy_m"][keep], probs[keep],
+                                store.arrays["future_valid"][keep])
+    for name, (pred, probs, store) in predicted.items():
+        tempered = split_metrics(pred, temper_probs(probs, fit.temperature), store)
+        for part in ("metrics", "intersection"):
+            if part in results[name] and BRIER_MIN_FDE_6 in tempered.get(part, {}):
+                results[name][part][BRIER_MIN_FDE_6_CAL] = tempered[part][BRIER_MIN_FDE_6]
+        if "windows" in results[name] and BRIER_MIN_FDE_6 in tempered.get("windows", {}):
+            results[name]["windows"][BRIER_MIN_FDE_6_CAL] = tempered["windows"][BRIER_MIN_FDE_6]
+    return {"split": calibrate_on, "temperature": fit.temperature,
+            "penalty_before": fit.penalty_before, "penalty_after": fit.penalty_after}
+
+
+def _has_splits(result: Mapping[str, Any], splits: Sequence[tuple[str, str, int]],
+                calibrate_on: str = "") -> bool:
+    """Whether a cached result covers ``splits`` (and holds the fit on ``calibrate_on``)."""
+    if calibrate_on and result.get("calibration", {}).get("split") != calibrate_on:
+        return False
     return all(name in result.get("splits", {}) for name, _, _ in splits)
 
 
@@ -162,7 +231,7 @@ def augment_teacher_targets() -> bool:
 
 
 def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: int,
-            splits: Sequence[tuple[str, str, int]]) -> dict[str, Any]:
+            splits: Sequence[tuple[str, str, int]], calibrate_on: str = "") -> dict[str, Any]:
     """Train (resume, or skip) one run and evaluate it; write and return its result.
 
     Args:
@@ -171,6 +240,8 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
         max_shift: Inconsistency curve s = 1..max_shift.
         incons_limit: Scenarios of the curve (0: all), from the report split.
         splits: ``(name, shard set, limit)`` to evaluate on; the last is the report split.
+        calibrate_on: Split to fit the score temperature on (:func:`add_tempered_brier`);
+            empty: none. A cached result without that fit is evaluated again (not retrained).
 
     Returns:
         The content of ``run_dir/result.json``.
@@ -192,7 +263,7 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
     if result_path.exists():
         old = json.loads(result_path.read_text())
         if old.get("config_hash") == hash_ and is_finished(path, cfg) and \
-                _has_splits(old, splits):
+                _has_splits(old, splits, calibrate_on):
             return dict(old)
     timing_path = path / "ablate-timing.json"
     stale = (path / "config.json").exists() and not run_config_matches(path, cfg)
@@ -206,7 +277,7 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
         timing["train_s"] = float(timing.get("train_s", 0.0)) + time.perf_counter() - started
         atomic_write_json(timing_path, timing)
     started = time.perf_counter()
-    result = _evaluate_model(path / "best.pt", splits, max_shift, incons_limit)
+    result = _evaluate_model(path / "best.pt", splits, max_shift, incons_limit, calibrate_on)
     best_epoch = load_checkpoint(path / "best.pt").get("epoch")
     if isinstance(best_epoch, bool) or not isinstance(best_epoch, int):
         raise CheckpointError(f"{path / 'best.pt'}: expected an integer entry 'epoch' (the "
@@ -221,8 +292,11 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
 
 
 def member_eval_job(member_dir: str, splits: Sequence[tuple[str, str, int]],
-                    ) -> dict[str, Any]:
-    """Evaluate one finished ensemble member on every split (cached in ``result.json``)."""
+                    calibrate_on: str = "") -> dict[str, Any]:
+    """Evaluate one finished ensemble member on every split (cached in ``result.json``).
+
+    ``calibrate_on``: as for :func:`run_job`.
+    """
     import torch
 
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
@@ -233,10 +307,10 @@ def member_eval_job(member_dir: str, splits: Sequence[tuple[str, str, int]],
     stamp = checkpoint.stat().st_mtime
     if result_path.exists():
         old = json.loads(result_path.read_text())
-        if old.get("checkpoint_mtime") == stamp and _has_splits(old, splits):
+        if old.get("checkpoint_mtime") == stamp and _has_splits(old, splits, calibrate_on):
             return dict(old)
     started = time.perf_counter()
-    result = _evaluate_model(checkpoint, splits, 0, 0)
+    result = _evaluate_model(checkpoint, splits, 0, 0, calibrate_on)
     train_s = 0.0
     timing = path / "timing.csv"
     if timing.exists():

@@ -69,6 +69,7 @@ from teachers.data.formats.shards import atomic_write_bytes
 from teachers.metrics.names import (
     BRIER_MARGIN_6,
     BRIER_MIN_FDE_6,
+    BRIER_MIN_FDE_6_CAL,
     MIN_FDE_1,
     MIN_FDE_6,
     MODE_SPREAD,
@@ -101,6 +102,10 @@ _FIG4_STYLES = ("o--", "o-", "s--", "s-")
 WOMD_COLUMNS = ((WOMD_SOFT_MAP, "soft mAP"), (WOMD_MAP, "mAP"), (WOMD_MISS_RATE, "MR (WOMD)"))
 #: ... and the overlap rate, where a result has it (scenarios with box sizes).
 WOMD_OVERLAP_COLUMN = ((WOMD_OVERLAP_RATE, "overlap rate"),)
+#: brier-minFDE6 with each model's score temperature fitted on val, where a result has it
+#: (runs and members evaluated with ``--calibrate-on val``; forecasts from elsewhere and the
+#: teachers have no val fit, and show "—").
+CALIBRATED_COLUMN = ((BRIER_MIN_FDE_6_CAL, "brier-minFDE6, T on val"),)
 #: The training-curve column the report plots.
 _CURVE = "val_brier_min_fde_6"
 
@@ -323,20 +328,22 @@ def worse_than_baselines(rows: Sequence[TableRow], outcome: Outcome, subset: str
 def columns_of(outcome: Outcome, subset: str = ALL_WINDOWS) -> tuple[tuple[str, str], ...]:
     """The metric columns of a table.
 
-    :data:`TABLE_COLUMNS`, plus :data:`WOMD_COLUMNS` on the every-window tables where some
+    :data:`TABLE_COLUMNS`, plus :data:`CALIBRATED_COLUMN` where some result has the tempered
+    brier-minFDE6, :data:`WOMD_COLUMNS` on the every-window tables where some
     result has the official WOMD metrics (WOMD data only, so every other study renders as
     before), and :data:`WOMD_OVERLAP_COLUMN` where some result also has the overlap rate.
     """
     results = [*outcome.runs.values(), *outcome.members.values(),
                *(r for draws in outcome.teachers.values() for r in draws)]
+
+    def some_result_has(key: str, part: str = ALL_WINDOWS) -> bool:
+        return any(key in r.get(part, {}) for r in results)
+
+    calibrated = CALIBRATED_COLUMN if some_result_has(BRIER_MIN_FDE_6_CAL, subset) else ()
     if subset != ALL_WINDOWS:
-        return TABLE_COLUMNS
-
-    def some_result_has(key: str) -> bool:
-        return any(key in r.get(ALL_WINDOWS, {}) for r in results)
-
+        return TABLE_COLUMNS + calibrated
     womd = some_result_has(WOMD_MAP)
-    return (TABLE_COLUMNS + (WOMD_COLUMNS if womd else ())
+    return (TABLE_COLUMNS + calibrated + (WOMD_COLUMNS if womd else ())
             + (WOMD_OVERLAP_COLUMN if womd and some_result_has(WOMD_OVERLAP_RATE) else ()))
 
 

@@ -208,7 +208,8 @@ def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
                                "--overwrite"],
                        "inputs": inputs, "outputs": [str(target)]})
     stages.append({"name": "eval-member-{member}", "sweep": {"member": ids},
-                   "run": ["ablate", "eval-member", f"{ens}/{{member}}", *split_args],
+                   "run": ["ablate", "eval-member", f"{ens}/{{member}}", *split_args,
+                           "--calibrate-on", "val"],
                    "inputs": [f"{ens}/{{member}}/best.pt", *data_inputs[1:]],
                    "outputs": [f"{ens}/{{member}}/result.json"]})
     features = json.dumps(cfg.base.get("features", {}), sort_keys=True)
@@ -241,7 +242,7 @@ def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
                    "run": ["ablate", "run-one", "--config", "{config}", "--out",
                            "{workdir}/runs/{run}", "--max-shift", str(cfg.max_shift),
                            "--inconsistency-scenarios", str(cfg.inconsistency_scenarios),
-                           *split_args],
+                           *split_args, "--calibrate-on", "val"],
                    "inputs": ["{config}", "{resolved}", *data_inputs, "{targets}"],
                    "outputs": ["{workdir}/runs/{run}/result.json"]})
     stages += diagnosis_stages(cfg, workdir, [run.run_id for run in runs])

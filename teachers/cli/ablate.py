@@ -172,6 +172,10 @@ def _splits(ctx: click.Context, param: click.Parameter,
     return out
 
 
+_CALIBRATE = click.option(
+    "--calibrate-on", default="", metavar="SPLIT",
+    help="Fit each model's score temperature on this split (val) and add the tempered "
+         "brier-minFDE6 (brier_min_fde_6_cal) to every split's metrics; empty: none.")
 _SPLITS = click.option("--split", "splits", multiple=True, required=True, callback=_splits,
                        metavar="NAME=SHARDS", help="A split to evaluate on (repeatable; val "
                        "first, the report split last).")
@@ -188,13 +192,14 @@ _SPLITS = click.option("--split", "splits", multiple=True, required=True, callba
 @click.option("--inconsistency-scenarios", type=click.IntRange(min=0), default=0,
               help="Scenarios of the curve, from the report split (0: all).")
 @_SPLITS
+@_CALIBRATE
 def run_one(config_path: Path, run_dir: str, max_shift: int, inconsistency_scenarios: int,
-            splits: list[tuple[str, str, int]]) -> None:
+            splits: list[tuple[str, str, int]], calibrate_on: str) -> None:
     """Train (resume, or skip) one table run and evaluate it: RUN/result.json."""
     from teachers.ablate.jobs import run_job
 
     values = json.loads(config_path.read_text())
-    result = run_job(run_dir, values, max_shift, inconsistency_scenarios, splits)
+    result = run_job(run_dir, values, max_shift, inconsistency_scenarios, splits, calibrate_on)
     click.echo(f"{run_dir}: best epoch {result['best_epoch']}, "
                + ", ".join(f"{name} minFDE6 {r['metrics']['min_fde_6']:.3f}"
                            for name, r in result["splits"].items()))
@@ -203,11 +208,12 @@ def run_one(config_path: Path, run_dir: str, max_shift: int, inconsistency_scena
 @ablate.command(name="eval-member", hidden=True)
 @click.argument("member_dir", type=click.Path(exists=True, file_okay=False))
 @_SPLITS
-def eval_member(member_dir: str, splits: list[tuple[str, str, int]]) -> None:
+@_CALIBRATE
+def eval_member(member_dir: str, splits: list[tuple[str, str, int]], calibrate_on: str) -> None:
     """Evaluate one finished ensemble member on every split: MEMBER/result.json."""
     from teachers.ablate.jobs import member_eval_job
 
-    result = member_eval_job(member_dir, splits)
+    result = member_eval_job(member_dir, splits, calibrate_on)
     click.echo(f"{member_dir}: " + ", ".join(f"{name} minFDE6 {r['metrics']['min_fde_6']:.3f}"
                                              for name, r in result["splits"].items()))
 

@@ -171,3 +171,28 @@ def test_split_metrics_add_the_womd_metrics_on_womd_only() -> None:
         without = split_metrics(pred, np.ones((2, 1)), store)["metrics"]
         assert WOMD_MAP not in without
         assert {k: v for k, v in got.items() if not k.startswith("womd_")} == without
+
+
+def test_the_tempered_brier_column_only_where_a_result_has_it() -> None:
+    from teachers.ablate.render import CALIBRATED_COLUMN
+    from teachers.metrics.names import BRIER_MIN_FDE_6_CAL, TABLE_COLUMNS
+
+    cfg = _small()
+    _, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    base, ref = index[("t3-baseline", 0)], index[("t3-goal-ref", 0)]
+    tempered = {**_result(2.0, 1.0)}
+    tempered["metrics"] = {**tempered["metrics"], BRIER_MIN_FDE_6_CAL: 1.375}
+    specs = table_specs(cfg, Outcome({base: tempered, ref: _result(1.5, 0.9)}, index,
+                                     {}, {}, {}))
+    # the intersection tables have no tempered value here (no result holds one there)
+    assert [spec.columns for spec in specs] == [
+        TABLE_COLUMNS + (CALIBRATED_COLUMN if spec.subset == "metrics" else ())
+        for spec in specs]
+    table3 = render_table(specs[0])
+    assert "| brier-minFDE6, T on val |" in table3[4]
+    baseline = next(line for line in table3 if line.startswith("| baseline "))
+    assert "| 1.375 |" in baseline
+    # a row whose results were not tempered shows a dash in that column
+    refined = next(line for line in table3 if line.startswith("| + refinement "))
+    column = table3[4].split(" | ").index("brier-minFDE6, T on val")
+    assert refined.split(" | ")[column].strip() == "—"
