@@ -381,5 +381,5 @@ def test_cv_offsets_add_the_path_to_the_same_weights(shards: tuple[Path, Path]) 
 def test_cv_offsets_are_recorded_only_when_set(shards: tuple[Path, Path]) -> None:
     from examples.simple_forecaster.train import config_record
     train, val = shards
-    assert "cv_offsets" not in config_record(TrainConfig(train=train, val=val))
-    assert config_record(TrainConfig(train=train, val=val, cv_offsets=True))["cv_offsets"]
+    assert "cv_offsets" not in config_record(TrainConfig(train=train, val=val, cv_offsets=False))
+    assert config_record(TrainConfig(train=train, val=val))["cv_offsets"]  # the default

@@ -84,7 +84,8 @@ class SelfDistillConfig:
         epochs: Epochs of every run.
         batch_size: Batch size of every run.
         hidden_dim: Width of every model.
-        cv_offsets: Every model's trajectories are offsets from the constant-velocity path.
+        cv_offsets: Every model's trajectories are offsets from the constant-velocity path
+            (the default since 2026-12-24, chosen on NGSIM val).
         frame: Frame of the dumps (``world`` or ``focal``; the targets do not depend on it).
         ensemble_splits: Splits on which the ensemble and constant velocity are evaluated.
         cluster_seed: Seed of the k-means seeding.
@@ -104,7 +105,7 @@ class SelfDistillConfig:
     epochs: int = 20
     batch_size: int = 64
     hidden_dim: int = 128
-    cv_offsets: bool = False
+    cv_offsets: bool = True
     frame: str = "world"
     ensemble_splits: tuple[str, ...] = field(default=("val", "test"))
     cluster_seed: int = 0
@@ -386,8 +387,9 @@ def parse_args(argv: list[str] | None = None) -> SelfDistillConfig:
     p.add_argument("--epochs", type=int, default=20)
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--hidden-dim", type=int, default=128)
-    p.add_argument("--cv-offsets", action="store_true",
-                   help="trajectories as offsets from the constant-velocity path")
+    p.add_argument("--cv-offsets", action=argparse.BooleanOptionalAction, default=True,
+                   help="trajectories as offsets from the constant-velocity path "
+                        "(--no-cv-offsets: from the origin, as before 2026-12-24)")
     p.add_argument("--frame", choices=FRAMES, default="world")
     p.add_argument("--ensemble-splits", type=lambda t: tuple(t.split(",")), default=("val", "test"))
     a = p.parse_args(argv)

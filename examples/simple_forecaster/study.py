@@ -150,6 +150,9 @@ def main(argv: list[str] | None = None) -> None:
                         "the one with the lowest mean val brier-minFDE6 is read on test")
     p.add_argument("--out", type=Path, default=Path("runs/examples/simple-forecaster/study"))
     p.add_argument("--cache-dir", type=Path, default=Path("runs/examples/simple-forecaster/cache"))
+    p.add_argument("--cv-offsets", action=argparse.BooleanOptionalAction, default=True,
+                   help="trajectories as offsets from the constant-velocity path "
+                        "(--no-cv-offsets: from the origin, as before 2026-12-24)")
     a = p.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
     weights = [float(w) for w in a.teacher_weights.split(",")]
@@ -164,7 +167,8 @@ def main(argv: list[str] | None = None) -> None:
                               targets=a.targets if weight is not None else None,
                               out=a.out / f"{name}-s{seed}", cache_dir=a.cache_dir, seed=seed,
                               epochs=a.epochs,
-                              teacher_weight=1.0 if weight is None else weight)
+                              teacher_weight=1.0 if weight is None else weight,
+                              cv_offsets=a.cv_offsets)
             result = run_or_reuse(cfg)
             print(f"{name}-s{seed}: best epoch {result['best_epoch']}, val brier-minFDE6 "
                   f"{result['val']['brier_min_fde_6']:.3f}"

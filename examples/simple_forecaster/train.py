@@ -64,7 +64,8 @@ class TrainConfig:
         temperature_m: Softmin temperature of the score targets (own and teacher), metres.
         hidden_dim: Width of the model.
         cv_offsets: Trajectories as offsets from the constant-velocity path
-            (:class:`~examples.simple_forecaster.model.ModelConfig`).
+            (:class:`~examples.simple_forecaster.model.ModelConfig`); chosen on NGSIM val
+            (docs/studies/mlp-cv-offsets.md), so the default.
         select_metric: Val metric that picks the epoch (lower is better).
         train_limit: Train on the first ``train_limit`` scenarios only (0: all).
         max_steps: Stop after this many optimiser steps (0: no limit; tests).
@@ -85,7 +86,7 @@ class TrainConfig:
     teacher_weight: float = 1.0
     temperature_m: float = 1.0
     hidden_dim: int = 128
-    cv_offsets: bool = False
+    cv_offsets: bool = True
     select_metric: str = "brier_min_fde_6"
     train_limit: int = 0
     max_steps: int = 0
@@ -279,8 +280,9 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     p.add_argument("--teacher-weight", type=float, default=1.0)
     p.add_argument("--temperature-m", type=float, default=1.0)
     p.add_argument("--hidden-dim", type=int, default=128)
-    p.add_argument("--cv-offsets", action="store_true",
-                   help="trajectories as offsets from the constant-velocity path")
+    p.add_argument("--cv-offsets", action=argparse.BooleanOptionalAction, default=True,
+                   help="trajectories as offsets from the constant-velocity path "
+                        "(--no-cv-offsets: from the origin, as before 2026-12-24)")
     p.add_argument("--select-metric", choices=SELECT_METRICS, default="brier_min_fde_6")
     p.add_argument("--num-threads", type=int, default=1)
     a = p.parse_args(argv)
@@ -296,7 +298,7 @@ def config_record(cfg: TrainConfig) -> dict[str, object]:
     """The config as ``result.json`` records it.
 
     Paths become strings; ``cv_offsets`` is kept only when set, so that runs made before the
-    option existed are still the same config.
+    option existed (``--no-cv-offsets``) are still the same config.
     """
     record = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
     if not cfg.cv_offsets:
