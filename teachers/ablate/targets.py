@@ -38,7 +38,7 @@ from teachers.ablate.statistics import (
     side_of,
     welch_test,
 )
-from teachers.metrics.names import BRIER_MIN_FDE_6, MIN_FDE_1, MIN_FDE_6
+from teachers.metrics.names import BRIER_MIN_FDE_6, BRIER_MIN_FDE_6_CAL, MIN_FDE_1, MIN_FDE_6
 
 #: The paper's Table 3 (Argoverse 1 val, TPCN backbone): recipe -> (minFDE1, minFDE6), metres.
 PAPER_TABLE3: dict[str, tuple[float, float]] = {
@@ -47,7 +47,8 @@ PAPER_TABLE3: dict[str, tuple[float, float]] = {
     "t3-misc": (2.60, 0.929)}
 #: The row a MISC row's constant-velocity comparison names (the one-mode baseline).
 CONSTANT_VELOCITY = "constant velocity"
-_METRIC_LABEL = {MIN_FDE_1: "minFDE1", MIN_FDE_6: "minFDE6", BRIER_MIN_FDE_6: "brier-minFDE6"}
+_METRIC_LABEL = {MIN_FDE_1: "minFDE1", MIN_FDE_6: "minFDE6", BRIER_MIN_FDE_6: "brier-minFDE6",
+                 BRIER_MIN_FDE_6_CAL: "brier-minFDE6 tempered on val"}
 
 Results = Sequence[Mapping[str, Any]]
 
@@ -178,6 +179,10 @@ def _student_targets(cfg: AblationConfig, outcome: Outcome) -> list[str]:
             parts.append(f"{text}, {side}")
         lines.append(f"- {head} (+ refinement): " + "; ".join(parts)
                      + f": {_verdict(all(s == 'better' for s in sides), True)}.")
+        if all(BRIER_MIN_FDE_6_CAL in r["metrics"] for r in (*student, *plain)):
+            side, text = _comparison(student, plain, BRIER_MIN_FDE_6_CAL)
+            lines.append(f"  - The same with each model's score temperature fitted on val "
+                         f"(not part of the target): {text}, {side}.")
     top_n = max(cfg.member_numbers)
     limit = cfg.targets["student_vs_ensemble_max"]
     head = (f"The TTC student's minFDE6 is within {100 * limit:.0f}% of the {top_n}-member "

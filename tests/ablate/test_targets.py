@@ -142,3 +142,20 @@ def test_the_paper_beside_ours() -> None:
     assert misc == ("| full MISC | -11.9% | +0.0% (p = 1.000) | -19.2% | -10.0% (p < 0.001) |")
     assert _line(table, "| + goal |") == \
         "| + goal | -1.4% | not measured | -4.3% | not measured |"
+
+
+def test_the_tempered_brier_of_the_ttc_target_where_every_run_has_it() -> None:
+    cfg = _cfg()
+    outcome = _outcome(cfg, {"t3-ttc": {"fde6": 1.0}, "t3-goal-ref": {"fde6": 1.2}})
+    assert not any("temperature fitted on val" in ln for ln in forecaster_targets(cfg, outcome))
+    # tempered: + refinement 1.4 +- 0.01, TTC alone 1.3 +- 0.01 over the three seeds
+    for run_id, result in outcome.runs.items():
+        seed = result["metrics"]["min_fde_6"] - (1.0 if run_id.startswith("t3-ttc") else 1.2)
+        result["metrics"]["brier_min_fde_6_cal"] = \
+            (1.3 if run_id.startswith("t3-ttc") else 1.4) + seed
+    lines = forecaster_targets(cfg, outcome)
+    beats = lines.index(_line(lines, "- The TTC student (TTC alone) beats"))
+    tempered = lines[beats + 1]
+    assert tempered.startswith("  - The same with each model's score temperature fitted on val")
+    assert "brier-minFDE6 tempered on val 1.400 -> 1.300" in tempered
+    assert tempered.endswith(", better.")
