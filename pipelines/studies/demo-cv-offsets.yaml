@@ -11,6 +11,9 @@
 #   teachers pipeline run pipelines/studies/demo-cv-offsets.yaml --jobs 2
 #   python bench/summarize_study.py runs/study-demo-cv-offsets --baseline e48 --val-only \
 #       --with runs/study-demo-epochs:e48
+# For these runs (docs/studies/demo-cv-offsets.md) the rule keeps the demo as it is: student
+# val minFDE6 0.549 ± 0.012 against 0.553 ± 0.007 (p = 0.65), brier-minFDE6 1.053 ± 0.017
+# against 1.051 ± 0.003 (p = 0.86); the modes closer together (4.36 against 5.10 m, p = 0.002).
 name: demo-cv-offsets
 workdir: runs/study-demo-cv-offsets
 vars: {demo: runs/demo, student: pipelines/train/student.yaml, member: pipelines/train/member.yaml,
