@@ -258,24 +258,43 @@ def test_member_offsets() -> None:
         "test"
 
 
-def test_step_spans_come_from_the_current_stage_records(tmp_path: Path) -> None:
-    """Wall time per step is the span of the stages whose outputs are current (hand-worked)."""
-    from teachers.ablate.results import current_step_spans
+def test_step_intervals_come_from_the_current_stage_records(tmp_path: Path) -> None:
+    """Each step's stages' (start, end), from the records of the current outputs (by hand)."""
+    from teachers.ablate.results import busy_seconds, current_step_intervals
 
     records = tmp_path / ".pipeline"
     records.mkdir()
     for name, started, seconds in [("ensemble-member-0", 100.0, 50.0),
                                    ("ensemble-member-1", 120.0, 60.0),  # ends at 180
                                    ("run-t3-baseline-s0", 200.0, 30.0),
+                                   ("run-t3-goal-s0", 5000.0, 10.0),  # a later session
                                    ("eval-member-m00", 190.0, 5.0),
                                    ("something-else", 0.0, 1000.0)]:  # not a report step
         (records / f"{name}.json").write_text(json.dumps({"started": started,
                                                           "seconds": seconds}))
     (records / "run-broken.json").write_text("{}")  # no times: skipped
-    assert current_step_spans(tmp_path) == {"ensemble": (100.0, 180.0),
-                                            "ensemble-eval": (190.0, 195.0),
-                                            "runs": (200.0, 230.0)}
-    assert current_step_spans(tmp_path / "missing") == {}
+    got = current_step_intervals(tmp_path)
+    assert got == {"ensemble": [(100.0, 150.0), (120.0, 180.0)],
+                   "ensemble-eval": [(190.0, 195.0)],
+                   "runs": [(200.0, 230.0), (5000.0, 5010.0)]}
+    # busy time: overlaps once, the gap between sessions not at all
+    assert busy_seconds(got["ensemble"]) == 80.0
+    assert busy_seconds(got["runs"]) == 40.0
+    assert busy_seconds([s for v in got.values() for s in v]) == 80.0 + 5.0 + 40.0
+    assert current_step_intervals(tmp_path / "missing") == {}
+
+
+@pytest.mark.parametrize(("intervals", "want"), [
+    ([], 0.0),
+    ([(0.0, 10.0)], 10.0),
+    ([(0.0, 10.0), (2.0, 3.0)], 10.0),              # inside another
+    ([(5.0, 20.0), (0.0, 10.0), (30.0, 40.0)], 30.0),  # unsorted, overlapping, a gap
+    ([(0.0, 1.0), (1.0, 2.0)], 2.0),                # touching
+])
+def test_busy_seconds_by_hand(intervals: list[tuple[float, float]], want: float) -> None:
+    from teachers.ablate.results import busy_seconds
+
+    assert busy_seconds(intervals) == want
 
 
 def test_a_claim_with_one_run_a_side_is_untested_not_within_noise() -> None:

@@ -34,8 +34,9 @@ from teachers.ablate.results import (
     Hardware,
     Outcome,
     best_member,
+    busy_seconds,
     collect,
-    current_step_spans,
+    current_step_intervals,
     elapsed_s,
     inconsistency_curve,
     on_split,
@@ -599,12 +600,13 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     resolved = _resolved_base(cfg)
     split = cfg.report_split
     planned, _ = plan_runs(cfg, Path(cfg.workdir), Path("train"), Path("val"))
-    spans = current_step_spans(Path(cfg.workdir))
+    spans = current_step_intervals(Path(cfg.workdir))
     if spans:
-        steps = {step: spans[step][1] - spans[step][0] for _, step in STEPS if step in spans}
-        total_s = max(e for _, e in spans.values()) - min(b for b, _ in spans.values())
-        timing = (f"- Wall time: {total_s / 60:.1f} min from the first start to the last end of "
-                  "the stages whose outputs are current (the runner's records; work redone since, "
+        steps = {step: busy_seconds(spans[step]) for _, step in STEPS if step in spans}
+        total_s = busy_seconds([span for step in spans.values() for span in step])
+        timing = (f"- Wall time: {total_s / 60:.1f} min during which a stage whose outputs are "
+                  "current ran (the union of their spans in the runner's records: the time "
+                  "between the sessions of a resumed study is left out, and work redone since, "
                   "such as a stale run retrained, is not counted; steps: ")
     else:
         steps = st.get("steps_s", {})

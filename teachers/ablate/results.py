@@ -340,13 +340,26 @@ def void_runs(workdir: Path) -> list[tuple[str, dict[str, Any]]]:
             for path in sorted(workdir.glob("void-*/*/" + RESULT_NAME))]
 
 
-def current_step_spans(workdir: Path) -> dict[str, tuple[float, float]]:
-    """Step -> (first start, last end) over the stages whose outputs are current.
+def busy_seconds(intervals: Sequence[tuple[float, float]]) -> float:
+    """Length of the union of ``(start, end)`` intervals, seconds: time when any of them ran.
+
+    Overlaps count once and gaps (a study resumed in a later session) not at all.
+    """
+    total, reach = 0.0, -math.inf
+    for start, end in sorted(intervals):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
+
+
+def current_step_intervals(workdir: Path) -> dict[str, list[tuple[float, float]]]:
+    """Step -> the ``(start, end)`` of each of its stages whose outputs are current.
 
     Read from the runner's records (``workdir/.pipeline/<stage>.json``, rewritten each time a
     stage runs), so work that was since redone (a stale run retrained) does not count.
     """
-    spans: dict[str, tuple[float, float]] = {}
+    out: dict[str, list[tuple[float, float]]] = {}
     for path in sorted((workdir / ".pipeline").glob("*.json")):
         record = read_json(path) or {}
         if "started" not in record or "seconds" not in record:
@@ -354,10 +367,9 @@ def current_step_spans(workdir: Path) -> dict[str, tuple[float, float]]:
         step = next((step for prefix, step in STEPS if path.stem.startswith(prefix)), None)
         if step is None:
             continue
-        start, end = float(record["started"]), float(record["started"]) + float(record["seconds"])
-        old = spans.get(step, (start, end))
-        spans[step] = (min(old[0], start), max(old[1], end))
-    return spans
+        start = float(record["started"])
+        out.setdefault(step, []).append((start, start + float(record["seconds"])))
+    return out
 
 
 def elapsed_s(state: Mapping[str, Any], outcome: Outcome) -> float:
