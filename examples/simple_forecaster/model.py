@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from teachers.models.scorer import constant_velocity_path as package_cv_path
+
 POSITION_SCALE_M = 10.0
 """Inputs and outputs are in units of 10 m (and 10 m/s): values of order 1 for the MLPs."""
 
@@ -101,7 +103,5 @@ def constant_velocity_path(hist_xy_m: Tensor, hist_valid: Tensor, steps: int) ->
         hist_valid: ``[B, M]`` bool.
         steps: T.
     """
-    both = (hist_valid[:, -1] & hist_valid[:, -2]).to(hist_xy_m.dtype)[:, None]
-    step = (hist_xy_m[:, -1] - hist_xy_m[:, -2]) * both
-    t = torch.arange(1, steps + 1, dtype=hist_xy_m.dtype, device=hist_xy_m.device)
-    return t[None, :, None] * step[:, None, :]
+    both = (hist_valid[:, -1] & hist_valid[:, -2]).to(hist_xy_m.dtype)[:, None, None]
+    return package_cv_path(hist_xy_m, steps) * both

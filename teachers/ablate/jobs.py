@@ -57,7 +57,6 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any,
     """
     from teachers.metrics.displacement import reported_metrics
     from teachers.metrics.scoring import has_final_step
-    from teachers.metrics.subsets import near_intersection
 
     arrays = store.arrays
     gt = arrays["future_xy_m"]
@@ -69,11 +68,7 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any,
             out[BRIER_MARGIN_6] = out[BRIER_MIN_FDE_6] - out[MIN_FDE_6]
         return out
 
-    path = np.concatenate([arrays["agent_xy_m"][:, 0, -1:], arrays["future_xy_m"]], axis=1)
-    path_valid = np.concatenate([arrays["agent_valid"][:, 0, -1:], valid], axis=1)
-    inter = near_intersection(arrays["lane_xy_m"], arrays["lane_valid"],
-                              arrays["lane_is_intersection"], path, path_valid) & \
-        has_final_step(valid)
+    inter = intersection_windows(store)
     from teachers.metrics.displacement import per_window_errors
 
     result: dict[str, Any] = {"metrics": metrics(np.ones(len(gt), bool)),
@@ -94,6 +89,20 @@ def split_metrics(pred: np.ndarray, probs: np.ndarray, store: Any,
     if spread:
         result["mode_spread"] = spread
     return result
+
+
+def intersection_windows(store: Any) -> np.ndarray:
+    """``[S]`` bool: the intersection windows of ``store`` (see :func:`split_metrics`)."""
+    from teachers.metrics.scoring import has_final_step
+    from teachers.metrics.subsets import near_intersection
+
+    arrays = store.arrays
+    valid = arrays["future_valid"]
+    path = np.concatenate([arrays["agent_xy_m"][:, 0, -1:], arrays["future_xy_m"]], axis=1)
+    path_valid = np.concatenate([arrays["agent_valid"][:, 0, -1:], valid], axis=1)
+    return near_intersection(arrays["lane_xy_m"], arrays["lane_valid"],
+                             arrays["lane_is_intersection"], path, path_valid) & \
+        has_final_step(valid)
 
 
 def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], max_shift: int,
@@ -165,6 +174,7 @@ def add_tempered_brier(results: dict[str, dict[str, Any]],
         ConfigError: ``calibrate_on`` is not a split here.
         NoFutureError: None of its windows has a valid last future step.
     """
+    from teachers.metrics.displacement import per_window_errors, reported_metrics
     from teachers.metrics.scoring import has_final_step
     from teachers.metrics.temperature import fit_score_temperature, temper_probs
 
@@ -181,12 +191,20 @@ def add_tempered_brier(results: dict[str, dict[str, Any]],
     fit = fit_score_temperature(pred[keep], store.arrays["future_xy_m"][keep], probs[keep],
                                 store.arrays["future_valid"][keep])
     for name, (pred, probs, store) in predicted.items():
-        tempered = split_metrics(pred, temper_probs(probs, fit.temperature), store)
-        for part in ("metrics", "intersection"):
-            if part in results[name] and BRIER_MIN_FDE_6 in tempered.get(part, {}):
-                results[name][part][BRIER_MIN_FDE_6_CAL] = tempered[part][BRIER_MIN_FDE_6]
-        if "windows" in results[name] and BRIER_MIN_FDE_6 in tempered.get("windows", {}):
-            results[name]["windows"][BRIER_MIN_FDE_6_CAL] = tempered["windows"][BRIER_MIN_FDE_6]
+        # Only the brier terms move with the temperature: the split's other metrics stand.
+        tempered = temper_probs(probs, fit.temperature)
+        gt, valid = store.arrays["future_xy_m"], store.arrays["future_valid"]
+        parts = {"metrics": np.ones(len(gt), bool)}
+        if "intersection" in results[name]:
+            parts["intersection"] = intersection_windows(store)
+        for part, keep in parts.items():
+            value = reported_metrics(pred[keep], gt[keep], tempered[keep], valid[keep])
+            if BRIER_MIN_FDE_6 in value:
+                results[name][part][BRIER_MIN_FDE_6_CAL] = value[BRIER_MIN_FDE_6]
+        if "windows" in results[name]:
+            windows = per_window_errors(pred, gt, tempered, valid)
+            if BRIER_MIN_FDE_6 in windows:
+                results[name]["windows"][BRIER_MIN_FDE_6_CAL] = windows[BRIER_MIN_FDE_6].tolist()
     return {"split": calibrate_on, "temperature": fit.temperature,
             "penalty_before": fit.penalty_before, "penalty_after": fit.penalty_after}
 

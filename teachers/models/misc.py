@@ -191,20 +191,20 @@ class MISCModel(nn.Module):
 
         goals_rel: Tensor
         stage1_scores: Tensor | None
-        # [B, 1, T, 2] offsets of the constant-velocity path, or 0 (outputs from the anchor).
-        cv_path: Tensor | float = 0.0
-        if self.config.constant_velocity_offsets:
-            cv_path = constant_velocity_path(hist_xy, self.config.future_steps)[:, None]
+        # [B, 1, T, 2] offsets of the constant-velocity path; None: outputs from the anchor.
+        cv_path = (constant_velocity_path(hist_xy, self.config.future_steps)[:, None]
+                   if self.config.constant_velocity_offsets else None)
         if self.completion is not None and self.goal_head is not None:
             goals_rel = self.goal_head(phi)
-            if isinstance(cv_path, Tensor):
+            if cv_path is not None:
                 goals_rel = goals_rel + cv_path[:, :, -1]
             traj_rel, stage1_scores = self.completion(phi, goals_rel)
-            if not self.config.goal_anchored_completion:
+            if cv_path is not None and not self.config.goal_anchored_completion:
                 traj_rel = traj_rel + cv_path  # an anchored one already ends on the goal
         elif self.direct is not None:
             traj_rel, stage1_scores = self.direct(phi)
-            traj_rel = traj_rel + cv_path
+            if cv_path is not None:
+                traj_rel = traj_rel + cv_path
             goals_rel = traj_rel[:, :, -1]
         else:  # pragma: no cover - __init__ always builds one stage-1 head
             raise AssertionError("no stage-1 head")
