@@ -16,7 +16,7 @@ The product's path for a model that is not MISC, with the model as its own teach
 Every epoch is chosen on val (``brier_min_fde_6``); test is read once per run.
 
     python -m examples.simple_forecaster.self_distill \
-        --out runs/examples/simple-forecaster/self-distill
+        --out runs/examples/simple-forecaster/self-distill-cv
 
 Every step is kept when finished (a run's ``result.json`` of the same config and targets, a
 dump of the same checkpoint and shards, an import or a target set of the same inputs, an
@@ -376,7 +376,7 @@ def parse_args(argv: list[str] | None = None) -> SelfDistillConfig:
     p.add_argument("--val", type=Path, default=root / "val-full")
     p.add_argument("--test", type=Path, default=root / "test-full")
     p.add_argument("--out", type=Path,
-                   default=Path("runs/examples/simple-forecaster/self-distill"))
+                   default=Path("runs/examples/simple-forecaster/self-distill-cv"))
     p.add_argument("--cache-dir", type=Path, default=Path("runs/examples/simple-forecaster/cache"))
     p.add_argument("--member-seeds", type=_ints, default=(0, 1, 2, 3, 4))
     p.add_argument("--member-lrs", type=_floats, default=(2e-3, 1e-3))
