@@ -3,15 +3,16 @@
 # train / val / test so that no vehicle sits in two splits (files that share a vehicle, found
 # by its motion, are one group; groups are split per site). Every choice (best epoch by val brier-minFDE6, best member) is
 # made on val; every table is on test. Run (resumable; re-run until it reports every row):
-#   teachers ablate pipelines/ablations/ngsim.yaml --workdir runs/ablate-ngsim --jobs 2
+#   teachers ablate run pipelines/ablations/ngsim.yaml --workdir runs/ablate-ngsim --jobs 2
 #
 # Sized for 2 CPU cores: the model NGSIM val picked on 2026-12-24 (the MISC heads on the MLP
-# backbone with velocity inputs, hidden 64, the completion ending on its goal, 24 epochs;
-# docs/studies/model-config.md and docs/studies/goal-anchor.md), all train windows, 43
-# training runs and 10 members. Cost, an ESTIMATE from those studies' runs (580-1,070 s of
-# training each on 2 shared cores, twice that with temporal consistency): 4-6 h of 2 cores.
-# The earlier run of this study (VectorNet h32, 12 epochs, 2026-12-24) spent 230 min of stage
-# time. Table 5 (a second backbone) is left out at this scale (other_backbone: ""), and
+# backbone with velocity inputs, hidden 64, the completion ending on its goal, every stage-1
+# output an offset from the constant-velocity path, 24 epochs; docs/studies/model-config.md,
+# goal-anchor.md and cv-offsets.md), all train windows, 43 training runs and 10 members. Cost
+# (the Setup section of docs/RESULTS.md has the measured wall time of the run it describes):
+# the run of 2026-12-24 with the offsets took 165.0 min of stage time on 2 shared cores
+# (140.5 min before them). Table 5 (a second backbone) is left out at this scale
+# (other_backbone: ""), and
 # Table 4 keeps the FDE similarity only.
 # A GPU-scale run: model.hidden_dim 128 and backbone tpcn, optim.epochs 36, other_backbone
 # vectornet, matchings/similarities as in the paper, base.device: cuda, num_threads: 0,
@@ -59,32 +60,34 @@ inconsistency_scenarios: 0    # Fig. 4 on every test window
 cluster_restarts: 10
 # The diagnosis (issue "A forecaster that beats constant velocity and the plain MLP", item 1;
 # `teachers ablate diagnose CONFIG` evaluates these for a finished study and trains nothing).
-# Outside rows: the plain MLP of examples/simple_forecaster, its forecasts of each split as
-# prediction shard sets, one per seed (seeds 0-4 at lr 0.002, the learning rate whose members
-# have the lower mean val brier-minFDE6 there: 1.264 against 1.280 at 0.001; made by
+# Outside rows: the plain MLP of examples/simple_forecaster with its default constant-velocity
+# offsets (chosen on val, docs/studies/mlp-cv-offsets.md), its forecasts of each split as
+# prediction shard sets, one per seed (seeds 0-4 at lr 0.001, the learning rate whose members
+# have the lower mean val brier-minFDE6 there: 1.288 against 1.297 at 0.002, within noise,
+# p = 0.67; made by
 #   python -m examples.simple_forecaster.self_distill \
-#       --out runs/examples/simple-forecaster/self-distill
+#       --out runs/examples/simple-forecaster/self-distill-cv
 # on this study's data). Changing them changes no run of this study.
 outside_rows:
   MLP (examples/simple_forecaster):
     val:
-      - runs/examples/simple-forecaster/self-distill/pred/val/s0-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/val/s1-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/val/s2-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/val/s3-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/val/s4-lr0.002
+      - runs/examples/simple-forecaster/self-distill-cv/pred/val/s0-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/val/s1-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/val/s2-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/val/s3-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/val/s4-lr0.001
     test:
-      - runs/examples/simple-forecaster/self-distill/pred/test/s0-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/test/s1-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/test/s2-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/test/s3-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/test/s4-lr0.002
+      - runs/examples/simple-forecaster/self-distill-cv/pred/test/s0-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/test/s1-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/test/s2-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/test/s3-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/test/s4-lr0.001
     train:
-      - runs/examples/simple-forecaster/self-distill/pred/train/s0-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/train/s1-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/train/s2-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/train/s3-lr0.002
-      - runs/examples/simple-forecaster/self-distill/pred/train/s4-lr0.002
+      - runs/examples/simple-forecaster/self-distill-cv/pred/train/s0-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/train/s1-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/train/s2-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/train/s3-lr0.001
+      - runs/examples/simple-forecaster/self-distill-cv/pred/train/s4-lr0.001
 fit_check_scenarios: 1191   # train windows of the fit check (evenly spaced; = the val size)
 base:                       # every run: this TrainConfig plus the row's overrides
   device: cpu               # cuda for a GPU run
@@ -96,8 +99,11 @@ base:                       # every run: this TrainConfig plus the row's overrid
   # val (goal + refinement, seed 0, 6 epochs), see notes
   # the MISC heads on the MLP backbone, velocity inputs, hidden 64, the completion ending on
   # its goal: chosen on val (see notes)
+  # every stage-1 output an offset from the constant-velocity path: chosen on val
+  # (docs/studies/cv-offsets.md)
   model: {backbone: mlp, motion_input: velocity, hidden_dim: 64, num_heads: 4,
-          scorer: joint, kinematic_prior_m: 2.0, goal_anchored_completion: true}
+          scorer: joint, kinematic_prior_m: 2.0, goal_anchored_completion: true,
+          constant_velocity_offsets: true}
   # temporal consistency at weight 1 (every row that has it): chosen on val by the rule in
   # notes (pipelines/studies/temporal-weight.yaml, 5 seeds); Hungarian matching: chosen on
   # val (docs/studies/tc-variants.md)
@@ -115,19 +121,22 @@ notes:
     docs/studies/model-config.md). The completion ending on its goal
     (model.goal_anchored_completion): 1.298 against 1.419 (p = 0.034), mode spread 5.06
     against 3.90 m (p = 0.006; docs/studies/goal-anchor.md); the baseline row has no goal and
-    so no anchor. Temporal consistency with Hungarian matching: of six variants, the one that
+    so no anchor. Every stage-1 output an offset from the constant-velocity path
+    (model.constant_velocity_offsets, every row): on the previous run's val windows the
+    baseline's minFDE1 2.184 -> 1.938 (p = 0.004; constant velocity 2.101), goal + refinement
+    within noise on every metric (docs/studies/cv-offsets.md). Temporal consistency with Hungarian matching: of six variants, the one that
     cut val inconsistency at s=1 (p = 0.003) without costing minFDE6 (p = 0.074;
     docs/studies/tc-variants.md). The members are goal + refinement without consistency:
     on val no temporal-consistency variant beat that row on minFDE6 or brier-minFDE6
     (docs/studies/tc-variants.md) and spatial consistency was within noise of temporal alone
     in the earlier run, whose paper-recipe members scored worse as predictions than one goal +
-    refinement model. The learning rate of every row, 0.001, was read from this run's
-    members (seed x lr grid, goal + refinement) by a rule written before the last of them
-    finished: val brier-minFDE6 1.180 ± 0.038 at 0.001 against 1.315 ± 0.042 at 0.002 (5
+    refinement model. The learning rate of every row, 0.001, was read from the previous run's
+    members (seed x lr grid, goal + refinement, without the constant-velocity offsets) by a
+    rule written before the last of them finished: val brier-minFDE6 1.180 ± 0.038 at 0.001 against 1.315 ± 0.042 at 0.002 (5
     members each, Welch p < 0.001; docs/studies/member-lr.md); the members keep their grid. At
-    0.001 the best epochs are 19-24 of 24 under the cosine schedule, so the val curve may
-    not have flattened: 36 epochs were within noise of 24 at 0.002 (docs/studies/
-    model-config.md) and were not tried at 0.001. The notes below are the earlier run's and chose what this run keeps
+    0.001 the previous run's best epochs were 19-24 of 24 under the cosine schedule; goal +
+    refinement at 36 epochs gained nothing on val (brier-minFDE6 +0.002, p = 0.91; best epochs
+    23-27 of 36, docs/studies/cv-offsets.md), so every row keeps 24. The notes below are the earlier run's and chose what this run keeps
     (the scorer, the kinematic prior, the softmin temperature, the temporal weight, the
     teacher loss)."
   - "Mode scorer: `joint` (every mode attends over the scene feature and the other modes) is the
@@ -220,15 +229,9 @@ notes:
     + refinement here), the
     one-to-one assignment cut the student's val minFDE6 by 20 %
     (docs/studies/demo-student.md), and the demo's student uses it."
-  - "After this run (2026-12-24), trained nothing: every run's mode probabilities tempered
-    by a score temperature fitted on val (`teachers evaluate --calibrate-on`,
-    `pipelines/studies/ngsim-score-temperature.yaml`, docs/studies/ngsim-score-temperature.md;
-    tempering keeps the modes' ranks, so only brier-minFDE6 moves). Test brier-minFDE6, each
-    row against itself untempered, paired t over its seeds: TTC alone 1.271 -> 1.173,
-    + refinement 1.268 -> 1.190, full MISC 1.365 -> 1.233, baseline 1.418 -> 1.388 (5 seeds,
-    p < 0.001 each); the 10 members 1.234-1.322 -> 1.149-1.239. The rows trained with temporal
-    consistency fit the lowest temperatures (means 0.03-0.10: their scores are nearly
-    uniform) and gain 0.09-0.13; TTC alone gains 0.10, + refinement 0.08, the baseline 0.03. The margins brier-minFDE6 - minFDE6 fall to 0.42-0.55, still
-    above the target of 0.25. TTC alone against + refinement on the tempered brier-minFDE6:
-    1.173 ± 0.025 against 1.190 ± 0.036, within noise (Welch p = 0.41). The tables above are
-    untempered."
+  - "Score temperature: every run and member is also scored with its mode probabilities
+    tempered by a temperature fitted on val (`teachers ablate run-one --calibrate-on val`, as
+    `teachers evaluate --calibrate-on` does); tempering keeps the modes' ranks, so only
+    brier-minFDE6 moves, and the tables show it in the column 'brier-minFDE6, T on val'. On
+    the run before the constant-velocity offsets every row gained 0.03-0.13 by it
+    (docs/studies/ngsim-score-temperature.md)."
