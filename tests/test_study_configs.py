@@ -1,7 +1,8 @@
 """The study base files equal the NGSIM ablation's rows they stand for, field by field.
 
 ``model.constant_velocity_offsets`` is set by the study on every run
-(pipelines/studies/cv-offsets.yaml), so it is taken from the ablation's row here.
+(pipelines/studies/cv-offsets.yaml, tc-weight.yaml), so it is taken from the ablation's row
+here.
 """
 
 from __future__ import annotations
@@ -28,7 +29,10 @@ def _without_run_fields(values: dict) -> dict:
 
 
 @pytest.mark.parametrize(("recipe", "overrides"), [("t3-goal-ref", []),
-                                                    ("t3-baseline", BASELINE)])
+                                                    ("t3-baseline", BASELINE),
+                                                    # pipelines/studies/tc-weight.yaml at
+                                                    # weight 1
+                                                    ("t3-temporal", ["loss.temporal=true"])])
 def test_e24_base_is_the_ablation_row(recipe: str, overrides: list[str]) -> None:
     cfg = load_ablation_config(ROOT / "pipelines/ablations/ngsim.yaml")
     runs, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
