@@ -133,6 +133,11 @@ class LossConfig:
             and the same targets, whose gradient is too small to move the scores off uniform).
         temporal: Temporal consistency on the window shifted by ``features.shift_steps``.
         temporal_weight: Its weight.
+        temporal_beta_m: Huber transition point of the temporal consistency, metres. Below it
+            the loss is quadratic, so its pull on a pair falls with the pair's distance: at
+            the default 1 m a 0.2 m inconsistency gets a fifth of the linear part's gradient.
+            A small value makes it the mean L1 distance (``|dx| + |dy|``), linear like the
+            inconsistency metric (the mean L2 distance of the paired waypoints).
         temporal_stop_grad: Treat the shifted window's prediction as the target (no gradient,
             forward only): the shifted window has seen s more frames, the closer view of the
             future, as the paper's discussion of it as a teacher suggests; it also saves the
@@ -169,6 +174,7 @@ class LossConfig:
     cls_loss: ClsLoss = ClsLoss.CROSS_ENTROPY
     temporal: bool = False
     temporal_weight: float = 1.0
+    temporal_beta_m: float = field(default=1.0, metadata=OMIT_AT_DEFAULT)
     temporal_stop_grad: bool = True
     matching: Matching = Matching.BIDIRECTIONAL
     similarity: Similarity = Similarity.FDE
@@ -190,6 +196,8 @@ class LossConfig:
                 raise ConfigError(f"loss.{name}={getattr(self, name)} must be >= 0")
         if self.cls_temperature_m <= 0:
             raise ConfigError(f"loss.cls_temperature_m={self.cls_temperature_m} must be > 0")
+        if self.temporal_beta_m <= 0:
+            raise ConfigError(f"loss.temporal_beta_m={self.temporal_beta_m} must be > 0")
         if self.teacher_conf_scores and self.teacher_assignment is not TeacherAssignment.HUNGARIAN:
             raise ConfigError("loss.teacher_conf_scores=true needs "
                               "loss.teacher_assignment=hungarian (one mode per teacher)")

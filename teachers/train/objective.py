@@ -143,7 +143,7 @@ class MISCObjective(nn.Module):
             terms["temporal"] = temporal_consistency_loss(
                 out["traj_xy"], shifted["traj_xy"], self.shift_steps, cfg.matching.value,
                 cfg.similarity.value, has_window, winner=winner,
-                stop_grad_shifted=cfg.temporal_stop_grad)
+                stop_grad_shifted=cfg.temporal_stop_grad, beta=cfg.temporal_beta_m)
         if cfg.spatial and model_cfg.use_refinement:
             size = gt.shape[0]
             if spatial_draws is None:

@@ -126,6 +126,26 @@ def test_temporal_loss_hand_value_and_stop_grad() -> None:
     assert pred.grad[0, 0, 0].abs().sum() == 0  # step 0 is outside the overlap
 
 
+@pytest.mark.parametrize(("gap_m", "beta_m", "loss", "grad"), [
+    # smooth L1 on one coordinate: 0.5 d^2 / beta below beta, d - beta / 2 above; its
+    # gradient d / beta below, 1 above; averaged over the T - s = 1 overlapping step
+    (0.2, 1.0, 0.02, 0.2),     # the default: quadratic, a fifth of the linear pull
+    (0.2, 0.1, 0.15, 1.0),     # linear: the pull does not fall with the gap
+    (0.05, 0.1, 0.0125, 0.5),  # below a small beta: quadratic again
+    (2.0, 1.0, 1.5, 1.0),      # beyond either beta: linear
+], ids=["default-quadratic", "small-beta-linear", "below-small-beta", "far-linear"])
+def test_temporal_loss_beta_hand_worked(gap_m: float, beta_m: float, loss: float,
+                                        grad: float) -> None:
+    pred, shift = _windows([0.0], [gap_m])
+    pred.requires_grad_(True)
+    value = temporal_consistency_loss(pred, shift, 1, "hungarian", "fde",
+                                      stop_grad_shifted=True, beta=beta_m)
+    assert value.item() == pytest.approx(loss)
+    value.backward()
+    assert pred.grad is not None
+    assert pred.grad[0, 0, 1, 0].item() == pytest.approx(-grad)  # towards the shifted one
+
+
 def test_temporal_bidirectional_duplicates_count_once() -> None:
     # K = 2, A = [0, 10], B = [0.5, 9]: all pairs mutual -> 2 unique pairs
     pred, shift = _windows([0.0, 10.0], [0.5, 9.0])

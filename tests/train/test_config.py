@@ -45,9 +45,11 @@ def test_matching_choices_are_the_losses_and_winner_parses() -> None:
         (["loss.temporal=true", "features.shift_steps=0"], "shift_steps"),
         (["no-equals-sign"], "key.sub=value"),
         (["loss.teacher_conf_scores=true"], "teacher_assignment=hungarian"),
+        (["loss.temporal_beta_m=0"], "temporal_beta_m"),
     ],
     ids=["unknown-key", "lr-range", "epochs", "enum", "bool-type", "model-range", "device",
-         "temporal-without-shift", "bad-override", "conf-scores-without-hungarian"],
+         "temporal-without-shift", "bad-override", "conf-scores-without-hungarian",
+         "temporal-beta-zero"],
 )
 def test_bad_configs_are_named(overrides: list[str], needle: str) -> None:
     with pytest.raises(ConfigError, match=needle):
@@ -121,6 +123,10 @@ def test_teacher_assignment_leaves_the_dict_at_its_default() -> None:
     assert default.loss.teacher_assignment.value == "wta"
     assert "teacher_assignment" not in default.to_dict()["loss"]
     assert "teacher_conf_scores" not in default.to_dict()["loss"]
+    assert "temporal_beta_m" not in default.to_dict()["loss"]
+    small = load_train_config(None, ["loss.temporal=true", "loss.temporal_beta_m=0.1"])
+    assert small.to_dict()["loss"]["temporal_beta_m"] == 0.1
+    assert train_config_from_dict(small.to_dict()) == small
     hung = load_train_config(None, ["loss.teacher_assignment=hungarian"])
     assert hung.to_dict()["loss"]["teacher_assignment"] == "hungarian"
     assert train_config_from_dict(hung.to_dict()) == hung

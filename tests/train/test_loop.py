@@ -36,7 +36,7 @@ def _same_weights(a: Path, b: Path) -> bool:
         [],
         ["loss.temporal=true", "loss.spatial=true"],
         ["model.backbone=vectornet", "loss.temporal=true", "loss.matching=hungarian",
-         "loss.temporal_stop_grad=false"],
+         "loss.temporal_stop_grad=false", "loss.temporal_beta_m=0.1"],
         ["model.use_goal=false", "model.use_refinement=false", "loss.spatial=true"],
         ["loss.cls_loss=cross_entropy"],
     ],

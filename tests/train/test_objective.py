@@ -207,3 +207,19 @@ def test_temporal_stop_grad_decides_which_window_learns(stop_grad: bool, shifted
                                                allow_unused=True)
     assert grad_ref is not None and grad_ref.abs().sum() > 0  # the current window always learns
     assert (grad_shift is not None and bool(grad_shift.abs().sum() > 0)) is shifted_learns
+
+
+@pytest.mark.parametrize("beta_m", [1.0, 0.1])
+def test_temporal_beta_reaches_the_consistency_loss(beta_m: float) -> None:
+    from teachers.losses.consistency import temporal_consistency_loss
+    from teachers.train.config import Matching
+
+    model, batch = _two_windows(3)
+    loss = LossConfig(temporal=True, matching=Matching.HUNGARIAN, temporal_beta_m=beta_m)
+    terms = MISCObjective(model, loss, shift_steps=1)(batch)  # type: ignore[arg-type]
+    want = temporal_consistency_loss(model.ref_xy, model.shift_xy, 1, "hungarian",
+                                     stop_grad_shifted=True, beta=beta_m)
+    other = temporal_consistency_loss(model.ref_xy, model.shift_xy, 1, "hungarian",
+                                      stop_grad_shifted=True, beta=1.1 - beta_m)
+    assert terms["temporal"].item() == pytest.approx(want.item(), rel=1e-12)
+    assert terms["temporal"].item() != pytest.approx(other.item(), rel=1e-6)
