@@ -401,15 +401,24 @@ CV_FAN_ROW = "constant-velocity fan"
 BASELINE_ROWS = (CV_ROW, CV_FAN_ROW)
 
 
-def _start_states(scenarios: list[Scenario], store: FeatureStore) -> tuple[np.ndarray,
-                                                                          np.ndarray]:
-    """``[S, 2]`` focal positions (the frame's origin: zeros) and velocities, focal frame."""
+def _start_states(scenarios: list[Scenario], store: FeatureStore, shift_steps: int = 0
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``[S, 2]`` focal positions and velocities, focal frame.
+
+    ``shift_steps`` 0: the window's last observed step (the frame's origin); ``s``: the last
+    observed step of the window shifted by ``s`` (``store`` built with ``shift_steps = s``),
+    in the same frame. A window whose record ends before that step gets zeros there.
+    """
     velocity = np.zeros((len(scenarios), 2))
     for i, sc in enumerate(scenarios):
-        recorded = np.asarray(sc.velocity_mps[sc.focal_index, sc.history_steps - 1], np.float64)
+        step = sc.history_steps - 1 + shift_steps
+        if step >= sc.velocity_mps.shape[1]:
+            continue
+        recorded = np.asarray(sc.velocity_mps[sc.focal_index, step], np.float64)
         velocity[i] = recorded @ rotation_matrix(float(store.arrays["rotation_rad"][i]))
-    history = store.arrays["agent_xy_m"][:, 0].astype(np.float64)
-    valid = store.arrays["agent_valid"][:, 0]
+    prefix = "shift_" if shift_steps else ""
+    history = store.arrays[f"{prefix}agent_xy_m"][:, 0].astype(np.float64)
+    valid = store.arrays[f"{prefix}agent_valid"][:, 0]
     rate = scenarios[0].sample_rate_hz if scenarios else 10.0
     return history[:, -1], start_state(history, valid, velocity, rate)
 
@@ -419,6 +428,32 @@ def constant_velocity_on(scenarios: list[Scenario], store: FeatureStore) -> np.n
     start, velocity = _start_states(scenarios, store)
     rate = scenarios[0].sample_rate_hz if scenarios else 10.0
     return constant_velocity_xy(start, velocity, store.arrays["future_xy_m"].shape[1], rate)
+
+
+def constant_velocity_inconsistency_curve(scenarios: list[Scenario], features: FeatureConfig,
+                                          max_shift: int) -> dict[int, float]:
+    """Temporal inconsistency (m) of constant velocity for s = 1..max_shift (Fig. 4's baseline).
+
+    Each window's forecast starts at its last observed position with the velocity recorded
+    there; the shifted window's starts ``s`` steps later, with the velocity recorded at that
+    step, in the same frame. Its inconsistency is what one more observed velocity alone moves
+    a forecast by, with no learning at all. Windows whose shifted window is not observed at
+    its last history step are skipped for that ``s``, as for a model
+    (:func:`inconsistency_curve_of_model`).
+    """
+    curve: dict[int, float] = {}
+    rate = scenarios[0].sample_rate_hz if scenarios else 10.0
+    for shift in range(1, max_shift + 1):
+        cfg = FeatureConfig(**{**features.to_dict(), "shift_steps": shift})
+        store = build_feature_store(scenarios, cfg, total=len(scenarios))
+        steps = store.arrays["future_xy_m"].shape[1]
+        ref = constant_velocity_on(scenarios, store)
+        start, velocity = _start_states(scenarios, store, shift)
+        shifted = constant_velocity_xy(start, velocity, steps, rate)
+        ok = store.arrays["shift_agent_valid"][:, 0, -1]
+        if ok.any():
+            curve[shift] = float(temporal_inconsistency(ref[ok], shifted[ok], shift))
+    return curve
 
 
 def fan_on(scenarios: list[Scenario], store: FeatureStore, fan: TurnRateFan

@@ -66,6 +66,12 @@ def test_tiny_ablation_writes_every_section(tmp_path: Path) -> None:
     assert text.count("| constant velocity |") >= 6
     assert "| vs CV minFDE1 | vs CV fan minFDE6 |" in text
     assert "Student (full MISC) vs its teachers" in text and "paired bootstrap" in text
+    # ... Fig. 4's table too: constant velocity's inconsistency on the test windows
+    cv = json.loads((tmp_path / "work" / "baselines" / "cv" / "result.json").read_text())
+    assert cv["inconsistency_split"] == "test" and cv["inconsistency"]
+    fig4 = [ln for ln in text[text.index("## Fig. 4"):].splitlines()
+            if ln.startswith("| ") and not ln.startswith("| row")]
+    assert fig4[0].startswith("| constant velocity | ")
     assert "Make-up of each split" in text and "train: 32 windows" in text
     # the diagnosis on val: every row by focal-speed bin and manoeuvre
     assert "## Diagnosis on val" in text and "| row | < 2 m/s | 2-8 m/s | ≥ 8 m/s |" in text

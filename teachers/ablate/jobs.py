@@ -376,22 +376,33 @@ BASELINE_DIRS = {"constant velocity": "cv", "constant-velocity fan": "cv-fan"}
 
 
 def baseline_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
-                      features: dict[str, Any]) -> dict[str, dict[str, Any]]:
+                      features: dict[str, Any], max_shift: int = 0, incons_limit: int = 0
+                      ) -> dict[str, dict[str, Any]]:
     """Constant velocity and the turn-rate fan on every split; the fan chosen on ``val``.
 
     Writes ``OUT/cv/result.json`` and ``OUT/cv-fan/result.json`` (the layout of a run's
     result: ``{"splits": {name: split_metrics(...)}}``), skipped where both exist for these
-    splits and features.
+    splits and features. With ``max_shift``, constant velocity's result also has its
+    inconsistency curve s = 1..max_shift on the last split's first ``incons_limit`` windows
+    (0: all), as :func:`run_job` measures a run's
+    (:func:`teachers.evaluate.constant_velocity_inconsistency_curve`).
     """
     from teachers.data.formats.shards import load_scenarios
     from teachers.data.view.dataset import build_feature_store
     from teachers.data.view.features import FeatureConfig
-    from teachers.evaluate import choose_fan, constant_velocity_on, fan_on
+    from teachers.evaluate import (
+        choose_fan,
+        constant_velocity_inconsistency_curve,
+        constant_velocity_on,
+        fan_on,
+    )
 
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
     out = Path(out_dir)
+    # the curve's settings enter the stamp only where asked, so results without it stay valid
+    curve_args = {"max_shift": max_shift, "incons_limit": incons_limit} if max_shift else {}
     stamp = config_hash({"splits": [list(s) for s in splits], "features": features,
-                         "version": 1})
+                         "version": 1, **curve_args})
     paths = {name: out / sub / RESULT_NAME for name, sub in BASELINE_DIRS.items()}
     old = {name: json.loads(p.read_text()) for name, p in paths.items() if p.exists()}
     if len(old) == len(paths) and all(r.get("stamp") == stamp for r in old.values()):
@@ -414,6 +425,12 @@ def baseline_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
             cv, np.ones(cv.shape[:2]), store)
         xy, probs = fan_on(scenarios, store, fan)
         results["constant-velocity fan"]["splits"][name] = split_metrics(xy, probs, store)
+    if max_shift:
+        last = stores[splits[-1][0]][0]
+        curve = constant_velocity_inconsistency_curve(
+            last[:incons_limit] if incons_limit else last, cfg, max_shift)
+        results["constant velocity"]["inconsistency"] = {str(k): v for k, v in curve.items()}
+        results["constant velocity"]["inconsistency_split"] = splits[-1][0]
     for name, result in results.items():
         result["eval_s"] = time.perf_counter() - started
         atomic_write_json(paths[name], result)

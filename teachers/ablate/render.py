@@ -29,6 +29,7 @@ from teachers.ablate.plan import (
     tables,
 )
 from teachers.ablate.results import (
+    CV_BASELINE,
     MEMBER_SELECT_METRIC,
     STEPS,
     Hardware,
@@ -37,6 +38,7 @@ from teachers.ablate.results import (
     busy_seconds,
     collect,
     current_step_intervals,
+    cv_inconsistency,
     elapsed_s,
     inconsistency_curve,
     on_split,
@@ -454,6 +456,12 @@ def _fig4_table(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     lines = ["Average L2 (m) between overlapping waypoints of the predictions for a window and "
              "the window shifted by s frames, per matched mode; mean ± std over seeds.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    cv_curve = cv_inconsistency(outcome)
+    if cv_curve:
+        # the trivial row: what one more observed velocity alone moves a forecast by
+        lines.append(f"| {CV_BASELINE} | " + " | ".join(
+            f"{cv_curve[s]:.3f}" if s in cv_curve else "—"
+            for s in range(1, cfg.max_shift + 1)) + " |")
     for recipe, label in FIG4:
         shifts, means, stds = inconsistency_curve(cfg, outcome, recipe)
         got = dict(zip(shifts, zip(means, stds, strict=True), strict=True))

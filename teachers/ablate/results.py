@@ -333,6 +333,16 @@ def inconsistency_curve(cfg: AblationConfig, outcome: Outcome, recipe: str,
     return shifts, means, stds
 
 
+#: The one-mode trivial baseline's row (a key of :data:`~teachers.ablate.jobs.BASELINE_DIRS`).
+CV_BASELINE = "constant velocity"
+
+
+def cv_inconsistency(outcome: Outcome) -> dict[int, float]:
+    """Constant velocity's temporal inconsistency by shift (m), where its result has it."""
+    result = outcome.baselines.get(CV_BASELINE) or {}
+    return {int(s): float(v) for s, v in result.get("inconsistency", {}).items()}
+
+
 def void_runs(workdir: Path) -> list[tuple[str, dict[str, Any]]]:
     """Runs set aside under ``workdir/void-*`` (trained with a known bug): name -> metrics."""
     return [(f"{path.parent.parent.name}/{path.parent.name}",

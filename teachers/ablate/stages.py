@@ -215,7 +215,9 @@ def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
     features = json.dumps(cfg.base.get("features", {}), sort_keys=True)
     stages.append({"name": "eval-baselines",
                    "run": ["ablate", "eval-baselines", "--out", "{workdir}/baselines",
-                           "--features", features, *split_args],
+                           "--features", features, "--max-shift", str(cfg.max_shift),
+                           "--inconsistency-scenarios", str(cfg.inconsistency_scenarios),
+                           *split_args],
                    "inputs": data_inputs,
                    "outputs": [f"{{workdir}}/baselines/{sub}/result.json"
                                for sub in BASELINE_DIRS.values()]})

@@ -27,7 +27,13 @@ from typing import Any
 
 from teachers.ablate.config import AblationConfig
 from teachers.ablate.plan import tables
-from teachers.ablate.results import Outcome, best_member, on_split, row_results
+from teachers.ablate.results import (
+    Outcome,
+    best_member,
+    cv_inconsistency,
+    on_split,
+    row_results,
+)
 from teachers.ablate.statistics import (
     NOT_MEASURED,
     change_with_p,
@@ -213,8 +219,10 @@ def _temporal_target(cfg: AblationConfig, outcome: Outcome) -> str:
     p, _ = welch_test(a, b)
     fde_side, fde_text = _comparison(with_t, no_t, MIN_FDE_6)
     ok = cut >= 100 * goal and not math.isnan(p) and p < 0.05 and fde_side != "worse"
-    return (f"- {head}: inconsistency {mean_b:.3f} -> {mean_a:.3f} m, a {cut:.1f}% cut "
-            f"({format_p(p)}, Welch, n={len(a)} vs {len(b)}); {fde_text}, {fde_side}: "
+    cv = cv_inconsistency(outcome).get(1)
+    beside = f" (constant velocity: {cv:.3f} m)" if cv is not None else ""
+    return (f"- {head}: inconsistency {mean_b:.3f} -> {mean_a:.3f} m{beside}, a {cut:.1f}% "
+            f"cut ({format_p(p)}, Welch, n={len(a)} vs {len(b)}); {fde_text}, {fde_side}: "
             f"{_verdict(ok, not math.isnan(p))}.")
 
 

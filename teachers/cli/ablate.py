@@ -223,12 +223,19 @@ def eval_member(member_dir: str, splits: list[tuple[str, str, int]], calibrate_o
               help="Directory of the baselines' results (cv/, cv-fan/).")
 @click.option("--features", default="{}", show_default=True,
               help="FeatureConfig values as JSON (the study's base features).")
+@click.option("--max-shift", default=0, show_default=True, type=click.IntRange(min=0),
+              help="Constant velocity's inconsistency curve s = 1..N on the last split "
+                   "(0: none).")
+@click.option("--inconsistency-scenarios", "incons_limit", default=0, show_default=True,
+              type=click.IntRange(min=0), help="Windows of that curve (0: all).")
 @_SPLITS
-def eval_baselines(out_dir: str, features: str, splits: list[tuple[str, str, int]]) -> None:
+def eval_baselines(out_dir: str, features: str, max_shift: int, incons_limit: int,
+                   splits: list[tuple[str, str, int]]) -> None:
     """Constant velocity and the turn-rate fan (chosen on val) on every split."""
     from teachers.ablate.jobs import baseline_eval_job
 
-    results = baseline_eval_job(out_dir, splits, json.loads(features))
+    results = baseline_eval_job(out_dir, splits, json.loads(features), max_shift,
+                                incons_limit)
     for name, result in results.items():
         click.echo(f"{name}: " + ", ".join(
             f"{split} minFDE1 {r['metrics']['min_fde_1']:.3f}"

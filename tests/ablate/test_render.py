@@ -106,6 +106,25 @@ def test_figures_of_finished_runs(tmp_path: Path) -> None:
     assert not (tmp_path / "b.png").exists() and not (tmp_path / "c.png").exists()
 
 
+def test_the_fig4_table_starts_with_constant_velocity() -> None:
+    from teachers.ablate.render import _fig4_table
+
+    cfg = _small()
+    _, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
+    runs = {run_id: {"inconsistency": {"1": 0.2 + 0.01 * seed, "2": 0.3}}
+            for (_, seed), run_id in index.items()}
+    cv = {"inconsistency": {"1": 0.25, "3": 0.5}}
+    lines = _fig4_table(cfg, Outcome(runs, index, {}, {}, {},
+                                     baselines={"constant velocity": cv}))
+    rows = [ln for ln in lines if ln.startswith("| ") and not ln.startswith("| row")]
+    assert rows[0] == "| constant velocity | 0.250 | — | 0.500 | — | — |"
+    assert rows[1].startswith("| goal + ref., no temporal consistency | 0.210 ± 0.010 | 0.300")
+    # no curve in the baselines' result (evaluated before it existed): no row, no dashes
+    plain = _fig4_table(cfg, Outcome(runs, index, {}, {}, {},
+                                     baselines={"constant velocity": {}}))
+    assert not any(ln.startswith("| constant velocity") for ln in plain)
+
+
 def test_womd_columns_only_where_a_result_has_them() -> None:
     from teachers.ablate.render import WOMD_COLUMNS
     from teachers.metrics.names import TABLE_COLUMNS, WOMD_MAP

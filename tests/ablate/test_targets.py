@@ -132,6 +132,20 @@ def test_temporal_consistency_target(with_t: float, fde6: float, verdict: str) -
     assert line.endswith(f"{verdict}."), line
 
 
+def test_the_temporal_target_names_constant_velocitys_inconsistency() -> None:
+    cfg = _cfg()
+    rows = {"t3-goal-ref": {"fde6": 1.0, "inconsistency": 0.2},
+            "t3-temporal": {"fde6": 1.0, "inconsistency": 0.1}}
+    cv = {**_result(1.0, seed=1, fde1=3.0), "inconsistency": {"1": 0.25, "2": 0.4}}
+    line = _line(forecaster_targets(cfg, _outcome(cfg, rows, baselines={
+        "constant velocity": cv})), "- Temporal consistency")
+    assert "0.200 -> 0.100 m (constant velocity: 0.250 m), a 50.0% cut" in line
+    # a baseline result without the curve (evaluated before it existed) names nothing
+    line = _line(forecaster_targets(cfg, _outcome(cfg, rows, baselines={
+        "constant velocity": _result(1.0, seed=1)})), "- Temporal consistency")
+    assert "constant velocity" not in line and "0.200 -> 0.100 m, a 50.0% cut" in line
+
+
 def test_the_paper_beside_ours() -> None:
     cfg = _cfg()
     outcome = _outcome(cfg, {"t3-baseline": {"fde6": 1.0, "fde1": 2.0},
