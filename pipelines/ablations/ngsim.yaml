@@ -229,6 +229,16 @@ notes:
     + refinement here), the
     one-to-one assignment cut the student's val minFDE6 by 20 %
     (docs/studies/demo-student.md), and the demo's student uses it."
+  - "After this run (2026-12-24), on val only, what was tried for the temporal target: on
+    the '+ temporal' row (this run's checkpoints as weight 1, 3 seeds each) Hungarian
+    temporal consistency at weights 2 and 4 (pipelines/studies/tc-weight.yaml) and with a
+    loss linear over almost every gap, loss.temporal_beta_m 0.1 instead of the Huber
+    transition at 1 m, at weights 1 and 0.25 (pipelines/studies/tc-beta.yaml). None cuts
+    the val inconsistency at s=1 below weight 1's 0.178 m (0.178-0.202), and weights 2 and
+    4 and the linear loss at weight 1 cost minFDE6 (+0.11 to +0.21 m, p = 0.009-0.039), so
+    this config keeps weight 1 at 1 m (docs/studies/tc-weight.md, tc-beta.md). Constant
+    velocity on the same val windows moves by 0.211 m at s=1, as much as + refinement
+    without consistency (0.211); Fig. 4 below carries its test row."
   - "Score temperature: every run and member is also scored with its mode probabilities
     tempered by a temperature fitted on val (`teachers ablate run-one --calibrate-on val`, as
     `teachers evaluate --calibrate-on` does); tempering keeps the modes' ranks, so only
