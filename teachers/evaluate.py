@@ -601,6 +601,9 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
             else FeatureConfig()
         val = load_scenarios(baseline_val) if baseline_val is not None else None
         rows, header, windows[CV_ROW] = baseline_rows(scenarios, features, val)
+        for shift, value in constant_velocity_inconsistency_curve(scenarios, features,
+                                                                  max_shift).items():
+            rows[CV_ROW][inconsistency_key(shift)] = value
         header = {"baseline": header}
         steps_by_row = {name: features.future_steps for name in rows}
     for index, path in enumerate(checkpoints):

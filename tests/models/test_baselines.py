@@ -109,3 +109,19 @@ def test_evaluate_baseline_chooses_the_fan_on_val(tmp_path: Path) -> None:
     assert "mode_spread_m" in (out / "metrics.md").read_text()
     # synthetic vehicles drive straight at constant speed: constant velocity is near exact
     assert report["rows"][CV_ROW]["min_fde_1"] < 0.5
+    assert not any(k.startswith("inconsistency") for k in report["rows"][CV_ROW])
+
+
+def test_evaluate_baseline_has_its_inconsistency(tmp_path: Path) -> None:
+    # --max-shift gives the constant-velocity row its own curve (the trivial row of Fig. 4)
+    test = write_synthetic(tmp_path / "test", 10, 2)
+    out = tmp_path / "eval"
+    result = CliRunner().invoke(cli, ["evaluate", "--baseline", "cv", "--shards", str(test),
+                                      "--max-shift", "2", "--out", str(out)],
+                                catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    row = json.loads((out / "metrics.json").read_text())["rows"][CV_ROW]
+    assert {"inconsistency_s1", "inconsistency_s2"} <= set(row)
+    # the synthetic vehicles' recorded velocity is exact and their positions carry 2 cm of
+    # noise: each window's start moves by the noise alone
+    assert 0 <= row["inconsistency_s1"] < 0.2
