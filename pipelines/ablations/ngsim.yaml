@@ -10,7 +10,7 @@
 # output an offset from the constant-velocity path, 24 epochs; docs/studies/model-config.md,
 # goal-anchor.md and cv-offsets.md), all train windows, 43 training runs and 10 members. Cost
 # (the Setup section of docs/RESULTS.md has the measured wall time of the run it describes):
-# the run of 2026-12-24 with the offsets took 165.0 min of stage time on 2 shared cores
+# the run of 2026-12-24 with the offsets took 165.6 min of stage time on 2 shared cores
 # (140.5 min before them). Table 5 (a second backbone) is left out at this scale
 # (other_backbone: ""), and
 # Table 4 keeps the FDE similarity only.
