@@ -443,11 +443,13 @@ def constant_velocity_inconsistency_curve(scenarios: list[Scenario], features: F
     """
     curve: dict[int, float] = {}
     rate = scenarios[0].sample_rate_hz if scenarios else 10.0
+    ref: np.ndarray | None = None
     for shift in range(1, max_shift + 1):
         cfg = FeatureConfig(**{**features.to_dict(), "shift_steps": shift})
         store = build_feature_store(scenarios, cfg, total=len(scenarios))
         steps = store.arrays["future_xy_m"].shape[1]
-        ref = constant_velocity_on(scenarios, store)
+        if ref is None:  # the original window's forecast does not depend on s
+            ref = constant_velocity_on(scenarios, store)
         start, velocity = _start_states(scenarios, store, shift)
         shifted = constant_velocity_xy(start, velocity, steps, rate)
         ok = store.arrays["shift_agent_valid"][:, 0, -1]

@@ -371,8 +371,10 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
 
 
 
+#: The one-mode trivial baseline's row.
+CV_BASELINE = "constant velocity"
 #: Where the trivial baselines' results go under the work directory, by row.
-BASELINE_DIRS = {"constant velocity": "cv", "constant-velocity fan": "cv-fan"}
+BASELINE_DIRS = {CV_BASELINE: "cv", "constant-velocity fan": "cv-fan"}
 
 
 def baseline_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
@@ -415,13 +417,13 @@ def baseline_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
         stores[name] = (scenarios, build_feature_store(scenarios, cfg, total=len(scenarios)))
     fan, val_fde = choose_fan(*stores["val"])
     results: dict[str, dict[str, Any]] = {
-        "constant velocity": {"splits": {}, "stamp": stamp},
+        CV_BASELINE: {"splits": {}, "stamp": stamp},
         "constant-velocity fan": {"splits": {}, "stamp": stamp, "fan": fan.label(),
                                   "fan_probs": list(fan.probs), "fan_chosen_on": "val",
                                   "fan_val_min_fde_6": val_fde}}
     for name, (scenarios, store) in stores.items():
         cv = constant_velocity_on(scenarios, store)
-        results["constant velocity"]["splits"][name] = split_metrics(
+        results[CV_BASELINE]["splits"][name] = split_metrics(
             cv, np.ones(cv.shape[:2]), store)
         xy, probs = fan_on(scenarios, store, fan)
         results["constant-velocity fan"]["splits"][name] = split_metrics(xy, probs, store)
@@ -429,8 +431,8 @@ def baseline_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
         last = stores[splits[-1][0]][0]
         curve = constant_velocity_inconsistency_curve(
             last[:incons_limit] if incons_limit else last, cfg, max_shift)
-        results["constant velocity"]["inconsistency"] = {str(k): v for k, v in curve.items()}
-        results["constant velocity"]["inconsistency_split"] = splits[-1][0]
+        results[CV_BASELINE]["inconsistency"] = {str(k): v for k, v in curve.items()}
+        results[CV_BASELINE]["inconsistency_split"] = splits[-1][0]
     for name, result in results.items():
         result["eval_s"] = time.perf_counter() - started
         atomic_write_json(paths[name], result)

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from teachers.ablate.config import AblationConfig
-from teachers.ablate.jobs import BASELINE_DIRS
+from teachers.ablate.jobs import BASELINE_DIRS, CV_BASELINE
 from teachers.ablate.plan import (
     DIAGNOSIS_RECIPES,
     data_paths,
@@ -29,7 +29,6 @@ from teachers.ablate.plan import (
     tables,
 )
 from teachers.ablate.results import (
-    CV_BASELINE,
     MEMBER_SELECT_METRIC,
     STEPS,
     Hardware,

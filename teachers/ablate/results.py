@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from teachers.ablate.config import AblationConfig
-from teachers.ablate.jobs import BASELINE_DIRS, RESULT_NAME
+from teachers.ablate.jobs import BASELINE_DIRS, CV_BASELINE, RESULT_NAME
 from teachers.ablate.plan import (
     data_paths,
     fit_check_dir,
@@ -331,10 +331,6 @@ def inconsistency_curve(cfg: AblationConfig, outcome: Outcome, recipe: str,
             means.append(mean)
             stds.append(std)
     return shifts, means, stds
-
-
-#: The one-mode trivial baseline's row (a key of :data:`~teachers.ablate.jobs.BASELINE_DIRS`).
-CV_BASELINE = "constant velocity"
 
 
 def cv_inconsistency(outcome: Outcome) -> dict[int, float]:

@@ -26,6 +26,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from teachers.ablate.config import AblationConfig
+from teachers.ablate.jobs import CV_BASELINE
 from teachers.ablate.plan import tables
 from teachers.ablate.results import (
     Outcome,
@@ -52,7 +53,7 @@ PAPER_TABLE3: dict[str, tuple[float, float]] = {
     "t3-temporal": (2.70, 0.981), "t3-spatial": (2.67, 0.954), "t3-ttc": (2.77, 1.01),
     "t3-misc": (2.60, 0.929)}
 #: The row a MISC row's constant-velocity comparison names (the one-mode baseline).
-CONSTANT_VELOCITY = "constant velocity"
+CONSTANT_VELOCITY = CV_BASELINE
 _METRIC_LABEL = {MIN_FDE_1: "minFDE1", MIN_FDE_6: "minFDE6", BRIER_MIN_FDE_6: "brier-minFDE6",
                  BRIER_MIN_FDE_6_CAL: "brier-minFDE6 tempered on val"}
 
