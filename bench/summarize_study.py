@@ -48,6 +48,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from teachers.train.config import first_selectable_epoch
+
 METRICS = ("min_fde_1", "min_fde_6", "brier_min_fde_6", "mr_6")
 #: Shown too where every run has them (``teachers evaluate --max-shift 1`` writes the
 #: inconsistency; evaluate writes the mode spread since teachers/metrics/modes.py).
@@ -137,7 +139,8 @@ def best_epochs(study: Path, select: str) -> dict[str, list[tuple[int, int]]]:
     """Variant -> each run's ``(best epoch, epochs)``, 1-based, seed order.
 
     The best epoch is the one of the lowest ``val_<select>`` in ``runs/*/metrics.csv`` (the
-    first on ties, as ``best.pt`` keeps it); ``epochs`` is the run's schedule
+    first on ties, as ``best.pt`` keeps it) among the epochs the run may keep
+    (``config.json``'s ``select_from_fraction``); ``epochs`` is the run's schedule
     (``config.json``'s ``optim.epochs``), so an unfinished run is not read as a short one.
     """
     found = []
@@ -156,8 +159,14 @@ def best_epochs(study: Path, select: str) -> dict[str, list[tuple[int, int]]]:
             continue
         col = header.index(f"val_{select}")
         values = [float(line.split(",")[col]) for line in lines[1:]]
-        epochs = int(json.loads(config.read_text())["optim"]["epochs"])
-        out.setdefault(variant, []).append((values.index(min(values)) + 1, epochs))
+        values_cfg = json.loads(config.read_text())
+        epochs = int(values_cfg["optim"]["epochs"])
+        first = first_selectable_epoch(float(values_cfg.get("select_from_fraction", 0.0)),
+                                       epochs)
+        if len(values) <= first:
+            continue
+        kept = values[first:]
+        out.setdefault(variant, []).append((first + kept.index(min(kept)) + 1, epochs))
     return out
 
 

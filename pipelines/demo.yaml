@@ -5,11 +5,12 @@
 # val traffic; the table is on test traffic, a third simulation seed that no stage looks at
 # before `evaluate`. The members' and the student's model is the one NGSIM val chose
 # (pipelines/train/member.yaml); the student's teachers are assigned one-to-one to its modes
-# (pipelines/train/student.yaml); members and student train 48 epochs, and each model's score
-# temperature is fitted on val (evaluate --calibrate-on), both chosen on val. Sized to finish
-# in under 10 minutes on 2 CPU cores: 373 s on 2026-12-24 with the venv installed, 1.52x the
-# 246 s of the 24-epoch demo of 12c1776 run right after it on the same machine (the README
-# says how it was measured).
+# (pipelines/train/student.yaml); members train 48 epochs and the student 72, and each model's score
+# temperature is fitted on val (evaluate --calibrate-on), all chosen on val. Sized for 10
+# minutes on 2 CPU cores: the 48-epoch student's demo took 373 s on 2026-12-24 with the venv
+# installed; on 2026-12-25 this demo took 795 s and the 48-epoch one (f6217eb) 681 s right
+# after it (1.17x) on a machine that trained the same members 1.7x slower than on 12-24
+# (the README says how it was measured).
 name: demo
 workdir: runs/demo
 vars:
@@ -18,7 +19,9 @@ vars:
   test_seconds: 40        # simulated seconds of held-out test traffic, a third seed
   members: 3
   member_epochs: 48      # chosen on val (pipelines/studies/demo-epochs.yaml): 24 and 36
-  student_epochs: 48     # stopped the members and students while val still fell
+                         # stopped the members and students while val still fell
+  student_epochs: 72     # chosen on val (pipelines/studies/demo-student-epochs.yaml): val
+                         # brier-minFDE6 0.992 against 1.051 at 48 (p = 0.012)
   J: 6
 stages:
   - name: simulate-train

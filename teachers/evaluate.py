@@ -28,7 +28,7 @@ averaged (:func:`womd_official_metrics`, the math in :mod:`teachers.metrics.womd
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -109,19 +109,24 @@ WOMD_HORIZONS_S = (3.0, 5.0, 8.0)
 
 def inconsistency_curve_of_model(model: MISCModel, scenarios: list[Scenario],
                                  features: FeatureConfig, max_shift: int, batch_size: int = 64,
-                                 device: torch.device | str = "cpu") -> dict[int, float]:
+                                 device: torch.device | str = "cpu",
+                                 store_of: Callable[[FeatureConfig], FeatureStore] | None = None,
+                                 ) -> dict[int, float]:
     """Temporal inconsistency (m) of ``model`` for shifts s = 1..max_shift (the paper's Fig. 4).
 
     Runs the model on the reference window and on each shifted window of ``scenarios``;
     scenarios whose shifted window is not observed at its last history step are skipped for
     that s (the pure curve of given predictions is
     :func:`teachers.metrics.consistency.inconsistency_curve_from_predictions`).
+    ``store_of(cfg)`` gives the features of ``scenarios`` at the config of each shift (a
+    cached store, say); None builds them here.
     """
     curve: dict[int, float] = {}
     ref_pred: np.ndarray | None = None
     for shift in range(1, max_shift + 1):
         cfg = FeatureConfig(**{**features.to_dict(), "shift_steps": shift})
-        store = build_feature_store(scenarios, cfg, total=len(scenarios))
+        store = (store_of(cfg) if store_of is not None
+                 else build_feature_store(scenarios, cfg, total=len(scenarios)))
         if ref_pred is None:
             ref_pred, _ = predict_store(model, store, batch_size, device, window="ref")
         shift_pred, _ = predict_store(model, store, batch_size, device, window="shift")
@@ -491,7 +496,8 @@ def choose_fan(scenarios: list[Scenario], store: FeatureStore,
 
 def baseline_rows(scenarios: list[Scenario], features: FeatureConfig,
                   val_scenarios: list[Scenario] | None = None
-                  ) -> tuple[dict[str, dict[str, float]], dict[str, Any], dict[str, np.ndarray]]:
+                  ) -> tuple[dict[str, dict[str, float]], dict[str, Any], dict[str, np.ndarray],
+                             dict[str, np.ndarray]]:
     """Metrics of constant velocity (K = 1) and of a turn-rate fan (K = 6).
 
     Args:
@@ -501,8 +507,8 @@ def baseline_rows(scenarios: list[Scenario], features: FeatureConfig,
             :data:`DEFAULT_FAN` with uniform probabilities, and the report says so.
 
     Returns:
-        Rows by name, what was chosen (for the report's header), and constant velocity's
-        per-window errors (:func:`row_windows`).
+        Rows by name, what was chosen (for the report's header), and the per-window errors
+        (:func:`row_windows`) of constant velocity and of the fan.
     """
     store = build_feature_store(scenarios, features, total=len(scenarios))
     cv = constant_velocity_on(scenarios, store)
@@ -517,7 +523,8 @@ def baseline_rows(scenarios: list[Scenario], features: FeatureConfig,
         chosen = {"fan": fan.label(), "fan_chosen_on": "nothing (default fan)"}
     xy, probs = fan_on(scenarios, store, fan)
     rows[CV_FAN_ROW] = {**metrics_of_predictions(xy, probs, store), **mode_spread_summary(xy)}
-    return rows, chosen, row_windows(cv, np.ones(cv.shape[:2]), store)
+    return rows, chosen, row_windows(cv, np.ones(cv.shape[:2]), store), \
+        row_windows(xy, probs, store)
 
 
 def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
@@ -602,7 +609,8 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
         features = model_from_checkpoint(checkpoints[0], device)[1].features if checkpoints \
             else FeatureConfig()
         val = load_scenarios(baseline_val) if baseline_val is not None else None
-        rows, header, windows[CV_ROW] = baseline_rows(scenarios, features, val)
+        rows, header, windows[CV_ROW], windows[CV_FAN_ROW] = baseline_rows(scenarios,
+                                                                           features, val)
         for shift, value in constant_velocity_inconsistency_curve(scenarios, features,
                                                                   max_shift).items():
             rows[CV_ROW][inconsistency_key(shift)] = value
@@ -665,6 +673,7 @@ def evaluate_checkpoints(checkpoints: list[Path], shards: Path, out_dir: Path,
     students = [name for name in learned if name not in member_scores]
     comparisons = compare_rows(
         windows, CV_ROW if baseline else None, learned, best, students,
+        fan_row=CV_FAN_ROW if baseline else None,
         student_metrics=(MIN_FDE_6, BRIER_MIN_FDE_6) + ((BRIER_MIN_FDE_6_CAL,)
                                                         if calibration_set is not None else ()))
     note = ""

@@ -16,6 +16,17 @@ def _private_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> None:
     """Caches the tests write (the CommonRoad file analysis) go to a temporary directory."""
     os.environ["TEACHERS_CACHE_DIR"] = str(tmp_path_factory.mktemp("teachers-cache"))
 
+
+
+@pytest.fixture(autouse=True)
+def _store_cache_off() -> Any:
+    """A study job run in-process turns the store cache on: off again after every test."""
+    from teachers.data.view import store_cache
+
+    yield
+    store_cache.enable(False)
+
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = (REPO_ROOT / ".." / "shared" / "data").resolve()
 

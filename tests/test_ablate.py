@@ -330,3 +330,49 @@ def test_run_order_finishes_table3_one_seed_at_a_time() -> None:
     assert set(layers) == {0, 1, 2, 3, 4}
     others = [r.seed for r in ordered if r.recipe not in table3]
     assert others == sorted(others)
+
+
+def test_tiny_ablation_with_batched_seeds(tmp_path: Path) -> None:
+    # batch_seeds: the members train as one batch and each row's two seeds as one (Hungarian
+    # temporal matching included); Table 5's one-seed rows train alone, as before.
+    import yaml
+
+    from teachers.train.checkpoint import load_checkpoint
+
+    text = TINY_CONFIG.read_text().replace("matchings: [forward, bidirectional]",
+                                           "matchings: [forward, hungarian]")
+    config = tmp_path / "tiny-batched.yaml"
+    config.write_text(text + "\nbatch_seeds: true\n")
+    train = write_synthetic(tmp_path / "train", 24, 0)
+    val = write_synthetic(tmp_path / "val", 8, 1)
+    test = write_synthetic(tmp_path / "test", 8, 2)
+    work = tmp_path / "work"
+    args = ["ablate", str(config), "--workdir", str(work), "--jobs", "2", "--train", str(train),
+            "--val", str(val), "--test", str(test), "--report", str(tmp_path / "RESULTS.md"),
+            "--figure", str(tmp_path / "fig4.png")]
+    result = CliRunner().invoke(cli, args, catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    stages = yaml.safe_load((work / "ablate" / "pipeline.yaml").read_text())["stages"]
+    names = [s.get("name", "") for s in stages]
+    assert "ensemble-members-0" in names and "ensemble-member-{index}" not in names
+    batches = [s for s in stages if s.get("name", "").startswith("train-batch-")]
+    in_batches = {Path(p).parent.name for s in batches for p in s["outputs"]}
+    assert batches and all(len(s["outputs"]) == 2 for s in batches)
+    assert any("hungarian" in Path(p).parent.name for s in batches for p in s["outputs"])
+    runs = {p.parent.name: json.loads(p.read_text()) for p in (work / "runs").glob("*/result.json")}
+    assert in_batches < set(runs)
+    for name, record in runs.items():
+        assert record["batched"] == (name in in_batches), name
+        timing = json.loads((work / "runs" / name / "ablate-timing.json").read_text())
+        assert timing.get("batched_with", 1) == (2 if name in in_batches else 1)
+        assert timing["train_s"] > 0
+    assert all(load_checkpoint(p)["batched"] for p in (work / "ensemble").glob("m*/best.pt"))
+    report = (tmp_path / "RESULTS.md").read_text()
+    assert "| not finished" not in report
+    assert (f"- Batched seeds (`batch_seeds: true`): {len(in_batches)} of {len(runs)} finished "
+            "runs trained beside the other seeds") in report
+    before = {name: (work / "runs" / name / "best.pt").stat().st_mtime_ns for name in runs}
+    again = CliRunner().invoke(cli, args, catch_exceptions=False)
+    assert again.exit_code == 0, again.output
+    assert "teachers ablate train-batch" not in again.output and "up to date" in again.output
+    assert {name: (work / "runs" / name / "best.pt").stat().st_mtime_ns for name in runs} == before

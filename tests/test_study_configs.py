@@ -1,8 +1,9 @@
 """The study base files equal the NGSIM ablation's rows they stand for, field by field.
 
-``model.constant_velocity_offsets`` is set by the study on every run
-(pipelines/studies/cv-offsets.yaml, tc-weight.yaml), so it is taken from the ablation's row
-here.
+``model.constant_velocity_offsets``, ``model.constant_velocity_steps`` and
+``select_from_fraction`` are options a study sets on its runs itself where it needs them
+(pipelines/studies/cv-offsets.yaml, tc-weight.yaml, cv-steps.yaml), so they are taken from the
+ablation's row here.
 """
 
 from __future__ import annotations
@@ -38,9 +39,13 @@ def test_e24_base_is_the_ablation_row(recipe: str, overrides: list[str]) -> None
     runs, index = plan_runs(cfg, Path("w"), Path("t"), Path("v"))
     row = next(r for r in runs if r.run_id == index[(recipe, 0)])
     want = train_config_from_dict(copy.deepcopy(row.values)).to_dict()
-    # the one option pipelines/studies/cv-offsets.yaml sets on every run itself
+    # the options the studies set on every run themselves (pipelines/studies/cv-offsets.yaml,
+    # cv-steps.yaml; the checkpoint-selection window), taken from the row
     offsets = want["model"].get("constant_velocity_offsets", False)
+    steps = want["model"].get("constant_velocity_steps", 1)
+    window = want.get("select_from_fraction", 0.0)
     got = load_train_config(ROOT / "pipelines/studies/ngsim-e24-goal-ref.yaml",
-                            [*overrides, f"model.constant_velocity_offsets={str(offsets).lower()}"]
-                            ).to_dict()
+                            [*overrides, f"model.constant_velocity_offsets={str(offsets).lower()}",
+                             f"model.constant_velocity_steps={steps}",
+                             f"select_from_fraction={window}"]).to_dict()
     assert _without_run_fields(got) == _without_run_fields(want)

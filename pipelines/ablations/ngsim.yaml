@@ -11,7 +11,17 @@
 # goal-anchor.md and cv-offsets.md), all train windows, 43 training runs and 10 members. Cost
 # (the Setup section of docs/RESULTS.md has the measured wall time of the run it describes):
 # the run of 2026-12-24 with the offsets took 165.6 min of stage time on 2 shared cores
-# (140.5 min before them). Table 5 (a second backbone) is left out at this scale
+# (140.5 min before them). `batch_seeds: true` (2026-12-25: each row's seeds and the members
+# trained as batches) is measured to save about 1.17x of the training per epoch and the
+# feature building of all but one run per row (README, "Measured here"); the next run should
+# set it, beside the choices its notes name, knowing that batched runs are not bit-equal to
+# the separate runs behind this file's report. The store cache of 2026-12-25 (each pipeline
+# worker reads and cuts a split once) saves about 34 s of every run's 7-min budget
+# (bench/bench_store_cache.py) and changes no number. A trial of the next run's config on a
+# machine half as fast as 2026-12-24's (README, "Measured here") trained the members in 19 min
+# and a five-seed row in about 35-40 min: on such a machine the study takes well over two
+# hours; time the machine (the demo: 373 s on 2026-12-24) before starting it in a session.
+# Table 5 (a second backbone) is left out at this scale
 # (other_backbone: ""), and
 # Table 4 keeps the FDE similarity only.
 # A GPU-scale run: model.hidden_dim 128 and backbone tpcn, optim.epochs 36, other_backbone
@@ -238,7 +248,23 @@ notes:
     4 and the linear loss at weight 1 cost minFDE6 (+0.11 to +0.21 m, p = 0.009-0.039), so
     this config keeps weight 1 at 1 m (docs/studies/tc-weight.md, tc-beta.md). Constant
     velocity on the same val windows moves by 0.211 m at s=1, as much as + refinement
-    without consistency (0.211); Fig. 4 below carries its test row."
+    without consistency (0.211); Fig. 4 below carries its test row. Then (2026-12-25) the
+    constant-velocity offsets from the mean of the last 5 displacements
+    (model.constant_velocity_steps, pipelines/studies/cv-steps.yaml): + refinement 0.211 ->
+    0.178 m (p = 0.037), its accuracy means worse within noise (minFDE6 +0.036, p = 0.20),
+    and temporal consistency on top of them 0.151 m, 15 % below that row (p = 0.038), the
+    same share it cuts here. By that study's rule the next run of this file takes n = 5
+    (docs/studies/cv-steps.md); this run has n = 1."
+  - "After this run (2026-12-25), on val only, which epoch a run keeps: one J = 3 run kept
+    epoch 5 of 24, a dip of its val brier-minFDE6 (1.156 against 1.22-1.23 at its last
+    epochs) at val minFDE1 2.05 m (1.88-1.94 later), and one 'TTC alone' run epoch 9.
+    bench/checkpoint_selection.py lets a rule choose on one half of the val vehicles and
+    scores it on the other, over the 25 runs of the rows with 5 seeds: the lowest val
+    brier-minFDE6 among epochs 13-24 beats every-epoch selection on held-out brier-minFDE6
+    (-0.010, paired p = 0.036) and minFDE6 (-0.020, p = 0.016); the last epoch alone has the
+    better minFDE1 (-0.070, p < 0.001) but not brier-minFDE6 (+0.012, p = 0.057). By its rule
+    the next run of this file takes select_from_fraction 0.5
+    (docs/studies/checkpoint-selection.md); this run chose among every epoch."
   - "Score temperature: every run and member is also scored with its mode probabilities
     tempered by a temperature fitted on val (`teachers ablate run-one --calibrate-on val`, as
     `teachers evaluate --calibrate-on` does); tempering keeps the modes' ranks, so only

@@ -94,6 +94,12 @@ class EnsembleSpec:
                               f"{len(self.seeds) * len(self.lrs)} (seeds x lrs)")
 
 
+#: Members per batched job under ``batch_seeds`` (2026-12-25, NGSIM, the study's members, 2
+#: busy cores: ten of them in one batch took 143 s an epoch, 14 s a member; two batches of
+#: five side by side about 52 s an epoch each, 10 s a member).
+MEMBER_BATCH = 5
+
+
 @dataclass(frozen=True)
 class AblationConfig:
     """One ablation study.
@@ -141,6 +147,13 @@ class AblationConfig:
             diagnosis row's models (their ``best.pt``, nothing retrained), the trivial
             baselines and the outside rows with a ``train`` entry are evaluated on this many
             evenly spaced train windows and on val, to show under- or over-fitting.
+        batch_seeds: Train the ensemble's members in batched jobs of at most
+            :data:`MEMBER_BATCH` and the seeds of each table row as one
+            batch (:mod:`teachers.ensemble.batched`, one job per row; runs that
+            cannot batch, and rows of one seed, train as separate jobs): less core time per
+            run (``bench/bench_ensemble_train.py``), but a batched run's weights are not
+            bit-equal to a separately trained run's, so a study's numbers depend on this
+            switch. A run already trained (or started) one way is kept (or resumed) that way.
     """
 
     name: str = "ablation"
@@ -166,6 +179,7 @@ class AblationConfig:
     notes: tuple[str, ...] = ()
     outside_rows: dict[str, dict[str, tuple[str, ...]]] = field(default_factory=dict)
     fit_check_scenarios: int = 0
+    batch_seeds: bool = False
 
     def __post_init__(self) -> None:
         if not self.data.commonroad and not (self.data.train and self.data.val):

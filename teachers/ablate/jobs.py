@@ -105,6 +105,42 @@ def intersection_windows(store: Any) -> np.ndarray:
         has_final_step(valid)
 
 
+def _as_study_job() -> None:
+    """Set up a study job: no progress bars, and the in-process store cache on.
+
+    A job's output is a log file; the cache (:mod:`teachers.data.view.store_cache`) lets the
+    pipeline's reusable workers read and cut each shard set once, not once per run.
+    """
+    from teachers.data.view import store_cache
+
+    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    store_cache.enable()
+
+
+def split_scenarios(path: str, limit: int) -> list[Any]:
+    """The first ``limit`` scenarios (0: all) of a shard set (cached while the cache is on)."""
+    from teachers.data.formats.shards import load_scenarios
+    from teachers.data.view import store_cache
+
+    return store_cache.cached(("scenarios", *store_cache.set_key(path, limit)),
+                              lambda: load_scenarios(Path(path), limit))
+
+
+def split_store(path: str, limit: int, features: Any, scenarios: list[Any],
+                subset: int = 0) -> Any:
+    """The feature store of ``scenarios`` (cached while the cache is on).
+
+    ``scenarios`` are those of :func:`split_scenarios` for ``path`` and ``limit`` (their
+    first ``subset`` where > 0): the key names them so.
+    """
+    from teachers.data.view import store_cache
+    from teachers.data.view.dataset import build_feature_store
+
+    key = ("split-store", *store_cache.set_key(path, limit, features), int(subset))
+    return store_cache.cached(key, lambda: build_feature_store(scenarios, features,
+                                                               total=len(scenarios)))
+
+
 def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], max_shift: int,
                     incons_limit: int, calibrate_on: str = "") -> dict[str, Any]:
     """Metrics of a checkpoint on every split, and its inconsistency curve on the last.
@@ -121,8 +157,6 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
         ``{"splits": {name: split_metrics(...)}, "inconsistency": {s: m}, ...}``, and
         ``calibration`` with ``calibrate_on``.
     """
-    from teachers.data.formats.shards import load_scenarios
-    from teachers.data.view.dataset import build_feature_store
     from teachers.evaluate import inconsistency_curve_of_model
     from teachers.models.inference import predict_store
     from teachers.train.checkpoint import model_from_checkpoint
@@ -132,8 +166,8 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
     scenarios: list[Any] = []
     predicted: dict[str, tuple[np.ndarray, np.ndarray, Any]] = {}
     for name, path, limit in splits:
-        scenarios = load_scenarios(Path(path), limit)
-        store = build_feature_store(scenarios, train_cfg.features, total=len(scenarios))
+        scenarios = split_scenarios(path, limit)
+        store = split_store(path, limit, train_cfg.features, scenarios)
         pred, probs = predict_store(model, store)
         out["splits"][name] = split_metrics(pred, probs, store, scenarios)
         predicted[name] = (pred, probs, store)
@@ -142,7 +176,10 @@ def _evaluate_model(checkpoint: Path, splits: Sequence[tuple[str, str, int]], ma
     curve: dict[int, float] = {}
     if max_shift:
         subset = scenarios[:incons_limit] if incons_limit else scenarios
-        curve = inconsistency_curve_of_model(model, subset, train_cfg.features, max_shift)
+        _, last_path, last_limit = splits[-1]
+        curve = inconsistency_curve_of_model(
+            model, subset, train_cfg.features, max_shift,
+            store_of=lambda cfg: split_store(last_path, last_limit, cfg, subset, incons_limit))
     out["inconsistency"] = {str(k): v for k, v in curve.items()}
     out["inconsistency_split"] = splits[-1][0]
     return out
@@ -248,6 +285,96 @@ def augment_teacher_targets() -> bool:
     return True
 
 
+TIMING_NAME = "ablate-timing.json"
+
+
+def _read_timing(run_dir: Path, stale: bool) -> dict[str, Any]:
+    """``run_dir``'s timing record (``train_s`` 0 where there is none or the run is stale)."""
+    timing_path = run_dir / TIMING_NAME
+    if timing_path.exists() and not stale:
+        return dict(json.loads(timing_path.read_text()))
+    return {"train_s": 0.0}
+
+
+def _add_train_seconds(run_dir: Path, seconds: float, stale: bool, **extra: Any) -> dict[str, Any]:
+    """Add ``seconds`` of training to ``run_dir``'s timing record (reset for a stale run)."""
+    timing = _read_timing(run_dir, stale)
+    timing["train_s"] = float(timing.get("train_s", 0.0)) + seconds
+    timing.update(extra)
+    atomic_write_json(run_dir / TIMING_NAME, timing)
+    return timing
+
+
+def train_batch_job(run_dirs: Sequence[str], values: Sequence[dict[str, Any]]
+                    ) -> dict[str, str]:
+    """Train (resume, or skip) runs that differ only in their seed as one batched model.
+
+    The runs' directories must share a parent (``WORKDIR/runs``). Unfinished runs train
+    together (:func:`~teachers.ensemble.batched.train_batched`, ``num_threads`` torch
+    threads), each directory as ``teachers train`` writes it; one that holds another config is
+    cleared and trained anew (the plan owns it, as in :func:`run_job`). A run started as a
+    separate job (epoch checkpoints not marked batched) goes on as one, so that its numbers do
+    not depend on a kill. Each trained run's ``ablate-timing.json`` gets its share of the
+    batch's seconds (the batch's wall time over its runs), which :func:`run_job` reports as the
+    run's training time.
+
+    Args:
+        run_dirs: The run directories, one per config.
+        values: Full nested TrainConfig values of each run.
+
+    Returns:
+        Per run directory, ``trained``, ``resumed`` or ``skipped`` (finished before).
+
+    Raises:
+        ConfigError: Different parents or lengths, or configs that cannot train as one batch
+            (:func:`~teachers.ensemble.batched.unbatchable_reason`,
+            :func:`~teachers.ensemble.batched.shared_config_key`).
+    """
+    import torch
+
+    from teachers.ensemble.batched import resumes_batched, train_batched, unbatchable_reason
+    from teachers.train.config import train_config_from_dict
+    from teachers.train.loop import train
+    from teachers.train.run_dir import epoch_checkpoints, is_finished, run_config_matches
+
+    _as_study_job()
+    if len(run_dirs) != len(values) or not run_dirs:
+        raise ConfigError(f"train-batch: {len(run_dirs)} run directories for {len(values)} "
+                          "configs; expected one per config, at least one")
+    paths = [Path(d) for d in run_dirs]
+    parents = {p.parent.resolve() for p in paths}
+    if len(parents) != 1:
+        raise ConfigError(f"train-batch: run directories {run_dirs} have different parents; "
+                          "a batch's runs sit side by side")
+    cfgs = [train_config_from_dict(copy.deepcopy(v)) for v in values]
+    reason = unbatchable_reason(cfgs[0])
+    if reason:
+        raise ConfigError(f"train-batch {paths[0]}: cannot train batched ({reason}); train it "
+                          "with `teachers ablate run-one`")
+    status = {str(p): "skipped" for p, c in zip(paths, cfgs, strict=True) if is_finished(p, c)}
+    stale = {str(p) for p, c in zip(paths, cfgs, strict=True)
+             if (p / "config.json").exists() and not run_config_matches(p, c)}
+    alone = [i for i, p in enumerate(paths) if str(p) not in status and str(p) not in stale
+             and epoch_checkpoints(p) and not resumes_batched(p)]
+    together = [i for i, p in enumerate(paths) if str(p) not in status and i not in alone]
+    torch.set_num_threads(cfgs[0].num_threads or 1)
+    seconds: dict[int, float] = {}
+    for i in alone:
+        started = time.perf_counter()
+        train(cfgs[i], paths[i], resume=True)
+        seconds[i], status[str(paths[i])] = time.perf_counter() - started, "resumed"
+    if together:
+        trained = train_batched([paths[i].name for i in together], [cfgs[i] for i in together],
+                                parents.pop(), threads=cfgs[0].num_threads or 1,
+                                overwrite=True)
+        for i, (state, total_s) in zip(together, trained, strict=True):
+            seconds[i], status[str(paths[i])] = total_s / len(together), state
+    for i, share_s in seconds.items():
+        _add_train_seconds(paths[i], share_s, str(paths[i]) in stale,
+                           batched_with=len(together) if i in together else 1)
+    return {str(p): status[str(p)] for p in paths}
+
+
 def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: int,
             splits: Sequence[tuple[str, str, int]], calibrate_on: str = "") -> dict[str, Any]:
     """Train (resume, or skip) one run and evaluate it; write and return its result.
@@ -271,7 +398,7 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
     from teachers.train.loop import train
     from teachers.train.run_dir import is_finished, run_config_matches
 
-    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    _as_study_job()
     patched = augment_teacher_targets()
     path = Path(run_dir)
     cfg = train_config_from_dict(copy.deepcopy(values))
@@ -283,25 +410,25 @@ def run_job(run_dir: str, values: dict[str, Any], max_shift: int, incons_limit: 
         if old.get("config_hash") == hash_ and is_finished(path, cfg) and \
                 _has_splits(old, splits, calibrate_on):
             return dict(old)
-    timing_path = path / "ablate-timing.json"
     stale = (path / "config.json").exists() and not run_config_matches(path, cfg)
-    timing = json.loads(timing_path.read_text()) if timing_path.exists() and not stale \
-        else {"train_s": 0.0}
-    if not is_finished(path, cfg):
+    if is_finished(path, cfg):
+        timing = _read_timing(path, stale)
+    else:
         started = time.perf_counter()
         # The plan owns this directory: a run of another config (a field changed or added
         # since) is retrained from scratch, never resumed or reused.
         train(cfg, path, resume=True, overwrite=stale)
-        timing["train_s"] = float(timing.get("train_s", 0.0)) + time.perf_counter() - started
-        atomic_write_json(timing_path, timing)
+        timing = _add_train_seconds(path, time.perf_counter() - started, stale)
     started = time.perf_counter()
     result = _evaluate_model(path / "best.pt", splits, max_shift, incons_limit, calibrate_on)
-    best_epoch = load_checkpoint(path / "best.pt").get("epoch")
+    best = load_checkpoint(path / "best.pt")
+    best_epoch = best.get("epoch")
     if isinstance(best_epoch, bool) or not isinstance(best_epoch, int):
         raise CheckpointError(f"{path / 'best.pt'}: expected an integer entry 'epoch' (the "
                               f"epoch it was saved at), got {best_epoch!r}; retrain the run")
     result.update({"config_hash": hash_, "seed": cfg.seed, "epochs": cfg.optim.epochs,
                    "best_epoch": best_epoch, "select_metric": cfg.select_metric.value,
+                   "batched": bool(best.get("batched", False)),
                    "curves": _curves(path),
                    "teacher_xy_augmented": True, "augment_patched": patched,
                    "train_s": timing["train_s"], "eval_s": time.perf_counter() - started})
@@ -317,7 +444,7 @@ def member_eval_job(member_dir: str, splits: Sequence[tuple[str, str, int]],
     """
     import torch
 
-    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    _as_study_job()
     torch.set_num_threads(1)
     path = Path(member_dir)
     result_path = path / RESULT_NAME
@@ -344,13 +471,12 @@ def member_eval_job(member_dir: str, splits: Sequence[tuple[str, str, int]],
 def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str, Any],
                      ) -> dict[str, Any]:
     """Evaluate a teacher-target set of the report split as predictions (cached beside it)."""
-    from teachers.data.formats.shards import load_scenarios, read_manifest
+    from teachers.data.formats.shards import read_manifest
     from teachers.data.formats.targets_arrow import num_targets_of
-    from teachers.data.view.dataset import build_feature_store
     from teachers.data.view.features import FeatureConfig
     from teachers.evaluate import targets_as_predictions
 
-    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    _as_study_job()
     path = Path(targets)
     manifest = read_manifest(path) or {}
     stamp = config_hash(manifest)
@@ -360,9 +486,8 @@ def teacher_eval_job(targets: str, val: str, val_limit: int, features: dict[str,
         if old.get("manifest_hash") == stamp:
             return dict(old)
     started = time.perf_counter()
-    scenarios = load_scenarios(Path(val), val_limit)
-    store = build_feature_store(scenarios, build_dataclass(FeatureConfig, features),
-                                total=len(scenarios))
+    scenarios = split_scenarios(val, val_limit)
+    store = split_store(val, val_limit, build_dataclass(FeatureConfig, features), scenarios)
     xy, conf = targets_as_predictions(path, store, num_targets_of(path))
     result = {**split_metrics(xy, conf, store, scenarios, conf > 0), "manifest_hash": stamp,
               "eval_s": time.perf_counter() - started}
@@ -399,7 +524,7 @@ def baseline_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
         fan_on,
     )
 
-    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    _as_study_job()
     out = Path(out_dir)
     # the curve's settings enter the stamp only where asked, so results without it stay valid
     curve_args = {"max_shift": max_shift, "incons_limit": incons_limit} if max_shift else {}
@@ -529,11 +654,9 @@ def outside_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
         PredictionShardError: A set does not hold exactly its split's scenario ids (named),
             or a split has no prediction set.
     """
-    from teachers.data.formats.shards import load_scenarios
-    from teachers.data.view.dataset import build_feature_store
     from teachers.data.view.features import FeatureConfig
 
-    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    _as_study_job()
     ids_from = dict(ids_from or {})
     lacking = [name for name, _, _ in splits if name not in predictions]
     if lacking:
@@ -552,8 +675,8 @@ def outside_eval_job(out_dir: str, splits: Sequence[tuple[str, str, int]],
     started = time.perf_counter()
     result: dict[str, Any] = {"splits": {}, "predictions": dict(predictions), "stamp": stamp}
     for name, shards, limit in splits:
-        scenarios = load_scenarios(Path(shards), limit)
-        store = build_feature_store(scenarios, cfg, total=len(scenarios))
+        scenarios = split_scenarios(shards, limit)
+        store = split_store(shards, limit, cfg, scenarios)
         ids = split_scenario_ids(Path(ids_from.get(name, shards)))
         xy, probs = read_prediction_set(Path(predictions[name]), store, name, ids)
         result["splits"][name] = split_metrics(xy, probs, store, scenarios)
@@ -577,7 +700,7 @@ def fit_check_job(run_dir: str, out_path: str, splits: Sequence[tuple[str, str, 
     from teachers.data.formats.shards import file_sha256
     from teachers.errors import MissingInputError
 
-    os.environ["TEACHERS_NO_PROGRESS"] = "1"
+    _as_study_job()
     torch.set_num_threads(1)
     run = Path(run_dir)
     checkpoint, result_path = run / "best.pt", run / RESULT_NAME

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from teachers.ablate.config import AblationConfig
+from teachers.ablate.config import MEMBER_BATCH, AblationConfig
 from teachers.ablate.jobs import BASELINE_DIRS, CV_BASELINE
 from teachers.ablate.plan import (
     DIAGNOSIS_RECIPES,
@@ -600,6 +600,29 @@ def _resolved_base(cfg: AblationConfig) -> TrainConfig:
     return train_config_from_dict(copy.deepcopy(cfg.base))
 
 
+def selection_phrase(resolved: TrainConfig) -> str:
+    """How a run's best.pt is chosen, for the Setup line (1-based epochs)."""
+    window = (f" among epochs {resolved.first_selectable_epoch + 1}-{resolved.optim.epochs} "
+              f"(select_from_fraction {resolved.select_from_fraction:g})"
+              if resolved.first_selectable_epoch > 0 else "")
+    return f"best epoch by val `{resolved.select_metric.value}`{window}"
+
+
+def _batched_line(cfg: AblationConfig, outcome: Outcome) -> list[str]:
+    """The Setup line on batched training (none when no run was trained batched)."""
+    batched = sum(bool(r.get("batched")) for r in outcome.runs.values())
+    if not (cfg.batch_seeds or batched):
+        return []
+    return [f"- Batched seeds (`batch_seeds: {str(cfg.batch_seeds).lower()}`): {batched} of "
+            f"{len(outcome.runs)} finished runs trained beside the other seeds of their row as "
+            "one batched model (`teachers.ensemble.batched`; not bit-equal to a run trained "
+            "alone), the rest alone"
+            + (f", and the members in batches of at most {MEMBER_BATCH}" if cfg.batch_seeds
+               else "")
+            + "; a batched run's wall time is its share of its batch's training time plus "
+            "its own evaluation."]
+
+
 def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     """The title, the preamble and the Setup section (ending with a blank line)."""
     st = outcome.state
@@ -668,7 +691,7 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         + f", classification loss `{resolved.loss.cls_loss.value}` to softmin targets at "
         f"{resolved.loss.cls_temperature_m:g} m; "
         f"{resolved.optim.epochs} epochs, batch {resolved.optim.batch_size}, "
-        f"lr {resolved.optim.lr}; best epoch by val `{resolved.select_metric.value}`.",
+        f"lr {resolved.optim.lr}; {selection_phrase(resolved)}.",
         f"- Seeds: every row of Tables 3, 4 and the J study over seeds {list(cfg.seeds)}"
         + (f", the headline rows (baseline, + refinement, + spatial, TTC alone, full MISC) "
            f"also over {list(cfg.headline_seeds)}" if cfg.headline_seeds else "")
@@ -682,6 +705,7 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         + (f" Every row with teacher targets also sets {dict(cfg.ttc_overrides)}."
            if cfg.ttc_overrides else ""),
         f"- Hardware: {_hardware(outcome.hardware, st.get('jobs', '?'))}.",
+        *_batched_line(cfg, outcome),
         *(["- Augmentation and TTC: the trainer's flip/scale augmentation did not act on "
            "the teacher targets (`teachers.data.view.dataset.XY_KEYS` lacks `teacher_xy_m`), "
            "so a mirrored scene kept unmirrored teachers; the TTC runs here were trained "

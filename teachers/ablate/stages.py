@@ -5,12 +5,16 @@ Stages (names by step; the step's wall time is summed over its stages' span in t
     data-import-{split}       teachers data import commonroad (when importing)
     data-subset-{split}       teachers ablate subset (when *_scenarios > 0)
     ensemble-member-{index}   teachers ensemble-train --member-index (one member each)
+    ensemble-members-{first}  teachers ensemble-train --member-index ... (up to MEMBER_BATCH
+                              members as one batch, from index first; batch_seeds)
     ensemble-record           teachers ensemble-train (records them all in ensemble.json)
     ensemble-predict-...      teachers predict --members (one member, one split each)
     ensemble-draw-...         teachers ablate link-members (N members of a draw, as links)
     ensemble-cluster-...      teachers cluster (every J of train, every N draw of the report split)
     eval-member-{member}      teachers ablate eval-member
     eval-teacher-...          teachers ablate eval-teacher
+    train-batch-{run}         teachers ablate train-batch (a row's seeds as one batch, named
+                              by its first run; batch_seeds)
     run-{run}                 teachers ablate run-one (train + evaluate one table run)
     diagnosis-outside-...     teachers ablate eval-outside (an outside row's forecasts, one
                               prediction set per split; only with ``outside_rows``)
@@ -42,7 +46,7 @@ from typing import Any
 
 import yaml
 
-from teachers.ablate.config import AblationConfig
+from teachers.ablate.config import MEMBER_BATCH, AblationConfig
 from teachers.ablate.jobs import BASELINE_DIRS
 from teachers.ablate.plan import (
     data_paths,
@@ -168,13 +172,23 @@ def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
             "--lrs", ",".join(map(repr, cfg.ensemble.lrs)), "--train", str(paths["train"]),
             "--val", str(paths["val"]), "--out", ens, "--jobs", "1"]
     grid_inputs = [str(member_config), str(paths["train"]), str(paths["val"])]
-    stages.append({"name": "ensemble-member-{index}",
-                   "sweep": [{"index": i, "member": mid, "resolved": resolved[mid]}
-                             for i, mid in enumerate(ids)],
-                   "run": [*grid, "--member-index", "{index}", "--overwrite"],
-                   "inputs": [*grid_inputs, "{resolved}"],
-                   "outputs": [f"{ens}/{{member}}/best.pt"]})
     checkpoints = [f"{ens}/{mid}/best.pt" for mid in ids]
+    if cfg.batch_seeds:  # batched jobs of at most MEMBER_BATCH members, one thread each
+        for part in range(0, len(ids), MEMBER_BATCH):
+            chunk = range(part, min(part + MEMBER_BATCH, len(ids)))
+            stages.append({"name": f"ensemble-members-{part}",
+                           "run": [*grid, *(a for i in chunk for a in ("--member-index",
+                                                                        str(i))),
+                                   "--overwrite"],
+                           "inputs": [*grid_inputs, *(resolved[ids[i]] for i in chunk)],
+                           "outputs": [checkpoints[i] for i in chunk]})
+    else:
+        stages.append({"name": "ensemble-member-{index}",
+                       "sweep": [{"index": i, "member": mid, "resolved": resolved[mid]}
+                                 for i, mid in enumerate(ids)],
+                       "run": [*grid, "--member-index", "{index}", "--overwrite"],
+                       "inputs": [*grid_inputs, "{resolved}"],
+                       "outputs": [f"{ens}/{{member}}/best.pt"]})
     stages.append({"name": "ensemble-record", "run": grid,
                    "inputs": [*grid_inputs, *checkpoints],
                    "outputs": [f"{ens}/ensemble.json"]})
@@ -231,25 +245,60 @@ def ablation_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
     from teachers.train.config import train_config_from_dict
 
     runs, _ = plan_runs(cfg, workdir, paths["train"], paths["val"])
+    ordered = run_order(runs, cfg)
+    resolved_runs = [train_config_from_dict(copy.deepcopy(run.values)) for run in ordered]
     points = []
-    for run in run_order(runs, cfg):
+    for run, run_cfg in zip(ordered, resolved_runs, strict=True):
         config = out / "runs" / f"{run.run_id}.json"
         _write_if_changed(config, json.dumps(run.values, indent=2, sort_keys=True) + "\n")
         points.append({"run": run.run_id, "config": str(config),
-                       "resolved": _write_resolved(
-                           out, f"run-{run.run_id}",
-                           train_config_from_dict(copy.deepcopy(run.values))),
-                       "targets": run.values.get("data", {}).get("targets", "")})
+                       "resolved": _write_resolved(out, f"run-{run.run_id}", run_cfg),
+                       "targets": run.values.get("data", {}).get("targets", ""),
+                       "trained": ""})
+    if cfg.batch_seeds:
+        stages += _batch_stages(ordered, resolved_runs, points, data_inputs)
     stages.append({"name": "run-{run}", "sweep": points,
                    "run": ["ablate", "run-one", "--config", "{config}", "--out",
                            "{workdir}/runs/{run}", "--max-shift", str(cfg.max_shift),
                            "--inconsistency-scenarios", str(cfg.inconsistency_scenarios),
                            *split_args, "--calibrate-on", "val"],
-                   "inputs": ["{config}", "{resolved}", *data_inputs, "{targets}"],
+                   "inputs": ["{config}", "{resolved}", *data_inputs, "{targets}",
+                              "{trained}"],
                    "outputs": ["{workdir}/runs/{run}/result.json"]})
     stages += diagnosis_stages(cfg, workdir, [run.run_id for run in runs])
     spec = {"name": f"ablate: {cfg.name}", "workdir": str(workdir), "stages": stages}
     return _write_pipeline(out / "pipeline.yaml", spec)
+
+
+def _batch_stages(runs: Sequence[Any], configs: Sequence[Any], points: list[dict[str, Any]],
+                  data_inputs: Sequence[str]) -> list[dict[str, Any]]:
+    """``train-batch-{run}`` stages: the runs that differ only in seed, trained as one batch.
+
+    Groups are :func:`~teachers.ensemble.batched.batch_groups` of the runs' ``configs`` (in
+    ``runs`` order, each named by its first run); a group of one run trains in its
+    ``run-{run}`` stage as before (a batch of one would train beside a ghost copy). Each batched
+    run's ``run-{run}`` stage gets the run's ``best.pt`` as an input (``points[i]["trained"]``,
+    set here), so it evaluates what the batch trained.
+    """
+    from teachers.ensemble.batched import batch_groups
+
+    stages = []
+    for group in batch_groups(configs):
+        if len(group) < 2:
+            continue
+        run_args: list[str] = []
+        for i in group:
+            run_args += ["--config", points[i]["config"], "--out",
+                         f"{{workdir}}/runs/{runs[i].run_id}"]
+            points[i]["trained"] = f"{{workdir}}/runs/{runs[i].run_id}/best.pt"
+        targets = sorted({points[i]["targets"] for i in group} - {""})
+        stages.append({"name": f"train-batch-{runs[group[0]].run_id}",
+                       "run": ["ablate", "train-batch", *run_args],
+                       "inputs": [*(points[i]["config"] for i in group),
+                                  *(points[i]["resolved"] for i in group), *data_inputs,
+                                  *targets],
+                       "outputs": [points[i]["trained"] for i in group]})
+    return stages
 
 
 def _write_pipeline(path: Path, spec: dict[str, Any]) -> Path:

@@ -205,6 +205,26 @@ def run_one(config_path: Path, run_dir: str, max_shift: int, inconsistency_scena
                            for name, r in result["splits"].items()))
 
 
+@ablate.command(name="train-batch", hidden=True)
+@click.option("--config", "config_paths", required=True, multiple=True,
+              type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="A run's full TrainConfig (JSON, written by the study's pipeline); "
+                   "repeatable, one per --out, in the same order.")
+@click.option("--out", "run_dirs", required=True, multiple=True,
+              type=click.Path(file_okay=False), help="The run's directory (repeatable).")
+def train_batch(config_paths: tuple[Path, ...], run_dirs: tuple[str, ...]) -> None:
+    """Train (resume, or skip) table runs that differ only in their seed, as one batch."""
+    from teachers.ablate.jobs import train_batch_job
+
+    if len(config_paths) != len(run_dirs):
+        raise click.UsageError(f"{len(config_paths)} --config for {len(run_dirs)} --out; "
+                               "expected one config per run directory")
+    status = train_batch_job(list(run_dirs),
+                             [json.loads(path.read_text()) for path in config_paths])
+    for run_dir, state in status.items():
+        click.echo(f"{run_dir}: {state}")
+
+
 @ablate.command(name="eval-member", hidden=True)
 @click.argument("member_dir", type=click.Path(exists=True, file_okay=False))
 @_SPLITS

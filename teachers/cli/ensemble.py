@@ -76,10 +76,11 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
               path_type=Path), help="YAML list of per-member override dicts instead of a grid.")
 @click.option("--out", "ens_dir", type=click.Path(file_okay=False, path_type=Path),
               required=True, help="Ensemble directory (one run directory per member).")
-@click.option("--member-index", type=click.IntRange(min=0), default=None,
+@click.option("--member-index", "member_indices", type=click.IntRange(min=0), multiple=True,
               help="Train only the member at this 0-based position of the grid or list (one "
-              "member per batch task, e.g. a Kubernetes Indexed Job's completion index); a "
-              "later run without it skips the finished members and records them all.")
+              "member per batch task, e.g. a Kubernetes Indexed Job's completion index); "
+              "repeat it to train several (batched together where they can be); a later run "
+              "without it skips the finished members and records them all.")
 @click.option("--separate", is_flag=True,
               help="Train every member as a process of its own, even members that could "
               "train together as one batched model (the default where they share an "
@@ -91,7 +92,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
                    train_shards: str | None, val_shards: str | None, epochs: int | None,
                    count: int | None, seeds: list[int] | None, lrs: list[float] | None,
-                   list_path: Path | None, ens_dir: Path, member_index: int | None,
+                   list_path: Path | None, ens_dir: Path, member_indices: tuple[int, ...],
                    separate: bool, overwrite: bool, backend: str, jobs: int,
                    scheduler: str) -> None:
     """Train N MISC members without teacher targets, differing by seed and learning rate.
@@ -121,12 +122,16 @@ def ensemble_train(config_path: Path | None, overrides: tuple[str, ...],
         members = list_members(base, load_member_list(list_path), count, where=str(list_path))
     else:
         members = grid_members(base, seeds, lrs, count)
-    if member_index is not None:
-        if member_index >= len(members):
-            raise click.BadParameter(f"{member_index}: the ensemble has {len(members)} members "
-                                     f"(indices 0..{len(members) - 1})",
+    if member_indices:
+        for index in member_indices:
+            if index >= len(members):
+                raise click.BadParameter(f"{index}: the ensemble has {len(members)} members "
+                                         f"(indices 0..{len(members) - 1})",
+                                         param_hint="--member-index")
+        if len(set(member_indices)) != len(member_indices):
+            raise click.BadParameter(f"{list(member_indices)}: an index given twice",
                                      param_hint="--member-index")
-        members = [members[member_index]]
+        members = [members[index] for index in member_indices]
     summaries = train_ensemble(members, ens_dir, parallel, batched=not separate,
                                overwrite=overwrite)
     rows = [[s.member_id, s.status, str(s.epochs),

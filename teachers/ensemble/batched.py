@@ -32,9 +32,18 @@ of its batch finished before a kill) trains beside a ghost copy of itself whose 
 dropped. Checkpoints carry ``"batched": True``; a killed batched run resumes from the last
 epoch every member of the group finished, in a batch again.
 
+Hungarian temporal matching runs batched by scoring every permutation of the modes
+(:func:`~teachers.losses.assignment.assignment_by_enumeration`; SciPy's solver does not vmap):
+the same pairs wherever the optimum is unique.
+
 Not batched (trained as separate jobs, see :func:`unbatchable_reason`): ``model.dropout > 0``
-(dropout masks would come from one global generator, not the member's) and
-``loss.matching=hungarian`` (scipy's assignment per item does not vmap).
+(dropout masks would come from one global generator, not the member's),
+``loss.matching=hungarian`` with more than
+:data:`~teachers.losses.assignment.MAX_ENUMERATED_MODES` modes and
+``loss.temporal_ramp_epochs > 0`` (the stacked step keeps the full temporal weight) and
+``loss.teacher_assignment=hungarian`` (SciPy's assignment of the teachers). Members with
+teacher targets (``loss.teacher``, each teacher pulling its nearest mode) share the store's
+targets, checked once when read.
 """
 
 from __future__ import annotations
@@ -56,9 +65,10 @@ from torch.nn.attention import SDPBackend, sdpa_kernel
 from teachers.data.formats.shards import config_hash, make_output_dir
 from teachers.data.view.dataset import XY_KEYS, FeatureStore, augment_batch
 from teachers.errors import CheckpointError, ConfigError, TeachersError
+from teachers.losses.assignment import MAX_ENUMERATED_MODES
 from teachers.models.misc import MISCModel
 from teachers.train.checkpoint import load_checkpoint
-from teachers.train.config import Matching, TrainConfig
+from teachers.train.config import Matching, TeacherAssignment, TrainConfig
 from teachers.train.engine import MemberRun, run_epochs
 from teachers.train.loop import (
     epoch_generator,
@@ -93,10 +103,16 @@ def unbatchable_reason(cfg: TrainConfig) -> str | None:
     if cfg.model.dropout > 0:
         return (f"model.dropout={cfg.model.dropout}: dropout masks under vmap would not come "
                 "from the member's own generator")
-    if cfg.loss.temporal and cfg.loss.matching is Matching.HUNGARIAN:
-        return "loss.matching=hungarian: scipy's assignment per item does not vmap"
-    if cfg.loss.teacher:
-        return "loss.teacher: members train without teacher targets"
+    if (cfg.loss.temporal and cfg.loss.matching is Matching.HUNGARIAN
+            and cfg.model.num_modes > MAX_ENUMERATED_MODES):
+        return (f"loss.matching=hungarian with model.num_modes={cfg.model.num_modes}: batched "
+                f"members solve it by enumerating permutations, up to "
+                f"{MAX_ENUMERATED_MODES} modes")
+    if cfg.loss.teacher and cfg.loss.teacher_assignment is not TeacherAssignment.WTA:
+        return (f"loss.teacher_assignment={cfg.loss.teacher_assignment.value}: SciPy's "
+                "assignment of the teachers to the modes does not vmap")
+    if cfg.loss.temporal and cfg.loss.temporal_ramp_epochs > 0:
+        return "loss.temporal_ramp_epochs: the batched step does not ramp the temporal weight"
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
         return "torchrun: one member per process group"
     return None
@@ -305,7 +321,8 @@ def resumes_batched(run_dir: Path) -> bool:
 
 
 def train_batched(member_ids: Sequence[str], configs: Sequence[TrainConfig], ens_dir: Path,
-                  threads: int = 1, device: str | None = None) -> list[tuple[str, float]]:
+                  threads: int = 1, device: str | None = None,
+                  overwrite: bool = False) -> list[tuple[str, float]]:
     """Train (or resume) members of one architecture together; write one run dir each.
 
     Args:
@@ -316,6 +333,9 @@ def train_batched(member_ids: Sequence[str], configs: Sequence[TrainConfig], ens
         device: Where the group trains, e.g. its GPU of
             :func:`~teachers.models.devices.member_devices` (one batched group per device);
             None: the configs' ``device`` (:func:`~teachers.train.loop.train_device`).
+        overwrite: Clear a run directory that holds another config (or the same config on
+            inputs remade since) so that it trains anew, as ``teachers train --overwrite``;
+            False refuses it.
 
     Returns:
         Per member, ``(status, seconds)``: status ``trained`` or ``resumed``.
@@ -335,7 +355,7 @@ def train_batched(member_ids: Sequence[str], configs: Sequence[TrainConfig], ens
     try:
         with run_logs({mid: d / LOG_NAME for mid, d in zip(member_ids, run_dirs,
                                                             strict=True)}):
-            statuses = _train_group(member_ids, configs, run_dirs, device)
+            statuses = _train_group(member_ids, configs, run_dirs, device, overwrite)
             logger.info("%s %s: finished in %.1f s (one batch)",
                         "member" if len(member_ids) == 1 else "members", ", ".join(member_ids),
                         time.perf_counter() - started)
@@ -375,7 +395,7 @@ class StackedStepper:
                                       [cast(torch.optim.AdamW, m.optimizer) for m in members])
         cfg0 = members[0].cfg
         self.objective = MISCObjective(copy.deepcopy(members[0].model), cfg0.loss,
-                                       cfg0.features.shift_steps, amp=cfg0.amp)
+                                       cfg0.features.shift_steps, amp=cfg0.amp, vmapped=True)
         self.objective.train()
         self.generators: list[torch.Generator] = []
         self.orders: list[np.ndarray] = []
@@ -410,7 +430,8 @@ class StackedStepper:
 
 
 def _train_group(member_ids: Sequence[str], configs: Sequence[TrainConfig],
-                 run_dirs: Sequence[Path], device_name: str | None = None) -> list[str]:
+                 run_dirs: Sequence[Path], device_name: str | None = None,
+                 overwrite: bool = False) -> list[str]:
     """The body of :func:`train_batched`; returns each member's status."""
     real = len(configs)
     if real == 1:  # the ghost: the member again, trained and dropped
@@ -421,7 +442,7 @@ def _train_group(member_ids: Sequence[str], configs: Sequence[TrainConfig],
     device = run_device(cfg0, device_name)
     for run_dir, cfg in zip(run_dirs[:real], configs[:real], strict=True):
         make_output_dir(run_dir)
-        open_run(run_dir, cfg, True, False)
+        open_run(run_dir, cfg, True, overwrite)
     start, resume_from = resume_point(run_dirs)
     for mid, cfg, path in zip(member_ids, configs[:real], resume_from[:real], strict=True):
         logger.info("member %s: %s in one batch of %d (from epoch %d of %d), config hash %s",

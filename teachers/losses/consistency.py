@@ -30,6 +30,7 @@ from scipy.optimize import linear_sum_assignment
 from torch import Tensor
 
 from teachers.errors import LossInputError
+from teachers.losses.assignment import assignment_by_enumeration
 from teachers.losses.wta import Reduction, Similarity, check_shape, huber_xy, reduce_items
 
 #: Matchings that pair the two windows from their predictions alone (the loss and the metric).
@@ -39,10 +40,15 @@ MATCHING_STRATEGIES: tuple[str, ...] = ("forward", "backward", "bidirectional", 
 #: winner (from the ground truth, so the inconsistency metric, which has none, cannot use it).
 LossMatching = Literal["forward", "backward", "bidirectional", "hungarian", "winner"]
 LOSS_MATCHINGS: tuple[str, ...] = (*MATCHING_STRATEGIES, "winner")
+#: How ``"hungarian"`` is solved: SciPy per item, or every permutation scored in tensor
+#: operations (:func:`~teachers.losses.assignment.assignment_by_enumeration`, which runs under
+#: :func:`torch.func.vmap`).
+AssignmentSolver = Literal["scipy", "enumerate"]
 
 __all__ = [
     "LOSS_MATCHINGS",
     "MATCHING_STRATEGIES",
+    "AssignmentSolver",
     "LossMatching",
     "MatchingStrategy",
     "SpatialPerturbation",
@@ -156,6 +162,7 @@ def match_trajectories(
     strategy: LossMatching = "bidirectional",
     similarity: Similarity = "fde",
     winner: Tensor | None = None,
+    solver: AssignmentSolver = "scipy",
 ) -> TrajectoryPairs:
     """Pair the modes of the original and the shifted window on their overlap (no gradient).
 
@@ -167,8 +174,9 @@ def match_trajectories(
       backward (last ``K``) pairs. A pair found by both (mutual nearest neighbours) is kept
       once: its backward copy has ``pair_mask`` False.
     * ``"hungarian"`` (``P = K``): the one-to-one assignment of least total cost
-      (``scipy.optimize.linear_sum_assignment`` per item, on the CPU): ``idx_a`` is
-      ``0..K-1`` and ``idx_b`` a permutation of it.
+      (``scipy.optimize.linear_sum_assignment`` per item, on the CPU, or with ``solver=
+      "enumerate"`` every permutation scored at once, which vmaps; the same pairs wherever
+      the optimum is unique): ``idx_a`` is ``0..K-1`` and ``idx_b`` a permutation of it.
     * ``"winner"`` (``P = 1``): only ``(winner, nearest shifted mode of the winner)``, the
       forward pair of the winner's row. The partner is the nearest shifted mode, not the
       shifted window's own winner: on the overlap both winners are the modes the WTA
@@ -187,12 +195,17 @@ def match_trajectories(
         similarity: ``"fde"`` (paper's choice) or ``"ade"``, see :func:`overlap_cost`.
         winner: ``[B]`` long, the original window's WTA winner per item
             (:func:`teachers.losses.wta.select_winner`); needed by ``"winner"`` only.
+        solver: How ``"hungarian"`` is solved (:data:`AssignmentSolver`). ``"enumerate"``
+            makes no data-dependent check (it runs under vmap): a non-finite cost gives some
+            permutation, and the loss of those pairs is not finite either.
 
     Returns:
         :class:`TrajectoryPairs` ``(idx_a [B, P], idx_b [B, P], pair_mask [B, P])``.
 
     Raises:
-        LossInputError: On an unknown strategy, a non-finite cost for ``"hungarian"``, or a
+        LossInputError: On an unknown strategy or solver, a non-finite cost for
+            ``"hungarian"`` solved by SciPy, ``K`` above
+            :data:`~teachers.losses.assignment.MAX_ENUMERATED_MODES` for ``"enumerate"``, or a
             missing or malformed ``winner`` for ``"winner"``.
     """
     cost = overlap_cost(pred_xy, shift_xy, shift_steps, similarity)  # [B, K, K]
@@ -213,6 +226,10 @@ def match_trajectories(
             torch.cat([fwd_b, modes], dim=1),
             torch.cat([all_pairs, ~duplicate], dim=1),
         )
+    if strategy == "hungarian" and solver == "enumerate":
+        return TrajectoryPairs(modes, assignment_by_enumeration(cost), all_pairs)
+    if strategy == "hungarian" and solver != "scipy":
+        raise LossInputError(f"solver: expected 'scipy' or 'enumerate', got {solver!r}")
     if strategy == "hungarian":
         cost_np = cost.cpu().numpy()
         if not np.isfinite(cost_np).all():
@@ -241,6 +258,7 @@ def temporal_consistency_loss(
     stop_grad_shifted: bool = False,
     beta: float = 1.0,
     reduction: Reduction = "mean",
+    solver: AssignmentSolver = "scipy",
 ) -> Tensor:
     """Huber loss between matched trajectories on their overlap (the paper's ``L_temp``).
 
@@ -265,11 +283,13 @@ def temporal_consistency_loss(
         stop_grad_shifted: Detach ``shift_xy`` so that only the original window learns.
         beta: Huber transition point, metres.
         reduction: See :mod:`teachers.losses.wta`.
+        solver: How ``"hungarian"`` is solved, see :func:`match_trajectories`.
 
     Returns:
         Scalar loss (``[B]`` for ``reduction="none"``).
     """
-    pairs = match_trajectories(pred_xy, shift_xy, shift_steps, strategy, similarity, winner)
+    pairs = match_trajectories(pred_xy, shift_xy, shift_steps, strategy, similarity, winner,
+                               solver)
     shift_src = shift_xy.detach() if stop_grad_shifted else shift_xy
     pred_ov, shift_ov = overlap(pred_xy, shift_src, shift_steps)
     batch = torch.arange(pred_xy.shape[0], device=pred_xy.device)[:, None]

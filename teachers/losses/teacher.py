@@ -115,6 +115,7 @@ def teacher_target_loss(
     teacher_cls: bool = True,
     assignment: TeacherAssignment = "wta",
     conf_scores: bool = False,
+    check_values: bool = True,
 ) -> dict[str, Tensor]:
     """Confidence-weighted WTA losses summed over the ground truth and the teacher targets.
 
@@ -153,12 +154,17 @@ def teacher_target_loss(
             (``q_k = c_j / sum_j c_j`` for the teacher ``j`` of mode ``k``, 0 for a mode
             without one), weighted by ``sum_j c_j``: the ensemble's probabilities distilled
             into the scores. Same ``cls_form``.
+        check_values: Refuse negative or non-finite confidences (a check on the values,
+            which :func:`torch.func.vmap` cannot run: batched members pass False, their
+            targets checked when they were read, see
+            :func:`~teachers.data.formats.targets_arrow.load_targets`).
 
     Returns:
         ``{"reg": scalar, "cls": scalar}`` (plus ``"goal"`` with ``goals_xy``).
 
     Raises:
-        LossInputError: On mismatched shapes or negative / non-finite confidences.
+        LossInputError: On mismatched shapes or (with ``check_values``) negative / non-finite
+            confidences.
     """
     check_shape("pred_xy [B, K, T, 2]", pred_xy, (None, None, None, 2))
     batch_size, num_modes, num_steps, _ = pred_xy.shape
@@ -171,7 +177,8 @@ def teacher_target_loss(
     check_shape("teacher_mask [B, J]", teacher_mask, (batch_size, num_teachers))
     if goals_xy is not None:
         check_shape("goals_xy [B, K, 2]", goals_xy, (batch_size, num_modes, 2))
-    if not bool(torch.isfinite(teacher_conf).all()) or bool((teacher_conf < 0).any()):
+    if check_values and (not bool(torch.isfinite(teacher_conf).all())
+                         or bool((teacher_conf < 0).any())):
         raise LossInputError(
             f"teacher_conf [B, J]: expected finite values >= 0, got min "
             f"{teacher_conf.min().item() if teacher_conf.numel() else 'n/a'}"

@@ -9,7 +9,9 @@ teacher-target report asks for:
 * the student (and the ensemble's targets) against the best member on minFDE6 and
   brier-minFDE6, where the best member is the one with the lowest validation value of the
   members' selection metric, as recorded in their checkpoints: chosen before the evaluated
-  windows are looked at.
+  windows are looked at;
+* the student (and the ensemble's targets) against the constant-velocity fan, the trivial
+  K = 6 row, on minFDE6 and brier-minFDE6.
 """
 
 from __future__ import annotations
@@ -129,7 +131,7 @@ def compare_rows(windows: Mapping[str, Mapping[str, np.ndarray]], cv_row: str | 
                  learned: Sequence[str], best: str | None, students: Sequence[str],
                  resamples: int = 10_000, seed: int = 0,
                  student_metrics: Sequence[str] = (MIN_FDE_6, BRIER_MIN_FDE_6),
-                 ) -> list[PairedComparison]:
+                 fan_row: str | None = None) -> list[PairedComparison]:
     """The comparisons above, for the rows that have the per-window errors they need.
 
     Args:
@@ -142,6 +144,8 @@ def compare_rows(windows: Mapping[str, Mapping[str, np.ndarray]], cv_row: str | 
         resamples: Bootstrap resamples.
         seed: Bootstrap seed.
         student_metrics: The metrics ``students`` are tested on against ``best``.
+        fan_row: The constant-velocity fan (the trivial K = 6 row), or None: ``students``
+            are also tested against it on minFDE6 and brier-minFDE6.
 
     Returns:
         One comparison per (row, reference, metric) that both rows carry.
@@ -152,6 +156,8 @@ def compare_rows(windows: Mapping[str, Mapping[str, np.ndarray]], cv_row: str | 
     pairs = [(row, cv_row, MIN_FDE_1) for row in learned if cv_row is not None]
     pairs += [(row, best, metric) for row in students if best is not None and row != best
               for metric in student_metrics]
+    pairs += [(row, fan_row, metric) for row in students if fan_row is not None
+              for metric in (MIN_FDE_6, BRIER_MIN_FDE_6)]
     out = []
     for row, ref, metric in pairs:
         assert ref is not None

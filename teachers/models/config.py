@@ -114,6 +114,11 @@ class ModelConfig:
             ends on the shifted goal. A zero network output is the constant-velocity
             forecast, which the field's K=1 baseline is. False (default): outputs are
             offsets from the last observed position.
+        constant_velocity_steps: n, the number of last observed displacements whose mean is
+            the constant-velocity path's step (``constant_velocity_offsets`` only; 1, the
+            default: the last step's alone, as the field's baseline). A longer mean moves less
+            with one new noisy sample; the kinematic prior and the velocity inputs keep the
+            last step's.
         dropout: Dropout probability in MLPs and attention (0 keeps training deterministic
             given the seed and is the paper-independent default).
     """
@@ -147,6 +152,7 @@ class ModelConfig:
     focal_velocity_input: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
     goal_anchored_completion: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
     constant_velocity_offsets: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
+    constant_velocity_steps: int = field(default=1, metadata=OMIT_AT_DEFAULT)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -200,6 +206,11 @@ class ModelConfig:
             ("speed_scale_mps", math.isfinite(self.speed_scale_mps) and self.speed_scale_mps > 0,
              "finite and > 0"),
             ("dropout", 0.0 <= self.dropout < 1.0, "in [0, 1)"),
+            ("constant_velocity_steps", 1 <= self.constant_velocity_steps < self.history_steps,
+             f"in [1, history_steps={self.history_steps})"),
+            ("constant_velocity_steps",
+             self.constant_velocity_offsets or self.constant_velocity_steps == 1,
+             "1 unless constant_velocity_offsets=true (it sets that path's step)"),
             ("goal_anchored_completion", self.use_goal or not self.goal_anchored_completion,
              "false when use_goal=false (there is no goal to anchor on)"),
         ]

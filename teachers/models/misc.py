@@ -192,7 +192,9 @@ class MISCModel(nn.Module):
         goals_rel: Tensor
         stage1_scores: Tensor | None
         # [B, 1, T, 2] offsets of the constant-velocity path; None: outputs from the anchor.
-        cv_path = (constant_velocity_path(hist_xy, self.config.future_steps)[:, None]
+        cv_path = (constant_velocity_path(hist_xy, self.config.future_steps,
+                                          self.config.constant_velocity_steps,
+                                          agent_valid[:, 0])[:, None]
                    if self.config.constant_velocity_offsets else None)
         if self.completion is not None and self.goal_head is not None:
             goals_rel = self.goal_head(phi)

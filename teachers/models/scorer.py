@@ -108,20 +108,45 @@ class JointModeScorer(nn.Module):
         return scores
 
 
-def constant_velocity_path(hist_xy: Tensor, steps: int) -> Tensor:
-    """Where the focal agent goes at the per-step displacement of its last observed step.
+def constant_velocity_path(hist_xy: Tensor, steps: int, velocity_steps: int = 1,
+                           valid: Tensor | None = None) -> Tensor:
+    """Where the focal agent goes at its mean per-step displacement over the last observed steps.
 
     Args:
-        hist_xy: ``[B, M, 2]`` focal history (M >= 2, no invalid steps), frame coordinates.
+        hist_xy: ``[B, M, 2]`` focal history (M >= 2, invalid steps filled, as
+            :func:`~teachers.models.layers.fill_invalid_steps` fills them), frame coordinates.
         steps: T, future steps.
+        velocity_steps: n, the number of last displacements averaged (1: the last step's
+            alone), ``1 <= n <= M - 1``.
+        valid: ``[B, M]`` which steps were observed; an agent first seen fewer than n steps
+            before the last averages over the displacements it has (at least one). None:
+            every step counts as observed.
 
     Returns:
-        ``[B, T, 2]`` offsets from the last observed position, ``(t + 1) * (h[-1] - h[-2])``
+        ``[B, T, 2]`` offsets from the last observed position, ``(t + 1) * (h[-1] - h[-1-n]) / n``
         for ``t = 0 .. T-1``, in the history's unit.
     """
     if hist_xy.dim() != 3 or hist_xy.shape[1] < 2 or hist_xy.shape[-1] != 2:
         raise ValueError(f"hist_xy: expected shape [B, M >= 2, 2], got {tuple(hist_xy.shape)}")
-    step = hist_xy[:, -1] - hist_xy[:, -2]
+    num_steps = hist_xy.shape[1]
+    if not 1 <= velocity_steps <= num_steps - 1:
+        raise ValueError(f"velocity_steps: expected 1 <= n <= M - 1 = {num_steps - 1}, "
+                         f"got {velocity_steps}")
+    if valid is not None and tuple(valid.shape) != tuple(hist_xy.shape[:2]):
+        raise ValueError(f"valid: expected shape {tuple(hist_xy.shape[:2])}, "
+                         f"got {tuple(valid.shape)}")
+    if velocity_steps == 1:
+        step = hist_xy[:, -1] - hist_xy[:, -2]
+    else:
+        n = torch.full(hist_xy.shape[:1], velocity_steps, device=hist_xy.device,
+                       dtype=torch.long)
+        if valid is not None:
+            # steps between the first observed one and the last; a filled leading step
+            # would add a zero displacement to the mean
+            first = torch.argmax(valid.to(torch.int8), dim=1)
+            n = torch.clamp(torch.minimum(n, num_steps - 1 - first), min=1)
+        start = hist_xy.gather(1, (num_steps - 1 - n)[:, None, None].expand(-1, 1, 2))[:, 0]
+        step = (hist_xy[:, -1] - start) / n[:, None].to(hist_xy.dtype)
     t = torch.arange(1, steps + 1, device=hist_xy.device, dtype=hist_xy.dtype)
     return t[None, :, None] * step[:, None, :]
 

@@ -8,6 +8,7 @@ YAML/TOML file and applies ``key.sub=value`` overrides.
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -144,6 +145,15 @@ class LossConfig:
             second backward pass (see ``bench/bench_train.py``). False: both windows learn.
             (The third direction, only the shifted window learning from the current one, is
             left out: the window that has seen less would be the target.)
+        temporal_ramp_epochs: The temporal weight rises linearly from 0 to
+            ``temporal_weight`` over the first R epochs (by the step's fractional epoch, as
+            the learning rate's warm-up; :func:`consistency_ramp`), then stays; 0 (the
+            default): the full weight from the first step. The consistency ramp-up of
+            semi-supervised consistency training (Laine and Aila 2017): early in training the
+            forecasts are far apart and the term would pull them together before they fit the
+            data (on NGSIM, weight 4 without it ended its first epoch at a total loss of 18.2
+            against 5.1 at weight 1). On NGSIM val the ramp removed that start but not the
+            cost of weight 4 (docs/studies/tc-ramp.md).
         matching: Matching strategy of the temporal consistency; ``winner`` picks its mode
             as the WTA regression does (:func:`teachers.losses.wta.select_winner` by FDE
             to the ground truth, on the refined trajectories) and matches it by
@@ -176,6 +186,7 @@ class LossConfig:
     temporal_weight: float = 1.0
     temporal_beta_m: float = field(default=1.0, metadata=OMIT_AT_DEFAULT)
     temporal_stop_grad: bool = True
+    temporal_ramp_epochs: float = field(default=0.0, metadata=OMIT_AT_DEFAULT)
     matching: Matching = Matching.BIDIRECTIONAL
     similarity: Similarity = Similarity.FDE
     spatial: bool = False
@@ -198,6 +209,9 @@ class LossConfig:
             raise ConfigError(f"loss.cls_temperature_m={self.cls_temperature_m} must be > 0")
         if self.temporal_beta_m <= 0:
             raise ConfigError(f"loss.temporal_beta_m={self.temporal_beta_m} must be > 0")
+        if not (math.isfinite(self.temporal_ramp_epochs) and self.temporal_ramp_epochs >= 0):
+            raise ConfigError(f"loss.temporal_ramp_epochs={self.temporal_ramp_epochs}: expected "
+                              "a finite number >= 0 (0: no ramp)")
         if self.teacher_conf_scores and self.teacher_assignment is not TeacherAssignment.HUNGARIAN:
             raise ConfigError("loss.teacher_conf_scores=true needs "
                               "loss.teacher_assignment=hungarian (one mode per teacher)")
@@ -260,6 +274,31 @@ class AugmentConfig:
             raise ConfigError("augment: need 0 <= flip_prob <= 1 and 0 < scale_min <= scale_max")
 
 
+def consistency_ramp(epoch_progress: float, ramp_epochs: float) -> float:
+    """Multiplier of a consistency weight at a fractional epoch: ``min(1, e / R)``.
+
+    Args:
+        epoch_progress: e, epochs done (``epoch + step / steps_per_epoch``), >= 0.
+        ramp_epochs: R (``LossConfig.temporal_ramp_epochs``); 0: 1 at every step.
+
+    Returns:
+        A factor in ``[0, 1]``.
+    """
+    if ramp_epochs <= 0:
+        return 1.0
+    return min(1.0, max(epoch_progress, 0.0) / ramp_epochs)
+
+
+def first_selectable_epoch(select_from_fraction: float, epochs: int) -> int:
+    """``floor(select_from_fraction * epochs)``: the first 0-based epoch ``best.pt`` may be.
+
+    Args:
+        select_from_fraction: In ``[0, 1)`` (``TrainConfig.select_from_fraction``).
+        epochs: The schedule's length (``optim.epochs``).
+    """
+    return math.floor(select_from_fraction * epochs)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything one training run depends on.
@@ -272,6 +311,12 @@ class TrainConfig:
             scalar per metric per epoch (needs tensorboardX: ``teachers[tensorboard]``).
         select_metric: Validation metric whose lowest epoch is saved as ``best.pt`` (without a
             validation set: the training loss).
+        select_from_fraction: ``best.pt`` is chosen among the epochs from
+            ``floor(select_from_fraction * optim.epochs)`` (0-based) on, in ``[0, 1)``; 0 (the
+            default): every epoch. 0.5 keeps an early dip of a noisy val curve from being
+            kept: on NGSIM val, epochs chosen on one half of the vehicles and scored on the
+            other, that beat every-epoch selection on brier-minFDE6 and minFDE6
+            (``bench/checkpoint_selection.py``, README).
         amp: Mixed precision: the model's training forward passes under bfloat16 autocast,
             the losses, the optimiser and validation in float32 (no loss scaling needed). On
             CUDA, and on a CPU with native bfloat16 (AVX512-BF16 or AMX; refused on other
@@ -298,6 +343,8 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    # Added after the NGSIM study's runs: left out of to_dict() at its default.
+    select_from_fraction: float = field(default=0.0, metadata=OMIT_AT_DEFAULT)
 
     def __post_init__(self) -> None:
         if self.model.history_steps != self.features.history_steps or \
@@ -313,8 +360,18 @@ class TrainConfig:
             raise ConfigError(f"select_metric={self.select_metric.value} needs K >= "
                               f"{self.select_metric.top_k} modes, but model.num_modes="
                               f"{self.model.num_modes}")
+        if not (isinstance(self.select_from_fraction, (int, float))
+                and not isinstance(self.select_from_fraction, bool)
+                and 0.0 <= self.select_from_fraction < 1.0):
+            raise ConfigError(f"select_from_fraction={self.select_from_fraction!r}: expected a "
+                              "number in [0, 1) (0: best.pt from every epoch)")
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ConfigError(f"device {self.device!r}: expected cpu, cuda or cuda:N")
+
+    @property
+    def first_selectable_epoch(self) -> int:
+        """The first 0-based epoch ``best.pt`` may come from (see ``select_from_fraction``)."""
+        return first_selectable_epoch(self.select_from_fraction, self.optim.epochs)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON-serialisable)."""

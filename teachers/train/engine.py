@@ -176,8 +176,10 @@ def record_epoch(run: MemberRun, epoch: int, row: dict[str, Any], timing: dict[s
         row.update({f"val_{k}": v for k, v in metrics.items()})
     run.history.append(row)
     score = row.get(f"val_{run.cfg.select_metric.value}", row.get("train_total", math.inf))
-    improved = score < run.best
-    run.best = min(run.best, score)
+    # Epochs before cfg.first_selectable_epoch are recorded but never kept as best.pt.
+    improved = epoch >= run.cfg.first_selectable_epoch and score < run.best
+    if improved:
+        run.best = score
     state = epoch_state(run, epoch, extra)
     # The epoch checkpoint is written last: it marks the epoch finished, so a run
     # killed before it redoes the epoch (same bytes) and never skips best.pt or the

@@ -32,6 +32,7 @@ from torch import nn
 
 from teachers.data.formats.shards import iter_scenarios, make_output_dir, read_manifest
 from teachers.data.formats.targets_arrow import load_targets
+from teachers.data.view import store_cache
 from teachers.data.view.dataset import (
     FeatureStore,
     augment_batch,
@@ -41,7 +42,7 @@ from teachers.data.view.dataset import (
 from teachers.errors import ConfigError
 from teachers.models.devices import check_amp
 from teachers.models.misc import MISCModel
-from teachers.train.config import TrainConfig
+from teachers.train.config import TrainConfig, consistency_ramp
 from teachers.train.engine import MemberRun, Validation, resume_run, run_epochs
 from teachers.train.objective import MISCObjective
 from teachers.train.run_dir import best_checkpoint, open_run, resume_point
@@ -71,7 +72,16 @@ def _dist_info() -> tuple[int, int]:
 
 
 def load_store(path: str, cfg: TrainConfig, limit: int) -> FeatureStore:
-    """Features of the first ``limit`` scenarios (all for 0) of a shard set."""
+    """Features of the first ``limit`` scenarios (all for 0) of a shard set.
+
+    Kept for the next command of this process while :mod:`teachers.data.view.store_cache` is
+    on (a study's worker).
+    """
+    return store_cache.cached(("store", *store_cache.set_key(path, limit, cfg.features)),
+                              lambda: _build_store(path, cfg, limit))
+
+
+def _build_store(path: str, cfg: TrainConfig, limit: int) -> FeatureStore:
     manifest = read_manifest(Path(path))
     total = manifest["num_rows"] if manifest else None
 
@@ -233,6 +243,7 @@ class OneModel:
                                                                  find_unused_parameters=True)
         self.generator = torch.Generator()
         self.order = np.zeros(0, dtype=np.int64)
+        self.epoch = 0
 
     def begin_epoch(self, epoch: int) -> None:
         """Reseed the global RNG, draw the epoch's generator and order; training mode."""
@@ -240,6 +251,7 @@ class OneModel:
         torch.manual_seed(cfg.seed * 100_003 + epoch)
         self.generator = epoch_generator(cfg, epoch, self.rank)
         self.order = epoch_order(cfg, epoch, len(self.store), self.rank, self.world)
+        self.epoch = epoch
         self.objective.train()
 
     def step(self, step: int, lrs: Sequence[float]) -> list[dict[str, float]]:
@@ -254,7 +266,11 @@ class OneModel:
             batch = augment_batch(batch, self.generator, cfg.augment.flip_prob,
                                   (cfg.augment.scale_min, cfg.augment.scale_max))
         batch = {k: v.to(self.device) for k, v in batch.items()}
-        losses = self.objective(batch, generator=self.generator)
+        # the step's fractional epoch, as run_epochs computes it for the learning rate
+        steps_per_epoch = max(1, len(self.order) // batch_size)
+        scale = consistency_ramp(self.epoch + step / steps_per_epoch,
+                                 cfg.loss.temporal_ramp_epochs)
+        losses = self.objective(batch, generator=self.generator, temporal_scale=scale)
         optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
         if cfg.optim.grad_clip_norm > 0:

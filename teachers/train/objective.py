@@ -15,6 +15,7 @@ forward per step although the model runs on two windows and the refinement head 
 
 from __future__ import annotations
 
+import functools
 from typing import cast
 
 import torch
@@ -48,11 +49,17 @@ class MISCObjective(nn.Module):
         amp: Run the model's forward passes under bfloat16 autocast
             (:func:`~teachers.models.devices.autocast`, CUDA or CPU), the losses in float32 on
             its outputs.
+        vmapped: The forward runs under :func:`torch.func.vmap` (batched members): Hungarian
+            temporal matching by enumerating permutations instead of SciPy
+            (:func:`~teachers.losses.consistency.match_trajectories`), and no check on the
+            teacher confidences' values (:func:`teacher_target_loss`; the store's targets
+            were checked when read).
     """
 
     def __init__(self, model: MISCModel, loss: LossConfig, shift_steps: int,
-                 share_map: bool = True, amp: bool = False) -> None:
+                 share_map: bool = True, amp: bool = False, vmapped: bool = False) -> None:
         super().__init__()
+        self.vmapped = vmapped
         self.model = model
         self.loss = loss
         self.shift_steps = shift_steps
@@ -88,7 +95,8 @@ class MISCObjective(nn.Module):
                 torch.zeros(size, 0, dtype=torch.bool, device=gt.device))
 
     def forward(self, batch: dict[str, Tensor], generator: torch.Generator | None = None,
-                spatial_draws: tuple[Tensor, Tensor] | None = None) -> dict[str, Tensor]:
+                spatial_draws: tuple[Tensor, Tensor] | None = None,
+                temporal_scale: float = 1.0) -> dict[str, Tensor]:
         """Loss terms of one batch.
 
         Args:
@@ -98,6 +106,8 @@ class MISCObjective(nn.Module):
                 noise [B, K, T, 2])`` as :func:`draw_spatial` makes them from ``generator``
                 (same values, same order), instead of drawing here: random ops do not run
                 under :func:`torch.func.vmap`, which trains batched members.
+            temporal_scale: Multiplier of ``loss.temporal_weight`` in ``total`` (the ramp of
+                :func:`~teachers.train.config.consistency_ramp`; 1: the full weight).
 
         Returns:
             ``total`` plus each enabled term (``reg``, ``goal``, ``cls``, ``temporal``,
@@ -107,23 +117,18 @@ class MISCObjective(nn.Module):
         out = self._forward(batch, "ref")
         gt, valid = batch["future_xy_m"], batch["future_valid"]
         teacher_xy_m, teacher_conf, teacher_mask = self._teachers(batch)
-        stage1 = teacher_target_loss(out["traj_stage1_xy"], out["scores"], gt, valid,
-                                     teacher_xy_m, teacher_conf, teacher_mask,
-                                     goals_xy=out["goals_xy"] if model_cfg.use_goal else None,
-                                     by=WTA_BY, temperature_m=cfg.cls_temperature_m,
-                                     cls_form=cfg.cls_loss.value,
-                                     teacher_cls=cfg.teacher_cls,
-                                     assignment=cfg.teacher_assignment.value,
-                                     conf_scores=cfg.teacher_conf_scores)
+        # both stages: the same targets and settings
+        stage_loss = functools.partial(
+            teacher_target_loss, gt_xy=gt, gt_valid=valid, teacher_xy_m=teacher_xy_m,
+            teacher_conf=teacher_conf, teacher_mask=teacher_mask, by=WTA_BY,
+            temperature_m=cfg.cls_temperature_m, cls_form=cfg.cls_loss.value,
+            teacher_cls=cfg.teacher_cls, assignment=cfg.teacher_assignment.value,
+            conf_scores=cfg.teacher_conf_scores, check_values=not self.vmapped)
+        stage1 = stage_loss(out["traj_stage1_xy"], out["scores"],
+                            goals_xy=out["goals_xy"] if model_cfg.use_goal else None)
         terms: dict[str, Tensor] = {"reg": stage1["reg"], "cls": stage1["cls"]}
         if model_cfg.use_refinement:
-            final = teacher_target_loss(out["traj_xy"], out["scores"], gt, valid, teacher_xy_m,
-                                        teacher_conf, teacher_mask, by=WTA_BY,
-                                        temperature_m=cfg.cls_temperature_m,
-                                        cls_form=cfg.cls_loss.value,
-                                        teacher_cls=cfg.teacher_cls,
-                                        assignment=cfg.teacher_assignment.value,
-                                        conf_scores=cfg.teacher_conf_scores)
+            final = stage_loss(out["traj_xy"], out["scores"])
             terms["reg"] = terms["reg"] + final["reg"]
             terms["cls"] = final["cls"]
         if model_cfg.use_goal:
@@ -143,7 +148,8 @@ class MISCObjective(nn.Module):
             terms["temporal"] = temporal_consistency_loss(
                 out["traj_xy"], shifted["traj_xy"], self.shift_steps, cfg.matching.value,
                 cfg.similarity.value, has_window, winner=winner,
-                stop_grad_shifted=cfg.temporal_stop_grad, beta=cfg.temporal_beta_m)
+                stop_grad_shifted=cfg.temporal_stop_grad, beta=cfg.temporal_beta_m,
+                solver="enumerate" if self.vmapped else "scipy")
         if cfg.spatial and model_cfg.use_refinement:
             size = gt.shape[0]
             if spatial_draws is None:
@@ -165,7 +171,8 @@ class MISCObjective(nn.Module):
             terms["spatial"] = spatial_consistency_loss(out["delta_xy"],
                                                         perturbation.inverse_offsets(delta_z))
         weights = {"reg": cfg.reg_weight, "cls": cfg.cls_weight, "goal": cfg.goal_weight,
-                   "temporal": cfg.temporal_weight, "spatial": cfg.spatial_weight}
+                   "temporal": cfg.temporal_weight * temporal_scale,
+                   "spatial": cfg.spatial_weight}
         total = sum((weights[k] * v for k, v in terms.items()), gt.new_zeros(()))
         return {"total": total, **terms}
 

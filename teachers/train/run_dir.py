@@ -5,7 +5,8 @@ A run directory (``teachers train --out``, one per ensemble member) holds::
     config.json              the TrainConfig (a resumed run must match it)
     inputs.json              the digest of each input shard set it trained on
     checkpoints/epoch-NNN.pt one per finished epoch (model, optimiser, history, best score)
-    best.pt                  the epoch with the lowest validation ``select_metric``
+    best.pt                  the epoch with the lowest validation ``select_metric`` (of the
+                             epochs from ``select_from_fraction`` of the schedule on)
     metrics.csv              one row per finished epoch, rewritten atomically from the history
                              (deterministic: same seed, same bytes)
     timing.csv               wall time and throughput per epoch (appended; varies run to run)

@@ -215,3 +215,14 @@ def test_the_tempered_brier_column_only_where_a_result_has_it() -> None:
     refined = next(line for line in table3 if line.startswith("| + refinement "))
     column = table3[4].split(" | ").index("brier-minFDE6, T on val")
     assert refined.split(" | ")[column].strip() == "—"
+
+
+def test_the_setup_names_the_selection_window() -> None:
+    from teachers.ablate.render import selection_phrase
+    from teachers.train.config import load_train_config
+
+    every = load_train_config(None, ["optim.epochs=24"])
+    assert selection_phrase(every) == "best epoch by val `brier_min_fde_6`"
+    late = load_train_config(None, ["optim.epochs=24", "select_from_fraction=0.5"])
+    assert selection_phrase(late) == ("best epoch by val `brier_min_fde_6` among epochs 13-24 "
+                                      "(select_from_fraction 0.5)")

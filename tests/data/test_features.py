@@ -6,6 +6,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from bench.bench_features import cut_polyline_as_written_first
 from teachers.data.geometry import resample_polyline
 from teachers.data.sources.synthetic import straight_road_scenario
 from teachers.data.view.dataset import augment_batch, build_feature_store, collate_indices
@@ -49,6 +50,19 @@ def test_resample_and_cut_polylines() -> None:
     pieces = cut_polyline(line, piece_m=5.0, num_points=2)
     assert pieces.shape == (4, 2, 2)
     np.testing.assert_allclose(pieces[1], [[5, 0], [10, 0]])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1e4, 1e4), st.floats(-1e4, 1e4)), min_size=2, max_size=40),
+       st.floats(0.5, 50.0), st.integers(2, 20))
+def test_cut_polyline_keeps_its_first_bytes(points: list, piece_m: float,
+                                            num_points: int) -> None:
+    """Lane features (and every model trained on them) keep their bytes across its rewrite."""
+    line = np.asarray(points, np.float64)
+    got = cut_polyline(line, piece_m, num_points)
+    want = cut_polyline_as_written_first(line, piece_m, num_points)
+    assert got.dtype == want.dtype and got.shape == want.shape
+    assert got.tobytes() == want.tobytes()
 
 
 def test_focal_frame_and_windows() -> None:

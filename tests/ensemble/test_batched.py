@@ -76,15 +76,19 @@ def test_draw_spatial_gives_the_objectives_own_draws() -> None:
     assert all(torch.equal(drawn[k], given[k]) for k in drawn)
 
 
-def test_batched_losses_equal_each_members_own(members: list) -> None:
-    cfgs = [m.config for m in members]
+@pytest.mark.parametrize("matching", ["bidirectional", "hungarian"])
+def test_batched_losses_equal_each_members_own(base: dict, matching: str) -> None:
+    # Hungarian: the batched objective enumerates permutations, each member's own uses SciPy.
+    with_matching = {**base, "loss": {**base.get("loss", {}), "matching": matching}}
+    cfgs = [m.config for m in grid_members(with_matching, [0, 1], [1e-3, 5e-4], 3)]
+    assert all(c.loss.temporal and c.loss.matching.value == matching for c in cfgs)
     models = [init_model(c) for c in cfgs]
     optimizers = [new_optimizer(m, c) for m, c in zip(models, cfgs, strict=True)]
     stacked = StackedMembers(models, optimizers)
     store = load_store(cfgs[0].data.train, cfgs[0], 0)
     idx = [epoch_order(c, 0, len(store))[:8] for c in cfgs]
     batch, draws = member_batches(store, cfgs, idx, [epoch_generator(c, 0) for c in cfgs])
-    objective = MISCObjective(MISCModel(cfgs[0].model), cfgs[0].loss, 1)
+    objective = MISCObjective(MISCModel(cfgs[0].model), cfgs[0].loss, 1, vmapped=True)
     got = batched_losses(objective, stacked.params, batch, draws)
     for n, model in enumerate(models):
         own = MISCObjective(model, cfgs[0].loss, 1)(
@@ -162,10 +166,12 @@ def test_stacked_clip_is_clip_grad_norm_per_member() -> None:
         ([{}, {"optim.epochs": 3}], [[0], [1]]),
         ([{"model.dropout": 0.1}, {"model.dropout": 0.1, "seed": 1}], [[0], [1]]),
         ([{"loss.matching": "hungarian"}, {"loss.matching": "hungarian", "seed": 1}],
-         [[0], [1]]),
+         [[0, 1]]),
+        ([{"loss.matching": "hungarian", "model.num_modes": 9},
+          {"loss.matching": "hungarian", "model.num_modes": 9, "seed": 1}], [[0], [1]]),
     ],
     ids=["seed-lr-schedule", "other-width", "augment-clip", "other-epochs", "dropout",
-         "hungarian"],
+         "hungarian", "hungarian-9-modes"],
 )
 def test_batch_groups(base: dict, overrides: list[dict], groups: list[list[int]]) -> None:
     from teachers.ensemble.members import member_config
@@ -174,7 +180,7 @@ def test_batch_groups(base: dict, overrides: list[dict], groups: list[list[int]]
     assert batch_groups(configs) == groups
     alone = {i for g in groups if len(g) == 1 for i in g}
     assert all((unbatchable_reason(c) is not None) == ("model.dropout" in o or
-                                                      "loss.matching" in o)
+                                                      "model.num_modes" in o)
                for i, (c, o) in enumerate(zip(configs, overrides, strict=True)) if i in alone)
 
 
@@ -266,3 +272,11 @@ def test_batched_members_run_under_cpu_amp_close_to_float32(
         amp_row = load_checkpoint(tmp_path / "AMP" / mid / "best.pt")["history"][-1]
         plain_row = load_checkpoint(trained / mid / "best.pt")["history"][-1]
         assert amp_row["train_total"] == pytest.approx(plain_row["train_total"], rel=0.02), mid
+
+
+def test_a_temporal_ramp_trains_as_a_separate_job() -> None:
+    from teachers.train.config import load_train_config
+
+    ramp = load_train_config(None, ["loss.temporal=true", "loss.temporal_ramp_epochs=2"])
+    assert "temporal_ramp_epochs" in (unbatchable_reason(ramp) or "")
+    assert unbatchable_reason(load_train_config(None, ["loss.temporal=true"])) is None

@@ -280,6 +280,23 @@ def test_cli_member_index_trains_one_member_per_task(tmp_path: Path, shards: tup
     assert [e["member_id"] for e in entries] == ["m00-seed0-lr1e-03", "m01-seed1-lr1e-03"]
     bad = CliRunner().invoke(cli, [*args, "--member-index", "2"])
     assert bad.exit_code != 0 and "the ensemble has 2 members" in bad.output
+    twice = CliRunner().invoke(cli, [*args, "--member-index", "1", "--member-index", "1"])
+    assert twice.exit_code != 0 and "an index given twice" in twice.output
+
+
+def test_cli_member_indices_train_those_members_as_one_batch(tmp_path: Path,
+                                                             shards: tuple[Path, Path]) -> None:
+    args = ["ensemble-train", "--train", str(shards[0]), "--val", str(shards[1]),
+            "--seeds", "0,1,2", "--lrs", "1e-3", "--members", "3", "--out", str(tmp_path / "E")]
+    for item in TINY:
+        args += ["--set", item]
+    two = CliRunner().invoke(cli, [*args, "--member-index", "2", "--member-index", "0"],
+                             catch_exceptions=False)
+    assert two.exit_code == 0, two.output
+    trained = sorted(p.name for p in (tmp_path / "E").iterdir() if p.is_dir())
+    assert trained == ["m00-seed0-lr1e-03", "m02-seed2-lr1e-03"]
+    log = (tmp_path / "E" / "m00-seed0-lr1e-03" / "train.log").read_text()
+    assert "one batch of 2" in log
 
 
 @pytest.mark.parametrize(

@@ -52,9 +52,10 @@ MATCH_CASES = [
 @pytest.mark.parametrize(
     ("strategy", "idx_a", "idx_b", "mask"), MATCH_CASES, ids=[c[0] for c in MATCH_CASES]
 )
-def test_matching_strategies_hand_built(strategy, idx_a, idx_b, mask) -> None:
+@pytest.mark.parametrize("solver", ["scipy", "enumerate"])
+def test_matching_strategies_hand_built(strategy, idx_a, idx_b, mask, solver) -> None:
     pred, shift = _windows([0.0, 1.0, 10.0], [0.9, 1.2, 5.0])
-    pairs = match_trajectories(pred, shift, 1, strategy, "fde")
+    pairs = match_trajectories(pred, shift, 1, strategy, "fde", solver=solver)
     assert pairs.idx_a.tolist() == [idx_a]
     assert pairs.idx_b.tolist() == [idx_b]
     assert pairs.pair_mask.tolist() == [mask]
@@ -253,12 +254,13 @@ def test_winner_pair_is_the_forward_pair_of_its_row(pred, data) -> None:
                 elements=st.floats(-30, 30, allow_nan=False, width=64)),
     data=st.data(),
     similarity=st.sampled_from(["fde", "ade"]),
+    solver=st.sampled_from(["scipy", "enumerate"]),
 )
-def test_hungarian_is_a_permutation_of_least_cost(pred, data, similarity) -> None:
+def test_hungarian_is_a_permutation_of_least_cost(pred, data, similarity, solver) -> None:
     pred_t = torch.from_numpy(pred)
     shift_t = torch.from_numpy(data.draw(arrays("float64", pred.shape,
                                                 elements=st.floats(-30, 30, width=64))))
-    pairs = match_trajectories(pred_t, shift_t, 1, "hungarian", similarity)
+    pairs = match_trajectories(pred_t, shift_t, 1, "hungarian", similarity, solver=solver)
     cost = overlap_cost(pred_t, shift_t, 1, similarity)
     num_modes = pred.shape[1]
     for item in range(pred.shape[0]):
@@ -287,6 +289,11 @@ def test_hungarian_is_a_permutation_of_least_cost(pred, data, similarity) -> Non
         (lambda: match_trajectories(torch.full((1, 2, 3, 2), float("nan")),
                                     torch.zeros(1, 2, 3, 2), 1, "hungarian"), "non-finite"),
         (lambda: match_trajectories(torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, 3, 2), 1,
+                                    "hungarian", solver="lp"),  # type: ignore[arg-type]
+         "solver"),
+        (lambda: match_trajectories(torch.zeros(1, 9, 3, 2), torch.zeros(1, 9, 3, 2), 1,
+                                    "hungarian", solver="enumerate"), "K = 9"),
+        (lambda: match_trajectories(torch.zeros(1, 2, 3, 2), torch.zeros(1, 2, 3, 2), 1,
                                     "winner"), "needs winner"),
         (lambda: match_trajectories(torch.zeros(2, 2, 3, 2), torch.zeros(2, 2, 3, 2), 1,
                                     "winner", winner=torch.tensor([0])), "winner"),
@@ -298,7 +305,8 @@ def test_hungarian_is_a_permutation_of_least_cost(pred, data, similarity) -> Non
          "delta_perturbed_back_xy"),
     ],
     ids=["shift-too-large", "shift-negative", "mode-mismatch", "unknown-strategy",
-         "unknown-similarity", "hungarian-nan", "winner-missing", "winner-shape",
+         "unknown-similarity", "hungarian-nan", "unknown-solver", "enumerate-too-many-modes",
+         "winner-missing", "winner-shape",
          "winner-dtype", "negative-sigma", "spatial-shape"],
 )
 def test_bad_inputs_raise(call, match: str) -> None:

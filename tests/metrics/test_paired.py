@@ -77,3 +77,18 @@ def test_markdown_table() -> None:
     assert "same 327 windows" in text and "best member m0" in text
     assert "| student | m0 | min_fde_6 | -0.022 | p < 0.001 | better |" in text
     assert paired_markdown([]) == ""
+
+
+def test_students_are_tested_against_the_fan_when_it_is_given() -> None:
+    rows = _rows(-0.1)
+    rows["constant-velocity fan"] = {MIN_FDE_6: rows["m0"][MIN_FDE_6] + 3.0,
+                                     BRIER_MIN_FDE_6: rows["m0"][BRIER_MIN_FDE_6] + 3.5}
+    out = compare_rows(rows, None, [], None, ["student"], fan_row="constant-velocity fan")
+    got = {(c.against, c.metric): c for c in out}
+    assert set(got) == {("constant-velocity fan", MIN_FDE_6),
+                        ("constant-velocity fan", BRIER_MIN_FDE_6)}
+    # the student is 0.1 below m0 everywhere, m0 3.0 / 3.5 below the fan: -3.1 and -3.6
+    assert got[("constant-velocity fan", MIN_FDE_6)].difference_m == pytest.approx(-3.1)
+    assert got[("constant-velocity fan", BRIER_MIN_FDE_6)].difference_m == pytest.approx(-3.6)
+    assert all(c.verdict == "better" for c in out)
+    assert compare_rows(rows, None, [], None, ["student"]) == []  # no fan: no such test

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from teachers.errors import ConfigError
 from teachers.models.config import BackboneKind, ModelConfig
 from teachers.models.scorer import constant_velocity_path, kinematic_prior_logits
 from teachers.models.testing import make_synthetic_batch
@@ -79,3 +80,64 @@ def test_option_is_left_out_of_the_config_at_its_default() -> None:
     assert "constant_velocity_offsets" not in ModelConfig().to_dict()
     assert ModelConfig(constant_velocity_offsets=True).to_dict()["constant_velocity_offsets"]
     assert ModelConfig.from_dict({"constant_velocity_offsets": True}).constant_velocity_offsets
+
+
+# history, n, T, observed steps (None: all) -> the path, by hand: (t + 1) * (h[-1] - h[-1-n]) / n
+MEAN_PATH_CASES = [
+    pytest.param([[0, 0], [1, 0], [3, 0]], 2, 2, None, [[1.5, 0], [3, 0]], id="mean-of-two"),
+    pytest.param([[9, 9], [0, 0], [2, 1], [4, 2], [6, 3]], 3, 1, None, [[2, 1]],
+                 id="steady-three"),
+    # first seen 1 step before the last: the filled leading steps would add zero moves
+    pytest.param([[1, 0], [1, 0], [1, 0], [3, 0]], 3, 1, [False, False, True, True], [[2, 0]],
+                 id="short-track-uses-what-it-has"),
+    pytest.param([[1, 0], [1, 0], [1, 0], [3, 0]], 3, 1, None, [[2 / 3, 0]],
+                 id="no-valid-mask-counts-every-step"),
+    pytest.param([[5, 5], [5, 5], [5, 5], [5, 5]], 3, 2, [False, False, False, True],
+                 [[0, 0], [0, 0]], id="one-observed-step-stands-still"),
+]
+
+
+@pytest.mark.parametrize(("hist", "n", "steps", "valid", "want"), MEAN_PATH_CASES)
+def test_mean_displacement_path_by_hand(hist: list[list[float]], n: int, steps: int,
+                                        valid: list[bool] | None,
+                                        want: list[list[float]]) -> None:
+    mask = None if valid is None else torch.tensor(valid)[None]
+    got = constant_velocity_path(torch.tensor(hist, dtype=torch.float64)[None], steps, n, mask)
+    torch.testing.assert_close(got[0], torch.tensor(want, dtype=torch.float64))
+
+
+def test_one_step_mean_is_the_last_displacement_whatever_the_mask() -> None:
+    hist = torch.randn(3, 6, 2, generator=torch.Generator().manual_seed(0))
+    valid = torch.tensor([[True] * 6, [False] * 4 + [True] * 2, [False] * 5 + [True]])
+    torch.testing.assert_close(constant_velocity_path(hist, 4, 1, valid),
+                               constant_velocity_path(hist, 4))
+
+
+@pytest.mark.parametrize("n", [0, 3])
+def test_mean_path_names_a_bad_step_count(n: int) -> None:
+    with pytest.raises(ValueError, match=r"velocity_steps: expected 1 <= n <= M - 1 = 2"):
+        constant_velocity_path(torch.zeros(1, 3, 2), 2, n)
+
+
+def test_model_offsets_use_the_mean_displacement() -> None:
+    batch = make_synthetic_batch(4, A, L, M, T, P, seed=3)
+    models = [tiny_model(seed=5, backbone=BackboneKind.MLP, goal_anchored_completion=True,
+                         **extra)
+              for extra in ({}, {"constant_velocity_offsets": True},
+                            {"constant_velocity_offsets": True, "constant_velocity_steps": 3})]
+    for model in models[1:]:
+        model.load_state_dict(models[0].state_dict())
+    plain, last, mean3 = (dict(model(batch)) for model in models)
+    cv3 = constant_velocity_path(plain["hist_xy"], T, 3, batch["agent_valid"][:, 0])
+    torch.testing.assert_close(mean3["goals_xy"], plain["goals_xy"] + cv3[:, None, -1])
+    assert not torch.allclose(mean3["goals_xy"], last["goals_xy"])
+
+
+def test_step_count_is_checked_and_left_out_at_its_default() -> None:
+    assert "constant_velocity_steps" not in ModelConfig(constant_velocity_offsets=True).to_dict()
+    cfg = ModelConfig(constant_velocity_offsets=True, constant_velocity_steps=5)
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ConfigError, match=r"constant_velocity_steps.*history_steps=20"):
+        ModelConfig(constant_velocity_offsets=True, constant_velocity_steps=20)
+    with pytest.raises(ConfigError, match=r"constant_velocity_steps.*constant_velocity_offsets"):
+        ModelConfig(constant_velocity_steps=2)

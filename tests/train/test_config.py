@@ -2,6 +2,8 @@ import dataclasses
 from pathlib import Path
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from teachers.config import (
     OMIT_AT_DEFAULT,
@@ -46,10 +48,15 @@ def test_matching_choices_are_the_losses_and_winner_parses() -> None:
         (["no-equals-sign"], "key.sub=value"),
         (["loss.teacher_conf_scores=true"], "teacher_assignment=hungarian"),
         (["loss.temporal_beta_m=0"], "temporal_beta_m"),
+        (["select_from_fraction=1.0"], r"select_from_fraction=1\.0: expected a number in \[0, 1\)"),
+        (["select_from_fraction=-0.1"], "select_from_fraction"),
+        (["loss.temporal_ramp_epochs=-1"], r"temporal_ramp_epochs=-1\.0: expected a finite"),
+        (["loss.temporal_ramp_epochs=inf"], "temporal_ramp_epochs"),
     ],
     ids=["unknown-key", "lr-range", "epochs", "enum", "bool-type", "model-range", "device",
          "temporal-without-shift", "bad-override", "conf-scores-without-hungarian",
-         "temporal-beta-zero"],
+         "temporal-beta-zero", "select-from-one", "select-from-negative", "ramp-negative",
+         "ramp-inf"],
 )
 def test_bad_configs_are_named(overrides: list[str], needle: str) -> None:
     with pytest.raises(ConfigError, match=needle):
@@ -124,9 +131,46 @@ def test_teacher_assignment_leaves_the_dict_at_its_default() -> None:
     assert "teacher_assignment" not in default.to_dict()["loss"]
     assert "teacher_conf_scores" not in default.to_dict()["loss"]
     assert "temporal_beta_m" not in default.to_dict()["loss"]
+    assert "temporal_ramp_epochs" not in default.to_dict()["loss"]
+    ramp = load_train_config(None, ["loss.temporal=true", "loss.temporal_ramp_epochs=6"])
+    assert ramp.to_dict()["loss"]["temporal_ramp_epochs"] == 6.0
+    assert train_config_from_dict(ramp.to_dict()) == ramp
     small = load_train_config(None, ["loss.temporal=true", "loss.temporal_beta_m=0.1"])
     assert small.to_dict()["loss"]["temporal_beta_m"] == 0.1
     assert train_config_from_dict(small.to_dict()) == small
     hung = load_train_config(None, ["loss.teacher_assignment=hungarian"])
     assert hung.to_dict()["loss"]["teacher_assignment"] == "hungarian"
     assert train_config_from_dict(hung.to_dict()) == hung
+
+
+@pytest.mark.parametrize(("fraction", "epochs", "first"),
+                         [(0.0, 7, 0), (0.5, 24, 12), (0.5, 5, 2), (0.9, 10, 9), (0.25, 3, 0)])
+def test_first_selectable_epoch_by_hand(fraction: float, epochs: int, first: int) -> None:
+    cfg = load_train_config(None, [f"select_from_fraction={fraction}", f"optim.epochs={epochs}"])
+    assert cfg.first_selectable_epoch == first
+
+
+def test_select_from_fraction_leaves_the_dict_at_its_default() -> None:
+    assert "select_from_fraction" not in load_train_config(None, []).to_dict()
+    late = load_train_config(None, ["select_from_fraction=0.5"])
+    assert late.to_dict()["select_from_fraction"] == 0.5
+    assert train_config_from_dict(late.to_dict()) == late
+
+
+@pytest.mark.parametrize(
+    ("progress", "ramp", "want"),
+    [(0.0, 0.0, 1.0), (3.0, 0.0, 1.0), (0.0, 6.0, 0.0), (1.5, 6.0, 0.25), (6.0, 6.0, 1.0),
+     (20.0, 6.0, 1.0), (0.5, 0.5, 1.0), (-1.0, 2.0, 0.0)],
+)
+def test_consistency_ramp_table(progress: float, ramp: float, want: float) -> None:
+    from teachers.train.config import consistency_ramp
+
+    assert consistency_ramp(progress, ramp) == pytest.approx(want, abs=1e-12)
+
+
+@given(st.floats(0, 100), st.floats(0, 100), st.floats(0, 100))
+def test_consistency_ramp_is_monotone_and_in_unit_range(a: float, b: float, ramp: float) -> None:
+    from teachers.train.config import consistency_ramp
+
+    lo, hi = sorted((a, b))
+    assert 0.0 <= consistency_ramp(lo, ramp) <= consistency_ramp(hi, ramp) <= 1.0

@@ -110,3 +110,19 @@ def test_resumed_run_goes_on_from_its_checkpoint(tmp_path: Path) -> None:
     assert again[0].history == whole[0].history
     assert (tmp_path / "part" / "m0" / "metrics.csv").read_bytes() == \
         (tmp_path / "whole" / "m0" / "metrics.csv").read_bytes()
+
+
+@pytest.mark.parametrize(("extra", "best_epoch"),
+                         [([], 0), (["select_from_fraction=0.5"], 4),
+                          (["select_from_fraction=0.8"], 4), (["select_from_fraction=0.9"], 5)],
+                         ids=["every-epoch", "second-half", "last-two", "last-only"])
+def test_best_checkpoint_comes_from_the_selectable_epochs(tmp_path: Path, extra: list[str],
+                                                          best_epoch: int) -> None:
+    """An early dip (epoch 0) is kept only when every epoch may be chosen."""
+    cfg = _cfg("optim.epochs=6", *extra)
+    runs = _runs(tmp_path, [cfg], 1)
+    scores = iter([1.0, 2.0, 3.0, 1.8, 1.5, 1.6])
+    run_epochs(ScriptedStepper(runs, [cfg]), runs, 0, 8,
+               lambda model: {"brier_min_fde_6": next(scores)})
+    assert load_checkpoint(runs[0].run_dir / "best.pt")["epoch"] == best_epoch
+    assert len(list(csv.DictReader((runs[0].run_dir / "metrics.csv").open()))) == 6

@@ -54,7 +54,10 @@ def test_student_is_tested_against_the_member_best_on_val(
     assert pairs == {("m0", "constant velocity", "min_fde_1"),
                      ("m1", "constant velocity", "min_fde_1"),
                      ("student", "constant velocity", "min_fde_1"),
-                     ("student", "m1", "min_fde_6"), ("student", "m1", "brier_min_fde_6")}
+                     ("student", "m1", "min_fde_6"), ("student", "m1", "brier_min_fde_6"),
+                     # the student against the trivial K = 6 row
+                     ("student", "constant-velocity fan", "min_fde_6"),
+                     ("student", "constant-velocity fan", "brier_min_fde_6")}
     assert all(p["windows"] == 12 and 0 < p["p"] <= 1 for p in report["paired"])
     assert "| student | m1 | min_fde_6 |" in (tmp_path / "eval/metrics.md").read_text()
 

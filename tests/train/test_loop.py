@@ -212,3 +212,24 @@ def test_amp_is_refused_on_a_cpu_without_native_bfloat16_before_anything_is_writ
     with pytest.raises(ConfigError, match="needs native bfloat16"):
         train(_cfg(synthetic_shards, "optim.epochs=1", "amp=true"), tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+def test_the_temporal_ramp_reaches_every_step(tmp_path: Path, synthetic_shards: tuple[Path, Path],
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """Over a 1-epoch ramp the steps of epoch 0 see step / steps_per_epoch, epoch 1 sees 1."""
+    from teachers.train.objective import MISCObjective
+
+    seen: list[float] = []
+    forward = MISCObjective.forward
+
+    def recording(self, batch, generator=None, spatial_draws=None, temporal_scale=1.0):
+        seen.append(temporal_scale)
+        return forward(self, batch, generator, spatial_draws, temporal_scale)
+
+    monkeypatch.setattr(MISCObjective, "forward", recording)
+    cfg = _cfg(synthetic_shards, "loss.temporal=true", "loss.temporal_ramp_epochs=1")
+    train(cfg, tmp_path / "run")
+    steps = len(seen) // 2
+    assert steps >= 2 and len(seen) == 2 * steps
+    assert seen[:steps] == pytest.approx([i / steps for i in range(steps)])
+    assert seen[steps:] == [1.0] * steps

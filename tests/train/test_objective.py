@@ -223,3 +223,17 @@ def test_temporal_beta_reaches_the_consistency_loss(beta_m: float) -> None:
                                       stop_grad_shifted=True, beta=1.1 - beta_m)
     assert terms["temporal"].item() == pytest.approx(want.item(), rel=1e-12)
     assert terms["temporal"].item() != pytest.approx(other.item(), rel=1e-6)
+
+
+@pytest.mark.parametrize("scale", [0.0, 0.25, 1.0])
+def test_temporal_scale_multiplies_the_temporal_weight_in_the_total(scale: float) -> None:
+    from teachers.train.config import Matching
+
+    model, batch = _two_windows(3)
+    loss = LossConfig(temporal=True, matching=Matching.HUNGARIAN, temporal_weight=2.0)
+    terms = MISCObjective(model, loss, shift_steps=1)(batch,  # type: ignore[arg-type]
+                                                     temporal_scale=scale)
+    rest = sum(v for k, v in terms.items() if k not in ("total", "temporal"))
+    assert terms["temporal"].item() > 0
+    assert terms["total"].item() == pytest.approx(
+        (rest + 2.0 * scale * terms["temporal"]).item(), rel=1e-6)

@@ -29,6 +29,7 @@ Per scenario, :func:`scenario_features` returns arrays (``A`` = ``max_agents``, 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -124,18 +125,32 @@ def to_source(xy_m: np.ndarray, origin_xy_m: np.ndarray, rotation_rad: float) ->
     return xy_m @ rotation_matrix(rotation_rad).T + origin_xy_m
 
 
+@functools.cache
+def _unit_steps(num_points: int) -> np.ndarray:
+    """``np.linspace(0, 1, num_points)``, made once per count (read-only)."""
+    steps = np.linspace(0, 1, num_points)
+    steps.flags.writeable = False
+    return steps
+
+
 def cut_polyline(line_m: np.ndarray, piece_m: float, num_points: int) -> np.ndarray:
     """Cut a polyline into pieces of at most ``piece_m`` arc length, ``num_points`` each.
 
     Returns:
-        ``[L, num_points, 2]`` pieces in travel order.
+        ``[L, num_points, 2]`` float64 pieces in travel order.
     """
+    # the same operations, value for value, as np.stack of two np.interp over a fresh
+    # linspace: the unit steps are made once and the two coordinates written in place
+    # (scenario features are this loop for most of their time)
     seg = np.linalg.norm(np.diff(line_m, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     n_pieces = max(1, int(np.ceil(arc[-1] / piece_m)))
     bounds = np.linspace(0.0, arc[-1], n_pieces + 1)
-    t = bounds[:-1, None] + (bounds[1:] - bounds[:-1])[:, None] * np.linspace(0, 1, num_points)
-    return np.stack([np.interp(t, arc, line_m[:, 0]), np.interp(t, arc, line_m[:, 1])], axis=-1)
+    t = bounds[:-1, None] + (bounds[1:] - bounds[:-1])[:, None] * _unit_steps(num_points)
+    out = np.empty((*t.shape, 2))
+    out[..., 0] = np.interp(t, arc, line_m[:, 0])
+    out[..., 1] = np.interp(t, arc, line_m[:, 1])
+    return out
 
 
 def _window(scenario: Scenario, values: np.ndarray, start: int, length: int) -> np.ndarray:
@@ -207,8 +222,9 @@ def scenario_features(scenario: Scenario, cfg: FeatureConfig) -> dict[str, np.nd
     out["agent_type"][:n] = [OBJECT_TYPE_INDEX[scenario.object_types[i]] for i in order]
 
     pieces, inter = [], []
+    frame = rotation_matrix(rotation)  # to_frame's matrix, made once for every lane
     for lane_index, line in enumerate(scenario.lanes.centerlines_m):
-        cut = cut_polyline(to_frame(line, origin, rotation), cfg.lane_piece_m, p)
+        cut = cut_polyline((line - origin) @ frame, cfg.lane_piece_m, p)
         pieces.append(cut)
         inter.extend([bool(scenario.lanes.is_intersection[lane_index])] * len(cut))
     if pieces:
