@@ -29,8 +29,12 @@ lint: $(STAMP)
 browser:
 	./.ci/install-browser
 
+# The suite runs on TEST_WORKERS pytest-xdist workers (2: the CI machine's cores; most tests
+# run one single-threaded CLI process at a time, so one worker leaves a core idle).
+TEST_WORKERS ?= 2
+
 test: lint browser
-	$(BIN)/pytest
+	$(BIN)/pytest -n $(TEST_WORKERS)
 
 bench: $(STAMP)
 	for f in bench/bench_*.py; do $(BIN)/python $$f || exit 1; done

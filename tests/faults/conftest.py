@@ -151,12 +151,38 @@ def build_pipeline_inputs(tmp_path_factory: pytest.TempPathFactory) -> PipelineI
     """The whole tiny pipeline, run through the real CLI, kept as ``root/first``.
 
     The session fixture ``pipeline_inputs`` (tests/conftest.py, shared by the fault and report
-    suites, so that it runs once per session) calls this.
+    suites, so that it runs once per session) calls this. Under pytest-xdist the workers share
+    one run: the first worker to get the lock builds it in the directory that holds every
+    worker's base temporary directory, and the others wait for it and read it (or its failure).
     """
-    root = tmp_path_factory.mktemp("pipeline")
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return _build_in(tmp_path_factory.mktemp("pipeline"))
+    from filelock import FileLock  # noqa: PLC0415 - only xdist sessions share the run
+
+    shared = tmp_path_factory.getbasetemp().parent
+    root, failed = shared / "pipeline-shared", shared / "pipeline-shared.failed"
+    with FileLock(str(shared / "pipeline-shared.lock")):
+        if failed.exists():
+            pytest.fail(failed.read_text())
+        if not (root / "first").is_dir():
+            try:
+                return _build_in(root)
+            except BaseException as error:  # recorded for the other workers, re-raised
+                failed.write_text(f"the shared pipeline fixture failed: {error}")
+                raise
+    return _inputs(root)
+
+
+def _build_in(root: Path) -> PipelineInputs:
+    """Run :func:`run_pipeline` in ``root/run`` and keep a copy as ``root/first``."""
     failures = run_pipeline(root / "run")
     if failures:
         pytest.fail(failures[0])
+    shutil.copytree(root / "run", root / "first")
+    return _inputs(root)
+
+
+def _inputs(root: Path) -> PipelineInputs:
+    """The :class:`PipelineInputs` of a finished run kept in ``root/first``."""
     first = root / "first"
-    shutil.copytree(root / "run", first)
     return PipelineInputs(root, first / "sim", first / "ens", first / "pred", first / "targets")
