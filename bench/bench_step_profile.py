@@ -23,6 +23,12 @@ pays back within a run; ``--compile-target backbone`` compiles only the backbone
 (where the ``[B, points, C]`` tensors live) and ``blocks`` each dual-representation block;
 ``--set amp=true`` trains under bfloat16 autocast.
 
+Each configuration is timed with two optimizers in the same run, rounds interleaved: torch's
+single-tensor AdamW (``foreach=False``, the CPU default and the training loop's optimizer
+before 2026-12-25: the baseline, ratio 1.00) and :func:`teachers.train.loop.new_optimizer`
+(``foreach=True``); the table says whether their weights after the timed steps are the same
+bytes. The profile is of the latter.
+
 Without ``--shards`` it simulates 120 s of SUMO grid traffic first (about 10 s), as
 ``bench/bench_train.py`` does.
 """
@@ -71,7 +77,7 @@ def run_steps(objective: Callable[..., dict[str, torch.Tensor]], optimizer: torc
 
 
 def bench(name: str, shards: Path, args: argparse.Namespace) -> None:
-    """Samples/s and the op table of configuration ``name``."""
+    """Samples/s of configuration ``name`` with each optimizer, and the op table."""
     path, overrides = CONFIGS[name]
     cfg = load_train_config(path, [*overrides, *args.set])
     scenarios = load_scenarios(shards)[: args.steps * cfg.optim.batch_size]
@@ -79,46 +85,78 @@ def bench(name: str, shards: Path, args: argparse.Namespace) -> None:
     size = cfg.optim.batch_size
     batches = [collate_indices(store, np.arange(i, i + size))
                for i in range(0, len(store) - size + 1, size)][: args.steps]
-    torch.manual_seed(cfg.seed)
-    from teachers.models.misc import MISCModel  # noqa: PLC0415 - after the seed, as init_model
-    model = MISCModel(cfg.model)
-    objective = MISCObjective(model, cfg.loss, cfg.features.shift_steps)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr,
-                                  weight_decay=cfg.optim.weight_decay)
-    generator = torch.Generator().manual_seed(0)
-    step_fn: Callable[..., dict[str, torch.Tensor]] = objective
-    if args.compile and args.compile_target == "objective":
-        step_fn = torch.compile(objective, dynamic=False)
-    elif args.compile and args.compile_target == "backbone":
-        backbone = model.backbone
-        backbone.encode = torch.compile(backbone.encode, dynamic=False)  # type: ignore[method-assign]
-    elif args.compile:
-        blocks = getattr(model.backbone, "blocks", None)
-        if blocks is None:
-            raise SystemExit(f"--compile-target blocks: the {cfg.model.backbone.value} "
-                             "backbone has no blocks")
-        for i, block in enumerate(blocks):
-            blocks[i] = torch.compile(block, dynamic=False)
-    started = time.perf_counter()
-    run_steps(step_fn, optimizer, batches[:2], cfg, generator)  # warm-up (and compilation)
-    warm_s = time.perf_counter() - started
-    best = 0.0
-    last = 0.0
+    runs = {label: _StepRun(cfg, args, multi_tensor)
+            for label, multi_tensor in (("single-tensor AdamW", False),
+                                        ("new_optimizer (foreach)", True))}
+    for run in runs.values():
+        run.warm_up(batches)
+    best = dict.fromkeys(runs, 0.0)
+    last = dict.fromkeys(runs, 0.0)
     for _ in range(args.rounds):
-        started = time.perf_counter()
-        last = run_steps(step_fn, optimizer, batches, cfg, generator)
-        best = max(best, len(batches) * size / (time.perf_counter() - started))
+        for label, run in runs.items():
+            started = time.perf_counter()
+            last[label] = run_steps(run.step_fn, run.optimizer, batches, cfg, run.generator)
+            best[label] = max(best[label], len(batches) * size / (time.perf_counter() - started))
+    single, multi = runs.values()
+    same = all(torch.equal(p, q) for p, q in zip(single.model.parameters(),
+                                                  multi.model.parameters(), strict=True))
     b = batches[0]
     print(f"== {name}: {path.relative_to(REPO)} {' '.join(overrides + args.set)}")
     print(f"   backbone {cfg.model.backbone.value} h{cfg.model.hidden_dim}, batch {size}, "
           f"agents {tuple(b['agent_xy_m'].shape)}, lanes {tuple(b['lane_xy_m'].shape)}, "
-          f"{len(batches)} steps x {args.rounds} rounds, {torch.get_num_threads()} threads")
-    print(f"   samples/s {best:.1f}   (last loss {last:.6f}; load {os.getloadavg()[0]:.2f}; "
-          f"first 2 steps {warm_s:.1f} s"
-          f"{f', compiled: {args.compile_target}' if args.compile else ''})")
+          f"{len(batches)} steps x {args.rounds} rounds, {torch.get_num_threads()} threads, "
+          f"load {os.getloadavg()[0]:.2f}"
+          f"{f', compiled: {args.compile_target}' if args.compile else ''}")
+    print("   | optimizer | samples/s (best round) | ratio | last loss | first 2 steps s |")
+    print("   |---|---|---|---|---|")
+    base = best[next(iter(runs))]
+    for label, run in runs.items():
+        print(f"   | {label} | {best[label]:.1f} | {best[label] / base:.2f}x | "
+              f"{last[label]:.6f} | {run.warm_s:.1f} |")
+    print(f"   weights after the timed steps: {'the same bytes' if same else 'DIFFER'}")
     with profile(activities=[ProfilerActivity.CPU]) as prof:
-        run_steps(step_fn, optimizer, batches[: args.profile_steps], cfg, generator)
+        run_steps(multi.step_fn, multi.optimizer, batches[: args.profile_steps], cfg,
+                  multi.generator)
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.top))
+
+
+class _StepRun:
+    """One model, objective and optimizer from ``cfg.seed``, warmed up on two steps."""
+
+    def __init__(self, cfg: TrainConfig, args: argparse.Namespace, multi_tensor: bool) -> None:
+        from teachers.models.misc import MISCModel  # noqa: PLC0415 - after the seed
+        from teachers.train.loop import new_optimizer  # noqa: PLC0415
+
+        torch.manual_seed(cfg.seed)
+        self.model = model = MISCModel(cfg.model)
+        objective = MISCObjective(model, cfg.loss, cfg.features.shift_steps)
+        self.optimizer: torch.optim.Optimizer = (
+            new_optimizer(model, cfg) if multi_tensor else torch.optim.AdamW(
+                model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay,
+                foreach=False))
+        self.generator = torch.Generator().manual_seed(0)
+        self.step_fn: Callable[..., dict[str, torch.Tensor]] = objective
+        if args.compile and args.compile_target == "objective":
+            self.step_fn = torch.compile(objective, dynamic=False)
+        elif args.compile and args.compile_target == "backbone":
+            backbone = model.backbone
+            backbone.encode = torch.compile(backbone.encode,  # type: ignore[method-assign]
+                                            dynamic=False)
+        elif args.compile:
+            blocks = getattr(model.backbone, "blocks", None)
+            if blocks is None:
+                raise SystemExit(f"--compile-target blocks: the {cfg.model.backbone.value} "
+                                 "backbone has no blocks")
+            for i, block in enumerate(blocks):
+                blocks[i] = torch.compile(block, dynamic=False)
+        self.warm_s = 0.0
+        self.cfg = cfg
+
+    def warm_up(self, batches: list[dict[str, torch.Tensor]]) -> None:
+        """Two steps (and the compilation), timed into ``warm_s``."""
+        started = time.perf_counter()
+        run_steps(self.step_fn, self.optimizer, batches[:2], self.cfg, self.generator)
+        self.warm_s = time.perf_counter() - started
 
 
 def main() -> None:

@@ -233,3 +233,43 @@ def test_the_temporal_ramp_reaches_every_step(tmp_path: Path, synthetic_shards: 
     assert steps >= 2 and len(seen) == 2 * steps
     assert seen[:steps] == pytest.approx([i / steps for i in range(steps)])
     assert seen[steps:] == [1.0] * steps
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_multi_tensor_adamw_gives_the_single_tensor_weights_bit_for_bit(
+        synthetic_shards: tuple[Path, Path], threads: int) -> None:
+    """new_optimizer's foreach AdamW against torch's single-tensor one: 6 steps, same bytes."""
+    import numpy as np  # noqa: PLC0415 - only this test builds batches by hand
+
+    from teachers.data.formats.shards import load_scenarios  # noqa: PLC0415
+    from teachers.data.view.dataset import build_feature_store, collate_indices  # noqa: PLC0415
+    from teachers.train.loop import init_model, new_optimizer  # noqa: PLC0415
+    from teachers.train.objective import MISCObjective  # noqa: PLC0415
+
+    cfg = load_train_config(None, [*TINY, "optim.weight_decay=0.01"])
+    store = build_feature_store(load_scenarios(synthetic_shards[0])[:24], cfg.features)
+    batches = [collate_indices(store, np.arange(i, i + 8)) for i in (0, 8, 16)] * 2
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        weights = []
+        for multi in (True, False):
+            model = init_model(cfg)
+            optimizer = (new_optimizer(model, cfg) if multi else torch.optim.AdamW(
+                model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay,
+                foreach=False))
+            objective = MISCObjective(model, cfg.loss, cfg.features.shift_steps)
+            for batch in batches:
+                optimizer.zero_grad(set_to_none=True)
+                objective(batch, generator=torch.Generator().manual_seed(0))["total"].backward()
+                optimizer.step()
+            weights.append([p.detach().clone() for p in model.parameters()])
+    finally:
+        torch.set_num_threads(before)
+    assert optimizer.defaults["foreach"] is False
+    assert new_optimizer(model, cfg).defaults["foreach"] is True
+    multi_weights, single_weights = weights
+    initial = [p.detach() for p in init_model(cfg).parameters()]
+    assert any(not torch.equal(p, q) for p, q in zip(multi_weights, initial, strict=True))
+    for multi_tensor, single_tensor in zip(multi_weights, single_weights, strict=True):
+        assert torch.equal(multi_tensor, single_tensor)
