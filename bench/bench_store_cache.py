@@ -12,6 +12,10 @@ run of the same worker pays), in one process, and checks that both give the same
 
 It trains a one-epoch model of ``--config`` first (default: the NGSIM study's goal +
 refinement config) to have a checkpoint to evaluate; ``--max-shift`` as the study's (5).
+Then a third row: ``teachers predict`` of one member on ``--train``, as the study's
+``ensemble-predict-*`` stages run it (one member per command), alone (cache off) and after
+another member's command filled the cache with the shards' features (two one-epoch members
+of the same config; same bytes checked).
 """
 
 from __future__ import annotations
@@ -66,8 +70,9 @@ def main() -> None:
     args = parser.parse_args()
     os.environ["TEACHERS_NO_PROGRESS"] = "1"
     torch.set_num_threads(1)
-    cfg = load_train_config(args.config, [f"data.train={args.train}", f"data.val={args.val}",
-                                          "optim.epochs=1", "num_threads=1"])
+    overrides = [f"data.train={args.train}", f"data.val={args.val}", "optim.epochs=1",
+                 "num_threads=1"]
+    cfg = load_train_config(args.config, overrides)
     splits = [("val", str(args.val), 0), ("test", str(args.test), 0)]
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
@@ -85,12 +90,39 @@ def main() -> None:
             on_s, on = timed(work)
             store_cache.enable(False)
             rows.append((what, off_s, fill_s, on_s, same_result(off, on)))
+        rows.append(_predict_row(args.config, overrides, args.train, Path(tmp)))
     print(f"load average {os.getloadavg()[0]:.2f}; 1 torch thread")
     print(f"{'work of one run':52s} {'cache off s':>11s} {'fill s':>8s} {'hit s':>8s} "
           f"{'hit / off':>9s}  same")
     for what, off_s, fill_s, on_s, same in rows:
         print(f"{what:52s} {off_s:11.2f} {fill_s:8.2f} {on_s:8.2f} {on_s / off_s:8.2f}x  "
               f"{'yes' if same else 'NO'}")
+
+
+def _predict_row(config: Path, overrides: list[str], shards: Path, tmp: Path,
+                 ) -> tuple[str, float, float, float, bool]:
+    """``teachers predict`` of the second member: cache off, and after the first member's."""
+    from teachers.ensemble.members import grid_members, load_base_values, train_ensemble
+    from teachers.ensemble.predict import predict_ensemble
+    from teachers.parallel import Backend, ParallelConfig
+
+    serial = ParallelConfig(Backend.SERIAL)
+    base = load_base_values(config, overrides)
+    members = grid_members(base, [0, 1], [float(base.get("optim", {}).get("lr", 1e-3))])
+    train_ensemble(members, tmp / "ENS", serial)
+    ids = [m.member_id for m in members]
+
+    def predict(member: str, out: str) -> Any:
+        predict_ensemble(tmp / "ENS", shards, tmp / out, members=[member], parallel=serial)
+        return {p.name: p.read_bytes() for p in sorted((tmp / out / member).glob("*.parquet"))}
+
+    store_cache.enable(False)
+    off_s, off = timed(lambda: predict(ids[1], "PRED-OFF"))
+    store_cache.enable()
+    fill_s, _ = timed(lambda: predict(ids[0], "PRED-ON"))
+    on_s, on = timed(lambda: predict(ids[1], "PRED-ON"))
+    store_cache.enable(False)
+    return (f"predict one member of {len(ids)} on train", off_s, fill_s, on_s, off == on)
 
 
 if __name__ == "__main__":

@@ -34,13 +34,15 @@ fingerprints them as the stages' inputs, so a changed row re-runs that row only.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import json
+import os
 import shlex
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -388,6 +390,27 @@ def diagnosis_pipeline(cfg: AblationConfig, workdir: Path) -> Path:
     return _write_pipeline(workdir / PIPELINE_DIR / "diagnosis.yaml", spec)
 
 
+@contextlib.contextmanager
+def _store_cache_in_workers() -> Iterator[None]:
+    """The pipeline's worker processes start with the store cache on (its environment variable).
+
+    Every stage a worker runs then finds the shard sets and feature stores its earlier stages
+    built (:mod:`teachers.data.view.store_cache`), ``teachers predict`` of one member included;
+    the variable is restored afterwards.
+    """
+    from teachers.data.view import store_cache
+
+    saved = os.environ.get(store_cache.ENV_VAR)
+    os.environ[store_cache.ENV_VAR] = "1"
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop(store_cache.ENV_VAR, None)
+        else:
+            os.environ[store_cache.ENV_VAR] = saved
+
+
 def run_diagnosis(cfg: AblationConfig, workdir: Path, jobs: int = 2,
                   echo: Callable[[str], None] = print, report: Path | None = None,
                   figure: Path | None = None) -> str:
@@ -404,7 +427,8 @@ def run_diagnosis(cfg: AblationConfig, workdir: Path, jobs: int = 2,
     pipeline = load_pipeline(diagnosis_pipeline(cfg, workdir))
     echo(f"pipeline: {pipeline.workdir / PIPELINE_DIR / 'diagnosis.yaml'}, "
          f"{len(pipeline.stages)} stages on {jobs} jobs")
-    run_pipeline(pipeline, echo=echo, jobs=jobs)
+    with _store_cache_in_workers():
+        run_pipeline(pipeline, echo=echo, jobs=jobs)
     return write_outputs(cfg, workdir, report, figure)
 
 
@@ -465,7 +489,8 @@ def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
          f"{len(pipeline.stages)} stages on {jobs} jobs")
     interrupted = True
     try:
-        run_pipeline(pipeline, echo=echo, jobs=jobs, on_done=on_done)
+        with _store_cache_in_workers():
+            run_pipeline(pipeline, echo=echo, jobs=jobs, on_done=on_done)
         interrupted = False
     finally:
         steps = dict(state.get("steps_s", {}))

@@ -28,6 +28,7 @@ under bfloat16 autocast (recorded in the manifest; on the CPU only where it is n
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections.abc import Sequence
@@ -53,6 +54,7 @@ from teachers.data.formats.shards import (
     shard_paths,
     shard_size_of,
 )
+from teachers.data.view import store_cache
 from teachers.data.view.dataset import FeatureStore, build_feature_store
 from teachers.data.view.features import FeatureConfig
 from teachers.ensemble.members import member_error, read_ensemble
@@ -195,12 +197,23 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
         CheckpointError: Unreadable checkpoint.
         TeachersError: Any other of the package's errors; a member's own names the member.
     """
-    started = time.perf_counter()
     source = job.scenarios / job.shard
-    # Verified against the sha256 the plan was keyed by, in the one read of the shard.
-    table = read_shard_table(source, sha256=job.sha256)
-    scenarios = table_to_scenarios(table, where=str(source))
-    read_s = time.perf_counter() - started
+    scenarios: list[Any] = []
+
+    def shard_features(features: FeatureConfig) -> FeatureStore:
+        """The shard's features: built here, or (store cache on) by an earlier command."""
+        def build() -> FeatureStore:
+            if not scenarios:
+                # Verified against the sha256 the plan was keyed by, in the one read of the
+                # shard (a cached store was built from content with that sha256).
+                table = read_shard_table(source, sha256=job.sha256)
+                scenarios.extend(table_to_scenarios(table, where=str(source)))
+            return build_feature_store(scenarios, features, total=len(scenarios))
+
+        key = ("predict-shard", str(source.resolve()), job.sha256,
+               json.dumps(features.to_dict(), sort_keys=True))
+        return store_cache.cached(key, build)
+
     saved_threads = torch.get_num_threads()
     torch.set_num_threads(job.num_threads)
     stores: dict[FeatureConfig, FeatureStore] = {}
@@ -219,8 +232,7 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
                 device = group[0].device or job.device
                 features = loaded[group[0].member_id][1].features
                 if features not in stores:  # the first member of a config pays
-                    stores[features] = build_feature_store(scenarios, features,
-                                                           total=len(scenarios))
+                    stores[features] = shard_features(features)
                 results = _predict_group(job, group, [loaded[m.member_id][0] for m in group],
                                          features, stores[features], device)
                 for member, result in zip(group, results, strict=True):
@@ -231,7 +243,7 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
                 seconds[member.member_id] = (time.perf_counter() - begun) / len(group)
     finally:
         torch.set_num_threads(saved_threads)
-    return {m: t + read_s / len(seconds) for m, t in seconds.items()}
+    return seconds
 
 
 def _forward_groups(job: PredictJob, configs: dict[str, TrainConfig],

@@ -1,6 +1,7 @@
 """The in-process cache of scenarios and feature stores that a study's workers keep."""
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -101,3 +102,17 @@ def test_the_byte_cap_drops_the_oldest_and_keeps_nothing_larger(
     big = store_cache.cached("big", lambda: np.zeros(200))
     assert not big.flags.writeable
     assert store_cache.cached("big", lambda: "rebuilt") == "rebuilt"
+
+
+@pytest.mark.parametrize("before", [None, "0"])
+def test_the_study_starts_its_workers_with_the_cache_on_and_restores_the_environment(
+        monkeypatch: pytest.MonkeyPatch, before: str | None) -> None:
+    from teachers.ablate.stages import _store_cache_in_workers  # noqa: PLC0415
+
+    if before is None:
+        monkeypatch.delenv(store_cache.ENV_VAR, raising=False)
+    else:
+        monkeypatch.setenv(store_cache.ENV_VAR, before)
+    with _store_cache_in_workers():
+        assert os.environ[store_cache.ENV_VAR] == "1"
+    assert os.environ.get(store_cache.ENV_VAR) == before

@@ -1,5 +1,8 @@
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -361,3 +364,40 @@ def test_reader_round_trip(tmp_path: Path, num_scenarios: int) -> None:
     assert got.member_id == want.member_id and got.scenario_ids == want.scenario_ids
     for name in ("pred_xy_m", "probs", "origin_xy_m", "rotation_rad"):
         np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+
+
+def test_with_the_store_cache_each_shard_is_cut_once_and_the_bytes_are_the_same(
+        tmp_path: Path, ensemble: tuple[Path, Path], predicted: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """One member at a time, as the study's stages predict: the second member reuses the cut."""
+    from teachers.data.view import store_cache  # noqa: PLC0415 - only this test needs it
+
+    ens, scenarios = ensemble
+    builds: list[int] = []
+    real = predict_module.build_feature_store
+
+    def counting(*args: object, **kwargs: object) -> object:
+        builds.append(1)
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(predict_module, "build_feature_store", counting)
+    store_cache.enable()
+    out = tmp_path / "PRED"
+    for member in MEMBERS:
+        predict_ensemble(ens, scenarios, out, members=[member], batch_size=8, parallel=SERIAL)
+    assert len(builds) == len(SHARDS)  # the first member's command cut them, the second read
+    assert _bytes(out) == _bytes(predicted)
+    store_cache.enable(False)
+    builds.clear()
+    predict_ensemble(ens, scenarios, tmp_path / "OFF", members=[MEMBERS[0]], batch_size=8,
+                     parallel=SERIAL)
+    assert len(builds) == len(SHARDS)
+
+
+def test_the_environment_variable_starts_a_process_with_the_store_cache_on() -> None:
+    code = "from teachers.data.view import store_cache; print(store_cache.enabled())"
+    for value, expected in (("1", "True"), ("", "False"), ("0", "False")):
+        env = {**os.environ, "TEACHERS_STORE_CACHE": value}
+        done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                              text=True, check=True)
+        assert done.stdout.strip() == expected, value

@@ -12,14 +12,18 @@ A cached object is keyed by what it is made of: the shard set's path and digest
 at the same path with other content is another key), the scenario limit and the feature
 config; callers add what else their object depends on. Every array of a cached store is made
 read-only, so code that wrote into one would fail loudly instead of changing what the next
-command reads. Off by default: a one-shot command gains nothing from it. Least recently used
-entries are dropped beyond :data:`MAX_ENTRIES` objects or :data:`MAX_BYTES` of arrays.
+command reads. Off by default: a one-shot command gains nothing from it. A process started
+with ``TEACHERS_STORE_CACHE=1`` in its environment starts with it on (``teachers ablate`` sets
+it for its pipeline, so that every stage a worker runs, ``teachers predict`` of one member
+included, finds what the worker's earlier stages built). Least recently used entries are
+dropped beyond :data:`MAX_ENTRIES` objects or :data:`MAX_BYTES` of arrays.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from pathlib import Path
@@ -29,10 +33,13 @@ import numpy as np
 
 from teachers.data.formats.shards import set_digest
 
-__all__ = ["MAX_BYTES", "MAX_ENTRIES", "cached", "clear", "enable", "enabled", "set_key"]
+__all__ = ["ENV_VAR", "MAX_BYTES", "MAX_ENTRIES", "cached", "clear", "enable", "enabled", "set_key"]
 
-#: Objects kept at most (the study's worker holds train, val, test and test at 5 shifts).
-MAX_ENTRIES = 16
+#: Objects kept at most (the study's worker holds train, val, test and test at 5 shifts, and
+#: the per-shard stores of ``teachers predict``).
+MAX_ENTRIES = 48
+#: The environment variable that turns the cache on in a new process (value ``1``).
+ENV_VAR = "TEACHERS_STORE_CACHE"
 #: Bytes of arrays kept at most (NGSIM's train store is about 0.1 GB); an object larger than
 #: this is built and returned but not kept.
 MAX_BYTES = 4 * 2**30
@@ -40,7 +47,7 @@ MAX_BYTES = 4 * 2**30
 T = TypeVar("T")
 
 _entries: OrderedDict[Hashable, tuple[Any, int]] = OrderedDict()  # key -> (object, bytes)
-_on = False
+_on = os.environ.get(ENV_VAR, "").strip() == "1"
 
 
 def enable(on: bool = True) -> None:
