@@ -3,6 +3,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +67,20 @@ def predicted(ensemble: tuple[Path, Path], tmp_path_factory: pytest.TempPathFact
     return out
 
 
+def _record_calls(monkeypatch: pytest.MonkeyPatch, name: str,
+                  record: Callable[..., object]) -> list[object]:
+    """Wrap ``teachers.ensemble.predict.NAME``: each call appends ``record(*args)`` first."""
+    calls: list[object] = []
+    real = getattr(predict_module, name)
+
+    def recording(*args: object, **kwargs: object) -> object:
+        calls.append(record(*args))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(predict_module, name, recording)
+    return calls
+
+
 def _bytes(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
             if p.is_file()}
@@ -118,14 +133,7 @@ def test_batched_prediction_matches_per_member_to_rounding(
         tmp_path: Path, ensemble: tuple[Path, Path], predicted: Path,
         monkeypatch: pytest.MonkeyPatch) -> None:
     ens, scenarios = ensemble
-    calls: list[int] = []
-    real = predict_module.predict_store_batched
-
-    def counting(models, *args, **kwargs):  # type: ignore[no-untyped-def]
-        calls.append(len(models))
-        return real(models, *args, **kwargs)
-
-    monkeypatch.setattr(predict_module, "predict_store_batched", counting)
+    calls = _record_calls(monkeypatch, "predict_store_batched", lambda models, *_: len(models))
     out = tmp_path / "PRED"
     summaries = predict_ensemble(ens, scenarios, out, batch_size=8, parallel=SERIAL,
                                  batched=True)
@@ -373,14 +381,7 @@ def test_with_the_store_cache_each_shard_is_cut_once_and_the_bytes_are_the_same(
     from teachers.data.view import store_cache  # noqa: PLC0415 - only this test needs it
 
     ens, scenarios = ensemble
-    builds: list[int] = []
-    real = predict_module.build_feature_store
-
-    def counting(*args: object, **kwargs: object) -> object:
-        builds.append(1)
-        return real(*args, **kwargs)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(predict_module, "build_feature_store", counting)
+    builds = _record_calls(monkeypatch, "build_feature_store", lambda *_: 1)
     store_cache.enable()
     out = tmp_path / "PRED"
     for member in MEMBERS:
