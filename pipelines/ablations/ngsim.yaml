@@ -21,6 +21,9 @@
 # machine half as fast as 2026-12-24's (README, "Measured here") trained the members in 19 min
 # and a five-seed row in about 35-40 min: on such a machine the study takes well over two
 # hours; time the machine (the demo: 373 s on 2026-12-24) before starting it in a session.
+# The next run also takes 5 points per lane piece (features.lane_points and model.lane_points
+# 5, docs/studies/lane-points.md: within noise on val, every mean better, 1.35x the training
+# samples/s), beside model.constant_velocity_steps 5 and select_from_fraction 0.5 (its notes).
 # Table 5 (a second backbone) is left out at this scale
 # (other_backbone: ""), and
 # Table 4 keeps the FDE similarity only.

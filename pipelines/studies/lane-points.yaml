@@ -26,6 +26,8 @@
 # Run, then read:
 #   teachers pipeline run pipelines/studies/lane-points.yaml --jobs 2
 #   python bench/summarize_study.py runs/study-lane-points --val-only --baseline p10
+# (for these runs, docs/studies/lane-points.md: p5 worse on nothing, every mean lower, all
+# within noise, 833 against 617 samples/s, so the next ablation run takes 5 points)
 # Cost: on a machine where the demo took 1021 s, about 30 min of 2 cores for the 6 runs.
 # Needs the study's data: the `teachers data import commonroad` of
 # pipelines/ablations/ngsim.yaml (README) under runs/ablate-ngsim/data.
