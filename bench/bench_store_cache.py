@@ -90,7 +90,7 @@ def main() -> None:
             on_s, on = timed(work)
             store_cache.enable(False)
             rows.append((what, off_s, fill_s, on_s, same_result(off, on)))
-        rows.append(_predict_row(args.config, overrides, args.train, Path(tmp)))
+        rows.append(_predict_row(args.config, overrides, cfg.optim.lr, args.train, Path(tmp)))
     print(f"load average {os.getloadavg()[0]:.2f}; 1 torch thread")
     print(f"{'work of one run':52s} {'cache off s':>11s} {'fill s':>8s} {'hit s':>8s} "
           f"{'hit / off':>9s}  same")
@@ -99,7 +99,7 @@ def main() -> None:
               f"{'yes' if same else 'NO'}")
 
 
-def _predict_row(config: Path, overrides: list[str], shards: Path, tmp: Path,
+def _predict_row(config: Path, overrides: list[str], lr: float, shards: Path, tmp: Path,
                  ) -> tuple[str, float, float, float, bool]:
     """``teachers predict`` of the second member: cache off, and after the first member's."""
     from teachers.ensemble.members import grid_members, load_base_values, train_ensemble
@@ -108,7 +108,7 @@ def _predict_row(config: Path, overrides: list[str], shards: Path, tmp: Path,
 
     serial = ParallelConfig(Backend.SERIAL)
     base = load_base_values(config, overrides)
-    members = grid_members(base, [0, 1], [float(base.get("optim", {}).get("lr", 1e-3))])
+    members = grid_members(base, [0, 1], [lr])
     train_ensemble(members, tmp / "ENS", serial)
     ids = [m.member_id for m in members]
 

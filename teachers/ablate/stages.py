@@ -398,17 +398,12 @@ def _store_cache_in_workers() -> Iterator[None]:
     built (:mod:`teachers.data.view.store_cache`), ``teachers predict`` of one member included;
     the variable is restored afterwards.
     """
+    from unittest import mock
+
     from teachers.data.view import store_cache
 
-    saved = os.environ.get(store_cache.ENV_VAR)
-    os.environ[store_cache.ENV_VAR] = "1"
-    try:
+    with mock.patch.dict(os.environ, {store_cache.ENV_VAR: "1"}):
         yield
-    finally:
-        if saved is None:
-            os.environ.pop(store_cache.ENV_VAR, None)
-        else:
-            os.environ[store_cache.ENV_VAR] = saved
 
 
 def run_diagnosis(cfg: AblationConfig, workdir: Path, jobs: int = 2,

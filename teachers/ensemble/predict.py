@@ -28,7 +28,6 @@ under bfloat16 autocast (recorded in the manifest; on the CPU only where it is n
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections.abc import Sequence
@@ -210,9 +209,7 @@ def predict_shard(job: PredictJob) -> dict[str, float]:
                 scenarios.extend(table_to_scenarios(table, where=str(source)))
             return build_feature_store(scenarios, features, total=len(scenarios))
 
-        key = ("predict-shard", str(source.resolve()), job.sha256,
-               json.dumps(features.to_dict(), sort_keys=True))
-        return store_cache.cached(key, build)
+        return store_cache.cached(store_cache.shard_key(source, job.sha256, features), build)
 
     saved_threads = torch.get_num_threads()
     torch.set_num_threads(job.num_threads)

@@ -139,9 +139,10 @@ def new_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
     """The run's AdamW over ``model``'s parameters at the peak learning rate.
 
     ``foreach=True``: on the CPU the multi-tensor path does the single-tensor path's arithmetic
-    (the same weights, bit for bit: ``tests/train/test_loop.py``) in fewer Python calls, about
-    1.1x the training step of the demo's member (``bench/bench_step_profile.py``, which runs
-    both). A checkpoint written before keeps its own setting on resume (same numbers).
+    (the same weights, bit for bit: ``tests/train/test_loop.py``) in fewer Python calls: 1.05x
+    the samples/s of the demo member's step against the single-tensor path in the same run
+    (``bench/bench_step_profile.py``, which times both; README). A checkpoint written before
+    keeps its own setting on resume (same numbers).
     """
     return torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr,
                              weight_decay=cfg.optim.weight_decay, foreach=True)

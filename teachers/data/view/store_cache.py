@@ -33,7 +33,8 @@ import numpy as np
 
 from teachers.data.formats.shards import set_digest
 
-__all__ = ["ENV_VAR", "MAX_BYTES", "MAX_ENTRIES", "cached", "clear", "enable", "enabled", "set_key"]
+__all__ = ["ENV_VAR", "MAX_BYTES", "MAX_ENTRIES", "cached", "clear", "enable", "enabled", "set_key",
+           "shard_key"]
 
 #: Objects kept at most (the study's worker holds train, val, test and test at 5 shifts, and
 #: the per-shard stores of ``teachers predict``).
@@ -80,8 +81,23 @@ def set_key(path: str | Path, limit: int, features: Any = None) -> tuple[str, st
     Returns:
         ``(resolved path, set digest, limit, feature config as canonical JSON)``.
     """
-    config = json.dumps(features.to_dict(), sort_keys=True) if features is not None else ""
-    return str(Path(path).resolve()), set_digest(path) or "", int(limit), config
+    return str(Path(path).resolve()), set_digest(path) or "", int(limit), _config_key(features)
+
+
+def shard_key(path: str | Path, sha256: str, features: Any) -> tuple[str, str, str, str]:
+    """The key of the feature store of one scenario shard (``teachers predict``'s).
+
+    Args:
+        path: The shard file.
+        sha256: Its content's sha256 (verified when the store is built from it).
+        features: The :class:`~teachers.data.view.features.FeatureConfig`.
+    """
+    return "shard", str(Path(path).resolve()), sha256, _config_key(features)
+
+
+def _config_key(features: Any) -> str:
+    """A feature config as canonical JSON ("" for None)."""
+    return json.dumps(features.to_dict(), sort_keys=True) if features is not None else ""
 
 
 def _freeze(value: Any, depth: int = 0) -> int:
