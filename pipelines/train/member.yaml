@@ -7,16 +7,22 @@
 # within noise at 2.2x the step time), 24 epochs (its best epochs 15, 16 and 24 of 24; 36
 # epochs of hidden 128 gained nothing). Before: TPCN at hidden 64, 5.2x the step time
 # (`bench/bench_train.py --models`, the demo's train windows, one thread, same run).
+# 5 points per lane piece (10 before 2026-12-25): chosen on the demo's val traffic by the rule
+# in pipelines/studies/demo-lane-points.yaml (docs/studies/demo-lane-points.md, 3 seeds):
+# members and students within noise of 10 points on every metric, the students' training
+# 1.39x the samples/s; on NGSIM val too (docs/studies/lane-points.md).
 features:
   history_steps: 20
   future_steps: 30
   shift_steps: 1
   max_agents: 16
   max_lanes: 48
+  lane_points: 5
 model:
   backbone: mlp
   motion_input: velocity
   hidden_dim: 64
+  lane_points: 5
   goal_anchored_completion: true
   # a constant-velocity prior on the mode scores (teachers/models/scorer.py), as in the NGSIM
   # study's base (pipelines/studies/ngsim-goal-ref.yaml) the model was chosen on

@@ -12,16 +12,20 @@
 # p = 0.38), the scores less sure (brier-minFDE6 - minFDE6 0.488 against 0.347, p = 0.005).
 # On NGSIM val it was within noise of the paper's (docs/studies/ngsim-teacher-weight.md), so
 # the NGSIM study keeps that one.
+# 5 points per lane piece, as the members (pipelines/train/member.yaml,
+# docs/studies/demo-lane-points.md).
 features:
   history_steps: 20
   future_steps: 30
   shift_steps: 1
   max_agents: 16
   max_lanes: 48
+  lane_points: 5
 model:
   backbone: mlp
   motion_input: velocity
   hidden_dim: 64
+  lane_points: 5
   goal_anchored_completion: true
   kinematic_prior_m: 2.0
 loss:
