@@ -3,7 +3,9 @@
 Two configurations, each trained the way :func:`teachers.train.loop.train` trains a member
 (collate, augment, objective forward, backward, AdamW step; 1 thread unless ``--threads``):
 
-- ``demo``: ``pipelines/train/member.yaml`` (the MLP backbone at h64 since 2026-12-24, TPCN
+- ``demo``: ``pipelines/train/member.yaml`` (the MLP backbone at h64 since 2026-12-24, 5 lane
+  points per piece since 2026-12-25 (10 before: add ``--set features.lane_points=10 --set
+  model.lane_points=10``), TPCN
   h64 before; no consistency terms);
 - ``ngsim``: ``pipelines/studies/ngsim-goal-ref.yaml`` with ``loss.temporal=true`` and
   ``loss.spatial=true`` (VectorNet h32, joint scorer).

@@ -6,11 +6,11 @@
 # before `evaluate`. The members' and the student's model is the one NGSIM val chose
 # (pipelines/train/member.yaml); the student's teachers are assigned one-to-one to its modes
 # (pipelines/train/student.yaml); members train 48 epochs and the student 72, and each model's score
-# temperature is fitted on val (evaluate --calibrate-on), all chosen on val. Sized for 10
-# minutes on 2 CPU cores: the 48-epoch student's demo took 373 s on 2026-12-24 with the venv
-# installed; on 2026-12-25 this demo took 795 s and the 48-epoch one (f6217eb) 681 s right
-# after it (1.17x) on a machine that trained the same members 1.7x slower than on 12-24
-# (the README says how it was measured).
+# temperature is fitted on val (evaluate --calibrate-on), all chosen on val; 5 points per lane
+# piece (docs/studies/demo-lane-points.md). Sized for 10 minutes on 2 CPU cores with the venv
+# installed: 553 s on 2026-12-25 (53bb991), against 655 s and 629 s for the 10-point demo
+# just before and after it on the same machine (0.86x); at 10 points it had taken 373-1021 s
+# on the machines of 2026-12-24/25 (the README says how it was measured).
 name: demo
 workdir: runs/demo
 vars:
