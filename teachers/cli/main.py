@@ -61,7 +61,7 @@ data.add_command(data_simulate.simulate)
 data.add_command(data_tools.inspect)
 data.add_command(data_tools.plot)
 for command in (data, ensemble.ensemble_train, ensemble.predict, cluster.cluster,
-                train_eval.train, train_eval.evaluate, data_tools.plot_teachers,
+                train_eval.train, train_eval.average, train_eval.evaluate, data_tools.plot_teachers,
                 report.report, pipeline.pipeline, ablate.ablate):
     cli.add_command(command)
 cli.add_command(predictions.predictions)

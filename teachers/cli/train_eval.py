@@ -1,4 +1,4 @@
-"""``teachers train`` and ``teachers evaluate``."""
+"""``teachers train``, ``teachers average`` and ``teachers evaluate``."""
 
 from __future__ import annotations
 
@@ -41,6 +41,19 @@ def train(config_path: Path | None, overrides: tuple[str, ...], train_shards: st
     click.echo(f"best checkpoint: {result.best_checkpoint}")
     click.echo("last epoch: " + ", ".join(f"{k}={v:.3f}" for k, v in shown.items()))
 
+
+
+@click.command()
+@click.argument("run_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--last", type=click.IntRange(min=1), required=True,
+              help="Average the weights of the run's last N epochs (of its schedule).")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Checkpoint to write (default RUN_DIR/average-lastN.pt).")
+def average(run_dir: Path, last: int, out_path: Path | None) -> None:
+    """Write one checkpoint whose weights are the mean of a finished run's last N epochs."""
+    from teachers.train.averaging import average_run
+
+    click.echo(f"wrote {average_run(run_dir, last, out_path)}")
 
 @click.command()
 @click.option("--checkpoint", "checkpoints", multiple=True,
