@@ -148,7 +148,7 @@ def average_run(run_dir: Path, last: int, out: Path | None = None) -> Path:
     except ValueError as err:
         raise CheckpointError(f"{run_dir}: {err}") from err
     target = out if out is not None else run_dir / averaged_name(last)
-    state: dict[str, Any] = {"config": config, "model": mean, "averaged_epochs": wanted,
-                             "source": str(run_dir)}
-    save_checkpoint(target, state)
+    averaged: dict[str, Any] = {"config": config, "model": mean, "averaged_epochs": wanted,
+                                "source": str(run_dir)}
+    save_checkpoint(target, averaged)
     return target
