@@ -21,15 +21,8 @@ import torch
 from torch import Tensor
 
 from teachers.config import differing_keys
-from teachers.errors import CheckpointError, ConfigError
-from teachers.train.checkpoint import (
-    check_weights_finite,
-    check_weights_fit,
-    legacy_config,
-    load_checkpoint,
-    save_checkpoint,
-)
-from teachers.train.config import train_config_from_dict
+from teachers.errors import CheckpointError
+from teachers.train.checkpoint import checked_config_and_weights, load_checkpoint, save_checkpoint
 from teachers.train.run_dir import epoch_checkpoints
 
 __all__ = ["average_run", "average_weights", "averaged_name"]
@@ -110,15 +103,10 @@ def average_run(run_dir: Path, last: int, out: Path | None = None) -> Path:
     if not found:
         raise CheckpointError(f"{run_dir}: no epoch checkpoints (checkpoints/epoch-NNN.pt); "
                               "expected a run directory of teachers train")
-    first_state = load_checkpoint(found[max(found)])
-    config = first_state.get("config")
-    if not isinstance(config, dict):
-        raise CheckpointError(f"{found[max(found)]}: expected a mapping 'config'")
-    try:
-        cfg = train_config_from_dict(legacy_config(config))
-    except ConfigError as err:
-        raise CheckpointError(f"{found[max(found)]}: its config is not a training config "
-                              f"({err})") from err
+    last_path = found[max(found)]
+    last_state = load_checkpoint(last_path)
+    cfg, _ = checked_config_and_weights(last_path, last_state)
+    config = last_state["config"]
     epochs = cfg.optim.epochs
     if last > epochs:
         raise CheckpointError(f"{run_dir}: {last} epochs to average, but its schedule has "
@@ -132,17 +120,12 @@ def average_run(run_dir: Path, last: int, out: Path | None = None) -> Path:
     weights = []
     for epoch in wanted:
         path = found[epoch]
-        state = load_checkpoint(path)
+        state = last_state if path == last_path else load_checkpoint(path)
         differ = differing_keys(state.get("config", {}), config)
         if differ:
             raise CheckpointError(f"{path}: its config differs from the run's last epoch "
                                   f"({', '.join(differ[:5])}); expected one run's checkpoints")
-        model = state["model"]
-        if not isinstance(model, dict):
-            raise CheckpointError(f"{path}: expected a mapping 'model' of weights")
-        check_weights_fit(path, cfg, model)
-        check_weights_finite(path, model)
-        weights.append(model)
+        weights.append(checked_config_and_weights(path, state)[1])
     try:
         mean = average_weights(weights)
     except ValueError as err:

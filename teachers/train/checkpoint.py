@@ -136,6 +136,24 @@ def check_resumable(path: Path, state: dict[str, Any], cfg: TrainConfig) -> None
                                   f"{type(state.get(key)).__name__}")
 
 
+def checked_config_and_weights(path: Path, state: dict[str, Any],
+                               ) -> tuple[TrainConfig, dict[str, Any]]:
+    """The training config and the weights of a loaded checkpoint, checked to fit each other.
+
+    Raises:
+        CheckpointError: ``config`` or ``model`` not a mapping, a config that is not a
+            training config, weights that do not fit its model, or non-finite weights.
+    """
+    _mappings(path, state)
+    try:
+        cfg = train_config_from_dict(legacy_config(state["config"]))
+    except ConfigError as err:
+        raise CheckpointError(f"{path}: its config is not a training config ({err})") from err
+    check_weights_fit(path, cfg, state["model"])
+    check_weights_finite(path, state["model"])
+    return cfg, state["model"]
+
+
 def model_from_checkpoint(path: Path, device: torch.device | str = "cpu",
                           ) -> tuple[MISCModel, TrainConfig]:
     """Rebuild the model and its training config from a checkpoint.
@@ -145,16 +163,10 @@ def model_from_checkpoint(path: Path, device: torch.device | str = "cpu",
             not fit the model of its config, or non-finite weights.
     """
     state = load_checkpoint(path)
-    _mappings(path, state)
-    try:
-        cfg = train_config_from_dict(legacy_config(state["config"]))
-    except ConfigError as err:
-        raise CheckpointError(f"{path}: its config is not a training config ({err})") from err
-    check_weights_fit(path, cfg, state["model"])
-    check_weights_finite(path, state["model"])
+    cfg, weights = checked_config_and_weights(path, state)
     model = MISCModel(cfg.model)
     try:
-        model.load_state_dict(state["model"])
+        model.load_state_dict(weights)
     except RuntimeError as err:
         raise CheckpointError(f"{path}: weights do not fit the model of its config ({err})") \
             from err
