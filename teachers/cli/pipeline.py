@@ -1,4 +1,4 @@
-"""``teachers pipeline run FILE``: a whole run from a YAML stage list."""
+"""``teachers pipeline run FILE``: a whole run from a YAML stage list; ``status``: where it is."""
 
 from __future__ import annotations
 
@@ -10,6 +10,17 @@ import click
 @click.group()
 def pipeline() -> None:
     """Run pipelines (data -> members -> predict -> cluster -> student -> evaluate)."""
+
+
+def _overrides(variables: tuple[str, ...]) -> dict[str, str]:
+    """``--var KEY=VALUE`` options as a mapping."""
+    overrides = {}
+    for item in variables:
+        if "=" not in item:
+            raise click.BadParameter(f"{item!r} is not KEY=VALUE", param_hint="--var")
+        key, value = item.split("=", 1)
+        overrides[key] = value
+    return overrides
 
 
 @pipeline.command(name="run")
@@ -27,13 +38,7 @@ def run(path: Path, workdir: Path | None, variables: tuple[str, ...], force: boo
     """Run the stages of PATH that are not up to date, then print its summary files."""
     from teachers.pipeline.runner import load_pipeline, run_pipeline
 
-    overrides = {}
-    for item in variables:
-        if "=" not in item:
-            raise click.BadParameter(f"{item!r} is not KEY=VALUE", param_hint="--var")
-        key, value = item.split("=", 1)
-        overrides[key] = value
-    spec = load_pipeline(path, workdir, overrides)
+    spec = load_pipeline(path, workdir, _overrides(variables))
     run_pipeline(spec, force=force, echo=click.echo, jobs=jobs)
     for item in spec.summary:
         target = Path(item)
@@ -42,3 +47,18 @@ def run(path: Path, workdir: Path | None, variables: tuple[str, ...], force: boo
             click.echo(target.read_text())
         else:
             click.echo(f"{'written' if target.exists() else 'missing'}: {target}")
+
+
+@pipeline.command(name="status")
+@click.argument("path", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--workdir", type=click.Path(file_okay=False, path_type=Path),
+              help="Override the pipeline's workdir (as the run did).")
+@click.option("--var", "variables", multiple=True, metavar="KEY=VALUE",
+              help="Override one of the pipeline's vars (repeatable; as the run did).")
+def status(path: Path, workdir: Path | None, variables: tuple[str, ...]) -> None:
+    """Show each stage of PATH as done, started, changed or to run; starts nothing."""
+    from teachers.pipeline.runner import load_pipeline
+    from teachers.pipeline.status import format_status, pipeline_status
+
+    spec = load_pipeline(path, workdir, _overrides(variables))
+    click.echo(format_status(spec, pipeline_status(spec)), nl=False)

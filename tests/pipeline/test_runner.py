@@ -7,37 +7,6 @@ from teachers.cli.main import cli
 from teachers.errors import ConfigError
 from teachers.pipeline.runner import StageFailedError, fingerprint, load_pipeline, run_pipeline
 
-from ..train.conftest import TINY, write_synthetic
-
-PIPELINE = """
-name: tiny
-vars: {epochs: 1}
-stages:
-  - name: train
-    run: [train, --train, "{data}/train", --val, "{data}/val", --epochs, "{epochs}",
-          --out, "{workdir}/run", --resume, --overwrite, SETS]
-    inputs: ["{data}/train", "{data}/val"]
-    outputs: ["{workdir}/run"]
-  - name: evaluate
-    run: [evaluate, --checkpoint, "{workdir}/run/best.pt", --shards, "{data}/val",
-          --max-shift, "1", --out, "{workdir}/report"]
-    inputs: ["{workdir}/run"]
-    outputs: ["{workdir}/report/metrics.json"]
-summary: ["{workdir}/report/metrics.md"]
-"""
-
-
-@pytest.fixture()
-def pipeline_file(tmp_path: Path) -> Path:
-    data = tmp_path / "data"
-    write_synthetic(data / "train", 16, 0)
-    write_synthetic(data / "val", 8, 1)
-    sets = ", ".join(f"--set, {item}" for item in TINY)
-    path = tmp_path / "tiny.yaml"
-    path.write_text(PIPELINE.replace("SETS", sets).replace("vars: {epochs: 1}",
-                                                           f"vars: {{epochs: 1, data: {data}}}"))
-    return path
-
 
 def test_runs_then_skips_then_reruns_what_changed(tmp_path: Path, pipeline_file: Path) -> None:
     lines: list[str] = []
