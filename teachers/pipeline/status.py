@@ -10,7 +10,10 @@ several sessions) can be checked while it runs or after it was stopped:
 - ``started``: not done, and a temporary log ``logs/.<stage>.log.XXXX.tmp`` is there: the stage
   is running now, or its run was killed before it ended (the runner renames the temporary log
   over the log whenever a stage ends, so only a run in flight or a killed one leaves one). The
-  time since the log was last written and its last line tell the two apart.
+  time since the stage last wrote a log and that log's last line tell the two apart; the logs
+  read are the temporary one and the training log (``train.log``) of each output's run
+  folder (an output that is a folder, or the folder of an output file), since a training stage
+  run by the pipeline writes its epochs there and not to its stage log.
 - ``changed``: a record is there but its command, inputs or outputs differ: the stage runs again.
 - ``to run``: no record.
 
@@ -25,7 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from teachers.pipeline.runner import _read_record, _stage_file, check_own_dir, stage_is_current
-from teachers.pipeline.spec import Pipeline
+from teachers.pipeline.spec import Pipeline, Stage
+from teachers.train.run_dir import LOG_NAME
 
 __all__ = ["STATES", "StageStatus", "format_status", "pipeline_status"]
 
@@ -41,8 +45,9 @@ class StageStatus:
         name: The stage's name.
         state: One of :data:`STATES`.
         seconds: ``done``: the recorded duration of its run (s); else None.
-        idle_s: ``started``: seconds since its temporary log was last written; else None.
+        idle_s: ``started``: seconds since its newest log was last written; else None.
         last_line: ``started``: the last non-empty line of that log ("" if none yet).
+        log: ``started``: that log's path; else None.
     """
 
     name: str
@@ -50,6 +55,7 @@ class StageStatus:
     seconds: float | None = None
     idle_s: float | None = None
     last_line: str = ""
+    log: Path | None = None
 
 
 def _last_line(path: Path) -> str:
@@ -61,6 +67,12 @@ def _last_line(path: Path) -> str:
         tail = handle.read().decode("utf-8", errors="replace")
     lines = [line.split("\r")[-1].strip() for line in tail.splitlines()]
     return next((line for line in reversed(lines) if line), "")
+
+
+def _run_logs(stage: Stage) -> list[Path]:
+    """The training logs of the stage's output run folders that exist."""
+    folders = {Path(o) if Path(o).is_dir() else Path(o).parent for o in stage.outputs}
+    return [f / LOG_NAME for f in sorted(folders) if (f / LOG_NAME).is_file()]
 
 
 def pipeline_status(pipeline: Pipeline, now: float | None = None) -> list[StageStatus]:
@@ -89,12 +101,12 @@ def pipeline_status(pipeline: Pipeline, now: float | None = None) -> list[StageS
                                       else None))
             continue
         log = _stage_file(log_dir, stage, ".log")
-        temps = sorted(log_dir.glob(f".{log.name}.*.tmp"), key=lambda p: p.stat().st_mtime)
+        temps = list(log_dir.glob(f".{log.name}.*.tmp"))
         if temps:
-            newest = temps[-1]
+            newest = max([*temps, *_run_logs(stage)], key=lambda p: p.stat().st_mtime)
             states.append(StageStatus(stage.name, "started",
                                       idle_s=max(0.0, now - newest.stat().st_mtime),
-                                      last_line=_last_line(newest)))
+                                      last_line=_last_line(newest), log=newest))
         else:
             states.append(StageStatus(stage.name, "to run" if record is None else "changed"))
     return states
@@ -113,7 +125,8 @@ def format_status(pipeline: Pipeline, states: list[StageStatus]) -> str:
             detail = "" if s.seconds is None else f"ran {_duration(s.seconds)}"
         elif s.state == "started":
             assert s.idle_s is not None
-            detail = (f"log written {_duration(s.idle_s)} ago"
+            where = "" if s.log is None or s.log.name.endswith(".tmp") else f" ({s.log})"
+            detail = (f"log{where} written {_duration(s.idle_s)} ago"
                       + (f": {s.last_line[:100]}" if s.last_line else ""))
         else:
             detail = ""

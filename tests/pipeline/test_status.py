@@ -44,12 +44,35 @@ def test_started_from_temporary_log(tmp_path: Path, pipeline_file: Path) -> None
     newest.write_text("building features\nepoch 1/3 ━━ 10%\repoch 1/3 ━━━━ 50%\n\n")
     os.utime(newest, (5000.0, 5000.0))
     train, evaluate = pipeline_status(spec, now=5090.0)
-    assert train == StageStatus("train", "started", idle_s=90.0, last_line="epoch 1/3 ━━━━ 50%")
+    assert train == StageStatus("train", "started", idle_s=90.0, last_line="epoch 1/3 ━━━━ 50%",
+                                log=newest)
     assert evaluate.state == "to run"
     text = format_status(spec, [train, evaluate])
     assert "log written 90 s ago: epoch 1/3 ━━━━ 50%" in text
     assert text.rstrip().endswith("0 done, 1 started, 0 changed, 1 to run of 2 stages; "
                                   "the done ones ran 0 s")
+
+
+def test_started_training_shows_its_run_log(tmp_path: Path, pipeline_file: Path) -> None:
+    # A training stage run by the pipeline writes its epochs to RUN/train.log, not its stage
+    # log: the newer of the two is shown.
+    work = tmp_path / "work"
+    spec = load_pipeline(pipeline_file, work)
+    (work / "logs").mkdir(parents=True)
+    temp = work / "logs/.train.log.cccc.tmp"
+    temp.write_text("")
+    os.utime(temp, (5000.0, 5000.0))
+    (work / "run").mkdir()
+    run_log = work / "run/train.log"
+    run_log.write_text("run: epoch 0: val_min_fde_6=1.2\nrun: epoch 1: val_min_fde_6=1.1\n")
+    os.utime(run_log, (5030.0, 5030.0))
+    train = pipeline_status(spec, now=5040.0)[0]
+    assert (train.state, train.idle_s, train.log) == ("started", 10.0, run_log)
+    assert train.last_line == "run: epoch 1: val_min_fde_6=1.1"
+    assert f"log ({run_log}) written 10 s ago: run: epoch 1" in format_status(spec, [train])
+    # A run log older than the temporary log (an earlier run's) is not the one shown.
+    os.utime(run_log, (4000.0, 4000.0))
+    assert pipeline_status(spec, now=5040.0)[0].log == temp
 
 
 def test_done_wins_over_a_leftover_temporary_log(tmp_path: Path, pipeline_file: Path) -> None:
