@@ -600,6 +600,19 @@ def _resolved_base(cfg: AblationConfig) -> TrainConfig:
     return train_config_from_dict(copy.deepcopy(cfg.base))
 
 
+def _inputs_phrase(resolved: TrainConfig) -> str:
+    """What the model reads and what its first stage outputs, for the Setup line."""
+    model = resolved.model
+    steps = model.constant_velocity_steps
+    return (f"motion input `{model.motion_input.value}`, {model.lane_points} points per lane "
+            "piece"
+            + (", every stage-1 output an offset from the constant-velocity path (its step the "
+               + ("last observed displacement" if steps == 1
+                  else f"mean of the last {steps} displacements") + ")"
+               if model.constant_velocity_offsets else "")
+            + (", the completion ending on its goal" if model.goal_anchored_completion else ""))
+
+
 def selection_phrase(resolved: TrainConfig) -> str:
     """How a run's best.pt is chosen, for the Setup line (1-based epochs)."""
     window = (f" among epochs {resolved.first_selectable_epoch + 1}-{resolved.optim.epochs} "
@@ -685,7 +698,7 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
         f"- Model: backbone `{resolved.model.backbone.value}`"
         + (f" (Table 5: `{cfg.other_backbone}`)" if cfg.other_backbone else "")
         + f", hidden_dim {resolved.model.hidden_dim}, K={resolved.model.num_modes} "
-        f"modes, mode scorer `{resolved.model.scorer.value}`"
+        f"modes, {_inputs_phrase(resolved)}, mode scorer `{resolved.model.scorer.value}`"
         + (f" with the constant-velocity prior at {resolved.model.kinematic_prior_m:g} m"
            if resolved.model.kinematic_prior_m > 0 else "")
         + f", classification loss `{resolved.loss.cls_loss.value}` to softmin targets at "

@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import pytest
+
 from teachers.ablate import AblationConfig, DataSpec, EnsembleSpec, Outcome, plan_runs
 from teachers.ablate.render import (
     MetricTable,
@@ -226,3 +228,27 @@ def test_the_setup_names_the_selection_window() -> None:
     late = load_train_config(None, ["optim.epochs=24", "select_from_fraction=0.5"])
     assert selection_phrase(late) == ("best epoch by val `brier_min_fde_6` among epochs 13-24 "
                                       "(select_from_fraction 0.5)")
+
+
+@pytest.mark.parametrize(
+    ("sets", "phrase"),
+    [
+        ([], "motion input `displacement`, 10 points per lane piece"),
+        (["model.motion_input=velocity", "model.lane_points=5", "features.lane_points=5"],
+         "motion input `velocity`, 5 points per lane piece"),
+        (["model.constant_velocity_offsets=true"],
+         "motion input `displacement`, 10 points per lane piece, every stage-1 output an offset "
+         "from the constant-velocity path (its step the last observed displacement)"),
+        (["model.constant_velocity_offsets=true", "model.constant_velocity_steps=5",
+          "model.goal_anchored_completion=true"],
+         "motion input `displacement`, 10 points per lane piece, every stage-1 output an offset "
+         "from the constant-velocity path (its step the mean of the last 5 displacements), the "
+         "completion ending on its goal"),
+    ],
+    ids=["defaults", "velocity-5-points", "cv-offsets", "cv-5-steps-anchored"],
+)
+def test_the_setup_names_the_inputs(sets: list[str], phrase: str) -> None:
+    from teachers.ablate.render import _inputs_phrase
+    from teachers.train.config import load_train_config
+
+    assert _inputs_phrase(load_train_config(None, sets)) == phrase
