@@ -275,6 +275,8 @@ def test_step_intervals_come_from_the_current_stage_records(tmp_path: Path) -> N
                                    ("run-t3-baseline-s0", 200.0, 30.0),
                                    ("run-t3-goal-s0", 5000.0, 10.0),  # a later session
                                    ("eval-member-m00", 190.0, 5.0),
+                                   ("train-batch-t3-ttc-s0", 220.0, 100.0),  # to 320
+                                   ("diagnosis-fit-t3-ttc-s0", 400.0, 2.0),
                                    ("something-else", 0.0, 1000.0)]:  # not a report step
         (records / f"{name}.json").write_text(json.dumps({"started": started,
                                                           "seconds": seconds}))
@@ -282,11 +284,12 @@ def test_step_intervals_come_from_the_current_stage_records(tmp_path: Path) -> N
     got = current_step_intervals(tmp_path)
     assert got == {"ensemble": [(100.0, 150.0), (120.0, 180.0)],
                    "ensemble-eval": [(190.0, 195.0)],
-                   "runs": [(200.0, 230.0), (5000.0, 5010.0)]}
+                   "runs": [(200.0, 230.0), (5000.0, 5010.0), (220.0, 320.0)],  # by file name
+                   "diagnosis": [(400.0, 402.0)]}
     # busy time: overlaps once, the gap between sessions not at all
     assert busy_seconds(got["ensemble"]) == 80.0
-    assert busy_seconds(got["runs"]) == 40.0
-    assert busy_seconds([s for v in got.values() for s in v]) == 80.0 + 5.0 + 40.0
+    assert busy_seconds(got["runs"]) == 120.0 + 10.0
+    assert busy_seconds([s for v in got.values() for s in v]) == 80.0 + 5.0 + 130.0 + 2.0
     assert current_step_intervals(tmp_path / "missing") == {}
 
 

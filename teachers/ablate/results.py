@@ -42,9 +42,10 @@ if TYPE_CHECKING:
 STATE_NAME = "ablate-state.json"
 #: Metric that picks the best member, on the val split (the official ranking metric).
 MEMBER_SELECT_METRIC = BRIER_MIN_FDE_6
-#: Report step of each stage-name prefix.
+#: Report step of each stage-name prefix (a row's seeds trained as one batch, ``train-batch-``,
+#: and each run's evaluation, ``run-``, are both the runs step).
 STEPS = (("data-", "data"), ("ensemble-", "ensemble"), ("eval-", "ensemble-eval"),
-         ("run-", "runs"))
+         ("train-batch-", "runs"), ("run-", "runs"), ("diagnosis-", "diagnosis"))
 
 
 @dataclass(frozen=True)

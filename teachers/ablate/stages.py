@@ -489,7 +489,7 @@ def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
         interrupted = False
     finally:
         steps = dict(state.get("steps_s", {}))
-        for _, step in STEPS:
+        for step in dict.fromkeys(step for _, step in STEPS):
             # The runs step of an interrupted session is left out (as before the runner).
             if step in spans and not (interrupted and step == "runs"):
                 steps[step] = steps.get(step, 0.0) + spans[step][1] - spans[step][0]
