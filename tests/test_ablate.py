@@ -364,6 +364,17 @@ def test_tiny_ablation_with_batched_seeds(tmp_path: Path) -> None:
     assert any("hungarian" in Path(p).parent.name for s in batches for p in s["outputs"])
     runs = {p.parent.name: json.loads(p.read_text()) for p in (work / "runs").glob("*/result.json")}
     assert in_batches < set(runs)
+    # Each batched run's evaluation waits for its batch (it reads the run's best.pt), and no
+    # stage keeps a placeholder unsubstituted.
+    from teachers.pipeline.spec import dependencies, load_pipeline
+
+    spec = load_pipeline(work / "ablate" / "pipeline.yaml")
+    deps = dependencies(spec.stages)
+    writer = {Path(p).parent.name: s["name"] for s in batches for p in s["outputs"]}
+    for name in in_batches:
+        assert writer[name] in deps[f"run-{name}"], name
+    assert not any("{workdir}" in part for s in spec.stages
+                   for part in (*s.run, *s.inputs, *s.outputs))
     for name, record in runs.items():
         assert record["batched"] == (name in in_batches), name
         timing = json.loads((work / "runs" / name / "ablate-timing.json").read_text())

@@ -21,7 +21,10 @@ A pipeline file::
 A sweep is a mapping of lists (the grid: every combination, the first key outermost) or a
 list of mappings (the points themselves). Its values are placeholders like vars (and shadow
 them) in every field of the stage, or of every stage of a group; expanded names must be
-unique, so a sweep stage's name names its variables. An input or output that substitutes to
+unique, so a sweep stage's name names its variables. A sweep value may itself hold
+placeholders of the values around the sweep (``{workdir}``, vars, an outer group's variables,
+not its own sweep's): ``sweep: [{out: "{workdir}/a"}]`` gives ``{out}`` the path under the
+workdir (an unknown one is an error, as anywhere). An input or output that substitutes to
 the empty string is left out (a point can do without one).
 
 A stage runs after every earlier stage it depends on: one whose outputs hold (or are under, or
@@ -225,7 +228,11 @@ def _expand(items: Any, values: Mapping[str, str], where: str) -> list[Stage]:
         here = f"{where}: stage {i}"
         if not isinstance(item, dict):
             raise ConfigError(f"{here}: expected a mapping")
-        points = sweep_points(item["sweep"], here) if "sweep" in item else [{}]
+        # A sweep value may use the values around it ({workdir}, vars, an outer group's
+        # variables): substituted here, since a placeholder's value is not scanned again.
+        points = ([{k: _substitute(v, values, f"{here}: sweep value {k}={v!r}")
+                    for k, v in point.items()} for point in sweep_points(item["sweep"], here)]
+                  if "sweep" in item else [{}])
         if "stages" in item:
             bad = sorted(set(item) - _GROUP_KEYS)
             if bad or "sweep" not in item:

@@ -41,6 +41,28 @@ def test_sweep_expansion(tmp_path: Path, text: str,
     assert _stages(tmp_path, text) == expected
 
 
+def test_sweep_values_take_the_placeholders_around_them(tmp_path: Path) -> None:
+    text = ("vars: {d: data}\nstages:\n  - sweep: {split: [val]}\n    stages:\n"
+            "      - name: 'e-{m}'\n        sweep: [{m: x, ckpt: '{workdir}/runs/{split}/best.pt',"
+            " src: '{d}/{split}'}]\n        run: [eval, '{ckpt}']\n        inputs: ['{src}']\n")
+    assert _stages(tmp_path, text) == [("e-x", ("eval", "w/runs/val/best.pt"), ("data/val",))]
+
+
+def test_a_sweep_value_under_the_workdir_waits_for_its_writer(tmp_path: Path) -> None:
+    # The ablation's evaluation stages name each run's checkpoint in a sweep value
+    # ("{workdir}/runs/<run>/best.pt"); left unsubstituted, the stage did not wait for the
+    # batched training that writes it.
+    path = tmp_path / "p.yaml"
+    path.write_text("stages:\n"
+                    "  - {name: train, run: [x], outputs: ['{workdir}/runs/a/best.pt']}\n"
+                    "  - name: 'eval-{run}'\n"
+                    "    sweep: [{run: a, ckpt: '{workdir}/runs/a/best.pt'}]\n"
+                    "    run: [y]\n    inputs: ['{ckpt}']\n")
+    stages = load_pipeline(path, tmp_path / "w").stages
+    assert stages[1].inputs == (str(tmp_path / "w/runs/a/best.pt"),)
+    assert dependencies(stages)["eval-a"] == {"train"}
+
+
 @pytest.mark.parametrize(("text", "needle"), [
     ("stages:\n  - {name: a, sweep: {seed: [0, 1]}, run: [x, '{seed}']}\n", "duplicated"),
     ("stages:\n  - {name: 'a{seed}', sweep: {seed: []}, run: [x]}\n", "non-empty list"),
@@ -50,8 +72,10 @@ def test_sweep_expansion(tmp_path: Path, text: str,
      "not an earlier stage"),
     ("stages:\n  - {sweep: {s: [1]}, stages: [{name: 'a{s}', run: [x]}], run: [x]}\n",
      "'sweep' and 'stages' only"),
+    ("stages:\n  - {name: 'a{m}', sweep: [{m: x, c: '{m}/y'}], run: [x, '{c}']}\n",
+     r"sweep value c='\{m\}/y'.*unknown placeholder \{m\}"),
 ], ids=["name-lacks-variable", "empty-values", "bad-form", "workdir", "after-later",
-        "group-keys"])
+        "group-keys", "value-names-its-own-sweep"])
 def test_bad_sweeps(tmp_path: Path, text: str, needle: str) -> None:
     path = tmp_path / "p.yaml"
     path.write_text(text)
