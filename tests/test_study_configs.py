@@ -40,12 +40,15 @@ def test_e24_base_is_the_ablation_row(recipe: str, overrides: list[str]) -> None
     row = next(r for r in runs if r.run_id == index[(recipe, 0)])
     want = train_config_from_dict(copy.deepcopy(row.values)).to_dict()
     # the options the studies set on every run themselves (pipelines/studies/cv-offsets.yaml,
-    # cv-steps.yaml; the checkpoint-selection window), taken from the row
+    # cv-steps.yaml, lane-points.yaml; the checkpoint-selection window), taken from the row
     offsets = want["model"].get("constant_velocity_offsets", False)
     steps = want["model"].get("constant_velocity_steps", 1)
     window = want.get("select_from_fraction", 0.0)
+    points = want["model"]["lane_points"]
+    assert want["features"]["lane_points"] == points
     got = load_train_config(ROOT / "pipelines/studies/ngsim-e24-goal-ref.yaml",
                             [*overrides, f"model.constant_velocity_offsets={str(offsets).lower()}",
                              f"model.constant_velocity_steps={steps}",
-                             f"select_from_fraction={window}"]).to_dict()
+                             f"select_from_fraction={window}", f"model.lane_points={points}",
+                             f"features.lane_points={points}"]).to_dict()
     assert _without_run_fields(got) == _without_run_fields(want)

@@ -8,22 +8,18 @@
 # Sized for 2 CPU cores: the model NGSIM val picked on 2026-12-24 (the MISC heads on the MLP
 # backbone with velocity inputs, hidden 64, the completion ending on its goal, every stage-1
 # output an offset from the constant-velocity path, 24 epochs; docs/studies/model-config.md,
-# goal-anchor.md and cv-offsets.md), all train windows, 43 training runs and 10 members. Cost
-# (the Setup section of docs/RESULTS.md has the measured wall time of the run it describes):
-# the run of 2026-12-24 with the offsets took 165.6 min of stage time on 2 shared cores
-# (140.5 min before them). `batch_seeds: true` (2026-12-25: each row's seeds and the members
-# trained as batches) is measured to save about 1.17x of the training per epoch and the
-# feature building of all but one run per row (README, "Measured here"); the next run should
-# set it, beside the choices its notes name, knowing that batched runs are not bit-equal to
-# the separate runs behind this file's report. The store cache of 2026-12-25 (each pipeline
-# worker reads and cuts a split once) saves about 34 s of every run's 7-min budget
-# (bench/bench_store_cache.py) and changes no number. A trial of the next run's config on a
-# machine half as fast as 2026-12-24's (README, "Measured here") trained the members in 19 min
-# and a five-seed row in about 35-40 min: on such a machine the study takes well over two
-# hours; time the machine (the demo: 373 s on 2026-12-24) before starting it in a session.
-# The next run also takes 5 points per lane piece (features.lane_points and model.lane_points
-# 5, docs/studies/lane-points.md: within noise on val, every mean better, 1.35x the training
-# samples/s), beside model.constant_velocity_steps 5 and select_from_fraction 0.5 (its notes).
+# goal-anchor.md and cv-offsets.md) with the four changes val picked on 2026-12-25 (the
+# offsets from the mean of the last 5 displacements, the best epoch among epochs 13-24, 5
+# points per lane piece, each row's seeds and the members trained as batches; the first
+# note), all train windows, 43 training runs and 10 members. Cost (the Setup section of
+# docs/RESULTS.md has the measured wall time of the run it describes): the run of 2026-12-25
+# took 84 min of stage time on 2 cores (members 14 min, the 11 batched rows 70 min), on a
+# machine where the demo (`make demo`, 5 points per lane piece) took 553 s the same day; the
+# run of 2026-12-24 (one run per job, 10 points) took 165.6 min where the 10-point demo took
+# 373 s. The outside rows' MLP runs (examples/simple_forecaster/self_distill.py, below) took
+# another 10 min on one core that day. Time the machine with the demo before starting it in
+# a session; it is resumable (`teachers pipeline status runs/ablate-ngsim/ablate/pipeline.yaml`
+# shows where it stands). Batched runs are not bit-equal to runs trained alone.
 # Table 5 (a second backbone) is left out at this scale
 # (other_backbone: ""), and
 # Table 4 keeps the FDE similarity only.
@@ -55,6 +51,7 @@ data:
 seeds: [0, 1, 2]            # every row of Tables 3, 4 and J
 headline_seeds: [3, 4]      # and the headline rows (baseline, + refinement, + spatial, TTC
                             # alone, full MISC) over 5 seeds
+batch_seeds: true          # each row's seeds and the members trained as batches
 other_backbone: ""          # Table 5 left out at CPU scale (see above)
 ensemble:                   # the teachers: seed x lr grid of the base config
   seeds: [0, 1, 2, 3, 4]
@@ -106,8 +103,9 @@ base:                       # every run: this TrainConfig plus the row's overrid
   device: cpu               # cuda for a GPU run
   num_threads: 1            # one torch thread per job (--jobs jobs at once)
   select_metric: brier_min_fde_6
+  select_from_fraction: 0.5 # the best epoch among the last half (docs/studies/checkpoint-selection.md)
   features: {history_steps: 20, future_steps: 30, shift_steps: 1, max_agents: 16,
-             max_lanes: 48}
+             max_lanes: 48, lane_points: 5}
   # the constant-velocity prior on the mode scores (2 m) and softmin targets at 1 m: chosen on
   # val (goal + refinement, seed 0, 6 epochs), see notes
   # the MISC heads on the MLP backbone, velocity inputs, hidden 64, the completion ending on
@@ -116,7 +114,7 @@ base:                       # every run: this TrainConfig plus the row's overrid
   # (docs/studies/cv-offsets.md)
   model: {backbone: mlp, motion_input: velocity, hidden_dim: 64, num_heads: 4,
           scorer: joint, kinematic_prior_m: 2.0, goal_anchored_completion: true,
-          constant_velocity_offsets: true}
+          constant_velocity_offsets: true, constant_velocity_steps: 5, lane_points: 5}
   # temporal consistency at weight 1 (every row that has it): chosen on val by the rule in
   # notes (pipelines/studies/temporal-weight.yaml, 5 seeds); Hungarian matching: chosen on
   # val (docs/studies/tc-variants.md)
@@ -126,7 +124,20 @@ base:                       # every run: this TrainConfig plus the row's overrid
   optim: {epochs: 24, batch_size: 32, lr: 0.001, warmup_epochs: 0.2}
   augment: {enabled: true}
 notes:
-  - "This run (2026-12-24) trains every row on the model NGSIM val picked (each choice on val,
+  - "This run (2026-12-25) is the config of the 2026-12-24 run with four changes, each chosen on
+    val after that run by a rule written before its own runs (test not read): the
+    constant-velocity offsets from the mean of the last 5 displacements
+    (model.constant_velocity_steps 5, docs/studies/cv-steps.md: + refinement's val
+    inconsistency at s=1 0.211 -> 0.178 m, p = 0.037, minFDE6 within noise, +0.036, p =
+    0.20); the best epoch chosen among the last half of the schedule, epochs 13-24
+    (select_from_fraction 0.5, docs/studies/checkpoint-selection.md: held-out val
+    brier-minFDE6 -0.010, p = 0.036, minFDE6 -0.020, p = 0.016); 5 points per lane piece
+    instead of 10 (features.lane_points and model.lane_points, docs/studies/lane-points.md:
+    within noise on every metric, 1.35x the training samples/s); and each row's seeds and
+    the members trained as batches (batch_seeds, for speed: about 1.17x of the training per
+    epoch, not bit-equal to separate runs). Every other choice is the 2026-12-24 run's, made
+    as the notes below say."
+  - "The 2026-12-24 run trained every row on the model NGSIM val picked (each choice on val,
     3 seeds per variant, Welch p < 0.05 against the row before it; test not read). The MISC
     heads on the MLP backbone with velocity inputs at hidden 64 and 24 epochs: val
     brier-minFDE6 1.419 against 1.551 for the VectorNet h32 12-epoch model of the earlier run
@@ -149,7 +160,7 @@ notes:
     members each, Welch p < 0.001; docs/studies/member-lr.md); the members keep their grid. At
     0.001 the previous run's best epochs were 19-24 of 24 under the cosine schedule; goal +
     refinement at 36 epochs gained nothing on val (brier-minFDE6 +0.002, p = 0.91; best epochs
-    23-27 of 36, docs/studies/cv-offsets.md), so every row keeps 24. The notes below are the earlier run's and chose what this run keeps
+    23-27 of 36, docs/studies/cv-offsets.md), so every row keeps 24. The notes below are the earlier runs' and chose what this run keeps
     (the scorer, the kinematic prior, the softmin temperature, the temporal weight, the
     teacher loss)."
   - "Mode scorer: `joint` (every mode attends over the scene feature and the other modes) is the
@@ -229,7 +240,7 @@ notes:
     paper's choice in all three, each within noise, so none of them hurts and this run
     keeps them; the pages are docs/studies/*.md, where test is read for the chosen variant
     only."
-  - "After this run (2026-12-24), on val only, on the \"TTC alone\" row of this run (its
+  - "After the 2026-12-24 run, on val only, on the \"TTC alone\" row of that run (its
     checkpoints, and pipelines/studies/ngsim-ttc-mlp.yaml, the same config, trained on this
     run's targets; 3 seeds each; `pipelines/studies/ngsim-teacher-weight.yaml`,
     docs/studies/ngsim-teacher-weight.md): minFDE6 / brier-minFDE6 0.702 ± 0.010 /
@@ -237,13 +248,13 @@ notes:
     (brier worse, p = 0.035), and 0.690 / 1.199 with the teachers of a window assigned
     one-to-one to the modes (`loss.teacher_assignment: hungarian`; within noise, p = 0.17 and
     0.35); the same recipe without teachers (+ refinement) has 0.712 / 1.202. No change beats
-    weight 1 and the paper's assignment with p < 0.05, so this run keeps them. On the demo's
+    weight 1 and the paper's assignment with p < 0.05, so that run and this one keep them. On the demo's
     SUMO traffic, whose members' modes spread twice as far on val (10.9 m against 4.6 m for
     + refinement here), the
     one-to-one assignment cut the student's val minFDE6 by 20 %
     (docs/studies/demo-student.md), and the demo's student uses it."
-  - "After this run (2026-12-24), on val only, what was tried for the temporal target: on
-    the '+ temporal' row (this run's checkpoints as weight 1, 3 seeds each) Hungarian
+  - "After the 2026-12-24 run, on val only, what was tried for the temporal target: on
+    the '+ temporal' row (that run's checkpoints as weight 1, 3 seeds each) Hungarian
     temporal consistency at weights 2 and 4 (pipelines/studies/tc-weight.yaml) and with a
     loss linear over almost every gap, loss.temporal_beta_m 0.1 instead of the Huber
     transition at 1 m, at weights 1 and 0.25 (pipelines/studies/tc-beta.yaml). None cuts
@@ -257,8 +268,8 @@ notes:
     0.178 m (p = 0.037), its accuracy means worse within noise (minFDE6 +0.036, p = 0.20),
     and temporal consistency on top of them 0.151 m, 15 % below that row (p = 0.038), the
     same share it cuts here. By that study's rule the next run of this file takes n = 5
-    (docs/studies/cv-steps.md); this run has n = 1."
-  - "After this run (2026-12-25), on val only, which epoch a run keeps: one J = 3 run kept
+    (docs/studies/cv-steps.md); the 2026-12-24 run had n = 1, this run has n = 5."
+  - "After the 2026-12-24 run (on 2026-12-25), on val only, which epoch a run keeps: one J = 3 run kept
     epoch 5 of 24, a dip of its val brier-minFDE6 (1.156 against 1.22-1.23 at its last
     epochs) at val minFDE1 2.05 m (1.88-1.94 later), and one 'TTC alone' run epoch 9.
     bench/checkpoint_selection.py lets a rule choose on one half of the val vehicles and
@@ -267,7 +278,8 @@ notes:
     (-0.010, paired p = 0.036) and minFDE6 (-0.020, p = 0.016); the last epoch alone has the
     better minFDE1 (-0.070, p < 0.001) but not brier-minFDE6 (+0.012, p = 0.057). By its rule
     the next run of this file takes select_from_fraction 0.5
-    (docs/studies/checkpoint-selection.md); this run chose among every epoch."
+    (docs/studies/checkpoint-selection.md); the 2026-12-24 run chose among every epoch, this
+    run among epochs 13-24."
   - "Score temperature: every run and member is also scored with its mode probabilities
     tempered by a temperature fitted on val (`teachers ablate run-one --calibrate-on val`, as
     `teachers evaluate --calibrate-on` does); tempering keeps the modes' ranks, so only
