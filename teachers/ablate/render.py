@@ -30,7 +30,7 @@ from teachers.ablate.plan import (
 )
 from teachers.ablate.results import (
     MEMBER_SELECT_METRIC,
-    STEPS,
+    STEP_NAMES,
     Hardware,
     Outcome,
     best_member,
@@ -645,8 +645,7 @@ def _setup(cfg: AblationConfig, outcome: Outcome) -> list[str]:
     planned, _ = plan_runs(cfg, Path(cfg.workdir), Path("train"), Path("val"))
     spans = current_step_intervals(Path(cfg.workdir))
     if spans:
-        steps = {step: busy_seconds(spans[step]) for step in dict.fromkeys(s for _, s in STEPS)
-                 if step in spans}
+        steps = {step: busy_seconds(spans[step]) for step in STEP_NAMES if step in spans}
         total_s = busy_seconds([span for step in spans.values() for span in step])
         timing = (f"- Wall time: {total_s / 60:.1f} min during which a stage whose outputs are "
                   "current ran (the union of their spans in the runner's records: the time "

@@ -46,6 +46,8 @@ MEMBER_SELECT_METRIC = BRIER_MIN_FDE_6
 #: and each run's evaluation, ``run-``, are both the runs step).
 STEPS = (("data-", "data"), ("ensemble-", "ensemble"), ("eval-", "ensemble-eval"),
          ("train-batch-", "runs"), ("run-", "runs"), ("diagnosis-", "diagnosis"))
+#: The report steps, each once, in :data:`STEPS` order.
+STEP_NAMES = tuple(dict.fromkeys(step for _, step in STEPS))
 
 
 @dataclass(frozen=True)

@@ -62,7 +62,7 @@ from teachers.ablate.plan import (
     targets_dir,
 )
 from teachers.ablate.render import write_outputs
-from teachers.ablate.results import STATE_NAME, STEPS, read_json, this_machine
+from teachers.ablate.results import STATE_NAME, STEP_NAMES, STEPS, read_json, this_machine
 from teachers.config import set_dotted
 from teachers.data.formats.shards import atomic_write_bytes, atomic_write_json
 
@@ -489,7 +489,7 @@ def run_ablation(cfg: AblationConfig, workdir: Path, jobs: int = 2,
         interrupted = False
     finally:
         steps = dict(state.get("steps_s", {}))
-        for step in dict.fromkeys(step for _, step in STEPS):
+        for step in STEP_NAMES:
             # The runs step of an interrupted session is left out (as before the runner).
             if step in spans and not (interrupted and step == "runs"):
                 steps[step] = steps.get(step, 0.0) + spans[step][1] - spans[step][0]

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -23,12 +25,18 @@ def _overrides(variables: tuple[str, ...]) -> dict[str, str]:
     return overrides
 
 
+def _file_options(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """PATH, ``--workdir`` and ``--var``: the pipeline file as :func:`load_pipeline` reads it."""
+    fn = click.option("--var", "variables", multiple=True, metavar="KEY=VALUE",
+                      help="Override one of the pipeline's vars (repeatable).")(fn)
+    fn = click.option("--workdir", type=click.Path(file_okay=False, path_type=Path),
+                      help="Override the pipeline's workdir.")(fn)
+    return click.argument("path", type=click.Path(exists=True, dir_okay=False,
+                                                  path_type=Path))(fn)
+
+
 @pipeline.command(name="run")
-@click.argument("path", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--workdir", type=click.Path(file_okay=False, path_type=Path),
-              help="Override the pipeline's workdir.")
-@click.option("--var", "variables", multiple=True, metavar="KEY=VALUE",
-              help="Override one of the pipeline's vars (repeatable).")
+@_file_options
 @click.option("--force", is_flag=True, help="Run every stage, even those up to date.")
 @click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Stages run at once, each in a reusable worker process (1: one after the "
@@ -50,13 +58,12 @@ def run(path: Path, workdir: Path | None, variables: tuple[str, ...], force: boo
 
 
 @pipeline.command(name="status")
-@click.argument("path", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--workdir", type=click.Path(file_okay=False, path_type=Path),
-              help="Override the pipeline's workdir (as the run did).")
-@click.option("--var", "variables", multiple=True, metavar="KEY=VALUE",
-              help="Override one of the pipeline's vars (repeatable; as the run did).")
+@_file_options
 def status(path: Path, workdir: Path | None, variables: tuple[str, ...]) -> None:
-    """Show each stage of PATH as done, started, changed or to run; starts nothing."""
+    """Show each stage of PATH as done, started, changed or to run; starts nothing.
+
+    Give it the --workdir and --var the run was given, from the folder it ran in.
+    """
     from teachers.pipeline.runner import load_pipeline
     from teachers.pipeline.status import format_status, pipeline_status
 
